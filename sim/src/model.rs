@@ -1,0 +1,134 @@
+//! The 3-DOF plant, eqs. (1)-(13): `M nu_dot + C(nu_r) nu_r + D(nu_r) nu_r = tau + tau_E`,
+//! `eta_dot = J(psi) nu`.
+
+use nalgebra::{Matrix3, Vector3};
+
+use crate::vehicle::VehicleSpec;
+
+/// The rotation `J(psi)` of eq. (2), body to NED on the horizontal plane.
+pub fn rotation(yaw_rad: f64) -> Matrix3<f64> {
+    let (sin, cos) = yaw_rad.sin_cos();
+    Matrix3::new(cos, -sin, 0.0, sin, cos, 0.0, 0.0, 0.0, 1.0)
+}
+
+/// Position/heading in NED and velocity in the body frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantState {
+    pub eta_ned: Vector3<f64>,
+    pub nu_body: Vector3<f64>,
+}
+
+/// Rigid-body plus added-mass inertia and hydrodynamic damping of one vehicle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Plant {
+    /// Diagonal of `M`: `m11 = m - X_udot`, `m22 = m - Y_vdot`, `m33 = I_z - N_rdot`.
+    pub inertia_diag: Vector3<f64>,
+    /// Linear damping `[-X_u, -Y_v, -N_r]`.
+    pub linear_damping: Vector3<f64>,
+    /// Quadratic damping `[-X_uu, -Y_vv, -N_rr]`.
+    pub quadratic_damping: Vector3<f64>,
+}
+
+impl Plant {
+    pub fn from_spec(spec: &VehicleSpec) -> Self {
+        let h = &spec.hydrodynamics;
+        Plant {
+            inertia_diag: Vector3::new(
+                spec.mass_kg - h.x_udot,
+                spec.mass_kg - h.y_vdot,
+                spec.yaw_inertia_kg_m2 - h.n_rdot,
+            ),
+            linear_damping: Vector3::new(-h.x_u, -h.y_v, -h.n_r),
+            quadratic_damping: Vector3::new(-h.x_uu, -h.y_vv, -h.n_rr),
+        }
+    }
+
+    /// `M` of eq. (3).
+    pub fn inertia(&self) -> Matrix3<f64> {
+        Matrix3::from_diagonal(&self.inertia_diag)
+    }
+
+    /// `C(nu) nu` with Fossen's skew-symmetric `C` (eq. (4)).
+    pub fn coriolis_force(&self, nu: &Vector3<f64>) -> Vector3<f64> {
+        let (m11, m22) = (self.inertia_diag[0], self.inertia_diag[1]);
+        let (u, v, r) = (nu[0], nu[1], nu[2]);
+        Vector3::new(-m22 * v * r, m11 * u * r, m22 * v * u - m11 * u * v)
+    }
+
+    /// `D(nu) nu` of eq. (5): linear plus quadratic damping.
+    pub fn damping_force(&self, nu: &Vector3<f64>) -> Vector3<f64> {
+        let mut force = Vector3::zeros();
+        for axis in 0..3 {
+            let coefficient =
+                self.linear_damping[axis] + self.quadratic_damping[axis] * nu[axis].abs();
+            force[axis] = coefficient * nu[axis];
+        }
+        force
+    }
+
+    /// State derivative. `current_ned` is the ocean current `[Vc_north, Vc_east]` that enters the
+    /// Coriolis and damping terms through the relative velocity `nu_r = nu - J^T v_c`.
+    pub fn derivative(
+        &self,
+        state: &PlantState,
+        wrench_body: &Vector3<f64>,
+        environment_force_body: &Vector3<f64>,
+        current_ned: &[f64; 2],
+    ) -> PlantState {
+        let yaw = state.eta_ned[2];
+        let j = rotation(yaw);
+        let current_body = j.transpose() * Vector3::new(current_ned[0], current_ned[1], 0.0);
+        let nu_relative = state.nu_body - current_body;
+        // A constant (irrotational) current: the rigid-body and added-mass terms both act on the
+        // relative velocity, the standard simplification of Fossen (2011), sec. 10.3.
+        let hydro = self.coriolis_force(&nu_relative) + self.damping_force(&nu_relative);
+        let net = wrench_body + environment_force_body - hydro;
+        PlantState {
+            eta_ned: j * state.nu_body,
+            nu_body: net.component_div(&self.inertia_diag),
+        }
+    }
+}
+
+impl PlantState {
+    pub fn zero() -> Self {
+        PlantState {
+            eta_ned: Vector3::zeros(),
+            nu_body: Vector3::zeros(),
+        }
+    }
+
+    fn add_scaled(&self, derivative: &PlantState, scale: f64) -> PlantState {
+        PlantState {
+            eta_ned: self.eta_ned + derivative.eta_ned * scale,
+            nu_body: self.nu_body + derivative.nu_body * scale,
+        }
+    }
+
+    pub fn is_finite(&self) -> bool {
+        self.eta_ned
+            .iter()
+            .chain(self.nu_body.iter())
+            .all(|v| v.is_finite())
+    }
+}
+
+/// One classical RK4 step of `dx/dt = f(t, x)` over `[t, t + dt]` with the input held.
+pub fn rk4_step(
+    state: &PlantState,
+    time_s: f64,
+    dt_s: f64,
+    mut derivative: impl FnMut(f64, &PlantState) -> PlantState,
+) -> PlantState {
+    let half = 0.5 * dt_s;
+    let k1 = derivative(time_s, state);
+    let k2 = derivative(time_s + half, &state.add_scaled(&k1, half));
+    let k3 = derivative(time_s + half, &state.add_scaled(&k2, half));
+    let k4 = derivative(time_s + dt_s, &state.add_scaled(&k3, dt_s));
+    PlantState {
+        eta_ned: state.eta_ned
+            + (k1.eta_ned + 2.0 * k2.eta_ned + 2.0 * k3.eta_ned + k4.eta_ned) * (dt_s / 6.0),
+        nu_body: state.nu_body
+            + (k1.nu_body + 2.0 * k2.nu_body + 2.0 * k3.nu_body + k4.nu_body) * (dt_s / 6.0),
+    }
+}

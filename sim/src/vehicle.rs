@@ -1,0 +1,171 @@
+//! Vehicle descriptions (TOML): rigid body, hydrodynamic derivatives and actuators.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+/// Errors reading or validating a vehicle description.
+#[derive(Debug, thiserror::Error)]
+pub enum VehicleError {
+    #[error("cannot read vehicle file {path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("vehicle file {path}: {message}")]
+    Parse { path: String, message: String },
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// A vehicle as described in `sim/vehicles/*.toml`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VehicleSpec {
+    pub name: String,
+    pub mass_kg: f64,
+    pub yaw_inertia_kg_m2: f64,
+    pub hydrodynamics: Hydrodynamics,
+    pub actuator: ActuatorSpec,
+}
+
+/// Hydrodynamic derivatives in SNAME notation (added mass negative, damping negative).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Hydrodynamics {
+    pub x_udot: f64,
+    pub y_vdot: f64,
+    pub n_rdot: f64,
+    pub x_u: f64,
+    pub y_v: f64,
+    pub n_r: f64,
+    pub x_uu: f64,
+    pub y_vv: f64,
+    pub n_rr: f64,
+}
+
+/// How the commanded wrench reaches the water.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ActuatorSpec {
+    /// An ideal, fully actuated wrench actuator (the paper's assumption) with symmetric limits.
+    Wrench {
+        max_surge_force_n: f64,
+        max_sway_force_n: f64,
+        max_yaw_moment_nm: f64,
+    },
+    /// Horizontal thrusters at given positions and directions.
+    Thrusters { thrusters: Vec<ThrusterSpec> },
+}
+
+/// One horizontal thruster, in the body frame (x forward, y starboard).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ThrusterSpec {
+    pub name: String,
+    pub x_m: f64,
+    pub y_m: f64,
+    /// Direction of positive thrust, from the body x axis towards starboard.
+    pub angle_deg: f64,
+    pub max_forward_n: f64,
+    pub max_reverse_n: f64,
+}
+
+impl VehicleSpec {
+    pub fn from_file(path: &Path) -> Result<Self, VehicleError> {
+        let text = std::fs::read_to_string(path).map_err(|source| VehicleError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        let spec: VehicleSpec = toml::from_str(&text).map_err(|error| VehicleError::Parse {
+            path: path.display().to_string(),
+            message: error.to_string(),
+        })?;
+        spec.validate()?;
+        Ok(spec)
+    }
+
+    pub fn validate(&self) -> Result<(), VehicleError> {
+        let positive = |name: &str, value: f64| {
+            if value.is_finite() && value > 0.0 {
+                Ok(())
+            } else {
+                Err(VehicleError::Invalid(format!(
+                    "vehicle.{name} = {value}: must be a positive number"
+                )))
+            }
+        };
+        positive("mass_kg", self.mass_kg)?;
+        positive("yaw_inertia_kg_m2", self.yaw_inertia_kg_m2)?;
+        let h = &self.hydrodynamics;
+        for (name, value) in [
+            ("x_udot", h.x_udot),
+            ("y_vdot", h.y_vdot),
+            ("n_rdot", h.n_rdot),
+            ("x_u", h.x_u),
+            ("y_v", h.y_v),
+            ("n_r", h.n_r),
+            ("x_uu", h.x_uu),
+            ("y_vv", h.y_vv),
+            ("n_rr", h.n_rr),
+        ] {
+            if !value.is_finite() || value > 0.0 {
+                return Err(VehicleError::Invalid(format!(
+                    "vehicle.hydrodynamics.{name} = {value}: must be finite and <= 0 (SNAME sign)"
+                )));
+            }
+        }
+        match &self.actuator {
+            ActuatorSpec::Wrench {
+                max_surge_force_n,
+                max_sway_force_n,
+                max_yaw_moment_nm,
+            } => {
+                positive("actuator.max_surge_force_n", *max_surge_force_n)?;
+                positive("actuator.max_sway_force_n", *max_sway_force_n)?;
+                positive("actuator.max_yaw_moment_nm", *max_yaw_moment_nm)?;
+            }
+            ActuatorSpec::Thrusters { thrusters } => {
+                if thrusters.is_empty() || thrusters.len() > crate::allocation::MAX_THRUSTERS {
+                    return Err(VehicleError::Invalid(format!(
+                        "vehicle.actuator.thrusters has {} entries: must be 1 to {}",
+                        thrusters.len(),
+                        crate::allocation::MAX_THRUSTERS
+                    )));
+                }
+                for (index, thruster) in thrusters.iter().enumerate() {
+                    positive(
+                        &format!("actuator.thrusters[{index}].max_forward_n"),
+                        thruster.max_forward_n,
+                    )?;
+                    positive(
+                        &format!("actuator.thrusters[{index}].max_reverse_n"),
+                        thruster.max_reverse_n,
+                    )?;
+                    for (name, value) in [
+                        ("x_m", thruster.x_m),
+                        ("y_m", thruster.y_m),
+                        ("angle_deg", thruster.angle_deg),
+                    ] {
+                        if !value.is_finite() {
+                            return Err(VehicleError::Invalid(format!(
+                                "vehicle.actuator.thrusters[{index}].{name} = {value}: must be finite"
+                            )));
+                        }
+                    }
+                }
+            }
+        }
+        crate::allocation::Allocation::from_spec(&self.actuator)
+            .map(|_| ())
+            .map_err(|error| VehicleError::Invalid(format!("vehicle.actuator: {error}")))
+    }
+
+    /// Number of actuator channels (thrusters, or 3 for the ideal wrench actuator).
+    pub fn actuator_count(&self) -> usize {
+        match &self.actuator {
+            ActuatorSpec::Wrench { .. } => 3,
+            ActuatorSpec::Thrusters { thrusters } => thrusters.len(),
+        }
+    }
+}

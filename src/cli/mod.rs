@@ -1,0 +1,37 @@
+//! Argument parsing and the subcommands' glue. `anyhow` lives here only.
+
+mod sitl;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "auvpilot",
+    version,
+    about = "MAVLink autopilot for AUVs: dual-layer adaptive sliding-mode trajectory tracking"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Headless run of a scenario (simulator and autopilot in lockstep) with a report.
+    Sitl(sitl::SitlArgs),
+}
+
+pub fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Sitl(args) => sitl::run(args),
+    }
+}

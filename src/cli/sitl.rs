@@ -1,0 +1,162 @@
+//! `auvpilot sitl SCENARIO`: run, print the report, optionally write report.json, trace.csv and
+//! figures.
+
+use std::io::IsTerminal;
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use auvpilot::config::{LoadedScenario, Scenario};
+use auvpilot::control::ControllerKind;
+use auvpilot::sitl::report::write_trace;
+use auvpilot::sitl::{figures, run_inprocess, RunOptions, RunOutcome};
+
+#[derive(Debug, Args)]
+pub struct SitlArgs {
+    /// Scenario file (TOML), e.g. missions/paper_circle.toml.
+    pub scenario: PathBuf,
+    /// Write report.json, trace.csv and the figures into this directory.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Override the scenario's controller (dlasmc, dlasmc+, ci-dlasmc, fixed-smc, pid).
+    #[arg(long)]
+    pub controller: Option<String>,
+    /// Run every controller on the scenario and print one table.
+    #[arg(long)]
+    pub compare: bool,
+    /// Override a scenario value by its dotted TOML path (repeatable), e.g. controller.switching=sign.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    /// Print the report as JSON on stdout instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Skip drawing figures with --out.
+    #[arg(long)]
+    pub no_figures: bool,
+}
+
+fn load(args: &SitlArgs, controller: Option<&str>) -> anyhow::Result<LoadedScenario> {
+    let mut overrides = args.overrides.clone();
+    if let Some(name) = controller {
+        if ControllerKind::from_name(name).is_none() {
+            anyhow::bail!(
+                "--controller {name}: unknown controller (known: {})",
+                ControllerKind::names()
+            );
+        }
+        overrides.push(format!("controller.kind=\"{name}\""));
+    }
+    Ok(Scenario::load(&args.scenario, &overrides)?)
+}
+
+fn run_with_progress(loaded: &LoadedScenario) -> anyhow::Result<RunOutcome> {
+    let bar = if std::io::stderr().is_terminal() {
+        let bar = ProgressBar::new(0);
+        bar.set_style(
+            ProgressStyle::with_template("{msg} [{bar:40}] {percent}% {elapsed_precise}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        bar.set_message(format!(
+            "{} / {}",
+            loaded.scenario.name,
+            loaded.scenario.controller.kind.name()
+        ));
+        Some(bar)
+    } else {
+        None
+    };
+    let mut update = |done: u64, total: u64| {
+        if let Some(bar) = &bar {
+            bar.set_length(total);
+            bar.set_position(done);
+        }
+    };
+    let outcome = run_inprocess(
+        loaded,
+        RunOptions {
+            progress: Some(&mut update),
+        },
+    );
+    if let Some(bar) = &bar {
+        bar.finish_and_clear();
+    }
+    Ok(outcome?)
+}
+
+pub fn run(args: SitlArgs) -> anyhow::Result<()> {
+    if args.compare {
+        return compare(&args);
+    }
+    let loaded = load(&args, args.controller.as_deref())?;
+    let outcome = run_with_progress(&loaded)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&outcome.report)?);
+    } else {
+        print!("{}", outcome.report.render());
+    }
+    if let Some(dir) = &args.out {
+        write_outputs(dir, &outcome, !args.no_figures)?;
+    }
+    Ok(())
+}
+
+fn write_outputs(dir: &PathBuf, outcome: &RunOutcome, with_figures: bool) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let report_path = dir.join("report.json");
+    std::fs::write(&report_path, serde_json::to_string_pretty(&outcome.report)?)
+        .with_context(|| format!("writing {}", report_path.display()))?;
+    let trace_path = dir.join("trace.csv");
+    write_trace(&trace_path, &outcome.trace)
+        .with_context(|| format!("writing {}", trace_path.display()))?;
+    eprintln!(
+        "wrote {} and {}",
+        report_path.display(),
+        trace_path.display()
+    );
+    if with_figures {
+        let written = figures::write_figures(dir, &outcome.trace)
+            .map_err(|message| anyhow::anyhow!("drawing figures: {message}"))?;
+        for path in written {
+            eprintln!("wrote {}", path.display());
+        }
+    }
+    Ok(())
+}
+
+fn compare(args: &SitlArgs) -> anyhow::Result<()> {
+    println!(
+        "{:<10} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8} {:>8}",
+        "controller",
+        "mean e_x",
+        "mean e_y",
+        "mean e_p",
+        "max e_x",
+        "max e_y",
+        "max e_p",
+        "TV tau1",
+        "TV tau2",
+        "TV tau3",
+        "max|t1|",
+        "max|t2|",
+        "max|t3|"
+    );
+    for kind in ControllerKind::ALL {
+        let loaded = load(args, Some(kind.name()))?;
+        match run_with_progress(&loaded) {
+            Ok(outcome) => {
+                let r = &outcome.report;
+                let m = &r.metrics;
+                println!(
+                    "{:<10} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>9.1} {:>9.1} {:>9.1} {:>8.0} {:>8.0} {:>8.0}",
+                    kind.name(), m.x.mean, m.y.mean, m.psi.mean, m.x.max, m.y.max, m.psi.max,
+                    r.chattering_tv_per_s[0], r.chattering_tv_per_s[1], r.chattering_tv_per_s[2],
+                    r.max_abs_tau[0], r.max_abs_tau[1], r.max_abs_tau[2]
+                );
+            }
+            Err(error) => println!("{:<10} failed: {error:#}", kind.name()),
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,285 @@
+//! Scenarios: TOML parsed into typed structs with defaults, `deny_unknown_fields`, overrides by
+//! dotted path (`--set controller.switching=sign`), and validation whose messages name the key
+//! and the value.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::control::ControllerConfig;
+use crate::guidance::{GuidanceConfig, MissionItem};
+use auvpilot_sim::{EnvironmentConfig, VehicleError, VehicleSpec};
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read {path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{path}: {message}")]
+    Syntax { path: String, message: String },
+    #[error("{path}: {key}: {message}")]
+    Field {
+        path: String,
+        key: String,
+        message: String,
+    },
+    #[error("{path}: {message}")]
+    Invalid { path: String, message: String },
+    #[error("--set {assignment}: {message}")]
+    Override { assignment: String, message: String },
+    #[error(transparent)]
+    Vehicle(#[from] VehicleError),
+}
+
+/// A SITL scenario (`missions/*.toml`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    pub name: String,
+    /// Vehicle description, relative to the scenario file.
+    pub vehicle: PathBuf,
+    #[serde(default)]
+    pub run: RunConfig,
+    #[serde(default)]
+    pub initial: InitialConfig,
+    #[serde(default)]
+    pub environment: EnvironmentConfig,
+    #[serde(default)]
+    pub controller: ControllerConfig,
+    #[serde(default)]
+    pub guidance: GuidanceConfig,
+    pub mission: MissionConfig,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// Control and integration step (a whole number of milliseconds: MAVLink stamps state in ms).
+    pub dt_s: f64,
+    pub duration_s: f64,
+    /// Metrics count errors from this time on (Table 1: 30 s).
+    pub metric_start_s: f64,
+    /// Keep every n-th step in the trace.
+    pub trace_every: u32,
+    /// Window for the mean wrench and gains (quiet, before the disturbance).
+    pub quiet_window_s: [f64; 2],
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        RunConfig {
+            dt_s: 0.001,
+            duration_s: 600.0,
+            metric_start_s: 30.0,
+            trace_every: 100,
+            quiet_window_s: [100.0, 200.0],
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct InitialConfig {
+    /// `[x m, y m, psi rad]`.
+    pub eta: [f64; 3],
+    /// `[u m/s, v m/s, r rad/s]`.
+    pub nu: [f64; 3],
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MissionConfig {
+    pub items: Vec<MissionItem>,
+}
+
+/// A scenario with its vehicle loaded, ready to run.
+#[derive(Debug, Clone)]
+pub struct LoadedScenario {
+    pub scenario: Scenario,
+    pub vehicle: VehicleSpec,
+    pub source: PathBuf,
+}
+
+impl Scenario {
+    /// Reads `path`, applies `overrides` (`KEY=VALUE`, TOML values, dotted keys), checks it.
+    pub fn load(path: &Path, overrides: &[String]) -> Result<LoadedScenario, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::load_str(&text, path, overrides)
+    }
+
+    /// As `load`, from text; `path` names the source and anchors the vehicle path.
+    pub fn load_str(
+        text: &str,
+        path: &Path,
+        overrides: &[String],
+    ) -> Result<LoadedScenario, ConfigError> {
+        let shown = path.display().to_string();
+        let mut table: toml::Table =
+            text.parse()
+                .map_err(|error: toml::de::Error| ConfigError::Syntax {
+                    path: shown.clone(),
+                    message: error.to_string(),
+                })?;
+        for assignment in overrides {
+            apply_override(&mut table, assignment)?;
+        }
+        let scenario: Scenario = deserialize_table(table, &shown)?;
+        scenario
+            .validate()
+            .map_err(|message| ConfigError::Invalid {
+                path: shown.clone(),
+                message,
+            })?;
+        let base = path.parent().unwrap_or_else(|| Path::new("."));
+        let vehicle_path = base.join(&scenario.vehicle);
+        let vehicle = VehicleSpec::from_file(&vehicle_path)?;
+        Ok(LoadedScenario {
+            scenario,
+            vehicle,
+            source: path.to_path_buf(),
+        })
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        let run = &self.run;
+        let whole_ms = (run.dt_s * 1000.0).round();
+        if !(run.dt_s.is_finite() && run.dt_s > 0.0) {
+            return Err(format!("run.dt_s = {}: must be > 0", run.dt_s));
+        }
+        if whole_ms < 1.0 || (run.dt_s * 1000.0 - whole_ms).abs() > 1e-9 {
+            return Err(format!(
+                "run.dt_s = {}: must be a whole number of milliseconds (state time travels in ms)",
+                run.dt_s
+            ));
+        }
+        if !(run.duration_s.is_finite() && run.duration_s > 0.0) {
+            return Err(format!("run.duration_s = {}: must be > 0", run.duration_s));
+        }
+        if !(run.metric_start_s.is_finite()
+            && run.metric_start_s >= 0.0
+            && run.metric_start_s < run.duration_s)
+        {
+            return Err(format!(
+                "run.metric_start_s = {}: must be in [0, run.duration_s = {})",
+                run.metric_start_s, run.duration_s
+            ));
+        }
+        if run.trace_every == 0 {
+            return Err("run.trace_every = 0: must be >= 1".to_string());
+        }
+        let [quiet_start, quiet_end] = run.quiet_window_s;
+        if !(quiet_start.is_finite() && quiet_end.is_finite() && quiet_start < quiet_end) {
+            return Err(format!(
+                "run.quiet_window_s = [{quiet_start}, {quiet_end}]: start must be below end"
+            ));
+        }
+        for (axis, value) in self
+            .initial
+            .eta
+            .iter()
+            .chain(self.initial.nu.iter())
+            .enumerate()
+        {
+            if !value.is_finite() {
+                let (key, index) = if axis < 3 {
+                    ("eta", axis)
+                } else {
+                    ("nu", axis - 3)
+                };
+                return Err(format!("initial.{key}[{index}] = {value}: must be finite"));
+            }
+        }
+        self.environment.validate()?;
+        self.controller.validate()?;
+        self.guidance.validate("guidance")?;
+        if self.mission.items.is_empty() {
+            return Err("mission.items = []: a scenario needs at least one item".to_string());
+        }
+        for (index, item) in self.mission.items.iter().enumerate() {
+            item.validate(&format!("mission.items[{index}]"))?;
+        }
+        Ok(())
+    }
+}
+
+/// Typed deserialisation that reports the dotted path of the offending key.
+pub fn deserialize_table<T: serde::de::DeserializeOwned>(
+    table: toml::Table,
+    shown_path: &str,
+) -> Result<T, ConfigError> {
+    serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|error| {
+        let key = error.path().to_string();
+        ConfigError::Field {
+            path: shown_path.to_string(),
+            key: if key == "." {
+                "(top level)".to_string()
+            } else {
+                key
+            },
+            message: error.into_inner().to_string(),
+        }
+    })
+}
+
+/// Sets `KEY=VALUE` in `table`; the value is read as TOML (`2`, `"sign"`, `[1, 2]`), or as a
+/// bare string when it is not valid TOML (`sign`).
+pub fn apply_override(table: &mut toml::Table, assignment: &str) -> Result<(), ConfigError> {
+    let fail = |message: String| ConfigError::Override {
+        assignment: assignment.to_string(),
+        message,
+    };
+    let (key, raw_value) = assignment
+        .split_once('=')
+        .ok_or_else(|| fail("expected KEY=VALUE".to_string()))?;
+    let key = key.trim();
+    if key.is_empty() || key.split('.').any(str::is_empty) {
+        return Err(fail(format!("bad key `{key}`")));
+    }
+    let raw_value = raw_value.trim();
+    let value = format!("value = {raw_value}")
+        .parse::<toml::Table>()
+        .ok()
+        .and_then(|mut parsed| parsed.remove("value"))
+        .unwrap_or_else(|| toml::Value::String(raw_value.to_string()));
+    let mut parts: Vec<&str> = key.split('.').collect();
+    let last = parts.pop().unwrap_or(key);
+    let mut current = table;
+    let mut walked = String::new();
+    for part in parts {
+        if !walked.is_empty() {
+            walked.push('.');
+        }
+        walked.push_str(part);
+        let entry = current
+            .entry(part.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        current = entry
+            .as_table_mut()
+            .ok_or_else(|| fail(format!("`{walked}` is not a table")))?;
+    }
+    current.insert(last.to_string(), value);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn override_sets_nested_values_and_parses_toml() {
+        let mut table: toml::Table = "[controller]\ngamma = 400.0\n".parse().unwrap();
+        apply_override(&mut table, "controller.gamma=2.5").unwrap();
+        apply_override(&mut table, "controller.switching=sign").unwrap();
+        apply_override(&mut table, "run.dt_s=0.002").unwrap();
+        assert_eq!(table["controller"]["gamma"].as_float(), Some(2.5));
+        assert_eq!(table["controller"]["switching"].as_str(), Some("sign"));
+        assert_eq!(table["run"]["dt_s"].as_float(), Some(0.002));
+        assert!(apply_override(&mut table, "controller.gamma.x=1").is_err());
+        assert!(apply_override(&mut table, "novalue").is_err());
+    }
+}

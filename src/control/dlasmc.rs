@@ -1,0 +1,203 @@
+//! The sliding-mode family: the paper's dual-layer adaptive SMC (eqs. (14)-(43)), its two
+//! improvements of `shared/spec/beyond.md` (implicit first layer; conditional integrator) and
+//! the fixed-gain SMC. One struct, since they share the surface, the wrench mapping and the
+//! discretisation; the kind selects the gain law.
+
+use nalgebra::Vector3;
+
+use super::{
+    sign, ControlError, ControllerConfig, ControllerKind, ControllerTelemetry, Switching,
+    TrackingError, VehicleState, AXIS_NAMES,
+};
+use crate::guidance::Reference;
+use auvpilot_sim::Wrench;
+
+#[derive(Debug, Clone)]
+pub struct AdaptiveSmc {
+    config: ControllerConfig,
+    nominal_inertia: Vector3<f64>,
+    /// Equivalent-control estimate `u_eq`, eq. (34).
+    equivalent_control: Vector3<f64>,
+    /// Adaptive gain `k`, eq. (40).
+    adaptive_gain: Vector3<f64>,
+    /// Second-layer rate `r_c`, eq. (42).
+    adaptation_rate_extra: Vector3<f64>,
+    /// Conditional-integrator state `sigma_i` (ci-dlasmc only).
+    integrator: Vector3<f64>,
+    /// What the previous step computed, for the forward-Euler update at this step.
+    previous: Option<PreviousStep>,
+    telemetry: ControllerTelemetry,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct PreviousStep {
+    time_s: f64,
+    virtual_control: Vector3<f64>,
+    /// `sat(z / phi)` of the conditional integrator.
+    saturated_surface: Vector3<f64>,
+}
+
+impl AdaptiveSmc {
+    pub fn new(config: &ControllerConfig, plant_inertia_diag: Vector3<f64>) -> Self {
+        let mut controller = AdaptiveSmc {
+            config: config.clone(),
+            nominal_inertia: config.nominal_inertia(&plant_inertia_diag),
+            equivalent_control: Vector3::zeros(),
+            adaptive_gain: Vector3::zeros(),
+            adaptation_rate_extra: Vector3::zeros(),
+            integrator: Vector3::zeros(),
+            previous: None,
+            telemetry: ControllerTelemetry::default(),
+        };
+        controller.reset();
+        controller
+    }
+
+    pub fn reset(&mut self) {
+        self.equivalent_control = Vector3::repeat(self.config.initial_equivalent_control);
+        self.adaptive_gain = Vector3::repeat(self.config.initial_gain);
+        self.adaptation_rate_extra = Vector3::repeat(self.config.initial_rate);
+        self.integrator = Vector3::zeros();
+        self.previous = None;
+        self.telemetry = ControllerTelemetry::default();
+    }
+
+    pub fn reconfigure(&mut self, config: &ControllerConfig, plant_inertia_diag: Vector3<f64>) {
+        self.config = config.clone();
+        self.nominal_inertia = config.nominal_inertia(&plant_inertia_diag);
+    }
+
+    pub fn kind(&self) -> ControllerKind {
+        self.config.kind
+    }
+
+    pub fn telemetry(&self) -> ControllerTelemetry {
+        self.telemetry
+    }
+
+    fn is_adaptive(&self) -> bool {
+        !matches!(self.config.kind, ControllerKind::FixedSmc)
+    }
+
+    /// Advances `u_eq`, `k`, `r_c` (and `sigma_i`) from the previous step's values over `dt_s`.
+    fn advance_states(&mut self, previous: &PreviousStep, dt_s: f64) {
+        let c = &self.config;
+        for axis in 0..3 {
+            let equivalent = self.equivalent_control[axis];
+            let gain = self.adaptive_gain[axis];
+            let extra_rate = self.adaptation_rate_extra[axis];
+            // eq. (38): the gain error.
+            let gain_error = gain - equivalent.abs() / c.alpha - c.epsilon;
+            // eq. (41): rho = r0 + r_c.
+            let rate = c.r0 + extra_rate;
+            if self.is_adaptive() {
+                self.adaptive_gain[axis] = match c.kind {
+                    // eq. (40) by forward Euler, as the paper.
+                    ControllerKind::Dlasmc => gain - dt_s * rate * sign(gain_error),
+                    // The same law by backward Euler with k* held over the step (beyond.md).
+                    _ => gain - gain_error.clamp(-rate * dt_s, rate * dt_s),
+                };
+                // eq. (42): the second layer, with its dead zone.
+                if gain_error.abs() > c.delta0 {
+                    self.adaptation_rate_extra[axis] =
+                        extra_rate + dt_s * c.gamma * gain_error.abs();
+                }
+            }
+            // eq. (34): tau_f du_eq/dt = u_c - u_eq.
+            self.equivalent_control[axis] = equivalent
+                + dt_s * (previous.virtual_control[axis] - equivalent) / c.filter_time_constant_s;
+            if c.kind == ControllerKind::CiDlasmc {
+                let integrator = self.integrator[axis];
+                self.integrator[axis] = integrator
+                    + dt_s
+                        * (-c.integrator_gain * integrator
+                            + c.boundary_layer * previous.saturated_surface[axis]);
+            }
+        }
+    }
+
+    fn check(&self, time_s: f64, wrench: &Wrench) -> Result<(), ControlError> {
+        let limit = self.config.divergence_limit;
+        let quantities: [(&'static str, &Vector3<f64>); 5] = [
+            ("k", &self.adaptive_gain),
+            ("r_c", &self.adaptation_rate_extra),
+            ("u_eq", &self.equivalent_control),
+            ("sigma_i", &self.integrator),
+            ("tau", wrench),
+        ];
+        for (quantity, values) in quantities {
+            for axis in 0..3 {
+                let value = values[axis];
+                if !value.is_finite() || value.abs() > limit {
+                    return Err(ControlError::Diverged {
+                        time_s,
+                        axis: AXIS_NAMES[axis],
+                        quantity,
+                        value,
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+
+    pub fn step(
+        &mut self,
+        time_s: f64,
+        state: &VehicleState,
+        reference: &Reference,
+    ) -> Result<Wrench, ControlError> {
+        if let Some(previous) = self.previous {
+            let dt_s = time_s - previous.time_s;
+            if dt_s > 0.0 {
+                self.advance_states(&previous, dt_s);
+            }
+        }
+        let c = &self.config;
+        let tracking = TrackingError::new(state, reference);
+        // eq. (14): s = e_dot + lambda e.
+        let surface = tracking.error_rate + tracking.error * c.lambda;
+        let mut virtual_control = Vector3::zeros();
+        let mut saturated_surface = Vector3::zeros();
+        for axis in 0..3 {
+            let gain = match c.kind {
+                ControllerKind::FixedSmc => c.fixed_gain,
+                // eq. (25): u_c = -(k + beta) sigma(s).
+                _ => self.adaptive_gain[axis] + c.beta,
+            };
+            let switching = if c.kind == ControllerKind::CiDlasmc {
+                // Conditional integrator: z = s + k0 sigma_i, u_c = -(k + beta) sat(z / phi).
+                let z = surface[axis] + c.integrator_gain * self.integrator[axis];
+                saturated_surface[axis] = Switching::Sat.apply(z, c.boundary_layer);
+                saturated_surface[axis]
+            } else {
+                c.switching.apply(surface[axis], c.boundary_layer)
+            };
+            virtual_control[axis] = -gain * switching;
+        }
+        let wrench = tracking.wrench(&self.nominal_inertia, &virtual_control);
+        self.check(time_s, &wrench)?;
+        self.previous = Some(PreviousStep {
+            time_s,
+            virtual_control,
+            saturated_surface,
+        });
+        let rate = Vector3::repeat(c.r0) + self.adaptation_rate_extra;
+        self.telemetry = ControllerTelemetry {
+            sliding_surface: surface,
+            adaptive_gain: match c.kind {
+                ControllerKind::FixedSmc => Vector3::repeat(c.fixed_gain),
+                _ => self.adaptive_gain,
+            },
+            adaptation_rate: if self.is_adaptive() {
+                rate
+            } else {
+                Vector3::zeros()
+            },
+            equivalent_control: self.equivalent_control,
+            wrench,
+            tracking_error: tracking.error,
+        };
+        Ok(wrench)
+    }
+}

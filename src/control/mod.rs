@@ -1,0 +1,427 @@
+//! Controllers: each a plain state machine that takes the vehicle state, the reference and the
+//! time the state carries, and returns the body-frame wrench. All share the earth-frame error of
+//! eq. (14) and the wrench mapping `tau = M_hat J(psi)^T u_c` of eq. (24).
+
+mod dlasmc;
+mod pid;
+
+use nalgebra::{Matrix3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::guidance::Reference;
+use auvpilot_sim::{rotation, wrap_angle_rad, Wrench};
+
+pub use dlasmc::AdaptiveSmc;
+pub use pid::PidTracker;
+
+/// The state the controller sees.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VehicleState {
+    pub eta_ned: Vector3<f64>,
+    pub nu_body: Vector3<f64>,
+}
+
+/// Which law runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ControllerKind {
+    /// The paper's dual-layer adaptive SMC, eqs. (25)-(43).
+    #[serde(rename = "dlasmc")]
+    Dlasmc,
+    /// DL-ASMC with the implicit (backward Euler) first layer.
+    #[serde(rename = "dlasmc+")]
+    DlasmcPlus,
+    /// DL-ASMC+ with a conditional integrator.
+    #[serde(rename = "ci-dlasmc")]
+    CiDlasmc,
+    /// Conventional SMC with a fixed gain.
+    #[serde(rename = "fixed-smc")]
+    FixedSmc,
+    /// Earth-frame PID with acceleration feed-forward.
+    #[serde(rename = "pid")]
+    Pid,
+}
+
+impl ControllerKind {
+    pub const ALL: [ControllerKind; 5] = [
+        ControllerKind::Dlasmc,
+        ControllerKind::DlasmcPlus,
+        ControllerKind::CiDlasmc,
+        ControllerKind::FixedSmc,
+        ControllerKind::Pid,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            ControllerKind::Dlasmc => "dlasmc",
+            ControllerKind::DlasmcPlus => "dlasmc+",
+            ControllerKind::CiDlasmc => "ci-dlasmc",
+            ControllerKind::FixedSmc => "fixed-smc",
+            ControllerKind::Pid => "pid",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<ControllerKind> {
+        Self::ALL.into_iter().find(|kind| kind.name() == name)
+    }
+
+    /// Index used on the wire (AUV_CONTROLLER_KIND) and in parameters.
+    pub fn index(self) -> u8 {
+        match self {
+            ControllerKind::Dlasmc => 0,
+            ControllerKind::FixedSmc => 1,
+            ControllerKind::Pid => 2,
+            ControllerKind::DlasmcPlus => 3,
+            ControllerKind::CiDlasmc => 4,
+        }
+    }
+
+    pub fn from_index(index: u8) -> Option<ControllerKind> {
+        Self::ALL.into_iter().find(|kind| kind.index() == index)
+    }
+
+    pub fn names() -> String {
+        Self::ALL.map(ControllerKind::name).join(", ")
+    }
+}
+
+/// The switching function `sigma` of eq. (25).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Switching {
+    /// The paper's literal, discontinuous law.
+    Sign,
+    /// `sat(s / phi)`, a boundary layer of width `phi`.
+    Sat,
+    /// `tanh(s / phi)`.
+    Tanh,
+}
+
+impl Switching {
+    pub fn apply(self, surface: f64, boundary_layer: f64) -> f64 {
+        match self {
+            Switching::Sign => sign(surface),
+            Switching::Sat => (surface / boundary_layer).clamp(-1.0, 1.0),
+            Switching::Tanh => (surface / boundary_layer).tanh(),
+        }
+    }
+}
+
+/// `sign` with `sign(0) = 0`.
+pub fn sign(value: f64) -> f64 {
+    if value > 0.0 {
+        1.0
+    } else if value < 0.0 {
+        -1.0
+    } else {
+        0.0
+    }
+}
+
+/// Every controller parameter (`[controller]` in a scenario). The defaults are the paper's list
+/// decoded in the spec.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerConfig {
+    pub kind: ControllerKind,
+    pub switching: Switching,
+    /// Boundary-layer width `phi`.
+    pub boundary_layer: f64,
+    /// Surface slope `lambda` of eq. (14), every axis.
+    pub lambda: f64,
+    /// `eps` of eq. (38).
+    pub epsilon: f64,
+    /// Dead zone `delta0` of the second layer, eq. (42).
+    pub delta0: f64,
+    /// `alpha` of eq. (38), in (0, 1).
+    pub alpha: f64,
+    /// Base rate `r0` of eq. (41).
+    pub r0: f64,
+    /// Second-layer gain `gamma` of eq. (42).
+    pub gamma: f64,
+    /// Time constant `tau_f` of the equivalent-control filter, eq. (34).
+    pub filter_time_constant_s: f64,
+    /// `beta` of eq. (25).
+    pub beta: f64,
+    /// Initial adaptive gain `k(0)`, rate `r_c(0)` and equivalent control `u_eq(0)`.
+    pub initial_gain: f64,
+    pub initial_rate: f64,
+    pub initial_equivalent_control: f64,
+    /// Conditional-integrator gain `k0` (ci-dlasmc).
+    pub integrator_gain: f64,
+    /// Gain `K` of the fixed-gain SMC.
+    pub fixed_gain: f64,
+    /// PID gains (per unit of acceleration, earth frame).
+    pub pid_kp: f64,
+    pub pid_ki: f64,
+    pub pid_kd: f64,
+    /// The controller's nominal inertia `M_hat` as a multiple of the plant's.
+    pub nominal_inertia_factor: f64,
+    /// Explicit nominal inertia diagonal (overrides the factor when set).
+    pub nominal_inertia: Option<[f64; 3]>,
+    /// A state beyond this magnitude counts as divergence.
+    pub divergence_limit: f64,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        ControllerConfig {
+            kind: ControllerKind::Dlasmc,
+            switching: Switching::Sat,
+            boundary_layer: 1.0,
+            lambda: 2.0,
+            epsilon: 5.0,
+            delta0: 0.7,
+            alpha: 0.99,
+            r0: 0.35,
+            gamma: 400.0,
+            filter_time_constant_s: 0.5,
+            beta: 0.5,
+            initial_gain: 0.0,
+            initial_rate: 0.0,
+            initial_equivalent_control: 0.0,
+            integrator_gain: 4.0,
+            fixed_gain: 10.0,
+            pid_kp: 1.0,
+            pid_ki: 0.05,
+            pid_kd: 2.0,
+            nominal_inertia_factor: 1.0,
+            nominal_inertia: None,
+            divergence_limit: 1e7,
+        }
+    }
+}
+
+impl ControllerConfig {
+    /// Checks every value; the message names the key and the value.
+    pub fn validate(&self) -> Result<(), String> {
+        let check = |key: &str, value: f64, ok: bool, rule: &str| {
+            if value.is_finite() && ok {
+                Ok(())
+            } else {
+                Err(format!("controller.{key} = {value}: must be {rule}"))
+            }
+        };
+        check(
+            "alpha",
+            self.alpha,
+            self.alpha > 0.0 && self.alpha < 1.0,
+            "in (0, 1)",
+        )?;
+        check("epsilon", self.epsilon, self.epsilon > 0.0, "> 0")?;
+        check("delta0", self.delta0, self.delta0 > 0.0, "> 0")?;
+        check(
+            "boundary_layer",
+            self.boundary_layer,
+            self.boundary_layer > 0.0,
+            "> 0",
+        )?;
+        check("lambda", self.lambda, self.lambda > 0.0, "> 0")?;
+        check("r0", self.r0, self.r0 >= 0.0, ">= 0")?;
+        check("gamma", self.gamma, self.gamma >= 0.0, ">= 0")?;
+        check(
+            "filter_time_constant_s",
+            self.filter_time_constant_s,
+            self.filter_time_constant_s > 0.0,
+            "> 0",
+        )?;
+        check("beta", self.beta, self.beta >= 0.0, ">= 0")?;
+        check(
+            "initial_gain",
+            self.initial_gain,
+            self.initial_gain >= 0.0,
+            ">= 0",
+        )?;
+        check(
+            "initial_rate",
+            self.initial_rate,
+            self.initial_rate >= 0.0,
+            ">= 0",
+        )?;
+        check(
+            "initial_equivalent_control",
+            self.initial_equivalent_control,
+            true,
+            "finite",
+        )?;
+        check(
+            "integrator_gain",
+            self.integrator_gain,
+            self.integrator_gain > 0.0,
+            "> 0",
+        )?;
+        check(
+            "fixed_gain",
+            self.fixed_gain,
+            self.fixed_gain >= 0.0,
+            ">= 0",
+        )?;
+        check("pid_kp", self.pid_kp, self.pid_kp >= 0.0, ">= 0")?;
+        check("pid_ki", self.pid_ki, self.pid_ki >= 0.0, ">= 0")?;
+        check("pid_kd", self.pid_kd, self.pid_kd >= 0.0, ">= 0")?;
+        check(
+            "nominal_inertia_factor",
+            self.nominal_inertia_factor,
+            self.nominal_inertia_factor > 0.0,
+            "> 0",
+        )?;
+        if let Some(inertia) = self.nominal_inertia {
+            for (axis, value) in inertia.iter().enumerate() {
+                check(
+                    &format!("nominal_inertia[{axis}]"),
+                    *value,
+                    *value > 0.0,
+                    "> 0",
+                )?;
+            }
+        }
+        check(
+            "divergence_limit",
+            self.divergence_limit,
+            self.divergence_limit > 0.0,
+            "> 0",
+        )?;
+        Ok(())
+    }
+
+    /// `M_hat`: the explicit nominal inertia, or the factor times the plant's.
+    pub fn nominal_inertia(&self, plant_inertia_diag: &Vector3<f64>) -> Vector3<f64> {
+        match self.nominal_inertia {
+            Some(diag) => Vector3::from(diag),
+            None => plant_inertia_diag * self.nominal_inertia_factor,
+        }
+    }
+}
+
+/// Why a controller stopped.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ControlError {
+    #[error("controller diverged at t = {time_s:.3} s on the {axis} axis: {quantity} = {value:e} (non-finite or beyond the divergence limit); reduce dt or gamma")]
+    Diverged {
+        time_s: f64,
+        axis: &'static str,
+        quantity: &'static str,
+        value: f64,
+    },
+    #[error("non-finite input to the controller at t = {time_s:.3} s")]
+    NonFiniteInput { time_s: f64 },
+}
+
+pub const AXIS_NAMES: [&str; 3] = ["x", "y", "psi"];
+
+/// What a controller exposes for telemetry (AUV_CONTROLLER_STATE) and the trace.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ControllerTelemetry {
+    pub sliding_surface: Vector3<f64>,
+    pub adaptive_gain: Vector3<f64>,
+    pub adaptation_rate: Vector3<f64>,
+    pub equivalent_control: Vector3<f64>,
+    pub wrench: Vector3<f64>,
+    pub tracking_error: Vector3<f64>,
+}
+
+/// Earth-frame tracking errors of eq. (14): `e = eta - eta_d` (heading wrapped) and
+/// `e_dot = J(psi) nu - eta_d_dot`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackingError {
+    pub error: Vector3<f64>,
+    pub error_rate: Vector3<f64>,
+    pub rotation: Matrix3<f64>,
+}
+
+impl TrackingError {
+    pub fn new(state: &VehicleState, reference: &Reference) -> Self {
+        let rotation = rotation(state.eta_ned[2]);
+        let mut error = state.eta_ned - reference.eta;
+        error[2] = wrap_angle_rad(error[2]);
+        TrackingError {
+            error,
+            error_rate: rotation * state.nu_body - reference.eta_dot,
+            rotation,
+        }
+    }
+
+    /// `tau = M_hat J^T u_c`, eq. (24) solved for tau.
+    pub fn wrench(&self, nominal_inertia: &Vector3<f64>, virtual_control: &Vector3<f64>) -> Wrench {
+        (self.rotation.transpose() * virtual_control).component_mul(nominal_inertia)
+    }
+}
+
+/// Any of the controllers, dispatched statically.
+#[derive(Debug, Clone)]
+pub enum Controller {
+    Adaptive(AdaptiveSmc),
+    Pid(PidTracker),
+}
+
+impl Controller {
+    /// A controller of `config.kind` for a plant of inertia `plant_inertia_diag`.
+    pub fn new(config: &ControllerConfig, plant_inertia_diag: Vector3<f64>) -> Self {
+        match config.kind {
+            ControllerKind::Pid => Controller::Pid(PidTracker::new(config, plant_inertia_diag)),
+            _ => Controller::Adaptive(AdaptiveSmc::new(config, plant_inertia_diag)),
+        }
+    }
+
+    /// One control step at `time_s` (the state's time). Internal states advance from the
+    /// previous step by forward Euler over the elapsed state time.
+    pub fn step(
+        &mut self,
+        time_s: f64,
+        state: &VehicleState,
+        reference: &Reference,
+    ) -> Result<Wrench, ControlError> {
+        let inputs_finite = state
+            .eta_ned
+            .iter()
+            .chain(state.nu_body.iter())
+            .all(|v| v.is_finite())
+            && reference
+                .eta
+                .iter()
+                .chain(reference.eta_dot.iter())
+                .chain(reference.eta_ddot.iter())
+                .all(|v| v.is_finite());
+        if !inputs_finite || !time_s.is_finite() {
+            return Err(ControlError::NonFiniteInput { time_s });
+        }
+        match self {
+            Controller::Adaptive(controller) => controller.step(time_s, state, reference),
+            Controller::Pid(controller) => controller.step(time_s, state, reference),
+        }
+    }
+
+    pub fn telemetry(&self) -> ControllerTelemetry {
+        match self {
+            Controller::Adaptive(controller) => controller.telemetry(),
+            Controller::Pid(controller) => controller.telemetry(),
+        }
+    }
+
+    pub fn kind(&self) -> ControllerKind {
+        match self {
+            Controller::Adaptive(controller) => controller.kind(),
+            Controller::Pid(_) => ControllerKind::Pid,
+        }
+    }
+
+    /// Applies new gains from the next step on. A change of kind builds a fresh controller;
+    /// otherwise the internal states (gains, integrators) are kept.
+    pub fn reconfigure(&mut self, config: &ControllerConfig, plant_inertia_diag: Vector3<f64>) {
+        if config.kind != self.kind() {
+            *self = Controller::new(config, plant_inertia_diag);
+            return;
+        }
+        match self {
+            Controller::Adaptive(controller) => controller.reconfigure(config, plant_inertia_diag),
+            Controller::Pid(controller) => controller.reconfigure(config, plant_inertia_diag),
+        }
+    }
+
+    /// Forgets all internal state (a new run or a re-armed vehicle).
+    pub fn reset(&mut self) {
+        match self {
+            Controller::Adaptive(controller) => controller.reset(),
+            Controller::Pid(controller) => controller.reset(),
+        }
+    }
+}

@@ -1,0 +1,110 @@
+//! The join of `shared/spec/beyond.md`: a reference that starts at the vehicle's pose and
+//! velocity and blends onto the trajectory over `T_j` with a quintic per axis, so that
+//! `e(0) = e_dot(0) = 0` and no start-up spike is asked of the thrusters.
+
+use nalgebra::Vector3;
+
+use super::Reference;
+use auvpilot_sim::{rotation, wrap_angle_rad};
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Join {
+    start_time_s: f64,
+    duration_s: f64,
+    /// `P(tau) = sum a_i tau^i` per axis, `a_0..a_5`.
+    coefficients: [Vector3<f64>; 6],
+}
+
+impl Join {
+    /// A join from the vehicle's `eta_ned`, `nu_body` onto `target` (the trajectory at
+    /// `start_time_s`), lasting `duration_s`.
+    pub fn new(
+        start_time_s: f64,
+        duration_s: f64,
+        eta_ned: &Vector3<f64>,
+        nu_body: &Vector3<f64>,
+        target: &Reference,
+    ) -> Self {
+        let mut p0 = eta_ned - target.eta;
+        p0[2] = wrap_angle_rad(p0[2]);
+        let v0 = rotation(eta_ned[2]) * nu_body - target.eta_dot;
+        let a0 = -target.eta_ddot;
+        let t = duration_s;
+        let coefficients = [
+            p0,
+            v0,
+            a0 / 2.0,
+            (p0 * -20.0 - v0 * (12.0 * t) - a0 * (3.0 * t * t)) / (2.0 * t.powi(3)),
+            (p0 * 30.0 + v0 * (16.0 * t) + a0 * (3.0 * t * t)) / (2.0 * t.powi(4)),
+            (p0 * -12.0 - v0 * (6.0 * t) - a0 * (t * t)) / (2.0 * t.powi(5)),
+        ];
+        Join {
+            start_time_s,
+            duration_s,
+            coefficients,
+        }
+    }
+
+    pub fn end_time_s(&self) -> f64 {
+        self.start_time_s + self.duration_s
+    }
+
+    /// The offset `P`, `P_dot`, `P_ddot` at `time_s` (zero after the join).
+    pub fn offset(&self, time_s: f64) -> Reference {
+        let tau = time_s - self.start_time_s;
+        if !(0.0..self.duration_s).contains(&tau) {
+            return Reference::hold(Vector3::zeros());
+        }
+        let a = &self.coefficients;
+        let position =
+            a[0] + (a[1] + (a[2] + (a[3] + (a[4] + a[5] * tau) * tau) * tau) * tau) * tau;
+        let rate = a[1]
+            + (a[2] * 2.0 + (a[3] * 3.0 + (a[4] * 4.0 + a[5] * (5.0 * tau)) * tau) * tau) * tau;
+        let acceleration =
+            a[2] * 2.0 + (a[3] * 6.0 + (a[4] * 12.0 + a[5] * (20.0 * tau)) * tau) * tau;
+        Reference {
+            eta: position,
+            eta_dot: rate,
+            eta_ddot: acceleration,
+        }
+    }
+
+    /// `eta_c(t) + P(t)` and its derivatives.
+    pub fn apply(&self, time_s: f64, reference: &Reference) -> Reference {
+        let offset = self.offset(time_s);
+        Reference {
+            eta: reference.eta + offset.eta,
+            eta_dot: reference.eta_dot + offset.eta_dot,
+            eta_ddot: reference.eta_ddot + offset.eta_ddot,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn join_starts_on_the_vehicle_and_ends_on_the_trajectory() {
+        let target = Reference {
+            eta: Vector3::new(0.0, 100.0, 0.0),
+            eta_dot: Vector3::new(1.0, 0.0, -0.01),
+            eta_ddot: Vector3::new(0.0, -0.01, 0.0),
+        };
+        let eta = Vector3::new(0.0, 110.0, 0.3);
+        let nu = Vector3::new(0.2, -0.1, 0.05);
+        let join = Join::new(5.0, 20.0, &eta, &nu, &target);
+        let start = join.apply(5.0, &target);
+        assert!((start.eta - eta).norm() < 1e-12);
+        assert!((start.eta_dot - rotation(eta[2]) * nu).norm() < 1e-12);
+        assert!(start.eta_ddot.norm() < 1e-12);
+        let end = join.offset(25.0 - 1e-9);
+        assert!(end.eta.norm() < 1e-6 && end.eta_dot.norm() < 1e-6 && end.eta_ddot.norm() < 1e-5);
+        // Rate is the derivative of the offset.
+        let h = 1e-6;
+        let numeric = (join.offset(12.0 + h).eta - join.offset(12.0 - h).eta) / (2.0 * h);
+        assert!((numeric - join.offset(12.0).eta_dot).norm() < 1e-6);
+        let numeric = (join.offset(12.0 + h).eta_dot - join.offset(12.0 - h).eta_dot) / (2.0 * h);
+        assert!((numeric - join.offset(12.0).eta_ddot).norm() < 1e-6);
+    }
+}

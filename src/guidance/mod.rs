@@ -1,0 +1,675 @@
+//! Guidance: missions turned into a time-parameterised reference `eta_d(t)` with analytic
+//! `eta_d_dot` and `eta_d_ddot` (eqs. (53)-(55) for the paper's circle). Heading follows the path
+//! and is continuous (unwrapped); the controller wraps the heading error.
+
+pub mod join;
+pub mod profile;
+
+use std::f64::consts::{FRAC_PI_2, PI, TAU};
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use profile::{Progress, TrapezoidProfile};
+
+/// Desired pose, velocity and acceleration in NED: `[x m, y m, psi rad]` and derivatives.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reference {
+    pub eta: Vector3<f64>,
+    pub eta_dot: Vector3<f64>,
+    pub eta_ddot: Vector3<f64>,
+}
+
+impl Reference {
+    /// Standing still at a pose.
+    pub fn hold(eta: Vector3<f64>) -> Self {
+        Reference {
+            eta,
+            eta_dot: Vector3::zeros(),
+            eta_ddot: Vector3::zeros(),
+        }
+    }
+}
+
+/// Turning direction seen from above (NED: clockwise is north -> east).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Direction {
+    Clockwise,
+    CounterClockwise,
+}
+
+impl Direction {
+    fn sign(self) -> f64 {
+        match self {
+            Direction::Clockwise => 1.0,
+            Direction::CounterClockwise => -1.0,
+        }
+    }
+}
+
+/// One mission item, in local NED metres.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum MissionItem {
+    /// Go to a point at the current speed.
+    Waypoint { north_m: f64, east_m: f64 },
+    /// Circle around a centre: `turns` laps (fractions allowed), starting at `start_phase_deg`
+    /// (the angle of the start point seen from the centre, clockwise from north).
+    Circle {
+        center_m: [f64; 2],
+        radius_m: f64,
+        direction: Direction,
+        #[serde(default)]
+        start_phase_deg: Option<f64>,
+        turns: f64,
+    },
+    /// Change the commanded speed for the items that follow.
+    ChangeSpeed { speed_m_s: f64 },
+}
+
+impl MissionItem {
+    /// Checks the item; the message names the field (prefixed with `key`) and its value.
+    pub fn validate(&self, key: &str) -> Result<(), String> {
+        let finite = |field: &str, value: f64| {
+            if value.is_finite() {
+                Ok(())
+            } else {
+                Err(format!("{key}.{field} = {value}: must be finite"))
+            }
+        };
+        let positive = |field: &str, value: f64| {
+            if value.is_finite() && value > 0.0 {
+                Ok(())
+            } else {
+                Err(format!("{key}.{field} = {value}: must be > 0"))
+            }
+        };
+        match self {
+            MissionItem::Waypoint { north_m, east_m } => {
+                finite("north_m", *north_m)?;
+                finite("east_m", *east_m)
+            }
+            MissionItem::Circle {
+                center_m,
+                radius_m,
+                start_phase_deg,
+                turns,
+                ..
+            } => {
+                finite("center_m[0]", center_m[0])?;
+                finite("center_m[1]", center_m[1])?;
+                positive("radius_m", *radius_m)?;
+                positive("turns", *turns)?;
+                if let Some(phase) = start_phase_deg {
+                    finite("start_phase_deg", *phase)?;
+                }
+                Ok(())
+            }
+            MissionItem::ChangeSpeed { speed_m_s } => positive("speed_m_s", *speed_m_s),
+        }
+    }
+}
+
+/// Limits and options for turning a mission into a trajectory.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GuidanceConfig {
+    /// Speed until a ChangeSpeed item says otherwise.
+    pub speed_m_s: f64,
+    pub acceleration_m_s2: f64,
+    /// Yaw rate and yaw acceleration of turns in place.
+    pub yaw_rate_rad_s: f64,
+    pub yaw_acceleration_rad_s2: f64,
+    /// Start the first item already at speed (the paper's circle does: `eta_d_dot(0) != 0`).
+    pub start_at_speed: bool,
+    /// Go from wherever the vehicle is onto the start of the first item.
+    pub transit: bool,
+    /// Duration of the join onto a reference that starts or jumps (0 = off).
+    pub join_time_s: f64,
+}
+
+impl Default for GuidanceConfig {
+    fn default() -> Self {
+        GuidanceConfig {
+            speed_m_s: 1.0,
+            acceleration_m_s2: 0.1,
+            yaw_rate_rad_s: 0.3,
+            yaw_acceleration_rad_s2: 0.2,
+            start_at_speed: false,
+            transit: true,
+            join_time_s: 20.0,
+        }
+    }
+}
+
+impl GuidanceConfig {
+    pub fn validate(&self, key: &str) -> Result<(), String> {
+        for (field, value) in [
+            ("speed_m_s", self.speed_m_s),
+            ("acceleration_m_s2", self.acceleration_m_s2),
+            ("yaw_rate_rad_s", self.yaw_rate_rad_s),
+            ("yaw_acceleration_rad_s2", self.yaw_acceleration_rad_s2),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(format!("{key}.{field} = {value}: must be > 0"));
+            }
+        }
+        if !(self.join_time_s.is_finite() && self.join_time_s >= 0.0) {
+            return Err(format!(
+                "{key}.join_time_s = {}: must be >= 0",
+                self.join_time_s
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The geometry one segment moves along.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Primitive {
+    /// Straight line from `start` along the unit `direction`, heading fixed.
+    Line {
+        start: [f64; 2],
+        direction: [f64; 2],
+        heading_rad: f64,
+    },
+    /// Arc of a circle; progress is arc length.
+    Arc {
+        center: [f64; 2],
+        radius_m: f64,
+        start_phase_rad: f64,
+        direction_sign: f64,
+        heading_offset_rad: f64,
+    },
+    /// Turn in place; progress is the signed heading change's magnitude.
+    Turn {
+        position: [f64; 2],
+        start_heading_rad: f64,
+        turn_sign: f64,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Segment {
+    start_time_s: f64,
+    primitive: Primitive,
+    profile: TrapezoidProfile,
+    /// Index of the mission item this segment flies; `None` for the transit.
+    mission_index: Option<usize>,
+}
+
+impl Segment {
+    fn end_time_s(&self) -> f64 {
+        self.start_time_s + self.profile.duration_s()
+    }
+
+    fn sample(&self, time_s: f64) -> Reference {
+        let progress = self.profile.sample(time_s - self.start_time_s);
+        self.primitive.evaluate(&progress)
+    }
+}
+
+impl Primitive {
+    fn evaluate(&self, p: &Progress) -> Reference {
+        match *self {
+            Primitive::Line {
+                start,
+                direction,
+                heading_rad,
+            } => Reference {
+                eta: Vector3::new(
+                    start[0] + direction[0] * p.position,
+                    start[1] + direction[1] * p.position,
+                    heading_rad,
+                ),
+                eta_dot: Vector3::new(direction[0] * p.rate, direction[1] * p.rate, 0.0),
+                eta_ddot: Vector3::new(
+                    direction[0] * p.acceleration,
+                    direction[1] * p.acceleration,
+                    0.0,
+                ),
+            },
+            Primitive::Arc {
+                center,
+                radius_m,
+                start_phase_rad,
+                direction_sign,
+                heading_offset_rad,
+            } => {
+                // Phase theta of the point seen from the centre, clockwise from north.
+                let theta = start_phase_rad + direction_sign * p.position / radius_m;
+                let theta_dot = direction_sign * p.rate / radius_m;
+                let theta_ddot = direction_sign * p.acceleration / radius_m;
+                let (sin, cos) = theta.sin_cos();
+                Reference {
+                    eta: Vector3::new(
+                        center[0] + radius_m * cos,
+                        center[1] + radius_m * sin,
+                        theta + heading_offset_rad,
+                    ),
+                    eta_dot: Vector3::new(
+                        -radius_m * theta_dot * sin,
+                        radius_m * theta_dot * cos,
+                        theta_dot,
+                    ),
+                    eta_ddot: Vector3::new(
+                        -radius_m * (theta_ddot * sin + theta_dot * theta_dot * cos),
+                        radius_m * (theta_ddot * cos - theta_dot * theta_dot * sin),
+                        theta_ddot,
+                    ),
+                }
+            }
+            Primitive::Turn {
+                position,
+                start_heading_rad,
+                turn_sign,
+            } => Reference {
+                eta: Vector3::new(
+                    position[0],
+                    position[1],
+                    start_heading_rad + turn_sign * p.position,
+                ),
+                eta_dot: Vector3::new(0.0, 0.0, turn_sign * p.rate),
+                eta_ddot: Vector3::new(0.0, 0.0, turn_sign * p.acceleration),
+            },
+        }
+    }
+}
+
+/// A flyable trajectory: segments back to back in time, then a hold at the last pose.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Trajectory {
+    segments: Vec<Segment>,
+    start_time_s: f64,
+    final_pose: Vector3<f64>,
+}
+
+/// Where the trajectory is at one instant: the reference, and which mission item it flies.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GuidanceSample {
+    pub reference: Reference,
+    /// The mission item being flown (`None` during the transit or after the end).
+    pub mission_index: Option<usize>,
+    pub finished: bool,
+}
+
+/// Returns `heading` shifted by whole turns to lie within pi of `near`, so heading stays continuous.
+fn unwrap_near(heading_rad: f64, near_rad: f64) -> f64 {
+    near_rad + sf_wrap(heading_rad - near_rad)
+}
+
+fn sf_wrap(angle_rad: f64) -> f64 {
+    auvpilot_sim::wrap_angle_rad(angle_rad)
+}
+
+struct Builder<'a> {
+    config: &'a GuidanceConfig,
+    segments: Vec<Segment>,
+    time_s: f64,
+    position: [f64; 2],
+    heading_rad: f64,
+    /// Speed at the end of the last segment (non-zero only when starting at speed).
+    rate: f64,
+}
+
+impl Builder<'_> {
+    fn push(&mut self, primitive: Primitive, profile: TrapezoidProfile, index: Option<usize>) {
+        let segment = Segment {
+            start_time_s: self.time_s,
+            primitive,
+            profile,
+            mission_index: index,
+        };
+        let end = segment.sample(segment.end_time_s());
+        self.time_s = segment.end_time_s();
+        self.position = [end.eta[0], end.eta[1]];
+        self.heading_rad = end.eta[2];
+        self.rate = profile.end_rate();
+        self.segments.push(segment);
+    }
+
+    fn turn_to(&mut self, heading_rad: f64, index: Option<usize>) {
+        let target = unwrap_near(heading_rad, self.heading_rad);
+        let change = target - self.heading_rad;
+        if change.abs() < 1e-9 {
+            return;
+        }
+        let profile = TrapezoidProfile::new(
+            change.abs(),
+            self.config.yaw_rate_rad_s,
+            self.config.yaw_acceleration_rad_s2,
+            0.0,
+            0.0,
+        );
+        let primitive = Primitive::Turn {
+            position: self.position,
+            start_heading_rad: self.heading_rad,
+            turn_sign: change.signum(),
+        };
+        self.push(primitive, profile, index);
+    }
+
+    /// Straight line to `target`, turning to face it first when stopped.
+    fn line_to(&mut self, target: [f64; 2], speed: f64, end_rate: f64, index: Option<usize>) {
+        let delta = [target[0] - self.position[0], target[1] - self.position[1]];
+        let length = delta[0].hypot(delta[1]);
+        if length < 1e-6 {
+            return;
+        }
+        let direction = [delta[0] / length, delta[1] / length];
+        let heading = delta[1].atan2(delta[0]);
+        if self.rate == 0.0 {
+            self.turn_to(heading, index);
+        }
+        let heading_rad = unwrap_near(heading, self.heading_rad);
+        let profile = TrapezoidProfile::new(
+            length,
+            speed,
+            self.config.acceleration_m_s2,
+            self.rate,
+            end_rate,
+        );
+        let primitive = Primitive::Line {
+            start: self.position,
+            direction,
+            heading_rad,
+        };
+        self.push(primitive, profile, index);
+    }
+}
+
+impl Trajectory {
+    /// Builds the trajectory of `items`, starting at `start_time_s`. With `transit_from`, it
+    /// first goes from that pose (turn, line, turn) to the start of the first item; without it
+    /// the first item starts where it starts (the paper scenario).
+    pub fn build(
+        items: &[MissionItem],
+        config: &GuidanceConfig,
+        start_time_s: f64,
+        transit_from: Option<Vector3<f64>>,
+    ) -> Trajectory {
+        let mut speed = config.speed_m_s;
+        let (position, heading) = match transit_from {
+            Some(pose) => ([pose[0], pose[1]], pose[2]),
+            None => Self::item_start(items, None).unwrap_or(([0.0, 0.0], 0.0)),
+        };
+        let mut builder = Builder {
+            config,
+            segments: Vec::new(),
+            time_s: start_time_s,
+            position,
+            heading_rad: heading,
+            rate: 0.0,
+        };
+        if transit_from.is_some() {
+            if let Some((start, start_heading)) = Self::item_start(items, Some(position)) {
+                builder.line_to(start, speed, 0.0, None);
+                builder.turn_to(start_heading, None);
+            }
+        } else if config.start_at_speed {
+            builder.rate = speed;
+        }
+        for (index, item) in items.iter().enumerate() {
+            match item {
+                MissionItem::ChangeSpeed { speed_m_s } => speed = *speed_m_s,
+                MissionItem::Waypoint { north_m, east_m } => {
+                    builder.line_to([*north_m, *east_m], speed, 0.0, Some(index));
+                }
+                MissionItem::Circle {
+                    center_m,
+                    radius_m,
+                    direction,
+                    start_phase_deg,
+                    turns,
+                } => {
+                    let phase = Self::circle_phase(center_m, start_phase_deg, builder.position);
+                    let start = Self::circle_point(center_m, *radius_m, phase);
+                    let offset = direction.sign() * FRAC_PI_2;
+                    if builder.rate == 0.0 {
+                        // Come to the start point (a no-op when already there) and face along
+                        // the circle.
+                        builder.line_to(start, speed, 0.0, Some(index));
+                        builder.turn_to(phase + offset, Some(index));
+                    }
+                    let heading0 = unwrap_near(phase + offset, builder.heading_rad);
+                    let length = turns * TAU * radius_m;
+                    let profile = TrapezoidProfile::new(
+                        length,
+                        speed,
+                        config.acceleration_m_s2,
+                        builder.rate,
+                        0.0,
+                    );
+                    let primitive = Primitive::Arc {
+                        center: *center_m,
+                        radius_m: *radius_m,
+                        start_phase_rad: heading0 - offset,
+                        direction_sign: direction.sign(),
+                        heading_offset_rad: offset,
+                    };
+                    builder.push(primitive, profile, Some(index));
+                }
+            }
+        }
+        let final_pose = Vector3::new(
+            builder.position[0],
+            builder.position[1],
+            builder.heading_rad,
+        );
+        Trajectory {
+            segments: builder.segments,
+            start_time_s,
+            final_pose,
+        }
+    }
+
+    /// A trajectory that only holds a pose.
+    pub fn hold(pose: Vector3<f64>, start_time_s: f64) -> Trajectory {
+        Trajectory {
+            segments: Vec::new(),
+            start_time_s,
+            final_pose: pose,
+        }
+    }
+
+    fn circle_phase(center: &[f64; 2], start_phase_deg: &Option<f64>, from: [f64; 2]) -> f64 {
+        match start_phase_deg {
+            Some(degrees) => degrees.to_radians(),
+            // Enter the circle at the point nearest to where we are.
+            None => (from[1] - center[1]).atan2(from[0] - center[0]),
+        }
+    }
+
+    fn circle_point(center: &[f64; 2], radius_m: f64, phase_rad: f64) -> [f64; 2] {
+        [
+            center[0] + radius_m * phase_rad.cos(),
+            center[1] + radius_m * phase_rad.sin(),
+        ]
+    }
+
+    /// Start point and heading of the first item that moves.
+    /// With `from`, a circle without a start phase is entered at its point nearest to `from`.
+    fn item_start(items: &[MissionItem], from: Option<[f64; 2]>) -> Option<([f64; 2], f64)> {
+        let mut previous: Option<[f64; 2]> = None;
+        for item in items {
+            match item {
+                MissionItem::ChangeSpeed { .. } => {}
+                MissionItem::Waypoint { north_m, east_m } => match previous {
+                    None => previous = Some([*north_m, *east_m]),
+                    Some(first) => {
+                        let heading = (east_m - first[1]).atan2(north_m - first[0]);
+                        return Some((first, heading));
+                    }
+                },
+                MissionItem::Circle {
+                    center_m,
+                    radius_m,
+                    direction,
+                    start_phase_deg,
+                    ..
+                } => {
+                    if let Some(first) = previous {
+                        return Some((first, 0.0));
+                    }
+                    let phase = match from {
+                        Some(from) => Self::circle_phase(center_m, start_phase_deg, from),
+                        None => start_phase_deg.map(f64::to_radians).unwrap_or(PI),
+                    };
+                    let start = Self::circle_point(center_m, *radius_m, phase);
+                    return Some((start, phase + direction.sign() * FRAC_PI_2));
+                }
+            }
+        }
+        previous.map(|first| (first, 0.0))
+    }
+
+    pub fn start_time_s(&self) -> f64 {
+        self.start_time_s
+    }
+
+    pub fn end_time_s(&self) -> f64 {
+        self.segments
+            .last()
+            .map(Segment::end_time_s)
+            .unwrap_or(self.start_time_s)
+    }
+
+    /// The reference at `time_s`: before the start it waits at the start, after the end it holds
+    /// the last pose. Binary search, no allocation.
+    pub fn sample(&self, time_s: f64) -> GuidanceSample {
+        let finished = time_s >= self.end_time_s();
+        if self.segments.is_empty() || finished {
+            return GuidanceSample {
+                reference: Reference::hold(self.final_pose),
+                mission_index: None,
+                finished: true,
+            };
+        }
+        let index = self
+            .segments
+            .partition_point(|segment| segment.end_time_s() <= time_s)
+            .min(self.segments.len() - 1);
+        let segment = &self.segments[index];
+        GuidanceSample {
+            reference: segment.sample(time_s.max(segment.start_time_s)),
+            mission_index: segment.mission_index,
+            finished: false,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn paper_circle() -> Trajectory {
+        let items = [MissionItem::Circle {
+            center_m: [0.0, 0.0],
+            radius_m: 100.0,
+            direction: Direction::CounterClockwise,
+            start_phase_deg: Some(90.0),
+            turns: 1.0,
+        }];
+        let config = GuidanceConfig {
+            start_at_speed: true,
+            transit: false,
+            ..GuidanceConfig::default()
+        };
+        Trajectory::build(&items, &config, 0.0, None)
+    }
+
+    #[test]
+    fn paper_circle_matches_eqs_53_to_55() {
+        let trajectory = paper_circle();
+        for t in [0.0, 1.0, 100.0, 333.3, 599.0] {
+            let r = trajectory.sample(t).reference;
+            let (sin, cos) = (0.01f64 * t).sin_cos();
+            assert!((r.eta[0] - 100.0 * sin).abs() < 1e-9, "x at {t}");
+            assert!((r.eta[1] - 100.0 * cos).abs() < 1e-9, "y at {t}");
+            assert!(
+                (r.eta[2] + 0.01 * t).abs() < 1e-9,
+                "psi at {t}: {}",
+                r.eta[2]
+            );
+            assert!((r.eta_dot[0] - cos).abs() < 1e-9);
+            assert!((r.eta_dot[1] + sin).abs() < 1e-9);
+            assert!((r.eta_ddot[0] + 0.01 * sin).abs() < 1e-9);
+            assert!((r.eta_ddot[1] + 0.01 * cos).abs() < 1e-9);
+            assert!((r.eta_dot[2] + 0.01).abs() < 1e-12);
+        }
+    }
+
+    /// Velocities and accelerations are the derivatives of the pose, and heading never jumps.
+    fn check_derivatives(trajectory: &Trajectory) {
+        let h = 1e-4;
+        let mut t = trajectory.start_time_s() + 0.05;
+        let mut previous_heading = trajectory.sample(t).reference.eta[2];
+        while t < trajectory.end_time_s() + 5.0 {
+            let before = trajectory.sample(t - h).reference;
+            let after = trajectory.sample(t + h).reference;
+            let here = trajectory.sample(t).reference;
+            let numeric = (after.eta - before.eta) / (2.0 * h);
+            assert!(
+                (numeric - here.eta_dot).norm() < 1e-3,
+                "eta_dot at {t}: {numeric} vs {}",
+                here.eta_dot
+            );
+            assert!(
+                (here.eta[2] - previous_heading).abs() < 0.05,
+                "heading jump at {t}"
+            );
+            previous_heading = here.eta[2];
+            t += 0.0531;
+        }
+    }
+
+    #[test]
+    fn waypoints_and_transit_are_smooth() {
+        let items = [
+            MissionItem::ChangeSpeed { speed_m_s: 0.8 },
+            MissionItem::Waypoint {
+                north_m: 10.0,
+                east_m: 0.0,
+            },
+            MissionItem::Waypoint {
+                north_m: 10.0,
+                east_m: 10.0,
+            },
+            MissionItem::Waypoint {
+                north_m: -5.0,
+                east_m: -3.0,
+            },
+        ];
+        let config = GuidanceConfig::default();
+        let trajectory = Trajectory::build(&items, &config, 3.0, Some(Vector3::new(1.0, 2.0, 3.0)));
+        check_derivatives(&trajectory);
+        let end = trajectory.sample(trajectory.end_time_s() + 1.0);
+        assert!(end.finished);
+        assert!(
+            (end.reference.eta[0] + 5.0).abs() < 1e-9 && (end.reference.eta[1] + 3.0).abs() < 1e-9
+        );
+    }
+
+    #[test]
+    fn transit_onto_a_circle_is_smooth() {
+        let items = [MissionItem::Circle {
+            center_m: [20.0, 0.0],
+            radius_m: 10.0,
+            direction: Direction::Clockwise,
+            start_phase_deg: None,
+            turns: 1.5,
+        }];
+        let trajectory = Trajectory::build(
+            &items,
+            &GuidanceConfig::default(),
+            0.0,
+            Some(Vector3::new(0.0, 0.0, -2.0)),
+        );
+        check_derivatives(&trajectory);
+        let mid = trajectory.sample(trajectory.end_time_s() - 20.0);
+        let radius = (mid.reference.eta[0] - 20.0).hypot(mid.reference.eta[1]);
+        assert!((radius - 10.0).abs() < 1e-9);
+        assert_eq!(mid.mission_index, Some(0));
+    }
+}

@@ -1,0 +1,9 @@
+//! auvpilot: a MAVLink autopilot for AUVs that tracks time-parameterised trajectories on the
+//! horizontal plane with the dual-layer adaptive sliding-mode controller of Zendehdel, Sadati &
+//! Ranjbar (2019), and with the improvements of `shared/spec/beyond.md`.
+
+pub mod config;
+pub mod control;
+pub mod guidance;
+pub mod pilot;
+pub mod sitl;

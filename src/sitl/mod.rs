@@ -1,0 +1,240 @@
+//! The headless SITL run: the simulator and the autopilot in lockstep, a report at the end.
+//! The in-process transport passes the same `StateSample`/`Setpoint` structs the vehicle link
+//! carries (f32 fields, ms stamps), so it rounds exactly as MAVLink does.
+
+pub mod figures;
+pub mod metrics;
+pub mod report;
+
+use std::time::Instant;
+
+use nalgebra::{Matrix3, Vector3};
+
+use crate::config::LoadedScenario;
+use crate::control::{ControlError, TrackingError, VehicleState};
+use crate::guidance::{Reference, Trajectory};
+use crate::pilot::{Pilot, StateSample, StepOutput};
+use auvpilot_sim::{rotation, PlantState, Simulator, VehicleError};
+use metrics::MetricsAccumulator;
+use report::{Report, ReportHeader, TraceRow};
+
+#[derive(Debug, thiserror::Error)]
+pub enum SitlError {
+    #[error(transparent)]
+    Control(#[from] ControlError),
+    #[error(transparent)]
+    Vehicle(#[from] VehicleError),
+    #[error("{0}")]
+    Transport(String),
+}
+
+/// A finished run.
+#[derive(Debug, Clone)]
+pub struct RunOutcome {
+    pub report: Report,
+    pub trace: Vec<TraceRow>,
+}
+
+/// Everything a run needs, built from a scenario: the simulator and the pilot.
+pub struct RunSetup {
+    pub simulator: Simulator,
+    pub pilot: Pilot,
+    pub steps: u64,
+}
+
+impl RunSetup {
+    pub fn new(loaded: &LoadedScenario) -> Result<Self, SitlError> {
+        let scenario = &loaded.scenario;
+        let initial = PlantState {
+            eta_ned: Vector3::from(scenario.initial.eta),
+            nu_body: Vector3::from(scenario.initial.nu),
+        };
+        let simulator = Simulator::new(
+            &loaded.vehicle,
+            scenario.environment.clone(),
+            initial,
+            scenario.run.dt_s,
+        )?;
+        let transit_from = scenario.guidance.transit.then_some(initial.eta_ned);
+        let trajectory = Trajectory::build(
+            &scenario.mission.items,
+            &scenario.guidance,
+            0.0,
+            transit_from,
+        );
+        let pilot = Pilot::new(
+            &scenario.controller,
+            simulator.allocation.clone(),
+            simulator.plant.inertia_diag,
+            trajectory,
+            scenario.guidance.join_time_s,
+        );
+        let steps = (scenario.run.duration_s / scenario.run.dt_s).round() as u64;
+        Ok(RunSetup {
+            simulator,
+            pilot,
+            steps,
+        })
+    }
+}
+
+/// Collects metrics and the decimated trace from the truth and the pilot's outputs.
+pub struct RunRecorder {
+    pub metrics: MetricsAccumulator,
+    pub trace: Vec<TraceRow>,
+    trace_every: u64,
+    lambda: f64,
+}
+
+impl RunRecorder {
+    pub fn new(loaded: &LoadedScenario, steps: u64) -> Self {
+        let run = &loaded.scenario.run;
+        let trace_every = u64::from(run.trace_every);
+        RunRecorder {
+            metrics: MetricsAccumulator::new(run.dt_s, run.metric_start_s, run.quiet_window_s),
+            trace: Vec::with_capacity((steps / trace_every + 2) as usize),
+            trace_every,
+            lambda: loaded.scenario.controller.lambda,
+        }
+    }
+
+    /// Records step `index` at `time_s`: `truth` is the plant's state at that time.
+    pub fn record(
+        &mut self,
+        index: u64,
+        time_s: f64,
+        truth: &PlantState,
+        output: &StepOutput,
+        gain: &Vector3<f64>,
+        sliding_surface: &Vector3<f64>,
+        simulator: &Simulator,
+    ) {
+        let reference = &output.guidance.reference;
+        let state = VehicleState {
+            eta_ned: truth.eta_ned,
+            nu_body: truth.nu_body,
+        };
+        let tracking = TrackingError::new(&state, reference);
+        let setpoint = &output.setpoint;
+        self.metrics.record(
+            time_s,
+            &tracking.error,
+            &setpoint.wrench,
+            gain,
+            setpoint.saturated,
+        );
+        if index % self.trace_every == 0 {
+            let lumped =
+                lumped_disturbance(simulator, time_s, truth, reference, &tracking, self.lambda);
+            self.trace.push(TraceRow {
+                time_s,
+                eta: truth.eta_ned.into(),
+                eta_reference: reference.eta.into(),
+                error: tracking.error.into(),
+                nu: truth.nu_body.into(),
+                tau: setpoint.wrench.into(),
+                sliding_surface: (*sliding_surface).into(),
+                gain: (*gain).into(),
+                lumped_disturbance: lumped.abs().into(),
+                saturated: setpoint.saturated,
+            });
+        }
+    }
+}
+
+/// `d` of eq. (23): `J_dot nu + J M^-1 (tau_E - C nu - D nu) - eta_d_ddot + Lambda e_dot`.
+fn lumped_disturbance(
+    simulator: &Simulator,
+    time_s: f64,
+    truth: &PlantState,
+    reference: &Reference,
+    tracking: &TrackingError,
+    lambda: f64,
+) -> Vector3<f64> {
+    let yaw = truth.eta_ned[2];
+    let yaw_rate = truth.nu_body[2];
+    let (sin, cos) = yaw.sin_cos();
+    let rotation_rate = Matrix3::new(-sin, -cos, 0.0, cos, -sin, 0.0, 0.0, 0.0, 0.0) * yaw_rate;
+    let unforced = simulator.plant.derivative(
+        truth,
+        &Vector3::zeros(),
+        &simulator.environment.disturbance_force(time_s),
+        &simulator.environment.current_ned(),
+    );
+    rotation_rate * truth.nu_body + rotation(yaw) * unforced.nu_body - reference.eta_ddot
+        + tracking.error_rate * lambda
+}
+
+/// Options of one run.
+#[derive(Default)]
+pub struct RunOptions<'a> {
+    /// Called now and then with (steps done, steps in all).
+    pub progress: Option<&'a mut dyn FnMut(u64, u64)>,
+}
+
+/// Runs `loaded` in-process, in lockstep, at full CPU speed.
+pub fn run_inprocess(
+    loaded: &LoadedScenario,
+    mut options: RunOptions,
+) -> Result<RunOutcome, SitlError> {
+    let RunSetup {
+        mut simulator,
+        mut pilot,
+        steps,
+    } = RunSetup::new(loaded)?;
+    let mut recorder = RunRecorder::new(loaded, steps);
+    let channels = simulator.allocation.channels;
+    let progress_every = (steps / 100).max(1);
+    let mut held: Option<StepOutput> = None;
+    let started = Instant::now();
+    for index in 0..steps {
+        let time_s = simulator.time_s();
+        let measured = simulator.measure();
+        let lost = simulator.environment.sample_lost();
+        // A lost sample never reaches the controller: the thrusters hold the last setpoint.
+        let output = match (lost, held) {
+            (true, Some(previous)) => previous,
+            _ => {
+                let sample = StateSample::from_measured(&measured);
+                pilot.step(&sample)?
+            }
+        };
+        held = Some(output);
+        let telemetry = pilot.controller.telemetry();
+        recorder.record(
+            index,
+            time_s,
+            simulator.state(),
+            &output,
+            &telemetry.adaptive_gain,
+            &telemetry.sliding_surface,
+            &simulator,
+        );
+        simulator.step_with_commands(&output.setpoint.controls[..channels]);
+        if index % progress_every == 0 {
+            if let Some(progress) = options.progress.as_mut() {
+                progress(index, steps);
+            }
+        }
+    }
+    let wall_time_s = started.elapsed().as_secs_f64();
+    if let Some(progress) = options.progress.as_mut() {
+        progress(steps, steps);
+    }
+    let scenario = &loaded.scenario;
+    let header = ReportHeader {
+        scenario: &scenario.name,
+        controller: scenario.controller.kind.name(),
+        vehicle: &loaded.vehicle.name,
+        transport: "inproc",
+        dt_s: scenario.run.dt_s,
+        duration_s: scenario.run.duration_s,
+        metric_start_s: scenario.run.metric_start_s,
+        quiet_window_s: scenario.run.quiet_window_s,
+    };
+    let report = Report::new(&header, &recorder.metrics.summary(), steps, wall_time_s);
+    Ok(RunOutcome {
+        report,
+        trace: recorder.trace,
+    })
+}

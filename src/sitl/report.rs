@@ -1,0 +1,203 @@
+//! The run report (`report.json`, stable schema) and the trace (`trace.csv`).
+
+use std::io::Write;
+
+use serde::{Deserialize, Serialize};
+
+use super::metrics::{Metrics, Summary};
+
+/// `report.json`. Fields listed in the README are stable; tools read them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Report {
+    pub scenario: String,
+    pub controller: String,
+    pub vehicle: String,
+    pub transport: String,
+    pub dt_s: f64,
+    pub duration_s: f64,
+    pub metric_start_s: f64,
+    pub steps: u64,
+    pub metrics: Metrics,
+    pub chattering_tv_per_s: [f64; 3],
+    /// rms of each wrench component above 1 Hz over its rms below 1 Hz.
+    pub chattering_hf_ratio: [f64; 3],
+    pub quiet_window: QuietWindow,
+    pub max_abs_tau: [f64; 3],
+    pub saturated_fraction: f64,
+    pub wall_time_s: f64,
+    pub realtime_factor: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct QuietWindow {
+    pub start_s: f64,
+    pub end_s: f64,
+    pub mean_tau: [f64; 3],
+    pub mean_k: [f64; 3],
+}
+
+/// Paper Table 1, proposed controller, after 30 s: (norm, mean, max) for x, y, psi.
+pub const PAPER_TABLE_1: [(f64, f64, f64); 3] = [
+    (34.8379, 0.0377, 0.1198),
+    (36.0943, 0.0447, 0.1101),
+    (47.2898, 0.0336, 0.1546),
+];
+/// Paper Table 1, combined error: (norm, mean).
+pub const PAPER_COMBINED: (f64, f64) = (52.4064, 0.0387);
+
+/// The header fields of a report, known before the run.
+pub struct ReportHeader<'a> {
+    pub scenario: &'a str,
+    pub controller: &'a str,
+    pub vehicle: &'a str,
+    pub transport: &'a str,
+    pub dt_s: f64,
+    pub duration_s: f64,
+    pub metric_start_s: f64,
+    pub quiet_window_s: [f64; 2],
+}
+
+impl Report {
+    pub fn new(header: &ReportHeader, summary: &Summary, steps: u64, wall_time_s: f64) -> Self {
+        Report {
+            scenario: header.scenario.to_string(),
+            controller: header.controller.to_string(),
+            vehicle: header.vehicle.to_string(),
+            transport: header.transport.to_string(),
+            dt_s: header.dt_s,
+            duration_s: header.duration_s,
+            metric_start_s: header.metric_start_s,
+            steps,
+            metrics: summary.metrics,
+            chattering_tv_per_s: summary.chattering_tv_per_s,
+            chattering_hf_ratio: summary.chattering_hf_ratio,
+            quiet_window: QuietWindow {
+                start_s: header.quiet_window_s[0],
+                end_s: header.quiet_window_s[1],
+                mean_tau: summary.quiet_mean_wrench,
+                mean_k: summary.quiet_mean_gain,
+            },
+            max_abs_tau: summary.max_abs_wrench,
+            saturated_fraction: summary.saturated_fraction,
+            wall_time_s,
+            realtime_factor: if wall_time_s > 0.0 {
+                header.duration_s / wall_time_s
+            } else {
+                f64::INFINITY
+            },
+        }
+    }
+
+    /// The human-readable report: Table 1 next to the paper's, chattering, quiet window, timing.
+    pub fn render(&self) -> String {
+        let mut out = String::new();
+        let m = &self.metrics;
+        out.push_str(&format!(
+            "scenario {} | controller {} | vehicle {} | transport {} | dt {} s | {} s\n",
+            self.scenario,
+            self.controller,
+            self.vehicle,
+            self.transport,
+            self.dt_s,
+            self.duration_s
+        ));
+        out.push_str(&format!(
+            "Tracking errors after {} s (Table 1 semantics; paper's proposed controller in brackets)\n",
+            self.metric_start_s
+        ));
+        out.push_str(&format!(
+            "  {:<8} {:>20} {:>20} {:>20}\n",
+            "axis", "norm", "mean |e|", "max |e|"
+        ));
+        for (name, axis, paper) in [
+            ("x (m)", &m.x, PAPER_TABLE_1[0]),
+            ("y (m)", &m.y, PAPER_TABLE_1[1]),
+            ("psi (rad)", &m.psi, PAPER_TABLE_1[2]),
+        ] {
+            out.push_str(&format!(
+                "  {:<8} {:>10.4} [{:>7.4}] {:>10.4} [{:>7.4}] {:>10.4} [{:>7.4}]\n",
+                name, axis.norm, paper.0, axis.mean, paper.1, axis.max, paper.2
+            ));
+        }
+        out.push_str(&format!(
+            "  {:<8} {:>10.4} [{:>7.4}] {:>10.4} [{:>7.4}]   sigma_max {:.4}\n",
+            "combined",
+            m.combined.norm,
+            PAPER_COMBINED.0,
+            m.combined.mean,
+            PAPER_COMBINED.1,
+            m.combined.sigma_max
+        ));
+        let [tx, ty, tn] = self.chattering_tv_per_s;
+        let [hx, hy, hn] = self.chattering_hf_ratio;
+        out.push_str(&format!(
+            "Chattering: TV of tau {tx:.1} N/s, {ty:.1} N/s, {tn:.1} N m/s; rms >1 Hz / <1 Hz {hx:.3}, {hy:.3}, {hn:.3}\n"
+        ));
+        let q = &self.quiet_window;
+        out.push_str(&format!(
+            "Quiet window {}-{} s: mean tau [{:.3}, {:.3}, {:.3}], mean k [{:.3}, {:.3}, {:.3}]\n",
+            q.start_s,
+            q.end_s,
+            q.mean_tau[0],
+            q.mean_tau[1],
+            q.mean_tau[2],
+            q.mean_k[0],
+            q.mean_k[1],
+            q.mean_k[2]
+        ));
+        out.push_str(&format!(
+            "Peak |tau| [{:.1}, {:.1}, {:.1}]; thrusters saturated in {:.2}% of steps\n",
+            self.max_abs_tau[0],
+            self.max_abs_tau[1],
+            self.max_abs_tau[2],
+            100.0 * self.saturated_fraction
+        ));
+        out.push_str(&format!(
+            "Wall time {:.4} s for {} steps: {:.0}x real time\n",
+            self.wall_time_s, self.steps, self.realtime_factor
+        ));
+        out
+    }
+}
+
+/// One decimated row of `trace.csv`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TraceRow {
+    pub time_s: f64,
+    pub eta: [f64; 3],
+    pub eta_reference: [f64; 3],
+    pub error: [f64; 3],
+    pub nu: [f64; 3],
+    pub tau: [f64; 3],
+    pub sliding_surface: [f64; 3],
+    pub gain: [f64; 3],
+    /// `|d|` of eq. (23), the lumped uncertainty the gain must dominate.
+    pub lumped_disturbance: [f64; 3],
+    pub saturated: bool,
+}
+
+pub const TRACE_HEADER: &str = "t_s,x_m,y_m,psi_rad,x_d_m,y_d_m,psi_d_rad,e_x_m,e_y_m,e_psi_rad,u_m_s,v_m_s,r_rad_s,tau_x_n,tau_y_n,tau_n_nm,s_x,s_y,s_psi,k_x,k_y,k_psi,d_x,d_y,d_psi,saturated";
+
+pub fn write_trace(path: &std::path::Path, rows: &[TraceRow]) -> std::io::Result<()> {
+    let mut file = std::io::BufWriter::new(std::fs::File::create(path)?);
+    writeln!(file, "{TRACE_HEADER}")?;
+    for row in rows {
+        write!(file, "{}", row.time_s)?;
+        for group in [
+            &row.eta,
+            &row.eta_reference,
+            &row.error,
+            &row.nu,
+            &row.tau,
+            &row.sliding_surface,
+            &row.gain,
+            &row.lumped_disturbance,
+        ] {
+            for value in group {
+                write!(file, ",{value}")?;
+            }
+        }
+        writeln!(file, ",{}", u8::from(row.saturated))?;
+    }
+    file.flush()
+}
