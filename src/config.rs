@@ -56,7 +56,7 @@ pub struct Scenario {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RunConfig {
-    /// Control and integration step (a whole number of milliseconds: MAVLink stamps state in ms).
+    /// Control and integration step (a whole number of microseconds: state time travels in us).
     pub dt_s: f64,
     pub duration_s: f64,
     /// Metrics count errors from this time on (Table 1: 30 s).
@@ -147,13 +147,13 @@ impl Scenario {
 
     pub fn validate(&self) -> Result<(), String> {
         let run = &self.run;
-        let whole_ms = (run.dt_s * 1000.0).round();
         if !(run.dt_s.is_finite() && run.dt_s > 0.0) {
             return Err(format!("run.dt_s = {}: must be > 0", run.dt_s));
         }
-        if whole_ms < 1.0 || (run.dt_s * 1000.0 - whole_ms).abs() > 1e-9 {
+        let whole_us = (run.dt_s * 1e6).round();
+        if whole_us < 1.0 || (run.dt_s * 1e6 - whole_us).abs() > 1e-6 {
             return Err(format!(
-                "run.dt_s = {}: must be a whole number of milliseconds (state time travels in ms)",
+                "run.dt_s = {}: must be a whole number of microseconds (state time travels in us)",
                 run.dt_s
             ));
         }

@@ -14,35 +14,38 @@ use auvpilot_sim::{rotation, MeasuredState, Wrench};
 /// Number of actuator channels HIL_ACTUATOR_CONTROLS carries.
 pub const CONTROL_CHANNELS: usize = 16;
 
-/// One state sample as MAVLink carries it: LOCAL_POSITION_NED (x, y, vx, vy as f32,
-/// time_boot_ms) and ATTITUDE (yaw, yawspeed as f32). The in-process SITL rounds through this
-/// struct too, so that a socket is the only difference between the transports.
+/// One state sample as the vehicle link carries it. The bundled simulator sends our dialect's
+/// AUV_STATE (double-precision pose, time in microseconds) next to the standard ATTITUDE and
+/// LOCAL_POSITION_NED; a bridge that only sends the standard pair gives f32 values and ms stamps.
+/// The in-process SITL rounds through this struct exactly as AUV_STATE does, so that a socket is
+/// the only difference between the transports. (f32 positions would not do for the controller:
+/// at 100 m their 7.6 um steps alone add about 7 N/s of total variation to the wrench.)
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StateSample {
-    pub time_boot_ms: u32,
-    pub north_m: f32,
-    pub east_m: f32,
-    pub north_velocity_m_s: f32,
-    pub east_velocity_m_s: f32,
-    pub yaw_rad: f32,
-    pub yaw_rate_rad_s: f32,
+    pub time_usec: u64,
+    pub north_m: f64,
+    pub east_m: f64,
+    pub yaw_rad: f64,
+    pub north_velocity_m_s: f64,
+    pub east_velocity_m_s: f64,
+    pub yaw_rate_rad_s: f64,
 }
 
 impl StateSample {
     pub fn from_measured(measured: &MeasuredState) -> Self {
         StateSample {
-            time_boot_ms: (measured.time_s * 1000.0).round() as u32,
-            north_m: measured.north_m as f32,
-            east_m: measured.east_m as f32,
-            north_velocity_m_s: measured.north_velocity_m_s as f32,
-            east_velocity_m_s: measured.east_velocity_m_s as f32,
-            yaw_rad: measured.yaw_rad as f32,
-            yaw_rate_rad_s: measured.yaw_rate_rad_s as f32,
+            time_usec: (measured.time_s * 1e6).round() as u64,
+            north_m: measured.north_m,
+            east_m: measured.east_m,
+            yaw_rad: measured.yaw_rad,
+            north_velocity_m_s: measured.north_velocity_m_s,
+            east_velocity_m_s: measured.east_velocity_m_s,
+            yaw_rate_rad_s: measured.yaw_rate_rad_s,
         }
     }
 
     pub fn time_s(&self) -> f64 {
-        f64::from(self.time_boot_ms) / 1000.0
+        self.time_usec as f64 / 1e6
     }
 
     pub fn is_finite(&self) -> bool {
@@ -60,14 +63,14 @@ impl StateSample {
 
     /// `eta` and `nu = J(psi)^T [vx, vy, r]` from the sample.
     pub fn vehicle_state(&self) -> VehicleState {
-        let yaw = f64::from(self.yaw_rad);
+        let yaw = self.yaw_rad;
         let velocity_ned = Vector3::new(
-            f64::from(self.north_velocity_m_s),
-            f64::from(self.east_velocity_m_s),
-            f64::from(self.yaw_rate_rad_s),
+            self.north_velocity_m_s,
+            self.east_velocity_m_s,
+            self.yaw_rate_rad_s,
         );
         VehicleState {
-            eta_ned: Vector3::new(f64::from(self.north_m), f64::from(self.east_m), yaw),
+            eta_ned: Vector3::new(self.north_m, self.east_m, yaw),
             nu_body: rotation(yaw).transpose() * velocity_ned,
         }
     }
@@ -196,20 +199,20 @@ impl Pilot {
             .controller
             .step(sample.time_s(), &state, &guidance.reference)?;
         Ok(StepOutput {
-            setpoint: self.setpoint_for(sample.time_boot_ms, &wrench),
+            setpoint: self.setpoint_for(sample.time_usec, &wrench),
             guidance,
         })
     }
 
     /// Allocates `wrench` and packs the commands as the link carries them (f32).
-    pub fn setpoint_for(&self, time_boot_ms: u32, wrench: &Wrench) -> Setpoint {
+    pub fn setpoint_for(&self, time_usec: u64, wrench: &Wrench) -> Setpoint {
         let allocated = self.allocation.allocate(wrench);
         let mut controls = [0.0f32; CONTROL_CHANNELS];
         for (channel, command) in controls.iter_mut().zip(allocated.commands.iter()) {
             *channel = *command as f32;
         }
         Setpoint {
-            time_usec: u64::from(time_boot_ms) * 1000,
+            time_usec,
             controls,
             wrench: *wrench,
             saturated: allocated.saturated,
