@@ -69,9 +69,11 @@ impl StateSample {
             self.east_velocity_m_s,
             self.yaw_rate_rad_s,
         );
+        let rotation = rotation(yaw);
         VehicleState {
             eta_ned: Vector3::new(self.north_m, self.east_m, yaw),
-            nu_body: rotation(yaw).transpose() * velocity_ned,
+            nu_body: rotation.transpose() * velocity_ned,
+            rotation,
         }
     }
 }

@@ -87,16 +87,16 @@ impl Allocation {
 
     /// Splits `wrench` over the thrusters and normalises each thrust by its limit.
     pub fn allocate(&self, wrench: &Vector3<f64>) -> AllocationResult {
-        let thrust_n = self.pseudo_inverse * wrench;
         let mut commands = ThrusterVector::zeros();
         let mut saturated = false;
         for index in 0..self.channels {
-            let limit = if thrust_n[index] >= 0.0 {
+            let thrust_n = self.pseudo_inverse.row(index).transpose().dot(wrench);
+            let limit = if thrust_n >= 0.0 {
                 self.max_forward_n[index]
             } else {
                 self.max_reverse_n[index]
             };
-            let command = thrust_n[index] / limit;
+            let command = thrust_n / limit;
             if command.abs() > 1.0 {
                 saturated = true;
             }
@@ -110,7 +110,7 @@ impl Allocation {
 
     /// The wrench that normalised commands produce (commands clipped to [-1, 1]; NaN counts as 0).
     pub fn wrench_from_commands(&self, commands: &[f32]) -> Vector3<f64> {
-        let mut thrust_n = ThrusterVector::zeros();
+        let mut wrench = Vector3::zeros();
         for (index, command) in commands.iter().enumerate().take(self.channels) {
             let command = if command.is_finite() {
                 f64::from(*command).clamp(-1.0, 1.0)
@@ -122,9 +122,9 @@ impl Allocation {
             } else {
                 self.max_reverse_n[index]
             };
-            thrust_n[index] = command * limit;
+            wrench += self.configuration.column(index) * (command * limit);
         }
-        self.configuration * thrust_n
+        wrench
     }
 
     /// The largest surge force, sway force and yaw moment each available on its own.

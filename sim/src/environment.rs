@@ -157,15 +157,19 @@ pub struct Environment {
     config: EnvironmentConfig,
     rng: ChaCha8Rng,
     current_variation_m_s: f64,
+    /// `(sin, cos)` of the current's direction.
+    current_direction: (f64, f64),
 }
 
 impl Environment {
     pub fn new(config: EnvironmentConfig) -> Self {
         let rng = ChaCha8Rng::seed_from_u64(config.seed);
+        let current_direction = config.current.direction_deg.to_radians().sin_cos();
         Environment {
             config,
             rng,
             current_variation_m_s: 0.0,
+            current_direction,
         }
     }
 
@@ -185,10 +189,29 @@ impl Environment {
 
     /// Current `[north, east]` m/s, held over one step.
     pub fn current_ned(&self) -> [f64; 2] {
-        let c = &self.config.current;
-        let speed = c.speed_m_s + self.current_variation_m_s;
-        let (sin, cos) = c.direction_deg.to_radians().sin_cos();
+        let speed = self.config.current.speed_m_s + self.current_variation_m_s;
+        let (sin, cos) = self.current_direction;
         [speed * cos, speed * sin]
+    }
+
+    /// The disturbance at the three RK4 stage times `t`, `t + dt/2`, `t + dt`: one `sin_cos`,
+    /// the later phases by angle addition.
+    pub fn disturbance_at_stages(&self, time_s: f64, dt_s: f64) -> [Vector3<f64>; 3] {
+        let d = &self.config.disturbance;
+        let times = [time_s, time_s + 0.5 * dt_s, time_s + dt_s];
+        if times[2] < d.start_s || times[0] > d.end_s {
+            return [Vector3::zeros(); 3];
+        }
+        let amplitude = Vector3::new(d.amplitude[0], d.amplitude[1], d.amplitude[2]);
+        let base_phase = d.frequency_rad_s * time_s;
+        let base = base_phase.sin_cos();
+        times.map(|t| {
+            if t < d.start_s || t > d.end_s {
+                return Vector3::zeros();
+            }
+            let phase = d.frequency_rad_s * t;
+            amplitude * crate::model::sin_cos_near(phase, base_phase, base).0
+        })
     }
 
     /// Advances the slowly varying processes by one step (exact discretisation of the

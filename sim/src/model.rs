@@ -8,6 +8,31 @@ use crate::vehicle::VehicleSpec;
 /// The rotation `J(psi)` of eq. (2), body to NED on the horizontal plane.
 pub fn rotation(yaw_rad: f64) -> Matrix3<f64> {
     let (sin, cos) = yaw_rad.sin_cos();
+    rotation_from(sin, cos)
+}
+
+/// `(sin, cos)` of `angle_rad`, from those of a nearby `base_rad`: within a millirad the
+/// angle-addition formulas with a fifth-order series of the increment are exact to double
+/// precision and several times cheaper than `sin_cos` (RK4 stage headings, disturbance phases).
+#[inline]
+pub fn sin_cos_near(angle_rad: f64, base_rad: f64, base: (f64, f64)) -> (f64, f64) {
+    let delta = angle_rad - base_rad;
+    if delta.abs() > 1e-3 {
+        return angle_rad.sin_cos();
+    }
+    let d2 = delta * delta;
+    let sin_delta = delta * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0));
+    let cos_delta = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0));
+    let (sin, cos) = base;
+    (
+        sin * cos_delta + cos * sin_delta,
+        cos * cos_delta - sin * sin_delta,
+    )
+}
+
+/// `J(psi)` from `(sin psi, cos psi)`.
+#[inline]
+pub fn rotation_from(sin: f64, cos: f64) -> Matrix3<f64> {
     Matrix3::new(cos, -sin, 0.0, sin, cos, 0.0, 0.0, 0.0, 1.0)
 }
 
@@ -27,19 +52,23 @@ pub struct Plant {
     pub linear_damping: Vector3<f64>,
     /// Quadratic damping `[-X_uu, -Y_vv, -N_rr]`.
     pub quadratic_damping: Vector3<f64>,
+    /// `1 / diag(M)`, so the step multiplies instead of divides.
+    inverse_inertia_diag: Vector3<f64>,
 }
 
 impl Plant {
     pub fn from_spec(spec: &VehicleSpec) -> Self {
         let h = &spec.hydrodynamics;
+        let inertia_diag = Vector3::new(
+            spec.mass_kg - h.x_udot,
+            spec.mass_kg - h.y_vdot,
+            spec.yaw_inertia_kg_m2 - h.n_rdot,
+        );
         Plant {
-            inertia_diag: Vector3::new(
-                spec.mass_kg - h.x_udot,
-                spec.mass_kg - h.y_vdot,
-                spec.yaw_inertia_kg_m2 - h.n_rdot,
-            ),
+            inertia_diag,
             linear_damping: Vector3::new(-h.x_u, -h.y_v, -h.n_r),
             quadratic_damping: Vector3::new(-h.x_uu, -h.y_vv, -h.n_rr),
+            inverse_inertia_diag: inertia_diag.map(|m| 1.0 / m),
         }
     }
 
@@ -75,17 +104,43 @@ impl Plant {
         environment_force_body: &Vector3<f64>,
         current_ned: &[f64; 2],
     ) -> PlantState {
-        let yaw = state.eta_ned[2];
-        let j = rotation(yaw);
-        let current_body = j.transpose() * Vector3::new(current_ned[0], current_ned[1], 0.0);
-        let nu_relative = state.nu_body - current_body;
+        let (sin, cos) = state.eta_ned[2].sin_cos();
+        self.derivative_with_heading(
+            state,
+            (sin, cos),
+            wrench_body,
+            environment_force_body,
+            current_ned,
+        )
+    }
+
+    /// As `derivative`, with `(sin psi, cos psi)` of the state's heading already known.
+    #[inline]
+    pub fn derivative_with_heading(
+        &self,
+        state: &PlantState,
+        heading_sin_cos: (f64, f64),
+        wrench_body: &Vector3<f64>,
+        environment_force_body: &Vector3<f64>,
+        current_ned: &[f64; 2],
+    ) -> PlantState {
+        let (sin, cos) = heading_sin_cos;
+        let nu = &state.nu_body;
+        // J^T v_c: the current seen in the body frame.
+        let current_body = Vector3::new(
+            cos * current_ned[0] + sin * current_ned[1],
+            -sin * current_ned[0] + cos * current_ned[1],
+            0.0,
+        );
+        let nu_relative = nu - current_body;
         // A constant (irrotational) current: the rigid-body and added-mass terms both act on the
         // relative velocity, the standard simplification of Fossen (2011), sec. 10.3.
         let hydro = self.coriolis_force(&nu_relative) + self.damping_force(&nu_relative);
         let net = wrench_body + environment_force_body - hydro;
         PlantState {
-            eta_ned: j * state.nu_body,
-            nu_body: net.component_div(&self.inertia_diag),
+            // eq. (2): eta_dot = J(psi) nu.
+            eta_ned: Vector3::new(cos * nu[0] - sin * nu[1], sin * nu[0] + cos * nu[1], nu[2]),
+            nu_body: net.component_mul(&self.inverse_inertia_diag),
         }
     }
 }
@@ -113,18 +168,26 @@ impl PlantState {
     }
 }
 
-/// One classical RK4 step of `dx/dt = f(t, x)` over `[t, t + dt]` with the input held.
+/// Where an RK4 stage sits in the step: at `t`, at `t + dt/2` (stages 2 and 3), or at `t + dt`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RkStage {
+    Start,
+    Middle,
+    End,
+}
+
+/// One classical RK4 step of `dx/dt = f(stage, x)` over `[t, t + dt]` with the input held.
+#[inline]
 pub fn rk4_step(
     state: &PlantState,
-    time_s: f64,
     dt_s: f64,
-    mut derivative: impl FnMut(f64, &PlantState) -> PlantState,
+    mut derivative: impl FnMut(RkStage, &PlantState) -> PlantState,
 ) -> PlantState {
     let half = 0.5 * dt_s;
-    let k1 = derivative(time_s, state);
-    let k2 = derivative(time_s + half, &state.add_scaled(&k1, half));
-    let k3 = derivative(time_s + half, &state.add_scaled(&k2, half));
-    let k4 = derivative(time_s + dt_s, &state.add_scaled(&k3, dt_s));
+    let k1 = derivative(RkStage::Start, state);
+    let k2 = derivative(RkStage::Middle, &state.add_scaled(&k1, half));
+    let k3 = derivative(RkStage::Middle, &state.add_scaled(&k2, half));
+    let k4 = derivative(RkStage::End, &state.add_scaled(&k3, dt_s));
     PlantState {
         eta_ned: state.eta_ned
             + (k1.eta_ned + 2.0 * k2.eta_ned + 2.0 * k3.eta_ned + k4.eta_ned) * (dt_s / 6.0),

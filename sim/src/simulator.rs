@@ -4,7 +4,7 @@ use nalgebra::Vector3;
 
 use crate::allocation::Allocation;
 use crate::environment::{Environment, EnvironmentConfig};
-use crate::model::{rk4_step, rotation, Plant, PlantState};
+use crate::model::{rk4_step, rotation_from, sin_cos_near, Plant, PlantState, RkStage};
 use crate::vehicle::{VehicleError, VehicleSpec};
 
 /// What the sensors report: NED position and velocity, heading and yaw rate.
@@ -25,6 +25,8 @@ pub struct Simulator {
     pub allocation: Allocation,
     pub environment: Environment,
     state: PlantState,
+    /// `(sin, cos)` of the state's heading, kept with the state.
+    heading_sin_cos: (f64, f64),
     step_index: u64,
     dt_s: f64,
 }
@@ -43,6 +45,7 @@ impl Simulator {
             allocation,
             environment: Environment::new(environment),
             state: initial,
+            heading_sin_cos: initial.eta_ned[2].sin_cos(),
             step_index: 0,
             dt_s,
         })
@@ -70,15 +73,19 @@ impl Simulator {
         let time_s = self.time_s();
         let current = self.environment.current_ned();
         let plant = self.plant;
-        let environment = &self.environment;
-        self.state = rk4_step(&self.state, time_s, self.dt_s, |stage_time, stage| {
-            plant.derivative(
-                stage,
-                wrench_body,
-                &environment.disturbance_force(stage_time),
-                &current,
-            )
+        let forces = self.environment.disturbance_at_stages(time_s, self.dt_s);
+        let base_yaw = self.state.eta_ned[2];
+        let base = self.heading_sin_cos;
+        self.state = rk4_step(&self.state, self.dt_s, |stage, stage_state| {
+            let force = match stage {
+                RkStage::Start => &forces[0],
+                RkStage::Middle => &forces[1],
+                RkStage::End => &forces[2],
+            };
+            let heading = sin_cos_near(stage_state.eta_ned[2], base_yaw, base);
+            plant.derivative_with_heading(stage_state, heading, wrench_body, force, &current)
         });
+        self.heading_sin_cos = sin_cos_near(self.state.eta_ned[2], base_yaw, base);
         self.environment.advance(self.dt_s);
         self.step_index += 1;
     }
@@ -95,7 +102,8 @@ impl Simulator {
     pub fn measure(&mut self) -> MeasuredState {
         let noise = self.environment.config().noise.clone();
         let eta = self.state.eta_ned;
-        let velocity_ned = rotation(eta[2]) * self.state.nu_body;
+        let (sin, cos) = self.heading_sin_cos;
+        let velocity_ned = rotation_from(sin, cos) * self.state.nu_body;
         let mut draw = |sigma| self.environment.gaussian(sigma);
         MeasuredState {
             time_s: self.step_index as f64 * self.dt_s,

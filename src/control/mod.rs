@@ -14,11 +14,29 @@ use auvpilot_sim::{rotation, wrap_angle_rad, Wrench};
 pub use dlasmc::AdaptiveSmc;
 pub use pid::PidTracker;
 
-/// The state the controller sees.
+/// The state the controller sees, with `J(psi)` computed once for everyone who needs it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VehicleState {
     pub eta_ned: Vector3<f64>,
     pub nu_body: Vector3<f64>,
+    pub rotation: Matrix3<f64>,
+}
+
+impl VehicleState {
+    pub fn new(eta_ned: Vector3<f64>, nu_body: Vector3<f64>) -> Self {
+        VehicleState {
+            eta_ned,
+            nu_body,
+            rotation: rotation(eta_ned[2]),
+        }
+    }
+}
+
+/// `eta - eta_d` with the heading component wrapped to (-pi, pi].
+pub fn pose_error(eta_ned: &Vector3<f64>, reference: &Reference) -> Vector3<f64> {
+    let mut error = eta_ned - reference.eta;
+    error[2] = wrap_angle_rad(error[2]);
+    error
 }
 
 /// Which law runs.
@@ -330,13 +348,10 @@ pub struct TrackingError {
 
 impl TrackingError {
     pub fn new(state: &VehicleState, reference: &Reference) -> Self {
-        let rotation = rotation(state.eta_ned[2]);
-        let mut error = state.eta_ned - reference.eta;
-        error[2] = wrap_angle_rad(error[2]);
         TrackingError {
-            error,
-            error_rate: rotation * state.nu_body - reference.eta_dot,
-            rotation,
+            error: pose_error(&state.eta_ned, reference),
+            error_rate: state.rotation * state.nu_body - reference.eta_dot,
+            rotation: state.rotation,
         }
     }
 

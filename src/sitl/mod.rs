@@ -11,7 +11,7 @@ use std::time::Instant;
 use nalgebra::{Matrix3, Vector3};
 
 use crate::config::LoadedScenario;
-use crate::control::{ControlError, TrackingError, VehicleState};
+use crate::control::{pose_error, ControlError, TrackingError, VehicleState};
 use crate::guidance::{Reference, Trajectory};
 use crate::pilot::{Pilot, StateSample, StepOutput};
 use auvpilot_sim::{rotation, PlantState, Simulator, VehicleError};
@@ -110,20 +110,14 @@ impl RunRecorder {
         simulator: &Simulator,
     ) {
         let reference = &output.guidance.reference;
-        let state = VehicleState {
-            eta_ned: truth.eta_ned,
-            nu_body: truth.nu_body,
-        };
-        let tracking = TrackingError::new(&state, reference);
+        // Metrics need only the pose error; the full tracking error only for trace rows.
+        let error = pose_error(&truth.eta_ned, reference);
         let setpoint = &output.setpoint;
-        self.metrics.record(
-            time_s,
-            &tracking.error,
-            &setpoint.wrench,
-            gain,
-            setpoint.saturated,
-        );
+        self.metrics
+            .record(time_s, &error, &setpoint.wrench, gain, setpoint.saturated);
         if index % self.trace_every == 0 {
+            let tracking =
+                TrackingError::new(&VehicleState::new(truth.eta_ned, truth.nu_body), reference);
             let lumped =
                 lumped_disturbance(simulator, time_s, truth, reference, &tracking, self.lambda);
             self.trace.push(TraceRow {
@@ -155,6 +149,7 @@ fn lumped_disturbance(
     let yaw_rate = truth.nu_body[2];
     let (sin, cos) = yaw.sin_cos();
     let rotation_rate = Matrix3::new(-sin, -cos, 0.0, cos, -sin, 0.0, 0.0, 0.0, 0.0) * yaw_rate;
+    // The plant's acceleration without thrust: M^-1 (tau_E - C nu - D nu).
     let unforced = simulator.plant.derivative(
         truth,
         &Vector3::zeros(),
