@@ -1,0 +1,557 @@
+//! The campaign file (`missions/campaign_*.toml`): a base scenario, overrides applied to every
+//! run, and the lists of variations whose cartesian product is the campaign. Parsed with
+//! `deny_unknown_fields`; every check names the key and the value.
+
+use std::collections::HashSet;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use super::CampaignError;
+use crate::config::{apply_override, deserialize_table, LoadedScenario, Scenario};
+use crate::control::ControllerKind;
+
+/// `CAMPAIGN.toml` as written.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CampaignFile {
+    pub name: String,
+    /// The base scenario, relative to the campaign file.
+    pub scenario: PathBuf,
+    /// `KEY=VALUE` overrides applied to every run before the variations (as `sitl --set`).
+    #[serde(default)]
+    pub set: Vec<String>,
+    /// The measurement noise at `noise_level = 1` (standard deviations).
+    #[serde(default)]
+    pub noise: NoiseProfile,
+    pub variations: Variations,
+}
+
+/// Noise standard deviations at level 1; a run at level `L` gets `L` times each.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NoiseProfile {
+    pub position_m: f64,
+    pub heading_rad: f64,
+    pub velocity_m_s: f64,
+    pub yaw_rate_rad_s: f64,
+}
+
+impl Default for NoiseProfile {
+    /// A DVL-aided INS at 1 kHz, roughly: centimetre position, milliradian heading.
+    fn default() -> Self {
+        NoiseProfile {
+            position_m: 0.01,
+            heading_rad: 0.001,
+            velocity_m_s: 0.005,
+            yaw_rate_rad_s: 0.0005,
+        }
+    }
+}
+
+/// The lists to vary. A key left out keeps the base scenario's value; a key listed must have at
+/// least one value.
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Variations {
+    /// Controller names (`dlasmc`, `dlasmc+`, `ci-dlasmc`, `fixed-smc`, `pid`).
+    pub controller: Option<Vec<String>>,
+    /// The controller's nominal inertia `M_hat` as a multiple of the plant's.
+    pub nominal_inertia_factor: Option<Vec<f64>>,
+    pub current_speed_m_s: Option<Vec<f64>>,
+    /// Direction the water flows towards, clockwise from north.
+    pub current_direction_deg: Option<Vec<f64>>,
+    /// Amplitude of the paper's disturbance (56) on all three axes: N on surge and sway, N m on yaw.
+    pub disturbance_amplitude: Option<Vec<f64>>,
+    /// Multiple of `[noise]`; 0 = noise-free.
+    pub noise_level: Option<Vec<f64>>,
+    /// Probability that a state sample is lost, in [0, 1).
+    pub sample_loss_rate: Option<Vec<f64>>,
+    pub seed: Option<Vec<u64>>,
+}
+
+/// The variation values of one run (a row's left-hand columns).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunCase {
+    pub controller: String,
+    pub nominal_inertia_factor: f64,
+    pub current_speed_m_s: f64,
+    pub current_direction_deg: f64,
+    /// `[surge N, sway N, yaw N m]`.
+    pub disturbance_amplitude: [f64; 3],
+    /// `None`: the base scenario's own noise settings (no `noise_level` variation).
+    pub noise_level: Option<f64>,
+    pub sample_loss_rate: f64,
+    pub seed: u64,
+}
+
+impl RunCase {
+    /// A short human label, e.g. `ci-dlasmc M x1.3 current 0.5 m/s @ 0 deg ...`.
+    pub fn label(&self) -> String {
+        format!(
+            "{} M x{} current {} m/s @ {} deg disturbance {} noise {} loss {} seed {}",
+            self.controller,
+            self.nominal_inertia_factor,
+            self.current_speed_m_s,
+            self.current_direction_deg,
+            amplitude_text(&self.disturbance_amplitude),
+            self.noise_level
+                .map_or_else(|| "base".to_string(), |level| level.to_string()),
+            self.sample_loss_rate,
+            self.seed
+        )
+    }
+}
+
+/// `450` when the three axes agree, `150/150/100` otherwise.
+pub fn amplitude_text(amplitude: &[f64; 3]) -> String {
+    if amplitude[0] == amplitude[1] && amplitude[1] == amplitude[2] {
+        amplitude[0].to_string()
+    } else {
+        format!("{}/{}/{}", amplitude[0], amplitude[1], amplitude[2])
+    }
+}
+
+/// One run of the campaign: where it sits in the product, its values, and the overrides that
+/// make its scenario from the base.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunSpec {
+    pub index: usize,
+    pub case: RunCase,
+    pub overrides: Vec<String>,
+}
+
+/// A parsed and checked campaign, expanded into its runs.
+#[derive(Debug, Clone)]
+pub struct CampaignPlan {
+    pub name: String,
+    /// The campaign file (or the path named for text given directly).
+    pub source: PathBuf,
+    pub scenario_path: PathBuf,
+    scenario_text: String,
+    pub runs: Vec<RunSpec>,
+    /// Identifies the campaign in shard parts, so that parts of different campaigns (or of a
+    /// changed scenario) are never merged.
+    pub fingerprint: String,
+}
+
+impl CampaignPlan {
+    /// Reads `path`; `extra_overrides` (`auvpilot campaign --set`) come after the file's `set`.
+    pub fn load(path: &Path, extra_overrides: &[String]) -> Result<Self, CampaignError> {
+        let text = std::fs::read_to_string(path).map_err(|source| CampaignError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_str(&text, path, extra_overrides)
+    }
+
+    /// As `load`, from text; `path` names the source and anchors the scenario path.
+    pub fn from_str(
+        text: &str,
+        path: &Path,
+        extra_overrides: &[String],
+    ) -> Result<Self, CampaignError> {
+        let shown = path.display().to_string();
+        let table: toml::Table =
+            text.parse()
+                .map_err(|error: toml::de::Error| CampaignError::Syntax {
+                    path: shown.clone(),
+                    message: error.to_string(),
+                })?;
+        let mut file: CampaignFile = deserialize_table(table, &shown)?;
+        file.set.extend(extra_overrides.iter().cloned());
+        let invalid = |message: String| CampaignError::Invalid {
+            path: shown.clone(),
+            message,
+        };
+        file.validate().map_err(invalid)?;
+
+        let base_dir = path.parent().unwrap_or_else(|| Path::new("."));
+        let scenario_path = base_dir.join(&file.scenario);
+        let scenario_text =
+            std::fs::read_to_string(&scenario_path).map_err(|source| CampaignError::Io {
+                path: scenario_path.display().to_string(),
+                source,
+            })?;
+        // Check the base overrides on their own first, so that a bad `set` entry is reported
+        // as such and not as a failure of the first run.
+        let base =
+            Scenario::load_str(&scenario_text, &scenario_path, &file.set).map_err(|source| {
+                CampaignError::Scenario {
+                    campaign: shown.clone(),
+                    source,
+                }
+            })?;
+        if file.variations.nominal_inertia_factor.is_some()
+            && base.scenario.controller.nominal_inertia.is_some()
+        {
+            return Err(invalid(format!(
+                "variations.nominal_inertia_factor: the scenario {} sets controller.nominal_inertia, which takes precedence over the factor; remove it to vary the factor",
+                scenario_path.display()
+            )));
+        }
+        let runs = expand(&file, &base)?;
+        let fingerprint = fingerprint(&file.name, &scenario_text, &runs);
+        Ok(CampaignPlan {
+            name: file.name,
+            source: path.to_path_buf(),
+            scenario_path,
+            scenario_text,
+            runs,
+            fingerprint,
+        })
+    }
+
+    /// The scenario of one run, checked.
+    pub fn load_run(&self, run: &RunSpec) -> Result<LoadedScenario, CampaignError> {
+        Scenario::load_str(&self.scenario_text, &self.scenario_path, &run.overrides).map_err(
+            |source| CampaignError::RunConfig {
+                index: run.index,
+                case: run.case.label(),
+                source,
+            },
+        )
+    }
+}
+
+impl CampaignFile {
+    fn validate(&self) -> Result<(), String> {
+        if self.name.trim().is_empty() {
+            return Err("name = \"\": a campaign needs a name".to_string());
+        }
+        for assignment in &self.set {
+            // The same parser the runs use, on a scratch table: reports `set` entries that are
+            // not KEY=VALUE before anything else.
+            apply_override(&mut toml::Table::new(), assignment)
+                .map_err(|error| format!("set: {error}"))?;
+        }
+        let p = &self.noise;
+        for (key, value) in [
+            ("noise.position_m", p.position_m),
+            ("noise.heading_rad", p.heading_rad),
+            ("noise.velocity_m_s", p.velocity_m_s),
+            ("noise.yaw_rate_rad_s", p.yaw_rate_rad_s),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(format!("{key} = {value}: must be >= 0"));
+            }
+        }
+        let v = &self.variations;
+        if let Some(names) = &v.controller {
+            non_empty("controller", names)?;
+            for (index, name) in names.iter().enumerate() {
+                if ControllerKind::from_name(name).is_none() {
+                    return Err(format!(
+                        "variations.controller[{index}] = \"{name}\": unknown controller (known: {})",
+                        ControllerKind::names()
+                    ));
+                }
+            }
+            no_duplicates("controller", names.iter().map(|name| name.to_string()))?;
+        }
+        let rule_positive = |value: f64| value.is_finite() && value > 0.0;
+        let rule_non_negative = |value: f64| value.is_finite() && value >= 0.0;
+        let rule_finite = |value: f64| value.is_finite();
+        let rule_loss = |value: f64| (0.0..1.0).contains(&value);
+        let numeric: [(&str, &Option<Vec<f64>>, &dyn Fn(f64) -> bool, &str); 6] = [
+            (
+                "nominal_inertia_factor",
+                &v.nominal_inertia_factor,
+                &rule_positive,
+                "> 0",
+            ),
+            (
+                "current_speed_m_s",
+                &v.current_speed_m_s,
+                &rule_non_negative,
+                ">= 0",
+            ),
+            (
+                "current_direction_deg",
+                &v.current_direction_deg,
+                &rule_finite,
+                "finite",
+            ),
+            (
+                "disturbance_amplitude",
+                &v.disturbance_amplitude,
+                &rule_non_negative,
+                ">= 0",
+            ),
+            ("noise_level", &v.noise_level, &rule_non_negative, ">= 0"),
+            (
+                "sample_loss_rate",
+                &v.sample_loss_rate,
+                &rule_loss,
+                "in [0, 1)",
+            ),
+        ];
+        for (key, values, rule, text) in numeric {
+            let Some(values) = values else { continue };
+            non_empty(key, values)?;
+            for (index, value) in values.iter().enumerate() {
+                if !rule(*value) {
+                    return Err(format!(
+                        "variations.{key}[{index}] = {value}: must be {text}"
+                    ));
+                }
+            }
+            no_duplicates(key, values.iter().map(|value| value.to_string()))?;
+        }
+        if let Some(seeds) = &v.seed {
+            non_empty("seed", seeds)?;
+            no_duplicates("seed", seeds.iter().map(|seed| seed.to_string()))?;
+        }
+        Ok(())
+    }
+}
+
+fn non_empty<T>(key: &str, values: &[T]) -> Result<(), String> {
+    if values.is_empty() {
+        Err(format!(
+            "variations.{key} = []: list at least one value, or leave the key out to keep the scenario's value"
+        ))
+    } else {
+        Ok(())
+    }
+}
+
+/// A value listed twice would run the same case twice under two row numbers: a typo, surely.
+fn no_duplicates(key: &str, values: impl Iterator<Item = String>) -> Result<(), String> {
+    let mut seen = HashSet::new();
+    for (index, value) in values.enumerate() {
+        if !seen.insert(value.clone()) {
+            return Err(format!("variations.{key}[{index}] = {value}: listed twice"));
+        }
+    }
+    Ok(())
+}
+
+/// Every combination, the controller outermost and the seed innermost, so that the rows of one
+/// controller are contiguous and in the same case order for each controller.
+fn expand(file: &CampaignFile, base: &LoadedScenario) -> Result<Vec<RunSpec>, CampaignError> {
+    let s = &base.scenario;
+    let v = &file.variations;
+    let controllers = v
+        .controller
+        .clone()
+        .unwrap_or_else(|| vec![s.controller.kind.name().to_string()]);
+    let pick =
+        |list: &Option<Vec<f64>>, base_value: f64| list.clone().unwrap_or_else(|| vec![base_value]);
+    let inertia = pick(
+        &v.nominal_inertia_factor,
+        s.controller.nominal_inertia_factor,
+    );
+    let speeds = pick(&v.current_speed_m_s, s.environment.current.speed_m_s);
+    let directions = pick(
+        &v.current_direction_deg,
+        s.environment.current.direction_deg,
+    );
+    let amplitudes: Vec<[f64; 3]> = match &v.disturbance_amplitude {
+        Some(list) => list.iter().map(|a| [*a; 3]).collect(),
+        None => vec![s.environment.disturbance.amplitude],
+    };
+    let noise_levels: Vec<Option<f64>> = match &v.noise_level {
+        Some(list) => list.iter().copied().map(Some).collect(),
+        None => vec![None],
+    };
+    let losses = pick(&v.sample_loss_rate, s.environment.noise.sample_loss_rate);
+    let seeds = v.seed.clone().unwrap_or_else(|| vec![s.environment.seed]);
+
+    let total = [
+        controllers.len(),
+        inertia.len(),
+        speeds.len(),
+        directions.len(),
+        amplitudes.len(),
+        noise_levels.len(),
+        losses.len(),
+        seeds.len(),
+    ]
+    .iter()
+    .try_fold(1usize, |product, n| product.checked_mul(*n));
+    let Some(total) = total else {
+        return Err(CampaignError::Invalid {
+            path: file.name.clone(),
+            message: "variations: the number of combinations overflows".to_string(),
+        });
+    };
+
+    let mut runs = Vec::with_capacity(total);
+    for controller in &controllers {
+        for &factor in &inertia {
+            for &speed in &speeds {
+                for &direction in &directions {
+                    for amplitude in &amplitudes {
+                        for &level in &noise_levels {
+                            for &loss in &losses {
+                                for &seed in &seeds {
+                                    let case = RunCase {
+                                        controller: controller.clone(),
+                                        nominal_inertia_factor: factor,
+                                        current_speed_m_s: speed,
+                                        current_direction_deg: direction,
+                                        disturbance_amplitude: *amplitude,
+                                        noise_level: level,
+                                        sample_loss_rate: loss,
+                                        seed,
+                                    };
+                                    let overrides = overrides_for(file, &case);
+                                    runs.push(RunSpec {
+                                        index: runs.len(),
+                                        case,
+                                        overrides,
+                                    });
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    Ok(runs)
+}
+
+/// `{:?}` prints an f64 so that it reads back as a TOML float (`1.0`, `1e-7`), never as an integer.
+fn float(value: f64) -> String {
+    format!("{value:?}")
+}
+
+/// The base `set`, then the case's values as scenario overrides. Values the campaign does not
+/// vary are set to the base scenario's own, which changes nothing and keeps every run explicit.
+fn overrides_for(file: &CampaignFile, case: &RunCase) -> Vec<String> {
+    let mut overrides = file.set.clone();
+    let [a0, a1, a2] = case.disturbance_amplitude;
+    overrides.extend([
+        format!("controller.kind=\"{}\"", case.controller),
+        format!(
+            "controller.nominal_inertia_factor={}",
+            float(case.nominal_inertia_factor)
+        ),
+        format!(
+            "environment.current.speed_m_s={}",
+            float(case.current_speed_m_s)
+        ),
+        format!(
+            "environment.current.direction_deg={}",
+            float(case.current_direction_deg)
+        ),
+        format!(
+            "environment.disturbance.amplitude=[{}, {}, {}]",
+            float(a0),
+            float(a1),
+            float(a2)
+        ),
+        format!(
+            "environment.noise.sample_loss_rate={}",
+            float(case.sample_loss_rate)
+        ),
+        format!("environment.seed={}", case.seed),
+    ]);
+    if let Some(level) = case.noise_level {
+        let p = &file.noise;
+        overrides.extend([
+            format!(
+                "environment.noise.position_m={}",
+                float(level * p.position_m)
+            ),
+            format!(
+                "environment.noise.heading_rad={}",
+                float(level * p.heading_rad)
+            ),
+            format!(
+                "environment.noise.velocity_m_s={}",
+                float(level * p.velocity_m_s)
+            ),
+            format!(
+                "environment.noise.yaw_rate_rad_s={}",
+                float(level * p.yaw_rate_rad_s)
+            ),
+        ]);
+    }
+    overrides
+}
+
+/// FNV-1a (64 bit) over the name, the scenario text and every run's overrides: stable across
+/// platforms and releases, unlike `std`'s hasher, and needs no dependency.
+fn fingerprint(name: &str, scenario_text: &str, runs: &[RunSpec]) -> String {
+    let mut hash: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut feed = |bytes: &[u8]| {
+        for byte in bytes {
+            hash ^= u64::from(*byte);
+            hash = hash.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+        // A separator, so that ("ab", "c") and ("a", "bc") differ.
+        hash ^= 0xff;
+        hash = hash.wrapping_mul(0x0000_0100_0000_01b3);
+    };
+    feed(name.as_bytes());
+    feed(scenario_text.as_bytes());
+    for run in runs {
+        for assignment in &run.overrides {
+            feed(assignment.as_bytes());
+        }
+    }
+    format!("{hash:016x}")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write_campaign(dir: &Path, variations: &str) -> PathBuf {
+        let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("missions/paper_circle.toml");
+        let text = format!(
+            "name = \"t\"\nscenario = {:?}\nset = [\"run.duration_s=1\"]\n[variations]\n{variations}\n",
+            scenario.display().to_string()
+        );
+        let path = dir.join("campaign.toml");
+        std::fs::write(&path, text).unwrap();
+        path
+    }
+
+    #[test]
+    fn product_order_and_overrides() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = write_campaign(
+            dir.path(),
+            "controller = [\"dlasmc\", \"ci-dlasmc\"]\nseed = [1, 2]\nnoise_level = [0.0, 2.0]",
+        );
+        let plan = CampaignPlan::load(&path, &[]).unwrap();
+        assert_eq!(plan.runs.len(), 8);
+        assert_eq!(plan.runs[0].case.controller, "dlasmc");
+        assert_eq!(plan.runs[1].case.seed, 2);
+        assert_eq!(plan.runs[2].case.noise_level, Some(2.0));
+        assert_eq!(plan.runs[4].case.controller, "ci-dlasmc");
+        let loaded = plan.load_run(&plan.runs[7]).unwrap();
+        assert_eq!(loaded.scenario.environment.seed, 2);
+        assert_eq!(loaded.scenario.environment.noise.position_m, 0.02);
+        assert_eq!(loaded.scenario.run.duration_s, 1.0);
+        // Not varied: the base scenario's own values.
+        assert_eq!(plan.runs[0].case.disturbance_amplitude, [150.0; 3]);
+        assert_eq!(plan.runs[0].case.nominal_inertia_factor, 1.0);
+    }
+
+    #[test]
+    fn bad_values_are_named() {
+        let dir = tempfile::tempdir().unwrap();
+        for (variations, expected) in [
+            (
+                "controller = [\"dlasmc\", \"lqr\"]",
+                "variations.controller[1] = \"lqr\"",
+            ),
+            ("seed = []", "variations.seed = []"),
+            (
+                "sample_loss_rate = [0.0, -0.1]",
+                "variations.sample_loss_rate[1] = -0.1",
+            ),
+            ("seed = [1, 1]", "variations.seed[1] = 1: listed twice"),
+            ("sead = [1]", "sead"),
+        ] {
+            let path = write_campaign(dir.path(), variations);
+            let error = CampaignPlan::load(&path, &[]).unwrap_err().to_string();
+            assert!(error.contains(expected), "{variations}: {error}");
+        }
+    }
+}

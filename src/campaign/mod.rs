@@ -1,0 +1,328 @@
+//! Robustness campaigns (`auvpilot campaign CAMPAIGN.toml`): one scenario run under every
+//! combination of the listed variations (controller, nominal inertia, current, disturbance,
+//! noise, sample loss, seed), the runs spread over all cores with rayon. Each run is the same
+//! in-process SITL run as `auvpilot sitl`, so a campaign row and a `sitl` report of the same
+//! settings agree to the last digit.
+//!
+//! Runs are independent and deterministic, so a campaign splits into shards (`--shard I/N`, run
+//! index `r` belongs to shard `r % N + 1`) whose JSON parts `merge` joins into exactly the table
+//! an unsharded run writes. A batch scheduler (a Slurm job array, Kubernetes Jobs) spreads the
+//! shards; there is no scheduler here.
+
+pub mod config;
+pub mod figure;
+pub mod summary;
+
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+use std::time::Instant;
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::config::ConfigError;
+use crate::sitl::{run_inprocess, RunOptions, SitlError};
+pub use config::{CampaignFile, CampaignPlan, NoiseProfile, RunCase, RunSpec, Variations};
+pub use summary::{merge_parts, read_part, render_table, write_csv, CampaignPart};
+
+#[derive(Debug, thiserror::Error)]
+pub enum CampaignError {
+    #[error("cannot read {path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("cannot write {path}: {source}")]
+    Write {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{path}: {message}")]
+    Syntax { path: String, message: String },
+    #[error("{path}: {message}")]
+    Invalid { path: String, message: String },
+    /// A `deny_unknown_fields` or type error, with the dotted key.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("{campaign}: base scenario with the campaign's `set`: {source}")]
+    Scenario {
+        campaign: String,
+        source: ConfigError,
+    },
+    #[error("run {index} ({case}): {source}")]
+    RunConfig {
+        index: usize,
+        case: String,
+        source: ConfigError,
+    },
+    #[error("--shard {given}: {message}")]
+    Shard { given: String, message: String },
+    #[error("{path}: {message}")]
+    Part { path: String, message: String },
+    #[error("merge: {0}")]
+    Merge(String),
+    #[error("drawing {path}: {message}")]
+    Figure { path: String, message: String },
+    #[error("thread pool: {0}")]
+    ThreadPool(String),
+}
+
+/// `I/N`: the I-th (1-based) of N shards.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    pub index: usize,
+    pub count: usize,
+}
+
+impl Shard {
+    /// The whole campaign.
+    pub const ALL: Shard = Shard { index: 1, count: 1 };
+
+    /// Round-robin, so that every shard gets a mix of controllers and cases (they differ in
+    /// cost: a diverging run stops early) and the shards finish at about the same time.
+    pub fn contains(&self, run_index: usize) -> bool {
+        run_index % self.count == self.index - 1
+    }
+}
+
+impl FromStr for Shard {
+    type Err = CampaignError;
+
+    fn from_str(text: &str) -> Result<Self, Self::Err> {
+        let fail = |message: &str| CampaignError::Shard {
+            given: text.to_string(),
+            message: message.to_string(),
+        };
+        let (index, count) = text
+            .split_once('/')
+            .ok_or_else(|| fail("expected I/N, e.g. 1/4"))?;
+        let index: usize = index
+            .trim()
+            .parse()
+            .map_err(|_| fail("I is not a whole number"))?;
+        let count: usize = count
+            .trim()
+            .parse()
+            .map_err(|_| fail("N is not a whole number"))?;
+        if count == 0 {
+            return Err(fail("N must be >= 1"));
+        }
+        if index == 0 || index > count {
+            return Err(fail("I must be in 1..=N"));
+        }
+        Ok(Shard { index, count })
+    }
+}
+
+impl std::fmt::Display for Shard {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}/{}", self.index, self.count)
+    }
+}
+
+/// The numbers of one finished run (Table-1 semantics: errors after `run.metric_start_s`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RunMetrics {
+    /// Mean |e| per axis: m, m, rad.
+    pub mean_error: [f64; 3],
+    /// Max |e| per axis: m, m, rad.
+    pub max_error: [f64; 3],
+    /// Total variation of tau per second: N/s, N/s, N m/s.
+    pub tv_tau_per_s: [f64; 3],
+    /// Max |tau| over the whole run: N, N, N m.
+    pub max_abs_tau: [f64; 3],
+    /// Fraction of steps with a thruster clipped.
+    pub saturated_fraction: f64,
+}
+
+/// One row of the campaign table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunRow {
+    /// Position in the full product (the row order).
+    pub index: usize,
+    pub case: RunCase,
+    /// The controller stopped on a diverging or non-finite state.
+    pub diverged: bool,
+    /// Why the run stopped early (`None` for a run that finished).
+    pub error: Option<String>,
+    /// `None` when the run stopped early.
+    pub metrics: Option<RunMetrics>,
+    /// The only field that differs between two runs of the same campaign: it is kept out of the
+    /// table and the CSV, which are deterministic.
+    pub wall_time_s: f64,
+}
+
+impl RunRow {
+    pub fn status(&self) -> &'static str {
+        match (&self.error, self.diverged) {
+            (None, _) => "ok",
+            (Some(_), true) => "diverged",
+            (Some(_), false) => "failed",
+        }
+    }
+}
+
+/// Runs one scenario; a controller that diverges makes a row, not an error.
+fn run_one(plan: &CampaignPlan, run: &RunSpec) -> Result<RunRow, CampaignError> {
+    let loaded = plan.load_run(run)?;
+    let started = Instant::now();
+    let result = run_inprocess(&loaded, RunOptions::default());
+    let wall_time_s = started.elapsed().as_secs_f64();
+    let (diverged, error, metrics) = match result {
+        Ok(outcome) => {
+            let report = &outcome.report;
+            let m = &report.metrics;
+            let metrics = RunMetrics {
+                mean_error: [m.x.mean, m.y.mean, m.psi.mean],
+                max_error: [m.x.max, m.y.max, m.psi.max],
+                tv_tau_per_s: report.chattering_tv_per_s,
+                max_abs_tau: report.max_abs_tau,
+                saturated_fraction: report.saturated_fraction,
+            };
+            (false, None, Some(metrics))
+        }
+        Err(SitlError::Control(error)) => (true, Some(error.to_string()), None),
+        // Not the controller's doing (the vehicle, the transport): recorded, so that one bad run
+        // does not throw away the others, but not counted as divergence.
+        Err(error) => (false, Some(error.to_string()), None),
+    };
+    Ok(RunRow {
+        index: run.index,
+        case: run.case.clone(),
+        diverged,
+        error,
+        metrics,
+        wall_time_s,
+    })
+}
+
+/// Runs the runs of `shard` on `pool`, calling `on_done` after each (from the worker threads).
+/// Every run's scenario is checked before the first run starts, so a bad variation fails the
+/// campaign at once. Rows come back in run order, whatever order the threads finished in.
+pub fn run_campaign(
+    plan: &CampaignPlan,
+    shard: Shard,
+    pool: &rayon::ThreadPool,
+    on_done: &(dyn Fn(&RunRow) + Sync),
+) -> Result<Vec<RunRow>, CampaignError> {
+    for run in &plan.runs {
+        plan.load_run(run)?;
+    }
+    let selected: Vec<&RunSpec> = plan
+        .runs
+        .iter()
+        .filter(|run| shard.contains(run.index))
+        .collect();
+    pool.install(|| {
+        selected
+            .par_iter()
+            // One run per task: runs take 0.1-1 s, so splitting finer buys nothing and coarser
+            // batches would leave a core idle at the end.
+            .with_max_len(1)
+            .map(|run| {
+                let row = run_one(plan, run)?;
+                on_done(&row);
+                Ok(row)
+            })
+            .collect()
+    })
+}
+
+/// A rayon pool of `threads` workers (0 = one per core, or `RAYON_NUM_THREADS`).
+pub fn thread_pool(threads: usize) -> Result<rayon::ThreadPool, CampaignError> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .thread_name(|index| format!("campaign-{index}"))
+        .build()
+        .map_err(|error| CampaignError::ThreadPool(error.to_string()))
+}
+
+/// The files a finished (or merged) campaign writes into its output directory.
+pub const TABLE_FILE: &str = "summary.txt";
+pub const CSV_FILE: &str = "summary.csv";
+pub const RUNS_FILE: &str = "runs.json";
+pub const FIGURE_FILE: &str = "campaign.png";
+
+/// The file name of a shard's part.
+pub fn part_file_name(shard: Shard) -> String {
+    format!("part-{}-of-{}.json", shard.index, shard.count)
+}
+
+fn write_file(path: &Path, contents: &[u8]) -> Result<(), CampaignError> {
+    std::fs::write(path, contents).map_err(|source| CampaignError::Write {
+        path: path.display().to_string(),
+        source,
+    })
+}
+
+pub fn create_dir(dir: &Path) -> Result<(), CampaignError> {
+    std::fs::create_dir_all(dir).map_err(|source| CampaignError::Write {
+        path: dir.display().to_string(),
+        source,
+    })
+}
+
+/// Writes a part (the rows of one shard, or of a whole campaign as shard 1/1) as JSON.
+pub fn write_part(path: &Path, part: &CampaignPart) -> Result<(), CampaignError> {
+    let text = serde_json::to_string_pretty(part).map_err(|error| CampaignError::Part {
+        path: path.display().to_string(),
+        message: error.to_string(),
+    })?;
+    write_file(path, text.as_bytes())
+}
+
+/// Writes the table, the CSV, all rows as JSON and (optionally) the figure into `dir`; returns
+/// the paths written.
+pub fn write_results(
+    dir: &Path,
+    part: &CampaignPart,
+    with_figure: bool,
+) -> Result<Vec<PathBuf>, CampaignError> {
+    create_dir(dir)?;
+    let mut written = Vec::new();
+    let table = dir.join(TABLE_FILE);
+    write_file(&table, render_table(&part.campaign, &part.rows).as_bytes())?;
+    written.push(table);
+    let csv = dir.join(CSV_FILE);
+    let mut text = Vec::new();
+    write_csv(&mut text, &part.rows).map_err(|source| CampaignError::Write {
+        path: csv.display().to_string(),
+        source,
+    })?;
+    write_file(&csv, &text)?;
+    written.push(csv);
+    let runs = dir.join(RUNS_FILE);
+    write_part(&runs, part)?;
+    written.push(runs);
+    if with_figure {
+        let figure = dir.join(FIGURE_FILE);
+        figure::write_figure(&figure, &part.campaign, &part.rows).map_err(|message| {
+            CampaignError::Figure {
+                path: figure.display().to_string(),
+                message,
+            }
+        })?;
+        written.push(figure);
+    }
+    Ok(written)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shards_parse_and_partition() {
+        let shard: Shard = "2/3".parse().unwrap();
+        assert_eq!(shard, Shard { index: 2, count: 3 });
+        assert!(shard.contains(1) && shard.contains(4) && !shard.contains(0));
+        for bad in ["0/2", "3/2", "1/0", "1", "a/b"] {
+            let error = bad.parse::<Shard>().unwrap_err().to_string();
+            assert!(error.contains(bad), "{error}");
+        }
+        let covered: Vec<usize> = (0..10)
+            .filter(|run| (1..=3).any(|i| Shard { index: i, count: 3 }.contains(*run)))
+            .collect();
+        assert_eq!(covered.len(), 10);
+    }
+}

@@ -1,0 +1,442 @@
+//! The campaign's outputs: the printed table, the CSV, and the JSON parts that shards write and
+//! `merge` joins. Table and CSV hold only deterministic values, so the same campaign gives the
+//! same files, however it was split and on however many threads.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use super::config::amplitude_text;
+use super::{CampaignError, CampaignPlan, RunRow, Shard};
+
+/// Tells a part file from any other JSON, and its schema version.
+pub const PART_FORMAT: &str = "auvpilot-campaign-part/1";
+
+/// A shard's rows (or a whole campaign's, as shard 1/1), as written to `part-I-of-N.json` and
+/// `runs.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CampaignPart {
+    pub format: String,
+    pub campaign: String,
+    pub fingerprint: String,
+    /// Runs in the whole campaign, not in this part.
+    pub total_runs: usize,
+    pub shard: Shard,
+    pub rows: Vec<RunRow>,
+}
+
+impl CampaignPart {
+    pub fn new(plan: &CampaignPlan, shard: Shard, rows: Vec<RunRow>) -> Self {
+        CampaignPart {
+            format: PART_FORMAT.to_string(),
+            campaign: plan.name.clone(),
+            fingerprint: plan.fingerprint.clone(),
+            total_runs: plan.runs.len(),
+            shard,
+            rows,
+        }
+    }
+}
+
+/// Reads a part written by `auvpilot campaign --shard` (or a `runs.json`).
+pub fn read_part(path: &Path) -> Result<CampaignPart, CampaignError> {
+    let shown = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|source| CampaignError::Io {
+        path: shown.clone(),
+        source,
+    })?;
+    let part: CampaignPart = serde_json::from_str(&text).map_err(|error| CampaignError::Part {
+        path: shown.clone(),
+        message: format!("not a campaign part: {error}"),
+    })?;
+    if part.format != PART_FORMAT {
+        return Err(CampaignError::Part {
+            path: shown,
+            message: format!("format = \"{}\": expected \"{PART_FORMAT}\"", part.format),
+        });
+    }
+    Ok(part)
+}
+
+/// Joins the parts of one campaign into the whole: every shard exactly once, every run exactly
+/// once, rows in run order.
+pub fn merge_parts(parts: Vec<(PathBuf, CampaignPart)>) -> Result<CampaignPart, CampaignError> {
+    let Some((first_path, first)) = parts.first() else {
+        return Err(CampaignError::Merge("no parts given".to_string()));
+    };
+    let (campaign, fingerprint, total_runs, count) = (
+        first.campaign.clone(),
+        first.fingerprint.clone(),
+        first.total_runs,
+        first.shard.count,
+    );
+    let mut shards_seen: BTreeMap<usize, &PathBuf> = BTreeMap::new();
+    for (path, part) in &parts {
+        let fail = |message: String| CampaignError::Part {
+            path: path.display().to_string(),
+            message,
+        };
+        if part.fingerprint != fingerprint || part.campaign != campaign {
+            return Err(fail(format!(
+                "campaign \"{}\" (fingerprint {}) is not the campaign of {}: \"{campaign}\" (fingerprint {fingerprint})",
+                part.campaign,
+                part.fingerprint,
+                first_path.display()
+            )));
+        }
+        if part.total_runs != total_runs || part.shard.count != count {
+            return Err(fail(format!(
+                "shard {} of a {}-run campaign does not fit shard {} of {} runs in {}",
+                part.shard,
+                part.total_runs,
+                first.shard,
+                total_runs,
+                first_path.display()
+            )));
+        }
+        if let Some(other) = shards_seen.insert(part.shard.index, path) {
+            return Err(fail(format!(
+                "shard {} given twice (also {})",
+                part.shard,
+                other.display()
+            )));
+        }
+        if let Some(row) = part.rows.iter().find(|row| !part.shard.contains(row.index)) {
+            return Err(fail(format!(
+                "run {} does not belong to shard {}",
+                row.index, part.shard
+            )));
+        }
+    }
+    let missing: Vec<String> = (1..=count)
+        .filter(|index| !shards_seen.contains_key(index))
+        .map(|index| format!("{index}/{count}"))
+        .collect();
+    if !missing.is_empty() {
+        return Err(CampaignError::Merge(format!(
+            "missing shard(s) {} of campaign \"{campaign}\"",
+            missing.join(", ")
+        )));
+    }
+    let mut rows: Vec<RunRow> = parts.into_iter().flat_map(|(_, part)| part.rows).collect();
+    rows.sort_by_key(|row| row.index);
+    let indices: BTreeSet<usize> = rows.iter().map(|row| row.index).collect();
+    if indices.len() != rows.len()
+        || rows.len() != total_runs
+        || indices.last() != total_runs.checked_sub(1).as_ref()
+    {
+        return Err(CampaignError::Merge(format!(
+            "the parts hold {} rows ({} distinct) of a {total_runs}-run campaign",
+            rows.len(),
+            indices.len()
+        )));
+    }
+    Ok(CampaignPart {
+        format: PART_FORMAT.to_string(),
+        campaign,
+        fingerprint,
+        total_runs,
+        shard: Shard::ALL,
+        rows,
+    })
+}
+
+/// Four significant digits, fixed-point where that reads well, else scientific.
+fn compact(value: f64) -> String {
+    if value == 0.0 {
+        return "0".to_string();
+    }
+    if !value.is_finite() {
+        return value.to_string();
+    }
+    let magnitude = value.abs().log10().floor() as i32;
+    if (-3..=4).contains(&magnitude) {
+        let decimals = (3 - magnitude).max(0) as usize;
+        format!("{value:.decimals$}")
+    } else {
+        format!("{value:.3e}")
+    }
+}
+
+const TABLE_COLUMNS: [(&str, usize); 23] = [
+    ("run", 4),
+    ("controller", 10),
+    ("M_hat x", 7),
+    ("Vc m/s", 6),
+    ("Vc deg", 6),
+    ("dist", 11),
+    ("noise", 5),
+    ("loss", 5),
+    ("seed", 5),
+    ("max e_x", 8),
+    ("max e_y", 8),
+    ("max e_psi", 9),
+    ("mean e_x", 9),
+    ("mean e_y", 9),
+    ("mean e_psi", 10),
+    ("TV tau_x", 9),
+    ("TV tau_y", 9),
+    ("TV tau_n", 9),
+    ("max|tau_x|", 10),
+    ("max|tau_y|", 10),
+    ("max|tau_n|", 10),
+    ("sat %", 6),
+    ("status", 8),
+];
+
+fn table_line(cells: &[String]) -> String {
+    let mut line = String::new();
+    for (index, (cell, (_, width))) in cells.iter().zip(TABLE_COLUMNS).enumerate() {
+        if index > 0 {
+            line.push(' ');
+        }
+        // Names on the left, numbers on the right.
+        if index == 1 || index == TABLE_COLUMNS.len() - 1 {
+            line.push_str(&format!("{cell:<width$}"));
+        } else {
+            line.push_str(&format!("{cell:>width$}"));
+        }
+    }
+    line.trim_end().to_string()
+}
+
+/// The summary table: one row per run, then the worst case per controller, then why the runs
+/// that stopped early stopped.
+pub fn render_table(campaign: &str, rows: &[RunRow]) -> String {
+    let mut out = String::new();
+    let diverged = rows.iter().filter(|row| row.diverged).count();
+    let failed = rows
+        .iter()
+        .filter(|row| row.error.is_some() && !row.diverged)
+        .count();
+    out.push_str(&format!(
+        "campaign {campaign}: {} runs, {diverged} diverged, {failed} failed (errors in m, m, rad after the metric start; TV in N/s, N/s, N m/s; tau in N, N, N m)\n",
+        rows.len()
+    ));
+    let header: Vec<String> = TABLE_COLUMNS
+        .iter()
+        .map(|(name, _)| name.to_string())
+        .collect();
+    out.push_str(&table_line(&header));
+    out.push('\n');
+    for row in rows {
+        let c = &row.case;
+        let mut cells = vec![
+            row.index.to_string(),
+            c.controller.clone(),
+            c.nominal_inertia_factor.to_string(),
+            c.current_speed_m_s.to_string(),
+            c.current_direction_deg.to_string(),
+            amplitude_text(&c.disturbance_amplitude),
+            c.noise_level
+                .map_or_else(|| "base".to_string(), |level| level.to_string()),
+            c.sample_loss_rate.to_string(),
+            c.seed.to_string(),
+        ];
+        match &row.metrics {
+            Some(m) => {
+                for group in [m.max_error, m.mean_error, m.tv_tau_per_s, m.max_abs_tau] {
+                    cells.extend(group.iter().map(|value| compact(*value)));
+                }
+                cells.push(format!("{:.2}", 100.0 * m.saturated_fraction));
+            }
+            None => cells.extend(std::iter::repeat_n("-".to_string(), 13)),
+        }
+        cells.push(row.status().to_string());
+        out.push_str(&table_line(&cells));
+        out.push('\n');
+    }
+
+    // Worst case per controller, in the order the controllers first appear.
+    let mut controllers: Vec<&str> = Vec::new();
+    for row in rows {
+        if !controllers.contains(&row.case.controller.as_str()) {
+            controllers.push(&row.case.controller);
+        }
+    }
+    out.push_str("\nworst case per controller over the runs that finished\n");
+    out.push_str(&format!(
+        "{:<10} {:>5} {:>8} {:>8} {:>8} {:>9} {:>9} {:>9} {:>9} {:>10} {:>10} {:>10}\n",
+        "controller",
+        "runs",
+        "diverged",
+        "max e_x",
+        "max e_y",
+        "max e_psi",
+        "TV tau_x",
+        "TV tau_y",
+        "TV tau_n",
+        "max|tau_x|",
+        "max|tau_y|",
+        "max|tau_n|"
+    ));
+    for controller in controllers {
+        let of: Vec<&RunRow> = rows
+            .iter()
+            .filter(|row| row.case.controller == controller)
+            .collect();
+        let finished: Vec<_> = of.iter().filter_map(|row| row.metrics.as_ref()).collect();
+        let worst = |pick: &dyn Fn(&super::RunMetrics) -> [f64; 3], axis: usize| {
+            if finished.is_empty() {
+                "-".to_string()
+            } else {
+                compact(
+                    finished
+                        .iter()
+                        .map(|m| pick(m)[axis])
+                        .fold(f64::MIN, f64::max),
+                )
+            }
+        };
+        let max_error = |m: &super::RunMetrics| m.max_error;
+        let tv = |m: &super::RunMetrics| m.tv_tau_per_s;
+        let tau = |m: &super::RunMetrics| m.max_abs_tau;
+        out.push_str(&format!(
+            "{:<10} {:>5} {:>8} {:>8} {:>8} {:>9} {:>9} {:>9} {:>9} {:>10} {:>10} {:>10}\n",
+            controller,
+            of.len(),
+            of.iter().filter(|row| row.diverged).count(),
+            worst(&max_error, 0),
+            worst(&max_error, 1),
+            worst(&max_error, 2),
+            worst(&tv, 0),
+            worst(&tv, 1),
+            worst(&tv, 2),
+            worst(&tau, 0),
+            worst(&tau, 1),
+            worst(&tau, 2),
+        ));
+    }
+    let stopped: Vec<&RunRow> = rows.iter().filter(|row| row.error.is_some()).collect();
+    if !stopped.is_empty() {
+        out.push_str("\nruns that stopped early\n");
+        for row in stopped {
+            out.push_str(&format!(
+                "run {} ({}): {}\n",
+                row.index,
+                row.case.label(),
+                row.error.as_deref().unwrap_or_default()
+            ));
+        }
+    }
+    out
+}
+
+pub const CSV_HEADER: &str = "index,controller,nominal_inertia_factor,current_speed_m_s,current_direction_deg,disturbance_surge_n,disturbance_sway_n,disturbance_yaw_nm,noise_level,sample_loss_rate,seed,status,diverged,max_e_x_m,max_e_y_m,max_e_psi_rad,mean_e_x_m,mean_e_y_m,mean_e_psi_rad,tv_tau_x_n_per_s,tv_tau_y_n_per_s,tv_tau_n_nm_per_s,max_abs_tau_x_n,max_abs_tau_y_n,max_abs_tau_n_nm,saturated_fraction,error";
+
+/// RFC 4180 quoting, only where needed.
+fn csv_field(text: &str) -> String {
+    if text.contains([',', '"', '\n', '\r']) {
+        format!("\"{}\"", text.replace('"', "\"\""))
+    } else {
+        text.to_string()
+    }
+}
+
+/// The CSV of the table; floats in full (shortest round-trip) precision, empty cells for the
+/// metrics of a run that stopped early and for a noise level the campaign did not vary.
+pub fn write_csv(out: &mut impl Write, rows: &[RunRow]) -> std::io::Result<()> {
+    writeln!(out, "{CSV_HEADER}")?;
+    for row in rows {
+        let c = &row.case;
+        write!(
+            out,
+            "{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            row.index,
+            csv_field(&c.controller),
+            c.nominal_inertia_factor,
+            c.current_speed_m_s,
+            c.current_direction_deg,
+            c.disturbance_amplitude[0],
+            c.disturbance_amplitude[1],
+            c.disturbance_amplitude[2],
+            c.noise_level
+                .map(|level| level.to_string())
+                .unwrap_or_default(),
+            c.sample_loss_rate,
+            c.seed,
+            row.status(),
+            row.diverged
+        )?;
+        match &row.metrics {
+            Some(m) => {
+                for group in [m.max_error, m.mean_error, m.tv_tau_per_s, m.max_abs_tau] {
+                    for value in group {
+                        write!(out, ",{value}")?;
+                    }
+                }
+                write!(out, ",{}", m.saturated_fraction)?;
+            }
+            None => write!(out, "{}", ",".repeat(13))?,
+        }
+        writeln!(
+            out,
+            ",{}",
+            csv_field(row.error.as_deref().unwrap_or_default())
+        )?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{RunCase, RunMetrics};
+    use super::*;
+
+    fn row(index: usize, diverged: bool) -> RunRow {
+        RunRow {
+            index,
+            case: RunCase {
+                controller: "dlasmc".to_string(),
+                nominal_inertia_factor: 1.3,
+                current_speed_m_s: 0.5,
+                current_direction_deg: 0.0,
+                disturbance_amplitude: [150.0; 3],
+                noise_level: None,
+                sample_loss_rate: 0.0,
+                seed: 1,
+            },
+            diverged,
+            error: diverged
+                .then(|| "controller diverged at t = 5.690 s on the x axis, k".to_string()),
+            metrics: (!diverged).then_some(RunMetrics {
+                mean_error: [0.1; 3],
+                max_error: [0.2; 3],
+                tv_tau_per_s: [5.0; 3],
+                max_abs_tau: [300.0; 3],
+                saturated_fraction: 0.0,
+            }),
+            wall_time_s: 0.1,
+        }
+    }
+
+    #[test]
+    fn csv_columns_line_up_and_errors_are_quoted() {
+        let mut out = Vec::new();
+        write_csv(&mut out, &[row(0, false), row(1, true)]).unwrap();
+        let text = String::from_utf8(out).unwrap();
+        let columns = CSV_HEADER.split(',').count();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines[1].split(',').count(), columns);
+        assert!(lines[2].ends_with("\"controller diverged at t = 5.690 s on the x axis, k\""));
+        // The quoted comma makes one more split.
+        assert_eq!(lines[2].split(',').count(), columns + 1);
+    }
+
+    #[test]
+    fn compact_keeps_four_digits() {
+        assert_eq!(compact(0.1117), "0.1117");
+        assert_eq!(compact(2212.34), "2212");
+        assert_eq!(compact(4.0e-4), "4.000e-4");
+        assert_eq!(compact(0.0245), "0.02450");
+    }
+
+    #[test]
+    fn table_marks_diverged_runs() {
+        let table = render_table("t", &[row(0, false), row(1, true)]);
+        assert!(table.contains("1 diverged"), "{table}");
+        assert!(table.contains("run 1 ("), "{table}");
+    }
+}

@@ -1,0 +1,255 @@
+//! The `auvpilot sitl` command as a user runs it: outputs, schema, and bad input.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn auvpilot() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_auvpilot"))
+}
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn paper_text() -> String {
+    std::fs::read_to_string(root().join("missions/paper_circle.toml"))
+        .unwrap()
+        .replace(
+            "vehicle = \"../sim/vehicles/paper_auv.toml\"",
+            &format!(
+                "vehicle = {:?}",
+                root()
+                    .join("sim/vehicles/paper_auv.toml")
+                    .display()
+                    .to_string()
+            ),
+        )
+}
+
+/// Writes `text` as a scenario in a fresh directory and runs `sitl` on it.
+fn sitl_on(text: &str, extra: &[&str]) -> (Output, tempfile::TempDir) {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("scenario.toml");
+    std::fs::write(&path, text).unwrap();
+    let output = auvpilot()
+        .arg("sitl")
+        .arg(&path)
+        .args(extra)
+        .output()
+        .unwrap();
+    (output, dir)
+}
+
+fn assert_fails_naming(text: &str, extra: &[&str], needles: &[&str]) {
+    let (output, _dir) = sitl_on(text, extra);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        !output.status.success(),
+        "expected failure; stderr: {stderr}"
+    );
+    for needle in needles {
+        assert!(
+            stderr.contains(needle),
+            "stderr does not name {needle:?}: {stderr}"
+        );
+    }
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}
+
+#[test]
+fn out_writes_report_trace_and_figures() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let output = auvpilot()
+        .args(["sitl"])
+        .arg(root().join("missions/paper_circle.toml"))
+        .arg("--out")
+        .arg(&out)
+        .args(["--set", "run.trace_every=1000"])
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        stdout.contains("[34.8379]") && stdout.contains("real time"),
+        "{stdout}"
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    for key in [
+        "scenario",
+        "controller",
+        "dt_s",
+        "duration_s",
+        "metric_start_s",
+        "metrics",
+        "chattering_tv_per_s",
+        "quiet_window",
+        "max_abs_tau",
+        "saturated_fraction",
+        "wall_time_s",
+        "realtime_factor",
+    ] {
+        assert!(report.get(key).is_some(), "report.json lacks {key}");
+    }
+    for axis in ["x", "y", "psi"] {
+        for stat in ["norm", "mean", "max"] {
+            assert!(
+                report["metrics"][axis][stat].as_f64().unwrap() > 0.0,
+                "{axis}.{stat}"
+            );
+        }
+    }
+    for stat in ["norm", "mean", "sigma_max"] {
+        assert!(report["metrics"]["combined"][stat].as_f64().unwrap() > 0.0);
+    }
+    assert_eq!(report["chattering_tv_per_s"].as_array().unwrap().len(), 3);
+    assert_eq!(
+        report["quiet_window"]["mean_k"].as_array().unwrap().len(),
+        3
+    );
+    assert_eq!(report["quiet_window"]["start_s"].as_f64(), Some(100.0));
+    assert_eq!(report["scenario"].as_str(), Some("paper_circle"));
+    let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+    let lines: Vec<&str> = trace.lines().collect();
+    assert!(lines[0].starts_with("t_s,x_m,y_m,psi_rad"));
+    // 600 s at 1 kHz, one row in 1000.
+    assert_eq!(lines.len(), 1 + 600);
+    for figure in [
+        "fig3_path.png",
+        "fig4_errors.png",
+        "fig5_sliding_surfaces.png",
+        "fig6_velocities.png",
+        "fig7_gains.png",
+        "fig8_control.png",
+    ] {
+        let bytes = std::fs::read(out.join(figure)).unwrap();
+        assert!(
+            bytes.len() > 10_000 && bytes.starts_with(b"\x89PNG"),
+            "{figure}"
+        );
+    }
+}
+
+#[test]
+fn controller_flag_and_set_override_the_scenario() {
+    let output = auvpilot()
+        .arg("sitl")
+        .arg(root().join("missions/paper_circle.toml"))
+        .args([
+            "--controller",
+            "fixed-smc",
+            "--set",
+            "run.duration_s=60",
+            "--set",
+            "run.dt_s=0.002",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
+    assert_eq!(report["controller"].as_str(), Some("fixed-smc"));
+    assert_eq!(report["dt_s"].as_f64(), Some(0.002));
+    assert_eq!(report["steps"].as_u64(), Some(30_000));
+}
+
+#[test]
+fn compare_prints_every_controller() {
+    let output = auvpilot()
+        .arg("sitl")
+        .arg(root().join("missions/paper_circle.toml"))
+        .args(["--compare", "--set", "run.duration_s=40"])
+        .output()
+        .unwrap();
+    assert!(output.status.success());
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    for name in ["dlasmc ", "dlasmc+", "ci-dlasmc", "fixed-smc", "pid"] {
+        assert!(
+            stdout.lines().any(|line| line.starts_with(name)),
+            "{name} missing: {stdout}"
+        );
+    }
+}
+
+#[test]
+fn unknown_key_is_named() {
+    let text = paper_text().replace("gamma = 400.0", "gamma = 400.0\ngama = 3.0");
+    assert_fails_naming(&text, &[], &["controller", "gama"]);
+}
+
+#[test]
+fn unknown_key_from_set_is_named() {
+    assert_fails_naming(
+        &paper_text(),
+        &["--set", "controller.gamm=3"],
+        &["controller", "gamm"],
+    );
+}
+
+#[test]
+fn missing_required_field_is_named() {
+    let text = paper_text().replace("radius_m = 100.0\n", "");
+    assert_fails_naming(&text, &[], &["mission.items[0]", "radius_m"]);
+}
+
+#[test]
+fn negative_dt_is_named() {
+    let text = paper_text().replace("dt_s = 0.001", "dt_s = -0.001");
+    assert_fails_naming(&text, &[], &["run.dt_s = -0.001"]);
+}
+
+#[test]
+fn alpha_out_of_range_is_named() {
+    let text = paper_text().replace("alpha = 0.99", "alpha = 1.3");
+    assert_fails_naming(&text, &[], &["controller.alpha = 1.3", "(0, 1)"]);
+}
+
+#[test]
+fn gain_given_as_a_string_is_named() {
+    let text = paper_text().replace("gamma = 400.0", "gamma = \"fast\"");
+    assert_fails_naming(&text, &[], &["controller.gamma", "\"fast\""]);
+}
+
+#[test]
+fn zero_radius_mission_is_named() {
+    let text = paper_text().replace("radius_m = 100.0", "radius_m = 0.0");
+    assert_fails_naming(&text, &[], &["mission.items[0].radius_m = 0"]);
+}
+
+#[test]
+fn unknown_controller_flag_is_named() {
+    assert_fails_naming(&paper_text(), &["--controller", "lqr"], &["lqr", "dlasmc"]);
+}
+
+#[test]
+fn diverging_controller_stops_with_time_and_axis() {
+    // The paper's law at dt = 10 ms: the discrete gain layers run away (spec, "Discretisation").
+    let (output, _dir) = sitl_on(&paper_text(), &["--set", "run.dt_s=0.01"]);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success());
+    assert!(
+        stderr.contains("diverged at t = ") && stderr.contains(" axis"),
+        "{stderr}"
+    );
+    assert!(!stderr.to_lowercase().contains("nan"), "{stderr}");
+}
+
+#[test]
+fn missing_scenario_file_is_named() {
+    let output = auvpilot()
+        .args(["sitl", "missions/does_not_exist.toml"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success());
+    assert!(stderr.contains("does_not_exist.toml"), "{stderr}");
+}
