@@ -253,3 +253,31 @@ fn missing_scenario_file_is_named() {
     assert!(!output.status.success());
     assert!(stderr.contains("does_not_exist.toml"), "{stderr}");
 }
+
+#[test]
+fn readme_scenario_example_is_valid() {
+    let readme = std::fs::read_to_string(root().join("README.md")).unwrap();
+    let block = readme
+        .split("```toml\n")
+        .nth(1)
+        .and_then(|rest| rest.split("```").next())
+        .expect("README has a toml block");
+    let text = block.replace(
+        "vehicle = \"../sim/vehicles/paper_auv.toml\"",
+        &format!(
+            "vehicle = {:?}",
+            root()
+                .join("sim/vehicles/paper_auv.toml")
+                .display()
+                .to_string()
+        ),
+    );
+    let (output, _dir) = sitl_on(&text, &["--set", "run.duration_s=40", "--json"]);
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
+    assert_eq!(report["controller"].as_str(), Some("ci-dlasmc"));
+}

@@ -225,11 +225,7 @@ pub fn write_figures(dir: &Path, rows: &[TraceRow]) -> Result<Vec<PathBuf>, Stri
             ),
         ]
     };
-    let gain_units = [
-        ("x", "1/s^2 (m)"),
-        ("y", "1/s^2 (m)"),
-        ("psi", "1/s^2 (rad)"),
-    ];
+    let gain_units = [("x", "m/s^2"), ("y", "m/s^2"), ("psi", "rad/s^2")];
     emit(
         "fig7_gains.png",
         (1000, 1000),
