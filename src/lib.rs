@@ -3,8 +3,12 @@
 //! Ranjbar (2019), and with the improvements of `shared/spec/beyond.md`.
 
 pub mod campaign;
+pub mod clock;
 pub mod config;
 pub mod control;
+pub mod gcs;
 pub mod guidance;
 pub mod pilot;
+pub mod service;
 pub mod sitl;
+pub mod vehicle_link;

@@ -5,6 +5,7 @@
 //! Frames: `eta_ned = [x north m, y east m, psi yaw rad]`, `nu_body = [u m/s, v m/s, r rad/s]`.
 
 pub mod allocation;
+pub mod endpoint;
 pub mod environment;
 pub mod model;
 pub mod simulator;

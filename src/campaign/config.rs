@@ -138,15 +138,15 @@ pub struct CampaignPlan {
 impl CampaignPlan {
     /// Reads `path`; `extra_overrides` (`auvpilot campaign --set`) come after the file's `set`.
     pub fn load(path: &Path, extra_overrides: &[String]) -> Result<Self, CampaignError> {
-        let text = std::fs::read_to_string(path).map_err(|source| CampaignError::Io {
+        let text = std::fs::read_to_string(path).map_err(|error| CampaignError::Io {
             path: path.display().to_string(),
-            source,
+            error,
         })?;
-        Self::from_str(&text, path, extra_overrides)
+        Self::load_str(&text, path, extra_overrides)
     }
 
     /// As `load`, from text; `path` names the source and anchors the scenario path.
-    pub fn from_str(
+    pub fn load_str(
         text: &str,
         path: &Path,
         extra_overrides: &[String],
@@ -169,17 +169,17 @@ impl CampaignPlan {
         let base_dir = path.parent().unwrap_or_else(|| Path::new("."));
         let scenario_path = base_dir.join(&file.scenario);
         let scenario_text =
-            std::fs::read_to_string(&scenario_path).map_err(|source| CampaignError::Io {
+            std::fs::read_to_string(&scenario_path).map_err(|error| CampaignError::Io {
                 path: scenario_path.display().to_string(),
-                source,
+                error,
             })?;
         // Check the base overrides on their own first, so that a bad `set` entry is reported
         // as such and not as a failure of the first run.
         let base =
-            Scenario::load_str(&scenario_text, &scenario_path, &file.set).map_err(|source| {
+            Scenario::load_str(&scenario_text, &scenario_path, &file.set).map_err(|error| {
                 CampaignError::Scenario {
                     campaign: shown.clone(),
-                    source,
+                    error,
                 }
             })?;
         if file.variations.nominal_inertia_factor.is_some()
@@ -190,8 +190,10 @@ impl CampaignPlan {
                 scenario_path.display()
             )));
         }
-        let runs = expand(&file, &base)?;
-        let fingerprint = fingerprint(&file.name, &scenario_text, &runs);
+        let runs = expand(&file, &base).map_err(invalid)?;
+        // The vehicle file is not in the scenario text; its parsed form stands for it.
+        let vehicle = format!("{:?}", base.vehicle);
+        let fingerprint = fingerprint(&[&file.name, &scenario_text, &vehicle], &runs);
         Ok(CampaignPlan {
             name: file.name,
             source: path.to_path_buf(),
@@ -205,10 +207,10 @@ impl CampaignPlan {
     /// The scenario of one run, checked.
     pub fn load_run(&self, run: &RunSpec) -> Result<LoadedScenario, CampaignError> {
         Scenario::load_str(&self.scenario_text, &self.scenario_path, &run.overrides).map_err(
-            |source| CampaignError::RunConfig {
+            |error| CampaignError::RunConfig {
                 index: run.index,
                 case: run.case.label(),
-                source,
+                error,
             },
         )
     }
@@ -216,8 +218,18 @@ impl CampaignPlan {
 
 impl CampaignFile {
     fn validate(&self) -> Result<(), String> {
-        if self.name.trim().is_empty() {
-            return Err("name = \"\": a campaign needs a name".to_string());
+        // The name is also the default output directory's last component.
+        let name_ok = !self.name.is_empty()
+            && self
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
+            && !self.name.starts_with('.');
+        if !name_ok {
+            return Err(format!(
+                "name = {:?}: use letters, digits, '-', '_' and '.' (not first)",
+                self.name
+            ));
         }
         for assignment in &self.set {
             // The same parser the runs use, on a scratch table: reports `set` entries that are
@@ -253,7 +265,7 @@ impl CampaignFile {
         let rule_non_negative = |value: f64| value.is_finite() && value >= 0.0;
         let rule_finite = |value: f64| value.is_finite();
         let rule_loss = |value: f64| (0.0..1.0).contains(&value);
-        let numeric: [(&str, &Option<Vec<f64>>, &dyn Fn(f64) -> bool, &str); 6] = [
+        let numeric: [NumericCheck; 6] = [
             (
                 "nominal_inertia_factor",
                 &v.nominal_inertia_factor,
@@ -306,6 +318,14 @@ impl CampaignFile {
     }
 }
 
+/// A numeric variation's key, its list, the rule each value must pass, and the rule in words.
+type NumericCheck<'a> = (
+    &'static str,
+    &'a Option<Vec<f64>>,
+    &'a dyn Fn(f64) -> bool,
+    &'static str,
+);
+
 fn non_empty<T>(key: &str, values: &[T]) -> Result<(), String> {
     if values.is_empty() {
         Err(format!(
@@ -329,7 +349,7 @@ fn no_duplicates(key: &str, values: impl Iterator<Item = String>) -> Result<(), 
 
 /// Every combination, the controller outermost and the seed innermost, so that the rows of one
 /// controller are contiguous and in the same case order for each controller.
-fn expand(file: &CampaignFile, base: &LoadedScenario) -> Result<Vec<RunSpec>, CampaignError> {
+fn expand(file: &CampaignFile, base: &LoadedScenario) -> Result<Vec<RunSpec>, String> {
     let s = &base.scenario;
     let v = &file.variations;
     let controllers = v
@@ -371,10 +391,7 @@ fn expand(file: &CampaignFile, base: &LoadedScenario) -> Result<Vec<RunSpec>, Ca
     .iter()
     .try_fold(1usize, |product, n| product.checked_mul(*n));
     let Some(total) = total else {
-        return Err(CampaignError::Invalid {
-            path: file.name.clone(),
-            message: "variations: the number of combinations overflows".to_string(),
-        });
+        return Err("variations: the number of combinations overflows".to_string());
     };
 
     let mut runs = Vec::with_capacity(total);
@@ -473,9 +490,9 @@ fn overrides_for(file: &CampaignFile, case: &RunCase) -> Vec<String> {
     overrides
 }
 
-/// FNV-1a (64 bit) over the name, the scenario text and every run's overrides: stable across
-/// platforms and releases, unlike `std`'s hasher, and needs no dependency.
-fn fingerprint(name: &str, scenario_text: &str, runs: &[RunSpec]) -> String {
+/// FNV-1a (64 bit) over the name, the scenario, the vehicle and every run's overrides: stable
+/// across platforms and releases, unlike `std`'s hasher, and needs no dependency.
+fn fingerprint(texts: &[&str], runs: &[RunSpec]) -> String {
     let mut hash: u64 = 0xcbf2_9ce4_8422_2325;
     let mut feed = |bytes: &[u8]| {
         for byte in bytes {
@@ -486,8 +503,9 @@ fn fingerprint(name: &str, scenario_text: &str, runs: &[RunSpec]) -> String {
         hash ^= 0xff;
         hash = hash.wrapping_mul(0x0000_0100_0000_01b3);
     };
-    feed(name.as_bytes());
-    feed(scenario_text.as_bytes());
+    for text in texts {
+        feed(text.as_bytes());
+    }
     for run in runs {
         for assignment in &run.overrides {
             feed(assignment.as_bytes());
@@ -503,7 +521,7 @@ mod tests {
     fn write_campaign(dir: &Path, variations: &str) -> PathBuf {
         let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("missions/paper_circle.toml");
         let text = format!(
-            "name = \"t\"\nscenario = {:?}\nset = [\"run.duration_s=1\"]\n[variations]\n{variations}\n",
+            "name = \"t\"\nscenario = {:?}\nset = [\"run.duration_s=1\", \"run.metric_start_s=0.5\"]\n[variations]\n{variations}\n",
             scenario.display().to_string()
         );
         let path = dir.join("campaign.toml");

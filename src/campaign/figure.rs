@@ -9,9 +9,9 @@ use std::path::Path;
 
 use plotters::coord::ranged1d::SegmentValue;
 use plotters::prelude::*;
-use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::config::amplitude_text;
+use super::summary::compact;
 use super::{RunMetrics, RunRow};
 
 /// `sitl::figures`' three colours (matplotlib's tab10) and the next ones of the same palette.
@@ -58,7 +58,7 @@ fn case_labels(rows: &[RunRow], representatives: &[&RunRow]) -> Vec<String> {
     let varying: Vec<&Part> = parts
         .iter()
         .filter(|part| {
-            let first = rows.first().map(|row| part(row));
+            let first = rows.first().map(*part);
             rows.iter().any(|row| Some(part(row)) != first)
         })
         .collect();
@@ -77,6 +77,9 @@ fn case_labels(rows: &[RunRow], representatives: &[&RunRow]) -> Vec<String> {
         })
         .collect()
 }
+
+/// A metric drawn per axis: its name, the axes' units, and where it sits in the metrics.
+type PanelKind = (&'static str, [&'static str; 3], fn(&RunMetrics) -> [f64; 3]);
 
 struct Panel {
     title: String,
@@ -115,7 +118,7 @@ pub fn write_figure(path: &Path, campaign: &str, rows: &[RunRow]) -> Result<(), 
 
     let axis_names = ["x", "y", "psi"];
     let mut panels = Vec::new();
-    let kinds: [(&str, [&'static str; 3], fn(&RunMetrics) -> [f64; 3]); 3] = [
+    let kinds: [PanelKind; 3] = [
         ("max |e|", ["m", "m", "rad"], |m| m.max_error),
         ("TV of tau", ["N/s", "N/s", "N m/s"], |m| m.tv_tau_per_s),
         ("max |tau|", ["N", "N", "N m"], |m| m.max_abs_tau),
@@ -131,13 +134,18 @@ pub fn write_figure(path: &Path, campaign: &str, rows: &[RunRow]) -> Result<(), 
         }
     }
 
-    // Long labels stand rotated under the axis; past a few dozen cases only every n-th is
-    // named, or they would overlap.
+    // The x axis shows case numbers; the key below the panels names each case and each
+    // controller's marker (labels of this length do not fit under an axis).
+    let every = cases.div_ceil(32).max(1);
     let longest = labels.iter().map(String::len).max().unwrap_or(4);
-    let label_area = (longest as u32 * 7 + 20).clamp(40, 260);
-    let every = cases.div_ceil(40).max(1);
-    let width = (1800u32).max(cases as u32 * 3 * 14 + 300);
-    let root = BitMapBackend::new(path, (width, 1350 + 3 * label_area)).into_drawing_area();
+    let width = 1800u32;
+    let key_column_px = (longest as u32 + 6) * 8;
+    let key_columns = (width / key_column_px).max(1) as usize;
+    let key_line_px = 18u32;
+    let key_height = 90 + cases.div_ceil(key_columns) as u32 * key_line_px;
+    let row_height = 420u32;
+    let root =
+        BitMapBackend::new(path, (width, 40 + 3 * row_height + key_height)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| e.to_string())?;
     let root = root
         .titled(
@@ -149,8 +157,14 @@ pub fn write_figure(path: &Path, campaign: &str, rows: &[RunRow]) -> Result<(), 
             ("sans-serif", 24),
         )
         .map_err(|e| e.to_string())?;
-    let areas = root.split_evenly((3, 3));
-    for (panel_index, (area, panel)) in areas.iter().zip(&panels).enumerate() {
+    let (first_row, rest) = root.split_vertically(row_height);
+    let (second_row, rest) = rest.split_vertically(row_height);
+    let (third_row, key_area) = rest.split_vertically(row_height);
+    let mut areas = Vec::new();
+    for row_area in [first_row, second_row, third_row] {
+        areas.extend(row_area.split_evenly((1, 3)));
+    }
+    for (area, panel) in areas.iter().zip(&panels) {
         let mut finite: Vec<f64> = Vec::new();
         for row in rows {
             if let Some(m) = &row.metrics {
@@ -170,29 +184,30 @@ pub fn write_figure(path: &Path, campaign: &str, rows: &[RunRow]) -> Result<(), 
         let mut chart = ChartBuilder::on(area)
             .caption(&panel.title, ("sans-serif", 18))
             .margin(8)
-            .x_label_area_size(label_area)
+            .x_label_area_size(35)
             .y_label_area_size(75)
-            .build_cartesian_2d((0..cases).into_segmented(), (low..high).log_scale())
+            .build_cartesian_2d(
+                // A segmented integer range includes its end: `0..cases - 1` is `cases` segments
+                // (and `0..0` would have no width, so a single case gets a spare segment).
+                (0..cases.max(2) - 1).into_segmented(),
+                (low..high).log_scale(),
+            )
             .map_err(|e| e.to_string())?;
         let label_text = |value: &SegmentValue<usize>| match value {
-            SegmentValue::CenterOf(index) if index % every == 0 => {
-                labels.get(*index).cloned().unwrap_or_default()
+            SegmentValue::CenterOf(index) if *index < cases && index % every == 0 => {
+                index.to_string()
             }
             _ => String::new(),
         };
         chart
             .configure_mesh()
             .disable_x_mesh()
+            .light_line_style(WHITE)
             .x_labels(cases + 1)
             .x_label_formatter(&label_text)
-            .x_label_style(
-                TextStyle::from(
-                    ("sans-serif", 13)
-                        .into_font()
-                        .transform(FontTransform::Rotate90),
-                )
-                .pos(Pos::new(HPos::Left, VPos::Center)),
-            )
+            .x_desc("case (see the key below)")
+            .y_labels(8)
+            .y_label_formatter(&|value| compact(*value))
             .y_desc(panel.unit)
             .draw()
             .map_err(|e| e.to_string())?;
@@ -220,17 +235,11 @@ pub fn write_figure(path: &Path, campaign: &str, rows: &[RunRow]) -> Result<(), 
                     colour.mix(0.35).stroke_width(1),
                 ))
                 .map_err(|e| e.to_string())?;
-            let size = 4 + (which % 3) as i32;
-            let series = chart
+            chart
                 .draw_series(points.iter().map(|&(index, value)| {
-                    EmptyElement::at((at(index), value)) + marker(which, size, colour)
+                    EmptyElement::at((at(index), value)) + marker(which, colour)
                 }))
                 .map_err(|e| e.to_string())?;
-            if panel_index == 0 {
-                series.label(*controller).legend(move |(x, y)| {
-                    EmptyElement::at((x + 9, y)) + marker(which, size, colour)
-                });
-            }
             let top = high / 1.25;
             chart
                 .draw_series(
@@ -240,15 +249,43 @@ pub fn write_figure(path: &Path, campaign: &str, rows: &[RunRow]) -> Result<(), 
                 )
                 .map_err(|e| e.to_string())?;
         }
-        if panel_index == 0 {
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::UpperRight)
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .draw()
-                .map_err(|e| e.to_string())?;
-        }
+    }
+
+    // The key: the controllers' markers on one line, then the cases in columns.
+    let font = ("sans-serif", 15).into_font();
+    let mut x = 20i32;
+    for (which, controller) in controllers.iter().enumerate() {
+        let colour = COLOURS[which % COLOURS.len()];
+        key_area
+            .draw(
+                &(EmptyElement::at((x + 8, 25))
+                    + marker(which, colour)
+                    + Text::new(controller.to_string(), (16, -8), font.clone())),
+            )
+            .map_err(|e| e.to_string())?;
+        x += 40 + 9 * controller.len() as i32;
+    }
+    key_area
+        .draw(&Text::new(
+            "x at the top of a panel = diverged",
+            (x + 20, 17),
+            font.clone(),
+        ))
+        .map_err(|e| e.to_string())?;
+    let per_column = cases.div_ceil(key_columns);
+    for (index, label) in labels.iter().enumerate() {
+        let column = (index / per_column) as i32;
+        let line = (index % per_column) as i32;
+        key_area
+            .draw(&Text::new(
+                format!("{index:>3}  {label}"),
+                (
+                    20 + column * key_column_px as i32,
+                    55 + line * key_line_px as i32,
+                ),
+                font.clone(),
+            ))
+            .map_err(|e| e.to_string())?;
     }
     root.present().map_err(|e| e.to_string())
 }
@@ -257,9 +294,9 @@ pub fn write_figure(path: &Path, campaign: &str, rows: &[RunRow]) -> Result<(), 
 /// hollow circles and triangles, by turns.
 fn marker<DB: DrawingBackend>(
     which: usize,
-    size: i32,
     colour: RGBColor,
 ) -> DynElement<'static, DB, (i32, i32)> {
+    let size = 4 + (which % 3) as i32;
     match which % 4 {
         0 => Circle::new((0, 0), size, colour.filled()).into_dyn(),
         1 => TriangleMarker::new((0, 0), size + 2, colour.filled()).into_dyn(),

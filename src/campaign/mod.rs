@@ -20,23 +20,19 @@ use std::time::Instant;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::config::ConfigError;
+use crate::config::{ConfigError, LoadedScenario};
 use crate::sitl::{run_inprocess, RunOptions, SitlError};
 pub use config::{CampaignFile, CampaignPlan, NoiseProfile, RunCase, RunSpec, Variations};
 pub use summary::{merge_parts, read_part, render_table, write_csv, CampaignPart};
 
+/// Why a campaign could not run or be merged. Every message is complete on its own (the
+/// underlying error is part of it, not a separate `source`), so it prints once.
 #[derive(Debug, thiserror::Error)]
 pub enum CampaignError {
-    #[error("cannot read {path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
-    #[error("cannot write {path}: {source}")]
-    Write {
-        path: String,
-        source: std::io::Error,
-    },
+    #[error("cannot read {path}: {error}")]
+    Io { path: String, error: std::io::Error },
+    #[error("cannot write {path}: {error}")]
+    Write { path: String, error: std::io::Error },
     #[error("{path}: {message}")]
     Syntax { path: String, message: String },
     #[error("{path}: {message}")]
@@ -44,16 +40,16 @@ pub enum CampaignError {
     /// A `deny_unknown_fields` or type error, with the dotted key.
     #[error(transparent)]
     Config(#[from] ConfigError),
-    #[error("{campaign}: base scenario with the campaign's `set`: {source}")]
+    #[error("{campaign}: base scenario with the campaign's `set`: {error}")]
     Scenario {
         campaign: String,
-        source: ConfigError,
+        error: ConfigError,
     },
-    #[error("run {index} ({case}): {source}")]
+    #[error("run {index} ({case}): {error}")]
     RunConfig {
         index: usize,
         case: String,
-        source: ConfigError,
+        error: ConfigError,
     },
     #[error("--shard {given}: {message}")]
     Shard { given: String, message: String },
@@ -163,10 +159,9 @@ impl RunRow {
 }
 
 /// Runs one scenario; a controller that diverges makes a row, not an error.
-fn run_one(plan: &CampaignPlan, run: &RunSpec) -> Result<RunRow, CampaignError> {
-    let loaded = plan.load_run(run)?;
+fn run_one(run: &RunSpec, loaded: &LoadedScenario) -> RunRow {
     let started = Instant::now();
-    let result = run_inprocess(&loaded, RunOptions::default());
+    let result = run_inprocess(loaded, RunOptions::default());
     let wall_time_s = started.elapsed().as_secs_f64();
     let (diverged, error, metrics) = match result {
         Ok(outcome) => {
@@ -186,46 +181,47 @@ fn run_one(plan: &CampaignPlan, run: &RunSpec) -> Result<RunRow, CampaignError> 
         // does not throw away the others, but not counted as divergence.
         Err(error) => (false, Some(error.to_string()), None),
     };
-    Ok(RunRow {
+    RunRow {
         index: run.index,
         case: run.case.clone(),
         diverged,
         error,
         metrics,
         wall_time_s,
-    })
+    }
 }
 
 /// Runs the runs of `shard` on `pool`, calling `on_done` after each (from the worker threads).
-/// Every run's scenario is checked before the first run starts, so a bad variation fails the
-/// campaign at once. Rows come back in run order, whatever order the threads finished in.
+/// Every run's scenario, in every shard, is checked before the first run starts, so a bad
+/// variation fails the campaign at once and fails every shard alike. Rows come back in run
+/// order, whatever order the threads finished in.
 pub fn run_campaign(
     plan: &CampaignPlan,
     shard: Shard,
     pool: &rayon::ThreadPool,
     on_done: &(dyn Fn(&RunRow) + Sync),
 ) -> Result<Vec<RunRow>, CampaignError> {
+    let mut selected: Vec<(&RunSpec, LoadedScenario)> = Vec::new();
     for run in &plan.runs {
-        plan.load_run(run)?;
+        let loaded = plan.load_run(run)?;
+        if shard.contains(run.index) {
+            selected.push((run, loaded));
+        }
     }
-    let selected: Vec<&RunSpec> = plan
-        .runs
-        .iter()
-        .filter(|run| shard.contains(run.index))
-        .collect();
-    pool.install(|| {
+    let rows = pool.install(|| {
         selected
             .par_iter()
             // One run per task: runs take 0.1-1 s, so splitting finer buys nothing and coarser
             // batches would leave a core idle at the end.
             .with_max_len(1)
-            .map(|run| {
-                let row = run_one(plan, run)?;
+            .map(|(run, loaded)| {
+                let row = run_one(run, loaded);
                 on_done(&row);
-                Ok(row)
+                row
             })
             .collect()
-    })
+    });
+    Ok(rows)
 }
 
 /// A rayon pool of `threads` workers (0 = one per core, or `RAYON_NUM_THREADS`).
@@ -249,16 +245,16 @@ pub fn part_file_name(shard: Shard) -> String {
 }
 
 fn write_file(path: &Path, contents: &[u8]) -> Result<(), CampaignError> {
-    std::fs::write(path, contents).map_err(|source| CampaignError::Write {
+    std::fs::write(path, contents).map_err(|error| CampaignError::Write {
         path: path.display().to_string(),
-        source,
+        error,
     })
 }
 
 pub fn create_dir(dir: &Path) -> Result<(), CampaignError> {
-    std::fs::create_dir_all(dir).map_err(|source| CampaignError::Write {
+    std::fs::create_dir_all(dir).map_err(|error| CampaignError::Write {
         path: dir.display().to_string(),
-        source,
+        error,
     })
 }
 
@@ -285,9 +281,9 @@ pub fn write_results(
     written.push(table);
     let csv = dir.join(CSV_FILE);
     let mut text = Vec::new();
-    write_csv(&mut text, &part.rows).map_err(|source| CampaignError::Write {
+    write_csv(&mut text, &part.rows).map_err(|error| CampaignError::Write {
         path: csv.display().to_string(),
-        source,
+        error,
     })?;
     write_file(&csv, &text)?;
     written.push(csv);

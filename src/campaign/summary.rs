@@ -43,9 +43,9 @@ impl CampaignPart {
 /// Reads a part written by `auvpilot campaign --shard` (or a `runs.json`).
 pub fn read_part(path: &Path) -> Result<CampaignPart, CampaignError> {
     let shown = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| CampaignError::Io {
+    let text = std::fs::read_to_string(path).map_err(|error| CampaignError::Io {
         path: shown.clone(),
-        source,
+        error,
     })?;
     let part: CampaignPart = serde_json::from_str(&text).map_err(|error| CampaignError::Part {
         path: shown.clone(),
@@ -144,7 +144,7 @@ pub fn merge_parts(parts: Vec<(PathBuf, CampaignPart)>) -> Result<CampaignPart, 
 }
 
 /// Four significant digits, fixed-point where that reads well, else scientific.
-fn compact(value: f64) -> String {
+pub(super) fn compact(value: f64) -> String {
     if value == 0.0 {
         return "0".to_string();
     }

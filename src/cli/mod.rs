@@ -1,5 +1,8 @@
 //! Argument parsing and the subcommands' glue. `anyhow` lives here only.
 
+mod campaign;
+mod serve;
+mod sim;
 mod sitl;
 
 use clap::{Parser, Subcommand};
@@ -19,6 +22,12 @@ pub struct Cli {
 pub enum Command {
     /// Headless run of a scenario (simulator and autopilot in lockstep) with a report.
     Sitl(sitl::SitlArgs),
+    /// Robustness campaign: a scenario under every combination of variations, in parallel.
+    Campaign(campaign::CampaignArgs),
+    /// The service: fly the plant at the configured address over the MAVLink vehicle link.
+    Serve(serve::ServeArgs),
+    /// The simulator endpoint: the plant on a MAVLink UDP socket (lockstep or real time).
+    Sim(sim::SimArgs),
 }
 
 pub fn init_logging() {
@@ -33,5 +42,8 @@ pub fn init_logging() {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Sitl(args) => sitl::run(args),
+        Command::Campaign(args) => campaign::run(args),
+        Command::Serve(args) => serve::run(args),
+        Command::Sim(args) => sim::run(args),
     }
 }

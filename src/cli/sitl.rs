@@ -5,12 +5,14 @@ use std::io::IsTerminal;
 use std::path::PathBuf;
 
 use anyhow::Context;
-use clap::Args;
+use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use auvpilot::config::{LoadedScenario, Scenario};
 use auvpilot::control::ControllerKind;
+use auvpilot::gcs::GcsFlags;
 use auvpilot::sitl::report::write_trace;
+use auvpilot::sitl::udp::{run_udp_with_gcs, UdpPacing};
 use auvpilot::sitl::{figures, run_inprocess, RunOptions, RunOutcome};
 
 #[derive(Debug, Args)]
@@ -35,6 +37,45 @@ pub struct SitlArgs {
     /// Skip drawing figures with --out.
     #[arg(long)]
     pub no_figures: bool,
+    /// How the simulator and the autopilot talk: in-process structs, or MAVLink over loopback
+    /// UDP sockets (default inproc; udp with --realtime).
+    #[arg(long, value_enum)]
+    pub transport: Option<Transport>,
+    /// Run the plant on the wall clock (over UDP) instead of in lockstep.
+    #[arg(long)]
+    pub realtime: bool,
+    /// With --realtime: this many times faster than the wall clock.
+    #[arg(long, default_value_t = 1.0, requires = "realtime")]
+    pub speedup: f64,
+    /// With --realtime: the GCS link (the vehicle then starts disarmed in MANUAL and waits for
+    /// a ground station to upload a mission, arm and start it).
+    #[command(flatten)]
+    pub gcs: GcsFlags,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Transport {
+    Inproc,
+    Udp,
+}
+
+/// The transport and pacing the flags ask for.
+fn pacing(args: &SitlArgs) -> anyhow::Result<Option<UdpPacing>> {
+    match (args.transport, args.realtime) {
+        (Some(Transport::Inproc), true) => {
+            anyhow::bail!("--realtime runs over UDP: drop --transport inproc")
+        }
+        (_, true) => {
+            if !(args.speedup.is_finite() && args.speedup > 0.0) {
+                anyhow::bail!("--speedup {}: must be > 0", args.speedup);
+            }
+            Ok(Some(UdpPacing::Realtime {
+                speedup: args.speedup,
+            }))
+        }
+        (Some(Transport::Udp), false) => Ok(Some(UdpPacing::Lockstep)),
+        (_, false) => Ok(None),
+    }
 }
 
 fn load(args: &SitlArgs, controller: Option<&str>) -> anyhow::Result<LoadedScenario> {
@@ -51,7 +92,11 @@ fn load(args: &SitlArgs, controller: Option<&str>) -> anyhow::Result<LoadedScena
     Ok(Scenario::load(&args.scenario, &overrides)?)
 }
 
-fn run_with_progress(loaded: &LoadedScenario) -> anyhow::Result<RunOutcome> {
+fn run_with_progress(
+    loaded: &LoadedScenario,
+    pacing: Option<UdpPacing>,
+    gcs: Option<&auvpilot::gcs::GcsConfig>,
+) -> anyhow::Result<RunOutcome> {
     let bar = if std::io::stderr().is_terminal() {
         let bar = ProgressBar::new(0);
         bar.set_style(
@@ -73,24 +118,40 @@ fn run_with_progress(loaded: &LoadedScenario) -> anyhow::Result<RunOutcome> {
             bar.set_position(done);
         }
     };
-    let outcome = run_inprocess(
-        loaded,
-        RunOptions {
-            progress: Some(&mut update),
-        },
-    );
+    let options = RunOptions {
+        progress: Some(&mut update),
+    };
+    let outcome = match pacing {
+        None => run_inprocess(loaded, options).map(|outcome| (outcome, None)),
+        Some(pacing) => run_udp_with_gcs(loaded, pacing, options, gcs.cloned())
+            .map(|outcome| (outcome.run.clone(), Some(outcome.link_summary()))),
+    };
     if let Some(bar) = &bar {
         bar.finish_and_clear();
     }
-    Ok(outcome?)
+    let (outcome, link_summary) = outcome?;
+    if let Some(summary) = link_summary {
+        // The link's own figures (latency, counters) go to stderr: stdout keeps the report.
+        eprintln!("{summary}");
+    }
+    Ok(outcome)
 }
 
 pub fn run(args: SitlArgs) -> anyhow::Result<()> {
     if args.compare {
         return compare(&args);
     }
+    let pacing = pacing(&args)?;
+    let gcs = args.gcs.apply(None);
+    if let Some(gcs) = &gcs {
+        if !args.realtime {
+            anyhow::bail!("--gcs-listen / --gcs-target / --gcs-origin need --realtime");
+        }
+        gcs.validate()
+            .map_err(|message| anyhow::anyhow!("GCS link: {message}"))?;
+    }
     let loaded = load(&args, args.controller.as_deref())?;
-    let outcome = run_with_progress(&loaded)?;
+    let outcome = run_with_progress(&loaded, pacing, gcs.as_ref())?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&outcome.report)?);
     } else {
@@ -126,6 +187,7 @@ fn write_outputs(dir: &PathBuf, outcome: &RunOutcome, with_figures: bool) -> any
 }
 
 fn compare(args: &SitlArgs) -> anyhow::Result<()> {
+    let pacing = pacing(args)?;
     println!(
         "{:<10} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8} {:>8}",
         "controller",
@@ -144,7 +206,7 @@ fn compare(args: &SitlArgs) -> anyhow::Result<()> {
     );
     for kind in ControllerKind::ALL {
         let loaded = load(args, Some(kind.name()))?;
-        match run_with_progress(&loaded) {
+        match run_with_progress(&loaded, pacing, None) {
             Ok(outcome) => {
                 let r = &outcome.report;
                 let m = &r.metrics;

@@ -12,22 +12,28 @@ struct AxisAccumulator {
     max_abs: f64,
 }
 
-/// A second-order Butterworth low-pass (bilinear transform), per axis, used to split each wrench
-/// component into content below and above its cut-off.
+/// A second-order Butterworth section (bilinear transform), per axis. A low-pass and a
+/// high-pass at the same cut-off split each wrench component into its content below and above
+/// it (`x - lowpass(x)` would not do: the low-pass's phase lag leaks slow content into it).
 #[derive(Debug, Clone, Copy, PartialEq)]
-struct LowPass {
+struct Biquad {
     b: [f64; 3],
     a: [f64; 2],
     state: [Vector3<f64>; 2],
 }
 
-impl LowPass {
-    fn new(cutoff_hz: f64, dt_s: f64) -> Self {
+impl Biquad {
+    fn butterworth(cutoff_hz: f64, dt_s: f64, high_pass: bool) -> Self {
         let k = (std::f64::consts::PI * cutoff_hz * dt_s).tan();
         let norm = 1.0 / (1.0 + std::f64::consts::SQRT_2 * k + k * k);
-        let b0 = k * k * norm;
-        LowPass {
-            b: [b0, 2.0 * b0, b0],
+        let b = if high_pass {
+            [norm, -2.0 * norm, norm]
+        } else {
+            let b0 = k * k * norm;
+            [b0, 2.0 * b0, b0]
+        };
+        Biquad {
+            b,
             a: [
                 2.0 * (k * k - 1.0) * norm,
                 (1.0 - std::f64::consts::SQRT_2 * k + k * k) * norm,
@@ -44,10 +50,13 @@ impl LowPass {
         output
     }
 
+    /// Starts from steady state at a constant input `value`, so that the first samples carry
+    /// no artificial step.
     fn prime(&mut self, value: &Vector3<f64>) {
-        // Start from steady state at `value` so the first samples carry no artificial step.
-        self.state[1] = value * self.b[2] - value * self.a[1];
-        self.state[0] = value * (1.0 - self.b[0]);
+        let dc_gain = (self.b[0] + self.b[1] + self.b[2]) / (1.0 + self.a[0] + self.a[1]);
+        let output = value * dc_gain;
+        self.state[1] = value * self.b[2] - output * self.a[1];
+        self.state[0] = value * self.b[1] - output * self.a[0] + self.state[1];
     }
 }
 
@@ -64,8 +73,9 @@ pub struct MetricsAccumulator {
     total_variation: Vector3<f64>,
     first_metric_time_s: Option<f64>,
     last_time_s: f64,
-    low_pass: LowPass,
-    low_pass_primed: bool,
+    low_pass: Biquad,
+    high_pass: Biquad,
+    filters_primed: bool,
     low_sum_squares: Vector3<f64>,
     high_sum_squares: Vector3<f64>,
     quiet_sum_wrench: Vector3<f64>,
@@ -126,8 +136,9 @@ impl MetricsAccumulator {
             total_variation: Vector3::zeros(),
             first_metric_time_s: None,
             last_time_s: 0.0,
-            low_pass: LowPass::new(1.0, dt_s),
-            low_pass_primed: false,
+            low_pass: Biquad::butterworth(1.0, dt_s, false),
+            high_pass: Biquad::butterworth(1.0, dt_s, true),
+            filters_primed: false,
             low_sum_squares: Vector3::zeros(),
             high_sum_squares: Vector3::zeros(),
             quiet_sum_wrench: Vector3::zeros(),
@@ -178,12 +189,13 @@ impl MetricsAccumulator {
             self.first_metric_time_s = Some(time_s);
         }
         self.last_time_s = time_s;
-        if !self.low_pass_primed {
+        if !self.filters_primed {
             self.low_pass.prime(wrench);
-            self.low_pass_primed = true;
+            self.high_pass.prime(wrench);
+            self.filters_primed = true;
         }
         let low = self.low_pass.filter(wrench);
-        let high = wrench - low;
+        let high = self.high_pass.filter(wrench);
         self.low_sum_squares += low.component_mul(&low);
         self.high_sum_squares += high.component_mul(&high);
     }
@@ -283,7 +295,7 @@ mod tests {
         assert_eq!(summary.max_abs_wrench, [4.0, 1.0, 0.0]);
         assert!((summary.saturated_fraction - 1.0 / 3.0).abs() < 1e-12);
         // sigma_max of [[3,0,0],[-4,0,1]]: sqrt of the largest eigenvalue of E^T E.
-        let gram = Matrix3::new(25.0, 0.0, -4.0, 0.0, 0.0, 0.0, -4.0, 0.0, 1.0);
+        let gram = Matrix3::<f64>::new(25.0, 0.0, -4.0, 0.0, 0.0, 0.0, -4.0, 0.0, 1.0);
         let expected = gram.symmetric_eigenvalues().max().sqrt();
         assert!((summary.metrics.combined.sigma_max - expected).abs() < 1e-12);
     }

@@ -5,6 +5,7 @@
 pub mod figures;
 pub mod metrics;
 pub mod report;
+pub mod udp;
 
 use std::time::Instant;
 

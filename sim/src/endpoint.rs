@@ -1,0 +1,1044 @@
+//! The simulator endpoint: the plant on the vehicle link, MAVLink 2 over one UDP socket.
+//!
+//! Each step it sends one datagram holding AUV_STATE (double precision, time in us), ATTITUDE
+//! and LOCAL_POSITION_NED (f32, time in ms), stamped with simulation time, and it applies the
+//! HIL_ACTUATOR_CONTROLS it receives (per-thruster commands in [-1, 1], exactly the f32 values
+//! received, through [`Simulator::step_with_commands`]). AUV_WRENCH_SETPOINT is counted and
+//! kept for visibility only. It sends HEARTBEAT at 1 Hz of wall-clock time.
+//!
+//! Pacing:
+//! - lockstep (the default): it advances to `t + dt` only when the setpoint stamped `t` has
+//!   arrived. It re-sends the state of `t` when no setpoint came within a short wall-clock retry
+//!   interval, so a lost datagram or a restarted autopilot does not deadlock the pair. A setpoint
+//!   stamped with any other time is ignored (and counted).
+//! - real time: it advances on the wall clock (`speedup` times faster), from the moment its peer
+//!   is known, and holds the last setpoint; it sends the state of every step.
+//!
+//! The peer is the first address that sends a valid MAVLink frame (the autopilot's heartbeat or
+//! setpoint). Another address takes over only once the peer has been silent for
+//! `peer_timeout`; until then its datagrams are counted and dropped. Garbage, truncated or
+//! corrupted frames, and setpoints with non-finite or out-of-range commands are counted and never
+//! change the plant.
+//!
+//! A lost sample (the environment's `sample_loss_rate`) is not sent: the plant steps on with the
+//! held setpoint, exactly as the in-process SITL runner does, so the two stay bit-identical.
+//!
+//! [`SimCore`] is the sans-IO state machine (datagrams and wall-clock instants in, datagrams
+//! out); [`run_endpoint`] drives it over a tokio `UdpSocket`.
+
+use std::net::SocketAddr;
+use std::ops::Range;
+use std::time::{Duration, Instant};
+
+use auvpilot_dialect::auvpilot::{
+    MavAutopilot, MavModeFlag, MavState, MavType, ATTITUDE_DATA, AUV_STATE_DATA,
+    AUV_WRENCH_SETPOINT_DATA, HEARTBEAT_DATA, HIL_ACTUATOR_CONTROLS_DATA, LOCAL_POSITION_NED_DATA,
+};
+use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage};
+use tokio::net::UdpSocket;
+use tokio::sync::watch;
+
+use crate::simulator::{MeasuredState, Simulator};
+
+/// The plant's MAVLink identity (component MAV_COMP_ID_IMU: where the vehicle state comes from).
+pub const PLANT_SYSTEM_ID: u8 = 1;
+pub const PLANT_COMPONENT_ID: u8 = 200;
+/// Actuator channels of HIL_ACTUATOR_CONTROLS.
+pub const CONTROL_CHANNELS: usize = 16;
+
+/// How the plant advances.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Pacing {
+    /// Step `t -> t + dt` when the setpoint for `t` has arrived.
+    Lockstep,
+    /// Step on the wall clock, `speedup` times faster, holding the last setpoint.
+    Realtime { speedup: f64 },
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct EndpointConfig {
+    pub pacing: Pacing,
+    /// Stop after this many steps (`None`: run until shut down).
+    pub max_steps: Option<u64>,
+    /// Lockstep: re-send the current state when no setpoint came for this long.
+    pub retry_interval: Duration,
+    pub heartbeat_interval: Duration,
+    /// A new address may take the link over once the peer has been silent this long.
+    pub peer_timeout: Duration,
+    /// Real time: the most wall-clock time caught up at once after a stall; beyond it the
+    /// plant's clock is re-based (counted as `stalls`).
+    pub max_catch_up: Duration,
+}
+
+impl Default for EndpointConfig {
+    fn default() -> Self {
+        EndpointConfig {
+            pacing: Pacing::Lockstep,
+            max_steps: None,
+            retry_interval: Duration::from_millis(20),
+            heartbeat_interval: Duration::from_secs(1),
+            peer_timeout: Duration::from_secs(1),
+            max_catch_up: Duration::from_millis(250),
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum EndpointError {
+    #[error("endpoint: {0}")]
+    Config(String),
+    #[error("socket: {0}")]
+    Io(#[from] std::io::Error),
+}
+
+/// What the endpoint did with what it received.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct EndpointCounters {
+    pub datagrams: u64,
+    pub steps: u64,
+    pub states_sent: u64,
+    pub state_resends: u64,
+    pub setpoints_applied: u64,
+    pub wrench_setpoints: u64,
+    pub heartbeats: u64,
+    /// Stretches of bytes that are no valid frame, plus CRC-valid frames that do not decode.
+    pub garbled: u64,
+    pub wrong_source: u64,
+    /// Setpoints stamped with a time they cannot answer (lockstep: not the current state's).
+    pub stale_setpoints: u64,
+    pub nonfinite_setpoints: u64,
+    pub out_of_range_setpoints: u64,
+    /// Valid frames of messages the plant does not use.
+    pub ignored: u64,
+    /// Samples lost on purpose (the environment's `sample_loss_rate`).
+    pub samples_lost: u64,
+    pub peer_changes: u64,
+    pub send_errors: u64,
+    /// Real time: times the plant fell more than `max_catch_up` behind the wall clock.
+    pub stalls: u64,
+}
+
+impl EndpointCounters {
+    /// Everything refused.
+    pub fn rejected(&self) -> u64 {
+        self.garbled
+            + self.wrong_source
+            + self.stale_setpoints
+            + self.nonfinite_setpoints
+            + self.out_of_range_setpoints
+    }
+}
+
+impl EndpointCounters {
+    /// What was refused that a healthy link never produces (a lockstep re-send can draw one
+    /// late answer each, which is stale but harmless).
+    pub fn suspicious(&self) -> u64 {
+        self.rejected() - self.stale_setpoints.min(self.state_resends)
+    }
+}
+
+impl std::fmt::Display for EndpointCounters {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "datagrams={} steps={} states_sent={} state_resends={} setpoints_applied={} \
+             wrench_setpoints={} heartbeats={} garbled={} wrong_source={} stale_setpoints={} \
+             nonfinite_setpoints={} out_of_range_setpoints={} ignored={} samples_lost={} \
+             peer_changes={} send_errors={} stalls={}",
+            self.datagrams,
+            self.steps,
+            self.states_sent,
+            self.state_resends,
+            self.setpoints_applied,
+            self.wrench_setpoints,
+            self.heartbeats,
+            self.garbled,
+            self.wrong_source,
+            self.stale_setpoints,
+            self.nonfinite_setpoints,
+            self.out_of_range_setpoints,
+            self.ignored,
+            self.samples_lost,
+            self.peer_changes,
+            self.send_errors,
+            self.stalls
+        )
+    }
+}
+
+/// The setpoint the plant holds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HeldSetpoint {
+    /// The state time it answered.
+    pub time_usec: u64,
+    pub controls: [f32; CONTROL_CHANNELS],
+}
+
+/// Handed to a [`StepObserver`] just before each plant step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepInfo {
+    /// Index of the step about to run (the plant is at `index * dt`).
+    pub index: u64,
+    /// State time of the setpoint applied over this step (`None`: none received yet, zero
+    /// commands).
+    pub setpoint_time_usec: Option<u64>,
+    /// This step's sample was lost (not sent): the held setpoint is applied.
+    pub sample_lost: bool,
+}
+
+/// Watches the plant step by step (the SITL runner records its report from here).
+pub trait StepObserver {
+    /// Called with the plant at the start of a step, before it is integrated.
+    fn before_step(&mut self, simulator: &Simulator, info: &StepInfo);
+}
+
+impl StepObserver for () {
+    fn before_step(&mut self, _simulator: &Simulator, _info: &StepInfo) {}
+}
+
+/// Datagrams to send, in order, in one reused buffer.
+#[derive(Debug, Default)]
+pub struct Outbox {
+    bytes: Vec<u8>,
+    datagrams: Vec<(SocketAddr, Range<usize>)>,
+}
+
+impl Outbox {
+    /// Appends one datagram to `to`, written by `write`.
+    pub fn push_with(&mut self, to: SocketAddr, write: impl FnOnce(&mut Vec<u8>)) {
+        let start = self.bytes.len();
+        write(&mut self.bytes);
+        self.datagrams.push((to, start..self.bytes.len()));
+    }
+
+    pub fn iter(&self) -> impl Iterator<Item = (SocketAddr, &[u8])> {
+        self.datagrams
+            .iter()
+            .map(|(to, range)| (*to, &self.bytes[range.clone()]))
+    }
+
+    pub fn len(&self) -> usize {
+        self.datagrams.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.datagrams.is_empty()
+    }
+
+    pub fn clear(&mut self) {
+        self.bytes.clear();
+        self.datagrams.clear();
+    }
+}
+
+/// State time of a measurement in microseconds, rounded exactly as the autopilot's
+/// `StateSample::from_measured` does.
+pub fn time_usec_of(measured: &MeasuredState) -> u64 {
+    (measured.time_s * 1e6).round() as u64
+}
+
+/// The three state messages of one measurement.
+pub fn state_messages(measured: &MeasuredState) -> [MavMessage; 3] {
+    let time_usec = time_usec_of(measured);
+    let time_boot_ms = (time_usec / 1000) as u32;
+    [
+        MavMessage::AUV_STATE(AUV_STATE_DATA {
+            time_usec,
+            x: measured.north_m,
+            y: measured.east_m,
+            yaw: measured.yaw_rad,
+            vx: measured.north_velocity_m_s,
+            vy: measured.east_velocity_m_s,
+            yawspeed: measured.yaw_rate_rad_s,
+        }),
+        MavMessage::ATTITUDE(ATTITUDE_DATA {
+            time_boot_ms,
+            roll: 0.0,
+            pitch: 0.0,
+            yaw: measured.yaw_rad as f32,
+            rollspeed: 0.0,
+            pitchspeed: 0.0,
+            yawspeed: measured.yaw_rate_rad_s as f32,
+        }),
+        MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+            time_boot_ms,
+            x: measured.north_m as f32,
+            y: measured.east_m as f32,
+            z: 0.0,
+            vx: measured.north_velocity_m_s as f32,
+            vy: measured.east_velocity_m_s as f32,
+            vz: 0.0,
+        }),
+    ]
+}
+
+fn plant_heartbeat() -> MavMessage {
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: MavType::MAV_TYPE_SUBMARINE,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+        // Explicit: the generated default would claim SAFETY_ARMED.
+        base_mode: MavModeFlag::empty(),
+        system_status: MavState::MAV_STATE_ACTIVE,
+        mavlink_version: 3,
+    })
+}
+
+/// The plant side of the vehicle link as a sans-IO state machine.
+#[derive(Debug)]
+pub struct SimCore {
+    simulator: Simulator,
+    config: EndpointConfig,
+    encoder: Encoder,
+    channels: usize,
+    peer: Option<SocketAddr>,
+    peer_heard: Instant,
+    /// The encoded state of the current step (lockstep re-sends these bytes).
+    state_datagram: Vec<u8>,
+    /// Time of the newest measured state.
+    state_time_usec: Option<u64>,
+    /// Lockstep: the current state is out and its setpoint has not arrived.
+    awaiting: bool,
+    sent_at: Instant,
+    held: Option<HeldSetpoint>,
+    /// The current step's sample was lost.
+    current_lost: bool,
+    started: bool,
+    /// Real time: the wall-clock instant of step `epoch_step`.
+    epoch: Option<(Instant, u64)>,
+    next_heartbeat: Instant,
+    finished: bool,
+    counters: EndpointCounters,
+    last_wrench: Option<AUV_WRENCH_SETPOINT_DATA>,
+}
+
+impl SimCore {
+    pub fn new(
+        simulator: Simulator,
+        config: EndpointConfig,
+        now: Instant,
+    ) -> Result<Self, EndpointError> {
+        if let Pacing::Realtime { speedup } = config.pacing {
+            if !(speedup.is_finite() && speedup > 0.0) {
+                return Err(EndpointError::Config(format!(
+                    "speedup = {speedup}: must be > 0"
+                )));
+            }
+        }
+        if !(simulator.dt_s().is_finite() && simulator.dt_s() > 0.0) {
+            return Err(EndpointError::Config(format!(
+                "dt_s = {}: must be > 0",
+                simulator.dt_s()
+            )));
+        }
+        let channels = simulator.allocation.channels.min(CONTROL_CHANNELS);
+        let finished = config.max_steps == Some(simulator.step_index());
+        Ok(SimCore {
+            simulator,
+            config,
+            encoder: Encoder::new(PLANT_SYSTEM_ID, PLANT_COMPONENT_ID),
+            channels,
+            peer: None,
+            peer_heard: now,
+            state_datagram: Vec::with_capacity(256),
+            state_time_usec: None,
+            awaiting: false,
+            sent_at: now,
+            held: None,
+            current_lost: false,
+            started: false,
+            epoch: None,
+            next_heartbeat: now,
+            finished,
+            counters: EndpointCounters::default(),
+            last_wrench: None,
+        })
+    }
+
+    pub fn simulator(&self) -> &Simulator {
+        &self.simulator
+    }
+
+    pub fn config(&self) -> &EndpointConfig {
+        &self.config
+    }
+
+    pub fn counters(&self) -> &EndpointCounters {
+        &self.counters
+    }
+
+    pub fn peer(&self) -> Option<SocketAddr> {
+        self.peer
+    }
+
+    /// Time of the newest state, in microseconds.
+    pub fn state_time_usec(&self) -> Option<u64> {
+        self.state_time_usec
+    }
+
+    pub fn held(&self) -> Option<&HeldSetpoint> {
+        self.held.as_ref()
+    }
+
+    /// The last AUV_WRENCH_SETPOINT received from the peer.
+    pub fn last_wrench(&self) -> Option<&AUV_WRENCH_SETPOINT_DATA> {
+        self.last_wrench.as_ref()
+    }
+
+    /// `max_steps` reached (or [`SimCore::stop`]).
+    pub fn finished(&self) -> bool {
+        self.finished
+    }
+
+    /// Stops the plant: thrusters to zero, no more steps.
+    pub fn stop(&mut self) {
+        if let Some(held) = &mut self.held {
+            held.controls = [0.0; CONTROL_CHANNELS];
+        }
+        self.finished = true;
+    }
+
+    /// Counts a datagram the socket failed to send.
+    pub fn count_send_error(&mut self) {
+        self.counters.send_errors += 1;
+    }
+
+    /// When [`SimCore::on_timer`] has work next.
+    pub fn next_deadline(&self) -> Instant {
+        let mut deadline = self.next_heartbeat;
+        match self.config.pacing {
+            Pacing::Lockstep => {
+                if self.awaiting {
+                    deadline = deadline.min(self.sent_at + self.config.retry_interval);
+                }
+            }
+            Pacing::Realtime { speedup } => {
+                if let Some((epoch, epoch_step)) = self.epoch {
+                    let next = self.simulator.step_index() + 1 - epoch_step;
+                    let offset = Duration::from_secs_f64(next as f64 * self.dt_wall_s(speedup));
+                    deadline = deadline.min(epoch + offset);
+                }
+            }
+        }
+        deadline
+    }
+
+    fn dt_wall_s(&self, speedup: f64) -> f64 {
+        self.simulator.dt_s() / speedup
+    }
+
+    /// One datagram received from `source` at `now`.
+    pub fn on_datagram(
+        &mut self,
+        bytes: &[u8],
+        source: SocketAddr,
+        now: Instant,
+        observer: &mut impl StepObserver,
+        out: &mut Outbox,
+    ) {
+        self.counters.datagrams += 1;
+        let outcome = decode_datagram(bytes, None);
+        self.counters.garbled += (outcome.garbled + outcome.rejected.len()) as u64;
+        if outcome.frames.is_empty() {
+            return;
+        }
+        match self.peer {
+            None => {
+                tracing::info!(%source, "peer connected");
+                self.peer = Some(source);
+                self.peer_heard = now;
+            }
+            Some(peer) if peer == source => self.peer_heard = now,
+            Some(peer) => {
+                let silent = now.saturating_duration_since(self.peer_heard);
+                if silent <= self.config.peer_timeout {
+                    self.counters.wrong_source += 1;
+                    return;
+                }
+                tracing::info!(
+                    old = %peer,
+                    new = %source,
+                    silent_s = silent.as_secs_f64(),
+                    "peer silent: switching"
+                );
+                self.peer = Some(source);
+                self.peer_heard = now;
+                self.counters.peer_changes += 1;
+                if self.awaiting {
+                    self.resend(now, out);
+                }
+            }
+        }
+        if !self.started {
+            self.start(now, observer, out);
+        }
+        for (_, msg) in &outcome.frames {
+            match msg {
+                MavMessage::HIL_ACTUATOR_CONTROLS(data) => {
+                    self.on_setpoint(data, now, observer, out)
+                }
+                MavMessage::AUV_WRENCH_SETPOINT(data) => {
+                    self.counters.wrench_setpoints += 1;
+                    self.last_wrench = Some(data.clone());
+                }
+                MavMessage::HEARTBEAT(_) => self.counters.heartbeats += 1,
+                _ => self.counters.ignored += 1,
+            }
+        }
+    }
+
+    /// Timers: real-time steps, lockstep re-sends, heartbeats.
+    pub fn on_timer(&mut self, now: Instant, observer: &mut impl StepObserver, out: &mut Outbox) {
+        if let (Pacing::Realtime { speedup }, Some(_)) = (self.config.pacing, self.epoch) {
+            self.run_due_steps(speedup, now, observer, out);
+        }
+        if self.config.pacing == Pacing::Lockstep
+            && self.awaiting
+            && now.saturating_duration_since(self.sent_at) >= self.config.retry_interval
+        {
+            self.resend(now, out);
+        }
+        if now >= self.next_heartbeat {
+            if let Some(peer) = self.peer {
+                let encoder = &mut self.encoder;
+                out.push_with(peer, |bytes| {
+                    encoder.encode(&plant_heartbeat(), bytes);
+                });
+            }
+            self.next_heartbeat = now + self.config.heartbeat_interval;
+        }
+    }
+
+    fn start(&mut self, now: Instant, observer: &mut impl StepObserver, out: &mut Outbox) {
+        self.started = true;
+        self.next_heartbeat = now;
+        match self.config.pacing {
+            Pacing::Lockstep => self.next_lockstep_state(now, observer, out),
+            Pacing::Realtime { .. } => {
+                self.epoch = Some((now, self.simulator.step_index()));
+                self.measure_and_send(now, out);
+            }
+        }
+    }
+
+    fn on_setpoint(
+        &mut self,
+        data: &HIL_ACTUATOR_CONTROLS_DATA,
+        now: Instant,
+        observer: &mut impl StepObserver,
+        out: &mut Outbox,
+    ) {
+        if self.finished {
+            return;
+        }
+        let commands = &data.controls[..self.channels];
+        if commands.iter().any(|c| !c.is_finite()) {
+            self.counters.nonfinite_setpoints += 1;
+            return;
+        }
+        if commands.iter().any(|c| c.abs() > 1.0) {
+            self.counters.out_of_range_setpoints += 1;
+            return;
+        }
+        let setpoint = HeldSetpoint {
+            time_usec: data.time_usec,
+            controls: data.controls,
+        };
+        match self.config.pacing {
+            Pacing::Lockstep => {
+                if !self.awaiting || self.state_time_usec != Some(data.time_usec) {
+                    self.counters.stale_setpoints += 1;
+                    return;
+                }
+                self.held = Some(setpoint);
+                self.counters.setpoints_applied += 1;
+                self.awaiting = false;
+                self.advance(observer);
+                self.next_lockstep_state(now, observer, out);
+            }
+            Pacing::Realtime { .. } => {
+                let newest = self.state_time_usec.unwrap_or(0);
+                let older_than_held = self
+                    .held
+                    .is_some_and(|held| data.time_usec < held.time_usec);
+                if data.time_usec > newest || older_than_held {
+                    self.counters.stale_setpoints += 1;
+                    return;
+                }
+                self.held = Some(setpoint);
+                self.counters.setpoints_applied += 1;
+            }
+        }
+    }
+
+    /// Integrates one step with the held setpoint.
+    fn advance(&mut self, observer: &mut impl StepObserver) {
+        let info = StepInfo {
+            index: self.simulator.step_index(),
+            setpoint_time_usec: self.held.map(|held| held.time_usec),
+            sample_lost: self.current_lost,
+        };
+        observer.before_step(&self.simulator, &info);
+        let controls = self
+            .held
+            .map_or([0.0; CONTROL_CHANNELS], |held| held.controls);
+        self.simulator
+            .step_with_commands(&controls[..self.channels]);
+        self.counters.steps += 1;
+        if self.config.max_steps == Some(self.simulator.step_index()) {
+            self.finished = true;
+        }
+    }
+
+    /// Measures the current step; returns `true` when the sample is lost (and so not sent).
+    fn measure(&mut self) -> bool {
+        let measured = self.simulator.measure();
+        // Drawn for every step, as the in-process runner does, so the random streams agree.
+        let lost = self.simulator.environment.sample_lost();
+        // The first sample always goes through: there is nothing to hold yet.
+        self.current_lost = lost && self.held.is_some();
+        self.state_time_usec = Some(time_usec_of(&measured));
+        if self.current_lost {
+            self.counters.samples_lost += 1;
+        } else {
+            self.state_datagram.clear();
+            for msg in state_messages(&measured) {
+                self.encoder.encode(&msg, &mut self.state_datagram);
+            }
+        }
+        self.current_lost
+    }
+
+    /// Lockstep: measures (stepping on over lost samples) and sends the next state.
+    fn next_lockstep_state(
+        &mut self,
+        now: Instant,
+        observer: &mut impl StepObserver,
+        out: &mut Outbox,
+    ) {
+        while !self.finished {
+            if self.measure() {
+                self.advance(observer);
+                continue;
+            }
+            self.awaiting = true;
+            self.send_state(now, out);
+            return;
+        }
+    }
+
+    fn measure_and_send(&mut self, now: Instant, out: &mut Outbox) {
+        if !self.measure() {
+            self.send_state(now, out);
+        }
+    }
+
+    fn send_state(&mut self, now: Instant, out: &mut Outbox) {
+        self.sent_at = now;
+        if let Some(peer) = self.peer {
+            let state = &self.state_datagram;
+            out.push_with(peer, |bytes| bytes.extend_from_slice(state));
+            self.counters.states_sent += 1;
+        }
+    }
+
+    fn resend(&mut self, now: Instant, out: &mut Outbox) {
+        self.counters.state_resends += 1;
+        self.send_state(now, out);
+    }
+
+    fn run_due_steps(
+        &mut self,
+        speedup: f64,
+        now: Instant,
+        observer: &mut impl StepObserver,
+        out: &mut Outbox,
+    ) {
+        let Some((epoch, epoch_step)) = self.epoch else {
+            return;
+        };
+        let dt_wall_s = self.dt_wall_s(speedup);
+        let elapsed_s = now.saturating_duration_since(epoch).as_secs_f64();
+        let mut due = epoch_step + (elapsed_s / dt_wall_s).floor() as u64;
+        let behind_s = due.saturating_sub(self.simulator.step_index()) as f64 * dt_wall_s;
+        if behind_s > self.config.max_catch_up.as_secs_f64() {
+            self.counters.stalls += 1;
+            tracing::warn!(
+                behind_s,
+                "plant fell behind the wall clock: re-basing its clock"
+            );
+            self.epoch = Some((now, self.simulator.step_index()));
+            due = self.simulator.step_index();
+        }
+        while self.simulator.step_index() < due && !self.finished {
+            self.advance(observer);
+            if !self.finished {
+                self.measure_and_send(now, out);
+            }
+        }
+    }
+}
+
+/// Drives `core` over `socket` until it finishes (`max_steps`) or `shutdown` turns true (or its
+/// sender is dropped). Never fails on what it receives; socket errors on receive are logged and
+/// skipped, and failed sends are counted.
+pub async fn run_endpoint<O: StepObserver>(
+    socket: &UdpSocket,
+    core: &mut SimCore,
+    observer: &mut O,
+    shutdown: &mut watch::Receiver<bool>,
+) {
+    let mut buffer = vec![0u8; 65_536];
+    let mut out = Outbox::default();
+    let mut armed_deadline = core.next_deadline();
+    let sleep = tokio::time::sleep_until(armed_deadline.into());
+    tokio::pin!(sleep);
+    let mut stats = StatsLog::new(Instant::now());
+    loop {
+        for (to, bytes) in out.iter() {
+            if let Err(error) = socket.send_to(bytes, to).await {
+                tracing::debug!(%to, %error, "send failed");
+                core.count_send_error();
+            }
+        }
+        out.clear();
+        if core.finished() || *shutdown.borrow() {
+            break;
+        }
+        let mut fired = false;
+        tokio::select! {
+            biased;
+            changed = shutdown.changed() => {
+                if changed.is_err() || *shutdown.borrow() {
+                    break;
+                }
+            }
+            () = &mut sleep => {
+                fired = true;
+                let now = Instant::now();
+                core.on_timer(now, observer, &mut out);
+                stats.maybe_log(now, core.counters());
+            }
+            received = socket.recv_from(&mut buffer) => match received {
+                Ok((len, source)) => {
+                    core.on_datagram(&buffer[..len], source, Instant::now(), observer, &mut out);
+                }
+                Err(error) => tracing::debug!(%error, "receive failed"),
+            },
+        }
+        // Re-arm the timer when it fired, or when new work is due earlier than it is set for;
+        // not on every step (a deadline that moved later just fires once for nothing).
+        let next = core.next_deadline();
+        if fired || next < armed_deadline {
+            armed_deadline = next;
+            sleep.as_mut().reset(next.into());
+        }
+    }
+    core.stop();
+}
+
+/// Logs the counters when anything was refused since the last line, at most once a second.
+struct StatsLog {
+    next: Instant,
+    rejected: u64,
+}
+
+impl StatsLog {
+    fn new(now: Instant) -> Self {
+        StatsLog {
+            next: now,
+            rejected: 0,
+        }
+    }
+
+    fn maybe_log(&mut self, now: Instant, counters: &EndpointCounters) {
+        if now < self.next || counters.suspicious() == self.rejected {
+            return;
+        }
+        self.rejected = counters.suspicious();
+        self.next = now + Duration::from_secs(1);
+        tracing::warn!("sim stats: {counters}");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::environment::EnvironmentConfig;
+    use crate::model::PlantState;
+    use crate::vehicle::VehicleSpec;
+    use nalgebra::Vector3;
+
+    fn simulator(loss: f64) -> Simulator {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("vehicles/paper_auv.toml");
+        let vehicle = VehicleSpec::from_file(&path).unwrap();
+        let mut environment = EnvironmentConfig::default();
+        environment.noise.sample_loss_rate = loss;
+        let initial = PlantState {
+            eta_ned: Vector3::new(0.0, 110.0, 0.0),
+            nu_body: Vector3::zeros(),
+        };
+        Simulator::new(&vehicle, environment, initial, 0.001).unwrap()
+    }
+
+    fn peer() -> SocketAddr {
+        "127.0.0.1:40000".parse().unwrap()
+    }
+
+    fn frames(messages: &[MavMessage]) -> Vec<u8> {
+        let mut encoder = Encoder::new(1, 1);
+        let mut out = Vec::new();
+        for msg in messages {
+            encoder.encode(msg, &mut out);
+        }
+        out
+    }
+
+    fn setpoint(time_usec: u64, surge: f32) -> MavMessage {
+        let mut controls = [0.0; CONTROL_CHANNELS];
+        controls[0] = surge;
+        MavMessage::HIL_ACTUATOR_CONTROLS(HIL_ACTUATOR_CONTROLS_DATA {
+            time_usec,
+            controls,
+            ..Default::default()
+        })
+    }
+
+    fn sent_states(out: &Outbox) -> Vec<(SocketAddr, u64)> {
+        out.iter()
+            .flat_map(|(to, bytes)| {
+                decode_datagram(bytes, None).frames.into_iter().filter_map(
+                    move |(_, msg)| match msg {
+                        MavMessage::AUV_STATE(state) => Some((to, state.time_usec)),
+                        _ => None,
+                    },
+                )
+            })
+            .collect()
+    }
+
+    #[test]
+    fn lockstep_advances_only_on_the_setpoint_for_the_current_state() {
+        let now = Instant::now();
+        let mut core = SimCore::new(simulator(0.0), EndpointConfig::default(), now).unwrap();
+        let mut out = Outbox::default();
+        let heartbeat = frames(&[plant_heartbeat()]);
+        core.on_datagram(&heartbeat, peer(), now, &mut (), &mut out);
+        assert_eq!(sent_states(&out), vec![(peer(), 0)]);
+        out.clear();
+
+        // Junk, wrong times, NaN and out-of-range commands: no step.
+        let junk: Vec<Vec<u8>> = vec![
+            vec![0xFD, 0xFF, 0x00],
+            frames(&[setpoint(1000, 0.5)]),
+            frames(&[setpoint(0, f32::NAN)]),
+            frames(&[setpoint(0, 1.5)]),
+            frames(&[setpoint(0, 0.5)])[..20].to_vec(),
+        ];
+        for bytes in &junk {
+            core.on_datagram(bytes, peer(), now, &mut (), &mut out);
+        }
+        let stranger: SocketAddr = "127.0.0.1:40001".parse().unwrap();
+        core.on_datagram(
+            &frames(&[setpoint(0, 0.5)]),
+            stranger,
+            now,
+            &mut (),
+            &mut out,
+        );
+        assert!(out.is_empty());
+        assert_eq!(core.simulator().step_index(), 0);
+        let counters = *core.counters();
+        assert_eq!(counters.stale_setpoints, 1);
+        assert_eq!(counters.nonfinite_setpoints, 1);
+        assert_eq!(counters.out_of_range_setpoints, 1);
+        assert_eq!(counters.wrong_source, 1);
+        assert!(counters.garbled >= 2, "{counters}");
+
+        core.on_datagram(&frames(&[setpoint(0, 0.5)]), peer(), now, &mut (), &mut out);
+        assert_eq!(core.simulator().step_index(), 1);
+        assert_eq!(sent_states(&out), vec![(peer(), 1000)]);
+        assert_eq!(core.held().unwrap().controls[0], 0.5);
+    }
+
+    #[test]
+    fn lockstep_resends_the_state_when_no_setpoint_comes() {
+        let now = Instant::now();
+        let config = EndpointConfig::default();
+        let retry = config.retry_interval;
+        let mut core = SimCore::new(simulator(0.0), config, now).unwrap();
+        let mut out = Outbox::default();
+        core.on_datagram(
+            &frames(&[plant_heartbeat()]),
+            peer(),
+            now,
+            &mut (),
+            &mut out,
+        );
+        out.clear();
+        core.on_timer(now + retry / 2, &mut (), &mut out);
+        assert!(sent_states(&out).is_empty());
+        let later = now + retry;
+        assert!(core.next_deadline() <= later);
+        core.on_timer(later, &mut (), &mut out);
+        assert_eq!(sent_states(&out), vec![(peer(), 0)]);
+        assert_eq!(core.counters().state_resends, 1);
+        assert_eq!(core.simulator().step_index(), 0);
+    }
+
+    #[test]
+    fn a_silent_peer_is_replaced_and_gets_the_current_state() {
+        let now = Instant::now();
+        let config = EndpointConfig::default();
+        let peer_timeout = config.peer_timeout;
+        let mut core = SimCore::new(simulator(0.0), config, now).unwrap();
+        let mut out = Outbox::default();
+        core.on_datagram(
+            &frames(&[plant_heartbeat()]),
+            peer(),
+            now,
+            &mut (),
+            &mut out,
+        );
+        out.clear();
+        let newcomer: SocketAddr = "127.0.0.1:40002".parse().unwrap();
+        let heartbeat = frames(&[plant_heartbeat()]);
+        core.on_datagram(&heartbeat, newcomer, now, &mut (), &mut out);
+        assert_eq!(core.peer(), Some(peer()));
+        let later = now + peer_timeout + Duration::from_millis(1);
+        core.on_datagram(&heartbeat, newcomer, later, &mut (), &mut out);
+        assert_eq!(core.peer(), Some(newcomer));
+        assert_eq!(sent_states(&out), vec![(newcomer, 0)]);
+    }
+
+    #[test]
+    fn lost_samples_are_not_sent_and_the_held_setpoint_is_applied() {
+        struct Log(Vec<StepInfo>);
+        impl StepObserver for Log {
+            fn before_step(&mut self, _simulator: &Simulator, info: &StepInfo) {
+                self.0.push(*info);
+            }
+        }
+        let now = Instant::now();
+        let mut core = SimCore::new(simulator(0.5), EndpointConfig::default(), now).unwrap();
+        let mut log = Log(Vec::new());
+        let mut out = Outbox::default();
+        core.on_datagram(
+            &frames(&[plant_heartbeat()]),
+            peer(),
+            now,
+            &mut log,
+            &mut out,
+        );
+        for _ in 0..50 {
+            let time = core.state_time_usec().unwrap();
+            out.clear();
+            core.on_datagram(
+                &frames(&[setpoint(time, 0.25)]),
+                peer(),
+                now,
+                &mut log,
+                &mut out,
+            );
+            assert_eq!(sent_states(&out).len(), 1);
+        }
+        let lost = log.0.iter().filter(|info| info.sample_lost).count() as u64;
+        assert!(lost > 10, "{lost}");
+        assert_eq!(lost, core.counters().samples_lost);
+        assert_eq!(core.counters().setpoints_applied, 50);
+        assert_eq!(core.simulator().step_index(), 50 + lost);
+        for info in &log.0 {
+            if info.sample_lost {
+                assert!(info.setpoint_time_usec.unwrap() < info.index * 1000);
+            } else {
+                assert_eq!(info.setpoint_time_usec, Some(info.index * 1000));
+            }
+        }
+    }
+
+    #[test]
+    fn realtime_steps_on_the_wall_clock_and_holds_the_setpoint() {
+        let now = Instant::now();
+        let config = EndpointConfig {
+            pacing: Pacing::Realtime { speedup: 10.0 },
+            ..EndpointConfig::default()
+        };
+        let mut core = SimCore::new(simulator(0.0), config, now).unwrap();
+        let mut out = Outbox::default();
+        core.on_timer(now + Duration::from_millis(5), &mut (), &mut out);
+        assert_eq!(core.simulator().step_index(), 0, "waits for its peer");
+        core.on_datagram(
+            &frames(&[plant_heartbeat()]),
+            peer(),
+            now,
+            &mut (),
+            &mut out,
+        );
+        core.on_datagram(&frames(&[setpoint(0, 0.5)]), peer(), now, &mut (), &mut out);
+        out.clear();
+        // 2 ms of wall clock at 10x is 20 steps of 1 ms.
+        core.on_timer(now + Duration::from_millis(2), &mut (), &mut out);
+        assert_eq!(core.simulator().step_index(), 20);
+        assert_eq!(sent_states(&out).len(), 20);
+        assert_eq!(core.held().unwrap().controls[0], 0.5);
+        // A setpoint from the future, or older than the held one, is stale.
+        core.on_datagram(
+            &frames(&[setpoint(99_000, 0.1)]),
+            peer(),
+            now,
+            &mut (),
+            &mut out,
+        );
+        core.on_datagram(
+            &frames(&[setpoint(5_000, 0.2)]),
+            peer(),
+            now,
+            &mut (),
+            &mut out,
+        );
+        core.on_datagram(
+            &frames(&[setpoint(4_000, 0.3)]),
+            peer(),
+            now,
+            &mut (),
+            &mut out,
+        );
+        assert_eq!(core.held().unwrap().controls[0], 0.2);
+        assert_eq!(core.counters().stale_setpoints, 2);
+        // A long stall re-bases the clock instead of catching up all at once.
+        core.on_timer(now + Duration::from_secs(10), &mut (), &mut out);
+        assert_eq!(core.counters().stalls, 1);
+        assert!(core.simulator().step_index() < 30);
+    }
+
+    #[test]
+    fn max_steps_finishes_the_run() {
+        let now = Instant::now();
+        let config = EndpointConfig {
+            max_steps: Some(3),
+            ..EndpointConfig::default()
+        };
+        let mut core = SimCore::new(simulator(0.0), config, now).unwrap();
+        let mut out = Outbox::default();
+        core.on_datagram(
+            &frames(&[plant_heartbeat()]),
+            peer(),
+            now,
+            &mut (),
+            &mut out,
+        );
+        for _ in 0..5 {
+            if let Some(time) = core.state_time_usec() {
+                core.on_datagram(
+                    &frames(&[setpoint(time, 0.0)]),
+                    peer(),
+                    now,
+                    &mut (),
+                    &mut out,
+                );
+            }
+        }
+        assert!(core.finished());
+        assert_eq!(core.simulator().step_index(), 3);
+    }
+}

@@ -1,0 +1,928 @@
+//! The GCS link as a sans-IO state machine: datagrams and wall-clock instants in, datagrams
+//! (each with its destination) out, and calls into the vehicle side through [`VehicleControl`].
+//!
+//! - [`peers`]: who we talk to (every source address, plus configured push targets).
+//! - [`modes`]: flight modes and the HEARTBEAT encoding (PX4 custom modes).
+//! - [`commands`]: COMMAND_LONG / COMMAND_INT, each answered by a COMMAND_ACK.
+//! - [`mission`]: the mission protocol, validation and conversion.
+//! - [`params`]: the parameter table, generated from the typed configuration.
+//! - [`telemetry`]: the vehicle snapshot, the streams and the per-peer schedules.
+//! - [`wire`]: frames in and out (raw where the dialect's enums cannot carry a value).
+//!
+//! Protocol timers (mission retries, peer expiry, stream schedules) run on the wall-clock
+//! instants the caller passes in; mission progress comes from the vehicle side's snapshot,
+//! on vehicle time.
+
+// The legacy messages (MISSION_ITEM, MISSION_REQUEST, SET_MODE, MISSION_SET_CURRENT) are
+// deprecated in common.xml but still sent by old pymavlink scripts: we accept them on purpose.
+#![allow(deprecated)]
+
+pub mod commands;
+pub mod mission;
+pub mod modes;
+pub mod params;
+pub mod peers;
+pub mod telemetry;
+pub mod wire;
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use crate::clock::MonoTime;
+
+use auvpilot_dialect::auvpilot::MavProtocolCapability as Cap;
+use auvpilot_dialect::auvpilot::{
+    AuvControllerKind, MavResult, MavSeverity, MavSysStatusSensor, MavSysStatusSensorExtended,
+    MissionState, ATTITUDE_DATA, AUTOPILOT_VERSION_DATA, AUV_CONTROLLER_STATE_DATA,
+    HOME_POSITION_DATA, LOCAL_POSITION_NED_DATA, MISSION_CURRENT_DATA, MISSION_ITEM_REACHED_DATA,
+    PARAM_VALUE_DATA, STATUSTEXT_DATA, SYS_STATUS_DATA,
+};
+use auvpilot_dialect::codec::{MavHeader, MavMessage, Message};
+use serde::{Deserialize, Serialize};
+
+use crate::control::ControllerKind;
+use crate::guidance::MissionItem;
+
+use mission::{GeoOrigin, MissionEvent, MissionProtocol, RetryPolicy};
+use modes::FlightMode;
+use params::Tunables;
+use peers::Peers;
+use telemetry::{Stream, TelemetryRates, VehicleSnapshot};
+use wire::{Incoming, Wire};
+
+/// Our component id: the autopilot.
+pub const COMPONENT_ID: u8 = 1;
+
+/// `[gcs]` in the service configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GcsConfig {
+    /// Our MAVLink system id.
+    pub system_id: u8,
+    /// Where ground stations that send first (`udpout:` clients) reach us.
+    pub listen: SocketAddr,
+    /// Ground stations that listen (QGC 14550, MAVSDK 14540): we push to them from the start.
+    pub targets: Vec<SocketAddr>,
+    /// Local NED (0, 0) on the globe, for mission items in the global frames.
+    pub origin: Option<GeoOrigin>,
+    /// A peer silent this long is dropped (configured targets stay).
+    pub peer_timeout_s: f64,
+    /// At most this many peers at once.
+    pub max_peers: usize,
+    /// Mission upload: re-request after this long, give up after this many tries.
+    pub mission_retry_s: f64,
+    pub mission_tries: u32,
+    /// Default stream rates (also the TEL_* parameters).
+    pub telemetry: TelemetryRates,
+}
+
+impl Default for GcsConfig {
+    fn default() -> Self {
+        GcsConfig {
+            system_id: 1,
+            listen: SocketAddr::from(([127, 0, 0, 1], 14560)),
+            targets: Vec::new(),
+            origin: None,
+            peer_timeout_s: 10.0,
+            max_peers: 32,
+            mission_retry_s: 1.5,
+            mission_tries: 5,
+            telemetry: TelemetryRates::default(),
+        }
+    }
+}
+
+/// The command-line flags of the GCS link (`serve`, `sitl --realtime`).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct GcsFlags {
+    /// Serve ground stations that send first on this address (default 127.0.0.1:14560 when the
+    /// GCS link is on). Giving it turns the GCS link on.
+    #[arg(long, value_name = "ADDR")]
+    pub gcs_listen: Option<SocketAddr>,
+    /// Push heartbeat and telemetry to a ground station that listens (repeatable), e.g.
+    /// 127.0.0.1:14550 (QGC) or 127.0.0.1:14540 (MAVSDK). Giving it turns the GCS link on.
+    #[arg(long, value_name = "ADDR")]
+    pub gcs_target: Vec<SocketAddr>,
+    /// Where local NED (0, 0) is, for mission items in global frames: LAT,LON in degrees.
+    #[arg(long, value_name = "LAT,LON", value_parser = parse_origin)]
+    pub gcs_origin: Option<GeoOrigin>,
+}
+
+fn parse_origin(text: &str) -> Result<GeoOrigin, String> {
+    let (lat, lon) = text
+        .split_once(',')
+        .ok_or_else(|| format!("{text:?}: expected LAT,LON"))?;
+    let parse = |v: &str| {
+        v.trim()
+            .parse::<f64>()
+            .map_err(|e| format!("{text:?}: {v:?}: {e}"))
+    };
+    let origin = GeoOrigin {
+        latitude_deg: parse(lat)?,
+        longitude_deg: parse(lon)?,
+    };
+    origin.validate("--gcs-origin")?;
+    Ok(origin)
+}
+
+impl GcsFlags {
+    /// The GCS configuration: `base` (a `[gcs]` table) with the flags over it; `None` when
+    /// neither turns the link on.
+    pub fn apply(&self, base: Option<GcsConfig>) -> Option<GcsConfig> {
+        let on =
+            self.gcs_listen.is_some() || !self.gcs_target.is_empty() || self.gcs_origin.is_some();
+        let mut config = match (base, on) {
+            (Some(config), _) => config,
+            (None, true) => GcsConfig::default(),
+            (None, false) => return None,
+        };
+        if let Some(listen) = self.gcs_listen {
+            config.listen = listen;
+        }
+        for target in &self.gcs_target {
+            if !config.targets.contains(target) {
+                config.targets.push(*target);
+            }
+        }
+        if let Some(origin) = self.gcs_origin {
+            config.origin = Some(origin);
+        }
+        Some(config)
+    }
+}
+
+impl GcsConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        if self.system_id == 0 {
+            return Err("gcs.system_id = 0: must be in [1, 255]".to_string());
+        }
+        if !(self.peer_timeout_s.is_finite() && self.peer_timeout_s > 0.0) {
+            return Err(format!(
+                "gcs.peer_timeout_s = {}: must be > 0",
+                self.peer_timeout_s
+            ));
+        }
+        if self.max_peers == 0 {
+            return Err("gcs.max_peers = 0: must be >= 1".to_string());
+        }
+        if !(self.mission_retry_s.is_finite() && self.mission_retry_s > 0.0) {
+            return Err(format!(
+                "gcs.mission_retry_s = {}: must be > 0",
+                self.mission_retry_s
+            ));
+        }
+        if self.mission_tries == 0 {
+            return Err("gcs.mission_tries = 0: must be >= 1".to_string());
+        }
+        if let Some(origin) = &self.origin {
+            origin.validate("gcs.origin")?;
+        }
+        self.telemetry.validate("gcs.telemetry")
+    }
+}
+
+/// Why the vehicle side refused a command: the COMMAND_ACK result and the STATUSTEXT.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{reason}")]
+pub struct Refusal {
+    pub result: MavResult,
+    pub reason: String,
+}
+
+impl Refusal {
+    pub fn denied(reason: impl Into<String>) -> Self {
+        Refusal {
+            result: MavResult::MAV_RESULT_DENIED,
+            reason: reason.into(),
+        }
+    }
+
+    pub fn temporarily_rejected(reason: impl Into<String>) -> Self {
+        Refusal {
+            result: MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+            reason: reason.into(),
+        }
+    }
+}
+
+/// What the GCS link asks of the vehicle side. Each call either takes effect (from the next
+/// control step on) or says why not.
+pub trait VehicleControl {
+    /// Arm or disarm. Arming is refused while a failsafe is active.
+    fn set_armed(&mut self, armed: bool) -> Result<(), Refusal>;
+    /// MANUAL or HOLD (MISSION goes through [`VehicleControl::start_mission`]).
+    fn set_mode(&mut self, mode: FlightMode) -> Result<(), Refusal>;
+    /// The stored mission changed (empty: cleared). It is flown from the next start.
+    fn set_mission(&mut self, items: Arc<[MissionItem]>);
+    /// Switch to MISSION and fly the stored mission from item `seq`, starting from wherever
+    /// the vehicle is.
+    fn start_mission(&mut self, seq: u16) -> Result<(), Refusal>;
+    /// New gains, controller, failsafe settings: effective from the next control step.
+    fn apply_tunables(&mut self, tunables: &Tunables);
+}
+
+/// Datagrams to send, each with its destination.
+pub type Datagrams = Vec<(SocketAddr, Vec<u8>)>;
+
+/// Collects outgoing frames during one call.
+pub struct Outbox<'a> {
+    wire: &'a mut Wire,
+    datagrams: &'a mut Datagrams,
+}
+
+impl Outbox<'_> {
+    pub fn send(&mut self, to: SocketAddr, msg: &MavMessage) {
+        let frame = self.wire.encode(msg);
+        self.datagrams.push((to, frame));
+    }
+
+    /// One frame to several destinations (encoded once).
+    pub fn send_all(&mut self, to: impl IntoIterator<Item = SocketAddr>, msg: &MavMessage) {
+        let frame = self.wire.encode(msg);
+        for addr in to {
+            self.datagrams.push((addr, frame.clone()));
+        }
+    }
+
+    pub fn send_bytes(&mut self, to: SocketAddr, frame: Vec<u8>) {
+        self.datagrams.push((to, frame));
+    }
+
+    pub fn send_mission_item_int(&mut self, to: SocketAddr, item: &wire::RawMissionItem) {
+        let frame = self.wire.mission_item_int(item);
+        self.datagrams.push((to, frame));
+    }
+
+    pub fn send_mission_item_float(
+        &mut self,
+        to: SocketAddr,
+        item: &wire::RawMissionItem,
+        xy: [f32; 2],
+    ) {
+        let frame = self.wire.mission_item_float(item, xy);
+        self.datagrams.push((to, frame));
+    }
+
+    pub fn command_ack(
+        &mut self,
+        to: SocketAddr,
+        command: u16,
+        result: MavResult,
+        target: (u8, u8),
+    ) {
+        let frame = self
+            .wire
+            .command_ack(command, result as u8, target.0, target.1);
+        self.datagrams.push((to, frame));
+    }
+}
+
+/// Counters for logs and tests.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct GcsStats {
+    pub datagrams: u64,
+    pub frames: u64,
+    pub dropped: u64,
+    /// Frames addressed to another system or component.
+    pub ignored: u64,
+}
+
+/// The GCS side of the service.
+pub struct Gcs {
+    config: GcsConfig,
+    wire: Wire,
+    peers: Peers,
+    mission: MissionProtocol,
+    tunables: Tunables,
+    snapshot: VehicleSnapshot,
+    /// Mission progress already reported (run, next seq to report as reached, finished).
+    reported: (u32, u16, bool),
+    /// Where a MISSION mode entered by DO_SET_MODE resumes.
+    resume_seq: u16,
+    statustext_id: u16,
+    stats: GcsStats,
+}
+
+impl Gcs {
+    pub fn new(config: GcsConfig, tunables: Tunables, now: MonoTime) -> Self {
+        let peers = Peers::new(
+            &config.targets,
+            Duration::from_secs_f64(config.peer_timeout_s.max(0.001)),
+            config.max_peers,
+            now,
+        );
+        let mission = MissionProtocol::new(
+            config.origin,
+            RetryPolicy {
+                interval: Duration::from_secs_f64(config.mission_retry_s.max(0.001)),
+                tries: config.mission_tries.max(1),
+            },
+        );
+        Gcs {
+            wire: Wire::new(config.system_id, COMPONENT_ID),
+            config,
+            peers,
+            mission,
+            tunables,
+            snapshot: VehicleSnapshot::default(),
+            reported: (0, 0, false),
+            resume_seq: 0,
+            statustext_id: 0,
+            stats: GcsStats::default(),
+        }
+    }
+
+    pub fn config(&self) -> &GcsConfig {
+        &self.config
+    }
+
+    pub fn tunables(&self) -> &Tunables {
+        &self.tunables
+    }
+
+    pub fn mission(&self) -> &mission::Mission {
+        self.mission.mission()
+    }
+
+    pub fn peers(&self) -> &Peers {
+        &self.peers
+    }
+
+    pub fn stats(&self) -> GcsStats {
+        self.stats
+    }
+
+    /// The latest vehicle snapshot (cheap: a copy). Call before `on_tick` / `on_datagram`.
+    pub fn on_vehicle_step(&mut self, snapshot: &VehicleSnapshot) {
+        self.snapshot = *snapshot;
+    }
+
+    fn accepts_target(&self, system: Option<u8>, component: Option<u8>) -> bool {
+        system.is_none_or(|s| s == 0 || s == self.config.system_id)
+            && component.is_none_or(|c| c == 0 || c == COMPONENT_ID)
+    }
+
+    /// One datagram from `from`. Never panics; junk changes nothing (not even the peer table).
+    pub fn on_datagram(
+        &mut self,
+        bytes: &[u8],
+        from: SocketAddr,
+        now: MonoTime,
+        vehicle: &mut dyn VehicleControl,
+    ) -> Datagrams {
+        let mut datagrams = Datagrams::new();
+        self.stats.datagrams += 1;
+        let decoded = wire::decode(bytes);
+        self.stats.dropped += decoded.dropped as u64;
+        for (header, incoming) in decoded.frames {
+            self.stats.frames += 1;
+            if header.system_id == u32::from(self.config.system_id)
+                && header.component_id == COMPONENT_ID
+            {
+                continue; // our own frame, looped back
+            }
+            let (system, component) = match &incoming {
+                Incoming::Message(msg) => (msg.target_system_id(), msg.target_component_id()),
+                Incoming::MissionItem(item) => (
+                    Some(item.item.target_system),
+                    Some(item.item.target_component),
+                ),
+                Incoming::Command(command) => {
+                    (Some(command.target_system), Some(command.target_component))
+                }
+            };
+            let sender = (header.system_id as u8, header.component_id);
+            if self.peers.heard(from, sender.0, sender.1, now).is_none() {
+                continue; // peer table full
+            }
+            if !self.accepts_target(system, component) {
+                self.stats.ignored += 1;
+                continue;
+            }
+            self.handle(&header, incoming, from, now, vehicle, &mut datagrams);
+        }
+        datagrams
+    }
+
+    fn handle(
+        &mut self,
+        header: &MavHeader,
+        incoming: Incoming,
+        from: SocketAddr,
+        now: MonoTime,
+        vehicle: &mut dyn VehicleControl,
+        datagrams: &mut Datagrams,
+    ) {
+        let target = (header.system_id as u8, header.component_id);
+        let mut events = Vec::new();
+        {
+            let mut out = Outbox {
+                wire: &mut self.wire,
+                datagrams,
+            };
+            match incoming {
+                Incoming::Command(command) => {
+                    self.on_command(&command, from, target, now, vehicle, datagrams);
+                    return;
+                }
+                Incoming::MissionItem(item) => {
+                    events.extend(self.mission.on_item(from, target, &item, now, &mut out));
+                }
+                Incoming::Message(msg) => match msg {
+                    MavMessage::MISSION_COUNT(d) => events.extend(self.mission.on_count(
+                        from,
+                        target,
+                        d.count,
+                        d.mission_type as u8,
+                        now,
+                        &mut out,
+                    )),
+                    MavMessage::MISSION_REQUEST_LIST(d) => {
+                        self.mission
+                            .on_request_list(from, target, d.mission_type as u8, &mut out)
+                    }
+                    MavMessage::MISSION_REQUEST_INT(d) => self.mission.on_request(
+                        from,
+                        target,
+                        d.seq,
+                        d.mission_type as u8,
+                        true,
+                        &mut out,
+                    ),
+                    MavMessage::MISSION_REQUEST(d) => self.mission.on_request(
+                        from,
+                        target,
+                        d.seq,
+                        d.mission_type as u8,
+                        false,
+                        &mut out,
+                    ),
+                    MavMessage::MISSION_CLEAR_ALL(d) => events.extend(self.mission.on_clear_all(
+                        from,
+                        target,
+                        d.mission_type as u8,
+                        &mut out,
+                    )),
+                    MavMessage::MISSION_SET_CURRENT(d) => {
+                        events.extend(self.mission.on_set_current(d.seq))
+                    }
+                    MavMessage::PARAM_REQUEST_LIST(_) => {
+                        for index in 0..usize::from(params::count()) {
+                            if let Some(value) = params::value(index, &self.tunables) {
+                                out.send(from, &MavMessage::PARAM_VALUE(value));
+                            }
+                        }
+                    }
+                    MavMessage::PARAM_REQUEST_READ(d) => {
+                        let index = if d.param_index >= 0 {
+                            Some(d.param_index as usize)
+                        } else {
+                            params::find(&<[u8; 16]>::from(d.param_id))
+                        };
+                        if let Some(value) = index.and_then(|i| params::value(i, &self.tunables)) {
+                            out.send(from, &MavMessage::PARAM_VALUE(value));
+                        }
+                    }
+                    MavMessage::PARAM_SET(d) => {
+                        self.on_param_set(&d, from, vehicle, datagrams);
+                        return;
+                    }
+                    MavMessage::SET_MODE(d) => {
+                        if let Some(mode) = FlightMode::from_custom_mode(d.custom_mode) {
+                            if let Err(refusal) = self.enter_mode(mode, vehicle) {
+                                self.statustext(
+                                    MavSeverity::MAV_SEVERITY_WARNING,
+                                    &refusal.reason,
+                                    datagrams,
+                                );
+                            }
+                        }
+                        return;
+                    }
+                    _ => {}
+                },
+            }
+        }
+        for event in events {
+            self.on_mission_event(event, vehicle, datagrams);
+        }
+    }
+
+    fn on_mission_event(
+        &mut self,
+        event: MissionEvent,
+        vehicle: &mut dyn VehicleControl,
+        datagrams: &mut Datagrams,
+    ) {
+        match event {
+            MissionEvent::Replaced(items) => {
+                self.resume_seq = 0;
+                let n = items.len();
+                vehicle.set_mission(items);
+                self.statustext(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    &format!("mission stored: {n} items"),
+                    datagrams,
+                );
+            }
+            MissionEvent::SetCurrent(seq) => {
+                self.resume_seq = seq;
+                if self.snapshot.mode == FlightMode::Mission {
+                    if let Err(refusal) = vehicle.start_mission(seq) {
+                        self.statustext(
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            &refusal.reason,
+                            datagrams,
+                        );
+                    }
+                }
+                let current = self.mission_current(Some(seq));
+                self.broadcast(&current, datagrams);
+            }
+            MissionEvent::Warning(text) => {
+                self.statustext(MavSeverity::MAV_SEVERITY_WARNING, &text, datagrams)
+            }
+        }
+    }
+
+    fn on_param_set(
+        &mut self,
+        d: &auvpilot_dialect::auvpilot::PARAM_SET_DATA,
+        from: SocketAddr,
+        vehicle: &mut dyn VehicleControl,
+        datagrams: &mut Datagrams,
+    ) {
+        let Some(index) = params::find(&<[u8; 16]>::from(d.param_id)) else {
+            return; // unknown name: no PARAM_VALUE (as PX4)
+        };
+        match params::set(index, d.param_value, d.param_type, &mut self.tunables) {
+            Ok(()) => {
+                vehicle.apply_tunables(&self.tunables);
+                if let Some(value) = params::value(index, &self.tunables) {
+                    // Every ground station learns the new value.
+                    let to: Vec<_> = self.peers.addrs().collect();
+                    let mut out = Outbox {
+                        wire: &mut self.wire,
+                        datagrams,
+                    };
+                    out.send_all(to, &MavMessage::PARAM_VALUE(value));
+                }
+            }
+            Err(error) => {
+                if let Some(value) = params::value(index, &self.tunables) {
+                    let mut out = Outbox {
+                        wire: &mut self.wire,
+                        datagrams,
+                    };
+                    out.send(from, &MavMessage::PARAM_VALUE(value));
+                }
+                self.statustext(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    &format!("PARAM_SET refused: {error}"),
+                    datagrams,
+                );
+            }
+        }
+    }
+
+    /// MANUAL / HOLD directly; MISSION resumes (or starts) the stored mission.
+    fn enter_mode(
+        &mut self,
+        mode: FlightMode,
+        vehicle: &mut dyn VehicleControl,
+    ) -> Result<(), Refusal> {
+        match mode {
+            FlightMode::Mission => {
+                if self.mission.mission().is_empty() {
+                    return Err(Refusal::denied("mission start refused: no mission stored"));
+                }
+                let progress = self.snapshot.mission;
+                let seq = if self.snapshot.mode == FlightMode::Mission && !progress.finished {
+                    return Ok(()); // already flying it
+                } else {
+                    self.resume_seq
+                };
+                vehicle.start_mission(seq.min(self.mission.mission().len().saturating_sub(1)))
+            }
+            _ => vehicle.set_mode(mode),
+        }
+    }
+
+    /// Sends a STATUSTEXT to every peer; longer texts go in 50-byte chunks.
+    pub fn statustext(&mut self, severity: MavSeverity, text: &str, datagrams: &mut Datagrams) {
+        tracing::info!(target: "gcs", "statustext: {text}");
+        let bytes = text.as_bytes();
+        let chunks: Vec<&[u8]> = if bytes.len() <= 50 {
+            vec![bytes]
+        } else {
+            bytes.chunks(50).collect()
+        };
+        let id = if chunks.len() > 1 {
+            self.statustext_id = self.statustext_id.wrapping_add(1).max(1);
+            self.statustext_id
+        } else {
+            0
+        };
+        let to: Vec<_> = self.peers.addrs().collect();
+        let mut out = Outbox {
+            wire: &mut self.wire,
+            datagrams,
+        };
+        for (chunk_seq, chunk) in chunks.iter().enumerate() {
+            let mut buf = [0u8; 50];
+            buf[..chunk.len()].copy_from_slice(chunk);
+            out.send_all(
+                to.iter().copied(),
+                &MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+                    severity,
+                    text: buf.into(),
+                    id,
+                    chunk_seq: chunk_seq as u8,
+                }),
+            );
+        }
+    }
+
+    fn broadcast(&mut self, msg: &MavMessage, datagrams: &mut Datagrams) {
+        let to: Vec<_> = self.peers.addrs().collect();
+        let mut out = Outbox {
+            wire: &mut self.wire,
+            datagrams,
+        };
+        out.send_all(to, msg);
+    }
+
+    /// Periodic work: peer expiry, mission retries, progress events, the streams.
+    pub fn on_tick(&mut self, now: MonoTime, vehicle: &mut dyn VehicleControl) -> Datagrams {
+        let mut datagrams = Datagrams::new();
+        self.peers.expire(now);
+        let event = {
+            let mut out = Outbox {
+                wire: &mut self.wire,
+                datagrams: &mut datagrams,
+            };
+            self.mission.on_tick(now, &mut out)
+        };
+        if let Some(event) = event {
+            self.on_mission_event(event, vehicle, &mut datagrams);
+        }
+        self.report_progress(&mut datagrams);
+        for stream in Stream::ALL {
+            let rates = &self.tunables.telemetry;
+            let due: Vec<SocketAddr> = self
+                .peers
+                .iter_mut()
+                .filter_map(|peer| {
+                    peer.schedule
+                        .take_due(stream, rates, now)
+                        .then_some(peer.addr)
+                })
+                .collect();
+            if due.is_empty() {
+                continue;
+            }
+            if let Some(msg) = self.stream_message(stream) {
+                let mut out = Outbox {
+                    wire: &mut self.wire,
+                    datagrams: &mut datagrams,
+                };
+                out.send_all(due, &msg);
+            }
+        }
+        datagrams
+    }
+
+    /// Earliest instant at which `on_tick` has something to do (streams, retries, expiry).
+    pub fn next_deadline(&self, now: MonoTime) -> MonoTime {
+        let rates = &self.tunables.telemetry;
+        let streams = self
+            .peers
+            .iter()
+            .filter_map(|peer| peer.schedule.next_due(rates))
+            .min();
+        let soonest = now + Duration::from_millis(20);
+        streams.map_or(soonest, |due| due.min(soonest)).max(now)
+    }
+
+    fn report_progress(&mut self, datagrams: &mut Datagrams) {
+        let progress = self.snapshot.mission;
+        if progress.run == 0 {
+            return;
+        }
+        let (run, mut next, mut finished) = self.reported;
+        if run != progress.run {
+            next = progress.start_seq;
+            finished = false;
+        }
+        let total = self.mission.mission().len();
+        let until = if progress.finished {
+            total
+        } else {
+            progress.current_seq.min(total)
+        };
+        while next < until {
+            self.broadcast(
+                &MavMessage::MISSION_ITEM_REACHED(MISSION_ITEM_REACHED_DATA { seq: next }),
+                datagrams,
+            );
+            next += 1;
+        }
+        if !finished && progress.finished {
+            finished = true;
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_INFO,
+                "mission complete, holding",
+                datagrams,
+            );
+        }
+        if progress.current_seq > self.resume_seq && !progress.finished {
+            self.resume_seq = progress.current_seq;
+        }
+        if progress.finished {
+            self.resume_seq = 0;
+        }
+        self.reported = (progress.run, next, finished);
+    }
+
+    fn mission_current(&self, seq: Option<u16>) -> MavMessage {
+        let total = self.mission.mission().len();
+        let progress = self.snapshot.mission;
+        let in_mission = self.snapshot.mode == FlightMode::Mission;
+        let state = if total == 0 {
+            MissionState::MISSION_STATE_NO_MISSION
+        } else if progress.run == 0 {
+            MissionState::MISSION_STATE_NOT_STARTED
+        } else if progress.finished {
+            MissionState::MISSION_STATE_COMPLETE
+        } else if in_mission {
+            MissionState::MISSION_STATE_ACTIVE
+        } else {
+            MissionState::MISSION_STATE_PAUSED
+        };
+        let seq = seq.unwrap_or(if progress.run == 0 {
+            self.resume_seq
+        } else {
+            progress.current_seq
+        });
+        MavMessage::MISSION_CURRENT(MISSION_CURRENT_DATA {
+            seq: seq.min(total.saturating_sub(1)),
+            total,
+            mission_state: state,
+            mission_mode: if in_mission { 1 } else { 2 },
+            mission_id: 0,
+            fence_id: 0,
+            rally_points_id: 0,
+        })
+    }
+
+    /// The message of a stream, built from the latest snapshot (`None`: nothing to say yet).
+    pub fn stream_message(&self, stream: Stream) -> Option<MavMessage> {
+        let s = &self.snapshot;
+        let time_boot_ms = s.state.map_or(0, |st| (st.time_usec / 1000) as u32);
+        Some(match stream {
+            Stream::Heartbeat => {
+                MavMessage::HEARTBEAT(modes::heartbeat(s.armed, s.mode, s.failsafe))
+            }
+            Stream::LocalPositionNed => {
+                let st = s.state?;
+                MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                    time_boot_ms,
+                    x: st.north_m as f32,
+                    y: st.east_m as f32,
+                    z: 0.0,
+                    vx: st.north_velocity_m_s as f32,
+                    vy: st.east_velocity_m_s as f32,
+                    vz: 0.0,
+                })
+            }
+            Stream::Attitude => {
+                let st = s.state?;
+                MavMessage::ATTITUDE(ATTITUDE_DATA {
+                    time_boot_ms,
+                    roll: 0.0,
+                    pitch: 0.0,
+                    yaw: st.yaw_rad as f32,
+                    rollspeed: 0.0,
+                    pitchspeed: 0.0,
+                    yawspeed: st.yaw_rate_rad_s as f32,
+                })
+            }
+            Stream::MissionCurrent => self.mission_current(None),
+            Stream::SysStatus => {
+                let none = MavSysStatusSensor::empty();
+                MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+                    onboard_control_sensors_present: none,
+                    onboard_control_sensors_enabled: none,
+                    onboard_control_sensors_health: none,
+                    load: 0,
+                    voltage_battery: u16::MAX,
+                    current_battery: -1,
+                    drop_rate_comm: 0,
+                    errors_comm: 0,
+                    errors_count1: 0,
+                    errors_count2: 0,
+                    errors_count3: 0,
+                    errors_count4: 0,
+                    battery_remaining: -1,
+                    onboard_control_sensors_present_extended: MavSysStatusSensorExtended::empty(),
+                    onboard_control_sensors_enabled_extended: MavSysStatusSensorExtended::empty(),
+                    onboard_control_sensors_health_extended: MavSysStatusSensorExtended::empty(),
+                })
+            }
+            Stream::ControllerState => {
+                let c = &s.controller;
+                let v = |v: &nalgebra::Vector3<f64>| [v[0] as f32, v[1] as f32, v[2] as f32];
+                MavMessage::AUV_CONTROLLER_STATE(AUV_CONTROLLER_STATE_DATA {
+                    time_boot_ms,
+                    sliding_surface: v(&c.sliding_surface),
+                    adaptive_gain: v(&c.adaptive_gain),
+                    adaptation_rate: v(&c.adaptation_rate),
+                    equivalent_control: v(&c.equivalent_control),
+                    wrench: v(&c.wrench),
+                    tracking_error: v(&c.tracking_error),
+                    controller: controller_kind(s.controller_kind),
+                })
+            }
+        })
+    }
+
+    /// A message REQUEST_MESSAGE may ask for.
+    fn requested_message(&self, message_id: u32) -> Option<MavMessage> {
+        match message_id {
+            148 => Some(self.autopilot_version()),
+            242 => Some(self.home_position()),
+            22 => {
+                // PARAM_VALUE: REQUEST_MESSAGE's p2 names the index; without it, the first.
+                params::value(0, &self.tunables).map(MavMessage::PARAM_VALUE)
+            }
+            id => Stream::from_message_id(id).and_then(|s| self.stream_message(s)),
+        }
+    }
+
+    fn autopilot_version(&self) -> MavMessage {
+        let version = |s: &str| s.parse::<u32>().unwrap_or(0);
+        let mut parts = env!("CARGO_PKG_VERSION").split('.');
+        let (major, minor, patch) = (
+            parts.next().map_or(0, version),
+            parts.next().map_or(0, version),
+            parts.next().map_or(0, version),
+        );
+        MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
+            capabilities: Cap::MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                | Cap::MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | Cap::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | Cap::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE,
+            uid: 0x4155_5650_0000_0000 | u64::from(self.config.system_id),
+            // PX4 layout: major << 24 | minor << 16 | patch << 8 | type (255 = release).
+            flight_sw_version: (major << 24) | (minor << 16) | (patch << 8) | 255,
+            middleware_sw_version: 0,
+            os_sw_version: 0,
+            board_version: 0,
+            vendor_id: 0,
+            product_id: 0,
+            flight_custom_version: [0; 8],
+            middleware_custom_version: [0; 8],
+            os_custom_version: [0; 8],
+            uid2: [0; 18],
+        })
+    }
+
+    fn home_position(&self) -> MavMessage {
+        let [lat, lon] = self
+            .mission
+            .origin()
+            .map_or([0.0, 0.0], |o| [o.latitude_deg, o.longitude_deg]);
+        MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+            latitude: (lat * 1e7).round() as i32,
+            longitude: (lon * 1e7).round() as i32,
+            altitude: 0,
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+            q: [1.0, 0.0, 0.0, 0.0],
+            approach_x: 0.0,
+            approach_y: 0.0,
+            approach_z: 0.0,
+            time_usec: self.snapshot.state.map_or(0, |s| s.time_usec),
+        })
+    }
+
+    /// A PARAM_VALUE of `index` (for tools that poll one by index).
+    pub fn param_value(&self, index: usize) -> Option<PARAM_VALUE_DATA> {
+        params::value(index, &self.tunables)
+    }
+}
+
+fn controller_kind(kind: ControllerKind) -> AuvControllerKind {
+    match kind {
+        ControllerKind::Dlasmc => AuvControllerKind::AUV_CONTROLLER_KIND_DLASMC,
+        ControllerKind::FixedSmc => AuvControllerKind::AUV_CONTROLLER_KIND_FIXED_SMC,
+        ControllerKind::Pid => AuvControllerKind::AUV_CONTROLLER_KIND_PID,
+        ControllerKind::DlasmcPlus => AuvControllerKind::AUV_CONTROLLER_KIND_DLASMC_PLUS,
+        ControllerKind::CiDlasmc => AuvControllerKind::AUV_CONTROLLER_KIND_CI_DLASMC,
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,393 @@
+//! The parameter protocol's table, generated from the typed configuration.
+//!
+//! One table of (name, TOML key, type, getter, setter) over [`Tunables`], which holds the very
+//! structs the TOML files parse into. A PARAM_SET applies the setter to a copy and runs the same
+//! `validate()` the TOML files go through, so the range a ground station meets is the range a
+//! config file meets, with the same message. A test checks that every key of those structs has
+//! its parameter (or is listed as not tunable), so the table cannot drift from the TOML.
+
+use auvpilot_dialect::auvpilot::{MavParamType, PARAM_VALUE_DATA};
+use serde::{Deserialize, Serialize};
+
+use crate::control::{ControllerConfig, ControllerKind, Switching};
+
+use super::telemetry::TelemetryRates;
+
+/// Failsafe settings the ground station may change (`[failsafe]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FailsafeSettings {
+    /// Zero thrust and CRITICAL when no vehicle state came for this long (wall clock).
+    pub state_timeout_s: f64,
+}
+
+impl Default for FailsafeSettings {
+    fn default() -> Self {
+        FailsafeSettings {
+            state_timeout_s: 0.5,
+        }
+    }
+}
+
+impl FailsafeSettings {
+    pub fn validate(&self, key: &str) -> Result<(), String> {
+        let value = self.state_timeout_s;
+        if !(value.is_finite() && (0.01..=60.0).contains(&value)) {
+            return Err(format!(
+                "{key}.state_timeout_s = {value}: must be in [0.01, 60]"
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Everything a ground station may change at run time.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Tunables {
+    pub controller: ControllerConfig,
+    pub telemetry: TelemetryRates,
+    pub failsafe: FailsafeSettings,
+}
+
+impl Tunables {
+    /// The same checks as the configuration files.
+    pub fn validate(&self) -> Result<(), String> {
+        self.controller.validate()?;
+        self.telemetry.validate("gcs.telemetry")?;
+        self.failsafe.validate("failsafe")
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ParamKind {
+    Real32,
+    /// Carried bytewise in the float field (PARAM_ENCODE_BYTEWISE).
+    Int32,
+}
+
+impl ParamKind {
+    pub fn wire_type(self) -> MavParamType {
+        match self {
+            ParamKind::Real32 => MavParamType::MAV_PARAM_TYPE_REAL32,
+            ParamKind::Int32 => MavParamType::MAV_PARAM_TYPE_INT32,
+        }
+    }
+
+    /// The float field's value for `value`.
+    pub fn encode(self, value: f64) -> f32 {
+        match self {
+            ParamKind::Real32 => value as f32,
+            ParamKind::Int32 => f32::from_bits((value as i32) as u32),
+        }
+    }
+
+    /// The value a float field carries.
+    pub fn decode(self, wire: f32) -> f64 {
+        match self {
+            ParamKind::Real32 => f64::from(wire),
+            ParamKind::Int32 => f64::from(wire.to_bits() as i32),
+        }
+    }
+}
+
+type Getter = fn(&Tunables) -> f64;
+type Setter = fn(&mut Tunables, f64) -> Result<(), String>;
+
+pub struct ParamSpec {
+    /// At most 16 characters.
+    pub name: &'static str,
+    /// The dotted TOML key it stands for.
+    pub key: &'static str,
+    pub kind: ParamKind,
+    pub get: Getter,
+    pub set: Setter,
+}
+
+macro_rules! real {
+    ($name:literal, $section:ident . $field:ident) => {
+        ParamSpec {
+            name: $name,
+            key: concat!(stringify!($section), ".", stringify!($field)),
+            kind: ParamKind::Real32,
+            get: |t| t.$section.$field,
+            set: |t, v| {
+                t.$section.$field = v;
+                Ok(())
+            },
+        }
+    };
+}
+
+const SWITCHING: [(Switching, &str); 3] = [
+    (Switching::Sign, "sign"),
+    (Switching::Sat, "sat"),
+    (Switching::Tanh, "tanh"),
+];
+
+fn switching_index(switching: Switching) -> f64 {
+    SWITCHING
+        .iter()
+        .position(|(s, _)| *s == switching)
+        .unwrap_or(0) as f64
+}
+
+fn set_switching(t: &mut Tunables, value: f64) -> Result<(), String> {
+    let choices = || {
+        SWITCHING
+            .iter()
+            .enumerate()
+            .map(|(i, (_, name))| format!("{i} ({name})"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let index = usize::try_from(value as i64).ok();
+    match index.and_then(|i| SWITCHING.get(i)) {
+        Some((switching, _)) => {
+            t.controller.switching = *switching;
+            Ok(())
+        }
+        None => Err(format!(
+            "controller.switching = {value}: must be one of {}",
+            choices()
+        )),
+    }
+}
+
+fn set_kind(t: &mut Tunables, value: f64) -> Result<(), String> {
+    let kind = u8::try_from(value as i64)
+        .ok()
+        .and_then(ControllerKind::from_index);
+    match kind {
+        Some(kind) => {
+            t.controller.kind = kind;
+            Ok(())
+        }
+        None => Err(format!(
+            "controller.kind = {value}: must be one of {}",
+            ControllerKind::ALL
+                .iter()
+                .map(|k| format!("{} ({})", k.index(), k.name()))
+                .collect::<Vec<_>>()
+                .join(", ")
+        )),
+    }
+}
+
+/// Keys deliberately not exposed: a model description, not a gain.
+pub const NOT_TUNABLE: [&str; 1] = ["controller.nominal_inertia"];
+
+/// The table. Order is the parameter index.
+pub static PARAMS: [ParamSpec; 27] = [
+    ParamSpec {
+        name: "CTL_KIND",
+        key: "controller.kind",
+        kind: ParamKind::Int32,
+        get: |t| f64::from(t.controller.kind.index()),
+        set: set_kind,
+    },
+    ParamSpec {
+        name: "CTL_SWITCHING",
+        key: "controller.switching",
+        kind: ParamKind::Int32,
+        get: |t| switching_index(t.controller.switching),
+        set: set_switching,
+    },
+    real!("CTL_BOUNDARY", controller.boundary_layer),
+    real!("CTL_LAMBDA", controller.lambda),
+    real!("CTL_EPSILON", controller.epsilon),
+    real!("CTL_DELTA0", controller.delta0),
+    real!("CTL_ALPHA", controller.alpha),
+    real!("CTL_R0", controller.r0),
+    real!("CTL_GAMMA", controller.gamma),
+    real!("CTL_FILTER_TAU", controller.filter_time_constant_s),
+    real!("CTL_BETA", controller.beta),
+    real!("CTL_INIT_GAIN", controller.initial_gain),
+    real!("CTL_INIT_RATE", controller.initial_rate),
+    real!("CTL_INIT_UEQ", controller.initial_equivalent_control),
+    real!("CTL_INTEG_GAIN", controller.integrator_gain),
+    real!("CTL_FIXED_GAIN", controller.fixed_gain),
+    real!("CTL_PID_KP", controller.pid_kp),
+    real!("CTL_PID_KI", controller.pid_ki),
+    real!("CTL_PID_KD", controller.pid_kd),
+    real!("CTL_INERTIA_FAC", controller.nominal_inertia_factor),
+    real!("CTL_DIVERGE_LIM", controller.divergence_limit),
+    real!("TEL_LPOS_HZ", telemetry.local_position_hz),
+    real!("TEL_ATT_HZ", telemetry.attitude_hz),
+    real!("TEL_MCUR_HZ", telemetry.mission_current_hz),
+    real!("TEL_SYS_HZ", telemetry.sys_status_hz),
+    real!("TEL_CTRL_HZ", telemetry.controller_state_hz),
+    real!("FS_STATE_TMO", failsafe.state_timeout_s),
+];
+
+/// Why a PARAM_SET was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ParamError {
+    #[error("{name}: no such parameter")]
+    Unknown { name: String },
+    #[error("{name}: wrong type {got:?}, the parameter is {expected:?}")]
+    WrongType {
+        name: &'static str,
+        got: MavParamType,
+        expected: MavParamType,
+    },
+    #[error("{name}: {message}")]
+    OutOfRange { name: &'static str, message: String },
+}
+
+pub fn count() -> u16 {
+    PARAMS.len() as u16
+}
+
+/// Index of a name as PARAM_REQUEST_READ / PARAM_SET carry it (NUL-padded, up to 16 bytes).
+pub fn find(name: &[u8]) -> Option<usize> {
+    let end = name.iter().position(|b| *b == 0).unwrap_or(name.len());
+    let name = &name[..end];
+    PARAMS.iter().position(|p| p.name.as_bytes() == name)
+}
+
+/// PARAM_VALUE of parameter `index`.
+pub fn value(index: usize, tunables: &Tunables) -> Option<PARAM_VALUE_DATA> {
+    let spec = PARAMS.get(index)?;
+    let mut id = [0u8; 16];
+    id[..spec.name.len()].copy_from_slice(spec.name.as_bytes());
+    Some(PARAM_VALUE_DATA {
+        param_value: spec.kind.encode((spec.get)(tunables)),
+        param_count: count(),
+        param_index: index as u16,
+        param_id: id.into(),
+        param_type: spec.kind.wire_type(),
+    })
+}
+
+/// Applies a PARAM_SET: type check, setter on a copy, the configuration's validation, and
+/// only then the new value. `tunables` is unchanged on error.
+pub fn set(
+    index: usize,
+    wire_value: f32,
+    wire_type: MavParamType,
+    tunables: &mut Tunables,
+) -> Result<(), ParamError> {
+    let spec = PARAMS.get(index).ok_or_else(|| ParamError::Unknown {
+        name: format!("#{index}"),
+    })?;
+    if wire_type != spec.kind.wire_type() {
+        return Err(ParamError::WrongType {
+            name: spec.name,
+            got: wire_type,
+            expected: spec.kind.wire_type(),
+        });
+    }
+    let value = spec.kind.decode(wire_value);
+    let mut candidate = tunables.clone();
+    (spec.set)(&mut candidate, value)
+        .and_then(|()| candidate.validate())
+        .map_err(|message| ParamError::OutOfRange {
+            name: spec.name,
+            message,
+        })?;
+    *tunables = candidate;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn keys_of<T: Serialize>(section: &str, value: &T) -> Vec<String> {
+        let table = toml::Value::try_from(value).expect("serialises");
+        table
+            .as_table()
+            .expect("a table")
+            .keys()
+            .map(|k| format!("{section}.{k}"))
+            .collect()
+    }
+
+    #[test]
+    fn every_config_key_has_a_parameter() {
+        let mut controller = ControllerConfig::default();
+        // Serialised only when set.
+        controller.nominal_inertia = Some([1.0, 1.0, 1.0]);
+        let mut keys = keys_of("controller", &controller);
+        keys.extend(keys_of("telemetry", &TelemetryRates::default()));
+        keys.extend(keys_of("failsafe", &FailsafeSettings::default()));
+        let missing: Vec<_> = keys
+            .iter()
+            .filter(|k| {
+                !PARAMS.iter().any(|p| p.key == k.as_str()) && !NOT_TUNABLE.contains(&k.as_str())
+            })
+            .collect();
+        assert!(missing.is_empty(), "keys without a parameter: {missing:?}");
+        for p in &PARAMS {
+            assert!(p.name.len() <= 16, "{} is longer than 16", p.name);
+            assert_eq!(
+                PARAMS.iter().filter(|q| q.name == p.name).count(),
+                1,
+                "{}",
+                p.name
+            );
+        }
+    }
+
+    #[test]
+    fn values_round_trip_and_validate() {
+        let mut tunables = Tunables::default();
+        for (index, spec) in PARAMS.iter().enumerate() {
+            let v = value(index, &tunables).expect("in range");
+            assert_eq!(v.param_index as usize, index);
+            assert_eq!(v.param_count, count());
+            assert_eq!(find(&<[u8; 16]>::from(v.param_id)), Some(index));
+            set(index, v.param_value, v.param_type, &mut tunables)
+                .unwrap_or_else(|e| panic!("{}: {e}", spec.name));
+        }
+    }
+
+    #[test]
+    fn out_of_range_and_wrong_type_are_refused() {
+        let mut tunables = Tunables::default();
+        let alpha = find(b"CTL_ALPHA").unwrap();
+        let error = set(
+            alpha,
+            1.3,
+            MavParamType::MAV_PARAM_TYPE_REAL32,
+            &mut tunables,
+        )
+        .unwrap_err();
+        assert!(error.to_string().contains("must be in (0, 1)"), "{error}");
+        assert_eq!(tunables, Tunables::default());
+        let kind = find(b"CTL_KIND\0\0\0").unwrap();
+        assert!(matches!(
+            set(
+                kind,
+                2.0,
+                MavParamType::MAV_PARAM_TYPE_REAL32,
+                &mut tunables
+            ),
+            Err(ParamError::WrongType { .. })
+        ));
+        let bad_kind = ParamKind::Int32.encode(9.0);
+        assert!(set(
+            kind,
+            bad_kind,
+            MavParamType::MAV_PARAM_TYPE_INT32,
+            &mut tunables
+        )
+        .is_err());
+        let pid = ParamKind::Int32.encode(2.0);
+        set(kind, pid, MavParamType::MAV_PARAM_TYPE_INT32, &mut tunables).unwrap();
+        assert_eq!(tunables.controller.kind, ControllerKind::Pid);
+        // REAL32 values are exact as f32.
+        let gamma = find(b"CTL_GAMMA").unwrap();
+        set(
+            gamma,
+            0.35,
+            MavParamType::MAV_PARAM_TYPE_REAL32,
+            &mut tunables,
+        )
+        .unwrap();
+        assert_eq!(
+            value(gamma, &tunables).unwrap().param_value.to_bits(),
+            0.35f32.to_bits()
+        );
+    }
+}

@@ -1,0 +1,163 @@
+//! The ground stations we talk to: every source address that sent us a valid frame (expired
+//! after a silence), plus the configured push targets (kept for good). Each peer has its own
+//! telemetry schedule, so one ground station changing a rate does not change another's.
+
+use std::net::SocketAddr;
+use std::time::Duration;
+
+use crate::clock::MonoTime;
+
+use super::telemetry::Schedule;
+
+#[derive(Debug, Clone)]
+pub struct Peer {
+    pub addr: SocketAddr,
+    /// A configured push target (`--gcs-target`): never expires.
+    pub configured: bool,
+    /// Last valid frame from this address (`None`: a target that never spoke).
+    pub last_heard: Option<MonoTime>,
+    /// System and component id of its last frame.
+    pub system_id: u8,
+    pub component_id: u8,
+    pub schedule: Schedule,
+}
+
+#[derive(Debug, Clone)]
+pub struct Peers {
+    peers: Vec<Peer>,
+    timeout: Duration,
+    max_peers: usize,
+}
+
+impl Peers {
+    pub fn new(targets: &[SocketAddr], timeout: Duration, max_peers: usize, now: MonoTime) -> Self {
+        let mut peers = Peers {
+            peers: Vec::new(),
+            timeout,
+            max_peers: max_peers.max(targets.len()),
+        };
+        for addr in targets {
+            if peers.find(*addr).is_none() {
+                peers.peers.push(Peer {
+                    addr: *addr,
+                    configured: true,
+                    last_heard: None,
+                    system_id: 0,
+                    component_id: 0,
+                    schedule: Schedule::new(now),
+                });
+            }
+        }
+        peers
+    }
+
+    fn find(&self, addr: SocketAddr) -> Option<usize> {
+        self.peers.iter().position(|peer| peer.addr == addr)
+    }
+
+    /// Records a valid frame from `addr`; returns its index, or `None` when the table is full.
+    pub fn heard(
+        &mut self,
+        addr: SocketAddr,
+        system_id: u8,
+        component_id: u8,
+        now: MonoTime,
+    ) -> Option<usize> {
+        let index = match self.find(addr) {
+            Some(index) => index,
+            None => {
+                self.expire(now);
+                if self.peers.len() >= self.max_peers {
+                    return None;
+                }
+                self.peers.push(Peer {
+                    addr,
+                    configured: false,
+                    last_heard: None,
+                    system_id,
+                    component_id,
+                    schedule: Schedule::new(now),
+                });
+                self.peers.len() - 1
+            }
+        };
+        let peer = &mut self.peers[index];
+        peer.last_heard = Some(now);
+        peer.system_id = system_id;
+        peer.component_id = component_id;
+        Some(index)
+    }
+
+    /// Drops peers silent for longer than the timeout (configured targets stay).
+    pub fn expire(&mut self, now: MonoTime) {
+        let timeout = self.timeout;
+        self.peers.retain(|peer| {
+            peer.configured
+                || peer
+                    .last_heard
+                    .is_some_and(|heard| now.saturating_since(heard) <= timeout)
+        });
+    }
+
+    pub fn get_mut(&mut self, addr: SocketAddr) -> Option<&mut Peer> {
+        self.peers.iter_mut().find(|peer| peer.addr == addr)
+    }
+
+    pub fn iter(&self) -> impl Iterator<Item = &Peer> {
+        self.peers.iter()
+    }
+
+    pub fn iter_mut(&mut self) -> impl Iterator<Item = &mut Peer> {
+        self.peers.iter_mut()
+    }
+
+    pub fn addrs(&self) -> impl Iterator<Item = SocketAddr> + '_ {
+        self.peers.iter().map(|peer| peer.addr)
+    }
+
+    pub fn len(&self) -> usize {
+        self.peers.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.peers.is_empty()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn addr(port: u16) -> SocketAddr {
+        SocketAddr::from(([127, 0, 0, 1], port))
+    }
+
+    #[test]
+    fn peers_expire_but_targets_stay() {
+        let t0 = MonoTime::ZERO;
+        let mut peers = Peers::new(&[addr(14550)], Duration::from_secs(10), 16, t0);
+        peers.heard(addr(40000), 255, 190, t0);
+        peers.heard(addr(40001), 255, 190, t0 + Duration::from_secs(5));
+        assert_eq!(peers.len(), 3);
+        peers.expire(t0 + Duration::from_secs(11));
+        let left: Vec<_> = peers.addrs().collect();
+        assert_eq!(left, vec![addr(14550), addr(40001)]);
+        peers.expire(t0 + Duration::from_secs(30));
+        assert_eq!(peers.addrs().collect::<Vec<_>>(), vec![addr(14550)]);
+        // A target that speaks is the same peer, not a second one.
+        peers.heard(addr(14550), 245, 190, t0 + Duration::from_secs(31));
+        assert_eq!(peers.len(), 1);
+    }
+
+    #[test]
+    fn table_is_bounded() {
+        let t0 = MonoTime::ZERO;
+        let mut peers = Peers::new(&[], Duration::from_secs(10), 2, t0);
+        assert!(peers.heard(addr(1), 1, 1, t0).is_some());
+        assert!(peers.heard(addr(2), 1, 1, t0).is_some());
+        assert!(peers.heard(addr(3), 1, 1, t0).is_none());
+        assert!(peers
+            .heard(addr(3), 1, 1, t0 + Duration::from_secs(11))
+            .is_some());
+    }
+}

@@ -1,0 +1,865 @@
+//! Unit tests of the whole GCS state machine, datagram in, datagrams out, no sockets.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use crate::clock::MonoTime;
+
+use auvpilot_dialect::auvpilot::*;
+use auvpilot_dialect::codec::{Encoder, MavMessage};
+
+use super::mission::GeoOrigin;
+use super::modes::FlightMode;
+use super::params::{ParamKind, Tunables};
+use super::wire::parse_frame;
+use super::*;
+use crate::guidance::{Direction, MissionItem};
+
+#[derive(Default)]
+struct MockVehicle {
+    armed: bool,
+    mode: FlightMode,
+    failsafe: bool,
+    mission: Option<Arc<[MissionItem]>>,
+    started: Vec<u16>,
+    tunables: Option<Tunables>,
+}
+
+impl VehicleControl for MockVehicle {
+    fn set_armed(&mut self, armed: bool) -> Result<(), Refusal> {
+        if armed && self.failsafe {
+            return Err(Refusal::temporarily_rejected(
+                "arming refused: failsafe active (no vehicle state)",
+            ));
+        }
+        self.armed = armed;
+        Ok(())
+    }
+    fn set_mode(&mut self, mode: FlightMode) -> Result<(), Refusal> {
+        self.mode = mode;
+        Ok(())
+    }
+    fn set_mission(&mut self, items: Arc<[MissionItem]>) {
+        self.mission = Some(items);
+    }
+    fn start_mission(&mut self, seq: u16) -> Result<(), Refusal> {
+        self.mode = FlightMode::Mission;
+        self.started.push(seq);
+        Ok(())
+    }
+    fn apply_tunables(&mut self, tunables: &Tunables) {
+        self.tunables = Some(tunables.clone());
+    }
+}
+
+fn addr(port: u16) -> SocketAddr {
+    SocketAddr::from(([127, 0, 0, 1], port))
+}
+
+struct Rig {
+    gcs: Gcs,
+    vehicle: MockVehicle,
+    client: Encoder,
+    now: MonoTime,
+}
+
+impl Rig {
+    fn new() -> Self {
+        Self::with_config(GcsConfig {
+            targets: vec![addr(14550)],
+            origin: Some(GeoOrigin {
+                latitude_deg: 47.0,
+                longitude_deg: 8.0,
+            }),
+            ..GcsConfig::default()
+        })
+    }
+
+    fn with_config(config: GcsConfig) -> Self {
+        let now = MonoTime::ZERO;
+        Rig {
+            gcs: Gcs::new(config, Tunables::default(), now),
+            vehicle: MockVehicle::default(),
+            client: Encoder::new(255, 190),
+            now,
+        }
+    }
+
+    fn send_from(&mut self, port: u16, msg: MavMessage) -> Vec<(SocketAddr, MavMessage)> {
+        let bytes = self.client.encode_to_vec(&msg);
+        self.send_bytes(port, &bytes)
+    }
+
+    fn send(&mut self, msg: MavMessage) -> Vec<MavMessage> {
+        self.send_from(40000, msg)
+            .into_iter()
+            .map(|(_, m)| m)
+            .collect()
+    }
+
+    fn send_bytes(&mut self, port: u16, bytes: &[u8]) -> Vec<(SocketAddr, MavMessage)> {
+        let out = self
+            .gcs
+            .on_datagram(bytes, addr(port), self.now, &mut self.vehicle);
+        decode_all(out)
+    }
+
+    fn tick(&mut self, dt: Duration) -> Vec<(SocketAddr, MavMessage)> {
+        self.now = self.now + dt;
+        let out = self.gcs.on_tick(self.now, &mut self.vehicle);
+        decode_all(out)
+    }
+
+    fn command(&mut self, command: MavCmd, params: [f32; 7]) -> (MavResult, Vec<MavMessage>) {
+        let replies = self.send(MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: params[0],
+            param2: params[1],
+            param3: params[2],
+            param4: params[3],
+            param5: params[4],
+            param6: params[5],
+            param7: params[6],
+            command,
+            target_system: 1,
+            target_component: 1,
+            confirmation: 0,
+        }));
+        let ack = replies
+            .iter()
+            .find_map(|m| match m {
+                MavMessage::COMMAND_ACK(a) => Some(a.clone()),
+                _ => None,
+            })
+            .expect("every command is acknowledged");
+        assert_eq!(ack.command, command);
+        assert_eq!((ack.target_system, ack.target_component), (255, 190));
+        (ack.result, replies)
+    }
+
+    /// Uploads `items` with the client's protocol; returns the final ACK result.
+    fn upload(&mut self, items: &[MISSION_ITEM_INT_DATA]) -> MavMissionResult {
+        let mut replies = self.send(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+            count: items.len() as u16,
+            target_system: 1,
+            target_component: 1,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+            opaque_id: 0,
+        }));
+        loop {
+            let Some(reply) = replies.pop() else {
+                panic!("upload stalled")
+            };
+            match reply {
+                MavMessage::MISSION_REQUEST_INT(r) => {
+                    let item = items[r.seq as usize].clone();
+                    replies = self.send(MavMessage::MISSION_ITEM_INT(item));
+                }
+                MavMessage::MISSION_ACK(a) => return a.mavtype,
+                MavMessage::STATUSTEXT(_) => {}
+                other => panic!("unexpected {other:?}"),
+            }
+        }
+    }
+
+    fn download(&mut self) -> Vec<MISSION_ITEM_INT_DATA> {
+        let replies = self.send(MavMessage::MISSION_REQUEST_LIST(
+            MISSION_REQUEST_LIST_DATA {
+                target_system: 1,
+                target_component: 0,
+                mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+            },
+        ));
+        let Some(MavMessage::MISSION_COUNT(count)) = replies.first() else {
+            panic!("no count: {replies:?}")
+        };
+        (0..count.count)
+            .map(|seq| {
+                let replies =
+                    self.send(MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+                        seq,
+                        target_system: 1,
+                        target_component: 1,
+                        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+                    }));
+                match replies.first() {
+                    Some(MavMessage::MISSION_ITEM_INT(item)) => item.clone(),
+                    other => panic!("no item: {other:?}"),
+                }
+            })
+            .collect()
+    }
+}
+
+fn decode_all(out: Datagrams) -> Vec<(SocketAddr, MavMessage)> {
+    out.into_iter()
+        .map(|(to, bytes)| (to, parse_frame(&bytes).expect("our frames parse")))
+        .collect()
+}
+
+fn circle_mission() -> Vec<MISSION_ITEM_INT_DATA> {
+    vec![
+        MISSION_ITEM_INT_DATA {
+            param1: 1.0,
+            param2: 0.5,
+            param3: -1.0,
+            param4: f32::NAN,
+            z: f32::NAN,
+            seq: 0,
+            command: MavCmd::MAV_CMD_DO_CHANGE_SPEED,
+            target_system: 1,
+            target_component: 1,
+            frame: MavFrame::MAV_FRAME_MISSION,
+            current: 1,
+            autocontinue: 1,
+            ..Default::default()
+        },
+        MISSION_ITEM_INT_DATA {
+            param1: 2.0,
+            param3: -10.0,
+            param4: f32::from_bits(0x7fc0_0bad),
+            x: 200_000,
+            y: -50_000,
+            seq: 1,
+            command: MavCmd::MAV_CMD_NAV_LOITER_TURNS,
+            target_system: 1,
+            target_component: 1,
+            frame: MavFrame::MAV_FRAME_LOCAL_NED,
+            autocontinue: 1,
+            ..Default::default()
+        },
+    ]
+}
+
+fn same_bits(a: &MISSION_ITEM_INT_DATA, b: &MISSION_ITEM_INT_DATA) -> bool {
+    let bits = |d: &MISSION_ITEM_INT_DATA| {
+        (
+            [d.param1, d.param2, d.param3, d.param4, d.z].map(f32::to_bits),
+            d.x,
+            d.y,
+            d.seq,
+            d.command as u16,
+            d.frame as u8,
+            d.current,
+            d.autocontinue,
+        )
+    };
+    bits(a) == bits(b)
+}
+
+#[test]
+fn heartbeat_goes_to_targets_and_peers() {
+    let mut rig = Rig::new();
+    let out = rig.tick(Duration::from_millis(1));
+    let heartbeats: Vec<_> = out
+        .iter()
+        .filter(|(_, m)| matches!(m, MavMessage::HEARTBEAT(_)))
+        .collect();
+    assert_eq!(heartbeats.len(), 1);
+    assert_eq!(heartbeats[0].0, addr(14550));
+    let MavMessage::HEARTBEAT(hb) = &heartbeats[0].1 else {
+        unreachable!()
+    };
+    assert_eq!(hb.mavtype, MavType::MAV_TYPE_SUBMARINE);
+    assert_eq!(hb.base_mode, MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED);
+    assert_eq!(hb.custom_mode, 0x0001_0000);
+
+    // A client that sends first becomes a peer, and gets its replies at its address.
+    let replies = rig.send_from(
+        40001,
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            mavtype: MavType::MAV_TYPE_GCS,
+            base_mode: MavModeFlag::empty(),
+            ..Default::default()
+        }),
+    );
+    assert!(replies.is_empty());
+    let out = rig.tick(Duration::from_secs(1));
+    let to: Vec<_> = out
+        .iter()
+        .filter(|(_, m)| matches!(m, MavMessage::HEARTBEAT(_)))
+        .map(|(a, _)| *a)
+        .collect();
+    assert_eq!(to, vec![addr(14550), addr(40001)]);
+    // Silent for 11 s: dropped; the configured target stays.
+    rig.tick(Duration::from_secs(11));
+    assert_eq!(
+        rig.gcs.peers().addrs().collect::<Vec<_>>(),
+        vec![addr(14550)]
+    );
+}
+
+#[test]
+fn telemetry_streams_at_their_rates() {
+    let mut rig = Rig::new();
+    let snapshot = VehicleSnapshot {
+        state: Some(crate::pilot::StateSample {
+            time_usec: 12_345_000,
+            north_m: 1.5,
+            east_m: -2.0,
+            yaw_rad: 0.3,
+            north_velocity_m_s: 0.1,
+            east_velocity_m_s: 0.2,
+            yaw_rate_rad_s: 0.01,
+        }),
+        ..VehicleSnapshot::default()
+    };
+    rig.gcs.on_vehicle_step(&snapshot);
+    let mut counts = std::collections::HashMap::new();
+    for _ in 0..199 {
+        for (_, m) in rig.tick(Duration::from_millis(5)) {
+            *counts.entry(m.message_name()).or_insert(0) += 1;
+        }
+    }
+    assert_eq!(counts["HEARTBEAT"], 1);
+    assert_eq!(counts["LOCAL_POSITION_NED"], 10);
+    assert_eq!(counts["ATTITUDE"], 10);
+    assert_eq!(counts["AUV_CONTROLLER_STATE"], 10);
+    assert_eq!(counts["SYS_STATUS"], 10);
+    assert_eq!(counts["MISSION_CURRENT"], 10);
+
+    // SET_MESSAGE_INTERVAL changes the rate for the requester only.
+    let (result, _) = rig.command(
+        MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+        [30.0, 20_000.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    assert_eq!(result, MavResult::MAV_RESULT_ACCEPTED);
+    let mut to_client = 0;
+    let mut to_target = 0;
+    for _ in 0..199 {
+        for (to, m) in rig.tick(Duration::from_millis(5)) {
+            if matches!(m, MavMessage::ATTITUDE(_)) {
+                if to == addr(40000) {
+                    to_client += 1
+                } else {
+                    to_target += 1
+                }
+            }
+        }
+    }
+    assert_eq!(to_client, 50);
+    assert_eq!(to_target, 10);
+    let (result, _) = rig.command(
+        MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+        [33.0, 20_000.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    assert_eq!(result, MavResult::MAV_RESULT_DENIED);
+}
+
+#[test]
+fn request_message_answers() {
+    let mut rig = Rig::new();
+    let (result, replies) = rig.command(
+        MavCmd::MAV_CMD_REQUEST_MESSAGE,
+        [148.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    assert_eq!(result, MavResult::MAV_RESULT_ACCEPTED);
+    let version = replies
+        .iter()
+        .find_map(|m| match m {
+            MavMessage::AUTOPILOT_VERSION(v) => Some(v.clone()),
+            _ => None,
+        })
+        .expect("AUTOPILOT_VERSION follows the ACK");
+    let caps = version.capabilities.bits();
+    for bit in [4u64, 8192, 8, 16] {
+        assert_ne!(caps & bit, 0, "capability {bit}");
+    }
+    let (result, replies) = rig.command(
+        MavCmd::MAV_CMD_REQUEST_MESSAGE,
+        [242.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    assert_eq!(result, MavResult::MAV_RESULT_ACCEPTED);
+    assert!(replies.iter().any(|m| matches!(m,
+        MavMessage::HOME_POSITION(h) if h.latitude == 470_000_000)));
+    let (result, _) = rig.command(
+        MavCmd::MAV_CMD_REQUEST_MESSAGE,
+        [9999.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    assert_eq!(result, MavResult::MAV_RESULT_UNSUPPORTED);
+}
+
+#[test]
+fn arming_modes_and_refusals() {
+    let mut rig = Rig::new();
+    rig.vehicle.failsafe = true;
+    let (result, replies) = rig.command(
+        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    assert_eq!(result, MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
+    assert!(replies.iter().any(|m| matches!(m, MavMessage::STATUSTEXT(s)
+        if s.text.to_str().unwrap_or("").contains("failsafe"))));
+    assert!(!rig.vehicle.armed);
+    rig.vehicle.failsafe = false;
+    let (result, _) = rig.command(
+        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    assert_eq!(result, MavResult::MAV_RESULT_ACCEPTED);
+    assert!(rig.vehicle.armed);
+
+    // No mission: MISSION_START and DO_SET_MODE mission are refused, with a reason.
+    let (result, replies) = rig.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]);
+    assert_eq!(result, MavResult::MAV_RESULT_DENIED);
+    assert!(replies.iter().any(|m| matches!(m, MavMessage::STATUSTEXT(s)
+        if s.text.to_str().unwrap_or("").contains("no mission"))));
+    let (result, _) = rig.command(
+        MavCmd::MAV_CMD_DO_SET_MODE,
+        [1.0, 4.0, 4.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    assert_eq!(result, MavResult::MAV_RESULT_DENIED);
+
+    // DO_SET_MODE never disarms, whatever its p1 says.
+    let (result, _) = rig.command(
+        MavCmd::MAV_CMD_DO_SET_MODE,
+        [1.0, 4.0, 3.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    assert_eq!(result, MavResult::MAV_RESULT_ACCEPTED);
+    assert_eq!(rig.vehicle.mode, FlightMode::Hold);
+    assert!(rig.vehicle.armed);
+
+    assert_eq!(
+        rig.upload(&circle_mission()),
+        MavMissionResult::MAV_MISSION_ACCEPTED
+    );
+    let (result, _) = rig.command(
+        MavCmd::MAV_CMD_DO_SET_MODE,
+        [129.0, 4.0, 4.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    assert_eq!(result, MavResult::MAV_RESULT_ACCEPTED);
+    assert_eq!(rig.vehicle.started, vec![0]);
+    let (result, _) = rig.command(
+        MavCmd::MAV_CMD_MISSION_START,
+        [1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    assert_eq!(result, MavResult::MAV_RESULT_ACCEPTED);
+    assert_eq!(rig.vehicle.started, vec![0, 1]);
+
+    // Unknown commands: UNSUPPORTED, same command id.
+    let (result, _) = rig.command(MavCmd::MAV_CMD_NAV_TAKEOFF, [0.0; 7]);
+    assert_eq!(result, MavResult::MAV_RESULT_UNSUPPORTED);
+}
+
+#[test]
+fn commands_for_another_system_are_ignored() {
+    let mut rig = Rig::new();
+    for (system, component) in [(2u8, 1u8), (1, 2), (7, 0)] {
+        let replies = rig.send(MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: 1.0,
+            command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            target_system: system,
+            target_component: component,
+            ..Default::default()
+        }));
+        assert!(replies.is_empty(), "{system}/{component}: {replies:?}");
+    }
+    assert!(!rig.vehicle.armed);
+    // Broadcast (0/0) is ours.
+    let replies = rig.send(MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1: 1.0,
+        command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        target_system: 0,
+        target_component: 0,
+        ..Default::default()
+    }));
+    assert_eq!(replies.len(), 1);
+    assert!(rig.vehicle.armed);
+}
+
+#[test]
+fn mission_round_trips_bit_exact() {
+    let mut rig = Rig::new();
+    let items = circle_mission();
+    assert_eq!(rig.upload(&items), MavMissionResult::MAV_MISSION_ACCEPTED);
+    let back = rig.download();
+    assert_eq!(back.len(), 2);
+    for (sent, got) in items.iter().zip(&back) {
+        assert!(same_bits(sent, got), "{sent:?} vs {got:?}");
+    }
+    let mission = rig.vehicle.mission.clone().expect("vehicle told");
+    assert_eq!(
+        &mission[..],
+        &[
+            MissionItem::ChangeSpeed { speed_m_s: 0.5 },
+            MissionItem::Circle {
+                center_m: [20.0, -5.0],
+                radius_m: 10.0,
+                direction: Direction::CounterClockwise,
+                start_phase_deg: None,
+                turns: 2.0,
+            }
+        ]
+    );
+}
+
+#[test]
+fn global_frames_go_through_the_origin() {
+    let mut rig = Rig::new();
+    let items = vec![MISSION_ITEM_INT_DATA {
+        param4: f32::NAN,
+        x: 470_000_000 + 8983, // ~100 m north
+        y: 80_000_000,
+        z: 10.0,
+        seq: 0,
+        command: MavCmd::MAV_CMD_NAV_WAYPOINT,
+        target_system: 1,
+        target_component: 1,
+        frame: MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        autocontinue: 1,
+        ..Default::default()
+    }];
+    assert_eq!(rig.upload(&items), MavMissionResult::MAV_MISSION_ACCEPTED);
+    let mission = rig.vehicle.mission.clone().unwrap();
+    let MissionItem::Waypoint { north_m, east_m } = mission[0] else {
+        panic!()
+    };
+    assert!(
+        (north_m - 100.0).abs() < 0.1 && east_m.abs() < 1e-6,
+        "{north_m} {east_m}"
+    );
+}
+
+#[test]
+fn bad_items_are_refused_and_the_stored_mission_stays() {
+    let mut rig = Rig::new();
+    let good = circle_mission();
+    assert_eq!(rig.upload(&good), MavMissionResult::MAV_MISSION_ACCEPTED);
+    let cases: Vec<(MISSION_ITEM_INT_DATA, MavMissionResult)> = vec![
+        (
+            MISSION_ITEM_INT_DATA {
+                command: MavCmd::MAV_CMD_NAV_TAKEOFF,
+                ..good[1].clone()
+            },
+            MavMissionResult::MAV_MISSION_UNSUPPORTED,
+        ),
+        (
+            MISSION_ITEM_INT_DATA {
+                frame: MavFrame::MAV_FRAME_BODY_NED,
+                ..good[1].clone()
+            },
+            MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME,
+        ),
+        (
+            MISSION_ITEM_INT_DATA {
+                param1: f32::NAN,
+                ..good[1].clone()
+            },
+            MavMissionResult::MAV_MISSION_INVALID_PARAM1,
+        ),
+        (
+            MISSION_ITEM_INT_DATA {
+                param3: 0.0,
+                ..good[1].clone()
+            },
+            MavMissionResult::MAV_MISSION_INVALID_PARAM3,
+        ),
+        (
+            MISSION_ITEM_INT_DATA {
+                param2: f32::NAN,
+                ..good[0].clone()
+            },
+            MavMissionResult::MAV_MISSION_INVALID_PARAM2,
+        ),
+    ];
+    for (bad, expected) in cases {
+        let index = bad.seq as usize;
+        let mut items = good.clone();
+        items[index] = bad;
+        items.push(MISSION_ITEM_INT_DATA {
+            seq: 2,
+            ..good[1].clone()
+        });
+        assert_eq!(rig.upload(&items), expected);
+        let back = rig.download();
+        assert_eq!(back.len(), 2);
+        assert!(same_bits(&back[1], &good[1]));
+    }
+}
+
+#[test]
+fn unknown_command_in_an_item_is_unsupported() {
+    let mut rig = Rig::new();
+    rig.send(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+        count: 1,
+        target_system: 1,
+        target_component: 1,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        opaque_id: 0,
+    }));
+    let mut item = super::wire::RawMissionItem {
+        command: 61_234,
+        frame: 1,
+        target_system: 1,
+        target_component: 1,
+        ..Default::default()
+    };
+    item.params[0] = 1.0;
+    // Hand-built frame: the dialect cannot carry command 61234.
+    let frame = Wire::new(255, 190).mission_item_int(&item);
+    let replies = rig.send_bytes(40000, &frame);
+    assert!(replies
+        .iter()
+        .any(|(_, m)| matches!(m, MavMessage::MISSION_ACK(a)
+        if a.mavtype == MavMissionResult::MAV_MISSION_UNSUPPORTED)));
+}
+
+#[test]
+fn abandoned_upload_times_out_and_changes_nothing() {
+    let mut rig = Rig::new();
+    assert_eq!(
+        rig.upload(&circle_mission()),
+        MavMissionResult::MAV_MISSION_ACCEPTED
+    );
+    rig.send(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+        count: 3,
+        target_system: 1,
+        target_component: 1,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        opaque_id: 0,
+    }));
+    let replies = rig.send(MavMessage::MISSION_ITEM_INT(MISSION_ITEM_INT_DATA {
+        seq: 0,
+        ..circle_mission()[0].clone()
+    }));
+    assert!(matches!(&replies[0], MavMessage::MISSION_REQUEST_INT(r) if r.seq == 1));
+    let mut requests = 0;
+    let mut cancelled = false;
+    for _ in 0..100 {
+        for (_, m) in rig.tick(Duration::from_millis(100)) {
+            match m {
+                MavMessage::MISSION_REQUEST_INT(r) => {
+                    assert_eq!(r.seq, 1);
+                    requests += 1;
+                }
+                MavMessage::MISSION_ACK(a) => {
+                    assert_eq!(a.mavtype, MavMissionResult::MAV_MISSION_OPERATION_CANCELLED);
+                    cancelled = true;
+                }
+                _ => {}
+            }
+        }
+    }
+    assert_eq!(requests, 4, "5 tries in all");
+    assert!(cancelled);
+    let back = rig.download();
+    assert_eq!(back.len(), 2);
+}
+
+#[test]
+fn gaps_and_duplicates_are_re_requested() {
+    let mut rig = Rig::new();
+    let items = circle_mission();
+    rig.send(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+        count: 2,
+        target_system: 1,
+        target_component: 1,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        opaque_id: 0,
+    }));
+    let replies = rig.send(MavMessage::MISSION_ITEM_INT(items[1].clone()));
+    assert!(matches!(&replies[0], MavMessage::MISSION_REQUEST_INT(r) if r.seq == 0));
+    rig.send(MavMessage::MISSION_ITEM_INT(items[0].clone()));
+    let replies = rig.send(MavMessage::MISSION_ITEM_INT(items[0].clone()));
+    assert!(matches!(&replies[0], MavMessage::MISSION_REQUEST_INT(r) if r.seq == 1));
+    let replies = rig.send(MavMessage::MISSION_ITEM_INT(items[1].clone()));
+    assert!(replies
+        .iter()
+        .any(|m| matches!(m, MavMessage::MISSION_ACK(a)
+        if a.mavtype == MavMissionResult::MAV_MISSION_ACCEPTED)));
+}
+
+#[test]
+fn legacy_mission_item_is_accepted() {
+    let mut rig = Rig::new();
+    rig.send(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+        count: 1,
+        target_system: 1,
+        target_component: 1,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        opaque_id: 0,
+    }));
+    let replies = rig.send(MavMessage::MISSION_ITEM(MISSION_ITEM_DATA {
+        param1: 1.0,
+        param3: 5.0,
+        x: 3.5,
+        y: -1.25,
+        seq: 0,
+        command: MavCmd::MAV_CMD_NAV_LOITER_TURNS,
+        target_system: 1,
+        target_component: 1,
+        frame: MavFrame::MAV_FRAME_LOCAL_NED,
+        ..Default::default()
+    }));
+    assert!(replies
+        .iter()
+        .any(|m| matches!(m, MavMessage::MISSION_ACK(a)
+        if a.mavtype == MavMissionResult::MAV_MISSION_ACCEPTED)));
+    let back = rig.download();
+    assert_eq!((back[0].x, back[0].y), (35_000, -12_500));
+    let replies = rig.send(MavMessage::MISSION_REQUEST(MISSION_REQUEST_DATA {
+        seq: 0,
+        target_system: 1,
+        target_component: 1,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+    }));
+    assert!(matches!(&replies[0], MavMessage::MISSION_ITEM(i) if i.x == 3.5 && i.y == -1.25));
+}
+
+#[test]
+fn parameters_list_get_set() {
+    let mut rig = Rig::new();
+    let replies = rig.send(MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
+        target_system: 1,
+        target_component: 1,
+    }));
+    let count = params::count() as usize;
+    assert_eq!(replies.len(), count);
+    for (i, m) in replies.iter().enumerate() {
+        let MavMessage::PARAM_VALUE(v) = m else {
+            panic!()
+        };
+        assert_eq!((v.param_index as usize, v.param_count as usize), (i, count));
+    }
+    let mut id = [0u8; 16];
+    id[..9].copy_from_slice(b"CTL_ALPHA");
+    let replies = rig.send(MavMessage::PARAM_SET(PARAM_SET_DATA {
+        param_value: 1.5,
+        target_system: 1,
+        target_component: 1,
+        param_id: id.into(),
+        param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+    }));
+    assert!(replies
+        .iter()
+        .any(|m| matches!(m, MavMessage::PARAM_VALUE(v) if v.param_value == 0.99)));
+    assert!(replies.iter().any(|m| matches!(m, MavMessage::STATUSTEXT(s)
+        if s.text.to_str().unwrap_or("").contains("CTL_ALPHA"))));
+    assert!(rig.vehicle.tunables.is_none());
+
+    let replies = rig.send(MavMessage::PARAM_SET(PARAM_SET_DATA {
+        param_value: 0.9,
+        target_system: 1,
+        target_component: 1,
+        param_id: id.into(),
+        param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+    }));
+    assert!(replies
+        .iter()
+        .any(|m| matches!(m, MavMessage::PARAM_VALUE(v) if v.param_value == 0.9)));
+    assert_eq!(
+        rig.vehicle.tunables.as_ref().map(|t| t.controller.alpha),
+        Some(f64::from(0.9f32))
+    );
+
+    let mut id = [0u8; 16];
+    id[..8].copy_from_slice(b"CTL_KIND");
+    rig.send(MavMessage::PARAM_SET(PARAM_SET_DATA {
+        param_value: ParamKind::Int32.encode(1.0),
+        target_system: 1,
+        target_component: 1,
+        param_id: id.into(),
+        param_type: MavParamType::MAV_PARAM_TYPE_INT32,
+    }));
+    let replies = rig.send(MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+        param_index: -1,
+        target_system: 1,
+        target_component: 1,
+        param_id: id.into(),
+    }));
+    let MavMessage::PARAM_VALUE(v) = &replies[0] else {
+        panic!()
+    };
+    assert_eq!(v.param_value.to_bits(), 1);
+    assert_eq!(v.param_type, MavParamType::MAV_PARAM_TYPE_INT32);
+    let replies = rig.send(MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+        param_index: 0,
+        target_system: 1,
+        target_component: 1,
+        param_id: [0u8; 16].into(),
+    }));
+    assert!(matches!(&replies[0], MavMessage::PARAM_VALUE(v) if v.param_index == 0));
+}
+
+#[test]
+fn progress_is_reported() {
+    let mut rig = Rig::new();
+    assert_eq!(
+        rig.upload(&circle_mission()),
+        MavMissionResult::MAV_MISSION_ACCEPTED
+    );
+    let mut snapshot = VehicleSnapshot {
+        mode: FlightMode::Mission,
+        armed: true,
+        ..VehicleSnapshot::default()
+    };
+    snapshot.mission = telemetry::MissionProgress {
+        run: 1,
+        start_seq: 0,
+        current_seq: 1,
+        finished: false,
+    };
+    rig.gcs.on_vehicle_step(&snapshot);
+    let reached: Vec<u16> = rig
+        .tick(Duration::from_millis(5))
+        .into_iter()
+        .filter_map(|(to, m)| match m {
+            MavMessage::MISSION_ITEM_REACHED(r) if to == addr(14550) => Some(r.seq),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(reached, vec![0]);
+    snapshot.mission.finished = true;
+    rig.gcs.on_vehicle_step(&snapshot);
+    let out = rig.tick(Duration::from_millis(100));
+    let reached: Vec<u16> = out
+        .iter()
+        .filter_map(|(to, m)| match m {
+            MavMessage::MISSION_ITEM_REACHED(r) if *to == addr(14550) => Some(r.seq),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(reached, vec![1]);
+    assert!(out
+        .iter()
+        .any(|(_, m)| matches!(m, MavMessage::MISSION_CURRENT(c)
+        if c.mission_state == MissionState::MISSION_STATE_COMPLETE && c.total == 2)));
+}
+
+#[test]
+fn junk_never_panics_and_changes_nothing() {
+    let mut rig = Rig::with_config(GcsConfig::default());
+    let mut seed = 0x9e37_79b9u32;
+    let mut next = || {
+        seed ^= seed << 13;
+        seed ^= seed >> 17;
+        seed ^= seed << 5;
+        seed
+    };
+    let valid =
+        Encoder::new(255, 190).encode_to_vec(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: 1.0,
+            command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            target_system: 1,
+            target_component: 1,
+            ..Default::default()
+        }));
+    for round in 0..5000 {
+        let bytes: Vec<u8> = match round % 3 {
+            0 => (0..(next() % 300)).map(|_| next() as u8).collect(),
+            1 => valid[..(next() as usize % valid.len())].to_vec(),
+            _ => {
+                let mut v = valid.clone();
+                let i = next() as usize % v.len();
+                v[i] ^= 1 << (next() % 8);
+                v
+            }
+        };
+        let out = rig
+            .gcs
+            .on_datagram(&bytes, addr(50000), rig.now, &mut rig.vehicle);
+        assert!(out.is_empty(), "round {round}");
+    }
+    assert!(!rig.vehicle.armed);
+    assert!(rig.gcs.peers().is_empty(), "junk made a peer");
+}

@@ -1,0 +1,410 @@
+//! The service's configuration (`auvpilot serve --config FILE`): TOML, `deny_unknown_fields`,
+//! defaults for everything but what to fly, and validation that names the key and the value.
+//!
+//! ```toml
+//! # What to fly: a SITL scenario supplies the vehicle, controller, guidance and mission (its
+//! # [run], [environment] and [initial] tables belong to the plant; [initial] is used only as
+//! # the start of a guidance transit). Paths are relative to this file.
+//! scenario = "../missions/paper_circle.toml"
+//! # Any of these replaces the scenario's (or stands in for a scenario):
+//! # vehicle = "../sim/vehicles/paper_auv.toml"
+//! # [controller] / [guidance] / [[mission.items]]
+//!
+//! [vehicle_link]
+//! plant = "127.0.0.1:14560"      # the simulator endpoint or the vehicle's bridge
+//! bind = "127.0.0.1:0"           # our socket (port 0: any free port)
+//! state_timeout_s = 0.5          # no good state for longer: failsafe, thrusters to zero
+//! heartbeat_interval_s = 1.0
+//! status_interval_s = 1.0        # a status line in the log (0 = none)
+//!
+//! [vehicle_link.limits]          # plausibility of a state sample
+//! max_position_m = 100000.0
+//! max_speed_m_s = 20.0
+//! max_yaw_rate_rad_s = 10.0
+//! max_time_jump_s = 10.0
+//!
+//! [start]
+//! armed = true                   # fly from the first state, as the SITL runner does
+//! mode = "mission"               # "mission", "hold" or "manual" (zero thrust)
+//! ```
+//!
+//!
+//! ```toml
+//! [gcs]                          # the GCS link (absent: no GCS link)
+//! system_id = 1
+//! listen = "127.0.0.1:14560"     # for ground stations that send first (udpout: clients)
+//! targets = ["127.0.0.1:14550"]  # ground stations that listen (QGC 14550, MAVSDK 14540)
+//! peer_timeout_s = 10.0
+//! mission_retry_s = 1.5
+//! mission_tries = 5
+//! [gcs.origin]                   # local NED (0, 0), for mission items in global frames
+//! latitude_deg = 47.0
+//! longitude_deg = 8.0
+//! [gcs.telemetry]                # default stream rates, Hz (0 = off)
+//! local_position_hz = 10.0
+//! attitude_hz = 10.0
+//! mission_current_hz = 10.0
+//! sys_status_hz = 10.0
+//! controller_state_hz = 10.0
+//! ```
+
+use std::net::{SocketAddr, ToSocketAddrs};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::{deserialize_table, ConfigError, LoadedScenario, MissionConfig, Scenario};
+use crate::control::ControllerConfig;
+use crate::guidance::GuidanceConfig;
+use crate::service::vehicle_side::Mode;
+use crate::vehicle_link::StateLimits;
+use auvpilot_sim::VehicleSpec;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServiceConfig {
+    /// A SITL scenario to take the vehicle, controller, guidance and mission from.
+    #[serde(default)]
+    pub scenario: Option<PathBuf>,
+    /// Vehicle description (replaces the scenario's).
+    #[serde(default)]
+    pub vehicle: Option<PathBuf>,
+    #[serde(default)]
+    pub controller: Option<ControllerConfig>,
+    #[serde(default)]
+    pub guidance: Option<GuidanceConfig>,
+    #[serde(default)]
+    pub mission: Option<MissionConfig>,
+    #[serde(default)]
+    pub vehicle_link: VehicleLinkConfig,
+    #[serde(default)]
+    pub start: StartConfig,
+    /// The GCS link (`[gcs]`): on when the table is present (or `serve --gcs-listen/--gcs-target`).
+    #[serde(default)]
+    pub gcs: Option<crate::gcs::GcsConfig>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VehicleLinkConfig {
+    /// Address of the plant (host:port).
+    pub plant: String,
+    /// Local address of the vehicle-link socket.
+    pub bind: String,
+    pub state_timeout_s: f64,
+    pub heartbeat_interval_s: f64,
+    /// A status line in the log every so often (0 = none).
+    pub status_interval_s: f64,
+    pub limits: StateLimits,
+}
+
+impl Default for VehicleLinkConfig {
+    fn default() -> Self {
+        VehicleLinkConfig {
+            plant: "127.0.0.1:14560".to_string(),
+            bind: "127.0.0.1:0".to_string(),
+            state_timeout_s: 0.5,
+            heartbeat_interval_s: 1.0,
+            status_interval_s: 1.0,
+            limits: StateLimits::default(),
+        }
+    }
+}
+
+/// How the vehicle side starts.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StartConfig {
+    pub armed: bool,
+    pub mode: Mode,
+}
+
+impl Default for StartConfig {
+    fn default() -> Self {
+        StartConfig {
+            armed: true,
+            mode: Mode::Mission,
+        }
+    }
+}
+
+/// The vehicle-link settings, checked and resolved.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinkSettings {
+    pub plant: SocketAddr,
+    pub bind: SocketAddr,
+    pub state_timeout: Duration,
+    pub heartbeat_interval: Duration,
+    pub status_interval: Option<Duration>,
+    pub limits: StateLimits,
+}
+
+impl LinkSettings {
+    /// Defaults for a given plant address (the SITL runner's).
+    pub fn for_plant(plant: SocketAddr) -> Self {
+        let defaults = VehicleLinkConfig::default();
+        LinkSettings {
+            plant,
+            bind: SocketAddr::from(([127, 0, 0, 1], 0)),
+            state_timeout: Duration::from_secs_f64(defaults.state_timeout_s),
+            heartbeat_interval: Duration::from_secs_f64(defaults.heartbeat_interval_s),
+            status_interval: None,
+            limits: defaults.limits,
+        }
+    }
+}
+
+/// A service configuration, loaded and checked: what to fly and how to reach the plant.
+#[derive(Debug, Clone)]
+pub struct LoadedServiceConfig {
+    pub config: ServiceConfig,
+    /// The vehicle, controller, guidance and mission, as a scenario (as the SITL runner takes).
+    pub scenario: LoadedScenario,
+    pub link: LinkSettings,
+    pub source: PathBuf,
+}
+
+impl ServiceConfig {
+    pub fn load(path: &Path) -> Result<LoadedServiceConfig, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::load_str(&text, path)
+    }
+
+    /// As `load`, from text; `path` names the source and anchors relative paths.
+    pub fn load_str(text: &str, path: &Path) -> Result<LoadedServiceConfig, ConfigError> {
+        let shown = path.display().to_string();
+        let invalid = |message: String| ConfigError::Invalid {
+            path: shown.clone(),
+            message,
+        };
+        let table: toml::Table =
+            text.parse()
+                .map_err(|error: toml::de::Error| ConfigError::Syntax {
+                    path: shown.clone(),
+                    message: error.to_string(),
+                })?;
+        let config: ServiceConfig = deserialize_table(table, &shown)?;
+        let link = config.vehicle_link.resolve().map_err(invalid)?;
+        if let Some(gcs) = &config.gcs {
+            gcs.validate().map_err(invalid)?;
+        }
+        let base = path.parent().unwrap_or_else(|| Path::new("."));
+        let scenario = config.scenario_for(base, &shown)?;
+        if config.start.mode == Mode::Mission && scenario.scenario.mission.items.is_empty() {
+            return Err(invalid(
+                "start.mode = \"mission\": no mission to fly".to_string(),
+            ));
+        }
+        Ok(LoadedServiceConfig {
+            config,
+            scenario,
+            link,
+            source: path.to_path_buf(),
+        })
+    }
+
+    /// The scenario the service flies: the referenced one with this file's tables over it, or
+    /// one made of this file's tables alone.
+    fn scenario_for(&self, base: &Path, shown: &str) -> Result<LoadedScenario, ConfigError> {
+        let invalid = |message: String| ConfigError::Invalid {
+            path: shown.to_string(),
+            message,
+        };
+        let mut loaded = match &self.scenario {
+            Some(scenario_path) => Scenario::load(&base.join(scenario_path), &[])?,
+            None => {
+                let vehicle_path = self.vehicle.as_ref().ok_or_else(|| {
+                    invalid(
+                        "vehicle: missing (set `scenario = \"...\"` or `vehicle = \"...\"`)"
+                            .to_string(),
+                    )
+                })?;
+                let mission = self.mission.clone().ok_or_else(|| {
+                    invalid(
+                        "mission: missing (set `scenario = \"...\"` or [[mission.items]])"
+                            .to_string(),
+                    )
+                })?;
+                let vehicle_path = base.join(vehicle_path);
+                let vehicle = VehicleSpec::from_file(&vehicle_path)?;
+                let name = Path::new(shown)
+                    .file_stem()
+                    .map(|stem| stem.to_string_lossy().into_owned())
+                    .unwrap_or_else(|| "serve".to_string());
+                LoadedScenario {
+                    scenario: Scenario {
+                        name,
+                        vehicle: vehicle_path,
+                        run: Default::default(),
+                        initial: Default::default(),
+                        environment: Default::default(),
+                        controller: Default::default(),
+                        guidance: Default::default(),
+                        mission,
+                    },
+                    vehicle,
+                    source: PathBuf::from(shown),
+                }
+            }
+        };
+        if let Some(vehicle_path) = &self.vehicle {
+            let vehicle_path = base.join(vehicle_path);
+            loaded.vehicle = VehicleSpec::from_file(&vehicle_path)?;
+            loaded.scenario.vehicle = vehicle_path;
+        }
+        if let Some(controller) = &self.controller {
+            loaded.scenario.controller = controller.clone();
+        }
+        if let Some(guidance) = &self.guidance {
+            loaded.scenario.guidance = guidance.clone();
+        }
+        if let Some(mission) = &self.mission {
+            loaded.scenario.mission = mission.clone();
+        }
+        loaded.scenario.validate().map_err(invalid)?;
+        Ok(loaded)
+    }
+}
+
+impl VehicleLinkConfig {
+    /// Checks the values and resolves the addresses; the message names the key and the value.
+    pub fn resolve(&self) -> Result<LinkSettings, String> {
+        let positive = |key: &str, value: f64| {
+            if value.is_finite() && value > 0.0 {
+                Ok(Duration::from_secs_f64(value))
+            } else {
+                Err(format!("vehicle_link.{key} = {value}: must be > 0"))
+            }
+        };
+        let state_timeout = positive("state_timeout_s", self.state_timeout_s)?;
+        let heartbeat_interval = positive("heartbeat_interval_s", self.heartbeat_interval_s)?;
+        let status_interval = if self.status_interval_s == 0.0 {
+            None
+        } else {
+            Some(positive("status_interval_s", self.status_interval_s)?)
+        };
+        self.limits.validate("vehicle_link.limits")?;
+        let plant = resolve_address("vehicle_link.plant", &self.plant)?;
+        if plant.ip().is_unspecified() || plant.port() == 0 {
+            return Err(format!(
+                "vehicle_link.plant = {:?}: needs a concrete address and port",
+                self.plant
+            ));
+        }
+        let bind = resolve_address("vehicle_link.bind", &self.bind)?;
+        Ok(LinkSettings {
+            plant,
+            bind,
+            state_timeout,
+            heartbeat_interval,
+            status_interval,
+            limits: self.limits,
+        })
+    }
+}
+
+fn resolve_address(key: &str, text: &str) -> Result<SocketAddr, String> {
+    if let Ok(address) = text.parse::<SocketAddr>() {
+        return Ok(address);
+    }
+    text.to_socket_addrs()
+        .map_err(|error| format!("{key} = {text:?}: {error}"))?
+        .next()
+        .ok_or_else(|| format!("{key} = {text:?}: resolves to no address"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn root() -> PathBuf {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+    }
+
+    fn load(text: &str) -> Result<LoadedServiceConfig, ConfigError> {
+        ServiceConfig::load_str(text, &root().join("config/test.toml"))
+    }
+
+    #[test]
+    fn example_config_loads() {
+        let loaded = ServiceConfig::load(&root().join("config/serve.toml")).unwrap();
+        assert_eq!(loaded.scenario.scenario.name, "paper_circle");
+        assert_eq!(loaded.link.plant, "127.0.0.1:14560".parse().unwrap());
+        assert_eq!(loaded.link.state_timeout, Duration::from_millis(500));
+        assert!(loaded.config.start.armed);
+    }
+
+    #[test]
+    fn tables_override_the_scenario() {
+        let loaded = load(
+            "scenario = \"../missions/paper_circle.toml\"\n\
+             [controller]\nkind = \"pid\"\n\
+             [vehicle_link]\nplant = \"localhost:15000\"\nstate_timeout_s = 2.0\n",
+        )
+        .unwrap();
+        assert_eq!(loaded.scenario.scenario.controller.kind.name(), "pid");
+        assert_eq!(loaded.link.plant.port(), 15000);
+        assert_eq!(loaded.link.state_timeout, Duration::from_secs(2));
+    }
+
+    #[test]
+    fn without_a_scenario_vehicle_and_mission_are_needed() {
+        let error = load("[vehicle_link]\n").unwrap_err().to_string();
+        assert!(error.contains("vehicle: missing"), "{error}");
+        let error = load("vehicle = \"../sim/vehicles/paper_auv.toml\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(error.contains("mission: missing"), "{error}");
+        let loaded = load(
+            "vehicle = \"../sim/vehicles/paper_auv.toml\"\n\
+             [[mission.items]]\nkind = \"waypoint\"\nnorth_m = 10.0\neast_m = 0.0\n",
+        )
+        .unwrap();
+        assert_eq!(loaded.scenario.scenario.name, "test");
+        assert_eq!(loaded.scenario.vehicle.name, "paper_auv");
+        assert_eq!(loaded.scenario.scenario.mission.items.len(), 1);
+    }
+
+    #[test]
+    fn bad_values_name_the_key_and_value() {
+        for (text, needles) in [
+            (
+                "scenario = \"../missions/paper_circle.toml\"\n[vehicle_link]\nstate_timeout_s = -1.0\n",
+                vec!["vehicle_link.state_timeout_s", "-1"],
+            ),
+            (
+                "scenario = \"../missions/paper_circle.toml\"\n[vehicle_link]\nplant = \"nowhere\"\n",
+                vec!["vehicle_link.plant", "nowhere"],
+            ),
+            (
+                "scenario = \"../missions/paper_circle.toml\"\n[vehicle_link]\nplant = \"0.0.0.0:0\"\n",
+                vec!["vehicle_link.plant"],
+            ),
+            (
+                "scenario = \"../missions/paper_circle.toml\"\n[vehicle_link.limits]\nmax_speed_m_s = 0.0\n",
+                vec!["vehicle_link.limits.max_speed_m_s", "0"],
+            ),
+            (
+                "scenario = \"../missions/paper_circle.toml\"\n[vehicle_link]\ntimeout = 1.0\n",
+                vec!["vehicle_link", "timeout"],
+            ),
+            (
+                "scenario = \"../missions/paper_circle.toml\"\n[start]\nmode = \"loiter\"\n",
+                vec!["start.mode", "loiter"],
+            ),
+            (
+                "scenario = \"../missions/paper_circle.toml\"\n[controller]\nalpha = 1.3\n",
+                vec!["controller.alpha", "1.3"],
+            ),
+        ] {
+            let error = load(text).unwrap_err().to_string();
+            for needle in needles {
+                assert!(error.contains(needle), "{text}: {error} lacks {needle}");
+            }
+        }
+    }
+}

@@ -1,0 +1,714 @@
+//! The vehicle side of the service as a sans-IO state machine: the plant's datagrams and the
+//! monotonic time in, the datagram to send back out. It owns the [`Pilot`] (guidance, controller,
+//! allocation), the link's state assembler, the loss-of-state failsafe, and the `armed` flag and
+//! the mode.
+//!
+//! # Seam for the GCS link
+//!
+//! The GCS link drives and observes the vehicle through these methods only:
+//!
+//! - commands: [`VehicleSide::arm`] (refused while a failsafe is active),
+//!   [`VehicleSide::disarm`], [`VehicleSide::set_mode`], [`VehicleSide::hold_here`],
+//!   [`VehicleSide::set_trajectory`] (switches to mission mode),
+//!   [`VehicleSide::set_controller_config`] (new gains from the next step);
+//! - observation: [`VehicleSide::status`] (armed, mode, failsafe, counters: HEARTBEAT and
+//!   SYS_STATUS), [`VehicleSide::latest_state`] (LOCAL_POSITION_NED, ATTITUDE),
+//!   [`VehicleSide::latest_step`] (the last control step: guidance sample, setpoint and
+//!   controller telemetry, for AUV_CONTROLLER_STATE and MISSION_CURRENT),
+//!   [`VehicleSide::take_events`] (failsafe entered and cleared, control errors, for STATUSTEXT);
+//!   the service runtime also hands every step to a [`crate::service::StepObserver`].
+//!
+//! Everything here runs on state time except the watchdog, which reads the `now` it is given
+//! (the service's monotonic clock).
+
+use std::net::SocketAddr;
+use std::time::Duration;
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use crate::clock::MonoTime;
+use crate::control::{Controller, ControllerConfig, ControllerTelemetry};
+use crate::guidance::Trajectory;
+use crate::pilot::{hold_reference, Pilot, Setpoint, StateSample, StepOutput};
+use crate::service::config::LinkSettings;
+use crate::vehicle_link::{
+    Candidate, LinkCounters, LinkEncoder, Reject, StateAssembler, Watchdog, WatchdogEvent,
+};
+use auvpilot_dialect::auvpilot::{MavAutopilot, MavModeFlag, MavState, MavType, HEARTBEAT_DATA};
+use auvpilot_dialect::codec::MavMessage;
+
+/// What the vehicle does when armed (disarmed is zero thrust in every mode).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// No control: zero thrust.
+    Manual,
+    /// Keep the pose the vehicle had when the mode was entered.
+    Hold,
+    /// Fly the trajectory.
+    Mission,
+}
+
+impl Mode {
+    /// HEARTBEAT `custom_mode` in PX4's encoding (`main << 16 | sub << 24`).
+    pub fn custom_mode(self) -> u32 {
+        match self {
+            Mode::Manual => 0x0001_0000,
+            Mode::Hold => 0x0304_0000,
+            Mode::Mission => 0x0404_0000,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Manual => "manual",
+            Mode::Hold => "hold",
+            Mode::Mission => "mission",
+        }
+    }
+}
+
+/// One control step, as it was computed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepRecord {
+    pub sample: StateSample,
+    pub output: StepOutput,
+    pub telemetry: ControllerTelemetry,
+}
+
+/// Something the GCS link should tell the operator about.
+#[derive(Debug, Clone, PartialEq)]
+pub enum VehicleEvent {
+    /// No good state for `silent_for`: thrusters to zero.
+    FailsafeEntered {
+        silent_for: Duration,
+        last_state_usec: Option<u64>,
+    },
+    /// Good state again after `outage`: control resumes.
+    FailsafeCleared { outage: Duration, state_usec: u64 },
+    /// The controller refused a step (its states are reset and the thrusters zeroed for it).
+    ControlError { state_usec: u64, message: String },
+}
+
+impl std::fmt::Display for VehicleEvent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            VehicleEvent::FailsafeEntered {
+                silent_for,
+                last_state_usec,
+            } => {
+                write!(
+                    f,
+                    "failsafe: no state for {:.3} s, thrusters to zero",
+                    silent_for.as_secs_f64()
+                )?;
+                if let Some(time) = last_state_usec {
+                    write!(f, " (last state at t = {:.3} s)", *time as f64 / 1e6)?;
+                }
+                Ok(())
+            }
+            VehicleEvent::FailsafeCleared { outage, state_usec } => write!(
+                f,
+                "failsafe cleared: state back after {:.3} s (t = {:.3} s)",
+                outage.as_secs_f64(),
+                *state_usec as f64 / 1e6
+            ),
+            VehicleEvent::ControlError {
+                state_usec,
+                message,
+            } => write!(
+                f,
+                "control error at t = {:.3} s: {message}; thrusters zeroed",
+                *state_usec as f64 / 1e6
+            ),
+        }
+    }
+}
+
+/// A command the vehicle side refused, and why.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum CommandDenied {
+    #[error("cannot arm: failsafe active (no state from the plant)")]
+    FailsafeActive,
+}
+
+/// The vehicle side's state, for HEARTBEAT and SYS_STATUS.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VehicleStatus {
+    pub armed: bool,
+    pub mode: Mode,
+    pub failsafe: bool,
+    /// Time of the last good state.
+    pub state_time_usec: Option<u64>,
+    pub counters: LinkCounters,
+    pub control_errors: u64,
+}
+
+impl VehicleStatus {
+    /// MAV_STATE: CRITICAL with a failsafe, ACTIVE armed, STANDBY otherwise.
+    pub fn system_status(&self) -> MavState {
+        if self.failsafe {
+            MavState::MAV_STATE_CRITICAL
+        } else if self.armed {
+            MavState::MAV_STATE_ACTIVE
+        } else {
+            MavState::MAV_STATE_STANDBY
+        }
+    }
+
+    pub fn heartbeat(&self) -> HEARTBEAT_DATA {
+        let mut base_mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+        if self.armed {
+            base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+        }
+        HEARTBEAT_DATA {
+            custom_mode: self.mode.custom_mode(),
+            mavtype: MavType::MAV_TYPE_SUBMARINE,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_GENERIC,
+            base_mode,
+            system_status: self.system_status(),
+            mavlink_version: 3,
+        }
+    }
+}
+
+/// What [`VehicleSide::handle_datagram`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Handled {
+    /// [`VehicleSide::reply`] holds a datagram for the plant.
+    pub reply: bool,
+    /// A control step ran ([`VehicleSide::latest_step`] is new).
+    pub stepped: bool,
+    /// A good new state was accepted.
+    pub accepted: bool,
+}
+
+/// The vehicle side: see the module documentation.
+#[derive(Debug)]
+pub struct VehicleSide {
+    pilot: Pilot,
+    controller_config: ControllerConfig,
+    assembler: StateAssembler,
+    watchdog: Watchdog,
+    encoder: LinkEncoder,
+    armed: bool,
+    mode: Mode,
+    hold_pose: Option<Vector3<f64>>,
+    latest_state: Option<StateSample>,
+    latest_step: Option<StepRecord>,
+    /// The setpoint last answered, re-sent for a duplicate of its state.
+    last_setpoint: Option<Setpoint>,
+    heartbeat_interval: Duration,
+    next_heartbeat: MonoTime,
+    events: Vec<VehicleEvent>,
+    candidates: Vec<Candidate>,
+    out: Vec<u8>,
+    control_errors: u64,
+    last_reject: Option<Reject>,
+}
+
+/// How often the service says hello while no state flows (so that a plant that has just
+/// (re)started learns our address quickly).
+const HELLO_INTERVAL: Duration = Duration::from_millis(200);
+
+impl VehicleSide {
+    /// A vehicle side flying `pilot`, armed or not, in `mode`, with the watchdog started at
+    /// `now`.
+    pub fn new(
+        pilot: Pilot,
+        controller_config: ControllerConfig,
+        link: &LinkSettings,
+        armed: bool,
+        mode: Mode,
+        now: MonoTime,
+    ) -> Self {
+        VehicleSide {
+            pilot,
+            controller_config,
+            assembler: StateAssembler::new(link.plant, link.limits),
+            watchdog: Watchdog::new(link.state_timeout, now),
+            encoder: LinkEncoder::new(),
+            armed,
+            mode,
+            hold_pose: None,
+            latest_state: None,
+            latest_step: None,
+            last_setpoint: None,
+            heartbeat_interval: link.heartbeat_interval,
+            next_heartbeat: now,
+            events: Vec::new(),
+            candidates: Vec::with_capacity(4),
+            out: Vec::with_capacity(512),
+            control_errors: 0,
+            last_reject: None,
+        }
+    }
+
+    pub fn plant(&self) -> SocketAddr {
+        self.assembler.plant()
+    }
+
+    pub fn pilot(&self) -> &Pilot {
+        &self.pilot
+    }
+
+    pub fn pilot_mut(&mut self) -> &mut Pilot {
+        &mut self.pilot
+    }
+
+    pub fn counters(&self) -> &LinkCounters {
+        self.assembler.counters()
+    }
+
+    /// The last refusal (for the log).
+    pub fn last_reject(&self) -> Option<&Reject> {
+        self.last_reject.as_ref()
+    }
+
+    pub fn status(&self) -> VehicleStatus {
+        VehicleStatus {
+            armed: self.armed,
+            mode: self.mode,
+            failsafe: self.watchdog.is_tripped(),
+            state_time_usec: self.assembler.last_time_usec(),
+            counters: *self.assembler.counters(),
+            control_errors: self.control_errors,
+        }
+    }
+
+    pub fn is_armed(&self) -> bool {
+        self.armed
+    }
+
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    pub fn failsafe_active(&self) -> bool {
+        self.watchdog.is_tripped()
+    }
+
+    /// The last good state from the plant.
+    pub fn latest_state(&self) -> Option<&StateSample> {
+        self.latest_state.as_ref()
+    }
+
+    /// The last control step.
+    pub fn latest_step(&self) -> Option<&StepRecord> {
+        self.latest_step.as_ref()
+    }
+
+    /// Events since the last call, oldest first.
+    pub fn take_events(&mut self) -> Vec<VehicleEvent> {
+        std::mem::take(&mut self.events)
+    }
+
+    /// Arms: control from the next state on, with fresh controller states.
+    pub fn arm(&mut self) -> Result<(), CommandDenied> {
+        if self.watchdog.is_tripped() {
+            return Err(CommandDenied::FailsafeActive);
+        }
+        if !self.armed {
+            self.reset_controller();
+            self.armed = true;
+        }
+        Ok(())
+    }
+
+    /// Disarms: zero thrust from the next state on.
+    pub fn disarm(&mut self) {
+        self.armed = false;
+    }
+
+    /// Switches mode; HOLD keeps the pose of the next state (use [`VehicleSide::hold_here`] to
+    /// keep the current one).
+    pub fn set_mode(&mut self, mode: Mode) {
+        if mode == Mode::Hold && self.mode != Mode::Hold {
+            self.hold_pose = None;
+        }
+        self.mode = mode;
+    }
+
+    /// HOLD at the pose of the last good state (or of the next one, if none yet).
+    pub fn hold_here(&mut self) {
+        self.mode = Mode::Hold;
+        self.hold_pose = self
+            .latest_state
+            .map(|state| Vector3::new(state.north_m, state.east_m, state.yaw_rad));
+    }
+
+    /// The pose HOLD keeps.
+    pub fn hold_pose(&self) -> Option<Vector3<f64>> {
+        self.hold_pose
+    }
+
+    /// Flies `trajectory` from the next state on (joined from wherever the vehicle is, when the
+    /// guidance has a join time), in mission mode.
+    pub fn set_trajectory(&mut self, trajectory: Trajectory) {
+        self.pilot.set_trajectory(trajectory);
+        self.mode = Mode::Mission;
+    }
+
+    /// New controller settings from the next step on (a change of kind starts a fresh
+    /// controller).
+    pub fn set_controller_config(&mut self, config: &ControllerConfig) {
+        self.pilot.reconfigure(config);
+        self.controller_config = config.clone();
+    }
+
+    pub fn controller_config(&self) -> &ControllerConfig {
+        &self.controller_config
+    }
+
+    /// A new loss-of-state timeout (the GCS link's FS_STATE_TMO), from the next check on.
+    pub fn set_state_timeout(&mut self, timeout: Duration) {
+        self.watchdog.set_timeout(timeout);
+    }
+
+    fn reset_controller(&mut self) {
+        self.pilot.controller =
+            Controller::new(&self.controller_config, self.pilot.plant_inertia_diag());
+    }
+
+    /// The datagram to send, after [`VehicleSide::handle_datagram`] or [`VehicleSide::poll`]
+    /// said there is one.
+    pub fn reply(&self) -> &[u8] {
+        &self.out
+    }
+
+    /// One datagram from `source`, received at `now`.
+    pub fn handle_datagram(&mut self, bytes: &[u8], source: SocketAddr, now: MonoTime) -> Handled {
+        self.out.clear();
+        let mut candidates = std::mem::take(&mut self.candidates);
+        candidates.clear();
+        self.assembler
+            .on_datagram(bytes, source, |candidate| candidates.push(candidate));
+        let mut handled = Handled::default();
+        for candidate in &candidates {
+            match *candidate {
+                Candidate::Accepted(sample) => {
+                    self.on_good_state(&sample, now, &mut handled);
+                }
+                Candidate::Duplicate(sample) => {
+                    if let Some(setpoint) = self
+                        .last_setpoint
+                        .filter(|setpoint| setpoint.time_usec == sample.time_usec)
+                    {
+                        self.encoder.setpoint(&setpoint, self.armed, &mut self.out);
+                        handled.reply = true;
+                    }
+                }
+                Candidate::Rejected(reject) => {
+                    tracing::debug!(%reject, "state refused");
+                    self.last_reject = Some(reject);
+                }
+            }
+        }
+        self.candidates = candidates;
+        handled
+    }
+
+    fn on_good_state(&mut self, sample: &StateSample, now: MonoTime, handled: &mut Handled) {
+        if let Some(WatchdogEvent::Cleared { outage }) = self.watchdog.on_state(now) {
+            self.events.push(VehicleEvent::FailsafeCleared {
+                outage,
+                state_usec: sample.time_usec,
+            });
+            // The controller's states are stale after the outage (and the plant may have
+            // restarted): start them afresh, and re-join the trajectory from where we are.
+            self.reset_controller();
+            if self.mode == Mode::Mission {
+                let trajectory = self.pilot.trajectory().clone();
+                self.pilot.set_trajectory(trajectory);
+            }
+        }
+        self.latest_state = Some(*sample);
+        handled.accepted = true;
+        let setpoint = match self.control_step(sample) {
+            Some(record) => {
+                handled.stepped = true;
+                record.output.setpoint
+            }
+            None => Setpoint::zero(sample.time_usec),
+        };
+        self.last_setpoint = Some(setpoint);
+        self.encoder.setpoint(&setpoint, self.armed, &mut self.out);
+        handled.reply = true;
+    }
+
+    /// Runs guidance and the controller on `sample` when armed and in a flying mode.
+    fn control_step(&mut self, sample: &StateSample) -> Option<StepRecord> {
+        if !self.armed {
+            return None;
+        }
+        let result = match self.mode {
+            Mode::Manual => return None,
+            Mode::Mission => self.pilot.step(sample),
+            Mode::Hold => {
+                let pose = *self.hold_pose.get_or_insert(Vector3::new(
+                    sample.north_m,
+                    sample.east_m,
+                    sample.yaw_rad,
+                ));
+                self.pilot.step_with_reference(sample, hold_reference(pose))
+            }
+        };
+        match result {
+            Ok(output) => {
+                let record = StepRecord {
+                    sample: *sample,
+                    output,
+                    telemetry: self.pilot.controller.telemetry(),
+                };
+                self.latest_step = Some(record);
+                Some(record)
+            }
+            Err(error) => {
+                self.control_errors += 1;
+                self.events.push(VehicleEvent::ControlError {
+                    state_usec: sample.time_usec,
+                    message: error.to_string(),
+                });
+                self.reset_controller();
+                None
+            }
+        }
+    }
+
+    /// Timers at `now`: the watchdog and the heartbeat. Returns `true` when
+    /// [`VehicleSide::reply`] holds a datagram for the plant.
+    pub fn poll(&mut self, now: MonoTime) -> bool {
+        self.out.clear();
+        let mut zero_sent = false;
+        if let Some(WatchdogEvent::Tripped { silent_for }) = self.watchdog.poll(now) {
+            self.events.push(VehicleEvent::FailsafeEntered {
+                silent_for,
+                last_state_usec: self.assembler.last_time_usec(),
+            });
+            // The plant may come back restarted, its clock at zero: take its next good state
+            // whatever its time.
+            self.assembler.restart();
+            self.push_zero_setpoint();
+            zero_sent = true;
+        }
+        if now >= self.next_heartbeat {
+            let heartbeat = self.status().heartbeat();
+            self.encoder
+                .message(&MavMessage::HEARTBEAT(heartbeat), &mut self.out);
+            let tripped = self.watchdog.is_tripped();
+            if tripped && !zero_sent {
+                // Keep telling a plant that may be back that the thrusters are to be off.
+                self.push_zero_setpoint();
+            }
+            // While no state flows, say hello more often, so that a plant that has just
+            // (re)started learns our address quickly.
+            let interval = if tripped || self.latest_state.is_none() {
+                self.heartbeat_interval.min(HELLO_INTERVAL)
+            } else {
+                self.heartbeat_interval
+            };
+            self.next_heartbeat = now + interval;
+        }
+        !self.out.is_empty()
+    }
+
+    /// When [`VehicleSide::poll`] has work next.
+    pub fn next_deadline(&self) -> MonoTime {
+        match self.watchdog.deadline() {
+            Some(deadline) => deadline.min(self.next_heartbeat),
+            None => self.next_heartbeat,
+        }
+    }
+
+    /// Zero thrust, stamped with the last state time: what to send before exiting.
+    pub fn shutdown(&mut self) -> &[u8] {
+        self.out.clear();
+        self.armed = false;
+        self.push_zero_setpoint();
+        &self.out
+    }
+
+    fn push_zero_setpoint(&mut self) {
+        let time_usec = self.latest_state.map_or(0, |state| state.time_usec);
+        let zero = Setpoint::zero(time_usec);
+        self.encoder.setpoint(&zero, false, &mut self.out);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::clock::{Clock, ManualClock};
+    use crate::config::Scenario;
+    use crate::sitl::RunSetup;
+    use crate::vehicle_link::state_messages;
+    use auvpilot_dialect::codec::{decode_datagram, Encoder};
+
+    fn plant() -> SocketAddr {
+        "127.0.0.1:14560".parse().unwrap()
+    }
+
+    fn side(clock: &ManualClock) -> VehicleSide {
+        let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+        let loaded = Scenario::load(&root.join("missions/paper_circle.toml"), &[]).unwrap();
+        let setup = RunSetup::new(&loaded).unwrap();
+        VehicleSide::new(
+            setup.pilot,
+            loaded.scenario.controller.clone(),
+            &LinkSettings::for_plant(plant()),
+            true,
+            Mode::Mission,
+            clock.now(),
+        )
+    }
+
+    fn state(time_usec: u64) -> Vec<u8> {
+        let sample = StateSample {
+            time_usec,
+            north_m: 0.0,
+            east_m: 110.0,
+            yaw_rad: 0.0,
+            north_velocity_m_s: 0.0,
+            east_velocity_m_s: 0.0,
+            yaw_rate_rad_s: 0.0,
+        };
+        let mut encoder = Encoder::new(1, 200);
+        let mut out = Vec::new();
+        for msg in state_messages(&sample) {
+            encoder.encode(&msg, &mut out);
+        }
+        out
+    }
+
+    fn setpoints(bytes: &[u8]) -> Vec<(u64, [f32; 16])> {
+        decode_datagram(bytes, None)
+            .frames
+            .into_iter()
+            .filter_map(|(_, msg)| match msg {
+                MavMessage::HIL_ACTUATOR_CONTROLS(data) => Some((data.time_usec, data.controls)),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn answers_each_state_with_a_setpoint_stamped_with_its_time() {
+        let clock = ManualClock::new();
+        let mut side = side(&clock);
+        let handled = side.handle_datagram(&state(0), plant(), clock.now());
+        assert_eq!(
+            handled,
+            Handled {
+                reply: true,
+                stepped: true,
+                accepted: true
+            }
+        );
+        let first = setpoints(side.reply());
+        assert_eq!(first.len(), 1);
+        assert_eq!(first[0].0, 0);
+        assert!(first[0].1.iter().any(|c| *c != 0.0));
+        // The lockstep plant re-sends a state whose answer was lost: same setpoint, no step.
+        let handled = side.handle_datagram(&state(0), plant(), clock.now());
+        assert!(handled.reply && !handled.stepped);
+        assert_eq!(setpoints(side.reply()), first);
+        assert_eq!(side.counters().duplicate, 1);
+        // Out of order: no answer.
+        side.handle_datagram(&state(1000), plant(), clock.now());
+        let handled = side.handle_datagram(&state(500), plant(), clock.now());
+        assert!(!handled.reply);
+        assert_eq!(side.counters().out_of_order, 1);
+    }
+
+    #[test]
+    fn disarmed_answers_zero() {
+        let clock = ManualClock::new();
+        let mut side = side(&clock);
+        side.disarm();
+        side.handle_datagram(&state(0), plant(), clock.now());
+        let answer = setpoints(side.reply());
+        assert_eq!(answer, vec![(0, [0.0; 16])]);
+        assert!(side.latest_step().is_none());
+        assert!(side.arm().is_ok());
+        assert!(
+            side.handle_datagram(&state(1000), plant(), clock.now())
+                .stepped
+        );
+    }
+
+    #[test]
+    fn watchdog_failsafe_zeroes_thrust_and_clears_by_itself() {
+        let clock = ManualClock::new();
+        let mut side = side(&clock);
+        side.handle_datagram(&state(0), plant(), clock.now());
+        side.handle_datagram(&state(1000), plant(), clock.now());
+        assert!(side.poll(clock.now()), "first heartbeat");
+        clock.advance(Duration::from_millis(400));
+        side.poll(clock.now());
+        assert!(!side.failsafe_active());
+        clock.set(
+            side.next_deadline()
+                .max(clock.now() + Duration::from_millis(101)),
+        );
+        assert!(side.poll(clock.now()));
+        assert!(side.failsafe_active());
+        assert_eq!(setpoints(side.reply()), vec![(1000, [0.0; 16])]);
+        let events = side.take_events();
+        assert!(
+            matches!(events[..], [VehicleEvent::FailsafeEntered { silent_for, last_state_usec: Some(1000) }] if silent_for > Duration::from_millis(500)),
+            "{events:?}"
+        );
+        assert!(events[0].to_string().starts_with("failsafe: no state for"));
+        assert!(side.status().heartbeat().system_status == MavState::MAV_STATE_CRITICAL);
+        assert_eq!(side.arm(), Err(CommandDenied::FailsafeActive));
+        // Junk and strangers do not clear it.
+        side.handle_datagram(&[0xFD, 1, 2, 3], plant(), clock.now());
+        side.handle_datagram(&state(2000), "127.0.0.1:1".parse().unwrap(), clock.now());
+        assert!(side.failsafe_active());
+        // The plant restarted: its clock is back at zero, and that is taken.
+        clock.advance(Duration::from_secs(2));
+        let handled = side.handle_datagram(&state(0), plant(), clock.now());
+        assert!(handled.stepped);
+        assert!(!side.failsafe_active());
+        let events = side.take_events();
+        assert!(
+            matches!(
+                events[..],
+                [VehicleEvent::FailsafeCleared { state_usec: 0, .. }]
+            ),
+            "{events:?}"
+        );
+        assert!(events[0].to_string().starts_with("failsafe cleared"));
+    }
+
+    #[test]
+    fn hold_keeps_the_pose_of_the_last_state() {
+        let clock = ManualClock::new();
+        let mut side = side(&clock);
+        side.handle_datagram(&state(0), plant(), clock.now());
+        side.hold_here();
+        assert_eq!(side.hold_pose(), Some(Vector3::new(0.0, 110.0, 0.0)));
+        side.handle_datagram(&state(1000), plant(), clock.now());
+        let step = side.latest_step().unwrap();
+        assert_eq!(
+            step.output.guidance.reference.eta,
+            Vector3::new(0.0, 110.0, 0.0)
+        );
+        // At the held pose and at rest, nothing to correct.
+        assert!(step.output.setpoint.wrench.norm() < 1e-9);
+        side.set_mode(Mode::Manual);
+        side.handle_datagram(&state(2000), plant(), clock.now());
+        assert_eq!(setpoints(side.reply()), vec![(2000, [0.0; 16])]);
+    }
+
+    #[test]
+    fn shutdown_sends_zero_stamped_with_the_last_state() {
+        let clock = ManualClock::new();
+        let mut side = side(&clock);
+        side.handle_datagram(&state(7000), plant(), clock.now());
+        let bytes = side.shutdown().to_vec();
+        assert_eq!(setpoints(&bytes), vec![(7000, [0.0; 16])]);
+        assert!(!side.is_armed());
+    }
+}

@@ -1,0 +1,348 @@
+//! The UDP SITL run (`auvpilot sitl SCENARIO --transport udp`, and `--realtime`): the simulator
+//! endpoint and the service, each the same code as `auvpilot sim` and `auvpilot serve`, talking
+//! MAVLink over two real loopback sockets.
+//!
+//! Both run in this process, as two futures on one current-thread tokio runtime (a round trip
+//! then stays on one core). The report is recorded exactly as the in-process run records it:
+//! the plant's truth comes from the simulator endpoint just before each step (its
+//! [`StepObserver`]), and the guidance sample, setpoint and controller telemetry from the
+//! service's step that computed the setpoint the plant applies over that step (its
+//! [`ServiceStepObserver`]), matched by the state time the setpoint is stamped with. In lockstep
+//! that is the step for the current state (or, after a lost sample, the held one, as in-process),
+//! so the two transports give bit-identical metrics: MAVLink carries the state in AUV_STATE's
+//! doubles and the commands as the same f32 values the in-process run applies. In real time it is
+//! whichever setpoint the plant holds.
+
+use std::cell::RefCell;
+use std::collections::VecDeque;
+use std::net::SocketAddr;
+use std::rc::Rc;
+use std::time::{Duration, Instant};
+
+use nalgebra::Vector3;
+use tokio::net::UdpSocket;
+use tokio::sync::watch;
+
+use super::report::{Report, ReportHeader};
+use super::{RunOptions, RunOutcome, RunRecorder, RunSetup, SitlError};
+use crate::clock::{Clock, SystemClock};
+use crate::config::LoadedScenario;
+use crate::guidance::Trajectory;
+use crate::pilot::{Setpoint, StepOutput};
+use crate::service::config::LinkSettings;
+use crate::service::vehicle_side::Mode;
+use crate::service::{
+    run_service, LinkReport, RuntimeOptions, StepObserver as ServiceStepObserver, StepRecord,
+    VehicleSide,
+};
+use auvpilot_sim::endpoint::{
+    run_endpoint, EndpointConfig, EndpointCounters, Pacing, SimCore, StepInfo, StepObserver,
+};
+use auvpilot_sim::Simulator;
+
+/// How the plant advances in a UDP run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum UdpPacing {
+    Lockstep,
+    Realtime { speedup: f64 },
+}
+
+/// A finished UDP run: the report and trace, plus what each end of the link counted.
+#[derive(Debug, Clone)]
+pub struct UdpRunOutcome {
+    pub run: RunOutcome,
+    pub service: LinkReport,
+    pub sim: EndpointCounters,
+}
+
+impl UdpRunOutcome {
+    /// One-paragraph summary of the link, for the CLI.
+    pub fn link_summary(&self) -> String {
+        format!(
+            "vehicle link: {}\nsimulator endpoint: {}",
+            self.service, self.sim
+        )
+    }
+}
+
+/// One service step, as the recorder needs it.
+#[derive(Debug, Clone, Copy)]
+struct Entry {
+    time_usec: u64,
+    output: StepOutput,
+    gain: Vector3<f64>,
+    sliding_surface: Vector3<f64>,
+}
+
+/// Pairs the plant's steps with the service's.
+struct Pairing {
+    recorder: RunRecorder,
+    /// Service steps whose setpoints the plant has not applied yet, oldest first.
+    pending: VecDeque<Entry>,
+    /// The step whose setpoint the plant holds.
+    current: Option<Entry>,
+    trajectory: Trajectory,
+    error: Option<String>,
+}
+
+impl Pairing {
+    fn entry_for(&mut self, time_usec: u64) -> Option<Entry> {
+        if let Some(current) = self.current.filter(|entry| entry.time_usec == time_usec) {
+            return Some(current);
+        }
+        while let Some(front) = self.pending.pop_front() {
+            if front.time_usec == time_usec {
+                self.current = Some(front);
+                return Some(front);
+            }
+            if front.time_usec > time_usec {
+                self.pending.push_front(front);
+                break;
+            }
+        }
+        None
+    }
+
+    /// Before the first setpoint (real time only): zero thrust against the reference.
+    fn no_setpoint_yet(&self, time_s: f64) -> Entry {
+        let time_usec = (time_s * 1e6).round() as u64;
+        Entry {
+            time_usec,
+            output: StepOutput {
+                setpoint: Setpoint::zero(time_usec),
+                guidance: self.trajectory.sample(time_s),
+            },
+            gain: Vector3::zeros(),
+            sliding_surface: Vector3::zeros(),
+        }
+    }
+}
+
+struct ServiceSide(Rc<RefCell<Pairing>>);
+
+impl ServiceStepObserver for ServiceSide {
+    fn on_step(&mut self, record: &StepRecord) {
+        self.0.borrow_mut().pending.push_back(Entry {
+            time_usec: record.sample.time_usec,
+            output: record.output,
+            gain: record.telemetry.adaptive_gain,
+            sliding_surface: record.telemetry.sliding_surface,
+        });
+    }
+}
+
+struct PlantSide<'p, 'a> {
+    pairing: Rc<RefCell<Pairing>>,
+    progress: &'p mut Option<&'a mut dyn FnMut(u64, u64)>,
+    steps: u64,
+    progress_every: u64,
+    gcs_driven: bool,
+}
+
+impl StepObserver for PlantSide<'_, '_> {
+    fn before_step(&mut self, simulator: &Simulator, info: &StepInfo) {
+        let time_s = simulator.time_s();
+        let mut pairing = self.pairing.borrow_mut();
+        let entry = match info.setpoint_time_usec {
+            None => Some(pairing.no_setpoint_yet(time_s)),
+            Some(time_usec) => pairing.entry_for(time_usec).or_else(|| {
+                // Driven by a ground station, the vehicle answers zero thrust while disarmed
+                // or in MANUAL, without a control step: record those as no setpoint.
+                self.gcs_driven.then(|| pairing.no_setpoint_yet(time_s))
+            }),
+        };
+        match entry {
+            Some(entry) => pairing.recorder.record(
+                info.index,
+                time_s,
+                simulator.state(),
+                &entry.output,
+                &entry.gain,
+                &entry.sliding_surface,
+                simulator,
+            ),
+            None => {
+                if pairing.error.is_none() {
+                    pairing.error = Some(format!(
+                        "step {}: the plant applies the setpoint for {:?} us, which the service \
+                         never computed",
+                        info.index, info.setpoint_time_usec
+                    ));
+                }
+            }
+        }
+        drop(pairing);
+        if info.index.is_multiple_of(self.progress_every) {
+            if let Some(progress) = self.progress.as_mut() {
+                progress(info.index, self.steps);
+            }
+        }
+    }
+}
+
+fn transport(context: &str) -> impl Fn(std::io::Error) -> SitlError + '_ {
+    move |error| SitlError::Transport(format!("{context}: {error}"))
+}
+
+/// Runs `loaded` with the plant and the service on two loopback UDP sockets.
+pub fn run_udp(
+    loaded: &LoadedScenario,
+    pacing: UdpPacing,
+    options: RunOptions,
+) -> Result<UdpRunOutcome, SitlError> {
+    run_udp_with_gcs(loaded, pacing, options, None)
+}
+
+/// [`run_udp`] with the service's GCS link on (`sitl --realtime --gcs-listen ...`): the vehicle
+/// then starts disarmed in MANUAL with no mission stored, and waits for a ground station.
+pub fn run_udp_with_gcs(
+    loaded: &LoadedScenario,
+    pacing: UdpPacing,
+    mut options: RunOptions,
+    gcs: Option<crate::gcs::GcsConfig>,
+) -> Result<UdpRunOutcome, SitlError> {
+    let gcs_driven = gcs.is_some();
+    let RunSetup {
+        simulator,
+        pilot,
+        steps,
+    } = RunSetup::new(loaded)?;
+    let pairing = Rc::new(RefCell::new(Pairing {
+        recorder: RunRecorder::new(loaded, steps),
+        pending: VecDeque::with_capacity(64),
+        current: None,
+        trajectory: pilot.trajectory().clone(),
+        error: None,
+    }));
+    let endpoint_pacing = match pacing {
+        UdpPacing::Lockstep => Pacing::Lockstep,
+        UdpPacing::Realtime { speedup } => Pacing::Realtime { speedup },
+    };
+    let mut core = SimCore::new(
+        simulator,
+        EndpointConfig {
+            pacing: endpoint_pacing,
+            max_steps: Some(steps),
+            ..EndpointConfig::default()
+        },
+        Instant::now(),
+    )
+    .map_err(|error| SitlError::Transport(error.to_string()))?;
+
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(transport("tokio runtime"))?;
+    let started = Instant::now();
+    let service = runtime.block_on(async {
+        let localhost = SocketAddr::from(([127, 0, 0, 1], 0));
+        let sim_socket = UdpSocket::bind(localhost)
+            .await
+            .map_err(transport("simulator socket"))?;
+        let service_socket = UdpSocket::bind(localhost)
+            .await
+            .map_err(transport("service socket"))?;
+        let plant = sim_socket
+            .local_addr()
+            .map_err(transport("simulator socket"))?;
+        let mut link = LinkSettings::for_plant(plant);
+        if pacing == UdpPacing::Lockstep {
+            // In lockstep state time stops while either side waits; only a real stall of the
+            // process should trip the failsafe (and so perturb the run).
+            link.state_timeout = Duration::from_secs(5);
+        }
+        let clock = SystemClock::new();
+        let (armed, mode) = if gcs_driven {
+            (false, Mode::Manual)
+        } else {
+            (true, Mode::Mission)
+        };
+        let mut side = VehicleSide::new(
+            pilot,
+            loaded.scenario.controller.clone(),
+            &link,
+            armed,
+            mode,
+            clock.now(),
+        );
+        let mut gcs_edge = match gcs {
+            Some(config) => {
+                let edge = crate::service::gcs_link::GcsEdge::bind(
+                    config,
+                    &loaded.scenario.controller,
+                    &loaded.scenario.guidance,
+                    crate::gcs::params::FailsafeSettings {
+                        state_timeout_s: link.state_timeout.as_secs_f64(),
+                    },
+                    clock.now(),
+                )
+                .await
+                .map_err(transport("gcs socket"))?;
+                let local = edge.local_addr().map_err(transport("gcs socket"))?;
+                eprintln!("gcs link listening on {local}");
+                Some(edge)
+            }
+            None => None,
+        };
+        let (stop_service, mut service_shutdown) = watch::channel(false);
+        let (_keep_sim_running, mut sim_shutdown) = watch::channel(false);
+        let mut plant_side = PlantSide {
+            pairing: Rc::clone(&pairing),
+            progress: &mut options.progress,
+            steps,
+            progress_every: (steps / 100).max(1),
+            gcs_driven,
+        };
+        let mut service_side = ServiceSide(Rc::clone(&pairing));
+        let runtime_options = RuntimeOptions::default();
+        let sim = async {
+            run_endpoint(&sim_socket, &mut core, &mut plant_side, &mut sim_shutdown).await;
+            let _ = stop_service.send(true);
+        };
+        let service = run_service(
+            &service_socket,
+            &mut side,
+            &clock,
+            &mut service_side,
+            &mut service_shutdown,
+            &runtime_options,
+            gcs_edge.as_mut(),
+        );
+        let ((), report) = tokio::join!(sim, service);
+        Ok::<LinkReport, SitlError>(report)
+    })?;
+    let wall_time_s = started.elapsed().as_secs_f64();
+    if let Some(progress) = options.progress.as_mut() {
+        progress(steps, steps);
+    }
+    let pairing = Rc::try_unwrap(pairing)
+        .map_err(|_| SitlError::Transport("recorder still shared".to_string()))?
+        .into_inner();
+    if let Some(error) = pairing.error {
+        return Err(SitlError::Transport(error));
+    }
+    let scenario = &loaded.scenario;
+    let header = ReportHeader {
+        scenario: &scenario.name,
+        controller: scenario.controller.kind.name(),
+        vehicle: &loaded.vehicle.name,
+        transport: match pacing {
+            UdpPacing::Lockstep => "udp",
+            UdpPacing::Realtime { .. } => "udp-realtime",
+        },
+        dt_s: scenario.run.dt_s,
+        duration_s: scenario.run.duration_s,
+        metric_start_s: scenario.run.metric_start_s,
+        quiet_window_s: scenario.run.quiet_window_s,
+    };
+    let recorder = pairing.recorder;
+    let report = Report::new(&header, &recorder.metrics.summary(), steps, wall_time_s);
+    Ok(UdpRunOutcome {
+        run: RunOutcome {
+            report,
+            trace: recorder.trace,
+        },
+        service,
+        sim: *core.counters(),
+    })
+}

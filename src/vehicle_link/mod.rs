@@ -1,0 +1,739 @@
+//! The vehicle link, sans-IO: datagrams from the plant in, [`StateSample`]s (or the reason each
+//! candidate was refused) out; [`Setpoint`]s in, HIL_ACTUATOR_CONTROLS + AUV_WRENCH_SETPOINT
+//! frames out. No sockets and no clocks here: the service owns those.
+//!
+//! State arrives either as our dialect's AUV_STATE (double precision, time in us; the bundled
+//! simulator sends it next to the standard pair every step) or, from a bridge that only speaks
+//! common.xml, as ATTITUDE + LOCAL_POSITION_NED with the same `time_boot_ms` (f32, ms), which
+//! may come in one datagram or two. When a datagram carries AUV_STATE the standard pair beside it
+//! is ignored.
+//!
+//! A candidate state is refused when it is non-finite, out of range ([`StateLimits`]), older than
+//! the last good state (out of order) or as old (duplicate); datagrams from any address but the
+//! plant's, and bytes that are no valid frame, never reach the assembler. Every refusal is counted
+//! in [`LinkCounters`]; the last good state stays what it was.
+
+pub mod watchdog;
+
+use std::net::SocketAddr;
+
+use serde::{Deserialize, Serialize};
+
+use crate::pilot::{Setpoint, StateSample};
+use auvpilot_dialect::auvpilot::{
+    HilActuatorControlsFlags, MavModeFlag, ATTITUDE_DATA, AUV_STATE_DATA, AUV_WRENCH_SETPOINT_DATA,
+    HIL_ACTUATOR_CONTROLS_DATA, LOCAL_POSITION_NED_DATA,
+};
+use auvpilot_dialect::codec::{decode_datagram, Encoder, MavHeader, MavMessage};
+
+pub use watchdog::{Watchdog, WatchdogEvent};
+
+/// The autopilot's MAVLink identity on the vehicle link.
+pub const AUTOPILOT_SYSTEM_ID: u8 = 1;
+pub const AUTOPILOT_COMPONENT_ID: u8 = 1;
+
+/// Plausibility limits on a state sample (`[vehicle_link.limits]` of the service config).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StateLimits {
+    /// Largest |north| and |east| position.
+    pub max_position_m: f64,
+    /// Largest horizontal speed over ground.
+    pub max_speed_m_s: f64,
+    /// Largest |yaw rate|.
+    pub max_yaw_rate_rad_s: f64,
+    /// Largest step of state time between two good states (a plant whose clock restarts, or
+    /// jumps, is accepted again after the watchdog has tripped).
+    pub max_time_jump_s: f64,
+}
+
+impl Default for StateLimits {
+    fn default() -> Self {
+        StateLimits {
+            max_position_m: 100_000.0,
+            max_speed_m_s: 20.0,
+            max_yaw_rate_rad_s: 10.0,
+            max_time_jump_s: 10.0,
+        }
+    }
+}
+
+impl StateLimits {
+    /// Checks every limit; the message names `prefix.key` and the value.
+    pub fn validate(&self, prefix: &str) -> Result<(), String> {
+        for (key, value) in [
+            ("max_position_m", self.max_position_m),
+            ("max_speed_m_s", self.max_speed_m_s),
+            ("max_yaw_rate_rad_s", self.max_yaw_rate_rad_s),
+            ("max_time_jump_s", self.max_time_jump_s),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(format!("{prefix}.{key} = {value}: must be > 0"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Why a datagram or a candidate state was refused.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum Reject {
+    #[error("datagram from {0}, not from the plant")]
+    WrongSource(SocketAddr),
+    #[error("state at {time_usec} us has a non-finite field")]
+    NonFinite { time_usec: u64 },
+    #[error("state at {time_usec} us: {field} = {value} out of range (limit {limit})")]
+    OutOfRange {
+        time_usec: u64,
+        field: &'static str,
+        value: f64,
+        limit: f64,
+    },
+    #[error("state at {time_usec} us is older than the last good state at {last_usec} us")]
+    OutOfOrder { time_usec: u64, last_usec: u64 },
+    #[error("state at {time_usec} us is a duplicate of the last good state")]
+    Duplicate { time_usec: u64 },
+}
+
+/// Counts of everything the link received, by fate.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct LinkCounters {
+    pub datagrams: u64,
+    /// Good states handed to the controller.
+    pub states: u64,
+    pub duplicate: u64,
+    pub out_of_order: u64,
+    pub nonfinite: u64,
+    pub out_of_range: u64,
+    pub wrong_source: u64,
+    /// Stretches of bytes that are no valid frame (noise, truncated or corrupted frames) plus
+    /// CRC-valid frames that do not decode.
+    pub garbled: u64,
+    /// Valid frames of messages the link does not use.
+    pub ignored: u64,
+    pub heartbeats: u64,
+}
+
+impl LinkCounters {
+    /// Everything refused.
+    pub fn rejected(&self) -> u64 {
+        self.duplicate
+            + self.out_of_order
+            + self.nonfinite
+            + self.out_of_range
+            + self.wrong_source
+            + self.garbled
+    }
+}
+
+impl LinkCounters {
+    /// What was refused that a healthy link never produces: everything but duplicates (which
+    /// a lockstep plant sends when an answer was late or lost).
+    pub fn suspicious(&self) -> u64 {
+        self.rejected() - self.duplicate
+    }
+}
+
+impl std::fmt::Display for LinkCounters {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "datagrams={} states={} duplicate={} out_of_order={} nonfinite={} out_of_range={} \
+             wrong_source={} garbled={} ignored={} heartbeats={}",
+            self.datagrams,
+            self.states,
+            self.duplicate,
+            self.out_of_order,
+            self.nonfinite,
+            self.out_of_range,
+            self.wrong_source,
+            self.garbled,
+            self.ignored,
+            self.heartbeats
+        )
+    }
+}
+
+/// The fate of one assembled state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Candidate {
+    /// A new good state: run the controller on it.
+    Accepted(StateSample),
+    /// The last good state again (a lockstep plant re-sends it when our answer was lost):
+    /// answer with the setpoint already computed for it.
+    Duplicate(StateSample),
+    Rejected(Reject),
+}
+
+/// Turns the plant's datagrams into checked state samples.
+#[derive(Debug, Clone)]
+pub struct StateAssembler {
+    plant: SocketAddr,
+    limits: StateLimits,
+    last_time_usec: Option<u64>,
+    pending_attitude: Option<ATTITUDE_DATA>,
+    pending_position: Option<LOCAL_POSITION_NED_DATA>,
+    counters: LinkCounters,
+}
+
+impl StateAssembler {
+    /// Accepts datagrams from `plant` only.
+    pub fn new(plant: SocketAddr, limits: StateLimits) -> Self {
+        StateAssembler {
+            plant,
+            limits,
+            last_time_usec: None,
+            pending_attitude: None,
+            pending_position: None,
+            counters: LinkCounters::default(),
+        }
+    }
+
+    pub fn plant(&self) -> SocketAddr {
+        self.plant
+    }
+
+    pub fn limits(&self) -> &StateLimits {
+        &self.limits
+    }
+
+    pub fn counters(&self) -> &LinkCounters {
+        &self.counters
+    }
+
+    /// Time of the last good state.
+    pub fn last_time_usec(&self) -> Option<u64> {
+        self.last_time_usec
+    }
+
+    /// Forgets the order of the stream: after a loss of state the plant may have restarted with
+    /// its clock at zero, so the next good state is taken whatever its time.
+    pub fn restart(&mut self) {
+        self.last_time_usec = None;
+        self.pending_attitude = None;
+        self.pending_position = None;
+    }
+
+    /// One datagram from `source`: calls `on_candidate` for each state it completes.
+    pub fn on_datagram(
+        &mut self,
+        bytes: &[u8],
+        source: SocketAddr,
+        mut on_candidate: impl FnMut(Candidate),
+    ) {
+        self.counters.datagrams += 1;
+        if source != self.plant {
+            self.counters.wrong_source += 1;
+            on_candidate(Candidate::Rejected(Reject::WrongSource(source)));
+            return;
+        }
+        let outcome = decode_datagram(bytes, None);
+        self.counters.garbled += (outcome.garbled + outcome.rejected.len()) as u64;
+        self.on_frames(&outcome.frames, on_candidate);
+    }
+
+    /// Frames already decoded from the plant's datagram.
+    pub fn on_frames(
+        &mut self,
+        frames: &[(MavHeader, MavMessage)],
+        mut on_candidate: impl FnMut(Candidate),
+    ) {
+        let has_auv_state = frames
+            .iter()
+            .any(|(_, msg)| matches!(msg, MavMessage::AUV_STATE(_)));
+        for (_, msg) in frames {
+            match msg {
+                MavMessage::AUV_STATE(data) => {
+                    let candidate = self.check(sample_from_auv_state(data));
+                    on_candidate(candidate);
+                }
+                MavMessage::ATTITUDE(data) if !has_auv_state => {
+                    // A piece older than the one waiting would never be completed.
+                    if self
+                        .pending_attitude
+                        .as_ref()
+                        .is_none_or(|pending| pending.time_boot_ms <= data.time_boot_ms)
+                    {
+                        self.pending_attitude = Some(data.clone());
+                    }
+                    if let Some(candidate) = self.try_pair() {
+                        on_candidate(candidate);
+                    }
+                }
+                MavMessage::LOCAL_POSITION_NED(data) if !has_auv_state => {
+                    if self
+                        .pending_position
+                        .as_ref()
+                        .is_none_or(|pending| pending.time_boot_ms <= data.time_boot_ms)
+                    {
+                        self.pending_position = Some(data.clone());
+                    }
+                    if let Some(candidate) = self.try_pair() {
+                        on_candidate(candidate);
+                    }
+                }
+                MavMessage::ATTITUDE(_) | MavMessage::LOCAL_POSITION_NED(_) => {}
+                MavMessage::HEARTBEAT(_) => self.counters.heartbeats += 1,
+                _ => self.counters.ignored += 1,
+            }
+        }
+    }
+
+    /// ATTITUDE and LOCAL_POSITION_NED of the same `time_boot_ms` make a state.
+    fn try_pair(&mut self) -> Option<Candidate> {
+        let (attitude_ms, position_ms) = (
+            self.pending_attitude.as_ref()?.time_boot_ms,
+            self.pending_position.as_ref()?.time_boot_ms,
+        );
+        if attitude_ms != position_ms {
+            // Keep the newer piece; the older one will never be completed.
+            if attitude_ms < position_ms {
+                self.pending_attitude = None;
+            } else {
+                self.pending_position = None;
+            }
+            return None;
+        }
+        let attitude = self.pending_attitude.take()?;
+        let position = self.pending_position.take()?;
+        Some(self.check(sample_from_pair(&attitude, &position)))
+    }
+
+    /// Checks a candidate state against the limits and the stream order.
+    pub fn check(&mut self, sample: StateSample) -> Candidate {
+        match self.verdict(&sample) {
+            Ok(()) => {
+                self.last_time_usec = Some(sample.time_usec);
+                self.counters.states += 1;
+                Candidate::Accepted(sample)
+            }
+            Err(Reject::Duplicate { .. }) => {
+                self.counters.duplicate += 1;
+                Candidate::Duplicate(sample)
+            }
+            Err(reject) => {
+                match reject {
+                    Reject::NonFinite { .. } => self.counters.nonfinite += 1,
+                    Reject::OutOfRange { .. } => self.counters.out_of_range += 1,
+                    Reject::OutOfOrder { .. } => self.counters.out_of_order += 1,
+                    Reject::WrongSource(_) => self.counters.wrong_source += 1,
+                    Reject::Duplicate { .. } => self.counters.duplicate += 1,
+                }
+                Candidate::Rejected(reject)
+            }
+        }
+    }
+
+    fn verdict(&self, sample: &StateSample) -> Result<(), Reject> {
+        let time_usec = sample.time_usec;
+        if !sample.is_finite() {
+            return Err(Reject::NonFinite { time_usec });
+        }
+        let limits = &self.limits;
+        let out_of_range = |field: &'static str, value: f64, limit: f64| {
+            if value.abs() > limit {
+                Err(Reject::OutOfRange {
+                    time_usec,
+                    field,
+                    value,
+                    limit,
+                })
+            } else {
+                Ok(())
+            }
+        };
+        out_of_range("x", sample.north_m, limits.max_position_m)?;
+        out_of_range("y", sample.east_m, limits.max_position_m)?;
+        out_of_range("yaw", sample.yaw_rad, std::f64::consts::TAU)?;
+        out_of_range(
+            "speed",
+            sample.north_velocity_m_s.hypot(sample.east_velocity_m_s),
+            limits.max_speed_m_s,
+        )?;
+        out_of_range("yawspeed", sample.yaw_rate_rad_s, limits.max_yaw_rate_rad_s)?;
+        if let Some(last_usec) = self.last_time_usec {
+            if time_usec < last_usec {
+                return Err(Reject::OutOfOrder {
+                    time_usec,
+                    last_usec,
+                });
+            }
+            if time_usec == last_usec {
+                return Err(Reject::Duplicate { time_usec });
+            }
+            let jump_s = (time_usec - last_usec) as f64 / 1e6;
+            out_of_range("time step (s)", jump_s, limits.max_time_jump_s)?;
+        }
+        Ok(())
+    }
+}
+
+/// AUV_STATE as a state sample (exact: the same doubles and microseconds).
+pub fn sample_from_auv_state(data: &AUV_STATE_DATA) -> StateSample {
+    StateSample {
+        time_usec: data.time_usec,
+        north_m: data.x,
+        east_m: data.y,
+        yaw_rad: data.yaw,
+        north_velocity_m_s: data.vx,
+        east_velocity_m_s: data.vy,
+        yaw_rate_rad_s: data.yawspeed,
+    }
+}
+
+/// ATTITUDE + LOCAL_POSITION_NED (of the same `time_boot_ms`) as a state sample.
+pub fn sample_from_pair(
+    attitude: &ATTITUDE_DATA,
+    position: &LOCAL_POSITION_NED_DATA,
+) -> StateSample {
+    StateSample {
+        time_usec: u64::from(position.time_boot_ms) * 1000,
+        north_m: f64::from(position.x),
+        east_m: f64::from(position.y),
+        yaw_rad: f64::from(attitude.yaw),
+        north_velocity_m_s: f64::from(position.vx),
+        east_velocity_m_s: f64::from(position.vy),
+        yaw_rate_rad_s: f64::from(attitude.yawspeed),
+    }
+}
+
+/// The messages a state sample travels in, as the bundled simulator sends them.
+pub fn state_messages(sample: &StateSample) -> [MavMessage; 3] {
+    let time_boot_ms = (sample.time_usec / 1000) as u32;
+    [
+        MavMessage::AUV_STATE(AUV_STATE_DATA {
+            time_usec: sample.time_usec,
+            x: sample.north_m,
+            y: sample.east_m,
+            yaw: sample.yaw_rad,
+            vx: sample.north_velocity_m_s,
+            vy: sample.east_velocity_m_s,
+            yawspeed: sample.yaw_rate_rad_s,
+        }),
+        MavMessage::ATTITUDE(ATTITUDE_DATA {
+            time_boot_ms,
+            yaw: sample.yaw_rad as f32,
+            yawspeed: sample.yaw_rate_rad_s as f32,
+            ..Default::default()
+        }),
+        MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+            time_boot_ms,
+            x: sample.north_m as f32,
+            y: sample.east_m as f32,
+            vx: sample.north_velocity_m_s as f32,
+            vy: sample.east_velocity_m_s as f32,
+            ..Default::default()
+        }),
+    ]
+}
+
+/// The two messages a setpoint travels in: HIL_ACTUATOR_CONTROLS (the commands the plant
+/// applies) and AUV_WRENCH_SETPOINT (for visibility), both stamped with the state time answered.
+pub fn setpoint_messages(setpoint: &Setpoint, armed: bool) -> [MavMessage; 2] {
+    let mut mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+    if armed {
+        mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+    }
+    [
+        MavMessage::HIL_ACTUATOR_CONTROLS(HIL_ACTUATOR_CONTROLS_DATA {
+            time_usec: setpoint.time_usec,
+            flags: HilActuatorControlsFlags::empty(),
+            controls: setpoint.controls,
+            mode,
+        }),
+        MavMessage::AUV_WRENCH_SETPOINT(AUV_WRENCH_SETPOINT_DATA {
+            time_usec: setpoint.time_usec,
+            surge_force_n: setpoint.wrench[0] as f32,
+            sway_force_n: setpoint.wrench[1] as f32,
+            yaw_moment_nm: setpoint.wrench[2] as f32,
+            saturated: u8::from(setpoint.saturated),
+        }),
+    ]
+}
+
+/// Encodes what the autopilot sends on the vehicle link.
+#[derive(Debug, Clone)]
+pub struct LinkEncoder {
+    encoder: Encoder,
+}
+
+impl Default for LinkEncoder {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl LinkEncoder {
+    pub fn new() -> Self {
+        LinkEncoder {
+            encoder: Encoder::new(AUTOPILOT_SYSTEM_ID, AUTOPILOT_COMPONENT_ID),
+        }
+    }
+
+    /// Appends the setpoint's two frames to `out`.
+    pub fn setpoint(&mut self, setpoint: &Setpoint, armed: bool, out: &mut Vec<u8>) {
+        for msg in setpoint_messages(setpoint, armed) {
+            self.encoder.encode(&msg, out);
+        }
+    }
+
+    /// Appends any message to `out`.
+    pub fn message(&mut self, msg: &MavMessage, out: &mut Vec<u8>) {
+        self.encoder.encode(msg, out);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use auvpilot_dialect::auvpilot::HEARTBEAT_DATA;
+
+    fn plant() -> SocketAddr {
+        "127.0.0.1:14560".parse().unwrap()
+    }
+
+    fn sample(time_usec: u64) -> StateSample {
+        StateSample {
+            time_usec,
+            north_m: 1.5,
+            east_m: 100.25,
+            yaw_rad: 0.3,
+            north_velocity_m_s: 1.0,
+            east_velocity_m_s: -0.1,
+            yaw_rate_rad_s: 0.01,
+        }
+    }
+
+    fn datagram(messages: &[MavMessage]) -> Vec<u8> {
+        let mut encoder = Encoder::new(1, 200);
+        let mut out = Vec::new();
+        for msg in messages {
+            encoder.encode(msg, &mut out);
+        }
+        out
+    }
+
+    fn feed(assembler: &mut StateAssembler, bytes: &[u8], source: SocketAddr) -> Vec<Candidate> {
+        let mut seen = Vec::new();
+        assembler.on_datagram(bytes, source, |candidate| seen.push(candidate));
+        seen
+    }
+
+    #[test]
+    fn auv_state_is_exact_and_preferred_over_the_standard_pair() {
+        let mut assembler = StateAssembler::new(plant(), StateLimits::default());
+        let state = sample(1_234_567);
+        let bytes = datagram(&state_messages(&state));
+        assert_eq!(
+            feed(&mut assembler, &bytes, plant()),
+            vec![Candidate::Accepted(state)]
+        );
+        assert_eq!(assembler.counters().states, 1);
+        assert_eq!(assembler.last_time_usec(), Some(1_234_567));
+    }
+
+    #[test]
+    fn standard_pair_assembles_across_datagrams_with_f32_rounding() {
+        let mut assembler = StateAssembler::new(plant(), StateLimits::default());
+        let state = sample(2_000_000);
+        let [_, attitude, position] = state_messages(&state);
+        assert!(feed(&mut assembler, &datagram(&[attitude]), plant()).is_empty());
+        let seen = feed(&mut assembler, &datagram(&[position]), plant());
+        let expected = StateSample {
+            time_usec: 2_000_000,
+            north_m: f64::from(1.5f32),
+            east_m: f64::from(100.25f32),
+            yaw_rad: f64::from(0.3f32),
+            north_velocity_m_s: 1.0,
+            east_velocity_m_s: f64::from(-0.1f32),
+            yaw_rate_rad_s: f64::from(0.01f32),
+        };
+        assert_eq!(seen, vec![Candidate::Accepted(expected)]);
+    }
+
+    #[test]
+    fn pair_with_different_times_keeps_the_newer_piece() {
+        let mut assembler = StateAssembler::new(plant(), StateLimits::default());
+        let [_, old_attitude, _] = state_messages(&sample(1_000_000));
+        let [_, new_attitude, new_position] = state_messages(&sample(2_000_000));
+        let [_, _, old_position] = state_messages(&sample(1_000_000));
+        assert!(feed(&mut assembler, &datagram(&[old_attitude]), plant()).is_empty());
+        assert!(feed(&mut assembler, &datagram(&[new_position]), plant()).is_empty());
+        // The old position does not complete the new attitude.
+        assert!(feed(&mut assembler, &datagram(&[old_position]), plant()).is_empty());
+        let seen = feed(&mut assembler, &datagram(&[new_attitude]), plant());
+        assert!(matches!(seen[..], [Candidate::Accepted(s)] if s.time_usec == 2_000_000));
+    }
+
+    #[test]
+    fn out_of_order_and_duplicate_are_refused_and_counted() {
+        let mut assembler = StateAssembler::new(plant(), StateLimits::default());
+        assert!(matches!(
+            assembler.check(sample(2_000)),
+            Candidate::Accepted(_)
+        ));
+        assert!(matches!(
+            assembler.check(sample(2_000)),
+            Candidate::Duplicate(_)
+        ));
+        assert_eq!(
+            assembler.check(sample(1_000)),
+            Candidate::Rejected(Reject::OutOfOrder {
+                time_usec: 1_000,
+                last_usec: 2_000
+            })
+        );
+        assert_eq!(
+            assembler.last_time_usec(),
+            Some(2_000),
+            "last good state kept"
+        );
+        assert!(matches!(
+            assembler.check(sample(3_000)),
+            Candidate::Accepted(_)
+        ));
+        let counters = assembler.counters();
+        assert_eq!(
+            (counters.states, counters.duplicate, counters.out_of_order),
+            (2, 1, 1)
+        );
+        // After a restart of the stream (the watchdog tripped), an older time is taken.
+        assembler.restart();
+        assert!(matches!(assembler.check(sample(0)), Candidate::Accepted(_)));
+    }
+
+    #[test]
+    fn non_finite_and_out_of_range_are_refused_and_counted() {
+        let mut assembler = StateAssembler::new(plant(), StateLimits::default());
+        let mut bad = sample(1_000);
+        bad.east_m = f64::NAN;
+        assert_eq!(
+            assembler.check(bad),
+            Candidate::Rejected(Reject::NonFinite { time_usec: 1_000 })
+        );
+        let mut infinite = sample(1_000);
+        infinite.yaw_rate_rad_s = f64::INFINITY;
+        assert!(matches!(
+            assembler.check(infinite),
+            Candidate::Rejected(Reject::NonFinite { .. })
+        ));
+        for (field, edit) in [
+            (
+                "x",
+                (|s: &mut StateSample| s.north_m = 2e5) as fn(&mut StateSample),
+            ),
+            ("y", |s| s.east_m = -2e5),
+            ("yaw", |s| s.yaw_rad = 7.0),
+            ("speed", |s| s.north_velocity_m_s = 30.0),
+            ("yawspeed", |s| s.yaw_rate_rad_s = -11.0),
+        ] {
+            let mut state = sample(1_000);
+            edit(&mut state);
+            match assembler.check(state) {
+                Candidate::Rejected(Reject::OutOfRange { field: named, .. }) => {
+                    assert_eq!(named, field)
+                }
+                other => panic!("{field}: expected OutOfRange, got {other:?}"),
+            }
+        }
+        assert!(matches!(
+            assembler.check(sample(1_000)),
+            Candidate::Accepted(_)
+        ));
+        // A jump of state time beyond the limit.
+        assert!(matches!(
+            assembler.check(sample(1_000 + 11_000_000)),
+            Candidate::Rejected(Reject::OutOfRange { .. })
+        ));
+        let counters = assembler.counters();
+        assert_eq!(
+            (counters.nonfinite, counters.out_of_range, counters.states),
+            (2, 6, 1)
+        );
+        assert_eq!(assembler.last_time_usec(), Some(1_000));
+    }
+
+    #[test]
+    fn nan_in_the_standard_pair_is_refused() {
+        let mut assembler = StateAssembler::new(plant(), StateLimits::default());
+        let mut state = sample(5_000);
+        state.north_m = f64::NAN;
+        let [_, attitude, position] = state_messages(&state);
+        let seen = feed(&mut assembler, &datagram(&[attitude, position]), plant());
+        assert_eq!(
+            seen,
+            vec![Candidate::Rejected(Reject::NonFinite { time_usec: 5_000 })]
+        );
+    }
+
+    #[test]
+    fn wrong_source_and_garbage_never_reach_the_state() {
+        let mut assembler = StateAssembler::new(plant(), StateLimits::default());
+        let bytes = datagram(&state_messages(&sample(1_000)));
+        let stranger: SocketAddr = "127.0.0.1:9999".parse().unwrap();
+        assert_eq!(
+            feed(&mut assembler, &bytes, stranger),
+            vec![Candidate::Rejected(Reject::WrongSource(stranger))]
+        );
+        // Truncated, bit-flipped and random bytes from the plant's own address.
+        let [auv_state, _, _] = state_messages(&sample(1_000));
+        let alone = datagram(&[auv_state]);
+        assert!(feed(&mut assembler, &alone[..alone.len() - 3], plant()).is_empty());
+        for bit in [3usize, 20 * 8 + 4, alone.len() * 8 - 1] {
+            let mut flipped = alone.clone();
+            flipped[bit / 8] ^= 1 << (bit % 8);
+            assert!(
+                feed(&mut assembler, &flipped, plant()).is_empty(),
+                "bit {bit}"
+            );
+        }
+        assert_eq!(assembler.last_time_usec(), None);
+        assert!(feed(&mut assembler, &[0xFD, 0x01, 0x02, 0xFE, 0x00], plant()).is_empty());
+        assert!(feed(&mut assembler, &[], plant()).is_empty());
+        let counters = *assembler.counters();
+        assert_eq!(counters.wrong_source, 1);
+        assert!(counters.garbled >= 5, "{counters}");
+        assert_eq!(counters.datagrams, 7);
+        assert_eq!(counters.states, 0);
+    }
+
+    #[test]
+    fn heartbeats_and_other_messages_are_counted_not_states() {
+        let mut assembler = StateAssembler::new(plant(), StateLimits::default());
+        let bytes = datagram(&[
+            MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()),
+            setpoint_messages(&Setpoint::zero(0), false)[1].clone(),
+        ]);
+        assert!(feed(&mut assembler, &bytes, plant()).is_empty());
+        assert_eq!(assembler.counters().heartbeats, 1);
+        assert_eq!(assembler.counters().ignored, 1);
+    }
+
+    #[test]
+    fn setpoint_frames_carry_the_exact_f32_commands_and_the_state_time() {
+        let mut setpoint = Setpoint::zero(42_000);
+        setpoint.controls[0] = 0.123_456_79;
+        setpoint.controls[2] = -1.0;
+        setpoint.wrench = nalgebra::Vector3::new(10.0, -20.0, 3.5);
+        setpoint.saturated = true;
+        let mut encoder = LinkEncoder::new();
+        let mut out = Vec::new();
+        encoder.setpoint(&setpoint, true, &mut out);
+        let outcome = decode_datagram(&out, None);
+        assert!(outcome.is_clean());
+        match &outcome.frames[..] {
+            [(_, MavMessage::HIL_ACTUATOR_CONTROLS(controls)), (_, MavMessage::AUV_WRENCH_SETPOINT(wrench))] =>
+            {
+                assert_eq!(controls.time_usec, 42_000);
+                assert_eq!(controls.controls, setpoint.controls);
+                assert!(controls
+                    .mode
+                    .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED));
+                assert_eq!(wrench.time_usec, 42_000);
+                assert_eq!(wrench.sway_force_n, -20.0);
+                assert_eq!(wrench.saturated, 1);
+            }
+            other => panic!("unexpected frames {other:?}"),
+        }
+    }
+}

@@ -1,0 +1,162 @@
+"""The GCS link driven by MAVSDK 4.x (the native binding), unmodified, against the real binary.
+
+MAVSDK listens on its own port (`udpin://`) and the stack pushes to it (`--gcs-target`), or
+MAVSDK sends first (`udpout://`). A pymavlink ground station watches alongside, which is also
+two ground stations served at once.
+"""
+
+import importlib.metadata
+import math
+import time
+
+import mavsdk
+from mavsdk import ComponentType, Configuration, Mavsdk
+from mavsdk.plugins.action import Action
+from mavsdk.plugins.mission import Mission, MissionItem as PlanItem, MissionPlan
+from mavsdk.plugins.mission_raw import MissionItem, MissionRaw
+from mavsdk.plugins.param import Param, ParamError
+
+from conftest import ORIGIN, free_udp_port
+from test_pymavlink import fly_and_record, radial_rms_after_capture
+
+import pytest
+
+
+def test_clients_are_the_pinned_ones():
+    assert importlib.metadata.version("mavsdk") == "4.1.0"
+    assert importlib.metadata.version("pymavlink") == "2.4.50"
+    assert mavsdk.Mavsdk is not None
+
+
+@pytest.fixture
+def mavsdk_factory():
+    instances = []
+
+    def connect(url, timeout=10.0):
+        instance = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        instances.append(instance)
+        assert int(instance.add_any_connection(url)) == 0  # SUCCESS
+        system = instance.first_autopilot(timeout)
+        assert system is not None, f"MAVSDK found no autopilot on {url}"
+        deadline = time.monotonic() + timeout
+        while not system.is_connected() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert system.is_connected()
+        return system
+
+    yield connect
+    for instance in instances:
+        instance.destroy()
+
+
+def mavsdk_stack(stack_factory):
+    port = free_udp_port()
+    stack = stack_factory(targets=[f"127.0.0.1:{port}"])
+    return stack, f"udpin://127.0.0.1:{port}"
+
+
+def test_mavsdk_connects_both_ways(stack_factory, mavsdk_factory):
+    stack, url = mavsdk_stack(stack_factory)
+    pushed = mavsdk_factory(url)
+    assert pushed.get_system_id() == 1
+    assert int(pushed.autopilot_type()) == 3, pushed.autopilot_type()  # generic
+    sending = mavsdk_factory(f"udpout://127.0.0.1:{stack.gcs_port}")
+    assert sending.is_connected()
+    # Still connected after more than MAVSDK's 3 s heartbeat timeout.
+    time.sleep(3.5)
+    assert pushed.is_connected() and sending.is_connected()
+
+
+def raw_circle(turns, radius=-100.0):
+    nan = float("nan")
+    return [
+        MissionItem(0, 2, 178, 1, 1, 1.0, 1.0, -1.0, 0.0, 0, 0, nan, 0),
+        MissionItem(1, 1, 18, 0, 1, turns, 0.0, radius, nan, 0, 0, 0.0, 0),
+    ]
+
+
+def bits(value):
+    import struct
+
+    return struct.pack("<f", value)
+
+
+def test_mission_raw_circle_with_do_set_mode(stack_factory, mavsdk_factory, ground_factory):
+    stack, url = mavsdk_stack(stack_factory)
+    system = mavsdk_factory(url)
+    watcher = ground_factory(f"udpout:127.0.0.1:{stack.gcs_port}")
+    watcher.connect()
+    raw = MissionRaw(system)
+    items = raw_circle(turns=0.3)
+    raw.upload_mission(items)
+    back = raw.download_mission()
+    assert len(back) == 2
+    for sent, got in zip(items, back):
+        for field in ("param1", "param2", "param3", "param4", "z"):
+            assert bits(getattr(sent, field)) == bits(getattr(got, field)), field
+        assert (sent.command, sent.frame, sent.x, sent.y) == (got.command, got.frame, got.x, got.y)
+    assert math.isnan(back[1].param4)
+    Action(system).arm()
+    raw.start_mission()  # DO_SET_MODE 4 / 4, with MAVSDK's idea of the armed bit in p1
+    hb = watcher.recv("HEARTBEAT", 3.0, lambda m: m.custom_mode == 0x04040000)
+    assert hb.base_mode & 128
+    samples = fly_and_record(watcher, last_seq=1, timeout=60)
+    rms, n = radial_rms_after_capture(samples, (0.0, 0.0), 100.0)
+    assert n > 50 and rms < 0.5, (n, rms)
+    Action(system).disarm()
+
+
+def test_mission_plugin_waypoints(stack_factory, mavsdk_factory, ground_factory):
+    stack, url = mavsdk_stack(stack_factory)
+    system = mavsdk_factory(url)
+    watcher = ground_factory(f"udpout:127.0.0.1:{stack.gcs_port}")
+    watcher.connect()
+    # The vehicle starts at (0, 110) m from the origin: two waypoints a few metres away.
+    lat0, lon0 = ORIGIN
+    per_m_lat = 1.0 / 111_319.49
+    per_m_lon = per_m_lat / math.cos(math.radians(lat0))
+
+    def at(north, east, speed):
+        return PlanItem(latitude_deg=lat0 + north * per_m_lat, longitude_deg=lon0 + east * per_m_lon,
+                        relative_altitude_m=0.0, speed_m_s=speed, is_fly_through=True,
+                        acceptance_radius_m=0.5)
+
+    mission = Mission(system)
+    mission.upload_mission(MissionPlan([at(4.0, 110.0, 1.0), at(4.0, 106.0, 0.8)]))
+    downloaded = mission.download_mission()
+    assert len(downloaded.mission_items) == 2
+    Action(system).arm()
+    mission.start_mission()
+    deadline = time.monotonic() + 60
+    while not mission.is_mission_finished():
+        assert time.monotonic() < deadline, "mission did not finish"
+        time.sleep(0.2)
+    # Skip what queued up while we polled MAVSDK: the last position is the current one.
+    pos = watcher.collect(0.5, types=["LOCAL_POSITION_NED"])[-1][1]
+    assert math.hypot(pos.x - 4.0, pos.y - 106.0) < 0.5, (pos.x, pos.y)
+
+
+def test_mavsdk_parameters(stack_factory, mavsdk_factory, ground_factory):
+    stack, url = mavsdk_stack(stack_factory)
+    system = mavsdk_factory(url)
+    param = Param(system)
+    everything = param.get_all_params()
+    names = {p.name for p in everything.int_params} | {p.name for p in everything.float_params}
+    assert {"CTL_KIND", "CTL_SWITCHING"} <= {p.name for p in everything.int_params}
+    assert {"CTL_GAMMA", "CTL_ALPHA", "TEL_LPOS_HZ"} <= {p.name for p in everything.float_params}
+    assert len(names) == len(everything.int_params) + len(everything.float_params)
+    assert param.get_param_float("CTL_GAMMA") == 400.0
+    param.set_param_float("CTL_GAMMA", 250.0)
+    assert param.get_param_float("CTL_GAMMA") == 250.0
+    assert param.get_param_int("CTL_KIND") == 0
+    param.set_param_int("CTL_KIND", 2)  # pid
+    assert param.get_param_int("CTL_KIND") == 2
+    with pytest.raises(ParamError):
+        param.set_param_float("CTL_ALPHA", 1.5)
+    assert abs(param.get_param_float("CTL_ALPHA") - 0.99) < 1e-6
+    # The change reaches the controller-state message.
+    watcher = ground_factory(f"udpout:127.0.0.1:{stack.gcs_port}")
+    watcher.connect()
+    Action(system).arm()
+    watcher.command(176, 1.0, 4.0, 3.0)  # HOLD, so that the controller steps
+    watcher.recv("AUV_CONTROLLER_STATE", 3.0, lambda m: m.controller == 2)

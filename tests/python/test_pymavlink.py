@@ -1,0 +1,302 @@
+"""The GCS link driven by pymavlink, against the real binary in real time (sped up)."""
+
+import math
+import random
+import socket
+import subprocess
+import sys
+import time
+
+from conftest import (
+    CMD_ARM_DISARM, CMD_DO_SET_MODE, CMD_MISSION_START, CMD_REQUEST_MESSAGE,
+    CMD_SET_MESSAGE_INTERVAL, FRAME_LOCAL_NED, MISSION_ACCEPTED, REPO, RESULT_ACCEPTED,
+    RESULT_DENIED, RESULT_UNSUPPORTED, circle_items, float_as_int, free_udp_port, int_as_float,
+    random_bytes, same_item,
+)
+
+
+def radial_rms_after_capture(samples, center, radius, capture_m=0.5):
+    """rms of |p - c| - r over the samples from the first one within `capture_m` on."""
+    errors = [math.hypot(x - center[0], y - center[1]) - radius for x, y in samples]
+    first = next((i for i, e in enumerate(errors) if abs(e) < capture_m), None)
+    assert first is not None, f"never captured: errors {errors[:5]} ... {errors[-5:]}"
+    tail = errors[first:]
+    return math.sqrt(sum(e * e for e in tail) / len(tail)), len(tail)
+
+
+def fly_and_record(ground, last_seq, timeout):
+    """Positions while the circle item is current, until the last item is reached."""
+    samples, current = [], 0
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        msg = ground.recv(["LOCAL_POSITION_NED", "MISSION_CURRENT", "MISSION_ITEM_REACHED"],
+                          timeout=5.0)
+        kind = msg.get_type()
+        if kind == "MISSION_CURRENT":
+            current = msg.seq
+        elif kind == "LOCAL_POSITION_NED" and current == last_seq:
+            samples.append((msg.x, msg.y))
+        elif kind == "MISSION_ITEM_REACHED" and msg.seq == last_seq:
+            return samples
+    raise AssertionError("mission did not finish in time")
+
+
+def test_heartbeat_fields(stack, ground_factory):
+    ground = ground_factory(f"udpout:127.0.0.1:{stack.gcs_port}")
+    hb = ground.connect()
+    assert hb.get_srcComponent() == 1
+    assert hb.type == 12  # MAV_TYPE_SUBMARINE
+    assert hb.autopilot == 0  # MAV_AUTOPILOT_GENERIC
+    assert hb.base_mode == 1  # CUSTOM_MODE_ENABLED, disarmed
+    assert hb.custom_mode == 0x00010000  # PX4 manual
+    assert hb.system_status == 3  # STANDBY
+    assert ground.command(CMD_ARM_DISARM, 1.0).result == RESULT_ACCEPTED
+    hb = ground.recv("HEARTBEAT", 3.0, lambda m: m.get_srcSystem() == 1 and m.base_mode & 128)
+    assert hb.base_mode == 1 | 128
+    assert hb.system_status == 4  # ACTIVE
+    assert ground.command(CMD_DO_SET_MODE, 1.0, 4.0, 3.0).result == RESULT_ACCEPTED
+    hb = ground.recv("HEARTBEAT", 3.0, lambda m: m.custom_mode == 0x03040000)
+    assert hb.base_mode & 128, "DO_SET_MODE must not disarm"
+
+
+def test_two_ground_stations_at_once(stack_factory, ground_factory):
+    listening_port = free_udp_port()
+    stack = stack_factory(targets=[f"127.0.0.1:{listening_port}"])
+    pushed = ground_factory(f"udpin:127.0.0.1:{listening_port}")
+    first = ground_factory(f"udpout:127.0.0.1:{stack.gcs_port}")
+    second = ground_factory(f"udpout:127.0.0.1:{stack.gcs_port}", system=254)
+    # The listening one gets heartbeats without ever sending.
+    assert pushed.recv("HEARTBEAT", 3.0).type == 12
+    first.connect()
+    second.connect()
+    # Each gets the answer to its own request, at its own address.
+    first.mav.param_request_read_send(1, 1, b"CTL_GAMMA", -1)
+    second.mav.param_request_read_send(1, 1, b"CTL_LAMBDA", -1)
+    assert first.recv("PARAM_VALUE", 3.0).param_id == "CTL_GAMMA"
+    assert second.recv("PARAM_VALUE", 3.0).param_id == "CTL_LAMBDA"
+    # And all three keep receiving telemetry.
+    for ground in (pushed, first, second):
+        assert ground.recv("LOCAL_POSITION_NED", 3.0) is not None
+
+
+def test_circle_mission_with_mission_start(stack, ground_factory):
+    ground = ground_factory(f"udpout:127.0.0.1:{stack.gcs_port}")
+    ground.connect()
+    items = circle_items(turns=0.3)
+    assert ground.upload(items) == MISSION_ACCEPTED
+    back = ground.download()
+    assert len(back) == 2
+    assert all(same_item(a, b) for a, b in zip(items, back)), "not bit-exact"
+    assert math.isnan(back[1].param4) and math.isnan(back[0].z)
+    assert ground.command(CMD_ARM_DISARM, 1.0).result == RESULT_ACCEPTED
+    assert ground.command(CMD_MISSION_START, 0.0, 1.0).result == RESULT_ACCEPTED
+    samples = fly_and_record(ground, last_seq=1, timeout=60)
+    rms, n = radial_rms_after_capture(samples, (0.0, 0.0), 100.0)
+    assert n > 50, n
+    assert rms < 0.5, f"radial error rms {rms:.3f} m"
+    hb = ground.recv("HEARTBEAT", 3.0)
+    assert hb.custom_mode == 0x04040000  # still MISSION, holding at the end
+    assert any("mission complete" in t for t in ground.statustexts), ground.statustexts
+
+
+def test_mission_start_without_mission_is_refused(stack, ground_factory):
+    ground = ground_factory(f"udpout:127.0.0.1:{stack.gcs_port}")
+    ground.connect()
+    ack = ground.command(CMD_MISSION_START)
+    assert ack.result == RESULT_DENIED
+    ground.recv("STATUSTEXT", 2.0, lambda m: "no mission" in m.text)
+    assert ground.command(CMD_DO_SET_MODE, 1.0, 4.0, 4.0).result == RESULT_DENIED
+    assert ground.command(31337).result == RESULT_UNSUPPORTED
+
+
+def test_telemetry_rates_interval_and_request(stack, ground_factory):
+    ground = ground_factory(f"udpout:127.0.0.1:{stack.gcs_port}")
+    ground.connect()
+    seconds = 2.0
+    got = ground.collect(seconds)
+    counts = {}
+    for _, msg in got:
+        counts[msg.get_type()] = counts.get(msg.get_type(), 0) + 1
+    for name in ["LOCAL_POSITION_NED", "ATTITUDE", "MISSION_CURRENT", "SYS_STATUS",
+                 "AUV_CONTROLLER_STATE"]:
+        assert counts.get(name, 0) / seconds >= 4.0, (name, counts)
+    # ATTITUDE at 25 Hz for us.
+    assert ground.command(CMD_SET_MESSAGE_INTERVAL, 30.0, 40_000.0).result == RESULT_ACCEPTED
+    got = ground.collect(seconds, types=["ATTITUDE"])
+    assert 20 <= len(got) / seconds <= 30, len(got)
+    # Off.
+    assert ground.command(CMD_SET_MESSAGE_INTERVAL, 30.0, -1.0).result == RESULT_ACCEPTED
+    ground.collect(0.3)
+    assert len(ground.collect(1.0, types=["ATTITUDE"])) == 0
+    # REQUEST_MESSAGE: AUTOPILOT_VERSION with the capabilities MAVSDK needs, HOME_POSITION.
+    assert ground.command(CMD_REQUEST_MESSAGE, 148.0).result == RESULT_ACCEPTED
+    version = ground.recv("AUTOPILOT_VERSION", 2.0)
+    for bit in (4, 8, 16, 8192):  # MISSION_INT, COMMAND_INT, PARAM_ENCODE_BYTEWISE, MAVLINK2
+        assert version.capabilities & bit, bit
+    assert ground.command(CMD_REQUEST_MESSAGE, 242.0).result == RESULT_ACCEPTED
+    home = ground.recv("HOME_POSITION", 2.0)
+    assert abs(home.latitude / 1e7 - 47.3769) < 1e-6
+
+
+def test_parameters_list_get_set(stack, ground_factory):
+    ground = ground_factory(f"udpout:127.0.0.1:{stack.gcs_port}")
+    ground.connect()
+    ground.mav.param_request_list_send(1, 1)
+    values = {}
+    count = None
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline and (count is None or len(values) < count):
+        msg = ground.recv("PARAM_VALUE", 3.0)
+        count = msg.param_count
+        values[msg.param_index] = msg
+    assert count is not None and len(values) == count
+    assert sorted(values) == list(range(count))
+    names = {m.param_id for m in values.values()}
+    assert {"CTL_GAMMA", "CTL_KIND", "TEL_ATT_HZ", "FS_STATE_TMO"} <= names
+    assert all(len(name) <= 16 for name in names)
+    # By index.
+    ground.mav.param_request_read_send(1, 1, b"", 3)
+    assert ground.recv("PARAM_VALUE", 3.0).param_index == 3
+
+    # A gain: set, read back, and the old value kept on an out-of-range set.
+    assert ground.set_param("CTL_LAMBDA", 1.5).param_value == 1.5
+    assert ground.param("CTL_LAMBDA").param_value == 1.5
+    refused = ground.set_param("CTL_ALPHA", 1.3)
+    assert abs(refused.param_value - 0.99) < 1e-6
+    ground.recv("STATUSTEXT", 2.0, lambda m: "CTL_ALPHA" in m.text)
+    assert abs(ground.param("CTL_ALPHA").param_value - 0.99) < 1e-6
+    # Wrong type (INT32 for a REAL32) is refused too.
+    assert ground.set_param("CTL_GAMMA", int_as_float(5), param_type=6).param_value == 400.0
+
+    # The controller choice (INT32, bytewise) and a gain show up in AUV_CONTROLLER_STATE.
+    assert ground.command(CMD_ARM_DISARM, 1.0).result == RESULT_ACCEPTED
+    assert ground.command(CMD_DO_SET_MODE, 1.0, 4.0, 3.0).result == RESULT_ACCEPTED
+    kind = ground.set_param("CTL_KIND", int_as_float(1), param_type=6)  # fixed-smc
+    assert float_as_int(kind.param_value) == 1 and kind.param_type == 6
+    ground.set_param("CTL_FIXED_GAIN", 7.5)
+    state = ground.recv("AUV_CONTROLLER_STATE", 3.0,
+                        lambda m: m.controller == 1 and abs(m.adaptive_gain[0] - 7.5) < 1e-6)
+    assert list(state.adaptive_gain) == [7.5, 7.5, 7.5]
+
+
+def test_bad_items_are_refused_with_the_specific_result(stack, ground_factory):
+    ground = ground_factory(f"udpout:127.0.0.1:{stack.gcs_port}")
+    ground.connect()
+    good = circle_items(turns=1.0)
+    assert ground.upload(good) == MISSION_ACCEPTED
+    loiter = good[1]
+    cases = [
+        ({**loiter, "command": 31999}, 3),                   # MAV_MISSION_UNSUPPORTED
+        ({**loiter, "command": 22}, 3),                      # NAV_TAKEOFF: unsupported
+        ({**loiter, "frame": 8}, 2),                         # BODY_NED: UNSUPPORTED_FRAME
+        ({**loiter, "p": (float("nan"), 0.0, -100.0, 0.0)}, 6),   # INVALID_PARAM1
+        ({**loiter, "p": (1.0, 0.0, 0.0, 0.0)}, 8),          # zero radius: INVALID_PARAM3
+        ({**good[0], "p": (1.0, float("nan"), -1.0, 0.0)}, 7),    # speed NaN: INVALID_PARAM2
+    ]
+    for bad, expected in cases:
+        items = [good[0], bad] if bad["command"] != 178 else [bad, loiter]
+        result = ground.upload(items)
+        assert result == expected, (bad, result)
+        back = ground.download()
+        assert len(back) == 2 and all(same_item(a, b) for a, b in zip(good, back))
+
+
+def test_abandoned_upload_times_out_and_leaves_the_mission(stack, ground_factory):
+    ground = ground_factory(f"udpout:127.0.0.1:{stack.gcs_port}")
+    ground.connect()
+    good = circle_items(turns=1.0)
+    assert ground.upload(good) == MISSION_ACCEPTED
+    ground.mav.mission_count_send(1, 1, 3, 0)
+    first = ground.recv("MISSION_REQUEST_INT", 2.0)
+    assert first.seq == 0
+    ground.send_item(0, good[0])
+    started = time.monotonic()
+    requests = 0
+    while True:
+        msg = ground.recv(["MISSION_REQUEST_INT", "MISSION_ACK"], 5.0)
+        if msg.get_type() == "MISSION_ACK":
+            assert msg.type == 15  # OPERATION_CANCELLED
+            break
+        assert msg.seq == 1
+        requests += 1
+    elapsed = time.monotonic() - started
+    assert requests >= 4 and 5.0 < elapsed < 10.0, (requests, elapsed)
+    back = ground.download()
+    assert len(back) == 2 and all(same_item(a, b) for a, b in zip(good, back))
+
+
+def test_commands_for_another_system_are_ignored(stack, ground_factory):
+    ground = ground_factory(f"udpout:127.0.0.1:{stack.gcs_port}")
+    ground.connect()
+    for target in [(2, 1), (1, 5), (42, 0)]:
+        ground.mav.command_long_send(*target, CMD_ARM_DISARM, 0, 1.0, 0, 0, 0, 0, 0, 0)
+    acks = [m for _, m in ground.collect(1.0, types=["COMMAND_ACK"])]
+    assert acks == []
+    hb = ground.recv("HEARTBEAT", 3.0, lambda m: m.get_srcSystem() == 1)
+    assert not hb.base_mode & 128
+    # Broadcast (0, 0) is for us.
+    assert ground.command(CMD_ARM_DISARM, 1.0, target=(0, 0)).result == RESULT_ACCEPTED
+
+
+def test_random_bytes_and_truncated_frames(stack, ground_factory, dialect):
+    ground = ground_factory(f"udpout:127.0.0.1:{stack.gcs_port}")
+    ground.connect()
+    assert ground.upload(circle_items()) == MISSION_ACCEPTED
+    rng = random.Random(4)
+    mav = dialect.MAVLink(None, srcSystem=250, srcComponent=190)
+    arm = mav.command_long_encode(1, 1, CMD_ARM_DISARM, 0, 1.0, 0, 0, 0, 0, 0, 0).pack(mav)
+    clear = mav.mission_clear_all_encode(1, 1, 0).pack(mav)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as junk:
+        for i in range(3000):
+            kind = i % 4
+            if kind == 0:
+                data = random_bytes(rng, rng.randrange(0, 400))
+            elif kind == 1:
+                frame = arm if i % 8 == 1 else clear
+                data = frame[: rng.randrange(0, len(frame))]
+            elif kind == 2:
+                data = bytearray(arm)
+                data[rng.randrange(len(data))] ^= 1 << rng.randrange(8)
+                data = bytes(data)
+            else:
+                data = b"\xfd" + random_bytes(rng, rng.randrange(0, 300))
+            junk.sendto(data, stack.gcs_addr)
+    time.sleep(0.5)
+    assert stack.alive()
+    hb = ground.recv("HEARTBEAT", 3.0, lambda m: m.get_srcSystem() == 1)
+    assert not hb.base_mode & 128, "junk armed the vehicle"
+    assert len(ground.download()) == 2, "junk changed the mission"
+
+
+def test_example_script_runs_to_completion(stack):
+    result = subprocess.run(
+        [sys.executable, str(REPO / "examples" / "circle_mission.py"),
+         "--connect", f"udpout:127.0.0.1:{stack.gcs_port}", "--turns", "0.05",
+         "--timeout", "60", "--print-every", "1"],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+    out = result.stdout
+    assert "identical, bit for bit" in out
+    assert "s=(" in out and "k=(" in out, out  # controller state printed
+    assert "disarmed" in out and "mission complete" in out, out
+
+
+def test_local_waypoints_with_legacy_mission_item(stack, ground_factory):
+    """Old pymavlink scripts send MISSION_ITEM (float x/y): accepted and flown."""
+    ground = ground_factory(f"udpout:127.0.0.1:{stack.gcs_port}")
+    ground.connect()
+    ground.mav.mission_count_send(1, 1, 2, 0)
+    for _ in range(2):
+        req = ground.recv("MISSION_REQUEST_INT", 3.0)
+        north, east = [(0.0, 104.0), (-3.0, 104.0)][req.seq]
+        ground.mav.mission_item_send(1, 1, req.seq, FRAME_LOCAL_NED, 16, 0, 1,
+                                     0, 0, 0, float("nan"), north, east, 0.0, 0)
+    assert ground.recv("MISSION_ACK", 3.0).type == MISSION_ACCEPTED
+    back = ground.download()
+    assert [(b.x, b.y) for b in back] == [(0, 1_040_000), (-30_000, 1_040_000)]
+    assert ground.command(CMD_ARM_DISARM, 1.0).result == RESULT_ACCEPTED
+    assert ground.command(CMD_MISSION_START).result == RESULT_ACCEPTED
+    ground.recv("MISSION_ITEM_REACHED", 60.0, lambda m: m.seq == 1)
+    pos = ground.recv("LOCAL_POSITION_NED", 2.0)
+    assert math.hypot(pos.x + 3.0, pos.y - 104.0) < 0.5, (pos.x, pos.y)
