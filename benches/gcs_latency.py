@@ -8,7 +8,7 @@ in a loop. Prints the service's own latency figures (p50 / p99 of receive-to-sen
 step, as the service measures them) for both.
 
     cargo build --release
-    tests/python/.venv/bin/python benches/gcs_latency.py [--seconds 30] [--speedup 10]
+    .venv/bin/python benches/gcs_latency.py [--seconds 30] [--speedup 10]
 """
 
 import argparse

@@ -10,7 +10,7 @@ Against the SITL stack (see README.md)::
 
     target/release/auvpilot sitl missions/paper_circle.toml --realtime --speedup 20 \\
         --gcs-listen 127.0.0.1:14560 --set run.duration_s=100000 &
-    tests/python/.venv/bin/python examples/circle_mission.py --turns 0.25
+    .venv/bin/python examples/circle_mission.py --turns 0.25
 
 Exit status 0 when the mission was flown to its end.
 """

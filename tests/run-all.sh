@@ -10,15 +10,11 @@ if ! cargo nextest --version >/dev/null 2>&1; then
     cargo install cargo-nextest --locked
 fi
 
-if [ -f tests/python/requirements.txt ]; then
-    if [ ! -x .venv/bin/python ]; then
-        python3 -m venv .venv
-    fi
-    .venv/bin/python -m pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
+if [ ! -x .venv/bin/python ]; then
+    python3 -m venv .venv
 fi
+.venv/bin/python -m pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
 
 cargo nextest run --release --workspace --no-fail-fast
 
-if [ -f tests/python/requirements.txt ]; then
-    .venv/bin/python -m pytest tests/python -q
-fi
+.venv/bin/python -m pytest tests/python -q

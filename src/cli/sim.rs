@@ -21,7 +21,7 @@ pub struct SimArgs {
     #[arg(long, value_name = "FILE")]
     pub vehicle: PathBuf,
     /// Address of the plant's UDP socket (port 0: any free port; the one taken is printed).
-    #[arg(long, default_value = "127.0.0.1:14560")]
+    #[arg(long, default_value = "127.0.0.1:4560")]
     pub listen: SocketAddr,
     /// Advance only when the setpoint for the current state has arrived (the default).
     #[arg(long, conflicts_with = "realtime")]

@@ -11,7 +11,7 @@
 //! # [controller] / [guidance] / [[mission.items]]
 //!
 //! [vehicle_link]
-//! plant = "127.0.0.1:14560"      # the simulator endpoint or the vehicle's bridge
+//! plant = "127.0.0.1:4560"       # the simulator endpoint or the vehicle's bridge
 //! bind = "127.0.0.1:0"           # our socket (port 0: any free port)
 //! state_timeout_s = 0.5          # no good state for longer: failsafe, thrusters to zero
 //! heartbeat_interval_s = 1.0
@@ -102,7 +102,7 @@ pub struct VehicleLinkConfig {
 impl Default for VehicleLinkConfig {
     fn default() -> Self {
         VehicleLinkConfig {
-            plant: "127.0.0.1:14560".to_string(),
+            plant: "127.0.0.1:4560".to_string(),
             bind: "127.0.0.1:0".to_string(),
             state_timeout_s: 0.5,
             heartbeat_interval_s: 1.0,
@@ -333,7 +333,7 @@ mod tests {
     fn example_config_loads() {
         let loaded = ServiceConfig::load(&root().join("config/serve.toml")).unwrap();
         assert_eq!(loaded.scenario.scenario.name, "paper_circle");
-        assert_eq!(loaded.link.plant, "127.0.0.1:14560".parse().unwrap());
+        assert_eq!(loaded.link.plant, "127.0.0.1:4560".parse().unwrap());
         assert_eq!(loaded.link.state_timeout, Duration::from_millis(500));
         assert!(loaded.config.start.armed);
     }
