@@ -104,11 +104,21 @@ fn print_summary() {
     let measured = MEASURED.lock().unwrap_or_else(|poison| poison.into_inner());
     let find = |name: &str| measured.iter().find(|m| m.name == name);
     let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
-    println!("\ncampaign benchmark summary ({cores} cores available)");
+    // Other processes on the machine stretch wall times; the load average tells.
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    println!(
+        "\ncampaign benchmark summary ({cores} cores available; load average {})",
+        load.split_whitespace()
+            .take(3)
+            .collect::<Vec<_>>()
+            .join(" ")
+    );
     if let Some(m) = find("64 runs x 600 s, all cores") {
         let diverged = m.rows.iter().filter(|row| row.diverged).count();
+        let fastest = m.times_s.iter().copied().fold(f64::INFINITY, f64::min);
+        let slowest = m.times_s.iter().copied().fold(0.0, f64::max);
         println!(
-            "  64 runs x 600 s, all cores: median {:.2} s over {} campaigns (target < 5 s); {diverged} runs diverged",
+            "  64 runs x 600 s, all cores: median {:.2} s over {} campaigns (fastest {fastest:.2} s, slowest {slowest:.2} s; target < 5 s); {diverged} runs diverged",
             median(&m.times_s),
             m.times_s.len()
         );
