@@ -85,22 +85,6 @@ impl MissionRunner {
     }
 }
 
-fn to_mode(mode: FlightMode) -> Mode {
-    match mode {
-        FlightMode::Manual => Mode::Manual,
-        FlightMode::Hold => Mode::Hold,
-        FlightMode::Mission => Mode::Mission,
-    }
-}
-
-fn from_mode(mode: Mode) -> FlightMode {
-    match mode {
-        Mode::Manual => FlightMode::Manual,
-        Mode::Hold => FlightMode::Hold,
-        Mode::Mission => FlightMode::Mission,
-    }
-}
-
 /// The GCS's view of the vehicle side for the length of one call.
 struct Control<'a> {
     side: &'a mut VehicleSide,
@@ -129,7 +113,7 @@ impl VehicleControl for Control<'_> {
     fn set_mode(&mut self, mode: FlightMode) -> Result<(), Refusal> {
         match mode {
             FlightMode::Hold => self.side.hold_here(),
-            other => self.side.set_mode(to_mode(other)),
+            other => self.side.set_mode(other),
         }
         Ok(())
     }
@@ -204,7 +188,7 @@ impl GcsEdge {
         let snapshot = VehicleSnapshot {
             state: side.latest_state().copied(),
             armed: status.armed,
-            mode: from_mode(status.mode),
+            mode: status.mode,
             failsafe: status.failsafe,
             controller_kind: side.controller_config().kind,
             controller: step.map(|s| s.telemetry).unwrap_or_default(),

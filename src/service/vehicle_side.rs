@@ -25,7 +25,6 @@ use std::net::SocketAddr;
 use std::time::Duration;
 
 use nalgebra::Vector3;
-use serde::{Deserialize, Serialize};
 
 use crate::clock::MonoTime;
 use crate::control::{Controller, ControllerConfig, ControllerTelemetry};
@@ -35,39 +34,12 @@ use crate::service::config::LinkSettings;
 use crate::vehicle_link::{
     Candidate, LinkCounters, LinkEncoder, Reject, StateAssembler, Watchdog, WatchdogEvent,
 };
-use auvpilot_dialect::auvpilot::{MavAutopilot, MavModeFlag, MavState, MavType, HEARTBEAT_DATA};
+use auvpilot_dialect::auvpilot::{MavState, HEARTBEAT_DATA};
 use auvpilot_dialect::codec::MavMessage;
 
-/// What the vehicle does when armed (disarmed is zero thrust in every mode).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Mode {
-    /// No control: zero thrust.
-    Manual,
-    /// Keep the pose the vehicle had when the mode was entered.
-    Hold,
-    /// Fly the trajectory.
-    Mission,
-}
-
-impl Mode {
-    /// HEARTBEAT `custom_mode` in PX4's encoding (`main << 16 | sub << 24`).
-    pub fn custom_mode(self) -> u32 {
-        match self {
-            Mode::Manual => 0x0001_0000,
-            Mode::Hold => 0x0304_0000,
-            Mode::Mission => 0x0404_0000,
-        }
-    }
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Mode::Manual => "manual",
-            Mode::Hold => "hold",
-            Mode::Mission => "mission",
-        }
-    }
-}
+/// The flight mode, shared with the GCS link (one definition of the modes and their PX4
+/// custom-mode encoding).
+pub use crate::gcs::modes::FlightMode as Mode;
 
 /// One control step, as it was computed.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -148,28 +120,11 @@ pub struct VehicleStatus {
 impl VehicleStatus {
     /// MAV_STATE: CRITICAL with a failsafe, ACTIVE armed, STANDBY otherwise.
     pub fn system_status(&self) -> MavState {
-        if self.failsafe {
-            MavState::MAV_STATE_CRITICAL
-        } else if self.armed {
-            MavState::MAV_STATE_ACTIVE
-        } else {
-            MavState::MAV_STATE_STANDBY
-        }
+        self.heartbeat().system_status
     }
 
     pub fn heartbeat(&self) -> HEARTBEAT_DATA {
-        let mut base_mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
-        if self.armed {
-            base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
-        }
-        HEARTBEAT_DATA {
-            custom_mode: self.mode.custom_mode(),
-            mavtype: MavType::MAV_TYPE_SUBMARINE,
-            autopilot: MavAutopilot::MAV_AUTOPILOT_GENERIC,
-            base_mode,
-            system_status: self.system_status(),
-            mavlink_version: 3,
-        }
+        crate::gcs::modes::heartbeat(self.armed, self.mode, self.failsafe)
     }
 }
 
