@@ -9,7 +9,8 @@ use crate::control::{ControlError, Controller, ControllerConfig, VehicleState};
 use crate::guidance::join::Join;
 use crate::guidance::{GuidanceSample, Reference, Trajectory};
 use auvpilot_sim::allocation::Allocation;
-use auvpilot_sim::{rotation, MeasuredState, Wrench};
+use auvpilot_sim::model::{rotation_from, SinCosGrid};
+use auvpilot_sim::{MeasuredState, Wrench};
 
 /// Number of actuator channels HIL_ACTUATOR_CONTROLS carries.
 pub const CONTROL_CHANNELS: usize = 16;
@@ -32,9 +33,10 @@ pub struct StateSample {
 }
 
 impl StateSample {
+    #[inline]
     pub fn from_measured(measured: &MeasuredState) -> Self {
         StateSample {
-            time_usec: (measured.time_s * 1e6).round() as u64,
+            time_usec: round_to_u64(measured.time_s * 1e6),
             north_m: measured.north_m,
             east_m: measured.east_m,
             yaw_rad: measured.yaw_rad,
@@ -44,6 +46,7 @@ impl StateSample {
         }
     }
 
+    #[inline]
     pub fn time_s(&self) -> f64 {
         self.time_usec as f64 / 1e6
     }
@@ -61,20 +64,40 @@ impl StateSample {
         .all(|v| v.is_finite())
     }
 
-    /// `eta` and `nu = J(psi)^T [vx, vy, r]` from the sample.
+    /// `eta` and `nu = J(psi)^T [vx, vy, r]` from the sample, `J(psi)` by `SinCosGrid` (the
+    /// same bits as the pilot's step, which keeps its grid from sample to sample).
     pub fn vehicle_state(&self) -> VehicleState {
-        let yaw = self.yaw_rad;
-        let velocity_ned = Vector3::new(
-            self.north_velocity_m_s,
-            self.east_velocity_m_s,
-            self.yaw_rate_rad_s,
-        );
-        let rotation = rotation(yaw);
+        self.vehicle_state_with_heading(SinCosGrid::new().sin_cos(self.yaw_rad))
+    }
+
+    /// As `vehicle_state`, with `(sin psi, cos psi)` of the sample's heading already known.
+    #[inline]
+    pub fn vehicle_state_with_heading(&self, heading_sin_cos: (f64, f64)) -> VehicleState {
+        let (sin, cos) = heading_sin_cos;
+        let (north, east) = (self.north_velocity_m_s, self.east_velocity_m_s);
         VehicleState {
-            eta_ned: Vector3::new(self.north_m, self.east_m, yaw),
-            nu_body: rotation.transpose() * velocity_ned,
-            rotation,
+            eta_ned: Vector3::new(self.north_m, self.east_m, self.yaw_rad),
+            // J(psi)^T of eq. (2) written out (a full 3x3 product would multiply six zeros).
+            nu_body: Vector3::new(
+                cos * north + sin * east,
+                -sin * north + cos * east,
+                self.yaw_rate_rad_s,
+            ),
+            rotation: rotation_from(sin, cos),
         }
+    }
+}
+
+/// `value.round() as u64`, bit for bit, without the call to libm's `round` (baseline x86-64 has
+/// no rounding instruction; this runs once per state sample). The cast truncates and
+/// saturates; below 2^52 the fraction `value - trunc` is exact, above it `value` is integral.
+#[inline]
+fn round_to_u64(value: f64) -> u64 {
+    let truncated = value as u64;
+    if value - truncated as f64 >= 0.5 {
+        truncated.saturating_add(1)
+    } else {
+        truncated
     }
 }
 
@@ -120,6 +143,11 @@ pub struct Pilot {
     join_time_s: f64,
     join_pending: bool,
     join: Option<Join>,
+    /// `sin_cos` of the sample heading and of the reference's path phase, remembered on a grid
+    /// from step to step: the two `sin_cos` calls were a tenth of a control step. (Values depend
+    /// only on the angles, so a fresh pilot computes the same bits.)
+    heading_sin_cos: SinCosGrid,
+    phase_sin_cos: SinCosGrid,
 }
 
 impl Pilot {
@@ -138,6 +166,8 @@ impl Pilot {
             join_time_s,
             join_pending: join_time_s > 0.0,
             join: None,
+            heading_sin_cos: SinCosGrid::new(),
+            phase_sin_cos: SinCosGrid::new(),
         }
     }
 
@@ -166,12 +196,13 @@ impl Pilot {
     }
 
     /// One control step for `sample`, tracking the current trajectory.
+    #[inline]
     pub fn step(&mut self, sample: &StateSample) -> Result<StepOutput, ControlError> {
         let time_s = sample.time_s();
-        let mut guidance = self.trajectory.sample(time_s);
+        let mut guidance = self.trajectory.sample_with(time_s, &mut self.phase_sin_cos);
         if self.join_pending {
             self.join_pending = false;
-            let state = sample.vehicle_state();
+            let state = self.vehicle_state(sample);
             self.join = Some(Join::new(
                 time_s,
                 self.join_time_s,
@@ -187,26 +218,43 @@ impl Pilot {
                 self.join = None;
             }
         }
-        self.step_with_reference(sample, guidance)
+        // `track` by reference and `guidance` moved into the output only at the end: moving it
+        // into `step_with_reference` first copied it while its stores were still in flight.
+        let setpoint = self.track(sample, &guidance.reference)?;
+        Ok(StepOutput { setpoint, guidance })
     }
 
     /// One control step tracking a given reference (HOLD, the join, ...).
+    #[inline]
     pub fn step_with_reference(
         &mut self,
         sample: &StateSample,
         guidance: GuidanceSample,
     ) -> Result<StepOutput, ControlError> {
-        let state = sample.vehicle_state();
-        let wrench = self
-            .controller
-            .step(sample.time_s(), &state, &guidance.reference)?;
-        Ok(StepOutput {
-            setpoint: self.setpoint_for(sample.time_usec, &wrench),
-            guidance,
-        })
+        let setpoint = self.track(sample, &guidance.reference)?;
+        Ok(StepOutput { setpoint, guidance })
+    }
+
+    /// The controller and the allocation for `sample` and `reference`.
+    #[inline]
+    fn track(
+        &mut self,
+        sample: &StateSample,
+        reference: &Reference,
+    ) -> Result<Setpoint, ControlError> {
+        let state = self.vehicle_state(sample);
+        let wrench = self.controller.step(sample.time_s(), &state, reference)?;
+        Ok(self.setpoint_for(sample.time_usec, &wrench))
+    }
+
+    /// The sample's state, with `J(psi)` from the remembered grid.
+    #[inline]
+    fn vehicle_state(&mut self, sample: &StateSample) -> VehicleState {
+        sample.vehicle_state_with_heading(self.heading_sin_cos.sin_cos(sample.yaw_rad))
     }
 
     /// Allocates `wrench` and packs the commands as the link carries them (f32).
+    #[inline]
     pub fn setpoint_for(&self, time_usec: u64, wrench: &Wrench) -> Setpoint {
         let allocated = self.allocation.allocate(wrench);
         let mut controls = [0.0f32; CONTROL_CHANNELS];
@@ -228,5 +276,39 @@ pub fn hold_reference(pose: Vector3<f64>) -> GuidanceSample {
         reference: Reference::hold(pose),
         mission_index: None,
         finished: true,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::round_to_u64;
+
+    #[test]
+    fn round_to_u64_is_round_as_u64() {
+        let mut values = vec![
+            0.0,
+            -0.0,
+            0.5,
+            1.5,
+            2.5,
+            0.49999999999999994,
+            -0.4,
+            -0.5,
+            -2.5,
+            4503599627370495.5,
+            4503599627370497.0,
+            9007199254740993.0,
+            1.8446744073709552e19,
+            3e19,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+        ];
+        // State times of a 1 kHz run: n ms in microseconds, as the simulator forms them.
+        values.extend((0..200_000u64).map(|n| n as f64 * 0.001 * 1e6));
+        values.extend((0..10_000u64).map(|n| n as f64 * 0.37 + 0.25));
+        for value in values {
+            assert_eq!(round_to_u64(value), value.round() as u64, "{value:e}");
+        }
     }
 }

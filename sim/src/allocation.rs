@@ -86,11 +86,15 @@ impl Allocation {
     }
 
     /// Splits `wrench` over the thrusters and normalises each thrust by its limit.
+    #[inline]
     pub fn allocate(&self, wrench: &Vector3<f64>) -> AllocationResult {
+        // f = B^+ tau for every row at once (the rows past `channels` are zero): a fixed-size
+        // product the compiler vectorises, rather than a strided row view and a dot per thruster.
+        let thrusts_n = self.pseudo_inverse * wrench;
         let mut commands = ThrusterVector::zeros();
         let mut saturated = false;
         for index in 0..self.channels {
-            let thrust_n = self.pseudo_inverse.row(index).transpose().dot(wrench);
+            let thrust_n = thrusts_n[index];
             let limit = if thrust_n >= 0.0 {
                 self.max_forward_n[index]
             } else {
@@ -109,20 +113,27 @@ impl Allocation {
     }
 
     /// The wrench that normalised commands produce (commands clipped to [-1, 1]; NaN counts as 0).
+    #[inline]
     pub fn wrench_from_commands(&self, commands: &[f32]) -> Vector3<f64> {
         let mut wrench = Vector3::zeros();
-        for (index, command) in commands.iter().enumerate().take(self.channels) {
+        // Zipped iterators rather than indexing: no bounds checks in the loop.
+        let limits = self.max_forward_n.iter().zip(self.max_reverse_n.iter());
+        let channels = commands
+            .iter()
+            .zip(limits)
+            .zip(self.configuration.column_iter());
+        for ((command, (max_forward_n, max_reverse_n)), column) in channels.take(self.channels) {
             let command = if command.is_finite() {
                 f64::from(*command).clamp(-1.0, 1.0)
             } else {
                 0.0
             };
             let limit = if command >= 0.0 {
-                self.max_forward_n[index]
+                max_forward_n
             } else {
-                self.max_reverse_n[index]
+                max_reverse_n
             };
-            wrench += self.configuration.column(index) * (command * limit);
+            wrench += column * (command * limit);
         }
         wrench
     }

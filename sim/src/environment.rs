@@ -8,6 +8,8 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
+use crate::model::SinCosGrid;
+
 /// Environment as written in a scenario's `[environment]` table.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -159,22 +161,41 @@ pub struct Environment {
     current_variation_m_s: f64,
     /// `(sin, cos)` of the current's direction.
     current_direction: (f64, f64),
+    /// No sensor noise configured: `measure` then skips its six draws (they would all be 0).
+    noise_free: bool,
 }
 
 impl Environment {
     pub fn new(config: EnvironmentConfig) -> Self {
         let rng = ChaCha8Rng::seed_from_u64(config.seed);
         let current_direction = config.current.direction_deg.to_radians().sin_cos();
+        let n = &config.noise;
+        // `gaussian` draws only for `sigma > 0`.
+        let noisy = [
+            n.position_m,
+            n.heading_rad,
+            n.velocity_m_s,
+            n.yaw_rate_rad_s,
+        ]
+        .iter()
+        .any(|sigma| *sigma > 0.0);
         Environment {
             config,
             rng,
             current_variation_m_s: 0.0,
             current_direction,
+            noise_free: !noisy,
         }
     }
 
     pub fn config(&self) -> &EnvironmentConfig {
         &self.config
+    }
+
+    /// Whether every sensor-noise deviation is zero (then `gaussian` would draw nothing).
+    #[inline]
+    pub fn is_noise_free(&self) -> bool {
+        self.noise_free
     }
 
     /// The disturbance force of eq. (56) at `time_s`, in the body frame.
@@ -188,34 +209,49 @@ impl Environment {
     }
 
     /// Current `[north, east]` m/s, held over one step.
+    #[inline]
     pub fn current_ned(&self) -> [f64; 2] {
         let speed = self.config.current.speed_m_s + self.current_variation_m_s;
         let (sin, cos) = self.current_direction;
         [speed * cos, speed * sin]
     }
 
-    /// The disturbance at the three RK4 stage times `t`, `t + dt/2`, `t + dt`: one `sin_cos`,
-    /// the later phases by angle addition.
+    /// The disturbance at the three RK4 stage times `t`, `t + dt/2`, `t + dt`, each phase's
+    /// `sin` from a fresh `SinCosGrid` (the values `disturbance_at_stages_with` gives).
     pub fn disturbance_at_stages(&self, time_s: f64, dt_s: f64) -> [Vector3<f64>; 3] {
+        self.disturbance_at_stages_with(time_s, dt_s, &mut SinCosGrid::new())
+    }
+
+    /// As `disturbance_at_stages`, with a grid kept by the caller from step to step: the phase
+    /// moves by `omega dt` (1.3e-4 rad in the paper) per step, so a `sin_cos` is needed only
+    /// every few steps instead of every step (it was most of a plant step inside the window).
+    #[inline]
+    pub fn disturbance_at_stages_with(
+        &self,
+        time_s: f64,
+        dt_s: f64,
+        phase_sin_cos: &mut SinCosGrid,
+    ) -> [Vector3<f64>; 3] {
         let d = &self.config.disturbance;
         let times = [time_s, time_s + 0.5 * dt_s, time_s + dt_s];
         if times[2] < d.start_s || times[0] > d.end_s {
             return [Vector3::zeros(); 3];
         }
         let amplitude = Vector3::new(d.amplitude[0], d.amplitude[1], d.amplitude[2]);
-        let base_phase = d.frequency_rad_s * time_s;
-        let base = base_phase.sin_cos();
-        times.map(|t| {
+        let mut at = |t: f64| {
             if t < d.start_s || t > d.end_s {
                 return Vector3::zeros();
             }
-            let phase = d.frequency_rad_s * t;
-            amplitude * crate::model::sin_cos_near(phase, base_phase, base).0
-        })
+            // eq. (56)
+            amplitude * phase_sin_cos.sin_cos(d.frequency_rad_s * t).0
+        };
+        // Three calls rather than `times.map(at)`, which the compiler left as a call per stage.
+        [at(times[0]), at(times[1]), at(times[2])]
     }
 
     /// Advances the slowly varying processes by one step (exact discretisation of the
     /// first-order Gauss-Markov process).
+    #[inline]
     pub fn advance(&mut self, dt_s: f64) {
         let c = &self.config.current;
         if c.variation_sigma_m_s > 0.0 {
@@ -238,6 +274,7 @@ impl Environment {
     }
 
     /// Whether the next state sample is lost.
+    #[inline]
     pub fn sample_lost(&mut self) -> bool {
         let rate = self.config.noise.sample_loss_rate;
         rate > 0.0 && rand::Rng::gen::<f64>(&mut self.rng) < rate

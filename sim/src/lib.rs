@@ -21,9 +21,20 @@ pub use vehicle::{ThrusterSpec, VehicleError, VehicleSpec};
 pub type Wrench = nalgebra::Vector3<f64>;
 
 /// Wraps an angle to (-pi, pi].
+#[inline]
 pub fn wrap_angle_rad(angle_rad: f64) -> f64 {
     let two_pi = std::f64::consts::TAU;
-    let mut wrapped = angle_rad % two_pi;
+    // `%` is a call to a software fmod (about 100 instructions). Headings and heading errors
+    // are nearly always within two turns, where it has a cheaper exact form: the identity below
+    // 2 pi, and one subtraction of 2 pi below 4 pi (exact there, by Sterbenz's lemma).
+    let magnitude = angle_rad.abs();
+    let mut wrapped = if magnitude < two_pi {
+        angle_rad
+    } else if magnitude < 2.0 * two_pi {
+        angle_rad - two_pi.copysign(angle_rad)
+    } else {
+        angle_rad % two_pi
+    };
     if wrapped <= -std::f64::consts::PI {
         wrapped += two_pi;
     } else if wrapped > std::f64::consts::PI {

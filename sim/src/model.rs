@@ -6,6 +6,7 @@ use nalgebra::{Matrix3, Vector3};
 use crate::vehicle::VehicleSpec;
 
 /// The rotation `J(psi)` of eq. (2), body to NED on the horizontal plane.
+#[inline]
 pub fn rotation(yaw_rad: f64) -> Matrix3<f64> {
     let (sin, cos) = yaw_rad.sin_cos();
     rotation_from(sin, cos)
@@ -21,12 +22,75 @@ pub fn sin_cos_near(angle_rad: f64, base_rad: f64, base: (f64, f64)) -> (f64, f6
         return angle_rad.sin_cos();
     }
     let d2 = delta * delta;
-    let sin_delta = delta * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0));
-    let cos_delta = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0));
+    // Multiplications by the reciprocal factorials rather than five divisions per call: the
+    // series terms are below 1e-6 of the result, so the rounding of 1/6, 1/20, ... could move
+    // the result only if it sat within 1e-7 of an ulp of a rounding boundary (the scenario runs
+    // come out bit-identical).
+    let sin_delta = delta * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0)));
+    let cos_delta = 1.0 - d2 * 0.5 * (1.0 - d2 * (1.0 / 12.0) * (1.0 - d2 * (1.0 / 30.0)));
     let (sin, cos) = base;
     (
         sin * cos_delta + cos * sin_delta,
         cos * cos_delta - sin * sin_delta,
+    )
+}
+
+/// `(sin, cos)` of an angle that moves a little from call to call (a heading or a path phase
+/// sampled at 1 kHz): `sin_cos_near` from the point of a grid of 1/1024 rad next to it towards
+/// zero, whose exact `sin_cos` is remembered until the angle leaves that cell. Accurate to an
+/// ulp or two like `sin_cos_near`; the value is a function of the angle alone, never of the call
+/// history (unlike chaining from the previous value), so two users that see the same angles get
+/// the same bits. A 0.01 rad/s turn at 1 kHz costs one `sin_cos` per ~100 calls.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SinCosGrid {
+    /// `trunc(angle * 1024)` of the cell whose `sin_cos` is remembered, its angle, its `sin_cos`.
+    cell: i64,
+    cell_rad: f64,
+    cell_sin_cos: (f64, f64),
+}
+
+impl SinCosGrid {
+    /// Cells per radian: a power of two, so that a cell's angle is exact.
+    const CELLS_PER_RAD: f64 = 1024.0;
+
+    pub fn new() -> Self {
+        SinCosGrid {
+            cell: 0,
+            cell_rad: 0.0,
+            cell_sin_cos: (0.0, 1.0),
+        }
+    }
+
+    #[inline]
+    pub fn sin_cos(&mut self, angle_rad: f64) -> (f64, f64) {
+        // `as` truncates (towards zero) and saturates, so |angle - cell angle| < 1/1024 rad,
+        // inside `sin_cos_near`'s millirad; NaN lands in cell 0 and stays NaN.
+        // The remembered cell angle rather than one recomputed from `cell`: while the angle stays
+        // in its cell (the predicted branch) the series need not wait for the conversions.
+        let cell = (angle_rad * Self::CELLS_PER_RAD) as i64;
+        if cell != self.cell {
+            self.cell = cell;
+            self.cell_rad = cell as f64 / Self::CELLS_PER_RAD;
+            self.cell_sin_cos = self.cell_rad.sin_cos();
+        }
+        sin_cos_near(angle_rad, self.cell_rad, self.cell_sin_cos)
+    }
+}
+
+impl Default for SinCosGrid {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// `J(psi)^T v_c`: the current `[Vc_north, Vc_east]` seen in the body frame.
+#[inline(always)]
+pub fn current_in_body(heading_sin_cos: (f64, f64), current_ned: &[f64; 2]) -> Vector3<f64> {
+    let (sin, cos) = heading_sin_cos;
+    Vector3::new(
+        cos * current_ned[0] + sin * current_ned[1],
+        -sin * current_ned[0] + cos * current_ned[1],
+        0.0,
     )
 }
 
@@ -78,6 +142,7 @@ impl Plant {
     }
 
     /// `C(nu) nu` with Fossen's skew-symmetric `C` (eq. (4)).
+    #[inline]
     pub fn coriolis_force(&self, nu: &Vector3<f64>) -> Vector3<f64> {
         let (m11, m22) = (self.inertia_diag[0], self.inertia_diag[1]);
         let (u, v, r) = (nu[0], nu[1], nu[2]);
@@ -85,6 +150,7 @@ impl Plant {
     }
 
     /// `D(nu) nu` of eq. (5): linear plus quadratic damping.
+    #[inline]
     pub fn damping_force(&self, nu: &Vector3<f64>) -> Vector3<f64> {
         let mut force = Vector3::zeros();
         for axis in 0..3 {
@@ -115,7 +181,7 @@ impl Plant {
     }
 
     /// As `derivative`, with `(sin psi, cos psi)` of the state's heading already known.
-    #[inline]
+    #[inline(always)]
     pub fn derivative_with_heading(
         &self,
         state: &PlantState,
@@ -124,19 +190,29 @@ impl Plant {
         environment_force_body: &Vector3<f64>,
         current_ned: &[f64; 2],
     ) -> PlantState {
+        let nu_relative = state.nu_body - current_in_body(heading_sin_cos, current_ned);
+        let applied_force_body = wrench_body + environment_force_body;
+        self.derivative_relative(state, heading_sin_cos, &nu_relative, &applied_force_body)
+    }
+
+    /// The derivative given the relative velocity `nu_r` and the applied force
+    /// `tau + tau_E`: what `derivative_with_heading` computes once the current is accounted for
+    /// (the simulator's step calls it directly, and skips the current in still water).
+    #[inline(always)]
+    pub fn derivative_relative(
+        &self,
+        state: &PlantState,
+        heading_sin_cos: (f64, f64),
+        nu_relative: &Vector3<f64>,
+        applied_force_body: &Vector3<f64>,
+    ) -> PlantState {
         let (sin, cos) = heading_sin_cos;
         let nu = &state.nu_body;
-        // J^T v_c: the current seen in the body frame.
-        let current_body = Vector3::new(
-            cos * current_ned[0] + sin * current_ned[1],
-            -sin * current_ned[0] + cos * current_ned[1],
-            0.0,
-        );
-        let nu_relative = nu - current_body;
         // A constant (irrotational) current: the rigid-body and added-mass terms both act on the
         // relative velocity, the standard simplification of Fossen (2011), sec. 10.3.
-        let hydro = self.coriolis_force(&nu_relative) + self.damping_force(&nu_relative);
-        let net = wrench_body + environment_force_body - hydro;
+        let hydro = self.coriolis_force(nu_relative) + self.damping_force(nu_relative);
+        // eq. (1): M nu_dot = tau + tau_E - C(nu_r) nu_r - D(nu_r) nu_r.
+        let net = applied_force_body - hydro;
         PlantState {
             // eq. (2): eta_dot = J(psi) nu.
             eta_ned: Vector3::new(cos * nu[0] - sin * nu[1], sin * nu[0] + cos * nu[1], nu[2]),
@@ -153,7 +229,8 @@ impl PlantState {
         }
     }
 
-    fn add_scaled(&self, derivative: &PlantState, scale: f64) -> PlantState {
+    #[inline(always)]
+    pub(crate) fn add_scaled(&self, derivative: &PlantState, scale: f64) -> PlantState {
         PlantState {
             eta_ned: self.eta_ned + derivative.eta_ned * scale,
             nu_body: self.nu_body + derivative.nu_body * scale,
@@ -161,9 +238,9 @@ impl PlantState {
     }
 
     pub fn is_finite(&self) -> bool {
-        self.eta_ned
+        let (eta, nu) = (&self.eta_ned, &self.nu_body);
+        [eta[0], eta[1], eta[2], nu[0], nu[1], nu[2]]
             .iter()
-            .chain(self.nu_body.iter())
             .all(|v| v.is_finite())
     }
 }
@@ -188,10 +265,43 @@ pub fn rk4_step(
     let k2 = derivative(RkStage::Middle, &state.add_scaled(&k1, half));
     let k3 = derivative(RkStage::Middle, &state.add_scaled(&k2, half));
     let k4 = derivative(RkStage::End, &state.add_scaled(&k3, dt_s));
+    rk4_combine(state, [&k1, &k2, &k3, &k4], dt_s)
+}
+
+/// The RK4 update `x + dt/6 (k1 + 2 k2 + 2 k3 + k4)` from the four stage derivatives.
+#[inline(always)]
+pub(crate) fn rk4_combine(state: &PlantState, k: [&PlantState; 4], dt_s: f64) -> PlantState {
+    let [k1, k2, k3, k4] = k;
     PlantState {
         eta_ned: state.eta_ned
             + (k1.eta_ned + 2.0 * k2.eta_ned + 2.0 * k3.eta_ned + k4.eta_ned) * (dt_s / 6.0),
         nu_body: state.nu_body
             + (k1.nu_body + 2.0 * k2.nu_body + 2.0 * k3.nu_body + k4.nu_body) * (dt_s / 6.0),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sin_cos_grid_matches_sin_cos_and_forgets_its_history() {
+        let mut kept = SinCosGrid::new();
+        // A heading turning at 0.073 rad/s sampled at 1 kHz, over more than two turns each way.
+        for n in 0..400_000 {
+            let angle = -14.6 + n as f64 * 7.3e-5;
+            let (sin, cos) = kept.sin_cos(angle);
+            let (exact_sin, exact_cos) = angle.sin_cos();
+            assert!((sin - exact_sin).abs() <= 4e-16, "sin at {angle}");
+            assert!((cos - exact_cos).abs() <= 4e-16, "cos at {angle}");
+            // The value depends on the angle only, not on what the grid saw before.
+            assert_eq!((sin, cos), SinCosGrid::new().sin_cos(angle), "at {angle}");
+        }
+        for angle in [1e300, -1e17, f64::INFINITY, f64::NAN] {
+            let (sin, cos) = kept.sin_cos(angle);
+            let (exact_sin, exact_cos) = angle.sin_cos();
+            assert!(sin.to_bits() == exact_sin.to_bits() || (sin.is_nan() && exact_sin.is_nan()));
+            assert!(cos.to_bits() == exact_cos.to_bits() || (cos.is_nan() && exact_cos.is_nan()));
+        }
     }
 }

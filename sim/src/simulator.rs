@@ -4,7 +4,7 @@ use nalgebra::Vector3;
 
 use crate::allocation::Allocation;
 use crate::environment::{Environment, EnvironmentConfig};
-use crate::model::{rk4_step, rotation_from, sin_cos_near, Plant, PlantState, RkStage};
+use crate::model::{current_in_body, rk4_combine, sin_cos_near, Plant, PlantState, SinCosGrid};
 use crate::vehicle::{VehicleError, VehicleSpec};
 
 /// What the sensors report: NED position and velocity, heading and yaw rate.
@@ -27,6 +27,8 @@ pub struct Simulator {
     state: PlantState,
     /// `(sin, cos)` of the state's heading, kept with the state.
     heading_sin_cos: (f64, f64),
+    /// Remembers `sin_cos` of the disturbance phase from step to step.
+    disturbance_phase: SinCosGrid,
     step_index: u64,
     dt_s: f64,
 }
@@ -46,12 +48,14 @@ impl Simulator {
             environment: Environment::new(environment),
             state: initial,
             heading_sin_cos: initial.eta_ned[2].sin_cos(),
+            disturbance_phase: SinCosGrid::new(),
             step_index: 0,
             dt_s,
         })
     }
 
     /// Simulation time, counted in whole steps so that it never drifts.
+    #[inline]
     pub fn time_s(&self) -> f64 {
         self.step_index as f64 * self.dt_s
     }
@@ -69,29 +73,68 @@ impl Simulator {
     }
 
     /// One RK4 step with `wrench_body` held and the disturbance evaluated at the stage times.
+    #[inline]
     pub fn step(&mut self, wrench_body: &Vector3<f64>) {
-        let time_s = self.time_s();
+        let dt_s = self.dt_s;
+        let half = 0.5 * dt_s;
+        let forces = self.environment.disturbance_at_stages_with(
+            self.time_s(),
+            dt_s,
+            &mut self.disturbance_phase,
+        );
+        // What the stages share: tau + tau_E at the three stage times, and the current (none in
+        // still water, the paper's scenario, which then skips its rotation into the body frame).
+        let applied = [
+            wrench_body + forces[0],
+            wrench_body + forces[1],
+            wrench_body + forces[2],
+        ];
         let current = self.environment.current_ned();
-        let plant = self.plant;
-        let forces = self.environment.disturbance_at_stages(time_s, self.dt_s);
-        let base_yaw = self.state.eta_ned[2];
-        let base = self.heading_sin_cos;
-        self.state = rk4_step(&self.state, self.dt_s, |stage, stage_state| {
-            let force = match stage {
-                RkStage::Start => &forces[0],
-                RkStage::Middle => &forces[1],
-                RkStage::End => &forces[2],
-            };
-            let heading = sin_cos_near(stage_state.eta_ned[2], base_yaw, base);
-            plant.derivative_with_heading(stage_state, heading, wrench_body, force, &current)
-        });
-        self.heading_sin_cos = sin_cos_near(self.state.eta_ned[2], base_yaw, base);
-        self.environment.advance(self.dt_s);
+        let current = (current[0] != 0.0 || current[1] != 0.0).then_some(current);
+        let state = self.state;
+        let (yaw, heading) = (state.eta_ned[2], self.heading_sin_cos);
+        // The classical RK4 of `rk4_step`, written out so that the four stage derivatives inline
+        // (through `rk4_step`'s closure they stayed calls), each stage heading's (sin, cos) from
+        // the step's start by angle addition.
+        let stage = |x: &PlantState| sin_cos_near(x.eta_ned[2], yaw, heading);
+        let k1 = self.stage_derivative(&state, heading, &applied[0], &current);
+        let x2 = state.add_scaled(&k1, half);
+        let k2 = self.stage_derivative(&x2, stage(&x2), &applied[1], &current);
+        let x3 = state.add_scaled(&k2, half);
+        let k3 = self.stage_derivative(&x3, stage(&x3), &applied[1], &current);
+        let x4 = state.add_scaled(&k3, dt_s);
+        let k4 = self.stage_derivative(&x4, stage(&x4), &applied[2], &current);
+        self.state = rk4_combine(&state, [&k1, &k2, &k3, &k4], dt_s);
+        self.heading_sin_cos = sin_cos_near(self.state.eta_ned[2], yaw, heading);
+        self.environment.advance(dt_s);
         self.step_index += 1;
+    }
+
+    /// The plant's derivative at one RK4 stage: `Plant::derivative_with_heading` with the
+    /// applied force `tau + tau_E` already summed and the current already known to be zero or not.
+    #[inline(always)]
+    fn stage_derivative(
+        &self,
+        stage_state: &PlantState,
+        heading_sin_cos: (f64, f64),
+        applied_force_body: &Vector3<f64>,
+        current_ned: &Option<[f64; 2]>,
+    ) -> PlantState {
+        let nu_relative = match current_ned {
+            None => stage_state.nu_body,
+            Some(current) => stage_state.nu_body - current_in_body(heading_sin_cos, current),
+        };
+        self.plant.derivative_relative(
+            stage_state,
+            heading_sin_cos,
+            &nu_relative,
+            applied_force_body,
+        )
     }
 
     /// One step driven by normalised thruster commands, as the vehicle link delivers them.
     /// Returns the wrench actually applied.
+    #[inline]
     pub fn step_with_commands(&mut self, commands: &[f32]) -> Vector3<f64> {
         let wrench = self.allocation.wrench_from_commands(commands);
         self.step(&wrench);
@@ -99,14 +142,30 @@ impl Simulator {
     }
 
     /// The sensors' view of the current state, with the configured noise.
+    #[inline]
     pub fn measure(&mut self) -> MeasuredState {
-        let noise = self.environment.config().noise.clone();
         let eta = self.state.eta_ned;
+        let nu = self.state.nu_body;
         let (sin, cos) = self.heading_sin_cos;
-        let velocity_ned = rotation_from(sin, cos) * self.state.nu_body;
+        // eq. (2): the NED velocity J(psi) nu (the zero entries of J left out).
+        let velocity_ned = [cos * nu[0] - sin * nu[1], sin * nu[0] + cos * nu[1], nu[2]];
+        let time_s = self.time_s();
+        if self.environment.is_noise_free() {
+            // The common case, without the six calls that would each return 0.
+            return MeasuredState {
+                time_s,
+                north_m: eta[0],
+                east_m: eta[1],
+                yaw_rad: crate::wrap_angle_rad(eta[2]),
+                north_velocity_m_s: velocity_ned[0],
+                east_velocity_m_s: velocity_ned[1],
+                yaw_rate_rad_s: velocity_ned[2],
+            };
+        }
+        let noise = self.environment.config().noise.clone();
         let mut draw = |sigma| self.environment.gaussian(sigma);
         MeasuredState {
-            time_s: self.step_index as f64 * self.dt_s,
+            time_s,
             north_m: eta[0] + draw(noise.position_m),
             east_m: eta[1] + draw(noise.position_m),
             yaw_rad: crate::wrap_angle_rad(eta[2] + draw(noise.heading_rad)),

@@ -6,7 +6,7 @@
 use nalgebra::Vector3;
 
 use super::{
-    sign, ControlError, ControllerConfig, ControllerKind, ControllerTelemetry, Switching,
+    sign, ControlError, ControllerConfig, ControllerKind, ControllerTelemetry, Divisor, Switching,
     TrackingError, VehicleState, AXIS_NAMES,
 };
 use crate::guidance::Reference;
@@ -16,6 +16,9 @@ use auvpilot_sim::Wrench;
 pub struct AdaptiveSmc {
     config: ControllerConfig,
     nominal_inertia: Vector3<f64>,
+    /// `phi` and `tau_f` as divisors (see `Divisor`).
+    boundary_layer: Divisor,
+    filter_time_constant: Divisor,
     /// Equivalent-control estimate `u_eq`, eq. (34).
     equivalent_control: Vector3<f64>,
     /// Adaptive gain `k`, eq. (40).
@@ -42,6 +45,8 @@ impl AdaptiveSmc {
         let mut controller = AdaptiveSmc {
             config: config.clone(),
             nominal_inertia: config.nominal_inertia(&plant_inertia_diag),
+            boundary_layer: Divisor::new(config.boundary_layer),
+            filter_time_constant: Divisor::new(config.filter_time_constant_s),
             equivalent_control: Vector3::zeros(),
             adaptive_gain: Vector3::zeros(),
             adaptation_rate_extra: Vector3::zeros(),
@@ -65,14 +70,22 @@ impl AdaptiveSmc {
     pub fn reconfigure(&mut self, config: &ControllerConfig, plant_inertia_diag: Vector3<f64>) {
         self.config = config.clone();
         self.nominal_inertia = config.nominal_inertia(&plant_inertia_diag);
+        self.boundary_layer = Divisor::new(config.boundary_layer);
+        self.filter_time_constant = Divisor::new(config.filter_time_constant_s);
     }
 
     pub fn kind(&self) -> ControllerKind {
         self.config.kind
     }
 
+    #[inline]
     pub fn telemetry(&self) -> ControllerTelemetry {
         self.telemetry
+    }
+
+    #[inline]
+    pub fn telemetry_ref(&self) -> &ControllerTelemetry {
+        &self.telemetry
     }
 
     fn is_adaptive(&self) -> bool {
@@ -80,44 +93,76 @@ impl AdaptiveSmc {
     }
 
     /// Advances `u_eq`, `k`, `r_c` (and `sigma_i`) from the previous step's values over `dt_s`.
+    /// Written on whole vectors, with the law chosen once rather than per axis.
+    #[inline]
     fn advance_states(&mut self, previous: &PreviousStep, dt_s: f64) {
         let c = &self.config;
-        for axis in 0..3 {
-            let equivalent = self.equivalent_control[axis];
-            let gain = self.adaptive_gain[axis];
-            let extra_rate = self.adaptation_rate_extra[axis];
+        let gain = self.adaptive_gain;
+        let equivalent = self.equivalent_control;
+        if self.is_adaptive() {
             // eq. (38): the gain error.
-            let gain_error = gain - equivalent.abs() / c.alpha - c.epsilon;
+            let gain_error = (gain - equivalent.abs() / c.alpha).map(|v| v - c.epsilon);
             // eq. (41): rho = r0 + r_c.
-            let rate = c.r0 + extra_rate;
-            if self.is_adaptive() {
-                self.adaptive_gain[axis] = match c.kind {
-                    // eq. (40) by forward Euler, as the paper.
-                    ControllerKind::Dlasmc => gain - dt_s * rate * sign(gain_error),
-                    // The same law by backward Euler with k* held over the step (beyond.md).
-                    _ => gain - gain_error.clamp(-rate * dt_s, rate * dt_s),
-                };
-                // eq. (42): the second layer, with its dead zone.
-                if gain_error.abs() > c.delta0 {
-                    self.adaptation_rate_extra[axis] =
-                        extra_rate + dt_s * c.gamma * gain_error.abs();
-                }
-            }
-            // eq. (34): tau_f du_eq/dt = u_c - u_eq.
-            self.equivalent_control[axis] = equivalent
-                + dt_s * (previous.virtual_control[axis] - equivalent) / c.filter_time_constant_s;
-            if c.kind == ControllerKind::CiDlasmc {
-                let integrator = self.integrator[axis];
-                self.integrator[axis] = integrator
-                    + dt_s
-                        * (-c.integrator_gain * integrator
-                            + c.boundary_layer * previous.saturated_surface[axis]);
-            }
+            let rate = self.adaptation_rate_extra.map(|extra| c.r0 + extra);
+            self.adaptive_gain = match c.kind {
+                // eq. (40) by forward Euler, as the paper.
+                ControllerKind::Dlasmc => gain.zip_zip_map(&rate, &gain_error, |k, rate, error| {
+                    k - dt_s * rate * sign(error)
+                }),
+                // The same law by backward Euler with k* held over the step (beyond.md).
+                _ => gain.zip_zip_map(&rate, &gain_error, |k, rate, error| {
+                    k - error.clamp(-rate * dt_s, rate * dt_s)
+                }),
+            };
+            // eq. (42): the second layer, with its dead zone.
+            self.adaptation_rate_extra =
+                self.adaptation_rate_extra
+                    .zip_map(&gain_error, |extra, error| {
+                        if error.abs() > c.delta0 {
+                            extra + dt_s * c.gamma * error.abs()
+                        } else {
+                            extra
+                        }
+                    });
+        }
+        // eq. (34): tau_f du_eq/dt = u_c - u_eq.
+        self.equivalent_control = equivalent.zip_map(&previous.virtual_control, |u_eq, u_c| {
+            u_eq + self.filter_time_constant.divide(dt_s * (u_c - u_eq))
+        });
+        if c.kind == ControllerKind::CiDlasmc {
+            self.integrator =
+                self.integrator
+                    .zip_map(&previous.saturated_surface, |sigma_i, sat| {
+                        sigma_i + dt_s * (-c.integrator_gain * sigma_i + c.boundary_layer * sat)
+                    });
         }
     }
 
+    #[inline]
     fn check(&self, time_s: f64, wrench: &Wrench) -> Result<(), ControlError> {
         let limit = self.config.divergence_limit;
+        let within = |value: f64| value.is_finite() && value.abs() <= limit;
+        // Every step passes: check all 15 values in one pass first, and look for the culprit (in
+        // the order of the message) only when one is out. `|v| <= bound` alone is that pass: it
+        // fails for NaN, and for infinities since the bound is finite (an infinite or NaN limit
+        // only rules out non-finite values, as `within` does).
+        let bound = limit.min(f64::MAX);
+        let all_within = [
+            &self.adaptive_gain,
+            &self.adaptation_rate_extra,
+            &self.equivalent_control,
+            &self.integrator,
+            wrench,
+        ]
+        .iter()
+        .fold(true, |all, values| {
+            all & (values[0].abs() <= bound)
+                & (values[1].abs() <= bound)
+                & (values[2].abs() <= bound)
+        });
+        if all_within {
+            return Ok(());
+        }
         let quantities: [(&'static str, &Vector3<f64>); 5] = [
             ("k", &self.adaptive_gain),
             ("r_c", &self.adaptation_rate_extra),
@@ -128,7 +173,7 @@ impl AdaptiveSmc {
         for (quantity, values) in quantities {
             for axis in 0..3 {
                 let value = values[axis];
-                if !value.is_finite() || value.abs() > limit {
+                if !within(value) {
                     return Err(ControlError::Diverged {
                         time_s,
                         axis: AXIS_NAMES[axis],
@@ -141,6 +186,7 @@ impl AdaptiveSmc {
         Ok(())
     }
 
+    #[inline]
     pub fn step(
         &mut self,
         time_s: f64,
@@ -157,24 +203,23 @@ impl AdaptiveSmc {
         let tracking = TrackingError::new(state, reference);
         // eq. (14): s = e_dot + lambda e.
         let surface = tracking.error_rate + tracking.error * c.lambda;
-        let mut virtual_control = Vector3::zeros();
-        let mut saturated_surface = Vector3::zeros();
-        for axis in 0..3 {
-            let gain = match c.kind {
-                ControllerKind::FixedSmc => c.fixed_gain,
-                // eq. (25): u_c = -(k + beta) sigma(s).
-                _ => self.adaptive_gain[axis] + c.beta,
-            };
-            let switching = if c.kind == ControllerKind::CiDlasmc {
-                // Conditional integrator: z = s + k0 sigma_i, u_c = -(k + beta) sat(z / phi).
-                let z = surface[axis] + c.integrator_gain * self.integrator[axis];
-                saturated_surface[axis] = Switching::Sat.apply(z, c.boundary_layer);
-                saturated_surface[axis]
-            } else {
-                c.switching.apply(surface[axis], c.boundary_layer)
-            };
-            virtual_control[axis] = -gain * switching;
-        }
+        let gain = match c.kind {
+            ControllerKind::FixedSmc => Vector3::repeat(c.fixed_gain),
+            // eq. (25): u_c = -(k + beta) sigma(s).
+            _ => self.adaptive_gain.map(|k| k + c.beta),
+        };
+        let (switching, saturated_surface) = if c.kind == ControllerKind::CiDlasmc {
+            // Conditional integrator: z = s + k0 sigma_i, u_c = -(k + beta) sat(z / phi).
+            let z = surface.zip_map(&self.integrator, |s, sigma_i| {
+                s + c.integrator_gain * sigma_i
+            });
+            let saturated = z.map(|z| Switching::Sat.apply_with(z, &self.boundary_layer));
+            (saturated, saturated)
+        } else {
+            let switching = surface.map(|s| c.switching.apply_with(s, &self.boundary_layer));
+            (switching, Vector3::zeros())
+        };
+        let virtual_control = gain.zip_map(&switching, |gain, switching| -gain * switching);
         let wrench = tracking.wrench(&self.nominal_inertia, &virtual_control);
         self.check(time_s, &wrench)?;
         self.previous = Some(PreviousStep {

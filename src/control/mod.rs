@@ -33,6 +33,7 @@ impl VehicleState {
 }
 
 /// `eta - eta_d` with the heading component wrapped to (-pi, pi].
+#[inline]
 pub fn pose_error(eta_ned: &Vector3<f64>, reference: &Reference) -> Vector3<f64> {
     let mut error = eta_ned - reference.eta;
     error[2] = wrap_angle_rad(error[2]);
@@ -122,17 +123,66 @@ impl Switching {
             Switching::Tanh => (surface / boundary_layer).tanh(),
         }
     }
+
+    /// As `apply`, with the division by `phi` done by `boundary_layer` (the same bits).
+    #[inline]
+    pub fn apply_with(self, surface: f64, boundary_layer: &Divisor) -> f64 {
+        match self {
+            Switching::Sign => sign(surface),
+            Switching::Sat => boundary_layer.divide(surface).clamp(-1.0, 1.0),
+            Switching::Tanh => boundary_layer.divide(surface).tanh(),
+        }
+    }
 }
 
-/// `sign` with `sign(0) = 0`.
-pub fn sign(value: f64) -> f64 {
-    if value > 0.0 {
-        1.0
-    } else if value < 0.0 {
-        -1.0
-    } else {
-        0.0
+/// Division by a fixed parameter. A power of two (the paper's `phi = 1` and `tau_f = 0.5`)
+/// divides by multiplying with its reciprocal, which is then exact: `x * 2^-k` and `x / 2^k`
+/// are the same real number rounded once, so the bits are those of the division, without its
+/// latency (the division by `phi` sits on the path from the measured state to the wrench).
+/// Any other value divides.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Divisor {
+    divisor: f64,
+    exact_reciprocal: Option<f64>,
+}
+
+impl Divisor {
+    pub fn new(divisor: f64) -> Self {
+        let reciprocal = 1.0 / divisor;
+        let mantissa_bits = divisor.to_bits() & ((1u64 << 52) - 1);
+        let power_of_two = divisor.is_normal() && reciprocal.is_normal() && mantissa_bits == 0;
+        Divisor {
+            divisor,
+            exact_reciprocal: power_of_two.then_some(reciprocal),
+        }
     }
+
+    /// `value / divisor`, bit for bit.
+    #[inline]
+    pub fn divide(&self, value: f64) -> f64 {
+        match self.exact_reciprocal {
+            Some(reciprocal) => value * reciprocal,
+            None => value / self.divisor,
+        }
+    }
+}
+
+/// `sign` with `sign(0) = 0` (and 0 for NaN).
+#[inline]
+pub fn sign(value: f64) -> f64 {
+    // Branch-free: the adaptive gain's error changes sign every few steps once it has converged
+    // (that is the sliding of the first layer), so a branch here is mispredicted often.
+    f64::from(u8::from(value > 0.0)) - f64::from(u8::from(value < 0.0))
+}
+
+/// Whether every value is finite: one pass that the compiler keeps branch-free, rather than a
+/// short-circuiting chain of iterators (the input check runs on 16 values every step).
+/// `|v| <= f64::MAX` is `is_finite` (false for NaN and the infinities) in two instructions.
+#[inline]
+pub fn all_finite(values: &[f64]) -> bool {
+    values
+        .iter()
+        .fold(true, |all, value| all & (value.abs() <= f64::MAX))
 }
 
 /// Every controller parameter (`[controller]` in a scenario). The defaults are the paper's list
@@ -347,6 +397,7 @@ pub struct TrackingError {
 }
 
 impl TrackingError {
+    #[inline]
     pub fn new(state: &VehicleState, reference: &Reference) -> Self {
         TrackingError {
             error: pose_error(&state.eta_ned, reference),
@@ -356,6 +407,7 @@ impl TrackingError {
     }
 
     /// `tau = M_hat J^T u_c`, eq. (24) solved for tau.
+    #[inline]
     pub fn wrench(&self, nominal_inertia: &Vector3<f64>, virtual_control: &Vector3<f64>) -> Wrench {
         (self.rotation.transpose() * virtual_control).component_mul(nominal_inertia)
     }
@@ -379,24 +431,35 @@ impl Controller {
 
     /// One control step at `time_s` (the state's time). Internal states advance from the
     /// previous step by forward Euler over the elapsed state time.
+    #[inline]
     pub fn step(
         &mut self,
         time_s: f64,
         state: &VehicleState,
         reference: &Reference,
     ) -> Result<Wrench, ControlError> {
-        let inputs_finite = state
-            .eta_ned
-            .iter()
-            .chain(state.nu_body.iter())
-            .all(|v| v.is_finite())
-            && reference
-                .eta
-                .iter()
-                .chain(reference.eta_dot.iter())
-                .chain(reference.eta_ddot.iter())
-                .all(|v| v.is_finite());
-        if !inputs_finite || !time_s.is_finite() {
+        let (eta, nu) = (&state.eta_ned, &state.nu_body);
+        let (eta_d, eta_d_dot, eta_d_ddot) =
+            (&reference.eta, &reference.eta_dot, &reference.eta_ddot);
+        let inputs = [
+            time_s,
+            eta[0],
+            eta[1],
+            eta[2],
+            nu[0],
+            nu[1],
+            nu[2],
+            eta_d[0],
+            eta_d[1],
+            eta_d[2],
+            eta_d_dot[0],
+            eta_d_dot[1],
+            eta_d_dot[2],
+            eta_d_ddot[0],
+            eta_d_ddot[1],
+            eta_d_ddot[2],
+        ];
+        if !all_finite(&inputs) {
             return Err(ControlError::NonFiniteInput { time_s });
         }
         match self {
@@ -405,10 +468,17 @@ impl Controller {
         }
     }
 
+    #[inline]
     pub fn telemetry(&self) -> ControllerTelemetry {
+        *self.telemetry_ref()
+    }
+
+    /// As `telemetry`, without the copy (the SITL recorder reads two of its vectors every step).
+    #[inline]
+    pub fn telemetry_ref(&self) -> &ControllerTelemetry {
         match self {
-            Controller::Adaptive(controller) => controller.telemetry(),
-            Controller::Pid(controller) => controller.telemetry(),
+            Controller::Adaptive(controller) => controller.telemetry_ref(),
+            Controller::Pid(controller) => controller.telemetry_ref(),
         }
     }
 

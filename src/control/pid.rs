@@ -40,8 +40,14 @@ impl PidTracker {
         self.nominal_inertia = config.nominal_inertia(&plant_inertia_diag);
     }
 
+    #[inline]
     pub fn telemetry(&self) -> ControllerTelemetry {
         self.telemetry
+    }
+
+    #[inline]
+    pub fn telemetry_ref(&self) -> &ControllerTelemetry {
+        &self.telemetry
     }
 
     pub fn step(

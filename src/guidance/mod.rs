@@ -10,6 +10,7 @@ use std::f64::consts::{FRAC_PI_2, PI, TAU};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
+use auvpilot_sim::model::SinCosGrid;
 use profile::{Progress, TrapezoidProfile};
 
 /// Desired pose, velocity and acceleration in NED: `[x m, y m, psi rad]` and derivatives.
@@ -193,6 +194,8 @@ enum Primitive {
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Segment {
     start_time_s: f64,
+    /// `start_time_s` plus the profile's duration, kept: sampling compares with it twice a step.
+    end_time_s: f64,
     primitive: Primitive,
     profile: TrapezoidProfile,
     /// Index of the mission item this segment flies; `None` for the transit.
@@ -200,18 +203,38 @@ struct Segment {
 }
 
 impl Segment {
-    fn end_time_s(&self) -> f64 {
-        self.start_time_s + self.profile.duration_s()
+    fn new(
+        start_time_s: f64,
+        primitive: Primitive,
+        profile: TrapezoidProfile,
+        mission_index: Option<usize>,
+    ) -> Self {
+        Segment {
+            start_time_s,
+            end_time_s: start_time_s + profile.duration_s(),
+            primitive,
+            profile,
+            mission_index,
+        }
     }
 
-    fn sample(&self, time_s: f64) -> Reference {
+    #[inline]
+    fn end_time_s(&self) -> f64 {
+        self.end_time_s
+    }
+
+    #[inline(always)]
+    fn sample(&self, time_s: f64, phase_sin_cos: &mut SinCosGrid) -> Reference {
         let progress = self.profile.sample(time_s - self.start_time_s);
-        self.primitive.evaluate(&progress)
+        self.primitive.evaluate(&progress, phase_sin_cos)
     }
 }
 
 impl Primitive {
-    fn evaluate(&self, p: &Progress) -> Reference {
+    /// The reference at progress `p`; an arc takes `(sin, cos)` of its phase from
+    /// `phase_sin_cos`.
+    #[inline(always)]
+    fn evaluate(&self, p: &Progress, phase_sin_cos: &mut SinCosGrid) -> Reference {
         match *self {
             Primitive::Line {
                 start,
@@ -241,7 +264,7 @@ impl Primitive {
                 let theta = start_phase_rad + direction_sign * p.position / radius_m;
                 let theta_dot = direction_sign * p.rate / radius_m;
                 let theta_ddot = direction_sign * p.acceleration / radius_m;
-                let (sin, cos) = theta.sin_cos();
+                let (sin, cos) = phase_sin_cos.sin_cos(theta);
                 Reference {
                     eta: Vector3::new(
                         center[0] + radius_m * cos,
@@ -315,13 +338,8 @@ struct Builder<'a> {
 
 impl Builder<'_> {
     fn push(&mut self, primitive: Primitive, profile: TrapezoidProfile, index: Option<usize>) {
-        let segment = Segment {
-            start_time_s: self.time_s,
-            primitive,
-            profile,
-            mission_index: index,
-        };
-        let end = segment.sample(segment.end_time_s());
+        let segment = Segment::new(self.time_s, primitive, profile, index);
+        let end = segment.sample(segment.end_time_s(), &mut SinCosGrid::new());
         self.time_s = segment.end_time_s();
         self.position = [end.eta[0], end.eta[1]];
         self.heading_rad = end.eta[2];
@@ -538,6 +556,14 @@ impl Trajectory {
     /// The reference at `time_s`: before the start it waits at the start, after the end it holds
     /// the last pose. Binary search, no allocation.
     pub fn sample(&self, time_s: f64) -> GuidanceSample {
+        self.sample_with(time_s, &mut SinCosGrid::new())
+    }
+
+    /// As `sample`, with a `SinCosGrid` kept by the caller from sample to sample, so that an
+    /// arc's phase costs a `sin_cos` only when it enters a new grid cell (the same values as a
+    /// fresh grid: the grid remembers, it does not accumulate).
+    #[inline(always)]
+    pub fn sample_with(&self, time_s: f64, phase_sin_cos: &mut SinCosGrid) -> GuidanceSample {
         let finished = time_s >= self.end_time_s();
         if self.segments.is_empty() || finished {
             return GuidanceSample {
@@ -552,7 +578,7 @@ impl Trajectory {
             .min(self.segments.len() - 1);
         let segment = &self.segments[index];
         GuidanceSample {
-            reference: segment.sample(time_s.max(segment.start_time_s)),
+            reference: segment.sample(time_s.max(segment.start_time_s), phase_sin_cos),
             mission_index: segment.mission_index,
             finished: false,
         }

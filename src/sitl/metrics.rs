@@ -4,14 +4,6 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-/// Table-1 statistics of one axis.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-struct AxisAccumulator {
-    sum_squares: f64,
-    sum_abs: f64,
-    max_abs: f64,
-}
-
 /// A second-order Butterworth section (bilinear transform), per axis. A low-pass and a
 /// high-pass at the same cut-off split each wrench component into its content below and above
 /// it (`x - lowpass(x)` would not do: the low-pass's phase lag leaks slow content into it).
@@ -43,6 +35,7 @@ impl Biquad {
     }
 
     /// Transposed direct form II.
+    #[inline]
     fn filter(&mut self, input: &Vector3<f64>) -> Vector3<f64> {
         let output = input * self.b[0] + self.state[0];
         self.state[0] = input * self.b[1] - output * self.a[0] + self.state[1];
@@ -65,8 +58,13 @@ impl Biquad {
 pub struct MetricsAccumulator {
     metric_start_s: f64,
     quiet_window_s: [f64; 2],
-    axes: [AxisAccumulator; 3],
-    /// `E^T E` of the N x 3 error matrix, for its largest singular value.
+    /// Table-1 sums per axis (x, y, psi): `sum e^2`, `sum |e|`, `max |e|`. Kept as vectors
+    /// rather than one struct per axis so that each update is one vector operation.
+    sum_squares: Vector3<f64>,
+    sum_abs: Vector3<f64>,
+    max_abs: Vector3<f64>,
+    /// `E^T E` of the N x 3 error matrix, for its largest singular value. Only the upper
+    /// triangle is accumulated (the matrix is symmetric); `summary` mirrors it.
     gram: Matrix3<f64>,
     samples: u64,
     previous_wrench: Option<Vector3<f64>>,
@@ -129,7 +127,9 @@ impl MetricsAccumulator {
         MetricsAccumulator {
             metric_start_s,
             quiet_window_s,
-            axes: [AxisAccumulator::default(); 3],
+            sum_squares: Vector3::zeros(),
+            sum_abs: Vector3::zeros(),
+            max_abs: Vector3::zeros(),
             gram: Matrix3::zeros(),
             samples: 0,
             previous_wrench: None,
@@ -151,6 +151,7 @@ impl MetricsAccumulator {
     }
 
     /// One control step: the true tracking error, the wrench asked for, the adaptive gains.
+    #[inline]
     pub fn record(
         &mut self,
         time_s: f64,
@@ -173,14 +174,18 @@ impl MetricsAccumulator {
             return;
         }
         self.samples += 1;
-        for axis in 0..3 {
-            let e = error[axis];
-            let accumulator = &mut self.axes[axis];
-            accumulator.sum_squares += e * e;
-            accumulator.sum_abs += e.abs();
-            accumulator.max_abs = accumulator.max_abs.max(e.abs());
-        }
-        self.gram += error * error.transpose();
+        let abs_error = error.abs();
+        self.sum_squares += error.component_mul(error);
+        self.sum_abs += abs_error;
+        self.max_abs = self.max_abs.sup(&abs_error);
+        let g = &mut self.gram;
+        let (ex, ey, epsi) = (error[0], error[1], error[2]);
+        g[(0, 0)] += ex * ex;
+        g[(0, 1)] += ex * ey;
+        g[(0, 2)] += ex * epsi;
+        g[(1, 1)] += ey * ey;
+        g[(1, 2)] += ey * epsi;
+        g[(2, 2)] += epsi * epsi;
         if let Some(previous) = self.previous_wrench {
             self.total_variation += (wrench - previous).abs();
         }
@@ -202,18 +207,16 @@ impl MetricsAccumulator {
 
     pub fn summary(&self) -> Summary {
         let n = self.samples.max(1) as f64;
-        let axis = |index: usize| {
-            let a = &self.axes[index];
-            AxisMetrics {
-                norm: a.sum_squares.sqrt(),
-                mean: a.sum_abs / n,
-                max: a.max_abs,
-            }
+        let axis = |index: usize| AxisMetrics {
+            norm: self.sum_squares[index].sqrt(),
+            mean: self.sum_abs[index] / n,
+            max: self.max_abs[index],
         };
         let (x, y, psi) = (axis(0), axis(1), axis(2));
-        let frobenius = self.axes.iter().map(|a| a.sum_squares).sum::<f64>().sqrt();
-        let sigma_max = self
-            .gram
+        let frobenius = self.sum_squares.iter().sum::<f64>().sqrt();
+        let mut gram = self.gram;
+        gram.fill_lower_triangle_with_upper_triangle();
+        let sigma_max = gram
             .symmetric_eigenvalues()
             .iter()
             .cloned()

@@ -100,6 +100,7 @@ impl RunRecorder {
     }
 
     /// Records step `index` at `time_s`: `truth` is the plant's state at that time.
+    #[inline]
     pub fn record(
         &mut self,
         index: u64,
@@ -181,6 +182,9 @@ pub fn run_inprocess(
     let mut recorder = RunRecorder::new(loaded, steps);
     let channels = simulator.allocation.channels;
     let progress_every = (steps / 100).max(1);
+    // Steps until the next progress call (a countdown, not a 64-bit division every step).
+    let mut progress_in = 0;
+    // The last setpoint the thrusters received; a lost sample leaves it in place.
     let mut held: Option<StepOutput> = None;
     let started = Instant::now();
     for index in 0..steps {
@@ -188,30 +192,31 @@ pub fn run_inprocess(
         let measured = simulator.measure();
         let lost = simulator.environment.sample_lost();
         // A lost sample never reaches the controller: the thrusters hold the last setpoint.
-        let output = match (lost, held) {
-            (true, Some(previous)) => previous,
-            _ => {
-                let sample = StateSample::from_measured(&measured);
-                pilot.step(&sample)?
-            }
+        // (The pilot's output is written straight into `held`: no further copies per step.)
+        if !lost || held.is_none() {
+            held = Some(pilot.step(&StateSample::from_measured(&measured))?);
+        }
+        let Some(output) = &held else {
+            unreachable!("a setpoint is held from the first step on")
         };
-        held = Some(output);
-        let telemetry = pilot.controller.telemetry();
+        let telemetry = pilot.controller.telemetry_ref();
         recorder.record(
             index,
             time_s,
             simulator.state(),
-            &output,
+            output,
             &telemetry.adaptive_gain,
             &telemetry.sliding_surface,
             &simulator,
         );
         simulator.step_with_commands(&output.setpoint.controls[..channels]);
-        if index % progress_every == 0 {
+        if progress_in == 0 {
+            progress_in = progress_every;
             if let Some(progress) = options.progress.as_mut() {
                 progress(index, steps);
             }
         }
+        progress_in -= 1;
     }
     let wall_time_s = started.elapsed().as_secs_f64();
     if let Some(progress) = options.progress.as_mut() {
