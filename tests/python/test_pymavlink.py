@@ -300,3 +300,47 @@ def test_local_waypoints_with_legacy_mission_item(stack, ground_factory):
     ground.recv("MISSION_ITEM_REACHED", 60.0, lambda m: m.seq == 1)
     pos = ground.recv("LOCAL_POSITION_NED", 2.0)
     assert math.hypot(pos.x + 3.0, pos.y - 104.0) < 0.5, (pos.x, pos.y)
+
+
+def test_arming_is_refused_during_a_failsafe(tmp_path, ground_factory):
+    """`serve` with no plant behind it: the loss-of-state failsafe trips (CRITICAL in the
+    heartbeat), and arming is refused with a reason, until state returns."""
+    from conftest import BIN, SCENARIO
+
+    gcs_port, plant_port = free_udp_port(), free_udp_port()
+    config = tmp_path / "serve.toml"
+    config.write_text(
+        f'scenario = "{SCENARIO}"\n'
+        "[vehicle_link]\n"
+        f'plant = "127.0.0.1:{plant_port}"\n'
+        'bind = "127.0.0.1:0"\n'
+        "state_timeout_s = 0.3\n"
+        "[start]\narmed = false\nmode = \"manual\"\n"
+        "[gcs]\n"
+        f'listen = "127.0.0.1:{gcs_port}"\n'
+    )
+    proc = subprocess.Popen([str(BIN), "serve", "--config", str(config)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        ground = ground_factory(f"udpout:127.0.0.1:{gcs_port}")
+        deadline = time.monotonic() + 10
+        heartbeat = None
+        while time.monotonic() < deadline:
+            ground.hello()
+            try:
+                heartbeat = ground.recv("HEARTBEAT", 1.0, lambda m: m.get_srcSystem() == 1)
+            except TimeoutError:
+                continue
+            if heartbeat.system_status == 5:  # MAV_STATE_CRITICAL: a failsafe is active
+                break
+        assert heartbeat is not None and heartbeat.system_status == 5, heartbeat
+        assert heartbeat.base_mode & 128 == 0  # not armed
+        ack = ground.command(CMD_ARM_DISARM, 1.0)
+        assert ack.result in (1, 2), ack  # TEMPORARILY_REJECTED or DENIED
+        ground.recv("STATUSTEXT", 2.0, lambda m: "failsafe" in m.text.lower())
+        # Still disarmed afterwards.
+        heartbeat = ground.recv("HEARTBEAT", 3.0, lambda m: m.get_srcSystem() == 1)
+        assert heartbeat.base_mode & 128 == 0
+    finally:
+        proc.terminate()
+        proc.wait(5)
