@@ -15,7 +15,9 @@ import argparse
 import os
 import pathlib
 import re
+import signal
 import socket
+import sys
 import subprocess
 import threading
 import time
@@ -25,6 +27,7 @@ from pymavlink import mavutil  # noqa: E402
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 BIN = REPO / "target" / "release" / "auvpilot"
+SAME_PRIORITY = False
 
 
 def free_port():
@@ -85,29 +88,59 @@ def run(pollers, seconds, speedup):
     )
     time.sleep(0.5)
     control = controller(port)
-    stop = threading.Event()
-    counts = [0] * pollers
-    threads = [threading.Thread(target=poller, args=(port, stop, counts, i)) for i in range(pollers)]
-    for thread in threads:
-        thread.start()
+    # The pollers are a load generator standing in for ground stations, which in the field run
+    # on other computers: on this 2-core machine they run in a process of their own at the
+    # lowest priority, so that they load the GCS link with requests without taking the CPU the
+    # service would have to itself on a vehicle. (`--same-priority` keeps them beside us.)
+    poll_proc = None
+    if pollers:
+        poll_proc = subprocess.Popen(
+            [sys.executable, __file__, "--poll-only", str(port), str(pollers)],
+            stdout=subprocess.PIPE, text=True,
+            preexec_fn=None if SAME_PRIORITY else (lambda: os.nice(19)),
+        )
     _, stderr = proc.communicate(timeout=duration / speedup + 60)
-    stop.set()
-    for thread in threads:
-        thread.join()
+    polls = 0
+    if poll_proc is not None:
+        poll_proc.terminate()
+        out, _ = poll_proc.communicate(timeout=30)
+        polls = int(out.strip() or 0)
     control.close()
     line = next((l for l in stderr.splitlines() if l.startswith("vehicle link:")), "")
     found = re.search(r"over (\d+) steps: p50 ([\d.]+) us, p99 ([\d.]+) us, max ([\d.]+) us", line)
     if not found:
         raise SystemExit(f"no latency line in the output:\n{stderr[-2000:]}")
     steps, p50, p99, worst = found.groups()
-    return int(steps), float(p50), float(p99), float(worst), sum(counts)
+    return int(steps), float(p50), float(p99), float(worst), polls
+
+
+def poll_only(port, pollers):
+    """The pollers alone, until SIGTERM; prints how many polls they made."""
+    stop = threading.Event()
+    counts = [0] * pollers
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    threads = [threading.Thread(target=poller, args=(port, stop, counts, i)) for i in range(pollers)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    print(sum(counts), flush=True)
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=30.0, help="wall time of each run")
     parser.add_argument("--speedup", type=float, default=10.0)
+    parser.add_argument("--same-priority", action="store_true",
+                        help="run the pollers at normal priority (they then compete for the cores)")
+    parser.add_argument("--poll-only", nargs=2, type=int, metavar=("PORT", "N"),
+                        help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.poll_only:
+        poll_only(*args.poll_only)
+        return
+    global SAME_PRIORITY
+    SAME_PRIORITY = args.same_priority
     results = {}
     for pollers in (0, 10):
         steps, p50, p99, worst, polls = run(pollers, args.seconds, args.speedup)
