@@ -133,7 +133,9 @@ impl EnvironmentConfig {
             "current.variation_sigma_m_s",
             self.current.variation_sigma_m_s,
         )?;
-        if !(self.current.variation_time_constant_s > 0.0) {
+        if self.current.variation_time_constant_s.partial_cmp(&0.0)
+            != Some(std::cmp::Ordering::Greater)
+        {
             return Err(format!(
                 "environment.current.variation_time_constant_s = {}: must be > 0",
                 self.current.variation_time_constant_s

@@ -305,9 +305,11 @@ mod tests {
 
     #[test]
     fn every_config_key_has_a_parameter() {
-        let mut controller = ControllerConfig::default();
-        // Serialised only when set.
-        controller.nominal_inertia = Some([1.0, 1.0, 1.0]);
+        let controller = ControllerConfig {
+            // Serialised only when set.
+            nominal_inertia: Some([1.0, 1.0, 1.0]),
+            ..ControllerConfig::default()
+        };
         let mut keys = keys_of("controller", &controller);
         keys.extend(keys_of("telemetry", &TelemetryRates::default()));
         keys.extend(keys_of("failsafe", &FailsafeSettings::default()));

@@ -536,7 +536,7 @@ mod tests {
                     seed ^= seed << 13;
                     seed ^= seed >> 17;
                     seed ^= seed << 5;
-                    if seed % 7 == 0 {
+                    if seed.is_multiple_of(7) {
                         0xFD
                     } else {
                         seed as u8

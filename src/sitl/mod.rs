@@ -100,6 +100,9 @@ impl RunRecorder {
     }
 
     /// Records step `index` at `time_s`: `truth` is the plant's state at that time.
+    // Each argument is one thing the report needs from a different owner (truth from the
+    // simulator, outputs from the pilot); a struct bundling them would be built every step.
+    #[allow(clippy::too_many_arguments)]
     #[inline]
     pub fn record(
         &mut self,
@@ -117,7 +120,7 @@ impl RunRecorder {
         let setpoint = &output.setpoint;
         self.metrics
             .record(time_s, &error, &setpoint.wrench, gain, setpoint.saturated);
-        if index % self.trace_every == 0 {
+        if index.is_multiple_of(self.trace_every) {
             let tracking =
                 TrackingError::new(&VehicleState::new(truth.eta_ned, truth.nu_body), reference);
             let lumped =
