@@ -1,30 +1,10 @@
 //! The `auvpilot sitl` command as a user runs it: outputs, schema, and bad input.
 
-use std::path::PathBuf;
-use std::process::{Command, Output};
+mod common;
 
-fn auvpilot() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_auvpilot"))
-}
+use std::process::Output;
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn paper_text() -> String {
-    std::fs::read_to_string(root().join("missions/paper_circle.toml"))
-        .unwrap()
-        .replace(
-            "vehicle = \"../sim/vehicles/paper_auv.toml\"",
-            &format!(
-                "vehicle = {:?}",
-                root()
-                    .join("sim/vehicles/paper_auv.toml")
-                    .display()
-                    .to_string()
-            ),
-        )
-}
+use common::{auvpilot, paper_text, root};
 
 /// Writes `text` as a scenario in a fresh directory and runs `sitl` on it.
 fn sitl_on(text: &str, extra: &[&str]) -> (Output, tempfile::TempDir) {
@@ -262,16 +242,7 @@ fn readme_scenario_example_is_valid() {
         .nth(1)
         .and_then(|rest| rest.split("```").next())
         .expect("README has a toml block");
-    let text = block.replace(
-        "vehicle = \"../sim/vehicles/paper_auv.toml\"",
-        &format!(
-            "vehicle = {:?}",
-            root()
-                .join("sim/vehicles/paper_auv.toml")
-                .display()
-                .to_string()
-        ),
-    );
+    let text = common::with_absolute_vehicle(block);
     let (output, _dir) = sitl_on(&text, &["--set", "run.duration_s=40", "--json"]);
     assert!(
         output.status.success(),

@@ -10,6 +10,10 @@ use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+mod common;
+
+use common::auvpilot;
+
 use auvpilot_dialect::auvpilot::{
     MavModeFlag, ATTITUDE_DATA, AUV_STATE_DATA, HEARTBEAT_DATA, HIL_ACTUATOR_CONTROLS_DATA,
     LOCAL_POSITION_NED_DATA,
@@ -18,28 +22,9 @@ use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn auvpilot() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_auvpilot"))
-}
-
 /// The paper scenario with its vehicle path made absolute and `edits` applied to its text.
 fn paper_scenario(dir: &Path, name: &str, edits: &[(&str, &str)]) -> PathBuf {
-    let mut text = std::fs::read_to_string(root().join("missions/paper_circle.toml"))
-        .unwrap()
-        .replace(
-            "vehicle = \"../sim/vehicles/paper_auv.toml\"",
-            &format!(
-                "vehicle = {:?}",
-                root()
-                    .join("sim/vehicles/paper_auv.toml")
-                    .display()
-                    .to_string()
-            ),
-        );
+    let mut text = common::paper_text();
     for (from, to) in edits {
         assert!(text.contains(from), "scenario lacks {from:?}");
         text = text.replace(from, to);
