@@ -22,31 +22,29 @@
 //! assert_eq!(outcome.dropped(), 0);
 //! ```
 
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, PoisonError};
 
 use mavlink_core::consts::{self, v2};
 use mavlink_core::error::ParserError;
-use mavlink_core::{
-    MAV_STX, MAV_STX_V2, MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavlinkReader, SigningConfig,
-    SigningData,
-};
+use mavlink_core::{MAV_STX, MAV_STX_V2, MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavlinkReader};
 
 pub use crate::auvpilot::MavMessage;
+use crate::signing::{
+    RawFrame, RejectCause, SecretKey, SigningPolicy, SigningState, SigningStats,
+    timestamp_from_unix_usec,
+};
 /// The trait behind `message_id()`, `message_name()`, `target_system_id()` etc.
 pub use mavlink_core::Message;
 pub use mavlink_core::{MavHeader, MavlinkVersion};
 
-/// MAVLink 2 signing key and policy of one link, shared (through an [`Arc`]) by the link's
-/// [`Encoder`] and its calls to [`decode_datagram`].
+/// MAVLink 2 signing of one link for the [`Encoder`] and [`decode_datagram`]: a
+/// [`SigningState`] behind a mutex, shared (through an [`Arc`]) by the link's sending and
+/// receiving side, on the system wall clock.
 ///
-/// It holds the signing state: the outgoing timestamp and the last timestamp seen per
-/// (link id, system, component) stream, which is how replays are refused. Use one `Signing` per
-/// link; the sending and receiving side of a link should share it.
+/// Links that need an injected clock or persisted timestamps drive a [`SigningState`]
+/// directly (see [`crate::signing`]).
 pub struct Signing {
-    data: SigningData,
-    link_id: u8,
-    sign_outgoing: bool,
-    allow_unsigned: bool,
+    state: Mutex<SigningState>,
 }
 
 impl Signing {
@@ -54,45 +52,74 @@ impl Signing {
     /// `link_id`: our link id, written into each signature.
     /// `sign_outgoing`: sign every frame the encoder produces.
     /// `allow_unsigned`: accept unsigned MAVLink 2 and all MAVLink 1 frames on receive; signed
-    /// frames are still verified.
+    /// frames are still verified. No allowlist (see [`Signing::with_policy`]).
     pub fn new(
         secret_key: [u8; 32],
         link_id: u8,
         sign_outgoing: bool,
         allow_unsigned: bool,
     ) -> Self {
-        let config = SigningConfig::new(secret_key, link_id, sign_outgoing, allow_unsigned);
-        Self {
-            data: SigningData::from_config(config),
+        let policy = SigningPolicy {
             link_id,
             sign_outgoing,
             allow_unsigned,
+            unsigned_allowlist: Vec::new(),
+        };
+        Self::with_policy(SecretKey::from_bytes(secret_key), policy, 0)
+    }
+
+    /// A key, a policy and our starting timestamp (10 µs units since 2015).
+    pub fn with_policy(key: SecretKey, policy: SigningPolicy, initial_timestamp: u64) -> Self {
+        Signing {
+            state: Mutex::new(SigningState::new(key, policy, initial_timestamp)),
         }
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, SigningState> {
+        // The state stays consistent whatever panicked while holding it: every update is a
+        // single assignment.
+        self.state.lock().unwrap_or_else(PoisonError::into_inner)
     }
 
     /// Link id written into outgoing signatures.
     pub fn link_id(&self) -> u8 {
-        self.link_id
+        self.lock().policy().link_id
     }
 
     /// Whether the encoder signs outgoing frames.
     pub fn sign_outgoing(&self) -> bool {
-        self.sign_outgoing
+        self.lock().policy().sign_outgoing
     }
 
     /// Whether unsigned (and MAVLink 1) frames are accepted on receive.
     pub fn allow_unsigned(&self) -> bool {
-        self.allow_unsigned
+        self.lock().policy().allow_unsigned
+    }
+
+    /// The counters so far.
+    pub fn stats(&self) -> SigningStats {
+        self.lock().stats()
+    }
+
+    /// Our signing timestamp (for persisting it).
+    pub fn timestamp(&self) -> u64 {
+        self.lock().timestamp()
     }
 }
 
+/// The system wall clock as a signing timestamp.
+pub fn wall_clock_timestamp() -> u64 {
+    let unix_usec = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_micros()).unwrap_or(u64::MAX));
+    timestamp_from_unix_usec(unix_usec)
+}
+
 impl std::fmt::Debug for Signing {
-    // Never prints the key.
+    // Never prints the key (SecretKey's Debug does not either).
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Signing")
-            .field("link_id", &self.link_id)
-            .field("sign_outgoing", &self.sign_outgoing)
-            .field("allow_unsigned", &self.allow_unsigned)
+            .field("policy", self.lock().policy())
             .finish_non_exhaustive()
     }
 }
@@ -160,16 +187,20 @@ impl Encoder {
         self.sequence = self.sequence.wrapping_add(1);
 
         let mut raw = MAVLinkV2MessageRaw::new();
-        match &self.signing {
-            Some(signing) if signing.sign_outgoing => {
-                raw.serialize_message_for_signing(header, msg);
-                signing.data.sign_message(&mut raw);
-            }
-            _ => raw.serialize_message(header, msg),
-        }
+        raw.serialize_message(header, msg);
         let bytes = raw.raw_bytes();
-        out.extend_from_slice(bytes);
-        bytes.len()
+        match &self.signing {
+            Some(signing) if signing.sign_outgoing() => {
+                let mut frame = bytes.to_vec();
+                signing.lock().sign(&mut frame, wall_clock_timestamp());
+                out.extend_from_slice(&frame);
+                frame.len()
+            }
+            _ => {
+                out.extend_from_slice(bytes);
+                bytes.len()
+            }
+        }
     }
 
     /// [`Encoder::encode`] into a new buffer.
@@ -194,9 +225,26 @@ pub enum Rejection {
     /// An unsigned MAVLink 2 frame, or a MAVLink 1 frame, while signing is required.
     #[error("unsigned message {message_id} from {}/{} refused: signing required", header.system_id, header.component_id)]
     Unsigned { header: MavHeader, message_id: u32 },
-    /// A signed frame whose signature does not verify: wrong key, replayed or stale timestamp.
-    #[error("message {message_id} from {}/{} refused: bad signature, replay or stale timestamp", header.system_id, header.component_id)]
+    /// A signed frame whose signature does not verify (wrong key, altered frame).
+    #[error("message {message_id} from {}/{} refused: bad signature", header.system_id, header.component_id)]
     BadSignature { header: MavHeader, message_id: u32 },
+    /// Signed with the key, but not newer than its stream's last frame.
+    #[error("message {message_id} from {}/{} refused: replayed timestamp", header.system_id, header.component_id)]
+    Replay { header: MavHeader, message_id: u32 },
+    /// Signed with the key, a new stream more than 60 s older than our timestamp.
+    #[error("message {message_id} from {}/{} refused: stale new stream", header.system_id, header.component_id)]
+    StaleStream { header: MavHeader, message_id: u32 },
+}
+
+impl Rejection {
+    fn from_cause(cause: RejectCause, header: MavHeader, message_id: u32) -> Self {
+        match cause {
+            RejectCause::Unsigned => Rejection::Unsigned { header, message_id },
+            RejectCause::BadSignature => Rejection::BadSignature { header, message_id },
+            RejectCause::Replay => Rejection::Replay { header, message_id },
+            RejectCause::StaleStream => Rejection::StaleStream { header, message_id },
+        }
+    }
 }
 
 /// Everything [`decode_datagram`] found in one datagram.
@@ -226,19 +274,25 @@ impl DecodeOutcome {
     }
 }
 
-/// Decodes every MAVLink 1 and MAVLink 2 frame in `bytes` (one UDP datagram).
+/// The CRC-valid frames of one datagram, and what lies between them.
+#[derive(Debug, Default)]
+pub struct FrameScan<'a> {
+    /// CRC-valid frames (of message ids this dialect knows), in datagram order.
+    pub frames: Vec<RawFrame<'a>>,
+    /// Maximal stretches of bytes that belong to no CRC-valid frame.
+    pub garbled: usize,
+    /// Total length of those stretches, in bytes.
+    pub garbage_bytes: usize,
+}
+
+/// Finds every CRC-valid MAVLink 1 and MAVLink 2 frame in `bytes` (one UDP datagram).
 ///
 /// Several frames per datagram are handled, and garbage before, between or after them is
 /// skipped: a marker byte whose frame does not check is retried from the next byte, and a
 /// candidate frame running past the end of the datagram does not hide the frames inside it.
-///
-/// With `signing`, signed MAVLink 2 frames must verify (key, replay state); unsigned ones and
-/// MAVLink 1 are accepted only with `allow_unsigned`. With `None`, signatures are not checked
-/// (signed frames are accepted as they are).
-///
 /// Never panics; the work is bounded (linear in `bytes.len()` times the maximum frame size).
-pub fn decode_datagram(bytes: &[u8], signing: Option<&Signing>) -> DecodeOutcome {
-    let mut outcome = DecodeOutcome::default();
+pub fn split_frames(bytes: &[u8]) -> FrameScan<'_> {
+    let mut scan = FrameScan::default();
     // End of the last CRC-valid frame: everything between it and the next one is garbage.
     let mut cursor = 0usize;
     // Where the current reader started (a reader is restarted past a stuck candidate).
@@ -247,7 +301,7 @@ pub fn decode_datagram(bytes: &[u8], signing: Option<&Signing>) -> DecodeOutcome
     while scan_from < bytes.len() {
         let slice = &bytes[scan_from..];
         let mut reader = MavlinkReader::with_capacity(slice.len(), slice);
-        // Raw reads never skip a CRC-valid frame, so we can verify and count ourselves.
+        // Raw reads never skip a CRC-valid frame, so we can locate and count ourselves.
         while let Ok(raw) = reader.read_any_raw_message::<MavMessage>() {
             let frame = raw_frame_bytes(&raw);
             let Some(start) = find_frame(bytes, scan_from.max(cursor), frame) else {
@@ -255,11 +309,13 @@ pub fn decode_datagram(bytes: &[u8], signing: Option<&Signing>) -> DecodeOutcome
                 break;
             };
             if start > cursor {
-                outcome.garbled += 1;
-                outcome.garbage_bytes += start - cursor;
+                scan.garbled += 1;
+                scan.garbage_bytes += start - cursor;
             }
             cursor = start + frame.len();
-            accept_or_reject(&raw, signing, &mut outcome);
+            scan.frames.push(RawFrame {
+                bytes: &bytes[start..cursor],
+            });
         }
         // End of data. A candidate frame that claimed more bytes than were left stops the
         // reader; restart just past its marker so that frames inside it are still found.
@@ -270,10 +326,69 @@ pub fn decode_datagram(bytes: &[u8], signing: Option<&Signing>) -> DecodeOutcome
     }
 
     if bytes.len() > cursor {
-        outcome.garbled += 1;
-        outcome.garbage_bytes += bytes.len() - cursor;
+        scan.garbled += 1;
+        scan.garbage_bytes += bytes.len() - cursor;
+    }
+    scan
+}
+
+/// Decodes every MAVLink 1 and MAVLink 2 frame in `bytes` (one UDP datagram), framed as
+/// [`split_frames`] does.
+///
+/// With `signing`, signed MAVLink 2 frames must verify (key, replay state); unsigned ones and
+/// MAVLink 1 are accepted only as its policy allows. With `None`, signatures are not checked
+/// (signed frames are accepted as they are).
+///
+/// Never panics; the work is bounded (linear in `bytes.len()` times the maximum frame size).
+pub fn decode_datagram(bytes: &[u8], signing: Option<&Signing>) -> DecodeOutcome {
+    let scan = split_frames(bytes);
+    let mut outcome = DecodeOutcome {
+        garbled: scan.garbled,
+        garbage_bytes: scan.garbage_bytes,
+        ..DecodeOutcome::default()
+    };
+    let now = signing.map(|_| wall_clock_timestamp());
+    for frame in &scan.frames {
+        let header = frame_header(frame);
+        let message_id = frame.message_id();
+        if let (Some(signing), Some(now)) = (signing, now) {
+            if let Err(cause) = signing.lock().verify(frame, now) {
+                outcome
+                    .rejected
+                    .push(Rejection::from_cause(cause, header, message_id));
+                continue;
+            }
+        }
+        match parse_frame(frame) {
+            Ok(msg) => outcome.frames.push((header, msg)),
+            Err(error) => outcome.rejected.push(Rejection::Parse {
+                header,
+                message_id,
+                error,
+            }),
+        }
     }
     outcome
+}
+
+/// The header of a CRC-valid frame.
+pub fn frame_header(frame: &RawFrame<'_>) -> MavHeader {
+    let sequence_at = if frame.is_v2() { 4 } else { 2 };
+    MavHeader {
+        system_id: u32::from(frame.system_id()),
+        component_id: frame.component_id(),
+        sequence: frame.bytes.get(sequence_at).copied().unwrap_or(0),
+    }
+}
+
+/// The message of a CRC-valid frame (its signature is not looked at).
+pub fn parse_frame(frame: &RawFrame<'_>) -> Result<MavMessage, ParserError> {
+    let version = if frame.is_v2() {
+        MavlinkVersion::V2
+    } else {
+        MavlinkVersion::V1
+    };
+    MavMessage::parse(version, frame.message_id(), frame.payload())
 }
 
 fn raw_frame_bytes(raw: &MAVLinkMessageRaw) -> &[u8] {
@@ -342,48 +457,4 @@ fn stuck_candidate(bytes: &[u8], from: usize) -> Option<usize> {
         i += 1;
     }
     None
-}
-
-fn accept_or_reject(
-    raw: &MAVLinkMessageRaw,
-    signing: Option<&Signing>,
-    outcome: &mut DecodeOutcome,
-) {
-    let header = MavHeader {
-        system_id: raw.system_id(),
-        component_id: raw.component_id(),
-        sequence: raw.sequence(),
-    };
-    let message_id = raw.message_id();
-
-    if let Some(signing) = signing {
-        let verdict = match raw {
-            MAVLinkMessageRaw::V1(_) => signing.allow_unsigned.then_some(()).ok_or(false),
-            MAVLinkMessageRaw::V2(raw) => {
-                let signed = raw.incompatibility_flags() & v2::IFLAG_SIGNED != 0;
-                if signing.data.verify_signature(raw) {
-                    Ok(())
-                } else {
-                    Err(signed)
-                }
-            }
-        };
-        if let Err(signed) = verdict {
-            outcome.rejected.push(if signed {
-                Rejection::BadSignature { header, message_id }
-            } else {
-                Rejection::Unsigned { header, message_id }
-            });
-            return;
-        }
-    }
-
-    match MavMessage::parse(raw.version(), message_id, raw.payload()) {
-        Ok(msg) => outcome.frames.push((header, msg)),
-        Err(error) => outcome.rejected.push(Rejection::Parse {
-            header,
-            message_id,
-            error,
-        }),
-    }
 }

@@ -10,3 +10,4 @@ include!(concat!(env!("OUT_DIR"), "/mod.rs"));
 pub mod codec;
 
 pub use mavlink_core;
+pub mod signing;

@@ -313,8 +313,9 @@ fn replay_is_rejected() {
     assert!(again.frames.is_empty());
     assert!(matches!(
         again.rejected.as_slice(),
-        [Rejection::BadSignature { .. }]
+        [Rejection::Replay { .. }]
     ));
+    assert_eq!(rx.stats().replay, 1);
     // The next (newer) frame passes.
     let next = encoder.encode_to_vec(&heartbeat());
     assert_eq!(decode_datagram(&next, Some(&rx)).frames.len(), 1);
