@@ -10,5 +10,7 @@ pub mod gcs;
 pub mod guidance;
 pub mod pilot;
 pub mod service;
+pub mod signing;
 pub mod sitl;
+pub mod tlog;
 pub mod vehicle_link;

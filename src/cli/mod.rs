@@ -1,6 +1,7 @@
 //! Argument parsing and the subcommands' glue. `anyhow` lives here only.
 
 mod campaign;
+mod keygen;
 mod serve;
 mod sim;
 mod sitl;
@@ -28,6 +29,8 @@ pub enum Command {
     Serve(serve::ServeArgs),
     /// The simulator endpoint: the plant on a MAVLink UDP socket (lockstep or real time).
     Sim(sim::SimArgs),
+    /// Write a new MAVLink 2 signing key (64 hex digits, mode 0600) for --signing-key-file.
+    Keygen(keygen::KeygenArgs),
 }
 
 pub fn init_logging() {
@@ -45,5 +48,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Campaign(args) => campaign::run(args),
         Command::Serve(args) => serve::run(args),
         Command::Sim(args) => sim::run(args),
+        Command::Keygen(args) => keygen::run(args),
     }
 }

@@ -75,6 +75,13 @@ pub struct GcsConfig {
     pub mission_tries: u32,
     /// Default stream rates (also the TEL_* parameters).
     pub telemetry: TelemetryRates,
+    /// MAVLink 2 signing (`[gcs.signing]`, `--signing-key-file`); absent: unsigned. Applied at
+    /// the link's edge (src/service/gcs_link.rs), never seen by the state machine.
+    pub signing: Option<crate::signing::SigningSettings>,
+    /// Flight log (`tlog = "FILE"`, `--tlog FILE`): every frame in and out of the GCS link.
+    pub tlog: Option<std::path::PathBuf>,
+    /// With `tlog`: the vehicle link's frames too.
+    pub tlog_vehicle_link: bool,
 }
 
 impl Default for GcsConfig {
@@ -89,6 +96,9 @@ impl Default for GcsConfig {
             mission_retry_s: 1.5,
             mission_tries: 5,
             telemetry: TelemetryRates::default(),
+            signing: None,
+            tlog: None,
+            tlog_vehicle_link: false,
         }
     }
 }
@@ -107,6 +117,18 @@ pub struct GcsFlags {
     /// Where local NED (0, 0) is, for mission items in global frames: LAT,LON in degrees.
     #[arg(long, value_name = "LAT,LON", value_parser = parse_origin)]
     pub gcs_origin: Option<GeoOrigin>,
+    /// MAVLink 2 signing on the GCS link with the key in FILE (64 hex digits on one line;
+    /// `auvpilot keygen FILE` makes one): everything sent is signed, only frames signed with
+    /// the key are accepted (RADIO_STATUS also unsigned). Turns the GCS link on.
+    #[arg(long, value_name = "FILE")]
+    pub signing_key_file: Option<std::path::PathBuf>,
+    /// Write every GCS-link frame in and out to FILE as a .tlog (8-byte big-endian unix time
+    /// in µs, then the frame). Turns the GCS link on.
+    #[arg(long, value_name = "FILE")]
+    pub tlog: Option<std::path::PathBuf>,
+    /// With --tlog: log the vehicle link's frames too.
+    #[arg(long, requires = "tlog")]
+    pub tlog_vehicle_link: bool,
 }
 
 fn parse_origin(text: &str) -> Result<GeoOrigin, String> {
@@ -130,8 +152,11 @@ impl GcsFlags {
     /// The GCS configuration: `base` (a `[gcs]` table) with the flags over it; `None` when
     /// neither turns the link on.
     pub fn apply(&self, base: Option<GcsConfig>) -> Option<GcsConfig> {
-        let on =
-            self.gcs_listen.is_some() || !self.gcs_target.is_empty() || self.gcs_origin.is_some();
+        let on = self.gcs_listen.is_some()
+            || !self.gcs_target.is_empty()
+            || self.gcs_origin.is_some()
+            || self.signing_key_file.is_some()
+            || self.tlog.is_some();
         let mut config = match (base, on) {
             (Some(config), _) => config,
             (None, true) => GcsConfig::default(),
@@ -148,11 +173,30 @@ impl GcsFlags {
         if let Some(origin) = self.gcs_origin {
             config.origin = Some(origin);
         }
+        if let Some(key_file) = &self.signing_key_file {
+            let mut settings = config.signing.take().unwrap_or_default();
+            settings.key_file = key_file.clone();
+            config.signing = Some(settings);
+        }
+        if let Some(tlog) = &self.tlog {
+            config.tlog = Some(tlog.clone());
+            config.tlog_vehicle_link |= self.tlog_vehicle_link;
+        }
         Some(config)
     }
 }
 
 impl GcsConfig {
+    /// Relative paths (key file, tlog) are relative to `base` (the config file's directory).
+    pub fn resolve_paths(&mut self, base: &std::path::Path) {
+        if let Some(signing) = &mut self.signing {
+            signing.resolve_paths(base);
+        }
+        if let Some(tlog) = &mut self.tlog {
+            *tlog = base.join(&*tlog);
+        }
+    }
+
     pub fn validate(&self) -> Result<(), String> {
         if self.system_id == 0 {
             return Err("gcs.system_id = 0: must be in [1, 255]".to_string());
@@ -177,6 +221,9 @@ impl GcsConfig {
         }
         if let Some(origin) = &self.origin {
             origin.validate("gcs.origin")?;
+        }
+        if let Some(signing) = &self.signing {
+            signing.validate("gcs.signing")?;
         }
         self.telemetry.validate("gcs.telemetry")
     }

@@ -46,7 +46,15 @@
 //! mission_current_hz = 10.0
 //! sys_status_hz = 10.0
 //! controller_state_hz = 10.0
+//! [gcs.signing]                  # MAVLink 2 signing (absent: unsigned)
+//! key_file = "gcs.key"           # 64 hex digits; `auvpilot keygen gcs.key` makes one
+//! unsigned_ids = [109]           # accepted unsigned (default: RADIO_STATUS)
+//! link_id = 0                    # our link id in signatures
+//! # timestamp_file = "gcs.key.timestamp"  # default; DIR/signing_timestamp with --state-dir
 //! ```
+//!
+//! `[gcs] tlog = "flight.tlog"` (or `--tlog`) writes every GCS-link frame to a .tlog;
+//! `tlog_vehicle_link = true` adds the vehicle link's.
 
 use std::net::{SocketAddr, ToSocketAddrs};
 use std::path::{Path, PathBuf};
@@ -187,12 +195,13 @@ impl ServiceConfig {
                     path: shown.clone(),
                     message: error.to_string(),
                 })?;
-        let config: ServiceConfig = deserialize_table(table, &shown)?;
+        let mut config: ServiceConfig = deserialize_table(table, &shown)?;
         let link = config.vehicle_link.resolve().map_err(invalid)?;
-        if let Some(gcs) = &config.gcs {
-            gcs.validate().map_err(invalid)?;
-        }
         let base = path.parent().unwrap_or_else(|| Path::new("."));
+        if let Some(gcs) = &mut config.gcs {
+            gcs.validate().map_err(invalid)?;
+            gcs.resolve_paths(base);
+        }
         let scenario = config.scenario_for(base, &shown)?;
         if config.start.mode == Mode::Mission && scenario.scenario.mission.items.is_empty() {
             return Err(invalid(

@@ -4,6 +4,11 @@
 //! It runs in the service's task as branches of the same `select!` as the vehicle link. The
 //! control path never encodes telemetry: the GCS branch reads the vehicle side's latest state
 //! and step when its own timer fires, and encodes there.
+//!
+//! Two wire-level layers sit here, between the socket and the state machine: MAVLink 2
+//! signing ([`crate::signing`]: refused frames never reach the state machine, everything sent
+//! is signed) and the flight log ([`crate::tlog`]: frames as they travelled, signed ones
+//! signed).
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -18,7 +23,11 @@ use crate::gcs::telemetry::{MissionProgress, VehicleSnapshot};
 use crate::gcs::{Datagrams, Gcs, GcsConfig, Refusal, VehicleControl};
 use crate::guidance::{GuidanceConfig, MissionItem, Trajectory};
 use crate::service::vehicle_side::{Mode, VehicleEvent, VehicleSide};
+use crate::signing::{LinkSigning, SetupOutcome};
+use crate::tlog::{unix_time_usec, Tlog};
 use auvpilot_dialect::auvpilot::MavSeverity;
+use auvpilot_dialect::codec::wall_clock_timestamp;
+use std::time::Duration;
 
 /// Which mission the vehicle flies and where it is in it.
 #[derive(Debug, Clone)]
@@ -142,6 +151,12 @@ pub struct GcsEdge {
     runner: MissionRunner,
     buffer: Vec<u8>,
     pub send_errors: u64,
+    signing: Option<LinkSigning>,
+    tlog: Option<Tlog>,
+    tlog_vehicle_link: bool,
+    /// Refusals already logged, and when the log may speak next.
+    signing_logged: (u64, MonoTime),
+    next_tlog_flush: MonoTime,
 }
 
 impl GcsEdge {
@@ -153,6 +168,20 @@ impl GcsEdge {
         failsafe: FailsafeSettings,
         now: MonoTime,
     ) -> std::io::Result<GcsEdge> {
+        let signing = match &config.signing {
+            Some(settings) => Some(
+                LinkSigning::open(
+                    settings,
+                    config.system_id,
+                    crate::gcs::COMPONENT_ID,
+                    wall_clock_timestamp(),
+                )
+                .map_err(std::io::Error::other)?,
+            ),
+            None => None,
+        };
+        let tlog = config.tlog.as_deref().map(Tlog::create).transpose()?;
+        let tlog_vehicle_link = config.tlog_vehicle_link;
         let socket = UdpSocket::bind(config.listen).await?;
         let tunables = Tunables {
             controller: controller.clone(),
@@ -165,7 +194,24 @@ impl GcsEdge {
             runner: MissionRunner::new(guidance.clone()),
             buffer: vec![0u8; 65_536],
             send_errors: 0,
+            signing,
+            tlog,
+            tlog_vehicle_link,
+            signing_logged: (0, now),
+            next_tlog_flush: now,
         })
+    }
+
+    /// The link's signing, when on.
+    pub fn signing(&self) -> Option<&LinkSigning> {
+        self.signing.as_ref()
+    }
+
+    /// A vehicle-link datagram, in or out, for the flight log (with `tlog_vehicle_link`).
+    pub fn log_vehicle_link(&mut self, bytes: &[u8]) {
+        if let (Some(tlog), true) = (&mut self.tlog, self.tlog_vehicle_link) {
+            tlog.record_datagram(unix_time_usec(), bytes);
+        }
     }
 
     pub fn local_addr(&self) -> std::io::Result<SocketAddr> {
@@ -211,8 +257,31 @@ impl GcsEdge {
             side,
             runner: &mut self.runner,
         };
-        let bytes = &self.buffer[..len.min(self.buffer.len())];
-        let out = self.gcs.on_datagram(bytes, from, now, &mut control);
+        let received = &self.buffer[..len.min(self.buffer.len())];
+        let inbound = self.signing.as_mut().map(|signing| {
+            signing.inbound(received, wall_clock_timestamp(), control.side.is_armed())
+        });
+        let bytes = inbound
+            .as_ref()
+            .map_or(received, |inbound| &inbound.accepted[..]);
+        if let Some(tlog) = &mut self.tlog {
+            tlog.record_datagram(unix_time_usec(), bytes);
+        }
+        let mut out = if bytes.is_empty() && inbound.is_some() {
+            Datagrams::new() // everything was refused: the state machine hears nothing
+        } else {
+            self.gcs.on_datagram(bytes, from, now, &mut control)
+        };
+        for outcome in inbound.map(|inbound| inbound.setup).unwrap_or_default() {
+            let (severity, text) = match outcome {
+                SetupOutcome::Applied => (
+                    MavSeverity::MAV_SEVERITY_NOTICE,
+                    "signing key changed by SETUP_SIGNING".to_string(),
+                ),
+                SetupOutcome::Refused(why) => (MavSeverity::MAV_SEVERITY_WARNING, why),
+            };
+            self.gcs.statustext(severity, &text, &mut out);
+        }
         self.send(out);
     }
 
@@ -225,6 +294,26 @@ impl GcsEdge {
         };
         let out = self.gcs.on_tick(now, &mut control);
         self.send(out);
+        self.log_signing(now);
+        if now >= self.next_tlog_flush {
+            self.next_tlog_flush = now + Duration::from_secs(1);
+            if let Some(tlog) = &mut self.tlog {
+                tlog.flush();
+            }
+        }
+    }
+
+    /// The refusal counters, when they changed (at most once a second).
+    fn log_signing(&mut self, now: MonoTime) {
+        let Some(signing) = &self.signing else {
+            return;
+        };
+        let rejected = signing.stats().rejected();
+        let (logged, next) = self.signing_logged;
+        if rejected != logged && now >= next {
+            tracing::warn!("gcs link signing refused frames: {}", signing.stats());
+            self.signing_logged = (rejected, now + Duration::from_secs(1));
+        }
     }
 
     /// Vehicle events (failsafe, control errors) as STATUSTEXT.
@@ -245,12 +334,41 @@ impl GcsEdge {
     }
 
     fn send(&mut self, datagrams: Datagrams) {
-        for (to, bytes) in datagrams {
+        let (timestamp, unix_usec) = (wall_clock_timestamp(), unix_time_usec());
+        for (to, mut bytes) in datagrams {
+            if let Some(signing) = &mut self.signing {
+                signing.outbound(&mut bytes, timestamp);
+            }
+            if let Some(tlog) = &mut self.tlog {
+                tlog.record(unix_usec, &bytes);
+            }
             // Never wait on a ground station: a full socket buffer drops the frame.
             if let Err(error) = self.socket.try_send_to(&bytes, to) {
                 self.send_errors += 1;
                 tracing::debug!(%to, %error, "gcs send failed");
             }
+        }
+    }
+}
+
+impl Drop for GcsEdge {
+    /// The final counters in the log; the signing timestamp stored; the flight log flushed.
+    fn drop(&mut self) {
+        if let Some(signing) = &mut self.signing {
+            signing.flush();
+            let setup = signing.setup_stats();
+            tracing::warn!(
+                "gcs link signing: {}; SETUP_SIGNING applied={} refused unsigned={} armed={} other={}",
+                signing.stats(),
+                setup.applied,
+                setup.refused_unsigned,
+                setup.refused_armed,
+                setup.refused_other
+            );
+        }
+        if let Some(tlog) = &mut self.tlog {
+            tlog.flush();
+            tracing::info!("tlog {}: {} frames", tlog.path().display(), tlog.frames());
         }
     }
 }

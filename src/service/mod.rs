@@ -155,6 +155,7 @@ pub async fn run_service<C: Clock, O: StepObserver>(
                 fired = true;
                 let now = clock.now();
                 if side.poll(now) {
+                    log_vehicle_link(&mut gcs, side.reply());
                     send(socket, side.reply(), plant, &mut send_errors).await;
                 }
                 forward_events(log.events(side), &mut gcs);
@@ -163,6 +164,9 @@ pub async fn run_service<C: Clock, O: StepObserver>(
             received = socket.recv_from(&mut buffer) => match received {
                 Ok((len, source)) => {
                     let received_at = clock.now();
+                    if let Some(edge) = gcs.as_deref_mut() {
+                        edge.log_vehicle_link(&buffer[..len]);
+                    }
                     let handled = side.handle_datagram(&buffer[..len], source, received_at);
                     if handled.stepped {
                         if let Some(record) = side.latest_step() {
@@ -170,6 +174,7 @@ pub async fn run_service<C: Clock, O: StepObserver>(
                         }
                     }
                     if handled.reply {
+                        log_vehicle_link(&mut gcs, side.reply());
                         send(socket, side.reply(), plant, &mut send_errors).await;
                     }
                     if handled.stepped {
@@ -211,6 +216,7 @@ pub async fn run_service<C: Clock, O: StepObserver>(
     }
     // Thrusters to zero before anything else.
     let zero = side.shutdown().to_vec();
+    log_vehicle_link(&mut gcs, &zero);
     send(socket, &zero, plant, &mut send_errors).await;
     forward_events(log.events(side), &mut gcs);
     let report = LinkReport {
@@ -227,6 +233,13 @@ pub async fn run_service<C: Clock, O: StepObserver>(
 fn forward_events(events: Vec<VehicleEvent>, gcs: &mut Option<&mut gcs_link::GcsEdge>) {
     if let (false, Some(edge)) = (events.is_empty(), gcs.as_deref_mut()) {
         edge.on_events(&events);
+    }
+}
+
+/// A vehicle-link datagram for the GCS link's flight log (when it logs the vehicle link).
+fn log_vehicle_link(gcs: &mut Option<&mut gcs_link::GcsEdge>, bytes: &[u8]) {
+    if let Some(edge) = gcs.as_deref_mut() {
+        edge.log_vehicle_link(bytes);
     }
 }
 
