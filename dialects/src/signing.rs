@@ -183,7 +183,7 @@ impl std::fmt::Display for SigningStats {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "accepted signed={} unsigned={}; rejected unsigned={} bad_signature={} replay={} stale_stream={}; signed out={}",
+            "accepted_signed={} accepted_unsigned={} rejected: unsigned={} bad_signature={} replay={} stale_stream={}; signed_out={}",
             self.accepted_signed,
             self.accepted_unsigned,
             self.unsigned,

@@ -358,7 +358,7 @@ impl Drop for GcsEdge {
             signing.flush();
             let setup = signing.setup_stats();
             tracing::warn!(
-                "gcs link signing: {}; SETUP_SIGNING applied={} refused unsigned={} armed={} other={}",
+                "gcs link signing: {}; setup_applied={} setup_refused_unsigned={} setup_refused_armed={} setup_refused_other={}",
                 signing.stats(),
                 setup.applied,
                 setup.refused_unsigned,

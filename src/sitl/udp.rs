@@ -285,7 +285,20 @@ pub fn run_udp_with_gcs(
             None => None,
         };
         let (stop_service, mut service_shutdown) = watch::channel(false);
-        let (_keep_sim_running, mut sim_shutdown) = watch::channel(false);
+        let (stop_sim, mut sim_shutdown) = watch::channel(false);
+        let _keep_sim_running = if gcs_driven {
+            // A ground-station-driven run lasts until it is stopped: SIGINT/SIGTERM stop the
+            // plant, which stops the service the usual way (thrusters to zero, the GCS link's
+            // counters logged, its signing timestamp stored, its flight log flushed).
+            let signals = crate::service::shutdown_signal().map_err(transport("signals"))?;
+            tokio::spawn(async move {
+                signals.await;
+                let _ = stop_sim.send(true);
+            });
+            None
+        } else {
+            Some(stop_sim)
+        };
         let mut plant_side = PlantSide {
             pairing: Rc::clone(&pairing),
             progress: &mut options.progress,
