@@ -6,6 +6,7 @@ pub mod campaign;
 pub mod clock;
 pub mod config;
 pub mod control;
+pub mod fuzzing;
 pub mod gcs;
 pub mod guidance;
 pub mod pilot;

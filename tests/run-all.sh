@@ -18,3 +18,11 @@ fi
 cargo nextest run --release --workspace --no-fail-fast
 
 .venv/bin/python -m pytest tests/python -q
+
+# Coverage-guided fuzzing on the stable toolchain (docs/fuzzing.md): replay the corpus, then a
+# seeded pass of a fixed number of inputs per target. libFuzzer needs a C++ compiler.
+if ! command -v c++ >/dev/null 2>&1; then
+    echo "no C++ compiler (needed to build libFuzzer): installing g++" >&2
+    apt-get update -qq && apt-get install -y -qq g++
+fi
+bash fuzz/run.sh ci

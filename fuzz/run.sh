@@ -1,0 +1,80 @@
+#!/usr/bin/env bash
+# Coverage-guided fuzzing of auvpilot on the stable toolchain (libFuzzer via libfuzzer-sys,
+# instrumented with rustc's stable sanitizer-coverage flags; no nightly, no cargo-fuzz).
+#
+#   fuzz/run.sh ci [RUNS] [SEED]   every target: replay the corpus, then a seeded pass of RUNS
+#                                  inputs (default 20000, seed 1) from a scratch copy of the
+#                                  corpus: a fixed amount of work, no time bound, so it cannot
+#                                  flake; the repository is left as it is.
+#   fuzz/run.sh long TARGET [SECONDS]
+#                                  a longer run (default 600 s) that grows fuzz/corpus/TARGET;
+#                                  crashes land in fuzz/artifacts/TARGET/.
+#   fuzz/run.sh build              just build the fuzzers.
+#
+# A crash found becomes a test: copy the input to fuzz/regressions/TARGET/ (tests/fuzz_corpus.rs
+# replays every file there in the ordinary suite), then fix the bug.
+set -euo pipefail
+cd "$(dirname "$0")"
+
+TARGETS=(codec mission params vehicle_link)
+HOST=$(rustc -vV | sed -n 's/^host: //p')
+# Building for an explicit --target keeps these flags off build scripts and proc macros.
+export RUSTFLAGS="-Cpasses=sancov-module -Cllvm-args=-sanitizer-coverage-level=4 \
+-Cllvm-args=-sanitizer-coverage-inline-8bit-counters -Cllvm-args=-sanitizer-coverage-pc-table \
+-Cllvm-args=-sanitizer-coverage-trace-compares --cfg fuzzing"
+BIN="target/$HOST/release"
+
+build() {
+    nice cargo build --release --locked --target "$HOST" --bins
+}
+
+replay_and_pass() {
+    local target=$1 runs=$2 seed=$3
+    local scratch
+    scratch=$(mktemp -d)
+    # shellcheck disable=SC2064
+    trap "rm -rf '$scratch'" RETURN
+    cp -r "corpus/$target/." "$scratch/"
+    mkdir -p "$scratch/.artifacts"
+    # -runs=0 over the corpus: replay every input once.
+    "$BIN/$target" -runs=0 -artifact_prefix="$scratch/.artifacts/" "corpus/$target" 2>&1 \
+        | grep -E "INITED|DONE|ERROR|panicked" || true
+    nice "$BIN/$target" -seed="$seed" -runs="$runs" -max_len=4096 -timeout=10 \
+        -rss_limit_mb=2048 -print_final_stats=1 -artifact_prefix="$scratch/.artifacts/" \
+        "$scratch" 2>&1 | grep -E "^(#[0-9]+ +DONE|Done|stat::number_of_executed_units|==|.*panicked|.*ERROR)" || true
+    if compgen -G "$scratch/.artifacts/*" >/dev/null; then
+        mkdir -p "artifacts/$target"
+        cp "$scratch"/.artifacts/* "artifacts/$target/"
+        echo "fuzz target $target: CRASH, inputs kept in fuzz/artifacts/$target/" >&2
+        return 1
+    fi
+    echo "fuzz target $target: $runs inputs (seed $seed), no crash"
+}
+
+case "${1:-ci}" in
+    build)
+        build
+        ;;
+    ci)
+        runs=${2:-20000}
+        seed=${3:-1}
+        build
+        status=0
+        for target in "${TARGETS[@]}"; do
+            replay_and_pass "$target" "$runs" "$seed" || status=1
+        done
+        exit $status
+        ;;
+    long)
+        target=${2:?fuzz/run.sh long TARGET [SECONDS]}
+        seconds=${3:-600}
+        build
+        mkdir -p "artifacts/$target"
+        nice "$BIN/$target" -max_total_time="$seconds" -max_len=4096 -timeout=10 \
+            -artifact_prefix="artifacts/$target/" "corpus/$target"
+        ;;
+    *)
+        echo "usage: fuzz/run.sh [ci [RUNS] [SEED] | long TARGET [SECONDS] | build]" >&2
+        exit 2
+        ;;
+esac
