@@ -41,7 +41,7 @@ replay_and_pass() {
         | grep -E "INITED|DONE|ERROR|panicked" || true
     nice "$BIN/$target" -seed="$seed" -runs="$runs" -max_len=4096 -timeout=10 \
         -rss_limit_mb=2048 -print_final_stats=1 -artifact_prefix="$scratch/.artifacts/" \
-        "$scratch" 2>&1 | grep -E "^(#[0-9]+ +DONE|Done|stat::number_of_executed_units|==|.*panicked|.*ERROR)" || true
+        "$scratch" 2>&1 | grep -E "^(#[0-9]+[[:space:]]+DONE|Done|stat::number_of_executed_units|==|.*panicked|.*ERROR)" || true
     if compgen -G "$scratch/.artifacts/*" >/dev/null; then
         mkdir -p "artifacts/$target"
         cp "$scratch"/.artifacts/* "artifacts/$target/"

@@ -107,6 +107,29 @@ impl Signing {
     }
 }
 
+impl Signing {
+    /// Strict signing of a link between two programs of ours (the vehicle link): sign
+    /// everything, accept only frames signed with `key`, no unsigned ids; our timestamp starts
+    /// at the wall clock.
+    pub fn strict(key: SecretKey) -> Self {
+        let policy = SigningPolicy {
+            unsigned_allowlist: Vec::new(),
+            ..SigningPolicy::default()
+        };
+        Self::with_policy(key, policy, wall_clock_timestamp())
+    }
+
+    /// [`Signing::strict`] with the key in `path` (64 hex digits on one line); the message
+    /// names the file.
+    pub fn strict_from_key_file(path: &std::path::Path) -> Result<Self, String> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|error| format!("signing key file {}: {error}", path.display()))?;
+        let key = SecretKey::parse_hex(&text)
+            .map_err(|error| format!("signing key file {}: {error}", path.display()))?;
+        Ok(Self::strict(key))
+    }
+}
+
 /// The system wall clock as a signing timestamp.
 pub fn wall_clock_timestamp() -> u64 {
     let unix_usec = std::time::SystemTime::now()

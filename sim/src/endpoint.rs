@@ -34,7 +34,7 @@ use auvpilot_dialect::auvpilot::{
     MavAutopilot, MavModeFlag, MavState, MavType, ATTITUDE_DATA, AUV_STATE_DATA,
     AUV_WRENCH_SETPOINT_DATA, HEARTBEAT_DATA, HIL_ACTUATOR_CONTROLS_DATA, LOCAL_POSITION_NED_DATA,
 };
-use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage};
+use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage, Signing};
 use tokio::net::UdpSocket;
 use tokio::sync::watch;
 
@@ -287,6 +287,8 @@ fn plant_heartbeat() -> MavMessage {
 /// The plant side of the vehicle link as a sans-IO state machine.
 #[derive(Debug)]
 pub struct SimCore {
+    /// MAVLink 2 signing of the vehicle link (both directions), when on.
+    signing: Option<std::sync::Arc<Signing>>,
     simulator: Simulator,
     config: EndpointConfig,
     encoder: Encoder,
@@ -313,6 +315,13 @@ pub struct SimCore {
 }
 
 impl SimCore {
+    /// Signs what the plant sends and accepts only frames signed with the same key (the
+    /// vehicle link's optional signing; refused frames count as garbled).
+    pub fn set_signing(&mut self, signing: Option<std::sync::Arc<Signing>>) {
+        self.encoder.set_signing(signing.clone());
+        self.signing = signing;
+    }
+
     pub fn new(
         simulator: Simulator,
         config: EndpointConfig,
@@ -337,6 +346,7 @@ impl SimCore {
             simulator,
             config,
             encoder: Encoder::new(PLANT_SYSTEM_ID, PLANT_COMPONENT_ID),
+            signing: None,
             channels,
             peer: None,
             peer_heard: now,
@@ -437,7 +447,7 @@ impl SimCore {
         out: &mut Outbox,
     ) {
         self.counters.datagrams += 1;
-        let outcome = decode_datagram(bytes, None);
+        let outcome = decode_datagram(bytes, self.signing.as_deref());
         self.counters.garbled += (outcome.garbled + outcome.rejected.len()) as u64;
         if outcome.frames.is_empty() {
             return;

@@ -15,10 +15,17 @@ pub struct ServeArgs {
     pub config: PathBuf,
     #[command(flatten)]
     pub gcs: GcsFlags,
+    /// MAVLink 2 signing of the vehicle link with the key in FILE (the simulator gets the same
+    /// with `sim --signing-key-file`); overrides `[vehicle_link] signing_key_file`.
+    #[arg(long, value_name = "FILE")]
+    pub vehicle_signing_key_file: Option<PathBuf>,
 }
 
 pub fn run(args: ServeArgs) -> anyhow::Result<()> {
-    let loaded = ServiceConfig::load(&args.config)?;
+    let mut loaded = ServiceConfig::load(&args.config)?;
+    if let Some(path) = &args.vehicle_signing_key_file {
+        loaded.link.signing_key_file = Some(path.clone());
+    }
     let gcs = args.gcs.apply(loaded.config.gcs.clone());
     if let Some(gcs) = &gcs {
         gcs.validate()

@@ -44,6 +44,10 @@ pub struct SimArgs {
     /// A new autopilot address takes the link over once the peer is silent this long (s).
     #[arg(long, default_value_t = 1.0)]
     pub peer_timeout: f64,
+    /// MAVLink 2 signing of the vehicle link with the key in FILE (64 hex digits; the service
+    /// gets the same with `serve --vehicle-signing-key-file`).
+    #[arg(long, value_name = "FILE")]
+    pub signing_key_file: Option<PathBuf>,
 }
 
 struct PlantSetup {
@@ -123,6 +127,11 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         ..EndpointConfig::default()
     };
     let mut core = SimCore::new(simulator, config, Instant::now())?;
+    if let Some(path) = &args.signing_key_file {
+        let signing = auvpilot_dialect::codec::Signing::strict_from_key_file(path)
+            .map_err(|message| anyhow::anyhow!(message))?;
+        core.set_signing(Some(std::sync::Arc::new(signing)));
+    }
 
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()

@@ -12,7 +12,7 @@ use auvpilot::config::{LoadedScenario, Scenario};
 use auvpilot::control::ControllerKind;
 use auvpilot::gcs::GcsFlags;
 use auvpilot::sitl::report::write_trace;
-use auvpilot::sitl::udp::{run_udp_with_gcs, UdpPacing};
+use auvpilot::sitl::udp::{run_udp_with_links, UdpPacing};
 use auvpilot::sitl::{figures, run_inprocess, RunOptions, RunOutcome};
 
 #[derive(Debug, Args)]
@@ -51,6 +51,9 @@ pub struct SitlArgs {
     /// a ground station to upload a mission, arm and start it).
     #[command(flatten)]
     pub gcs: GcsFlags,
+    /// Over UDP: sign the vehicle link (simulator <-> service) with the key in FILE.
+    #[arg(long, value_name = "FILE")]
+    pub vehicle_signing_key_file: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -96,6 +99,7 @@ fn run_with_progress(
     loaded: &LoadedScenario,
     pacing: Option<UdpPacing>,
     gcs: Option<&auvpilot::gcs::GcsConfig>,
+    vehicle_signing: Option<&auvpilot_dialect::signing::SecretKey>,
 ) -> anyhow::Result<RunOutcome> {
     let bar = if std::io::stderr().is_terminal() {
         let bar = ProgressBar::new(0);
@@ -123,8 +127,14 @@ fn run_with_progress(
     };
     let outcome = match pacing {
         None => run_inprocess(loaded, options).map(|outcome| (outcome, None)),
-        Some(pacing) => run_udp_with_gcs(loaded, pacing, options, gcs.cloned())
-            .map(|outcome| (outcome.run.clone(), Some(outcome.link_summary()))),
+        Some(pacing) => run_udp_with_links(
+            loaded,
+            pacing,
+            options,
+            gcs.cloned(),
+            vehicle_signing.cloned(),
+        )
+        .map(|outcome| (outcome.run.clone(), Some(outcome.link_summary()))),
     };
     if let Some(bar) = &bar {
         bar.finish_and_clear();
@@ -151,7 +161,12 @@ pub fn run(args: SitlArgs) -> anyhow::Result<()> {
             .map_err(|message| anyhow::anyhow!("GCS link: {message}"))?;
     }
     let loaded = load(&args, args.controller.as_deref())?;
-    let outcome = run_with_progress(&loaded, pacing, gcs.as_ref())?;
+    let vehicle_signing = match &args.vehicle_signing_key_file {
+        Some(path) if pacing.is_some() => Some(auvpilot::signing::store::read_key(path)?),
+        Some(_) => anyhow::bail!("--vehicle-signing-key-file needs --transport udp or --realtime"),
+        None => None,
+    };
+    let outcome = run_with_progress(&loaded, pacing, gcs.as_ref(), vehicle_signing.as_ref())?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&outcome.report)?);
     } else {
@@ -206,7 +221,7 @@ fn compare(args: &SitlArgs) -> anyhow::Result<()> {
     );
     for kind in ControllerKind::ALL {
         let loaded = load(args, Some(kind.name()))?;
-        match run_with_progress(&loaded, pacing, None) {
+        match run_with_progress(&loaded, pacing, None, None) {
             Ok(outcome) => {
                 let r = &outcome.report;
                 let m = &r.metrics;

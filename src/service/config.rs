@@ -17,6 +17,8 @@
 //! heartbeat_interval_s = 1.0
 //! status_interval_s = 1.0        # a status line in the log (0 = none)
 //!
+//! # signing_key_file = "vehicle.key" # MAVLink 2 signing of the vehicle link (sim --signing-key-file)
+//!
 //! [vehicle_link.limits]          # plausibility of a state sample
 //! max_position_m = 100000.0
 //! max_speed_m_s = 20.0
@@ -105,6 +107,9 @@ pub struct VehicleLinkConfig {
     /// A status line in the log every so often (0 = none).
     pub status_interval_s: f64,
     pub limits: StateLimits,
+    /// MAVLink 2 signing of the vehicle link (the simulator or bridge needs the same key):
+    /// 64 hex digits on one line, relative to this file. Absent: unsigned.
+    pub signing_key_file: Option<PathBuf>,
 }
 
 impl Default for VehicleLinkConfig {
@@ -116,6 +121,7 @@ impl Default for VehicleLinkConfig {
             heartbeat_interval_s: 1.0,
             status_interval_s: 1.0,
             limits: StateLimits::default(),
+            signing_key_file: None,
         }
     }
 }
@@ -146,6 +152,8 @@ pub struct LinkSettings {
     pub heartbeat_interval: Duration,
     pub status_interval: Option<Duration>,
     pub limits: StateLimits,
+    /// The vehicle link's signing key file (resolved), when signed.
+    pub signing_key_file: Option<PathBuf>,
 }
 
 impl LinkSettings {
@@ -159,6 +167,7 @@ impl LinkSettings {
             heartbeat_interval: Duration::from_secs_f64(defaults.heartbeat_interval_s),
             status_interval: None,
             limits: defaults.limits,
+            signing_key_file: None,
         }
     }
 }
@@ -196,8 +205,13 @@ impl ServiceConfig {
                     message: error.to_string(),
                 })?;
         let mut config: ServiceConfig = deserialize_table(table, &shown)?;
-        let link = config.vehicle_link.resolve().map_err(invalid)?;
+        let mut link = config.vehicle_link.resolve().map_err(invalid)?;
         let base = path.parent().unwrap_or_else(|| Path::new("."));
+        link.signing_key_file = config
+            .vehicle_link
+            .signing_key_file
+            .as_ref()
+            .map(|file| base.join(file));
         if let Some(gcs) = &mut config.gcs {
             gcs.validate().map_err(invalid)?;
             gcs.resolve_paths(base);
@@ -312,6 +326,7 @@ impl VehicleLinkConfig {
             heartbeat_interval,
             status_interval,
             limits: self.limits,
+            signing_key_file: None,
         })
     }
 }

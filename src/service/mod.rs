@@ -74,14 +74,20 @@ pub fn vehicle_side_for(
     // The same construction as the SITL runner's, so that a UDP run flies the very same pilot.
     let setup =
         RunSetup::new(&loaded.scenario).map_err(|error| ServiceError::Setup(error.to_string()))?;
-    Ok(VehicleSide::new(
+    let mut side = VehicleSide::new(
         setup.pilot,
         loaded.scenario.scenario.controller.clone(),
         &loaded.link,
         loaded.config.start.armed,
         loaded.config.start.mode,
         now,
-    ))
+    );
+    if let Some(path) = &loaded.link.signing_key_file {
+        let signing = auvpilot_dialect::codec::Signing::strict_from_key_file(path)
+            .map_err(ServiceError::Setup)?;
+        side.set_signing(Some(std::sync::Arc::new(signing)));
+    }
+    Ok(side)
 }
 
 /// Runtime knobs of [`run_vehicle_link`].

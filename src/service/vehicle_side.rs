@@ -204,6 +204,15 @@ impl VehicleSide {
         self.assembler.plant()
     }
 
+    /// MAVLink 2 signing of the vehicle link: everything sent signed, only signed frames in.
+    pub fn set_signing(
+        &mut self,
+        signing: Option<std::sync::Arc<auvpilot_dialect::codec::Signing>>,
+    ) {
+        self.assembler.set_signing(signing.clone());
+        self.encoder.set_signing(signing);
+    }
+
     pub fn pilot(&self) -> &Pilot {
         &self.pilot
     }

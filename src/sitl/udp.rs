@@ -198,8 +198,20 @@ pub fn run_udp(
 pub fn run_udp_with_gcs(
     loaded: &LoadedScenario,
     pacing: UdpPacing,
+    options: RunOptions,
+    gcs: Option<crate::gcs::GcsConfig>,
+) -> Result<UdpRunOutcome, SitlError> {
+    run_udp_with_links(loaded, pacing, options, gcs, None)
+}
+
+/// [`run_udp_with_gcs`] with the vehicle link signed (both ends share `vehicle_signing`'s key,
+/// each with its own state, as two programs would).
+pub fn run_udp_with_links(
+    loaded: &LoadedScenario,
+    pacing: UdpPacing,
     mut options: RunOptions,
     gcs: Option<crate::gcs::GcsConfig>,
+    vehicle_signing: Option<auvpilot_dialect::signing::SecretKey>,
 ) -> Result<UdpRunOutcome, SitlError> {
     let gcs_driven = gcs.is_some();
     let RunSetup {
@@ -228,6 +240,12 @@ pub fn run_udp_with_gcs(
         Instant::now(),
     )
     .map_err(|error| SitlError::Transport(error.to_string()))?;
+    let signing_for = |key: &auvpilot_dialect::signing::SecretKey| {
+        std::sync::Arc::new(auvpilot_dialect::codec::Signing::strict(key.clone()))
+    };
+    if let Some(key) = &vehicle_signing {
+        core.set_signing(Some(signing_for(key)));
+    }
 
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -265,6 +283,9 @@ pub fn run_udp_with_gcs(
             mode,
             clock.now(),
         );
+        if let Some(key) = &vehicle_signing {
+            side.set_signing(Some(signing_for(key)));
+        }
         let mut gcs_edge = match gcs {
             Some(config) => {
                 let edge = crate::service::gcs_link::GcsEdge::bind(

@@ -24,7 +24,7 @@ use auvpilot_dialect::auvpilot::{
     HilActuatorControlsFlags, MavModeFlag, ATTITUDE_DATA, AUV_STATE_DATA, AUV_WRENCH_SETPOINT_DATA,
     HIL_ACTUATOR_CONTROLS_DATA, LOCAL_POSITION_NED_DATA,
 };
-use auvpilot_dialect::codec::{decode_datagram, Encoder, MavHeader, MavMessage};
+use auvpilot_dialect::codec::{decode_datagram, Encoder, MavHeader, MavMessage, Signing};
 
 pub use watchdog::{Watchdog, WatchdogEvent};
 
@@ -174,6 +174,8 @@ pub struct StateAssembler {
     pending_attitude: Option<ATTITUDE_DATA>,
     pending_position: Option<LOCAL_POSITION_NED_DATA>,
     counters: LinkCounters,
+    /// MAVLink 2 signing of the vehicle link, when on.
+    signing: Option<std::sync::Arc<Signing>>,
 }
 
 impl StateAssembler {
@@ -186,7 +188,13 @@ impl StateAssembler {
             pending_attitude: None,
             pending_position: None,
             counters: LinkCounters::default(),
+            signing: None,
         }
+    }
+
+    /// Accept only frames signed with this signing's key (refused ones count as garbled).
+    pub fn set_signing(&mut self, signing: Option<std::sync::Arc<Signing>>) {
+        self.signing = signing;
     }
 
     pub fn plant(&self) -> SocketAddr {
@@ -227,7 +235,7 @@ impl StateAssembler {
             on_candidate(Candidate::Rejected(Reject::WrongSource(source)));
             return;
         }
-        let outcome = decode_datagram(bytes, None);
+        let outcome = decode_datagram(bytes, self.signing.as_deref());
         self.counters.garbled += (outcome.garbled + outcome.rejected.len()) as u64;
         self.on_frames(&outcome.frames, on_candidate);
     }
@@ -470,6 +478,11 @@ impl LinkEncoder {
         }
     }
 
+    /// Sign every frame (the vehicle link's optional signing).
+    pub fn set_signing(&mut self, signing: Option<std::sync::Arc<Signing>>) {
+        self.encoder.set_signing(signing);
+    }
+
     /// Appends the setpoint's two frames to `out`.
     pub fn setpoint(&mut self, setpoint: &Setpoint, armed: bool, out: &mut Vec<u8>) {
         for msg in setpoint_messages(setpoint, armed) {
@@ -517,6 +530,39 @@ mod tests {
         let mut seen = Vec::new();
         assembler.on_datagram(bytes, source, |candidate| seen.push(candidate));
         seen
+    }
+
+    #[test]
+    fn signed_link_takes_only_states_signed_with_its_key() {
+        use auvpilot_dialect::signing::SecretKey;
+        use std::sync::Arc;
+        let signing = |key: u8| Arc::new(Signing::strict(SecretKey::from_bytes([key; 32])));
+        let mut assembler = StateAssembler::new(plant(), StateLimits::default());
+        assembler.set_signing(Some(signing(1)));
+        let signed_datagram = |key: u8, state: &StateSample| {
+            let mut encoder = Encoder::new(1, 200).with_signing(signing(key));
+            let mut out = Vec::new();
+            for msg in state_messages(state) {
+                encoder.encode(&msg, &mut out);
+            }
+            out
+        };
+        let unsigned = datagram(&state_messages(&sample(1_000)));
+        assert!(feed(&mut assembler, &unsigned, plant()).is_empty());
+        let wrong = signed_datagram(2, &sample(2_000));
+        assert!(feed(&mut assembler, &wrong, plant()).is_empty());
+        assert_eq!(
+            assembler.counters().garbled,
+            6,
+            "three frames each, all refused"
+        );
+        let good = signed_datagram(1, &sample(3_000));
+        assert_eq!(
+            feed(&mut assembler, &good, plant()),
+            vec![Candidate::Accepted(sample(3_000))]
+        );
+        // The same datagram again is a replay.
+        assert!(feed(&mut assembler, &good, plant()).is_empty());
     }
 
     #[test]
