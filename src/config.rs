@@ -6,8 +6,12 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use nalgebra::Vector3;
+
 use crate::control::ControllerConfig;
-use crate::guidance::{GuidanceConfig, MissionItem};
+use crate::guidance::{GuidanceConfig, MissionItem, Trajectory};
+use crate::pilot::Pilot;
+use auvpilot_core::allocation::Allocation;
 use auvpilot_sim::{EnvironmentConfig, VehicleError, VehicleSpec};
 
 #[derive(Debug, thiserror::Error)]
@@ -100,6 +104,34 @@ pub struct LoadedScenario {
     pub scenario: Scenario,
     pub vehicle: VehicleSpec,
     pub source: PathBuf,
+}
+
+impl LoadedScenario {
+    /// The pilot this scenario flies: the vehicle's allocation and inertia, and the mission's
+    /// trajectory (from the initial pose when `guidance.transit`). The SITL runner and the
+    /// service both build it here, so a UDP run flies the very same pilot; no simulator needed.
+    pub fn pilot(&self) -> Result<Pilot, VehicleError> {
+        let scenario = &self.scenario;
+        let allocation = Allocation::from_spec(&self.vehicle.actuator)
+            .map_err(|error| VehicleError::Invalid(format!("vehicle.actuator: {error}")))?;
+        let transit_from = scenario
+            .guidance
+            .transit
+            .then_some(Vector3::from(scenario.initial.eta));
+        let trajectory = Trajectory::build(
+            &scenario.mission.items,
+            &scenario.guidance,
+            0.0,
+            transit_from,
+        );
+        Ok(Pilot::new(
+            &scenario.controller,
+            allocation,
+            self.vehicle.inertia_diag(),
+            trajectory,
+            scenario.guidance.join_time_s,
+        ))
+    }
 }
 
 impl Scenario {

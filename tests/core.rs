@@ -9,8 +9,9 @@ use auvpilot::config::Scenario;
 use auvpilot::control::{TrackingError, VehicleState};
 use auvpilot::guidance::Reference;
 use auvpilot::sitl::{run_inprocess, RunOptions, RunOutcome};
+use auvpilot_core::maths::rotation;
 use auvpilot_sim::model::rk4_step;
-use auvpilot_sim::{rotation, Plant, PlantState, VehicleSpec};
+use auvpilot_sim::{Plant, PlantState, VehicleSpec};
 
 fn paper_vehicle() -> VehicleSpec {
     VehicleSpec::from_file(Path::new(concat!(

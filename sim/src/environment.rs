@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
-use crate::model::SinCosGrid;
+use auvpilot_core::maths::SinCosGrid;
 
 /// Environment as written in a scenario's `[environment]` table.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

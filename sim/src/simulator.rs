@@ -2,10 +2,11 @@
 
 use nalgebra::Vector3;
 
-use crate::allocation::Allocation;
 use crate::environment::{Environment, EnvironmentConfig};
-use crate::model::{current_in_body, rk4_combine, sin_cos_near, Plant, PlantState, SinCosGrid};
-use crate::vehicle::{VehicleError, VehicleSpec};
+use crate::model::{current_in_body, rk4_combine, Plant, PlantState};
+use auvpilot_core::allocation::Allocation;
+use auvpilot_core::maths::{sin_cos_near, wrap_angle_rad, SinCosGrid};
+use auvpilot_core::vehicle::{VehicleError, VehicleSpec};
 
 /// What the sensors report: NED position and velocity, heading and yaw rate.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -156,7 +157,7 @@ impl Simulator {
                 time_s,
                 north_m: eta[0],
                 east_m: eta[1],
-                yaw_rad: crate::wrap_angle_rad(eta[2]),
+                yaw_rad: wrap_angle_rad(eta[2]),
                 north_velocity_m_s: velocity_ned[0],
                 east_velocity_m_s: velocity_ned[1],
                 yaw_rate_rad_s: velocity_ned[2],
@@ -168,7 +169,7 @@ impl Simulator {
             time_s,
             north_m: eta[0] + draw(noise.position_m),
             east_m: eta[1] + draw(noise.position_m),
-            yaw_rad: crate::wrap_angle_rad(eta[2] + draw(noise.heading_rad)),
+            yaw_rad: wrap_angle_rad(eta[2] + draw(noise.heading_rad)),
             north_velocity_m_s: velocity_ned[0] + draw(noise.velocity_m_s),
             east_velocity_m_s: velocity_ned[1] + draw(noise.velocity_m_s),
             yaw_rate_rad_s: velocity_ned[2] + draw(noise.yaw_rate_rad_s),

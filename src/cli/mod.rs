@@ -1,6 +1,7 @@
 //! Argument parsing and the subcommands' glue. `anyhow` lives here only.
 
 mod campaign;
+mod gcs_flags;
 mod serve;
 mod sim;
 mod sitl;

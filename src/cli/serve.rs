@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use auvpilot::gcs::GcsFlags;
+use super::gcs_flags::GcsFlags;
 use auvpilot::service::config::ServiceConfig;
 use auvpilot::service::serve_with_gcs;
 

@@ -10,8 +10,8 @@ use clap::Args;
 use nalgebra::Vector3;
 
 use auvpilot::config::Scenario;
+use auvpilot::endpoint::{run_endpoint, EndpointConfig, Pacing, SimCore};
 use auvpilot::service::shutdown_signal;
-use auvpilot_sim::endpoint::{run_endpoint, EndpointConfig, Pacing, SimCore};
 use auvpilot_sim::{EnvironmentConfig, PlantState, Simulator, VehicleSpec};
 
 #[derive(Debug, Args)]

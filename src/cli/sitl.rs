@@ -8,9 +8,9 @@ use anyhow::Context;
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 
+use super::gcs_flags::GcsFlags;
 use auvpilot::config::{LoadedScenario, Scenario};
 use auvpilot::control::ControllerKind;
-use auvpilot::gcs::GcsFlags;
 use auvpilot::sitl::report::write_trace;
 use auvpilot::sitl::udp::{run_udp_with_gcs, UdpPacing};
 use auvpilot::sitl::{figures, run_inprocess, RunOptions, RunOutcome};

@@ -56,9 +56,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{deserialize_table, ConfigError, LoadedScenario, MissionConfig, Scenario};
 use crate::control::ControllerConfig;
+use crate::gcs::modes::FlightMode as Mode;
 use crate::guidance::GuidanceConfig;
-use crate::service::vehicle_side::Mode;
 use crate::vehicle_link::StateLimits;
+pub use auvpilot_core::vehicle_side::LinkSettings;
 use auvpilot_sim::VehicleSpec;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -104,8 +105,8 @@ impl Default for VehicleLinkConfig {
         VehicleLinkConfig {
             plant: "127.0.0.1:4560".to_string(),
             bind: "127.0.0.1:0".to_string(),
-            state_timeout_s: 0.5,
-            heartbeat_interval_s: 1.0,
+            state_timeout_s: LinkSettings::DEFAULT_STATE_TIMEOUT_S,
+            heartbeat_interval_s: LinkSettings::DEFAULT_HEARTBEAT_INTERVAL_S,
             status_interval_s: 1.0,
             limits: StateLimits::default(),
         }
@@ -125,32 +126,6 @@ impl Default for StartConfig {
         StartConfig {
             armed: true,
             mode: Mode::Mission,
-        }
-    }
-}
-
-/// The vehicle-link settings, checked and resolved.
-#[derive(Debug, Clone, PartialEq)]
-pub struct LinkSettings {
-    pub plant: SocketAddr,
-    pub bind: SocketAddr,
-    pub state_timeout: Duration,
-    pub heartbeat_interval: Duration,
-    pub status_interval: Option<Duration>,
-    pub limits: StateLimits,
-}
-
-impl LinkSettings {
-    /// Defaults for a given plant address (the SITL runner's).
-    pub fn for_plant(plant: SocketAddr) -> Self {
-        let defaults = VehicleLinkConfig::default();
-        LinkSettings {
-            plant,
-            bind: SocketAddr::from(([127, 0, 0, 1], 0)),
-            state_timeout: Duration::from_secs_f64(defaults.state_timeout_s),
-            heartbeat_interval: Duration::from_secs_f64(defaults.heartbeat_interval_s),
-            status_interval: None,
-            limits: defaults.limits,
         }
     }
 }

@@ -12,7 +12,6 @@
 pub mod config;
 pub mod gcs_link;
 pub mod latency;
-pub mod vehicle_side;
 
 use std::io::Write;
 use std::time::Duration;
@@ -21,8 +20,9 @@ use tokio::net::UdpSocket;
 use tokio::sync::watch;
 
 use crate::clock::{Clock, MonoTime, SystemClock};
-use crate::sitl::RunSetup;
 use crate::vehicle_link::LinkCounters;
+/// The vehicle side is the core's sans-IO state machine; this module runs it on sockets.
+pub use auvpilot_core::vehicle_side;
 use config::{LinkSettings, LoadedServiceConfig};
 use latency::{LatencyHistogram, LatencySummary};
 pub use vehicle_side::{StepRecord, VehicleEvent, VehicleSide};
@@ -72,10 +72,10 @@ pub fn vehicle_side_for(
     now: MonoTime,
 ) -> Result<VehicleSide, ServiceError> {
     // The same construction as the SITL runner's, so that a UDP run flies the very same pilot.
-    let setup =
-        RunSetup::new(&loaded.scenario).map_err(|error| ServiceError::Setup(error.to_string()))?;
+    let pilot =
+        (loaded.scenario.pilot()).map_err(|error| ServiceError::Setup(error.to_string()))?;
     Ok(VehicleSide::new(
-        setup.pilot,
+        pilot,
         loaded.scenario.scenario.controller.clone(),
         &loaded.link,
         loaded.config.start.armed,

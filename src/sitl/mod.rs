@@ -13,9 +13,10 @@ use nalgebra::{Matrix3, Vector3};
 
 use crate::config::LoadedScenario;
 use crate::control::{pose_error, ControlError, TrackingError, VehicleState};
-use crate::guidance::{Reference, Trajectory};
-use crate::pilot::{Pilot, StateSample, StepOutput};
-use auvpilot_sim::{rotation, PlantState, Simulator, VehicleError};
+use crate::guidance::Reference;
+use crate::pilot::{time_usec_from_s, Pilot, StateSample, StepOutput};
+use auvpilot_core::maths::rotation;
+use auvpilot_sim::{MeasuredState, PlantState, Simulator, VehicleError};
 use metrics::MetricsAccumulator;
 use report::{Report, ReportHeader, TraceRow};
 
@@ -56,20 +57,7 @@ impl RunSetup {
             initial,
             scenario.run.dt_s,
         )?;
-        let transit_from = scenario.guidance.transit.then_some(initial.eta_ned);
-        let trajectory = Trajectory::build(
-            &scenario.mission.items,
-            &scenario.guidance,
-            0.0,
-            transit_from,
-        );
-        let pilot = Pilot::new(
-            &scenario.controller,
-            simulator.allocation.clone(),
-            simulator.plant.inertia_diag,
-            trajectory,
-            scenario.guidance.join_time_s,
-        );
+        let pilot = loaded.pilot()?;
         let steps = (scenario.run.duration_s / scenario.run.dt_s).round() as u64;
         Ok(RunSetup {
             simulator,
@@ -165,6 +153,21 @@ fn lumped_disturbance(
         + tracking.error_rate * lambda
 }
 
+/// The state sample the vehicle link carries for one measurement (time rounded to whole
+/// microseconds exactly as AUV_STATE carries it).
+#[inline]
+pub fn state_sample(measured: &MeasuredState) -> StateSample {
+    StateSample {
+        time_usec: time_usec_from_s(measured.time_s),
+        north_m: measured.north_m,
+        east_m: measured.east_m,
+        yaw_rad: measured.yaw_rad,
+        north_velocity_m_s: measured.north_velocity_m_s,
+        east_velocity_m_s: measured.east_velocity_m_s,
+        yaw_rate_rad_s: measured.yaw_rate_rad_s,
+    }
+}
+
 /// Options of one run.
 #[derive(Default)]
 pub struct RunOptions<'a> {
@@ -197,7 +200,7 @@ pub fn run_inprocess(
         // A lost sample never reaches the controller: the thrusters hold the last setpoint.
         // (The pilot's output is written straight into `held`: no further copies per step.)
         if !lost || held.is_none() {
-            held = Some(pilot.step(&StateSample::from_measured(&measured))?);
+            held = Some(pilot.step(&state_sample(&measured))?);
         }
         let Some(output) = &held else {
             unreachable!("a setpoint is held from the first step on")

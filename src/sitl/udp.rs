@@ -27,6 +27,9 @@ use super::report::{Report, ReportHeader};
 use super::{RunOptions, RunOutcome, RunRecorder, RunSetup, SitlError};
 use crate::clock::{Clock, SystemClock};
 use crate::config::LoadedScenario;
+use crate::endpoint::{
+    run_endpoint, EndpointConfig, EndpointCounters, Pacing, SimCore, StepInfo, StepObserver,
+};
 use crate::guidance::Trajectory;
 use crate::pilot::{Setpoint, StepOutput};
 use crate::service::config::LinkSettings;
@@ -34,9 +37,6 @@ use crate::service::vehicle_side::Mode;
 use crate::service::{
     run_service, LinkReport, RuntimeOptions, StepObserver as ServiceStepObserver, StepRecord,
     VehicleSide,
-};
-use auvpilot_sim::endpoint::{
-    run_endpoint, EndpointConfig, EndpointCounters, Pacing, SimCore, StepInfo, StepObserver,
 };
 use auvpilot_sim::Simulator;
 

@@ -5,12 +5,11 @@
 
 use nalgebra::Vector3;
 
+use crate::allocation::Allocation;
 use crate::control::{ControlError, Controller, ControllerConfig, VehicleState};
 use crate::guidance::join::Join;
 use crate::guidance::{GuidanceSample, Reference, Trajectory};
-use auvpilot_sim::allocation::Allocation;
-use auvpilot_sim::model::{rotation_from, SinCosGrid};
-use auvpilot_sim::{MeasuredState, Wrench};
+use crate::maths::{rotation_from, SinCosGrid, Wrench};
 
 /// Number of actuator channels HIL_ACTUATOR_CONTROLS carries.
 pub const CONTROL_CHANNELS: usize = 16;
@@ -33,19 +32,6 @@ pub struct StateSample {
 }
 
 impl StateSample {
-    #[inline]
-    pub fn from_measured(measured: &MeasuredState) -> Self {
-        StateSample {
-            time_usec: round_to_u64(measured.time_s * 1e6),
-            north_m: measured.north_m,
-            east_m: measured.east_m,
-            yaw_rad: measured.yaw_rad,
-            north_velocity_m_s: measured.north_velocity_m_s,
-            east_velocity_m_s: measured.east_velocity_m_s,
-            yaw_rate_rad_s: measured.yaw_rate_rad_s,
-        }
-    }
-
     #[inline]
     pub fn time_s(&self) -> f64 {
         self.time_usec as f64 / 1e6
@@ -86,6 +72,13 @@ impl StateSample {
             rotation: rotation_from(sin, cos),
         }
     }
+}
+
+/// A state time in seconds as the link carries it, whole microseconds (rounded to nearest):
+/// the one conversion both ends of the vehicle link and the in-process SITL use.
+#[inline]
+pub fn time_usec_from_s(time_s: f64) -> u64 {
+    round_to_u64(time_s * 1e6)
 }
 
 /// `value.round() as u64`, bit for bit, without the call to libm's `round` (baseline x86-64 has

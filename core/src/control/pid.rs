@@ -7,7 +7,7 @@ use super::{
     ControlError, ControllerConfig, ControllerTelemetry, TrackingError, VehicleState, AXIS_NAMES,
 };
 use crate::guidance::Reference;
-use auvpilot_sim::Wrench;
+use crate::maths::Wrench;
 
 #[derive(Debug, Clone)]
 pub struct PidTracker {

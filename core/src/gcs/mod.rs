@@ -93,65 +93,6 @@ impl Default for GcsConfig {
     }
 }
 
-/// The command-line flags of the GCS link (`serve`, `sitl --realtime`).
-#[derive(Debug, Clone, Default, clap::Args)]
-pub struct GcsFlags {
-    /// Serve ground stations that send first on this address (default 127.0.0.1:14560 when the
-    /// GCS link is on). Giving it turns the GCS link on.
-    #[arg(long, value_name = "ADDR")]
-    pub gcs_listen: Option<SocketAddr>,
-    /// Push heartbeat and telemetry to a ground station that listens (repeatable), e.g.
-    /// 127.0.0.1:14550 (QGC) or 127.0.0.1:14540 (MAVSDK). Giving it turns the GCS link on.
-    #[arg(long, value_name = "ADDR")]
-    pub gcs_target: Vec<SocketAddr>,
-    /// Where local NED (0, 0) is, for mission items in global frames: LAT,LON in degrees.
-    #[arg(long, value_name = "LAT,LON", value_parser = parse_origin)]
-    pub gcs_origin: Option<GeoOrigin>,
-}
-
-fn parse_origin(text: &str) -> Result<GeoOrigin, String> {
-    let (lat, lon) = text
-        .split_once(',')
-        .ok_or_else(|| format!("{text:?}: expected LAT,LON"))?;
-    let parse = |v: &str| {
-        v.trim()
-            .parse::<f64>()
-            .map_err(|e| format!("{text:?}: {v:?}: {e}"))
-    };
-    let origin = GeoOrigin {
-        latitude_deg: parse(lat)?,
-        longitude_deg: parse(lon)?,
-    };
-    origin.validate("--gcs-origin")?;
-    Ok(origin)
-}
-
-impl GcsFlags {
-    /// The GCS configuration: `base` (a `[gcs]` table) with the flags over it; `None` when
-    /// neither turns the link on.
-    pub fn apply(&self, base: Option<GcsConfig>) -> Option<GcsConfig> {
-        let on =
-            self.gcs_listen.is_some() || !self.gcs_target.is_empty() || self.gcs_origin.is_some();
-        let mut config = match (base, on) {
-            (Some(config), _) => config,
-            (None, true) => GcsConfig::default(),
-            (None, false) => return None,
-        };
-        if let Some(listen) = self.gcs_listen {
-            config.listen = listen;
-        }
-        for target in &self.gcs_target {
-            if !config.targets.contains(target) {
-                config.targets.push(*target);
-            }
-        }
-        if let Some(origin) = self.gcs_origin {
-            config.origin = Some(origin);
-        }
-        Some(config)
-    }
-}
-
 impl GcsConfig {
     pub fn validate(&self) -> Result<(), String> {
         if self.system_id == 0 {

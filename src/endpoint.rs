@@ -38,7 +38,7 @@ use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage};
 use tokio::net::UdpSocket;
 use tokio::sync::watch;
 
-use crate::simulator::{MeasuredState, Simulator};
+use auvpilot_sim::{MeasuredState, Simulator};
 
 /// The plant's MAVLink identity (component MAV_COMP_ID_IMU: where the vehicle state comes from).
 pub const PLANT_SYSTEM_ID: u8 = 1;
@@ -231,10 +231,9 @@ impl Outbox {
     }
 }
 
-/// State time of a measurement in microseconds, rounded exactly as the autopilot's
-/// `StateSample::from_measured` does.
+/// State time of a measurement in microseconds, rounded exactly as the in-process SITL does.
 pub fn time_usec_of(measured: &MeasuredState) -> u64 {
-    (measured.time_s * 1e6).round() as u64
+    crate::pilot::time_usec_from_s(measured.time_s)
 }
 
 /// The three state messages of one measurement.
@@ -764,13 +763,12 @@ impl StatsLog {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::environment::EnvironmentConfig;
-    use crate::model::PlantState;
-    use crate::vehicle::VehicleSpec;
+    use auvpilot_sim::{EnvironmentConfig, PlantState, VehicleSpec};
     use nalgebra::Vector3;
 
     fn simulator(loss: f64) -> Simulator {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("vehicles/paper_auv.toml");
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("sim/vehicles/paper_auv.toml");
         let vehicle = VehicleSpec::from_file(&path).unwrap();
         let mut environment = EnvironmentConfig::default();
         environment.noise.sample_loss_rate = loss;

@@ -9,7 +9,7 @@ use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::guidance::Reference;
-use auvpilot_sim::{rotation, wrap_angle_rad, Wrench};
+use crate::maths::{rotation, wrap_angle_rad, Wrench};
 
 pub use dlasmc::AdaptiveSmc;
 pub use pid::PidTracker;

@@ -10,7 +10,7 @@ use super::{
     TrackingError, VehicleState, AXIS_NAMES,
 };
 use crate::guidance::Reference;
-use auvpilot_sim::Wrench;
+use crate::maths::Wrench;
 
 #[derive(Debug, Clone)]
 pub struct AdaptiveSmc {

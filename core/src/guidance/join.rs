@@ -5,7 +5,7 @@
 use nalgebra::Vector3;
 
 use super::Reference;
-use auvpilot_sim::{rotation, wrap_angle_rad};
+use crate::maths::{rotation, wrap_angle_rad};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Join {

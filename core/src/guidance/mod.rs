@@ -10,7 +10,7 @@ use std::f64::consts::{FRAC_PI_2, PI, TAU};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-use auvpilot_sim::model::SinCosGrid;
+use crate::maths::SinCosGrid;
 use profile::{Progress, TrapezoidProfile};
 
 /// Desired pose, velocity and acceleration in NED: `[x m, y m, psi rad]` and derivatives.
@@ -323,7 +323,7 @@ fn unwrap_near(heading_rad: f64, near_rad: f64) -> f64 {
 }
 
 fn sf_wrap(angle_rad: f64) -> f64 {
-    auvpilot_sim::wrap_angle_rad(angle_rad)
+    crate::maths::wrap_angle_rad(angle_rad)
 }
 
 struct Builder<'a> {

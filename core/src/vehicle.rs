@@ -2,6 +2,7 @@
 
 use std::path::Path;
 
+use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 /// Errors reading or validating a vehicle description.
@@ -159,6 +160,17 @@ impl VehicleSpec {
         crate::allocation::Allocation::from_spec(&self.actuator)
             .map(|_| ())
             .map_err(|error| VehicleError::Invalid(format!("vehicle.actuator: {error}")))
+    }
+
+    /// Diagonal of the inertia matrix `M` of eq. (3), rigid body plus added mass:
+    /// `m11 = m - X_udot`, `m22 = m - Y_vdot`, `m33 = I_z - N_rdot`.
+    pub fn inertia_diag(&self) -> Vector3<f64> {
+        let h = &self.hydrodynamics;
+        Vector3::new(
+            self.mass_kg - h.x_udot,
+            self.mass_kg - h.y_vdot,
+            self.yaw_inertia_kg_m2 - h.n_rdot,
+        )
     }
 
     /// Number of actuator channels (thrusters, or 3 for the ideal wrench actuator).

@@ -16,7 +16,7 @@
 //!   [`VehicleSide::latest_step`] (the last control step: guidance sample, setpoint and
 //!   controller telemetry, for AUV_CONTROLLER_STATE and MISSION_CURRENT),
 //!   [`VehicleSide::take_events`] (failsafe entered and cleared, control errors, for STATUSTEXT);
-//!   the service runtime also hands every step to a [`crate::service::StepObserver`].
+//!   the service runtime also hands every step to its step observer.
 //!
 //! Everything here runs on state time except the watchdog, which reads the `now` it is given
 //! (the service's monotonic clock).
@@ -30,9 +30,9 @@ use crate::clock::MonoTime;
 use crate::control::{Controller, ControllerConfig, ControllerTelemetry};
 use crate::guidance::Trajectory;
 use crate::pilot::{hold_reference, Pilot, Setpoint, StateSample, StepOutput};
-use crate::service::config::LinkSettings;
 use crate::vehicle_link::{
-    Candidate, LinkCounters, LinkEncoder, Reject, StateAssembler, Watchdog, WatchdogEvent,
+    Candidate, LinkCounters, LinkEncoder, Reject, StateAssembler, StateLimits, Watchdog,
+    WatchdogEvent,
 };
 use auvpilot_dialect::auvpilot::{MavState, HEARTBEAT_DATA};
 use auvpilot_dialect::codec::MavMessage;
@@ -40,6 +40,36 @@ use auvpilot_dialect::codec::MavMessage;
 /// The flight mode, shared with the GCS link (one definition of the modes and their PX4
 /// custom-mode encoding).
 pub use crate::gcs::modes::FlightMode as Mode;
+
+/// The vehicle-link settings, checked and resolved (the service's `[vehicle_link]` table).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinkSettings {
+    pub plant: SocketAddr,
+    pub bind: SocketAddr,
+    pub state_timeout: Duration,
+    pub heartbeat_interval: Duration,
+    pub status_interval: Option<Duration>,
+    pub limits: StateLimits,
+}
+
+impl LinkSettings {
+    /// Default loss-of-state timeout, seconds.
+    pub const DEFAULT_STATE_TIMEOUT_S: f64 = 0.5;
+    /// Default heartbeat interval to the plant, seconds.
+    pub const DEFAULT_HEARTBEAT_INTERVAL_S: f64 = 1.0;
+
+    /// Defaults for a given plant address (the SITL runner's).
+    pub fn for_plant(plant: SocketAddr) -> Self {
+        LinkSettings {
+            plant,
+            bind: SocketAddr::from(([127, 0, 0, 1], 0)),
+            state_timeout: Duration::from_secs_f64(Self::DEFAULT_STATE_TIMEOUT_S),
+            heartbeat_interval: Duration::from_secs_f64(Self::DEFAULT_HEARTBEAT_INTERVAL_S),
+            status_interval: None,
+            limits: StateLimits::default(),
+        }
+    }
+}
 
 /// One control step, as it was computed.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -494,9 +524,10 @@ impl VehicleSide {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::allocation::Allocation;
     use crate::clock::{Clock, ManualClock};
-    use crate::config::Scenario;
-    use crate::sitl::RunSetup;
+    use crate::guidance::{GuidanceConfig, MissionItem};
+    use crate::vehicle::VehicleSpec;
     use crate::vehicle_link::state_messages;
     use auvpilot_dialect::codec::{decode_datagram, Encoder};
 
@@ -504,13 +535,35 @@ mod tests {
         "127.0.0.1:14560".parse().unwrap()
     }
 
+    /// The parts of the paper's scenario file the vehicle side needs.
+    #[derive(serde::Deserialize)]
+    struct PaperScenario {
+        controller: ControllerConfig,
+        guidance: GuidanceConfig,
+        mission: PaperMission,
+    }
+
+    #[derive(serde::Deserialize)]
+    struct PaperMission {
+        items: Vec<MissionItem>,
+    }
+
     fn side(clock: &ManualClock) -> VehicleSide {
-        let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-        let loaded = Scenario::load(&root.join("missions/paper_circle.toml"), &[]).unwrap();
-        let setup = RunSetup::new(&loaded).unwrap();
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let text = std::fs::read_to_string(root.join("missions/paper_circle.toml")).unwrap();
+        let paper: PaperScenario = toml::from_str(&text).unwrap();
+        let vehicle = VehicleSpec::from_file(&root.join("sim/vehicles/paper_auv.toml")).unwrap();
+        let trajectory = Trajectory::build(&paper.mission.items, &paper.guidance, 0.0, None);
+        let pilot = Pilot::new(
+            &paper.controller,
+            Allocation::from_spec(&vehicle.actuator).unwrap(),
+            vehicle.inertia_diag(),
+            trajectory,
+            paper.guidance.join_time_s,
+        );
         VehicleSide::new(
-            setup.pilot,
-            loaded.scenario.controller.clone(),
+            pilot,
+            paper.controller.clone(),
             &LinkSettings::for_plant(plant()),
             true,
             Mode::Mission,
