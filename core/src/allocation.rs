@@ -4,7 +4,7 @@
 
 use nalgebra::{SMatrix, SVector, Vector3};
 
-use crate::vehicle::ActuatorSpec;
+use serde::{Deserialize, Serialize};
 
 /// Most actuator channels a vehicle may have (HIL_ACTUATOR_CONTROLS carries 16).
 pub const MAX_THRUSTERS: usize = 8;
@@ -15,6 +15,33 @@ pub type ThrusterVector = SVector<f64, MAX_THRUSTERS>;
 pub enum AllocationError {
     #[error("the thruster configuration cannot produce surge, sway and yaw independently (rank {0} < 3)")]
     RankDeficient(usize),
+}
+
+/// How the commanded wrench reaches the water.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ActuatorSpec {
+    /// An ideal, fully actuated wrench actuator (the paper's assumption) with symmetric limits.
+    Wrench {
+        max_surge_force_n: f64,
+        max_sway_force_n: f64,
+        max_yaw_moment_nm: f64,
+    },
+    /// Horizontal thrusters at given positions and directions.
+    Thrusters { thrusters: Vec<ThrusterSpec> },
+}
+
+/// One horizontal thruster, in the body frame (x forward, y starboard).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ThrusterSpec {
+    pub name: String,
+    pub x_m: f64,
+    pub y_m: f64,
+    /// Direction of positive thrust, from the body x axis towards starboard.
+    pub angle_deg: f64,
+    pub max_forward_n: f64,
+    pub max_reverse_n: f64,
 }
 
 /// Configuration matrix `B` (wrench = B f), its pseudo-inverse, and the thrust limits.

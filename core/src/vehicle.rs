@@ -5,6 +5,10 @@ use std::path::Path;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
+// The actuator part of the description is the allocation's input, defined next to it.
+pub use crate::allocation::{ActuatorSpec, ThrusterSpec};
+use crate::allocation::{Allocation, MAX_THRUSTERS};
+
 /// Errors reading or validating a vehicle description.
 #[derive(Debug, thiserror::Error)]
 pub enum VehicleError {
@@ -43,33 +47,6 @@ pub struct Hydrodynamics {
     pub x_uu: f64,
     pub y_vv: f64,
     pub n_rr: f64,
-}
-
-/// How the commanded wrench reaches the water.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
-pub enum ActuatorSpec {
-    /// An ideal, fully actuated wrench actuator (the paper's assumption) with symmetric limits.
-    Wrench {
-        max_surge_force_n: f64,
-        max_sway_force_n: f64,
-        max_yaw_moment_nm: f64,
-    },
-    /// Horizontal thrusters at given positions and directions.
-    Thrusters { thrusters: Vec<ThrusterSpec> },
-}
-
-/// One horizontal thruster, in the body frame (x forward, y starboard).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ThrusterSpec {
-    pub name: String,
-    pub x_m: f64,
-    pub y_m: f64,
-    /// Direction of positive thrust, from the body x axis towards starboard.
-    pub angle_deg: f64,
-    pub max_forward_n: f64,
-    pub max_reverse_n: f64,
 }
 
 impl VehicleSpec {
@@ -127,11 +104,11 @@ impl VehicleSpec {
                 positive("actuator.max_yaw_moment_nm", *max_yaw_moment_nm)?;
             }
             ActuatorSpec::Thrusters { thrusters } => {
-                if thrusters.is_empty() || thrusters.len() > crate::allocation::MAX_THRUSTERS {
+                if thrusters.is_empty() || thrusters.len() > MAX_THRUSTERS {
                     return Err(VehicleError::Invalid(format!(
                         "vehicle.actuator.thrusters has {} entries: must be 1 to {}",
                         thrusters.len(),
-                        crate::allocation::MAX_THRUSTERS
+                        MAX_THRUSTERS
                     )));
                 }
                 for (index, thruster) in thrusters.iter().enumerate() {
@@ -157,7 +134,7 @@ impl VehicleSpec {
                 }
             }
         }
-        crate::allocation::Allocation::from_spec(&self.actuator)
+        Allocation::from_spec(&self.actuator)
             .map(|_| ())
             .map_err(|error| VehicleError::Invalid(format!("vehicle.actuator: {error}")))
     }
