@@ -31,20 +31,20 @@ use std::ops::Range;
 use std::time::{Duration, Instant};
 
 use auvpilot_dialect::auvpilot::{
-    MavAutopilot, MavModeFlag, MavState, MavType, ATTITUDE_DATA, AUV_STATE_DATA,
-    AUV_WRENCH_SETPOINT_DATA, HEARTBEAT_DATA, HIL_ACTUATOR_CONTROLS_DATA, LOCAL_POSITION_NED_DATA,
+    MavAutopilot, MavModeFlag, MavState, MavType, AUV_WRENCH_SETPOINT_DATA, HEARTBEAT_DATA,
+    HIL_ACTUATOR_CONTROLS_DATA,
 };
 use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage};
 use tokio::net::UdpSocket;
 use tokio::sync::watch;
 
+use crate::pilot::StateSample;
+use crate::vehicle_link::{state_messages, time_usec_from_s, CONTROL_CHANNELS};
 use auvpilot_sim::{MeasuredState, Simulator};
 
 /// The plant's MAVLink identity (component MAV_COMP_ID_IMU: where the vehicle state comes from).
 pub const PLANT_SYSTEM_ID: u8 = 1;
 pub const PLANT_COMPONENT_ID: u8 = 200;
-/// Actuator channels of HIL_ACTUATOR_CONTROLS.
-pub const CONTROL_CHANNELS: usize = 16;
 
 /// How the plant advances.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -231,44 +231,20 @@ impl Outbox {
     }
 }
 
-/// State time of a measurement in microseconds, rounded exactly as the in-process SITL does.
-pub fn time_usec_of(measured: &MeasuredState) -> u64 {
-    crate::pilot::time_usec_from_s(measured.time_s)
-}
-
-/// The three state messages of one measurement.
-pub fn state_messages(measured: &MeasuredState) -> [MavMessage; 3] {
-    let time_usec = time_usec_of(measured);
-    let time_boot_ms = (time_usec / 1000) as u32;
-    [
-        MavMessage::AUV_STATE(AUV_STATE_DATA {
-            time_usec,
-            x: measured.north_m,
-            y: measured.east_m,
-            yaw: measured.yaw_rad,
-            vx: measured.north_velocity_m_s,
-            vy: measured.east_velocity_m_s,
-            yawspeed: measured.yaw_rate_rad_s,
-        }),
-        MavMessage::ATTITUDE(ATTITUDE_DATA {
-            time_boot_ms,
-            roll: 0.0,
-            pitch: 0.0,
-            yaw: measured.yaw_rad as f32,
-            rollspeed: 0.0,
-            pitchspeed: 0.0,
-            yawspeed: measured.yaw_rate_rad_s as f32,
-        }),
-        MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
-            time_boot_ms,
-            x: measured.north_m as f32,
-            y: measured.east_m as f32,
-            z: 0.0,
-            vx: measured.north_velocity_m_s as f32,
-            vy: measured.east_velocity_m_s as f32,
-            vz: 0.0,
-        }),
-    ]
+/// The state sample the vehicle link carries for one measurement: the time in whole
+/// microseconds, rounded as the link's [`time_usec_from_s`] does. The in-process SITL passes
+/// this very struct, so a socket is the only difference between the transports.
+#[inline]
+pub fn state_sample(measured: &MeasuredState) -> StateSample {
+    StateSample {
+        time_usec: time_usec_from_s(measured.time_s),
+        north_m: measured.north_m,
+        east_m: measured.east_m,
+        yaw_rad: measured.yaw_rad,
+        north_velocity_m_s: measured.north_velocity_m_s,
+        east_velocity_m_s: measured.east_velocity_m_s,
+        yaw_rate_rad_s: measured.yaw_rate_rad_s,
+    }
 }
 
 fn plant_heartbeat() -> MavMessage {
@@ -596,12 +572,13 @@ impl SimCore {
         let lost = self.simulator.environment.sample_lost();
         // The first sample always goes through: there is nothing to hold yet.
         self.current_lost = lost && self.held.is_some();
-        self.state_time_usec = Some(time_usec_of(&measured));
+        let sample = state_sample(&measured);
+        self.state_time_usec = Some(sample.time_usec);
         if self.current_lost {
             self.counters.samples_lost += 1;
         } else {
             self.state_datagram.clear();
-            for msg in state_messages(&measured) {
+            for msg in state_messages(&sample) {
                 self.encoder.encode(&msg, &mut self.state_datagram);
             }
         }

@@ -13,10 +13,11 @@ use nalgebra::{Matrix3, Vector3};
 
 use crate::config::LoadedScenario;
 use crate::control::{pose_error, ControlError, TrackingError, VehicleState};
+use crate::endpoint::state_sample;
 use crate::guidance::Reference;
-use crate::pilot::{time_usec_from_s, Pilot, StateSample, StepOutput};
+use crate::pilot::{Pilot, StepOutput};
 use auvpilot_core::maths::rotation;
-use auvpilot_sim::{MeasuredState, PlantState, Simulator, VehicleError};
+use auvpilot_sim::{PlantState, Simulator, VehicleError};
 use metrics::MetricsAccumulator;
 use report::{Report, ReportHeader, TraceRow};
 
@@ -151,21 +152,6 @@ fn lumped_disturbance(
     );
     rotation_rate * truth.nu_body + rotation(yaw) * unforced.nu_body - reference.eta_ddot
         + tracking.error_rate * lambda
-}
-
-/// The state sample the vehicle link carries for one measurement (time rounded to whole
-/// microseconds exactly as AUV_STATE carries it).
-#[inline]
-pub fn state_sample(measured: &MeasuredState) -> StateSample {
-    StateSample {
-        time_usec: time_usec_from_s(measured.time_s),
-        north_m: measured.north_m,
-        east_m: measured.east_m,
-        yaw_rad: measured.yaw_rad,
-        north_velocity_m_s: measured.north_velocity_m_s,
-        east_velocity_m_s: measured.east_velocity_m_s,
-        yaw_rate_rad_s: measured.yaw_rate_rad_s,
-    }
 }
 
 /// Options of one run.

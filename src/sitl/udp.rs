@@ -38,6 +38,7 @@ use crate::service::{
     run_service, LinkReport, RuntimeOptions, StepObserver as ServiceStepObserver, StepRecord,
     VehicleSide,
 };
+use crate::vehicle_link::time_usec_from_s;
 use auvpilot_sim::Simulator;
 
 /// How the plant advances in a UDP run.
@@ -105,7 +106,7 @@ impl Pairing {
 
     /// Before the first setpoint (real time only): zero thrust against the reference.
     fn no_setpoint_yet(&self, time_s: f64) -> Entry {
-        let time_usec = (time_s * 1e6).round() as u64;
+        let time_usec = time_usec_from_s(time_s);
         Entry {
             time_usec,
             output: StepOutput {

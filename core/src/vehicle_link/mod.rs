@@ -27,6 +27,9 @@ use auvpilot_dialect::auvpilot::{
 use auvpilot_dialect::codec::{decode_datagram, Encoder, MavHeader, MavMessage};
 
 pub use watchdog::{Watchdog, WatchdogEvent};
+// The wire's units, defined next to the structs they fill: both ends of the link (the service
+// and the simulator endpoint) and the in-process SITL take them from here.
+pub use crate::pilot::{time_usec_from_s, CONTROL_CHANNELS};
 
 /// The autopilot's MAVLink identity on the vehicle link.
 pub const AUTOPILOT_SYSTEM_ID: u8 = 1;
