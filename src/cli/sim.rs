@@ -11,8 +11,8 @@ use nalgebra::Vector3;
 
 use auvpilot::config::Scenario;
 use auvpilot::endpoint::{run_endpoint, EndpointConfig, Pacing, SimCore};
-use auvpilot::service::shutdown_signal;
 use auvpilot_sim::{EnvironmentConfig, PlantState, Simulator, VehicleSpec};
+use tracing::Instrument;
 
 #[derive(Debug, Args)]
 pub struct SimArgs {
@@ -124,40 +124,37 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
     };
     let mut core = SimCore::new(simulator, config, Instant::now())?;
 
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()?;
-    runtime.block_on(async {
+    auvpilot::runtime::current_thread()?.block_on(async {
         let socket = tokio::net::UdpSocket::bind(args.listen)
             .await
             .with_context(|| format!("binding {}", args.listen))?;
         let local = socket.local_addr()?;
-        let signals = shutdown_signal()?;
-        let (stop, mut shutdown) = tokio::sync::watch::channel(false);
-        tokio::spawn(async move {
-            signals.await;
-            let _ = stop.send(true);
-        });
+        let mut shutdown = auvpilot::runtime::shutdown_on_signals()?;
         {
             let mut stdout = std::io::stdout().lock();
             writeln!(stdout, "listening on {local}")?;
             stdout.flush()?;
         }
         let span = tracing::info_span!("sim", %local);
-        let _entered = span.enter();
-        tracing::info!(
-            plant = %setup.name,
-            vehicle = %setup.vehicle.name,
-            pacing = ?pacing,
-            dt_s,
-            "simulator endpoint ready"
-        );
-        run_endpoint(&socket, &mut core, &mut (), &mut shutdown).await;
-        tracing::info!(
-            time_s = core.simulator().time_s(),
-            "sim stats: {}",
-            core.counters()
-        );
+        span.in_scope(|| {
+            tracing::info!(
+                plant = %setup.name,
+                vehicle = %setup.vehicle.name,
+                pacing = ?pacing,
+                dt_s,
+                "simulator endpoint ready"
+            )
+        });
+        run_endpoint(&socket, &mut core, &mut (), &mut shutdown)
+            .instrument(span.clone())
+            .await;
+        span.in_scope(|| {
+            tracing::info!(
+                time_s = core.simulator().time_s(),
+                "sim stats: {}",
+                core.counters()
+            )
+        });
         anyhow::Ok(())
     })
 }

@@ -18,6 +18,7 @@ use std::time::Duration;
 
 use tokio::net::UdpSocket;
 use tokio::sync::watch;
+use tracing::Instrument;
 
 use crate::clock::{Clock, MonoTime, SystemClock};
 use crate::vehicle_link::LinkCounters;
@@ -123,10 +124,26 @@ pub async fn run_service<C: Clock, O: StepObserver>(
     observer: &mut O,
     shutdown: &mut watch::Receiver<bool>,
     options: &RuntimeOptions,
+    gcs: Option<&mut gcs_link::GcsEdge>,
+) -> LinkReport {
+    // Instrumented, not entered: the span covers this future's polls only, so that what runs
+    // beside it in the same task (the simulator in the UDP SITL) logs under its own name.
+    let span = tracing::info_span!("vehicle_link", plant = %side.plant());
+    service_loop(socket, side, clock, observer, shutdown, options, gcs)
+        .instrument(span)
+        .await
+}
+
+/// The loop of [`run_service`], inside its span.
+async fn service_loop<C: Clock, O: StepObserver>(
+    socket: &UdpSocket,
+    side: &mut VehicleSide,
+    clock: &C,
+    observer: &mut O,
+    shutdown: &mut watch::Receiver<bool>,
+    options: &RuntimeOptions,
     mut gcs: Option<&mut gcs_link::GcsEdge>,
 ) -> LinkReport {
-    let span = tracing::info_span!("vehicle_link", plant = %side.plant());
-    let _entered = span.enter();
     let plant = side.plant();
     let mut buffer = vec![0u8; 65_536];
     let mut latency = LatencyHistogram::new();
@@ -330,21 +347,6 @@ fn log_status(side: &VehicleSide) {
     }
 }
 
-/// Registers for SIGINT and SIGTERM at once (so that a signal that comes before the first
-/// await is not lost) and returns a future that resolves on the first of them. Needs a tokio
-/// runtime.
-pub fn shutdown_signal() -> std::io::Result<impl std::future::Future<Output = ()>> {
-    use tokio::signal::unix::{signal, SignalKind};
-    let mut interrupt = signal(SignalKind::interrupt())?;
-    let mut terminate = signal(SignalKind::terminate())?;
-    Ok(async move {
-        tokio::select! {
-            _ = interrupt.recv() => tracing::info!("SIGINT: shutting down"),
-            _ = terminate.recv() => tracing::info!("SIGTERM: shutting down"),
-        }
-    })
-}
-
 /// `auvpilot serve`: binds the vehicle-link socket, prints its address on stdout, and runs
 /// until SIGINT/SIGTERM.
 pub fn serve(loaded: &LoadedServiceConfig) -> Result<LinkReport, ServiceError> {
@@ -356,20 +358,12 @@ pub fn serve_with_gcs(
     loaded: &LoadedServiceConfig,
     gcs: Option<crate::gcs::GcsConfig>,
 ) -> Result<LinkReport, ServiceError> {
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()?;
-    runtime.block_on(async {
+    crate::runtime::current_thread()?.block_on(async {
         let socket = UdpSocket::bind(loaded.link.bind).await?;
         let local = socket.local_addr()?;
         let clock = SystemClock::new();
         let mut side = vehicle_side_for(loaded, clock.now())?;
-        let (stop, mut shutdown) = watch::channel(false);
-        let signals = shutdown_signal()?;
-        tokio::spawn(async move {
-            signals.await;
-            let _ = stop.send(true);
-        });
+        let mut shutdown = crate::runtime::shutdown_on_signals()?;
         {
             let mut stdout = std::io::stdout().lock();
             writeln!(

@@ -22,6 +22,7 @@ use std::time::{Duration, Instant};
 use nalgebra::Vector3;
 use tokio::net::UdpSocket;
 use tokio::sync::watch;
+use tracing::Instrument;
 
 use super::report::{Report, ReportHeader};
 use super::{RunOptions, RunOutcome, RunRecorder, RunSetup, SitlError};
@@ -230,10 +231,7 @@ pub fn run_udp_with_gcs(
     )
     .map_err(|error| SitlError::Transport(error.to_string()))?;
 
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .map_err(transport("tokio runtime"))?;
+    let runtime = crate::runtime::current_thread().map_err(transport("tokio runtime"))?;
     let started = Instant::now();
     let service = runtime.block_on(async {
         let localhost = SocketAddr::from(([127, 0, 0, 1], 0));
@@ -297,7 +295,9 @@ pub fn run_udp_with_gcs(
         let mut service_side = ServiceSide(Rc::clone(&pairing));
         let runtime_options = RuntimeOptions::default();
         let sim = async {
-            run_endpoint(&sim_socket, &mut core, &mut plant_side, &mut sim_shutdown).await;
+            run_endpoint(&sim_socket, &mut core, &mut plant_side, &mut sim_shutdown)
+                .instrument(tracing::info_span!("sim", local = %plant))
+                .await;
             let _ = stop_service.send(true);
         };
         let service = run_service(
