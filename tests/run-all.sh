@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Every test of auvpilot, from a fresh clone: the Rust suite (cargo nextest, release build, real
+# Every check of auvpilot, from a fresh clone: `cargo fmt --check`, clippy with warnings as
+# errors, the Rust suite (cargo nextest, release build, real
 # binaries and loopback sockets) and the Python suite against the real ground clients (pymavlink,
 # MAVSDK), installed at pinned versions into .venv. A missing tool fails the run.
 set -euo pipefail
@@ -14,6 +15,15 @@ if [ ! -x .venv/bin/python ]; then
     python3 -m venv .venv
 fi
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
+
+if ! cargo fmt --version >/dev/null 2>&1 || ! cargo clippy --version >/dev/null 2>&1; then
+    echo "rustfmt or clippy not found: installing them" >&2
+    rustup component add rustfmt clippy
+fi
+
+# Formatting and lints first: cheap, and a red CI names them before the long suite runs.
+cargo fmt --all --check
+cargo clippy --workspace --all-targets -- -D warnings
 
 cargo nextest run --release --workspace --no-fail-fast
 
