@@ -562,7 +562,7 @@ pub fn seeds() -> Vec<(&'static str, String, Vec<u8>)> {
         target_component: 1,
         ..Default::default()
     }));
-    let mut v1 = mavlink_core::MAVLinkV1MessageRaw::new();
+    let mut v1 = auvpilot_dialect::mavlink_core::MAVLinkV1MessageRaw::new();
     v1.serialize_message(
         auvpilot_dialect::codec::MavHeader::default(),
         &MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()),

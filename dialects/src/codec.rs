@@ -374,13 +374,15 @@ pub fn decode_datagram(bytes: &[u8], signing: Option<&Signing>) -> DecodeOutcome
     for frame in &scan.frames {
         let header = frame_header(frame);
         let message_id = frame.message_id();
-        if let (Some(signing), Some(now)) = (signing, now) {
-            if let Err(cause) = signing.lock().verify(frame, now) {
-                outcome
-                    .rejected
-                    .push(Rejection::from_cause(cause, header, message_id));
-                continue;
-            }
+        let verdict = match (signing, now) {
+            (Some(signing), Some(now)) => signing.lock().verify(frame, now).map(|_| ()),
+            _ => Ok(()),
+        };
+        if let Err(cause) = verdict {
+            outcome
+                .rejected
+                .push(Rejection::from_cause(cause, header, message_id));
+            continue;
         }
         match parse_frame(frame) {
             Ok(msg) => outcome.frames.push((header, msg)),

@@ -2,6 +2,8 @@ use super::store::MemoryTimestampStore;
 use super::*;
 use auvpilot_dialect::auvpilot::{HEARTBEAT_DATA, RADIO_STATUS_DATA};
 use auvpilot_dialect::codec::Encoder;
+use auvpilot_dialect::signing::SigningPolicy;
+use std::path::Path;
 use std::sync::{Arc, Mutex};
 
 const KEY: [u8; 32] = [0x42; 32];

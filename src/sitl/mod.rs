@@ -13,9 +13,11 @@ use nalgebra::{Matrix3, Vector3};
 
 use crate::config::LoadedScenario;
 use crate::control::{pose_error, ControlError, TrackingError, VehicleState};
-use crate::guidance::{Reference, Trajectory};
-use crate::pilot::{Pilot, StateSample, StepOutput};
-use auvpilot_sim::{rotation, PlantState, Simulator, VehicleError};
+use crate::endpoint::state_sample;
+use crate::guidance::Reference;
+use crate::pilot::{Pilot, StepOutput};
+use auvpilot_core::maths::rotation;
+use auvpilot_sim::{PlantState, Simulator, VehicleError};
 use metrics::MetricsAccumulator;
 use report::{Report, ReportHeader, TraceRow};
 
@@ -56,20 +58,7 @@ impl RunSetup {
             initial,
             scenario.run.dt_s,
         )?;
-        let transit_from = scenario.guidance.transit.then_some(initial.eta_ned);
-        let trajectory = Trajectory::build(
-            &scenario.mission.items,
-            &scenario.guidance,
-            0.0,
-            transit_from,
-        );
-        let pilot = Pilot::new(
-            &scenario.controller,
-            simulator.allocation.clone(),
-            simulator.plant.inertia_diag,
-            trajectory,
-            scenario.guidance.join_time_s,
-        );
+        let pilot = loaded.pilot()?;
         let steps = (scenario.run.duration_s / scenario.run.dt_s).round() as u64;
         Ok(RunSetup {
             simulator,
@@ -197,7 +186,7 @@ pub fn run_inprocess(
         // A lost sample never reaches the controller: the thrusters hold the last setpoint.
         // (The pilot's output is written straight into `held`: no further copies per step.)
         if !lost || held.is_none() {
-            held = Some(pilot.step(&StateSample::from_measured(&measured))?);
+            held = Some(pilot.step(&state_sample(&measured))?);
         }
         let Some(output) = &held else {
             unreachable!("a setpoint is held from the first step on")

@@ -22,11 +22,15 @@ use std::time::{Duration, Instant};
 use nalgebra::Vector3;
 use tokio::net::UdpSocket;
 use tokio::sync::watch;
+use tracing::Instrument;
 
 use super::report::{Report, ReportHeader};
 use super::{RunOptions, RunOutcome, RunRecorder, RunSetup, SitlError};
 use crate::clock::{Clock, SystemClock};
 use crate::config::LoadedScenario;
+use crate::endpoint::{
+    run_endpoint, EndpointConfig, EndpointCounters, Pacing, SimCore, StepInfo, StepObserver,
+};
 use crate::guidance::Trajectory;
 use crate::pilot::{Setpoint, StepOutput};
 use crate::service::config::LinkSettings;
@@ -35,9 +39,7 @@ use crate::service::{
     run_service, LinkReport, RuntimeOptions, StepObserver as ServiceStepObserver, StepRecord,
     VehicleSide,
 };
-use auvpilot_sim::endpoint::{
-    run_endpoint, EndpointConfig, EndpointCounters, Pacing, SimCore, StepInfo, StepObserver,
-};
+use crate::vehicle_link::time_usec_from_s;
 use auvpilot_sim::Simulator;
 
 /// How the plant advances in a UDP run.
@@ -105,7 +107,7 @@ impl Pairing {
 
     /// Before the first setpoint (real time only): zero thrust against the reference.
     fn no_setpoint_yet(&self, time_s: f64) -> Entry {
-        let time_usec = (time_s * 1e6).round() as u64;
+        let time_usec = time_usec_from_s(time_s);
         Entry {
             time_usec,
             output: StepOutput {
@@ -247,10 +249,7 @@ pub fn run_udp_with_links(
         core.set_signing(Some(signing_for(key)));
     }
 
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .map_err(transport("tokio runtime"))?;
+    let runtime = crate::runtime::current_thread().map_err(transport("tokio runtime"))?;
     let started = Instant::now();
     let service = runtime.block_on(async {
         let localhost = SocketAddr::from(([127, 0, 0, 1], 0));
@@ -311,7 +310,7 @@ pub fn run_udp_with_links(
             // A ground-station-driven run lasts until it is stopped: SIGINT/SIGTERM stop the
             // plant, which stops the service the usual way (thrusters to zero, the GCS link's
             // counters logged, its signing timestamp stored, its flight log flushed).
-            let signals = crate::service::shutdown_signal().map_err(transport("signals"))?;
+            let signals = crate::runtime::shutdown_signal().map_err(transport("signals"))?;
             tokio::spawn(async move {
                 signals.await;
                 let _ = stop_sim.send(true);
@@ -330,7 +329,9 @@ pub fn run_udp_with_links(
         let mut service_side = ServiceSide(Rc::clone(&pairing));
         let runtime_options = RuntimeOptions::default();
         let sim = async {
-            run_endpoint(&sim_socket, &mut core, &mut plant_side, &mut sim_shutdown).await;
+            run_endpoint(&sim_socket, &mut core, &mut plant_side, &mut sim_shutdown)
+                .instrument(tracing::info_span!("sim", local = %plant))
+                .await;
             let _ = stop_service.send(true);
         };
         let service = run_service(
