@@ -1,4 +1,4 @@
-//! The improvements of `shared/spec/beyond.md`, held to its numbers: DL-ASMC+ and CI-DL-ASMC on
+//! The improvements of `docs/controller.md` ("Beyond the paper"), held to its reference figures: DL-ASMC+ and CI-DL-ASMC on
 //! the paper scenario with the join on, stability at dt = 10 ms where the paper's law diverges,
 //! the stress case, and seeded measurement noise and state-sample loss.
 
@@ -59,7 +59,7 @@ fn assert_within_2_percent(what: &str, values: [f64; 3], targets: [f64; 3]) {
         let relative = (values[axis] - targets[axis]).abs() / targets[axis];
         assert!(
             relative <= 0.02,
-            "{what} on {}: {} is {:.1}% from beyond.md's {}",
+            "{what} on {}: {} is {:.1}% from the reference figure {}",
             AXES[axis],
             values[axis],
             100.0 * relative,
@@ -76,7 +76,7 @@ const MAX_TV: [f64; 3] = [6.0; 3];
 #[test]
 fn dlasmc_plus_matches_the_rebuild_with_smooth_bounded_effort() {
     let report = run("dlasmc+", &[]).expect("dlasmc+ finishes");
-    // beyond.md, "What the rebuild measured", DL-ASMC+.
+    // docs/controller.md, "Reference figures", dlasmc+.
     assert_within_2_percent("mean |e|", mean_errors(&report), [0.0398, 0.0472, 0.0320]);
     assert_within_2_percent("max |e|", max_errors(&report), [0.1117, 0.1035, 0.1312]);
     assert_at_most("TV of tau", report.chattering_tv_per_s, MAX_TV);
@@ -148,7 +148,7 @@ fn improved_laws_stay_stable_at_10_ms() {
 
 #[test]
 fn ci_dlasmc_holds_under_inertia_error_and_current() {
-    // beyond.md's first stress case: the controller's inertia 1.3 M, 0.5 m/s current north.
+    // The first stress case of docs/controller.md: the controller's inertia 1.3 M, 0.5 m/s current north.
     let report = run(
         "ci-dlasmc",
         &[

@@ -266,7 +266,7 @@ fn an_unknown_key_and_a_bad_shard_are_named() {
 
 #[test]
 fn the_example_campaign_covers_the_spec_stress_cases() {
-    // Parsed and expanded only (running it takes half a minute): the stress cases of beyond.md
+    // Parsed and expanded only (running it takes half a minute): the stress cases of docs/controller.md
     // are among its runs, for the four controllers.
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("missions/campaign_robustness.toml");
     let plan = auvpilot::campaign::CampaignPlan::load(&path, &[]).expect("the example loads");

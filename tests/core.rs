@@ -1,4 +1,4 @@
-//! The control core against the equations of `shared/spec/controller.md` and the paper's numbers.
+//! The control core against the equations of `docs/controller.md` and the paper's numbers.
 
 use std::path::Path;
 

@@ -1,6 +1,6 @@
 //! The injected monotonic clock.
 //!
-//! Vehicle-side logic runs on the time the state messages carry (DESIGN.md, "Time"). The one
+//! Vehicle-side logic runs on the time the state messages carry (docs/architecture.md, "Time"). The one
 //! exception is the loss-of-state watchdog, since state time stops when the state stops; it
 //! (and, later, the GCS link's protocol timers) reads the wall clock through [`Clock`], so that
 //! tests can drive it with a [`ManualClock`] instead of sleeping.

@@ -5,7 +5,7 @@
 //! vehicle-link UDP socket, the timer that drives the watchdog and the heartbeat, the log, and the
 //! graceful shutdown (a `watch` channel set by SIGINT/SIGTERM: thrusters to zero, then return).
 //!
-//! The GCS link (issue 4) joins as one more branch of the `select!` in [`run_vehicle_link`]'s
+//! The GCS link joins as one more branch of the `select!` in [`run_vehicle_link`]'s
 //! loop (its own socket, same task, same `&mut VehicleSide`), through the methods documented in
 //! [`vehicle_side`].
 

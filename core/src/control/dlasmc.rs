@@ -1,5 +1,5 @@
 //! The sliding-mode family: the paper's dual-layer adaptive SMC (eqs. (14)-(43)), its two
-//! improvements of `shared/spec/beyond.md` (implicit first layer; conditional integrator) and
+//! improvements of `docs/controller.md` (implicit first layer; conditional integrator) and
 //! the fixed-gain SMC. One struct, since they share the surface, the wrench mapping and the
 //! discretisation; the kind selects the gain law.
 
@@ -109,7 +109,7 @@ impl AdaptiveSmc {
                 ControllerKind::Dlasmc => gain.zip_zip_map(&rate, &gain_error, |k, rate, error| {
                     k - dt_s * rate * sign(error)
                 }),
-                // The same law by backward Euler with k* held over the step (beyond.md).
+                // The same law by backward Euler with k* held over the step (docs/controller.md).
                 _ => gain.zip_zip_map(&rate, &gain_error, |k, rate, error| {
                     k - error.clamp(-rate * dt_s, rate * dt_s)
                 }),

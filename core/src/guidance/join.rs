@@ -1,4 +1,4 @@
-//! The join of `shared/spec/beyond.md`: a reference that starts at the vehicle's pose and
+//! The join of `docs/controller.md`: a reference that starts at the vehicle's pose and
 //! velocity and blends onto the trajectory over `T_j` with a quintic per axis, so that
 //! `e(0) = e_dot(0) = 0` and no start-up spike is asked of the thrusters.
 

@@ -1,0 +1,39 @@
+//! The one bootstrap every socket-owning command shares (`serve`, `sim`, the UDP SITL): a
+//! current-thread tokio runtime, so that a lockstep round trip stays on one core, and the
+//! shutdown channel that SIGINT and SIGTERM set.
+
+use tokio::sync::watch;
+
+/// A current-thread runtime with I/O and timers.
+pub fn current_thread() -> std::io::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+}
+
+/// Registers for SIGINT and SIGTERM at once (so that a signal that comes before the first
+/// await is not lost) and returns a future that resolves on the first of them. Needs a tokio
+/// runtime.
+pub fn shutdown_signal() -> std::io::Result<impl std::future::Future<Output = ()>> {
+    use tokio::signal::unix::{signal, SignalKind};
+    let mut interrupt = signal(SignalKind::interrupt())?;
+    let mut terminate = signal(SignalKind::terminate())?;
+    Ok(async move {
+        tokio::select! {
+            _ = interrupt.recv() => tracing::info!("SIGINT: shutting down"),
+            _ = terminate.recv() => tracing::info!("SIGTERM: shutting down"),
+        }
+    })
+}
+
+/// The shutdown channel of a command: turns true on SIGINT or SIGTERM (a task on the current
+/// runtime waits for them). Needs a tokio runtime.
+pub fn shutdown_on_signals() -> std::io::Result<watch::Receiver<bool>> {
+    let signals = shutdown_signal()?;
+    let (stop, shutdown) = watch::channel(false);
+    tokio::spawn(async move {
+        signals.await;
+        let _ = stop.send(true);
+    });
+    Ok(shutdown)
+}
