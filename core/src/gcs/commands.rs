@@ -8,7 +8,9 @@ use std::time::Duration;
 
 use crate::clock::MonoTime;
 
-use auvpilot_dialect::auvpilot::{MavResult, MavSeverity, MESSAGE_INTERVAL_DATA};
+use auvpilot_dialect::auvpilot::{
+    MavCmd, MavModeFlag, MavResult, MavSeverity, MESSAGE_INTERVAL_DATA,
+};
 use auvpilot_dialect::codec::MavMessage;
 
 use super::modes::FlightMode;
@@ -16,17 +18,19 @@ use super::telemetry::{IntervalSetting, Stream};
 use super::wire::RawCommand;
 use super::{Datagrams, Gcs, Outbox, Refusal, VehicleControl};
 
-pub const CMD_DO_SET_MODE: u16 = 176;
-pub const CMD_DO_SET_MISSION_CURRENT: u16 = 224;
-pub const CMD_MISSION_START: u16 = 300;
-pub const CMD_COMPONENT_ARM_DISARM: u16 = 400;
-pub const CMD_GET_MESSAGE_INTERVAL: u16 = 510;
-pub const CMD_SET_MESSAGE_INTERVAL: u16 = 511;
-pub const CMD_REQUEST_MESSAGE: u16 = 512;
-pub const CMD_REQUEST_AUTOPILOT_CAPABILITIES: u16 = 520;
+// The commands we answer, as the raw u16 a command frame carries (commands the dialect's
+// `MavCmd` does not know must still be acknowledged, so matching happens on the number).
+pub const CMD_DO_SET_MODE: u16 = MavCmd::MAV_CMD_DO_SET_MODE as u16;
+pub const CMD_DO_SET_MISSION_CURRENT: u16 = MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT as u16;
+pub const CMD_MISSION_START: u16 = MavCmd::MAV_CMD_MISSION_START as u16;
+pub const CMD_COMPONENT_ARM_DISARM: u16 = MavCmd::MAV_CMD_COMPONENT_ARM_DISARM as u16;
+pub const CMD_GET_MESSAGE_INTERVAL: u16 = MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL as u16;
+pub const CMD_SET_MESSAGE_INTERVAL: u16 = MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL as u16;
+pub const CMD_REQUEST_MESSAGE: u16 = MavCmd::MAV_CMD_REQUEST_MESSAGE as u16;
+pub const CMD_REQUEST_AUTOPILOT_CAPABILITIES: u16 =
+    MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES as u16;
 
-/// MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.
-const CUSTOM_MODE_ENABLED: u8 = 1;
+const CUSTOM_MODE_ENABLED: u8 = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits();
 
 impl Gcs {
     pub(super) fn on_command(

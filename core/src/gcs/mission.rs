@@ -15,7 +15,7 @@ use std::time::Duration;
 use crate::clock::MonoTime;
 
 use auvpilot_dialect::auvpilot::{
-    MavMissionResult, MavMissionType, MISSION_ACK_DATA, MISSION_COUNT_DATA,
+    MavCmd, MavFrame, MavMissionResult, MavMissionType, MISSION_ACK_DATA, MISSION_COUNT_DATA,
     MISSION_REQUEST_INT_DATA,
 };
 use auvpilot_dialect::codec::MavMessage;
@@ -26,19 +26,21 @@ use crate::guidance::{Direction, MissionItem};
 use super::wire::{RawMissionItem, ReceivedItem};
 use super::Outbox;
 
-pub const CMD_NAV_WAYPOINT: u16 = 16;
-pub const CMD_NAV_LOITER_TURNS: u16 = 18;
-pub const CMD_DO_CHANGE_SPEED: u16 = 178;
+// Raw numbers as the item frames carry them: items whose command or frame the dialect's enums do
+// not know must still be refused with the right MAV_MISSION_RESULT, so matching is on the number.
+pub const CMD_NAV_WAYPOINT: u16 = MavCmd::MAV_CMD_NAV_WAYPOINT as u16;
+pub const CMD_NAV_LOITER_TURNS: u16 = MavCmd::MAV_CMD_NAV_LOITER_TURNS as u16;
+pub const CMD_DO_CHANGE_SPEED: u16 = MavCmd::MAV_CMD_DO_CHANGE_SPEED as u16;
 
-pub const FRAME_GLOBAL: u8 = 0;
-pub const FRAME_LOCAL_NED: u8 = 1;
-pub const FRAME_MISSION: u8 = 2;
-pub const FRAME_GLOBAL_RELATIVE_ALT: u8 = 3;
-pub const FRAME_GLOBAL_INT: u8 = 5;
-pub const FRAME_GLOBAL_RELATIVE_ALT_INT: u8 = 6;
+pub const FRAME_GLOBAL: u8 = MavFrame::MAV_FRAME_GLOBAL as u8;
+pub const FRAME_LOCAL_NED: u8 = MavFrame::MAV_FRAME_LOCAL_NED as u8;
+pub const FRAME_MISSION: u8 = MavFrame::MAV_FRAME_MISSION as u8;
+pub const FRAME_GLOBAL_RELATIVE_ALT: u8 = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT as u8;
+pub const FRAME_GLOBAL_INT: u8 = MavFrame::MAV_FRAME_GLOBAL_INT as u8;
+pub const FRAME_GLOBAL_RELATIVE_ALT_INT: u8 = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT as u8;
 
-pub const TYPE_MISSION: u8 = 0;
-pub const TYPE_ALL: u8 = 255;
+pub const TYPE_MISSION: u8 = MavMissionType::MAV_MISSION_TYPE_MISSION as u8;
+pub const TYPE_ALL: u8 = MavMissionType::MAV_MISSION_TYPE_ALL as u8;
 
 /// Most items a mission may have.
 pub const MAX_ITEMS: u16 = 1000;
@@ -321,7 +323,7 @@ fn mission_type_enum(value: u8) -> MavMissionType {
     match value {
         1 => MavMissionType::MAV_MISSION_TYPE_FENCE,
         2 => MavMissionType::MAV_MISSION_TYPE_RALLY,
-        255 => MavMissionType::MAV_MISSION_TYPE_ALL,
+        TYPE_ALL => MavMissionType::MAV_MISSION_TYPE_ALL,
         _ => MavMissionType::MAV_MISSION_TYPE_MISSION,
     }
 }

@@ -229,6 +229,17 @@ pub struct GcsStats {
     pub ignored: u64,
 }
 
+/// How far mission progress has been reported to the ground stations.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct Reported {
+    /// The mission run it belongs to (each start or resume is a new run; 0: none yet).
+    run: u32,
+    /// The next item to report with MISSION_ITEM_REACHED.
+    next: u16,
+    /// "mission complete" was announced.
+    finished: bool,
+}
+
 /// The GCS side of the service.
 pub struct Gcs {
     config: GcsConfig,
@@ -237,8 +248,8 @@ pub struct Gcs {
     mission: MissionProtocol,
     tunables: Tunables,
     snapshot: VehicleSnapshot,
-    /// Mission progress already reported (run, next seq to report as reached, finished).
-    reported: (u32, u16, bool),
+    /// Mission progress already reported.
+    reported: Reported,
     /// Where a MISSION mode entered by DO_SET_MODE resumes.
     resume_seq: u16,
     statustext_id: u16,
@@ -267,7 +278,7 @@ impl Gcs {
             mission,
             tunables,
             snapshot: VehicleSnapshot::default(),
-            reported: (0, 0, false),
+            reported: Reported::default(),
             resume_seq: 0,
             statustext_id: 0,
             stats: GcsStats::default(),
@@ -651,7 +662,11 @@ impl Gcs {
         if progress.run == 0 {
             return;
         }
-        let (run, mut next, mut finished) = self.reported;
+        let Reported {
+            run,
+            mut next,
+            mut finished,
+        } = self.reported;
         if run != progress.run {
             next = progress.start_seq;
             finished = false;
@@ -683,7 +698,11 @@ impl Gcs {
         if progress.finished {
             self.resume_seq = 0;
         }
-        self.reported = (progress.run, next, finished);
+        self.reported = Reported {
+            run: progress.run,
+            next,
+            finished,
+        };
     }
 
     fn mission_current(&self, seq: Option<u16>) -> MavMessage {

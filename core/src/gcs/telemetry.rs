@@ -9,6 +9,11 @@ use std::time::Duration;
 
 use crate::clock::MonoTime;
 
+use auvpilot_dialect::auvpilot::{
+    ATTITUDE_DATA, AUV_CONTROLLER_STATE_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
+    MISSION_CURRENT_DATA, SYS_STATUS_DATA,
+};
+use mavlink_core::MessageData;
 use serde::{Deserialize, Serialize};
 
 use crate::control::{ControllerKind, ControllerTelemetry};
@@ -40,12 +45,12 @@ impl Stream {
 
     pub fn message_id(self) -> u32 {
         match self {
-            Stream::Heartbeat => 0,
-            Stream::SysStatus => 1,
-            Stream::Attitude => 30,
-            Stream::LocalPositionNed => 32,
-            Stream::MissionCurrent => 42,
-            Stream::ControllerState => 31000,
+            Stream::Heartbeat => HEARTBEAT_DATA::ID,
+            Stream::SysStatus => SYS_STATUS_DATA::ID,
+            Stream::Attitude => ATTITUDE_DATA::ID,
+            Stream::LocalPositionNed => LOCAL_POSITION_NED_DATA::ID,
+            Stream::MissionCurrent => MISSION_CURRENT_DATA::ID,
+            Stream::ControllerState => AUV_CONTROLLER_STATE_DATA::ID,
         }
     }
 

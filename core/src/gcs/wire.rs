@@ -8,16 +8,20 @@
 //! and COMMAND_ACK / MISSION_ITEM_INT are encoded here the same way.
 
 use auvpilot_dialect::auvpilot::{
-    COMMAND_INT_DATA, COMMAND_LONG_DATA, MISSION_ITEM_DATA, MISSION_ITEM_INT_DATA,
+    COMMAND_ACK_DATA, COMMAND_INT_DATA, COMMAND_LONG_DATA, MISSION_ITEM_DATA, MISSION_ITEM_INT_DATA,
 };
 use auvpilot_dialect::codec::{decode_datagram, MavHeader, MavMessage, Message};
-use mavlink_core::{MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavlinkReader, MavlinkVersion};
+use mavlink_core::{
+    MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavlinkReader, MavlinkVersion, MessageData,
+};
 
-pub const MSG_MISSION_ITEM: u32 = 39;
-pub const MSG_MISSION_ITEM_INT: u32 = 73;
-pub const MSG_COMMAND_INT: u32 = 75;
-pub const MSG_COMMAND_LONG: u32 = 76;
-pub const MSG_COMMAND_ACK: u32 = 77;
+// The messages decoded and encoded raw (their command and frame fields may hold values the
+// dialect's enums cannot carry).
+pub const MSG_MISSION_ITEM: u32 = MISSION_ITEM_DATA::ID;
+pub const MSG_MISSION_ITEM_INT: u32 = MISSION_ITEM_INT_DATA::ID;
+pub const MSG_COMMAND_INT: u32 = COMMAND_INT_DATA::ID;
+pub const MSG_COMMAND_LONG: u32 = COMMAND_LONG_DATA::ID;
+pub const MSG_COMMAND_ACK: u32 = COMMAND_ACK_DATA::ID;
 
 const RAW_IDS: [u32; 4] = [
     MSG_MISSION_ITEM,
