@@ -12,6 +12,7 @@ use crate::control::ControllerConfig;
 use crate::guidance::{GuidanceConfig, MissionItem, Trajectory};
 use crate::pilot::Pilot;
 use auvpilot_core::allocation::Allocation;
+use auvpilot_core::validation;
 use auvpilot_sim::{EnvironmentConfig, VehicleError, VehicleSpec};
 
 #[derive(Debug, thiserror::Error)]
@@ -179,9 +180,7 @@ impl Scenario {
 
     pub fn validate(&self) -> Result<(), String> {
         let run = &self.run;
-        if !(run.dt_s.is_finite() && run.dt_s > 0.0) {
-            return Err(format!("run.dt_s = {}: must be > 0", run.dt_s));
-        }
+        validation::positive("run.dt_s", run.dt_s)?;
         let whole_us = (run.dt_s * 1e6).round();
         if whole_us < 1.0 || (run.dt_s * 1e6 - whole_us).abs() > 1e-6 {
             return Err(format!(
@@ -189,9 +188,7 @@ impl Scenario {
                 run.dt_s
             ));
         }
-        if !(run.duration_s.is_finite() && run.duration_s > 0.0) {
-            return Err(format!("run.duration_s = {}: must be > 0", run.duration_s));
-        }
+        validation::positive("run.duration_s", run.duration_s)?;
         if !(run.metric_start_s.is_finite()
             && run.metric_start_s >= 0.0
             && run.metric_start_s < run.duration_s)

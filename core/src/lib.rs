@@ -8,7 +8,8 @@
 //! - [`guidance`], [`control`], [`pilot`]: reference, controller, state sample in -> setpoint out;
 //! - [`vehicle_link`] and [`gcs`]: the sans-IO vehicle link and GCS link, and [`vehicle_side`],
 //!   the vehicle side of the service (link, watchdog, pilot, arming and mode) as one state machine;
-//! - [`clock`]: the injected monotonic clock the GCS protocol timers and the watchdog read.
+//! - [`clock`]: the injected monotonic clock the GCS protocol timers and the watchdog read;
+//! - [`validation`]: the one configuration error, naming key, value and rule.
 
 pub mod allocation;
 pub mod clock;
@@ -17,6 +18,7 @@ pub mod gcs;
 pub mod guidance;
 pub mod maths;
 pub mod pilot;
+pub mod validation;
 pub mod vehicle;
 pub mod vehicle_link;
 pub mod vehicle_side;

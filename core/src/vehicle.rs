@@ -21,6 +21,8 @@ pub enum VehicleError {
     Parse { path: String, message: String },
     #[error("{0}")]
     Invalid(String),
+    #[error(transparent)]
+    Value(#[from] crate::validation::ValidationError),
 }
 
 /// A vehicle as described in `sim/vehicles/*.toml`.
@@ -65,13 +67,14 @@ impl VehicleSpec {
 
     pub fn validate(&self) -> Result<(), VehicleError> {
         let positive = |name: &str, value: f64| {
-            if value.is_finite() && value > 0.0 {
-                Ok(())
-            } else {
-                Err(VehicleError::Invalid(format!(
-                    "vehicle.{name} = {value}: must be a positive number"
-                )))
-            }
+            crate::validation::check(
+                &format!("vehicle.{name}"),
+                value,
+                value > 0.0,
+                "must be a positive number",
+            )
+            .map(|_| ())
+            .map_err(VehicleError::from)
         };
         positive("mass_kg", self.mass_kg)?;
         positive("yaw_inertia_kg_m2", self.yaw_inertia_kg_m2)?;

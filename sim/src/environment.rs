@@ -9,6 +9,7 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 use auvpilot_core::maths::SinCosGrid;
+use auvpilot_core::validation;
 
 /// Environment as written in a scenario's `[environment]` table.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -105,18 +106,10 @@ impl EnvironmentConfig {
     /// Checks every value; the message names the key and the value.
     pub fn validate(&self) -> Result<(), String> {
         let finite = |key: &str, value: f64| {
-            if value.is_finite() {
-                Ok(())
-            } else {
-                Err(format!("environment.{key} = {value}: must be finite"))
-            }
+            validation::finite(&format!("environment.{key}"), value).map(|_| ())
         };
         let non_negative = |key: &str, value: f64| {
-            if value.is_finite() && value >= 0.0 {
-                Ok(())
-            } else {
-                Err(format!("environment.{key} = {value}: must be >= 0"))
-            }
+            validation::non_negative(&format!("environment.{key}"), value).map(|_| ())
         };
         for (axis, value) in self.disturbance.amplitude.iter().enumerate() {
             finite(&format!("disturbance.amplitude[{axis}]"), *value)?;

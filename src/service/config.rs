@@ -249,11 +249,8 @@ impl VehicleLinkConfig {
     /// Checks the values and resolves the addresses; the message names the key and the value.
     pub fn resolve(&self) -> Result<LinkSettings, String> {
         let positive = |key: &str, value: f64| {
-            if value.is_finite() && value > 0.0 {
-                Ok(Duration::from_secs_f64(value))
-            } else {
-                Err(format!("vehicle_link.{key} = {value}: must be > 0"))
-            }
+            auvpilot_core::validation::positive(&format!("vehicle_link.{key}"), value)
+                .map(Duration::from_secs_f64)
         };
         let state_timeout = positive("state_timeout_s", self.state_timeout_s)?;
         let heartbeat_interval = positive("heartbeat_interval_s", self.heartbeat_interval_s)?;

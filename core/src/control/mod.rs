@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::guidance::Reference;
 use crate::maths::{rotation, wrap_angle_rad, Wrench};
+use crate::validation;
 
 pub use dlasmc::AdaptiveSmc;
 pub use pid::PidTracker;
@@ -263,11 +264,13 @@ impl ControllerConfig {
     /// Checks every value; the message names the key and the value.
     pub fn validate(&self) -> Result<(), String> {
         let check = |key: &str, value: f64, ok: bool, rule: &str| {
-            if value.is_finite() && ok {
-                Ok(())
-            } else {
-                Err(format!("controller.{key} = {value}: must be {rule}"))
-            }
+            validation::check(
+                &format!("controller.{key}"),
+                value,
+                ok,
+                &format!("must be {rule}"),
+            )
+            .map(|_| ())
         };
         check(
             "alpha",

@@ -30,6 +30,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use crate::clock::MonoTime;
+use crate::validation::positive;
 
 use auvpilot_dialect::auvpilot::MavProtocolCapability as Cap;
 use auvpilot_dialect::auvpilot::{
@@ -98,21 +99,11 @@ impl GcsConfig {
         if self.system_id == 0 {
             return Err("gcs.system_id = 0: must be in [1, 255]".to_string());
         }
-        if !(self.peer_timeout_s.is_finite() && self.peer_timeout_s > 0.0) {
-            return Err(format!(
-                "gcs.peer_timeout_s = {}: must be > 0",
-                self.peer_timeout_s
-            ));
-        }
+        positive("gcs.peer_timeout_s", self.peer_timeout_s)?;
         if self.max_peers == 0 {
             return Err("gcs.max_peers = 0: must be >= 1".to_string());
         }
-        if !(self.mission_retry_s.is_finite() && self.mission_retry_s > 0.0) {
-            return Err(format!(
-                "gcs.mission_retry_s = {}: must be > 0",
-                self.mission_retry_s
-            ));
-        }
+        positive("gcs.mission_retry_s", self.mission_retry_s)?;
         if self.mission_tries == 0 {
             return Err("gcs.mission_tries = 0: must be >= 1".to_string());
         }

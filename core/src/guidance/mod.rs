@@ -11,6 +11,7 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 use crate::maths::SinCosGrid;
+use crate::validation;
 use profile::{Progress, TrapezoidProfile};
 
 /// Desired pose, velocity and acceleration in NED: `[x m, y m, psi rad]` and derivatives.
@@ -72,19 +73,13 @@ pub enum MissionItem {
 impl MissionItem {
     /// Checks the item; the message names the field (prefixed with `key`) and its value.
     pub fn validate(&self, key: &str) -> Result<(), String> {
-        let finite = |field: &str, value: f64| {
-            if value.is_finite() {
-                Ok(())
-            } else {
-                Err(format!("{key}.{field} = {value}: must be finite"))
-            }
+        let finite = |field: &str, value: f64| -> Result<(), String> {
+            validation::finite(&format!("{key}.{field}"), value)?;
+            Ok(())
         };
-        let positive = |field: &str, value: f64| {
-            if value.is_finite() && value > 0.0 {
-                Ok(())
-            } else {
-                Err(format!("{key}.{field} = {value}: must be > 0"))
-            }
+        let positive = |field: &str, value: f64| -> Result<(), String> {
+            validation::positive(&format!("{key}.{field}"), value)?;
+            Ok(())
         };
         match self {
             MissionItem::Waypoint { north_m, east_m } => {
@@ -152,16 +147,9 @@ impl GuidanceConfig {
             ("yaw_rate_rad_s", self.yaw_rate_rad_s),
             ("yaw_acceleration_rad_s2", self.yaw_acceleration_rad_s2),
         ] {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(format!("{key}.{field} = {value}: must be > 0"));
-            }
+            validation::positive(&format!("{key}.{field}"), value)?;
         }
-        if !(self.join_time_s.is_finite() && self.join_time_s >= 0.0) {
-            return Err(format!(
-                "{key}.join_time_s = {}: must be >= 0",
-                self.join_time_s
-            ));
-        }
+        validation::non_negative(&format!("{key}.join_time_s"), self.join_time_s)?;
         Ok(())
     }
 }

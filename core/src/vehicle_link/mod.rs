@@ -70,9 +70,7 @@ impl StateLimits {
             ("max_yaw_rate_rad_s", self.max_yaw_rate_rad_s),
             ("max_time_jump_s", self.max_time_jump_s),
         ] {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(format!("{prefix}.{key} = {value}: must be > 0"));
-            }
+            crate::validation::positive(&format!("{prefix}.{key}"), value)?;
         }
         Ok(())
     }
