@@ -133,6 +133,11 @@ pub struct CampaignPlan {
     /// Identifies the campaign in shard parts, so that parts of different campaigns (or of a
     /// changed scenario) are never merged.
     pub fingerprint: String,
+    /// The scenario and vehicle alone: tells a part run from an older scenario file from a
+    /// part of another campaign.
+    pub scenario_fingerprint: String,
+    /// When the scenario file was last changed (seconds since 1970), if the system says.
+    pub scenario_modified_unix_s: Option<u64>,
 }
 
 impl CampaignPlan {
@@ -193,7 +198,13 @@ impl CampaignPlan {
         let runs = expand(&file, &base).map_err(invalid)?;
         // The vehicle file is not in the scenario text; its parsed form stands for it.
         let vehicle = format!("{:?}", base.vehicle);
+        let scenario_fingerprint = fingerprint(&[&scenario_text, &vehicle], &[]);
         let fingerprint = fingerprint(&[&file.name, &scenario_text, &vehicle], &runs);
+        let scenario_modified_unix_s = std::fs::metadata(&scenario_path)
+            .and_then(|metadata| metadata.modified())
+            .ok()
+            .and_then(|time| time.duration_since(std::time::UNIX_EPOCH).ok())
+            .map(|age| age.as_secs());
         Ok(CampaignPlan {
             name: file.name,
             source: path.to_path_buf(),
@@ -201,6 +212,8 @@ impl CampaignPlan {
             scenario_text,
             runs,
             fingerprint,
+            scenario_fingerprint,
+            scenario_modified_unix_s,
         })
     }
 

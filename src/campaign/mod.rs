@@ -6,11 +6,14 @@
 //!
 //! Runs are independent and deterministic, so a campaign splits into shards (`--shard I/N`, run
 //! index `r` belongs to shard `r % N + 1`) whose JSON parts `merge` joins into exactly the table
-//! an unsharded run writes. A batch scheduler (a Slurm job array, Kubernetes Jobs) spreads the
-//! shards; there is no scheduler here.
+//! an unsharded run writes. A batch engine spreads the shards: a Slurm job array or a
+//! Kubernetes Indexed Job runs one task per shard, and each task finds its shard and its CPUs
+//! in the engine's environment ([`engine`]); there is no scheduler here.
 
 pub mod config;
+pub mod engine;
 pub mod figure;
+pub mod parts;
 pub mod summary;
 
 use std::path::{Path, PathBuf};
@@ -23,7 +26,8 @@ use serde::{Deserialize, Serialize};
 use crate::config::{ConfigError, LoadedScenario};
 use crate::sitl::{run_inprocess, RunOptions, SitlError};
 pub use config::{CampaignFile, CampaignPlan, NoiseProfile, RunCase, RunSpec, Variations};
-pub use summary::{merge_parts, read_part, render_table, write_csv, CampaignPart};
+pub use parts::{find_parts, merge_paths, write_atomic};
+pub use summary::{merge_parts, read_part, render_table, write_csv, CampaignPart, PartSource};
 
 /// Why a campaign could not run or be merged. Every message is complete on its own (the
 /// underlying error is part of it, not a separate `source`), so it prints once.
@@ -53,6 +57,9 @@ pub enum CampaignError {
     },
     #[error("--shard {given}: {message}")]
     Shard { given: String, message: String },
+    /// A batch engine's variable (or `--shard-count`) that does not make a shard, named.
+    #[error("{0}")]
+    Engine(String),
     #[error("{path}: {message}")]
     Part { path: String, message: String },
     #[error("merge: {0}")]
@@ -244,11 +251,9 @@ pub fn part_file_name(shard: Shard) -> String {
     format!("part-{}-of-{}.json", shard.index, shard.count)
 }
 
+/// Every result file is replaced atomically: a merge or a reader never sees half of one.
 fn write_file(path: &Path, contents: &[u8]) -> Result<(), CampaignError> {
-    std::fs::write(path, contents).map_err(|error| CampaignError::Write {
-        path: path.display().to_string(),
-        error,
-    })
+    write_atomic(path, contents)
 }
 
 pub fn create_dir(dir: &Path) -> Result<(), CampaignError> {

@@ -24,7 +24,20 @@ pub struct CampaignPart {
     /// Runs in the whole campaign, not in this part.
     pub total_runs: usize,
     pub shard: Shard,
+    /// The files the rows came from (absent in parts of older releases).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source: Option<PartSource>,
     pub rows: Vec<RunRow>,
+}
+
+/// The scenario a part was run from, so that `merge` can say that a part is stale (run before
+/// the scenario file changed) rather than only that fingerprints differ.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PartSource {
+    pub campaign_file: String,
+    pub scenario_file: String,
+    pub scenario_fingerprint: String,
+    pub scenario_modified_unix_s: Option<u64>,
 }
 
 impl CampaignPart {
@@ -35,6 +48,12 @@ impl CampaignPart {
             fingerprint: plan.fingerprint.clone(),
             total_runs: plan.runs.len(),
             shard,
+            source: Some(PartSource {
+                campaign_file: plan.source.display().to_string(),
+                scenario_file: plan.scenario_path.display().to_string(),
+                scenario_fingerprint: plan.scenario_fingerprint.clone(),
+                scenario_modified_unix_s: plan.scenario_modified_unix_s,
+            }),
             rows,
         }
     }
@@ -66,11 +85,12 @@ pub fn merge_parts(parts: Vec<(PathBuf, CampaignPart)>) -> Result<CampaignPart, 
     let Some((first_path, first)) = parts.first() else {
         return Err(CampaignError::Merge("no parts given".to_string()));
     };
-    let (campaign, fingerprint, total_runs, count) = (
+    let (campaign, fingerprint, total_runs, count, source) = (
         first.campaign.clone(),
         first.fingerprint.clone(),
         first.total_runs,
         first.shard.count,
+        first.source.clone(),
     );
     let mut shards_seen: BTreeMap<usize, &PathBuf> = BTreeMap::new();
     for (path, part) in &parts {
@@ -79,11 +99,8 @@ pub fn merge_parts(parts: Vec<(PathBuf, CampaignPart)>) -> Result<CampaignPart, 
             message,
         };
         if part.fingerprint != fingerprint || part.campaign != campaign {
-            return Err(fail(format!(
-                "campaign \"{}\" (fingerprint {}) is not the campaign of {}: \"{campaign}\" (fingerprint {fingerprint})",
-                part.campaign,
-                part.fingerprint,
-                first_path.display()
+            return Err(fail(super::parts::describe_mismatch(
+                part, first_path, first,
             )));
         }
         if part.total_runs != total_runs || part.shard.count != count {
@@ -110,14 +127,14 @@ pub fn merge_parts(parts: Vec<(PathBuf, CampaignPart)>) -> Result<CampaignPart, 
             )));
         }
     }
-    let missing: Vec<String> = (1..=count)
+    let missing_indices: Vec<usize> = (1..=count)
         .filter(|index| !shards_seen.contains_key(index))
-        .map(|index| format!("{index}/{count}"))
         .collect();
-    if !missing.is_empty() {
-        return Err(CampaignError::Merge(format!(
-            "missing shard(s) {} of campaign \"{campaign}\"",
-            missing.join(", ")
+    if !missing_indices.is_empty() {
+        return Err(CampaignError::Merge(super::parts::missing_message(
+            &campaign,
+            count,
+            &missing_indices,
         )));
     }
     let mut rows: Vec<RunRow> = parts.into_iter().flat_map(|(_, part)| part.rows).collect();
@@ -139,6 +156,7 @@ pub fn merge_parts(parts: Vec<(PathBuf, CampaignPart)>) -> Result<CampaignPart, 
         fingerprint,
         total_runs,
         shard: Shard::ALL,
+        source,
         rows,
     })
 }

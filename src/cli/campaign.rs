@@ -1,5 +1,5 @@
-//! `auvpilot campaign CAMPAIGN.toml [--out DIR] [--shard I/N] [--jobs N] [--set KEY=VALUE]`
-//! and `auvpilot campaign merge PART... --out DIR`.
+//! `auvpilot campaign CAMPAIGN.toml [--out DIR] [--shard I/N | --shard-count N] [--jobs N]
+//! [--set KEY=VALUE]` and `auvpilot campaign merge (DIR | PART...) --out DIR`.
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -8,9 +8,9 @@ use anyhow::Context;
 use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 
+use auvpilot::campaign::engine::{self, CpuFacts, EngineEnv};
 use auvpilot::campaign::{
-    self, merge_parts, part_file_name, read_part, render_table, CampaignPart, CampaignPlan, RunRow,
-    Shard,
+    self, merge_paths, part_file_name, render_table, CampaignPart, CampaignPlan, RunRow, Shard,
 };
 
 #[derive(Debug, Args)]
@@ -27,9 +27,16 @@ pub struct CampaignArgs {
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Run only the I-th of N shards (1-based) and write its part-I-of-N.json, for `merge`.
+    /// Default: the shard of a Slurm array task (SLURM_ARRAY_TASK_ID) or of a Kubernetes
+    /// Indexed Job pod (JOB_COMPLETION_INDEX), else the whole campaign.
     #[arg(long, value_name = "I/N")]
     pub shard: Option<String>,
-    /// Worker threads (default: one per core).
+    /// The number of shards, for an engine's task index: a Kubernetes Job's completions, or a
+    /// Slurm array whose task ids are the shard numbers (default: AUVPILOT_SHARD_COUNT).
+    #[arg(long, value_name = "N")]
+    pub shard_count: Option<usize>,
+    /// Worker threads (default: the CPUs granted: SLURM_CPUS_PER_TASK, the cgroup CPU quota,
+    /// the CPU affinity; else one per core).
     #[arg(long, value_name = "N")]
     pub jobs: Option<usize>,
     /// Override a value of every run's scenario (after the campaign's own `set`), repeatable.
@@ -38,6 +45,10 @@ pub struct CampaignArgs {
     /// Skip drawing campaign.png.
     #[arg(long)]
     pub no_figure: bool,
+    /// Only check the campaign (every run's scenario) and print its size; run nothing. The
+    /// engines' submit scripts do this before queueing.
+    #[arg(long)]
+    pub check: bool,
 }
 
 #[derive(Debug, Subcommand)]
@@ -48,8 +59,9 @@ pub enum CampaignCommand {
 
 #[derive(Debug, Args)]
 pub struct MergeArgs {
-    /// The part-I-of-N.json files, one per shard, in any order.
-    #[arg(required = true)]
+    /// A directory holding the part-I-of-N.json files (every part found is merged), or the
+    /// part files themselves, one per shard, in any order.
+    #[arg(required = true, value_name = "DIR|PART")]
     pub parts: Vec<PathBuf>,
     /// Output directory.
     #[arg(long, required = true)]
@@ -85,11 +97,30 @@ fn run_campaign(args: CampaignArgs) -> anyhow::Result<()> {
     let path = args
         .campaign
         .context("a campaign file is required (or `merge`)")?;
-    let shard = match &args.shard {
-        Some(text) => text.parse::<Shard>()?,
-        None => Shard::ALL,
+    let env = EngineEnv::from_process();
+    let choice = engine::choose_shard(args.shard.as_deref(), args.shard_count, &env)?;
+    let shard = choice.shard;
+    let (jobs, jobs_origin) = match args.jobs {
+        Some(jobs) => (jobs, "--jobs".to_string()),
+        None => {
+            let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+            let grant = engine::granted_cpus(&env, &CpuFacts::read(), cores)?;
+            (grant.cpus, grant.origin)
+        }
     };
     let plan = CampaignPlan::load(&path, &args.overrides)?;
+    if args.check {
+        for run in &plan.runs {
+            plan.load_run(run)?;
+        }
+        eprintln!(
+            "campaign {}: {} runs, checked (fingerprint {})",
+            plan.name,
+            plan.runs.len(),
+            plan.fingerprint
+        );
+        return Ok(());
+    }
     let out = args
         .out
         .clone()
@@ -99,15 +130,19 @@ fn run_campaign(args: CampaignArgs) -> anyhow::Result<()> {
         .iter()
         .filter(|run| shard.contains(run.index))
         .count();
-    let pool = campaign::thread_pool(args.jobs.unwrap_or(0))?;
+    let pool = campaign::thread_pool(jobs)?;
     eprintln!(
-        "campaign {}: {} runs{} on {} threads",
+        "campaign {}: {} runs{} on {} threads ({jobs_origin})",
         plan.name,
         selected,
         if shard == Shard::ALL {
             String::new()
         } else {
-            format!(" (shard {shard} of {} runs)", plan.runs.len())
+            format!(
+                " (shard {shard} of {} runs, from {})",
+                plan.runs.len(),
+                choice.origin
+            )
         },
         pool.current_num_threads()
     );
@@ -143,12 +178,7 @@ fn run_campaign(args: CampaignArgs) -> anyhow::Result<()> {
 }
 
 fn run_merge(args: MergeArgs) -> anyhow::Result<()> {
-    let parts = args
-        .parts
-        .iter()
-        .map(|path| Ok((path.clone(), read_part(path)?)))
-        .collect::<Result<Vec<_>, campaign::CampaignError>>()?;
-    let merged = merge_parts(parts)?;
+    let merged = merge_paths(&args.parts)?;
     print!("{}", render_table(&merged.campaign, &merged.rows));
     report_written(&campaign::write_results(
         &args.out,
