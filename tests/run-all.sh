@@ -10,6 +10,16 @@ if ! cargo nextest --version >/dev/null 2>&1; then
     cargo install cargo-nextest --locked
 fi
 
+# The Slurm test (tests/slurm.rs) starts a real one-node cluster: Debian's slurm-wlm and munge.
+if ! command -v slurmctld >/dev/null 2>&1 || ! command -v slurmd >/dev/null 2>&1 \
+    || ! command -v munged >/dev/null 2>&1 || ! command -v sbatch >/dev/null 2>&1; then
+    echo "Slurm or munge not found: installing slurm-wlm and munge" >&2
+    sudo=""
+    [ "$(id -u)" -eq 0 ] || sudo="sudo"
+    $sudo apt-get update
+    DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y --no-install-recommends slurm-wlm munge
+fi
+
 if [ ! -x .venv/bin/python ]; then
     python3 -m venv .venv
 fi

@@ -33,3 +33,43 @@ pub fn paper_text() -> String {
         &std::fs::read_to_string(root().join("missions/paper_circle.toml")).unwrap(),
     )
 }
+
+/// A campaign named `name` on the paper scenario (at `scenario`, default the one in missions/),
+/// shortened to 60 s (metrics from 30 s) so that runs take milliseconds; `variations` are TOML
+/// lines of its `[variations]` table.
+pub fn write_short_campaign(
+    dir: &std::path::Path,
+    name: &str,
+    scenario: Option<&std::path::Path>,
+    variations: &str,
+) -> PathBuf {
+    let scenario =
+        scenario.map_or_else(|| root().join("missions/paper_circle.toml"), PathBuf::from);
+    let text = format!(
+        "name = {name:?}\nscenario = {:?}\nset = [\"guidance.join_time_s=20\", \"run.duration_s=60\", \"run.metric_start_s=30\"]\n\n[variations]\n{variations}\n",
+        scenario.display().to_string()
+    );
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(&path, text).expect("write the campaign");
+    path
+}
+
+/// `auvpilot campaign ARGS` with none of the batch engines' variables of the calling
+/// environment (a test may itself run inside a Slurm job).
+pub fn campaign_command() -> Command {
+    let mut command = auvpilot();
+    command.arg("campaign");
+    for name in [
+        "SLURM_ARRAY_TASK_ID",
+        "SLURM_ARRAY_TASK_COUNT",
+        "SLURM_ARRAY_TASK_MIN",
+        "SLURM_ARRAY_TASK_MAX",
+        "SLURM_ARRAY_TASK_STEP",
+        "SLURM_CPUS_PER_TASK",
+        "JOB_COMPLETION_INDEX",
+        "AUVPILOT_SHARD_COUNT",
+    ] {
+        command.env_remove(name);
+    }
+    command
+}
