@@ -432,3 +432,46 @@ fn merge_dir_refuses_parts_of_another_campaign_or_an_older_scenario_and_takes_a_
         "{stderr}"
     );
 }
+
+#[test]
+fn check_and_the_submit_script_refuse_a_bad_campaign_before_anything_is_queued() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let good = common::write_short_campaign(dir.path(), "good", None, EIGHT);
+    let output = ok(common::campaign_command()
+        .arg(&good)
+        .arg("--check")
+        .output()
+        .expect("run auvpilot"));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains("campaign good: 8 runs, checked"),
+        "{stderr}"
+    );
+    assert!(
+        !Path::new("campaign_results/good").exists(),
+        "--check runs nothing"
+    );
+
+    let bad = common::write_short_campaign(dir.path(), "bad", None, "controller = [\"lqr\"]");
+    let submit = common::root().join("deploy/slurm/submit.sh");
+    let run_submit = |args: &[&str], campaign: &Path| {
+        std::process::Command::new(&submit)
+            .args(args)
+            .arg(campaign)
+            .arg(dir.path().join("out"))
+            .env("AUVPILOT", env!("CARGO_BIN_EXE_auvpilot"))
+            .output()
+            .expect("run submit.sh")
+    };
+    let stderr = fails(run_submit(&[], &bad));
+    assert!(
+        stderr.contains("variations.controller[0] = \"lqr\""),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("queued"), "{stderr}");
+    let stderr = fails(run_submit(&["--tasks", "0"], &good));
+    assert!(
+        stderr.contains("--tasks 0: must be a whole number >= 1"),
+        "{stderr}"
+    );
+}

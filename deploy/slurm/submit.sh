@@ -38,14 +38,15 @@ while [ $# -gt 0 ]; do
     esac
 done
 [ $# -ge 2 ] || usage
+for value in "--tasks $tasks" "--cpus-per-task $cpus"; do
+    case ${value#* } in
+        ''|*[!0-9]*|0) echo "submit.sh: $value: must be a whole number >= 1" >&2; exit 2 ;;
+    esac
+done
 campaign_file=$(realpath "$1")
-mkdir -p "$2"
-out_dir=$(realpath "$2")
+out_arg=$2
 shift 2
 [ "${1:-}" = "--" ] && shift
-case $tasks in
-    ''|*[!0-9]*|0) echo "submit.sh: --tasks $tasks: must be a whole number >= 1" >&2; exit 2 ;;
-esac
 array=${array:-1-$tasks}
 auvpilot=${AUVPILOT:-$(command -v auvpilot || true)}
 if [ -z "$auvpilot" ]; then
@@ -54,6 +55,8 @@ if [ -z "$auvpilot" ]; then
 fi
 # Checks the campaign file here, before anything is queued: a typo fails now, not in N tasks.
 "$auvpilot" campaign "$campaign_file" --check "$@"
+mkdir -p "$out_arg"
+out_dir=$(realpath "$out_arg")
 
 export AUVPILOT="$auvpilot"
 array_job=$(sbatch --parsable "${extra[@]}" \
