@@ -3,8 +3,8 @@
 //! the parts, and the engine's overhead per task. Prints figures; asserts only that the merged
 //! table equals the unsharded one.
 //!
-//!   cargo bench --bench slurm_campaign            # 60 s runs (about 30 ms each)
-//!   cargo bench --bench slurm_campaign -- --full  # the paper's 600 s runs (about 0.25 s each)
+//!   cargo bench --bench slurm_campaign                  # 3 rounds of 60 s runs (~30 ms each)
+//!   cargo bench --bench slurm_campaign -- --rounds=5 --full  # the paper's 600 s runs (~0.25 s)
 
 #[path = "../tests/common/slurm.rs"]
 mod slurm;
@@ -59,30 +59,48 @@ fn run(command: &mut Command) -> String {
     String::from_utf8_lossy(&output.stderr).into_owned()
 }
 
-fn main() {
-    let full = std::env::args().any(|arg| arg == "--full");
-    let cluster = SlurmCluster::start();
-    let dir = tempfile::tempdir().expect("tempdir");
-    let campaign = write_campaign(dir.path(), full);
+/// The figures of one round.
+struct Round {
+    whole_wall_s: f64,
+    whole_run_s: f64,
+    slurm_wall_s: f64,
+    task_wall_s: Vec<f64>,
+    merge_s: f64,
+}
 
-    let whole = dir.path().join("whole");
+impl Round {
+    fn parts_wall_s(&self) -> f64 {
+        self.task_wall_s.iter().sum()
+    }
+    /// With one CPU per task, NODE_CPUS tasks run at once: the parts take at best this long.
+    fn ideal_s(&self) -> f64 {
+        self.parts_wall_s() / NODE_CPUS as f64
+    }
+    fn overhead_s(&self) -> f64 {
+        self.slurm_wall_s - self.ideal_s() - self.merge_s
+    }
+}
+
+/// The unsharded campaign, then the same as a Slurm array and merge, then the merge alone.
+fn round(cluster: &SlurmCluster, campaign: &Path, dir: &Path) -> Round {
+    let whole = dir.join("whole");
     let started = Instant::now();
     let log = run(Command::new(BINARY)
         .arg("campaign")
-        .arg(&campaign)
+        .arg(campaign)
         .args(["--jobs", &NODE_CPUS.to_string(), "--no-figure", "--out"])
         .arg(&whole));
     let whole_wall_s = started.elapsed().as_secs_f64();
     let (_, whole_run_s) = times(&log);
 
-    let sharded = dir.path().join("sharded");
+    let sharded = dir.join("sharded");
     let submit = Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy/slurm/submit.sh");
     let started = Instant::now();
     let ids = cluster.run(
         cluster
             .command(submit.to_str().expect("UTF-8 path"))
             .args(["--tasks", &TASKS.to_string(), "--cpus-per-task", "1"])
-            .arg(&campaign)
+            .arg(campaign)
             .arg(&sharded)
             .env("AUVPILOT", BINARY),
     );
@@ -99,49 +117,77 @@ fn main() {
             == std::fs::read(sharded.join("summary.csv")).unwrap(),
         "the merged summary.csv differs from the unsharded one"
     );
-
-    let mut parts_wall_s = 0.0;
-    let mut task_lines = Vec::new();
-    for task in 1..=TASKS {
-        let log = std::fs::read_to_string(sharded.join(format!("slurm-{}_{task}.out", ids[0])))
-            .expect("the task's log");
-        let (wall_s, run_s) = times(&log);
-        parts_wall_s += wall_s;
-        task_lines.push(format!(
-            "    task {task}: {wall_s:6.2} s wall in auvpilot ({run_s:.2} s of run time)"
-        ));
-    }
-    // The merge on its own, outside Slurm, on the same parts.
+    let task_wall_s = (1..=TASKS)
+        .map(|task| {
+            let log = std::fs::read_to_string(sharded.join(format!("slurm-{}_{task}.out", ids[0])))
+                .expect("the task's log");
+            times(&log).0
+        })
+        .collect();
+    // The merge on its own, outside Slurm, on the same parts (with the figure, as the job).
     let started = Instant::now();
     run(Command::new(BINARY)
         .args(["campaign", "merge"])
         .arg(&sharded)
         .arg("--out")
-        .arg(dir.path().join("merge-alone")));
+        .arg(dir.join("merge-alone")));
     let merge_s = started.elapsed().as_secs_f64();
-    // With one CPU per task, NODE_CPUS tasks run at once: the parts could at best take
-    // parts_wall_s / NODE_CPUS.
-    let ideal_s = parts_wall_s / NODE_CPUS as f64;
-    let overhead_s = slurm_wall_s - ideal_s - merge_s;
+    Round {
+        whole_wall_s,
+        whole_run_s,
+        slurm_wall_s,
+        task_wall_s,
+        merge_s,
+    }
+}
 
+fn median(mut values: Vec<f64>) -> f64 {
+    values.sort_by(f64::total_cmp);
+    values[values.len() / 2]
+}
+
+fn main() {
+    let full = std::env::args().any(|arg| arg == "--full");
+    // Rounds alternate the two ways, so that a neighbour's load falls on both alike.
+    let rounds: usize = std::env::args()
+        .find_map(|arg| arg.strip_prefix("--rounds=")?.parse().ok())
+        .unwrap_or(3);
+    let cluster = SlurmCluster::start();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let campaign = write_campaign(dir.path(), full);
     println!(
-        "1024-run campaign ({} s runs) on {NODE_CPUS} CPUs",
+        "1024-run campaign ({} s runs) on {NODE_CPUS} CPUs; {TASKS} Slurm tasks x 1 CPU + the merge job",
         if full { 600 } else { 60 }
     );
-    println!(
-        "  unsharded, --jobs {NODE_CPUS}:           {whole_wall_s:7.2} s wall ({whole_run_s:.2} s of run time)"
-    );
-    println!(
-        "  Slurm, {TASKS} tasks x 1 CPU + merge:  {slurm_wall_s:7.2} s from sbatch to merged table"
-    );
-    for line in task_lines {
-        println!("{line}");
+    println!("round  unsharded wall (run time)  Slurm sbatch->merged  tasks' walls                   sum    /{NODE_CPUS}  merge  overhead (per task)");
+    let mut all = Vec::new();
+    for index in 1..=rounds {
+        let work = dir.path().join(format!("round-{index}"));
+        let r = round(&cluster, &campaign, &work);
+        let tasks: Vec<String> = r.task_wall_s.iter().map(|s| format!("{s:5.2}")).collect();
+        println!(
+            "{index:5}  {:8.2} s ({:6.2} s)      {:8.2} s          {}  {:6.2} {:6.2} {:6.2}  {:5.2} s ({:.2} s)",
+            r.whole_wall_s,
+            r.whole_run_s,
+            r.slurm_wall_s,
+            tasks.join(" "),
+            r.parts_wall_s(),
+            r.ideal_s(),
+            r.merge_s,
+            r.overhead_s(),
+            r.overhead_s() / TASKS as f64
+        );
+        all.push(r);
     }
+    let pick = |f: &dyn Fn(&Round) -> f64| median(all.iter().map(f).collect());
     println!(
-        "    sum of the parts: {parts_wall_s:.2} s; {NODE_CPUS} at a time: {ideal_s:.2} s; the merge alone (with figure): {merge_s:.2} s"
-    );
-    println!(
-        "  engine overhead: {overhead_s:.2} s in all, {:.2} s per task (scheduling, the dependency, process starts)",
-        overhead_s / TASKS as f64
+        "median: unsharded {:.2} s wall; Slurm {:.2} s from sbatch to the merged table; sum of the parts {:.2} s ({:.2} s {NODE_CPUS} at a time); merge alone {:.2} s; engine overhead {:.2} s in all, {:.2} s per task",
+        pick(&|r| r.whole_wall_s),
+        pick(&|r| r.slurm_wall_s),
+        pick(&|r| r.parts_wall_s()),
+        pick(&|r| r.ideal_s()),
+        pick(&|r| r.merge_s),
+        pick(&|r| r.overhead_s()),
+        pick(&|r| r.overhead_s()) / TASKS as f64,
     );
 }
