@@ -89,6 +89,17 @@ fn fails(output: Output) -> String {
     String::from_utf8_lossy(&output.stderr).into_owned()
 }
 
+/// The summary.csv of the whole campaign, run unsharded into `dir/whole`.
+fn unsharded_csv(campaign: &Path, dir: &Path) -> Vec<u8> {
+    let whole = dir.join("whole");
+    ok(common::campaign_command()
+        .arg(campaign)
+        .args(["--out", s(&whole), "--no-figure"])
+        .output()
+        .expect("run unsharded"));
+    std::fs::read(whole.join("summary.csv")).expect("the unsharded summary.csv")
+}
+
 fn s(path: &Path) -> &str {
     path.to_str().expect("UTF-8 paths")
 }
@@ -225,14 +236,8 @@ fn the_kubernetes_manifests_run_each_index_and_merge_into_the_unsharded_table() 
         .args(["merge", s(&local(&out)), "--out", s(&local(&out))])
         .output()
         .expect("run the merge"));
-    let whole = dir.path().join("whole");
-    ok(common::campaign_command()
-        .arg(&campaign)
-        .args(["--out", s(&whole), "--no-figure"])
-        .output()
-        .expect("run unsharded"));
     assert!(
-        std::fs::read(whole.join("summary.csv")).unwrap()
+        unsharded_csv(&campaign, dir.path())
             == std::fs::read(local(&out).join("summary.csv")).unwrap(),
         "the merged pods' summary.csv differs from the unsharded one"
     );
@@ -409,14 +414,8 @@ fn merge_dir_refuses_parts_of_another_campaign_or_an_older_scenario_and_takes_a_
         .map(|entry| entry.file_name().to_string_lossy().into_owned())
         .collect();
     assert!(!names.iter().any(|name| name.starts_with('.')), "{names:?}");
-    let whole = dir.path().join("whole");
-    ok(common::campaign_command()
-        .arg(&campaign)
-        .args(["--out", s(&whole), "--no-figure"])
-        .output()
-        .expect("run unsharded"));
     assert_eq!(
-        std::fs::read(whole.join("summary.csv")).unwrap(),
+        unsharded_csv(&campaign, dir.path()),
         std::fs::read(stale.join("merged/summary.csv")).unwrap()
     );
     assert!(String::from_utf8_lossy(&merged.stdout).contains("campaign one: 8 runs"));
