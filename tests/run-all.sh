@@ -25,6 +25,9 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
 
-cargo nextest run --release --workspace --no-fail-fast
+# The Slurm test keeps both cores busy with its cluster's jobs: it runs on its own after the
+# rest, so that the real-time tests never share the machine with it.
+cargo nextest run --release --workspace --no-fail-fast -E 'not binary_id(auvpilot::slurm)'
+cargo nextest run --release --no-fail-fast --test slurm
 
 .venv/bin/python -m pytest tests/python -q
