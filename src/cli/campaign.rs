@@ -100,26 +100,10 @@ fn run_campaign(args: CampaignArgs) -> anyhow::Result<()> {
     let env = EngineEnv::from_process();
     let choice = engine::choose_shard(args.shard.as_deref(), args.shard_count, &env)?;
     let shard = choice.shard;
-    let (jobs, jobs_origin) = match args.jobs {
-        Some(jobs) => (jobs, "--jobs".to_string()),
-        None => {
-            let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-            let grant = engine::granted_cpus(&env, &CpuFacts::read(), cores)?;
-            (grant.cpus, grant.origin)
-        }
-    };
+    let (jobs, jobs_origin) = worker_threads(args.jobs, &env)?;
     let plan = CampaignPlan::load(&path, &args.overrides)?;
     if args.check {
-        for run in &plan.runs {
-            plan.load_run(run)?;
-        }
-        eprintln!(
-            "campaign {}: {} runs, checked (fingerprint {})",
-            plan.name,
-            plan.runs.len(),
-            plan.fingerprint
-        );
-        return Ok(());
+        return check_only(&plan);
     }
     let out = args
         .out
@@ -174,6 +158,30 @@ fn run_campaign(args: CampaignArgs) -> anyhow::Result<()> {
         campaign::write_part(&part_path, &part)?;
         report_written(&[part_path]);
     }
+    Ok(())
+}
+
+/// `--jobs`, else the CPUs the engine granted; with where the number came from.
+fn worker_threads(cli: Option<usize>, env: &EngineEnv) -> anyhow::Result<(usize, String)> {
+    if let Some(jobs) = cli {
+        return Ok((jobs, "--jobs".to_string()));
+    }
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let grant = engine::granted_cpus(env, &CpuFacts::read(), cores)?;
+    Ok((grant.cpus, grant.origin))
+}
+
+/// `--check`: every run's scenario loads; nothing runs, nothing is written.
+fn check_only(plan: &CampaignPlan) -> anyhow::Result<()> {
+    for run in &plan.runs {
+        plan.load_run(run)?;
+    }
+    eprintln!(
+        "campaign {}: {} runs, checked (fingerprint {})",
+        plan.name,
+        plan.runs.len(),
+        plan.fingerprint
+    );
     Ok(())
 }
 
