@@ -1,7 +1,8 @@
 # The auvpilot image the Kubernetes Jobs run: the release binary, the missions and the vehicle
 # files (missions refer to ../sim/vehicles/), and the fonts campaign.png is drawn with.
 #   docker build -f deploy/k8s/Dockerfile -t REGISTRY/auvpilot:0.1.0 .
-FROM rust:1.88-bookworm AS build
+# Any stable Rust at or above the workspace's rust-version builds it.
+FROM rust:1-bookworm AS build
 WORKDIR /src
 COPY . .
 RUN cargo build --release --locked --bin auvpilot
