@@ -152,7 +152,9 @@ fn the_kubernetes_manifests_run_each_index_and_merge_into_the_unsharded_table() 
     assert!(common::root().join(in_repo).is_file(), "{in_repo}");
     let dockerfile = std::fs::read_to_string(common::root().join("deploy/k8s/Dockerfile"))
         .expect("the Dockerfile");
+    // The missions name their vehicle as ../sim/vehicles/...: the image keeps that layout.
     assert!(dockerfile.contains("COPY missions /opt/auvpilot/missions"));
+    assert!(dockerfile.contains("COPY sim/vehicles /opt/auvpilot/sim/vehicles"));
 
     // The merge waits for the Indexed Job, on the same volume, with the rights to watch it.
     let merge = of_kind(&merge_docs, "Job")[0];
