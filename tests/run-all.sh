@@ -11,6 +11,16 @@ if ! cargo nextest --version >/dev/null 2>&1; then
     cargo install cargo-nextest --locked
 fi
 
+# The Slurm test (tests/slurm.rs) starts a real one-node cluster: Debian's slurm-wlm and munge.
+if ! command -v slurmctld >/dev/null 2>&1 || ! command -v slurmd >/dev/null 2>&1 \
+    || ! command -v munged >/dev/null 2>&1 || ! command -v sbatch >/dev/null 2>&1; then
+    echo "Slurm or munge not found: installing slurm-wlm and munge" >&2
+    sudo=""
+    [ "$(id -u)" -eq 0 ] || sudo="sudo"
+    $sudo apt-get update
+    DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y --no-install-recommends slurm-wlm munge
+fi
+
 if [ ! -x .venv/bin/python ]; then
     python3 -m venv .venv
 fi
@@ -25,6 +35,9 @@ fi
 cargo fmt --all --check
 cargo clippy --workspace --all-targets -- -D warnings
 
-cargo nextest run --release --workspace --no-fail-fast
+# The Slurm test keeps both cores busy with its cluster's jobs: it runs on its own after the
+# rest, so that the real-time tests never share the machine with it.
+cargo nextest run --release --workspace --no-fail-fast -E 'not binary_id(auvpilot::slurm)'
+cargo nextest run --release --no-fail-fast --test slurm
 
 .venv/bin/python -m pytest tests/python -q
