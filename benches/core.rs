@@ -72,5 +72,45 @@ fn paper_run(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, controller_step, plant_step, paper_run);
+/// MAVLink 2 signing of one GCS-link frame (a 40-byte LOCAL_POSITION_NED): our signing of an
+/// outgoing frame, and the receiving side's verification (SHA-256 and the replay check).
+fn signing(c: &mut Criterion) {
+    use auvpilot_dialect::auvpilot::LOCAL_POSITION_NED_DATA;
+    use auvpilot_dialect::codec::{split_frames, Encoder, MavMessage};
+    use auvpilot_dialect::signing::{SecretKey, SigningPolicy, SigningState};
+    let key = SecretKey::from_bytes([7; 32]);
+    let frame = Encoder::new(1, 1).encode_to_vec(&MavMessage::LOCAL_POSITION_NED(
+        LOCAL_POSITION_NED_DATA {
+            time_boot_ms: 1,
+            x: 1.0,
+            y: 2.0,
+            z: 3.0,
+            vx: 4.0,
+            vy: 5.0,
+            vz: 6.0,
+        },
+    ));
+    let mut sender = SigningState::new(key.clone(), SigningPolicy::default(), 1);
+    c.bench_function("signing/sign_frame", |b| {
+        b.iter(|| {
+            let mut out = frame.clone();
+            sender.sign(&mut out, 1);
+            black_box(out)
+        })
+    });
+    let mut receiver = SigningState::new(key, SigningPolicy::default(), 1);
+    let mut now = 1u64;
+    c.bench_function("signing/verify_frame", |b| {
+        b.iter(|| {
+            // A fresh frame each time (a replay would stop before the hash).
+            now += 1;
+            let mut out = frame.clone();
+            sender.sign(&mut out, now);
+            let scan = split_frames(&out);
+            black_box(receiver.verify(&scan.frames[0], now))
+        })
+    });
+}
+
+criterion_group!(benches, controller_step, plant_step, paper_run, signing);
 criterion_main!(benches);
