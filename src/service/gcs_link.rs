@@ -168,6 +168,28 @@ impl GcsEdge {
         })
     }
 
+    /// Binds the GCS link of a run: the scenario's gains and guidance as the starting
+    /// parameters, the vehicle link's state timeout as the failsafe setting (what `serve` and
+    /// the real-time SITL both do).
+    pub async fn bind_for_run(
+        config: GcsConfig,
+        scenario: &crate::config::Scenario,
+        link: &crate::service::config::LinkSettings,
+        now: MonoTime,
+    ) -> std::io::Result<GcsEdge> {
+        let failsafe = FailsafeSettings {
+            state_timeout_s: link.state_timeout.as_secs_f64(),
+        };
+        Self::bind(
+            config,
+            &scenario.controller,
+            &scenario.guidance,
+            failsafe,
+            now,
+        )
+        .await
+    }
+
     pub fn local_addr(&self) -> std::io::Result<SocketAddr> {
         self.socket.local_addr()
     }

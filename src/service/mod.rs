@@ -375,13 +375,10 @@ pub fn serve_with_gcs(
         }
         let mut gcs_edge = match gcs {
             Some(config) => {
-                let edge = gcs_link::GcsEdge::bind(
+                let edge = gcs_link::GcsEdge::bind_for_run(
                     config,
-                    &loaded.scenario.scenario.controller,
-                    &loaded.scenario.scenario.guidance,
-                    crate::gcs::params::FailsafeSettings {
-                        state_timeout_s: loaded.link.state_timeout.as_secs_f64(),
-                    },
+                    &loaded.scenario.scenario,
+                    &loaded.link,
                     clock.now(),
                 )
                 .await?;

@@ -266,13 +266,10 @@ pub fn run_udp_with_gcs(
         );
         let mut gcs_edge = match gcs {
             Some(config) => {
-                let edge = crate::service::gcs_link::GcsEdge::bind(
+                let edge = crate::service::gcs_link::GcsEdge::bind_for_run(
                     config,
-                    &loaded.scenario.controller,
-                    &loaded.scenario.guidance,
-                    crate::gcs::params::FailsafeSettings {
-                        state_timeout_s: link.state_timeout.as_secs_f64(),
-                    },
+                    &loaded.scenario,
+                    &link,
                     clock.now(),
                 )
                 .await
