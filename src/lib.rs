@@ -11,4 +11,5 @@ pub mod guidance;
 pub mod pilot;
 pub mod service;
 pub mod sitl;
+pub mod state;
 pub mod vehicle_link;
