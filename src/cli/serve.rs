@@ -7,6 +7,7 @@ use clap::Args;
 use auvpilot::gcs::GcsFlags;
 use auvpilot::service::config::ServiceConfig;
 use auvpilot::service::serve_with_gcs;
+use auvpilot::state::StateDir;
 
 #[derive(Debug, Args)]
 pub struct ServeArgs {
@@ -15,6 +16,41 @@ pub struct ServeArgs {
     pub config: PathBuf,
     #[command(flatten)]
     pub gcs: GcsFlags,
+    #[command(flatten)]
+    pub state: StateFlags,
+}
+
+/// Where parameters and missions set from the ground are kept (`serve`, `sitl --realtime`).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct StateFlags {
+    /// Keep parameters set from the ground, the stored mission and the signing timestamp in
+    /// this directory (created if needed); at start they win over the configuration's.
+    /// `serve`: default `state/` next to the configuration file; `sitl`: none.
+    #[arg(long, value_name = "DIR")]
+    pub state_dir: Option<PathBuf>,
+    /// Start from the configuration: move the persisted parameters and mission aside first
+    /// (as NAME.reset-N in the state directory).
+    #[arg(long)]
+    pub reset_state: bool,
+}
+
+impl StateFlags {
+    /// Opens the state directory (`default` when no --state-dir), after --reset-state.
+    pub fn open(&self, default: Option<PathBuf>) -> anyhow::Result<Option<StateDir>> {
+        let Some(path) = self.state_dir.clone().or(default) else {
+            if self.reset_state {
+                anyhow::bail!("--reset-state needs --state-dir");
+            }
+            return Ok(None);
+        };
+        let dir = StateDir::open(path)?;
+        if self.reset_state {
+            for moved in dir.reset(&auvpilot::state::FROM_CONFIG)? {
+                eprintln!("--reset-state: moved {}", moved.display());
+            }
+        }
+        Ok(Some(dir))
+    }
 }
 
 pub fn run(args: ServeArgs) -> anyhow::Result<()> {
@@ -24,6 +60,12 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
         gcs.validate()
             .map_err(|message| anyhow::anyhow!("GCS link: {message}"))?;
     }
-    serve_with_gcs(&loaded, gcs)?;
+    let default_dir = args
+        .config
+        .parent()
+        .map(|parent| parent.join("state"))
+        .unwrap_or_else(|| PathBuf::from("state"));
+    let state = args.state.open(Some(default_dir))?;
+    serve_with_gcs(&loaded, gcs, state)?;
     Ok(())
 }

@@ -51,6 +51,9 @@ pub struct SitlArgs {
     /// a ground station to upload a mission, arm and start it).
     #[command(flatten)]
     pub gcs: GcsFlags,
+    /// With the GCS link: parameters and missions set from the ground persist here.
+    #[command(flatten)]
+    pub state: super::serve::StateFlags,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -96,6 +99,7 @@ fn run_with_progress(
     loaded: &LoadedScenario,
     pacing: Option<UdpPacing>,
     gcs: Option<&auvpilot::gcs::GcsConfig>,
+    state: Option<auvpilot::state::StateDir>,
 ) -> anyhow::Result<RunOutcome> {
     let bar = if std::io::stderr().is_terminal() {
         let bar = ProgressBar::new(0);
@@ -123,7 +127,7 @@ fn run_with_progress(
     };
     let outcome = match pacing {
         None => run_inprocess(loaded, options).map(|outcome| (outcome, None)),
-        Some(pacing) => run_udp_with_gcs(loaded, pacing, options, gcs.cloned())
+        Some(pacing) => run_udp_with_gcs(loaded, pacing, options, gcs.cloned(), state)
             .map(|outcome| (outcome.run.clone(), Some(outcome.link_summary()))),
     };
     if let Some(bar) = &bar {
@@ -150,8 +154,14 @@ pub fn run(args: SitlArgs) -> anyhow::Result<()> {
         gcs.validate()
             .map_err(|message| anyhow::anyhow!("GCS link: {message}"))?;
     }
+    if gcs.is_none() && (args.state.state_dir.is_some() || args.state.reset_state) {
+        anyhow::bail!(
+            "--state-dir / --reset-state need the GCS link (--gcs-listen or --gcs-target)"
+        );
+    }
+    let state = args.state.open(None)?;
     let loaded = load(&args, args.controller.as_deref())?;
-    let outcome = run_with_progress(&loaded, pacing, gcs.as_ref())?;
+    let outcome = run_with_progress(&loaded, pacing, gcs.as_ref(), state)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&outcome.report)?);
     } else {
@@ -206,7 +216,7 @@ fn compare(args: &SitlArgs) -> anyhow::Result<()> {
     );
     for kind in ControllerKind::ALL {
         let loaded = load(args, Some(kind.name()))?;
-        match run_with_progress(&loaded, pacing, None) {
+        match run_with_progress(&loaded, pacing, None, None) {
             Ok(outcome) => {
                 let r = &outcome.report;
                 let m = &r.metrics;

@@ -351,6 +351,12 @@ impl MissionProtocol {
         &self.mission
     }
 
+    /// Replaces the stored mission with one validated elsewhere (the state directory's).
+    pub fn restore(&mut self, mission: Mission) {
+        self.mission = mission;
+        self.last_done = None;
+    }
+
     pub fn origin(&self) -> Option<&GeoOrigin> {
         self.origin.as_ref()
     }

@@ -302,6 +302,23 @@ pub struct Gcs {
     resume_seq: u16,
     statustext_id: u16,
     stats: GcsStats,
+    /// What changed since the last [`Gcs::take_changes`] (for the state directory).
+    changes: Changes,
+}
+
+/// What the ground changed that the state directory keeps.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Changes {
+    /// Indices of the parameters set (in order, repeats possible).
+    pub params: Vec<usize>,
+    /// The stored mission was replaced (or cleared).
+    pub mission: bool,
+}
+
+impl Changes {
+    pub fn is_empty(&self) -> bool {
+        self.params.is_empty() && !self.mission
+    }
 }
 
 impl Gcs {
@@ -330,6 +347,22 @@ impl Gcs {
             resume_seq: 0,
             statustext_id: 0,
             stats: GcsStats::default(),
+            changes: Changes::default(),
+        }
+    }
+
+    /// What the ground changed since the last call. The caller persists it before it sends
+    /// the datagrams of the same call (the acknowledgements).
+    pub fn take_changes(&mut self) -> Changes {
+        std::mem::take(&mut self.changes)
+    }
+
+    /// The state a restart brought back: parameters, and the stored mission (when there was
+    /// one). The caller applies them to the vehicle side.
+    pub fn restore(&mut self, tunables: Tunables, mission: Option<mission::Mission>) {
+        self.tunables = tunables;
+        if let Some(mission) = mission {
+            self.mission.restore(mission);
         }
     }
 
@@ -517,6 +550,7 @@ impl Gcs {
     ) {
         match event {
             MissionEvent::Replaced(items) => {
+                self.changes.mission = true;
                 self.resume_seq = 0;
                 let n = items.len();
                 vehicle.set_mission(items);
@@ -558,6 +592,7 @@ impl Gcs {
         };
         match params::set(index, d.param_value, d.param_type, &mut self.tunables) {
             Ok(()) => {
+                self.changes.params.push(index);
                 vehicle.apply_tunables(&self.tunables);
                 if let Some(value) = params::value(index, &self.tunables) {
                     // Every ground station learns the new value.

@@ -17,7 +17,9 @@ use crate::gcs::params::{FailsafeSettings, Tunables};
 use crate::gcs::telemetry::{MissionProgress, VehicleSnapshot};
 use crate::gcs::{Datagrams, Gcs, GcsConfig, Refusal, VehicleControl};
 use crate::guidance::{GuidanceConfig, MissionItem, Trajectory};
+use crate::service::persist::Persistence;
 use crate::service::vehicle_side::{Mode, VehicleEvent, VehicleSide};
+use crate::state::{StateDir, StateError};
 use auvpilot_dialect::auvpilot::MavSeverity;
 
 /// Which mission the vehicle flies and where it is in it.
@@ -142,6 +144,7 @@ pub struct GcsEdge {
     runner: MissionRunner,
     buffer: Vec<u8>,
     pub send_errors: u64,
+    persistence: Option<Persistence>,
 }
 
 impl GcsEdge {
@@ -165,7 +168,63 @@ impl GcsEdge {
             runner: MissionRunner::new(guidance.clone()),
             buffer: vec![0u8; 65_536],
             send_errors: 0,
+            persistence: None,
         })
+    }
+
+    /// Keeps parameters and the mission in `dir` from now on, and starts from what it holds:
+    /// persisted parameters over the configuration's, and a persisted mission instead of the
+    /// configuration's (flown at once when the vehicle starts in MISSION; an empty one, cleared
+    /// from the ground, makes such a start a HOLD).
+    pub fn restore_state(
+        &mut self,
+        dir: StateDir,
+        side: &mut VehicleSide,
+    ) -> Result<(), StateError> {
+        let (persistence, restored) = Persistence::restore(dir, &mut self.gcs)?;
+        self.persistence = Some(persistence);
+        let tunables = self.gcs.tunables().clone();
+        let mut control = Control {
+            side,
+            runner: &mut self.runner,
+        };
+        control.apply_tunables(&tunables);
+        if let Some(items) = restored.mission {
+            self.runner.items = items.clone();
+            if side.mode() == Mode::Mission {
+                if items.is_empty() {
+                    tracing::warn!("state: the stored mission is empty: holding instead");
+                    side.hold_here();
+                } else {
+                    side.set_trajectory(Trajectory::build(
+                        &items,
+                        &self.runner.guidance,
+                        0.0,
+                        None,
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Saves what the ground changed (before the caller sends this call's acknowledgements).
+    fn persist(&mut self, out: &mut Datagrams) {
+        let changes = self.gcs.take_changes();
+        let Some(persistence) = self.persistence.as_mut() else {
+            return;
+        };
+        if changes.is_empty() {
+            return;
+        }
+        if let Err(error) = persistence.save(&changes, &self.gcs) {
+            tracing::error!("state not saved: {error}");
+            self.gcs.statustext(
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                &format!("state not saved: {error}"),
+                out,
+            );
+        }
     }
 
     pub fn local_addr(&self) -> std::io::Result<SocketAddr> {
@@ -212,7 +271,8 @@ impl GcsEdge {
             runner: &mut self.runner,
         };
         let bytes = &self.buffer[..len.min(self.buffer.len())];
-        let out = self.gcs.on_datagram(bytes, from, now, &mut control);
+        let mut out = self.gcs.on_datagram(bytes, from, now, &mut control);
+        self.persist(&mut out);
         self.send(out);
     }
 
@@ -223,7 +283,8 @@ impl GcsEdge {
             side,
             runner: &mut self.runner,
         };
-        let out = self.gcs.on_tick(now, &mut control);
+        let mut out = self.gcs.on_tick(now, &mut control);
+        self.persist(&mut out);
         self.send(out);
     }
 

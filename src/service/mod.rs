@@ -12,6 +12,7 @@
 pub mod config;
 pub mod gcs_link;
 pub mod latency;
+pub mod persist;
 pub mod vehicle_side;
 
 use std::io::Write;
@@ -33,6 +34,8 @@ pub enum ServiceError {
     Io(#[from] std::io::Error),
     #[error("setting up the pilot: {0}")]
     Setup(String),
+    #[error(transparent)]
+    State(#[from] crate::state::StateError),
 }
 
 /// Sees every control step of the service (the SITL runner records its report from here; the
@@ -348,13 +351,15 @@ pub fn shutdown_signal() -> std::io::Result<impl std::future::Future<Output = ()
 /// `auvpilot serve`: binds the vehicle-link socket, prints its address on stdout, and runs
 /// until SIGINT/SIGTERM.
 pub fn serve(loaded: &LoadedServiceConfig) -> Result<LinkReport, ServiceError> {
-    serve_with_gcs(loaded, loaded.config.gcs.clone())
+    serve_with_gcs(loaded, loaded.config.gcs.clone(), None)
 }
 
-/// [`serve`] with the GCS link of `gcs` (`None`: no GCS link).
+/// [`serve`] with the GCS link of `gcs` (`None`: no GCS link), keeping parameters and the
+/// mission in `state` (`None`: nothing persists).
 pub fn serve_with_gcs(
     loaded: &LoadedServiceConfig,
     gcs: Option<crate::gcs::GcsConfig>,
+    state: Option<crate::state::StateDir>,
 ) -> Result<LinkReport, ServiceError> {
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -391,6 +396,10 @@ pub fn serve_with_gcs(
                     clock.now(),
                 )
                 .await?;
+                let mut edge = edge;
+                if let Some(dir) = state {
+                    edge.restore_state(dir, &mut side)?;
+                }
                 let mut stdout = std::io::stdout().lock();
                 writeln!(stdout, "gcs link listening on {}", edge.local_addr()?)?;
                 stdout.flush()?;

@@ -190,16 +190,18 @@ pub fn run_udp(
     pacing: UdpPacing,
     options: RunOptions,
 ) -> Result<UdpRunOutcome, SitlError> {
-    run_udp_with_gcs(loaded, pacing, options, None)
+    run_udp_with_gcs(loaded, pacing, options, None, None)
 }
 
 /// [`run_udp`] with the service's GCS link on (`sitl --realtime --gcs-listen ...`): the vehicle
-/// then starts disarmed in MANUAL with no mission stored, and waits for a ground station.
+/// then starts disarmed in MANUAL with no mission stored (or the one `state` kept), and waits
+/// for a ground station.
 pub fn run_udp_with_gcs(
     loaded: &LoadedScenario,
     pacing: UdpPacing,
     mut options: RunOptions,
     gcs: Option<crate::gcs::GcsConfig>,
+    state: Option<crate::state::StateDir>,
 ) -> Result<UdpRunOutcome, SitlError> {
     let gcs_driven = gcs.is_some();
     let RunSetup {
@@ -278,6 +280,11 @@ pub fn run_udp_with_gcs(
                 )
                 .await
                 .map_err(transport("gcs socket"))?;
+                let mut edge = edge;
+                if let Some(dir) = state {
+                    edge.restore_state(dir, &mut side)
+                        .map_err(|error| SitlError::Transport(error.to_string()))?;
+                }
                 let local = edge.local_addr().map_err(transport("gcs socket"))?;
                 eprintln!("gcs link listening on {local}");
                 Some(edge)

@@ -5,12 +5,15 @@
 //! - [`record`]: a record's bytes (header, length, CRC-32), without I/O.
 //! - [`dir`]: the directory on disk: atomic, durable replacement of a record; corrupt or
 //!   foreign files moved aside.
+//! - [`records`]: what the parameter and mission records hold, and how they come back at start
+//!   (persisted values win over the configuration's).
 //!
 //! Any part of the service that needs a record of its own opens the same [`StateDir`] and
 //! picks a name: `StateDir::write(name, bytes)`, `StateDir::load(name)`.
 
 pub mod dir;
 pub mod record;
+pub mod records;
 
 pub use dir::{Loaded, StateDir, StateError};
 
