@@ -119,7 +119,12 @@ fn item(seq: u16, command: MavCmd, frame: MavFrame, p: [f32; 4]) -> MISSION_ITEM
         param4: p[3],
         x: 12_345,
         y: -67_890,
-        z: f32::NAN,
+        // DO_CHANGE_SPEED ignores z (MAVSDK sends NaN); a navigation item's must be a number.
+        z: if command == MavCmd::MAV_CMD_DO_CHANGE_SPEED {
+            f32::NAN
+        } else {
+            0.0
+        },
         seq,
         command,
         target_system: 1,

@@ -140,6 +140,19 @@ fn is_global(frame: u8) -> bool {
 }
 
 /// Checks one received item and turns it into a stored item and a guidance item.
+///
+/// What each command reads (everything it reads must be a finite number; every other field is
+/// ignored, whatever it holds):
+///
+/// | command | reads | ignored |
+/// | --- | --- | --- |
+/// | NAV_WAYPOINT (16) | x, y, z | p1 hold time, p2 acceptance radius, p3 pass radius, p4 yaw (NaN: unchanged) |
+/// | NAV_LOITER_TURNS (18) | x, y, z, p1 turns (> 0), p3 radius (m, > 0 clockwise, < 0 counter-clockwise) | p2, p4 |
+/// | DO_CHANGE_SPEED (178) | p2 speed (m/s, > 0) | p1 speed type, p3 throttle, p4, x, y, z (MAVSDK sends NaN) |
+///
+/// A refusal names the field with its MAV_MISSION_RESULT: INVALID_PARAM1..4, INVALID_PARAM5_X,
+/// INVALID_PARAM6_Y, INVALID_PARAM7 (z). The vehicle moves on the horizontal plane: a finite
+/// non-zero z is accepted but not flown ([`depth_ignored`] says so, once per upload).
 pub fn convert(
     received: &ReceivedItem,
     origin: Option<&GeoOrigin>,
@@ -185,6 +198,15 @@ pub fn convert(
             return Err(refuse(
                 MAV_MISSION_INVALID_PARAM6_Y,
                 format!("item {seq}: y = {y}: must be a number"),
+            ));
+        }
+        if !raw.z.is_finite() {
+            return Err(refuse(
+                MAV_MISSION_INVALID_PARAM7,
+                format!(
+                    "item {seq}: z = {}: must be a number (depth or altitude, m)",
+                    raw.z
+                ),
             ));
         }
         let [north_m, east_m] = if global {
@@ -278,6 +300,24 @@ pub fn convert(
     ))
 }
 
+/// The depth (or altitude) of a navigation item that asks for one, which this horizontal-plane
+/// vehicle does not control.
+pub fn depth_ignored(raw: &RawMissionItem) -> Option<f32> {
+    let nav = matches!(raw.command, CMD_NAV_WAYPOINT | CMD_NAV_LOITER_TURNS);
+    (nav && raw.z.is_finite() && raw.z != 0.0).then_some(raw.z)
+}
+
+/// The one warning of an upload whose items ask for depths: (first item, its z, how many).
+fn depth_warning(first: (u16, f32), count: usize) -> String {
+    let (seq, z) = first;
+    let more = if count > 1 {
+        format!(" and {} more item(s)", count - 1)
+    } else {
+        String::new()
+    };
+    format!("depth is not controlled: z ignored (item {seq} z = {z} m{more})")
+}
+
 /// Timing of uploads.
 #[derive(Debug, Clone, Copy)]
 pub struct RetryPolicy {
@@ -304,6 +344,8 @@ struct Upload {
     items: Vec<MissionItem>,
     last_request: MonoTime,
     tries: u32,
+    /// Items asking for a depth: the first (seq, z), and how many.
+    depths: Option<((u16, f32), usize)>,
 }
 
 /// What the GCS should tell the vehicle side after a mission message.
@@ -441,6 +483,7 @@ impl MissionProtocol {
             items: Vec::with_capacity(usize::from(count)),
             last_request: now,
             tries: 1,
+            depths: None,
         };
         Self::request(out, &upload);
         self.upload = Some(upload);
@@ -455,7 +498,7 @@ impl MissionProtocol {
         received: &ReceivedItem,
         now: MonoTime,
         out: &mut Outbox,
-    ) -> Option<MissionEvent> {
+    ) -> Vec<MissionEvent> {
         let seq = received.item.seq;
         let Some(upload) = self.upload.as_mut().filter(|u| u.peer == from) else {
             // Not uploading: the ground station may have missed our final ACK.
@@ -468,7 +511,7 @@ impl MissionProtocol {
                     TYPE_MISSION,
                 );
             }
-            return None;
+            return Vec::new();
         };
         if received.item.mission_type != upload.mission_type {
             let mission_type = upload.mission_type;
@@ -480,38 +523,44 @@ impl MissionProtocol {
                 MavMissionResult::MAV_MISSION_INVALID_SEQUENCE,
                 mission_type,
             );
-            return Some(MissionEvent::Warning(format!(
+            return vec![MissionEvent::Warning(format!(
                 "mission upload cancelled: item {seq} has mission type {}",
                 received.item.mission_type
-            )));
+            ))];
         }
         let expected = upload.received.len() as u16;
         if seq != expected {
             // A gap or a duplicate: ask again for the one we need.
             upload.last_request = now;
             Self::request(out, upload);
-            return None;
+            return Vec::new();
         }
         match convert(received, self.origin.as_ref()) {
             Err(refusal) => {
                 let mission_type = upload.mission_type;
                 self.upload = None;
                 Self::ack(out, from, target, refusal.result, mission_type);
-                Some(MissionEvent::Warning(format!(
+                vec![MissionEvent::Warning(format!(
                     "mission refused, stored mission unchanged: {}",
                     refusal.reason
-                )))
+                ))]
             }
             Ok((stored, item)) => {
+                if let Some(z) = depth_ignored(&stored.raw) {
+                    let (first, count) = upload.depths.unwrap_or(((seq, z), 0));
+                    upload.depths = Some((first, count + 1));
+                }
                 upload.received.push(stored);
                 upload.items.push(item);
                 upload.tries = 1;
                 upload.last_request = now;
                 if upload.received.len() < usize::from(upload.count) {
                     Self::request(out, upload);
-                    return None;
+                    return Vec::new();
                 }
-                let done = self.upload.take()?;
+                let Some(done) = self.upload.take() else {
+                    return Vec::new();
+                };
                 self.mission = Mission {
                     raw: done.received,
                     items: done.items.into(),
@@ -524,7 +573,11 @@ impl MissionProtocol {
                     MavMissionResult::MAV_MISSION_ACCEPTED,
                     done.mission_type,
                 );
-                Some(MissionEvent::Replaced(self.mission.items.clone()))
+                let mut events = vec![MissionEvent::Replaced(self.mission.items.clone())];
+                if let Some((first, count)) = done.depths {
+                    events.push(MissionEvent::Warning(depth_warning(first, count)));
+                }
+                events
             }
         }
     }
@@ -671,5 +724,193 @@ impl MissionProtocol {
                 self.mission.len()
             )))
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gcs::wire::Wire;
+    use MavMissionResult::*;
+
+    fn nav(command: u16) -> RawMissionItem {
+        RawMissionItem {
+            params: [1.0, 0.0, 10.0, f32::NAN],
+            x: 10_000,
+            y: -20_000,
+            z: 0.0,
+            command,
+            frame: FRAME_LOCAL_NED,
+            autocontinue: 1,
+            ..RawMissionItem::default()
+        }
+    }
+
+    fn check(
+        item: RawMissionItem,
+        legacy_xy: Option<[f32; 2]>,
+    ) -> Result<MissionItem, ItemRefusal> {
+        convert(&ReceivedItem { item, legacy_xy }, None).map(|(_, item)| item)
+    }
+
+    fn result(item: RawMissionItem, legacy_xy: Option<[f32; 2]>) -> MavMissionResult {
+        match check(item, legacy_xy) {
+            Ok(_) => MAV_MISSION_ACCEPTED,
+            Err(refusal) => refusal.result,
+        }
+    }
+
+    #[test]
+    fn non_finite_fields_a_command_reads_are_refused_by_name() {
+        for command in [CMD_NAV_WAYPOINT, CMD_NAV_LOITER_TURNS] {
+            assert_eq!(result(nav(command), None), MAV_MISSION_ACCEPTED);
+            for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+                assert_eq!(
+                    result(nav(command), Some([bad, 0.0])),
+                    MAV_MISSION_INVALID_PARAM5_X
+                );
+                assert_eq!(
+                    result(nav(command), Some([0.0, bad])),
+                    MAV_MISSION_INVALID_PARAM6_Y
+                );
+                let item = RawMissionItem {
+                    z: bad,
+                    ..nav(command)
+                };
+                assert_eq!(
+                    result(item, None),
+                    MAV_MISSION_INVALID_PARAM7,
+                    "{command} z {bad}"
+                );
+            }
+        }
+        let loiter = nav(CMD_NAV_LOITER_TURNS);
+        for (index, expected) in [
+            (0, MAV_MISSION_INVALID_PARAM1),
+            (2, MAV_MISSION_INVALID_PARAM3),
+        ] {
+            let mut item = loiter;
+            item.params[index] = f32::NAN;
+            assert_eq!(result(item, None), expected);
+        }
+        let mut speed = nav(CMD_DO_CHANGE_SPEED);
+        speed.params = [1.0, f32::INFINITY, -1.0, 0.0];
+        assert_eq!(result(speed, None), MAV_MISSION_INVALID_PARAM2);
+        let error = check(
+            RawMissionItem {
+                z: f32::NAN,
+                seq: 4,
+                ..loiter
+            },
+            None,
+        )
+        .unwrap_err();
+        assert_eq!(
+            error.reason,
+            "item 4: z = NaN: must be a number (depth or altitude, m)"
+        );
+    }
+
+    #[test]
+    fn fields_a_command_does_not_read_are_ignored() {
+        // NAV_WAYPOINT: hold time, radii and yaw (NaN: unchanged) are not read.
+        let mut waypoint = nav(CMD_NAV_WAYPOINT);
+        waypoint.params = [f32::NAN, f32::INFINITY, f32::NAN, f32::NAN];
+        assert_eq!(
+            check(waypoint, None),
+            Ok(MissionItem::Waypoint {
+                north_m: 1.0,
+                east_m: -2.0
+            })
+        );
+        // NAV_LOITER_TURNS: p2 and p4 are not read.
+        let mut loiter = nav(CMD_NAV_LOITER_TURNS);
+        loiter.params = [2.0, f32::NAN, -5.0, f32::INFINITY];
+        assert!(check(loiter, None).is_ok());
+        // DO_CHANGE_SPEED: only the speed; MAVSDK's NaN z, and x / y whatever they hold.
+        let speed = RawMissionItem {
+            params: [f32::NAN, 0.5, f32::NAN, f32::NAN],
+            x: i32::MIN,
+            y: f32::NAN.to_bits() as i32,
+            z: f32::NAN,
+            command: CMD_DO_CHANGE_SPEED,
+            frame: FRAME_MISSION,
+            ..RawMissionItem::default()
+        };
+        assert_eq!(
+            check(speed, None),
+            Ok(MissionItem::ChangeSpeed { speed_m_s: 0.5 })
+        );
+        assert_eq!(
+            check(speed, Some([f32::NAN, f32::INFINITY])).map(|_| ()),
+            Ok(())
+        );
+        assert_eq!(depth_ignored(&speed), None);
+    }
+
+    fn upload(protocol: &mut MissionProtocol, items: &[RawMissionItem]) -> Vec<MissionEvent> {
+        let peer: SocketAddr = "127.0.0.1:14550".parse().unwrap();
+        let mut wire = Wire::new(1, 1);
+        let mut datagrams = Vec::new();
+        let mut out = Outbox {
+            wire: &mut wire,
+            datagrams: &mut datagrams,
+        };
+        let now = MonoTime::ZERO;
+        let mut events: Vec<MissionEvent> = protocol
+            .on_count(
+                peer,
+                (255, 190),
+                items.len() as u16,
+                TYPE_MISSION,
+                now,
+                &mut out,
+            )
+            .into_iter()
+            .collect();
+        for (seq, item) in items.iter().enumerate() {
+            let received = ReceivedItem {
+                item: RawMissionItem {
+                    seq: seq as u16,
+                    ..*item
+                },
+                legacy_xy: None,
+            };
+            events.extend(protocol.on_item(peer, (255, 190), &received, now, &mut out));
+        }
+        events
+    }
+
+    fn warnings(events: &[MissionEvent]) -> Vec<&str> {
+        events
+            .iter()
+            .filter_map(|e| match e {
+                MissionEvent::Warning(text) => Some(text.as_str()),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_depth_is_accepted_and_reported_once_per_upload() {
+        let mut protocol = MissionProtocol::new(None, RetryPolicy::default());
+        let deep = |z| RawMissionItem {
+            z,
+            ..nav(CMD_NAV_WAYPOINT)
+        };
+        let events = upload(&mut protocol, &[deep(0.0), deep(5.0), deep(-2.5)]);
+        assert!(matches!(events[0], MissionEvent::Replaced(ref items) if items.len() == 3));
+        assert_eq!(
+            warnings(&events),
+            ["depth is not controlled: z ignored (item 1 z = 5 m and 1 more item(s))"]
+        );
+        let events = upload(&mut protocol, &[deep(0.0)]);
+        assert!(warnings(&events).is_empty());
+        assert_eq!(protocol.mission().len(), 1);
+        // A refused item: no depth warning, the stored mission stays.
+        let events = upload(&mut protocol, &[deep(3.0), deep(f32::NAN)]);
+        assert_eq!(warnings(&events).len(), 1);
+        assert!(warnings(&events)[0].starts_with("mission refused, stored mission unchanged"));
+        assert_eq!(protocol.mission().len(), 1);
     }
 }
