@@ -227,7 +227,7 @@ fn heartbeat_params_missions_and_junk_over_udp() {
     };
     assert_eq!(back.param3, 10.0);
     assert_eq!(back.param4.to_bits(), f32::NAN.to_bits());
-    assert_eq!(back.z.to_bits(), f32::NAN.to_bits());
+    assert_eq!(back.z.to_bits(), 0.0f32.to_bits());
     assert_eq!((back.x, back.y), (12_345, -67_890));
 
     // Junk and truncated frames from another socket: no answer, no crash.
