@@ -4,6 +4,7 @@
 //! - [`peers`]: who we talk to (every source address, plus configured push targets).
 //! - [`modes`]: flight modes and the HEARTBEAT encoding (PX4 custom modes).
 //! - [`commands`]: COMMAND_LONG / COMMAND_INT, each answered by a COMMAND_ACK.
+//! - [`failsafe`]: the GCS link-loss failsafe; [`fence`]: the horizontal geofence.
 //! - [`mission`]: the mission protocol, validation and conversion.
 //! - [`params`]: the parameter table, generated from the typed configuration.
 //! - [`telemetry`]: the vehicle snapshot, the streams and the per-peer schedules.
@@ -18,6 +19,8 @@
 #![allow(deprecated)]
 
 pub mod commands;
+pub mod failsafe;
+pub mod fence;
 pub mod mission;
 pub mod modes;
 pub mod params;
@@ -34,7 +37,7 @@ use crate::clock::MonoTime;
 use auvpilot_dialect::auvpilot::MavProtocolCapability as Cap;
 use auvpilot_dialect::auvpilot::{
     AuvControllerKind, MavResult, MavSeverity, MavSysStatusSensor, MavSysStatusSensorExtended,
-    MissionState, ATTITUDE_DATA, AUTOPILOT_VERSION_DATA, AUV_CONTROLLER_STATE_DATA,
+    MavType, MissionState, ATTITUDE_DATA, AUTOPILOT_VERSION_DATA, AUV_CONTROLLER_STATE_DATA,
     HOME_POSITION_DATA, LOCAL_POSITION_NED_DATA, MISSION_CURRENT_DATA, MISSION_ITEM_REACHED_DATA,
     PARAM_VALUE_DATA, STATUSTEXT_DATA, SYS_STATUS_DATA,
 };
@@ -44,6 +47,8 @@ use serde::{Deserialize, Serialize};
 use crate::control::ControllerKind;
 use crate::guidance::MissionItem;
 
+use failsafe::{LinkLossAction, LinkLossEvent, LinkLossMonitor};
+use fence::{FenceAction, FenceEvent, FenceMonitor};
 use mission::{GeoOrigin, MissionEvent, MissionProtocol, RetryPolicy};
 use modes::FlightMode;
 use params::Tunables;
@@ -302,6 +307,8 @@ pub struct Gcs {
     resume_seq: u16,
     statustext_id: u16,
     stats: GcsStats,
+    link_loss: LinkLossMonitor,
+    fence: Option<FenceMonitor>,
     /// What changed since the last [`Gcs::take_changes`] (for the state directory).
     changes: Changes,
 }
@@ -348,6 +355,92 @@ impl Gcs {
             statustext_id: 0,
             stats: GcsStats::default(),
             changes: Changes::default(),
+            link_loss: LinkLossMonitor::default(),
+            fence: None,
+        }
+    }
+
+    /// Watch `fence` from now on (`None`: no fence).
+    pub fn set_fence(&mut self, fence: Option<fence::Fence>) {
+        self.fence = fence.map(FenceMonitor::new);
+    }
+
+    /// A failsafe of the GCS side is active (link lost, fence breached).
+    pub fn failsafe_active(&self) -> bool {
+        self.link_loss.is_tripped() || self.fence.as_ref().is_some_and(|f| f.is_breached())
+    }
+
+    fn on_gcs_heartbeat(&mut self, now: MonoTime, datagrams: &mut Datagrams) {
+        if let Some(event) = self.link_loss.heard(now) {
+            tracing::info!("{event}");
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_NOTICE,
+                &event.to_string(),
+                datagrams,
+            );
+        }
+    }
+
+    /// The link-loss failsafe and the fence, on the latest snapshot.
+    fn poll_failsafes(
+        &mut self,
+        now: MonoTime,
+        vehicle: &mut dyn VehicleControl,
+        datagrams: &mut Datagrams,
+    ) {
+        let (armed, mode) = (self.snapshot.armed, self.snapshot.mode);
+        let settings = &self.tunables.failsafe.link;
+        if let Some(event) = self.link_loss.poll(now, armed, mode, settings) {
+            tracing::warn!("{event}");
+            if let LinkLossEvent::Tripped { action, .. } = event {
+                match action {
+                    LinkLossAction::Continue => {}
+                    LinkLossAction::Hold => self.hold(vehicle),
+                    LinkLossAction::Disarm => self.disarm(vehicle),
+                }
+            }
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                &event.to_string(),
+                datagrams,
+            );
+        }
+        let position = self.snapshot.state.map(|s| [s.north_m, s.east_m]);
+        let event = match (self.fence.as_mut(), position) {
+            (Some(fence), Some(position)) => fence.check(position),
+            _ => None,
+        };
+        if let Some(event) = event {
+            tracing::warn!("{event}");
+            let severity = match event {
+                FenceEvent::Breached { action, .. } => {
+                    if armed {
+                        match action {
+                            FenceAction::Report => {}
+                            FenceAction::Hold => self.hold(vehicle),
+                            FenceAction::Disarm => self.disarm(vehicle),
+                        }
+                    }
+                    MavSeverity::MAV_SEVERITY_CRITICAL
+                }
+                FenceEvent::Back { .. } => MavSeverity::MAV_SEVERITY_NOTICE,
+            };
+            self.statustext(severity, &event.to_string(), datagrams);
+        }
+    }
+
+    /// HOLD where the vehicle is (unless it holds already: its hold point stays).
+    fn hold(&mut self, vehicle: &mut dyn VehicleControl) {
+        if self.snapshot.mode != FlightMode::Hold {
+            let _ = vehicle.set_mode(FlightMode::Hold);
+            self.snapshot.mode = FlightMode::Hold;
+        }
+    }
+
+    fn disarm(&mut self, vehicle: &mut dyn VehicleControl) {
+        if self.snapshot.armed {
+            let _ = vehicle.set_armed(false);
+            self.snapshot.armed = false;
         }
     }
 
@@ -449,6 +542,7 @@ impl Gcs {
     ) {
         let target = (header.system_id as u8, header.component_id);
         let mut events = Vec::new();
+        let mut gcs_heartbeat = false;
         {
             let mut out = Outbox {
                 wire: &mut self.wire,
@@ -533,9 +627,15 @@ impl Gcs {
                         }
                         return;
                     }
+                    MavMessage::HEARTBEAT(d) if d.mavtype == MavType::MAV_TYPE_GCS => {
+                        gcs_heartbeat = true;
+                    }
                     _ => {}
                 },
             }
+        }
+        if gcs_heartbeat {
+            self.on_gcs_heartbeat(now, datagrams);
         }
         for event in events {
             self.on_mission_event(event, vehicle, datagrams);
@@ -703,6 +803,7 @@ impl Gcs {
             self.on_mission_event(event, vehicle, &mut datagrams);
         }
         self.report_progress(&mut datagrams);
+        self.poll_failsafes(now, vehicle, &mut datagrams);
         for stream in Stream::ALL {
             let rates = &self.tunables.telemetry;
             let due: Vec<SocketAddr> = self
@@ -817,7 +918,9 @@ impl Gcs {
         let time_boot_ms = s.state.map_or(0, |st| (st.time_usec / 1000) as u32);
         Some(match stream {
             Stream::Heartbeat => {
-                MavMessage::HEARTBEAT(modes::heartbeat(s.armed, s.mode, s.failsafe))
+                // CRITICAL while any failsafe is active, the vehicle side's or ours.
+                let failsafe = s.failsafe || self.failsafe_active();
+                MavMessage::HEARTBEAT(modes::heartbeat(s.armed, s.mode, failsafe))
             }
             Stream::LocalPositionNed => {
                 let st = s.state?;

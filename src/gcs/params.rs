@@ -11,20 +11,26 @@ use serde::{Deserialize, Serialize};
 
 use crate::control::{ControllerConfig, ControllerKind, Switching};
 
+use super::failsafe::{GcsLinkFailsafe, LinkLossAction};
 use super::telemetry::TelemetryRates;
 
-/// Failsafe settings the ground station may change (`[failsafe]`).
+/// Failsafe settings the ground station may change: the loss-of-state timeout (from
+/// `vehicle_link.state_timeout_s`) and the GCS link-loss failsafe (`[failsafe]`). Never read
+/// from a file as a whole (each part comes from its own table).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(default)]
 pub struct FailsafeSettings {
     /// Zero thrust and CRITICAL when no vehicle state came for this long (wall clock).
     pub state_timeout_s: f64,
+    #[serde(flatten)]
+    pub link: GcsLinkFailsafe,
 }
 
 impl Default for FailsafeSettings {
     fn default() -> Self {
         FailsafeSettings {
             state_timeout_s: 0.5,
+            link: GcsLinkFailsafe::default(),
         }
     }
 }
@@ -37,7 +43,7 @@ impl FailsafeSettings {
                 "{key}.state_timeout_s = {value}: must be in [0.01, 60]"
             ));
         }
-        Ok(())
+        self.link.validate(key)
     }
 }
 
@@ -173,11 +179,28 @@ fn set_kind(t: &mut Tunables, value: f64) -> Result<(), String> {
     }
 }
 
+fn set_link_action(key: &str, value: f64, field: &mut LinkLossAction) -> Result<(), String> {
+    let action = u8::try_from(value as i64)
+        .ok()
+        .filter(|_| value.fract() == 0.0)
+        .and_then(LinkLossAction::from_index);
+    match action {
+        Some(action) => {
+            *field = action;
+            Ok(())
+        }
+        None => Err(format!(
+            "{key} = {value}: must be one of {}",
+            LinkLossAction::choices()
+        )),
+    }
+}
+
 /// Keys deliberately not exposed: a model description, not a gain.
 pub const NOT_TUNABLE: [&str; 1] = ["controller.nominal_inertia"];
 
 /// The table. Order is the parameter index.
-pub static PARAMS: [ParamSpec; 27] = [
+pub static PARAMS: [ParamSpec; 30] = [
     ParamSpec {
         name: "CTL_KIND",
         key: "controller.kind",
@@ -217,6 +240,36 @@ pub static PARAMS: [ParamSpec; 27] = [
     real!("TEL_SYS_HZ", telemetry.sys_status_hz),
     real!("TEL_CTRL_HZ", telemetry.controller_state_hz),
     real!("FS_STATE_TMO", failsafe.state_timeout_s),
+    ParamSpec {
+        name: "FS_GCS_TMO",
+        key: "failsafe.gcs_timeout_s",
+        kind: ParamKind::Real32,
+        get: |t| t.failsafe.link.gcs_timeout_s,
+        set: |t, v| {
+            t.failsafe.link.gcs_timeout_s = v;
+            Ok(())
+        },
+    },
+    ParamSpec {
+        name: "FS_GCS_ACT",
+        key: "failsafe.gcs_action",
+        kind: ParamKind::Int32,
+        get: |t| f64::from(t.failsafe.link.gcs_action.index()),
+        set: |t, v| set_link_action("failsafe.gcs_action", v, &mut t.failsafe.link.gcs_action),
+    },
+    ParamSpec {
+        name: "FS_GCS_ACT_MIS",
+        key: "failsafe.gcs_action_mission",
+        kind: ParamKind::Int32,
+        get: |t| f64::from(t.failsafe.link.gcs_action_mission.index()),
+        set: |t, v| {
+            set_link_action(
+                "failsafe.gcs_action_mission",
+                v,
+                &mut t.failsafe.link.gcs_action_mission,
+            )
+        },
+    },
 ];
 
 /// Why a PARAM_SET was refused.

@@ -863,3 +863,179 @@ fn junk_never_panics_and_changes_nothing() {
     assert!(!rig.vehicle.armed);
     assert!(rig.gcs.peers().is_empty(), "junk made a peer");
 }
+
+/// The snapshot the vehicle side would give of the mock (at `position`, if any).
+fn sync(rig: &mut Rig, position: Option<[f64; 2]>) {
+    let snapshot = VehicleSnapshot {
+        armed: rig.vehicle.armed,
+        mode: rig.vehicle.mode,
+        state: position.map(|[north_m, east_m]| crate::pilot::StateSample {
+            time_usec: 1_000_000,
+            north_m,
+            east_m,
+            yaw_rad: 0.0,
+            north_velocity_m_s: 0.0,
+            east_velocity_m_s: 0.0,
+            yaw_rate_rad_s: 0.0,
+        }),
+        ..VehicleSnapshot::default()
+    };
+    rig.gcs.on_vehicle_step(&snapshot);
+}
+
+/// The STATUSTEXTs the client (port 40000) got, chunks joined.
+fn texts(out: &[(SocketAddr, MavMessage)]) -> Vec<String> {
+    let mut texts: Vec<(u16, String)> = Vec::new();
+    for (to, msg) in out {
+        let MavMessage::STATUSTEXT(t) = msg else {
+            continue;
+        };
+        if *to != addr(40000) {
+            continue;
+        }
+        let text = String::from_utf8_lossy(&t.text.to_vec())
+            .trim_end_matches('\0')
+            .to_string();
+        match texts.last_mut() {
+            Some((id, last)) if t.id != 0 && *id == t.id => last.push_str(&text),
+            _ => texts.push((t.id, text)),
+        }
+    }
+    texts.into_iter().map(|(_, text)| text).collect()
+}
+
+fn heartbeat_of(mavtype: MavType) -> MavMessage {
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        mavtype,
+        base_mode: MavModeFlag::empty(),
+        ..Default::default()
+    })
+}
+
+fn set_param(rig: &mut Rig, name: &str, value: f32, kind: ParamKind) {
+    let mut id = [0u8; 16];
+    id[..name.len()].copy_from_slice(name.as_bytes());
+    let replies = rig.send(MavMessage::PARAM_SET(PARAM_SET_DATA {
+        param_value: kind.encode(f64::from(value)),
+        target_system: 1,
+        target_component: 1,
+        param_id: id.into(),
+        param_type: kind.wire_type(),
+    }));
+    assert!(
+        replies
+            .iter()
+            .any(|m| matches!(m, MavMessage::PARAM_VALUE(_))),
+        "{name}: {replies:?}"
+    );
+}
+
+#[test]
+fn gcs_link_loss_holds_then_stays_held_until_commanded() {
+    let mut rig = Rig::new();
+    rig.vehicle.armed = true;
+    rig.vehicle.mode = FlightMode::Manual;
+    // A companion computer's heartbeat is not a ground station's.
+    rig.send(heartbeat_of(MavType::MAV_TYPE_ONBOARD_CONTROLLER));
+    sync(&mut rig, None);
+    assert!(texts(&rig.tick(Duration::from_secs(30))).is_empty());
+    rig.send(heartbeat_of(MavType::MAV_TYPE_GCS));
+    sync(&mut rig, None);
+    assert!(texts(&rig.tick(Duration::from_millis(4990))).is_empty());
+    assert_eq!(rig.vehicle.mode, FlightMode::Manual);
+    sync(&mut rig, None);
+    let out = rig.tick(Duration::from_millis(20));
+    assert_eq!(texts(&out), ["GCS link lost for 5.0 s: failsafe, holding"]);
+    assert_eq!(rig.vehicle.mode, FlightMode::Hold);
+    assert!(rig.vehicle.armed);
+    // The HEARTBEAT says CRITICAL while it lasts.
+    sync(&mut rig, None);
+    let Some(MavMessage::HEARTBEAT(hb)) = rig.gcs.stream_message(telemetry::Stream::Heartbeat)
+    else {
+        panic!()
+    };
+    assert_eq!(hb.system_status, MavState::MAV_STATE_CRITICAL);
+    assert!(texts(&rig.tick(Duration::from_secs(10))).is_empty(), "once");
+    let out = rig.send_from(40000, heartbeat_of(MavType::MAV_TYPE_GCS));
+    assert_eq!(
+        texts(&out),
+        ["GCS link back after 15.0 s: failsafe cleared"]
+    );
+    sync(&mut rig, None);
+    rig.tick(Duration::from_secs(1));
+    assert_eq!(rig.vehicle.mode, FlightMode::Hold, "held until commanded");
+}
+
+#[test]
+fn gcs_link_loss_actions_are_parameters() {
+    let mut rig = Rig::new();
+    rig.vehicle.armed = true;
+    rig.vehicle.mode = FlightMode::Mission;
+    rig.send(heartbeat_of(MavType::MAV_TYPE_GCS));
+    // MISSION: continue by default.
+    sync(&mut rig, None);
+    let out = rig.tick(Duration::from_secs(5));
+    assert_eq!(
+        texts(&out),
+        ["GCS link lost for 5.0 s: failsafe, continuing"]
+    );
+    assert_eq!(
+        (rig.vehicle.armed, rig.vehicle.mode),
+        (true, FlightMode::Mission)
+    );
+    rig.send(heartbeat_of(MavType::MAV_TYPE_GCS));
+    set_param(&mut rig, "FS_GCS_ACT_MIS", 2.0, ParamKind::Int32);
+    set_param(&mut rig, "FS_GCS_TMO", 1.5, ParamKind::Real32);
+    assert_eq!(rig.gcs.tunables().failsafe.link.gcs_timeout_s, 1.5);
+    sync(&mut rig, None);
+    assert!(texts(&rig.tick(Duration::from_millis(1400))).is_empty());
+    sync(&mut rig, None);
+    let out = rig.tick(Duration::from_millis(100));
+    assert!(texts(&out)[0].ends_with("disarming"), "{:?}", texts(&out));
+    assert!(!rig.vehicle.armed);
+    rig.send(heartbeat_of(MavType::MAV_TYPE_GCS));
+    sync(&mut rig, None);
+    rig.tick(Duration::from_secs(1));
+    assert!(!rig.vehicle.armed, "disarmed until commanded");
+    // Out of range: refused with the choices.
+    let mut id = [0u8; 16];
+    id[..10].copy_from_slice(b"FS_GCS_ACT");
+    let out = rig.send_from(
+        40000,
+        MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: ParamKind::Int32.encode(7.0),
+            target_system: 1,
+            target_component: 1,
+            param_id: id.into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_INT32,
+        }),
+    );
+    let text = texts(&out).join("");
+    assert!(text.contains("failsafe.gcs_action = 7"), "{text}");
+}
+
+#[test]
+fn a_fence_breach_holds_once_and_reports_the_return() {
+    let mut rig = Rig::new();
+    let fence: fence::FenceConfig = toml::from_str(
+        "circle = { center = { latitude_deg = 47.0, longitude_deg = 8.0 }, radius_m = 50.0 }",
+    )
+    .unwrap();
+    let origin = rig.gcs.config().origin;
+    rig.gcs
+        .set_fence(Some(fence.resolve(origin.as_ref()).unwrap()));
+    rig.send(heartbeat_of(MavType::MAV_TYPE_GCS));
+    rig.vehicle.armed = true;
+    rig.vehicle.mode = FlightMode::Mission;
+    sync(&mut rig, Some([30.0, 30.0]));
+    assert!(texts(&rig.tick(Duration::from_millis(20))).is_empty());
+    sync(&mut rig, Some([40.0, 35.0]));
+    let out = rig.tick(Duration::from_millis(20));
+    assert_eq!(texts(&out), ["fence breached at N 40.0 E 35.0 m: holding"]);
+    assert_eq!(rig.vehicle.mode, FlightMode::Hold);
+    sync(&mut rig, Some([41.0, 35.0]));
+    assert!(texts(&rig.tick(Duration::from_millis(20))).is_empty());
+    sync(&mut rig, Some([10.0, 0.0]));
+    let out = rig.tick(Duration::from_millis(20));
+    assert_eq!(texts(&out), ["back inside the fence at N 10.0 E 0.0 m"]);
+}

@@ -546,6 +546,11 @@ impl Trajectory {
         self.start_time_s
     }
 
+    /// The pose the trajectory holds after its end (the last point of the mission).
+    pub fn final_pose(&self) -> Vector3<f64> {
+        self.final_pose
+    }
+
     pub fn end_time_s(&self) -> f64 {
         self.segments
             .last()

@@ -46,6 +46,16 @@
 //! mission_current_hz = 10.0
 //! sys_status_hz = 10.0
 //! controller_state_hz = 10.0
+//!
+//! [failsafe]                     # GCS link loss (wall clock), once a ground station was heard
+//! gcs_timeout_s = 5.0            # no GCS HEARTBEAT this long while armed: the link is lost
+//! gcs_action_mission = "continue" # in MISSION: "continue", "hold" or "disarm"
+//! gcs_action = "hold"            # in any other mode
+//!
+//! [fence]                        # optional horizontal inclusion fence (needs the GCS link)
+//! action = "hold"                # on breach: "hold", "disarm" or "report"
+//! circle = { center = { north_m = 0.0, east_m = 0.0 }, radius_m = 150.0 }
+//! # polygon = [{ latitude_deg = 47.0, longitude_deg = 8.0 }, ...]   # or a polygon
 //! ```
 
 use std::net::{SocketAddr, ToSocketAddrs};
@@ -83,6 +93,12 @@ pub struct ServiceConfig {
     /// The GCS link (`[gcs]`): on when the table is present (or `serve --gcs-listen/--gcs-target`).
     #[serde(default)]
     pub gcs: Option<crate::gcs::GcsConfig>,
+    /// The GCS link-loss failsafe (`[failsafe]`; also the FS_GCS_* parameters).
+    #[serde(default)]
+    pub failsafe: crate::gcs::failsafe::GcsLinkFailsafe,
+    /// An optional horizontal geofence (`[fence]`), watched by the GCS link.
+    #[serde(default)]
+    pub fence: Option<crate::gcs::fence::FenceConfig>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -191,6 +207,17 @@ impl ServiceConfig {
         let link = config.vehicle_link.resolve().map_err(invalid)?;
         if let Some(gcs) = &config.gcs {
             gcs.validate().map_err(invalid)?;
+        }
+        config.failsafe.validate("failsafe").map_err(invalid)?;
+        if let Some(fence) = &config.fence {
+            // Points in degrees are checked once the origin is known (it may come from
+            // --gcs-origin); everything else now.
+            let origin = crate::gcs::mission::GeoOrigin {
+                latitude_deg: 0.0,
+                longitude_deg: 0.0,
+            };
+            let origin = config.gcs.as_ref().and_then(|g| g.origin).unwrap_or(origin);
+            fence.resolve(Some(&origin)).map_err(invalid)?;
         }
         let base = path.parent().unwrap_or_else(|| Path::new("."));
         let scenario = config.scenario_for(base, &shown)?;

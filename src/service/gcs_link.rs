@@ -76,7 +76,8 @@ impl MissionRunner {
     }
 
     fn observe(&mut self, side: &VehicleSide) {
-        if side.mode() != Mode::Mission || self.progress.run == 0 {
+        let flying = side.mode() == Mode::Mission || side.mission_completed();
+        if !flying || self.progress.run == 0 {
             return;
         }
         if let Some(step) = side.latest_step() {
@@ -233,6 +234,11 @@ impl GcsEdge {
 
     pub fn gcs(&self) -> &Gcs {
         &self.gcs
+    }
+
+    /// Watch a geofence from now on.
+    pub fn set_fence(&mut self, fence: Option<crate::gcs::fence::Fence>) {
+        self.gcs.set_fence(fence);
     }
 
     /// Waits for one datagram (its length and source).

@@ -361,6 +361,19 @@ pub fn serve_with_gcs(
     gcs: Option<crate::gcs::GcsConfig>,
     state: Option<crate::state::StateDir>,
 ) -> Result<LinkReport, ServiceError> {
+    let fence = match (&loaded.config.fence, &gcs) {
+        (None, _) => None,
+        (Some(_), None) => {
+            return Err(ServiceError::Setup(
+                "[fence] needs the GCS link ([gcs] or --gcs-listen)".to_string(),
+            ))
+        }
+        (Some(fence), Some(gcs)) => Some(
+            fence
+                .resolve(gcs.origin.as_ref())
+                .map_err(ServiceError::Setup)?,
+        ),
+    };
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;
@@ -392,11 +405,13 @@ pub fn serve_with_gcs(
                     &loaded.scenario.scenario.guidance,
                     crate::gcs::params::FailsafeSettings {
                         state_timeout_s: loaded.link.state_timeout.as_secs_f64(),
+                        link: loaded.config.failsafe.clone(),
                     },
                     clock.now(),
                 )
                 .await?;
                 let mut edge = edge;
+                edge.set_fence(fence.clone());
                 if let Some(dir) = state {
                     edge.restore_state(dir, &mut side)?;
                 }

@@ -161,6 +161,9 @@ pub struct VehicleSide {
     out: Vec<u8>,
     control_errors: u64,
     last_reject: Option<Reject>,
+    /// The mission ran to its end and the vehicle switched to HOLD at its last point (cleared
+    /// by the next mode change).
+    mission_completed: bool,
 }
 
 /// How often the service says hello while no state flows (so that a plant that has just
@@ -197,6 +200,7 @@ impl VehicleSide {
             out: Vec::with_capacity(512),
             control_errors: 0,
             last_reject: None,
+            mission_completed: false,
         }
     }
 
@@ -283,10 +287,17 @@ impl VehicleSide {
             self.hold_pose = None;
         }
         self.mode = mode;
+        self.mission_completed = false;
+    }
+
+    /// The last mission flown ran to its end, and the vehicle holds its last point since.
+    pub fn mission_completed(&self) -> bool {
+        self.mission_completed
     }
 
     /// HOLD at the pose of the last good state (or of the next one, if none yet).
     pub fn hold_here(&mut self) {
+        self.mission_completed = false;
         self.mode = Mode::Hold;
         self.hold_pose = self
             .latest_state
@@ -303,6 +314,7 @@ impl VehicleSide {
     pub fn set_trajectory(&mut self, trajectory: Trajectory) {
         self.pilot.set_trajectory(trajectory);
         self.mode = Mode::Mission;
+        self.mission_completed = false;
     }
 
     /// New controller settings from the next step on (a change of kind starts a fresh
@@ -411,6 +423,9 @@ impl VehicleSide {
         };
         match result {
             Ok(output) => {
+                if self.mode == Mode::Mission {
+                    self.end_mission_if_done(&output);
+                }
                 let record = StepRecord {
                     sample: *sample,
                     output,
@@ -428,6 +443,20 @@ impl VehicleSide {
                 self.reset_controller();
                 None
             }
+        }
+    }
+
+    /// At the end of a mission, HOLD at its last point (the trajectory's final pose, not where
+    /// the vehicle happens to be), once any join onto the trajectory is over: from then on the
+    /// reference is the same standing pose either way, so the switch changes no number.
+    fn end_mission_if_done(&mut self, output: &StepOutput) {
+        let final_pose = self.pilot.trajectory().final_pose();
+        if output.guidance.finished
+            && output.guidance.reference == crate::guidance::Reference::hold(final_pose)
+        {
+            self.mode = Mode::Hold;
+            self.hold_pose = Some(final_pose);
+            self.mission_completed = true;
         }
     }
 
@@ -655,6 +684,59 @@ mod tests {
         side.set_mode(Mode::Manual);
         side.handle_datagram(&state(2000), plant(), clock.now());
         assert_eq!(setpoints(side.reply()), vec![(2000, [0.0; 16])]);
+    }
+
+    #[test]
+    fn at_the_mission_end_it_holds_the_last_point() {
+        use crate::guidance::{GuidanceConfig, MissionItem};
+        let clock = ManualClock::new();
+        let mut side = side(&clock);
+        side.handle_datagram(&state(0), plant(), clock.now());
+        // A short mission ending 30 m north of where the vehicle is (at north 0, east 110).
+        let items = [MissionItem::Waypoint {
+            north_m: 30.0,
+            east_m: 110.0,
+        }];
+        let trajectory = Trajectory::build(
+            &items,
+            &GuidanceConfig::default(),
+            0.0,
+            Some(Vector3::new(0.0, 110.0, 0.0)),
+        );
+        let last_point = trajectory.final_pose();
+        let end_s = trajectory.end_time_s();
+        side.set_trajectory(trajectory);
+        // States a second apart (the link refuses big jumps in time).
+        let time = |s: f64| (s * 1e6) as u64;
+        let mut t_s = 0.0;
+        while t_s + 1.0 < end_s {
+            t_s += 1.0;
+            side.handle_datagram(&state(time(t_s)), plant(), clock.now());
+            assert_eq!(side.mode(), Mode::Mission, "t = {t_s}");
+        }
+        assert!(!side.mission_completed());
+        // Past the end (and past the join onto the trajectory): HOLD at the mission's last
+        // point, not where the vehicle is (it never moved in this test).
+        while side.mode() == Mode::Mission && t_s < end_s + 100.0 {
+            t_s += 1.0;
+            side.handle_datagram(&state(time(t_s)), plant(), clock.now());
+        }
+        assert!(t_s >= end_s, "{t_s} {end_s}");
+        let after = t_s;
+        assert_eq!(side.mode(), Mode::Hold);
+        assert!(side.mission_completed());
+        assert_eq!(side.hold_pose(), Some(last_point));
+        assert_eq!((last_point[0], last_point[1]), (30.0, 110.0));
+        side.handle_datagram(&state(time(after + 1.0)), plant(), clock.now());
+        let step = side.latest_step().unwrap();
+        assert_eq!(step.output.guidance.reference.eta, last_point);
+        assert_eq!(
+            side.status().heartbeat().custom_mode,
+            Mode::Hold.custom_mode()
+        );
+        // A new mode clears it.
+        side.set_mode(Mode::Manual);
+        assert!(!side.mission_completed());
     }
 
     #[test]

@@ -275,6 +275,7 @@ pub fn run_udp_with_gcs(
                     &loaded.scenario.guidance,
                     crate::gcs::params::FailsafeSettings {
                         state_timeout_s: link.state_timeout.as_secs_f64(),
+                        ..Default::default()
                     },
                     clock.now(),
                 )
