@@ -85,7 +85,7 @@ impl Ground {
         }));
     }
 
-    /// Listens for `seconds` (saying hello once a second when `alive`), keeping the latest
+    /// Listens for `seconds` (saying hello when `alive`), keeping the latest
     /// HEARTBEAT and position and every STATUSTEXT; stops early when `until` holds.
     fn listen(&mut self, seconds: f64, alive: bool, until: impl Fn(&Ground) -> bool) -> bool {
         let deadline = Instant::now() + Duration::from_secs_f64(seconds);
@@ -94,7 +94,8 @@ impl Ground {
         while Instant::now() < deadline {
             if alive && Instant::now() >= next_hello {
                 self.hello();
-                next_hello += Duration::from_secs(1);
+                // Four times the usual rate, so jitter never makes a gap of a timeout.
+                next_hello += Duration::from_millis(250);
             }
             if let Ok((len, _)) = self.socket.recv_from(&mut buf) {
                 for (_, msg) in decode_datagram(&buf[..len], None).frames {
@@ -223,13 +224,13 @@ fn gcs_link_loss_holds_then_disarms_and_each_stays_until_commanded() {
         ground.listen(10.0, true, |g| g.heartbeat.is_some()),
         "no heartbeat"
     );
-    ground.set_param("FS_GCS_TMO", 1.0, MavParamType::MAV_PARAM_TYPE_REAL32);
+    ground.set_param("FS_GCS_TMO", 1.5, MavParamType::MAV_PARAM_TYPE_REAL32);
     ground.listen(0.3, true, |_| false);
     ground.arm();
     assert!(ground.listen(2.0, true, |g| g.armed()));
     assert_eq!(ground.mode(), Some(0x0001_0000), "MANUAL");
 
-    // Silence: after 1 s, HOLD (the default outside MISSION), and CRITICAL.
+    // Silence: after 1.5 s, HOLD (the default outside MISSION), and CRITICAL.
     ground.hello();
     let silent = Instant::now();
     assert!(
@@ -238,7 +239,7 @@ fn gcs_link_loss_holds_then_disarms_and_each_stays_until_commanded() {
         ground.texts
     );
     let took = silent.elapsed().as_secs_f64();
-    assert!((0.95..5.0).contains(&took), "tripped after {took} s");
+    assert!((1.45..5.0).contains(&took), "tripped after {took} s");
     assert!(ground.said("GCS link lost"), "{:?}", ground.texts);
     assert!(ground.armed());
     assert_eq!(
@@ -252,7 +253,9 @@ fn gcs_link_loss_holds_then_disarms_and_each_stays_until_commanded() {
     assert_eq!(ground.mode(), Some(HOLD), "held until commanded");
     assert_ne!(
         ground.heartbeat.as_ref().unwrap().system_status,
-        MavState::MAV_STATE_CRITICAL
+        MavState::MAV_STATE_CRITICAL,
+        "{:?}",
+        ground.texts
     );
 
     // FS_GCS_ACT = 2: silence disarms, and it stays disarmed.

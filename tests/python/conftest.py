@@ -140,17 +140,26 @@ class Ground:
         self.mav = self.link.mav
         self.target = (1, 1)
         self.statustexts = []
+        self.last_hello = 0.0
 
     def close(self):
         self.link.close()
 
     def hello(self):
         self.mav.heartbeat_send(6, 8, 0, 0, 0)
+        self.last_hello = time.monotonic()
+
+    def keepalive(self):
+        """A HEARTBEAT once a second while listening, as a real ground station sends (the
+        service's GCS link-loss failsafe acts on their absence)."""
+        if self.last_hello and time.monotonic() - self.last_hello >= 1.0:
+            self.hello()
 
     def recv(self, types, timeout=5.0, condition=None):
         types = types if isinstance(types, list) else [types]
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
+            self.keepalive()
             msg = self.link.recv_match(blocking=True, timeout=0.1)
             if msg is None or msg.get_type() == "BAD_DATA":
                 continue
@@ -165,6 +174,7 @@ class Ground:
         out = []
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
+            self.keepalive()
             msg = self.link.recv_match(blocking=True, timeout=0.05)
             if msg is not None and msg.get_type() != "BAD_DATA":
                 if msg.get_type() == "STATUSTEXT":

@@ -8,8 +8,8 @@ import sys
 import time
 
 from conftest import (
-    CMD_ARM_DISARM, CMD_DO_SET_MODE, CMD_MISSION_START, CMD_REQUEST_MESSAGE,
-    CMD_SET_MESSAGE_INTERVAL, FRAME_LOCAL_NED, MISSION_ACCEPTED, REPO, RESULT_ACCEPTED,
+    CMD_ARM_DISARM, CMD_DO_CHANGE_SPEED, CMD_DO_SET_MODE, CMD_MISSION_START, CMD_REQUEST_MESSAGE,
+    CMD_SET_MESSAGE_INTERVAL, FRAME_LOCAL_NED, FRAME_MISSION, MISSION_ACCEPTED, REPO, RESULT_ACCEPTED,
     RESULT_DENIED, RESULT_UNSUPPORTED, circle_items, float_as_int, free_udp_port, int_as_float,
     random_bytes, same_item,
 )
@@ -192,6 +192,8 @@ def test_bad_items_are_refused_with_the_specific_result(stack, ground_factory):
         ({**loiter, "p": (float("nan"), 0.0, -100.0, 0.0)}, 6),   # INVALID_PARAM1
         ({**loiter, "p": (1.0, 0.0, 0.0, 0.0)}, 8),          # zero radius: INVALID_PARAM3
         ({**good[0], "p": (1.0, float("nan"), -1.0, 0.0)}, 7),    # speed NaN: INVALID_PARAM2
+        ({**loiter, "z": float("nan")}, 12),                 # depth NaN: INVALID_PARAM7
+        ({**loiter, "z": float("inf")}, 12),                 # depth infinite: INVALID_PARAM7
     ]
     for bad, expected in cases:
         items = [good[0], bad] if bad["command"] != 178 else [bad, loiter]
@@ -199,6 +201,27 @@ def test_bad_items_are_refused_with_the_specific_result(stack, ground_factory):
         assert result == expected, (bad, result)
         back = ground.download()
         assert len(back) == 2 and all(same_item(a, b) for a, b in zip(good, back))
+
+
+def test_unused_fields_are_ignored_and_a_depth_is_flagged_once(stack, ground_factory):
+    """DO_CHANGE_SPEED's x / y / z and NAV_WAYPOINT's yaw are not read: NaN is fine there. A
+    finite depth is accepted and reported once per upload."""
+    ground = ground_factory(f"udpout:127.0.0.1:{stack.gcs_port}")
+    ground.connect()
+    speed = dict(command=CMD_DO_CHANGE_SPEED, frame=FRAME_MISSION,
+                 p=(float("nan"), 1.0, float("nan"), float("nan")), x=0, y=0, z=float("nan"))
+    waypoint = dict(command=16, frame=FRAME_LOCAL_NED, p=(0.0, 0.0, 0.0, float("nan")),
+                    x=100_000, y=1_100_000, z=0.0)
+    assert ground.upload([speed, waypoint]) == MISSION_ACCEPTED
+    ground.statustexts.clear()
+    deep = [speed, {**waypoint, "z": 5.0}, {**waypoint, "z": 12.5}]
+    assert ground.upload(deep) == MISSION_ACCEPTED
+    ground.recv("STATUSTEXT", 2.0, lambda m: "depth not controlled" in m.text)
+    ground.collect(0.5)
+    warnings = [t for t in ground.statustexts if "depth" in t]
+    assert warnings == ["depth not controlled: z ignored on 2 item(s)"], warnings
+    back = ground.download()
+    assert [b.z for b in back[1:]] == [5.0, 12.5]
 
 
 def test_abandoned_upload_times_out_and_leaves_the_mission(stack, ground_factory):

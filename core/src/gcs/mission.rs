@@ -307,15 +307,9 @@ pub fn depth_ignored(raw: &RawMissionItem) -> Option<f32> {
     (nav && raw.z.is_finite() && raw.z != 0.0).then_some(raw.z)
 }
 
-/// The one warning of an upload whose items ask for depths: (first item, its z, how many).
-fn depth_warning(first: (u16, f32), count: usize) -> String {
-    let (seq, z) = first;
-    let more = if count > 1 {
-        format!(" and {} more item(s)", count - 1)
-    } else {
-        String::new()
-    };
-    format!("depth is not controlled: z ignored (item {seq} z = {z} m{more})")
+/// The one warning of an upload whose items ask for depths (short enough for one STATUSTEXT).
+fn depth_warning(count: usize) -> String {
+    format!("depth not controlled: z ignored on {count} item(s)")
 }
 
 /// Timing of uploads.
@@ -344,8 +338,8 @@ struct Upload {
     items: Vec<MissionItem>,
     last_request: MonoTime,
     tries: u32,
-    /// Items asking for a depth: the first (seq, z), and how many.
-    depths: Option<((u16, f32), usize)>,
+    /// How many items ask for a depth.
+    depths: usize,
 }
 
 /// What the GCS should tell the vehicle side after a mission message.
@@ -483,7 +477,7 @@ impl MissionProtocol {
             items: Vec::with_capacity(usize::from(count)),
             last_request: now,
             tries: 1,
-            depths: None,
+            depths: 0,
         };
         Self::request(out, &upload);
         self.upload = Some(upload);
@@ -546,9 +540,8 @@ impl MissionProtocol {
                 ))]
             }
             Ok((stored, item)) => {
-                if let Some(z) = depth_ignored(&stored.raw) {
-                    let (first, count) = upload.depths.unwrap_or(((seq, z), 0));
-                    upload.depths = Some((first, count + 1));
+                if depth_ignored(&stored.raw).is_some() {
+                    upload.depths += 1;
                 }
                 upload.received.push(stored);
                 upload.items.push(item);
@@ -574,8 +567,8 @@ impl MissionProtocol {
                     done.mission_type,
                 );
                 let mut events = vec![MissionEvent::Replaced(self.mission.items.clone())];
-                if let Some((first, count)) = done.depths {
-                    events.push(MissionEvent::Warning(depth_warning(first, count)));
+                if done.depths > 0 {
+                    events.push(MissionEvent::Warning(depth_warning(done.depths)));
                 }
                 events
             }
@@ -902,7 +895,7 @@ mod tests {
         assert!(matches!(events[0], MissionEvent::Replaced(ref items) if items.len() == 3));
         assert_eq!(
             warnings(&events),
-            ["depth is not controlled: z ignored (item 1 z = 5 m and 1 more item(s))"]
+            ["depth not controlled: z ignored on 2 item(s)"]
         );
         let events = upload(&mut protocol, &[deep(0.0)]);
         assert!(warnings(&events).is_empty());
