@@ -372,6 +372,31 @@ mod tests {
     }
 
     #[test]
+    fn failsafe_and_fence_tables_load() {
+        let loaded = load(
+            "scenario = \"../missions/paper_circle.toml\"\n\
+             [failsafe]\ngcs_timeout_s = 3.0\ngcs_action_mission = \"hold\"\ngcs_action = \"disarm\"\n\
+             [fence]\naction = \"report\"\n\
+             polygon = [{ north_m = 0.0, east_m = 0.0 }, { north_m = 0.0, east_m = 10.0 }, { north_m = 10.0, east_m = 0.0 }]\n",
+        )
+        .unwrap();
+        let failsafe = &loaded.config.failsafe;
+        assert_eq!(failsafe.gcs_timeout_s, 3.0);
+        use crate::gcs::failsafe::LinkLossAction;
+        assert_eq!(failsafe.gcs_action_mission, LinkLossAction::Hold);
+        assert_eq!(failsafe.gcs_action, LinkLossAction::Disarm);
+        let fence = loaded.config.fence.as_ref().unwrap().resolve(None).unwrap();
+        assert!(fence.contains([2.0, 2.0]) && !fence.contains([8.0, 8.0]));
+        // Defaults: continue in MISSION, hold otherwise, 5 s; no fence.
+        let loaded = load("scenario = \"../missions/paper_circle.toml\"\n").unwrap();
+        assert_eq!(
+            loaded.config.failsafe,
+            crate::gcs::failsafe::GcsLinkFailsafe::default()
+        );
+        assert!(loaded.config.fence.is_none());
+    }
+
+    #[test]
     fn bad_values_name_the_key_and_value() {
         for (text, needles) in [
             (
@@ -401,6 +426,22 @@ mod tests {
             (
                 "scenario = \"../missions/paper_circle.toml\"\n[controller]\nalpha = 1.3\n",
                 vec!["controller.alpha", "1.3"],
+            ),
+            (
+                "scenario = \"../missions/paper_circle.toml\"\n[failsafe]\ngcs_timeout_s = 0.0\n",
+                vec!["failsafe.gcs_timeout_s = 0"],
+            ),
+            (
+                "scenario = \"../missions/paper_circle.toml\"\n[failsafe]\ngcs_action = \"land\"\n",
+                vec!["gcs_action", "land"],
+            ),
+            (
+                "scenario = \"../missions/paper_circle.toml\"\n[fence]\ncircle = { center = { north_m = 0.0, east_m = 0.0 }, radius_m = 0.0 }\n",
+                vec!["fence.circle.radius_m = 0"],
+            ),
+            (
+                "scenario = \"../missions/paper_circle.toml\"\n[fence]\naction = \"hold\"\n",
+                vec!["fence: needs a circle or a polygon"],
             ),
         ] {
             let error = load(text).unwrap_err().to_string();
