@@ -155,6 +155,14 @@ fn signed_area(vertices: &[[f64; 2]]) -> f64 {
 }
 
 impl Fence {
+    /// The enclosed area (m²).
+    pub fn area_m2(&self) -> f64 {
+        match &self.shape {
+            Shape::Circle { radius_m, .. } => std::f64::consts::PI * radius_m * radius_m,
+            Shape::Polygon(vertices) => signed_area(vertices).abs(),
+        }
+    }
+
     /// Whether (north, east) is inside (or on the boundary).
     pub fn contains(&self, point: [f64; 2]) -> bool {
         match &self.shape {

@@ -29,6 +29,8 @@ use super::Outbox;
 pub const CMD_NAV_WAYPOINT: u16 = 16;
 pub const CMD_NAV_LOITER_TURNS: u16 = 18;
 pub const CMD_DO_CHANGE_SPEED: u16 = 178;
+pub const CMD_FENCE_POLYGON_VERTEX_INCLUSION: u16 = 5001;
+pub const CMD_FENCE_CIRCLE_INCLUSION: u16 = 5003;
 
 pub const FRAME_GLOBAL: u8 = 0;
 pub const FRAME_LOCAL_NED: u8 = 1;
@@ -38,6 +40,7 @@ pub const FRAME_GLOBAL_INT: u8 = 5;
 pub const FRAME_GLOBAL_RELATIVE_ALT_INT: u8 = 6;
 
 pub const TYPE_MISSION: u8 = 0;
+pub const TYPE_FENCE: u8 = 1;
 pub const TYPE_ALL: u8 = 255;
 
 /// Most items a mission may have.
@@ -139,6 +142,93 @@ fn is_global(frame: u8) -> bool {
     )
 }
 
+/// The local NED position (north, east, m) of an item with a position, from its frame (local
+/// NED, or global through `origin`); x and y (and z when `check_z`) must be finite. A legacy
+/// item's float x / y are scaled into `raw` as MISSION_ITEM_INT carries them.
+fn position(
+    received: &ReceivedItem,
+    raw: &mut RawMissionItem,
+    origin: Option<&GeoOrigin>,
+    check_z: bool,
+) -> Result<[f64; 2], ItemRefusal> {
+    use MavMissionResult::*;
+    let seq = raw.seq;
+    let global = is_global(raw.frame);
+    if raw.frame != FRAME_LOCAL_NED && !global {
+        return Err(refuse(
+            MAV_MISSION_UNSUPPORTED_FRAME,
+            format!(
+                "item {seq}: frame {} not supported (1 local NED, 0/3/5/6 global)",
+                raw.frame
+            ),
+        ));
+    }
+    // Position in the frame's own units.
+    let (x, y) = match received.legacy_xy {
+        Some([x, y]) => (f64::from(x), f64::from(y)),
+        None if global => (f64::from(raw.x) * 1e-7, f64::from(raw.y) * 1e-7),
+        None => (f64::from(raw.x) * 1e-4, f64::from(raw.y) * 1e-4),
+    };
+    if !x.is_finite() {
+        return Err(refuse(
+            MAV_MISSION_INVALID_PARAM5_X,
+            format!("item {seq}: x = {x}: must be a number"),
+        ));
+    }
+    if !y.is_finite() {
+        return Err(refuse(
+            MAV_MISSION_INVALID_PARAM6_Y,
+            format!("item {seq}: y = {y}: must be a number"),
+        ));
+    }
+    if check_z && !raw.z.is_finite() {
+        return Err(refuse(
+            MAV_MISSION_INVALID_PARAM7,
+            format!(
+                "item {seq}: z = {}: must be a number (depth or altitude, m)",
+                raw.z
+            ),
+        ));
+    }
+    let north_east = if global {
+        let Some(origin) = origin else {
+            return Err(refuse(
+                MAV_MISSION_UNSUPPORTED_FRAME,
+                format!(
+                    "item {seq}: global frame {} but no origin is configured ([gcs.origin])",
+                    raw.frame
+                ),
+            ));
+        };
+        if x.abs() > 90.0 {
+            return Err(refuse(
+                MAV_MISSION_INVALID_PARAM5_X,
+                format!("item {seq}: latitude {x}: must be in [-90, 90]"),
+            ));
+        }
+        if y.abs() > 180.0 {
+            return Err(refuse(
+                MAV_MISSION_INVALID_PARAM6_Y,
+                format!("item {seq}: longitude {y}: must be in [-180, 180]"),
+            ));
+        }
+        origin.to_local(x, y)
+    } else {
+        [x, y]
+    };
+    if let Some([x, y]) = received.legacy_xy {
+        let scale = if global { 1e7 } else { 1e4 };
+        let to_int = |v: f32| {
+            (f64::from(v) * scale)
+                .round()
+                .clamp(i32::MIN as f64, i32::MAX as f64) as i32
+        };
+        raw.x = to_int(x);
+        raw.y = to_int(y);
+    }
+    Ok(north_east)
+}
+
 /// Checks one received item and turns it into a stored item and a guidance item.
 ///
 /// What each command reads (everything it reads must be a finite number; every other field is
@@ -172,79 +262,7 @@ pub fn convert(
         ));
     }
     let item = if nav {
-        let global = is_global(raw.frame);
-        if raw.frame != FRAME_LOCAL_NED && !global {
-            return Err(refuse(
-                MAV_MISSION_UNSUPPORTED_FRAME,
-                format!(
-                    "item {seq}: frame {} not supported (1 local NED, 0/3/5/6 global)",
-                    raw.frame
-                ),
-            ));
-        }
-        // Position in the frame's own units.
-        let (x, y) = match received.legacy_xy {
-            Some([x, y]) => (f64::from(x), f64::from(y)),
-            None if global => (f64::from(raw.x) * 1e-7, f64::from(raw.y) * 1e-7),
-            None => (f64::from(raw.x) * 1e-4, f64::from(raw.y) * 1e-4),
-        };
-        if !x.is_finite() {
-            return Err(refuse(
-                MAV_MISSION_INVALID_PARAM5_X,
-                format!("item {seq}: x = {x}: must be a number"),
-            ));
-        }
-        if !y.is_finite() {
-            return Err(refuse(
-                MAV_MISSION_INVALID_PARAM6_Y,
-                format!("item {seq}: y = {y}: must be a number"),
-            ));
-        }
-        if !raw.z.is_finite() {
-            return Err(refuse(
-                MAV_MISSION_INVALID_PARAM7,
-                format!(
-                    "item {seq}: z = {}: must be a number (depth or altitude, m)",
-                    raw.z
-                ),
-            ));
-        }
-        let [north_m, east_m] = if global {
-            let Some(origin) = origin else {
-                return Err(refuse(
-                    MAV_MISSION_UNSUPPORTED_FRAME,
-                    format!(
-                        "item {seq}: global frame {} but no origin is configured ([gcs.origin])",
-                        raw.frame
-                    ),
-                ));
-            };
-            if x.abs() > 90.0 {
-                return Err(refuse(
-                    MAV_MISSION_INVALID_PARAM5_X,
-                    format!("item {seq}: latitude {x}: must be in [-90, 90]"),
-                ));
-            }
-            if y.abs() > 180.0 {
-                return Err(refuse(
-                    MAV_MISSION_INVALID_PARAM6_Y,
-                    format!("item {seq}: longitude {y}: must be in [-180, 180]"),
-                ));
-            }
-            origin.to_local(x, y)
-        } else {
-            [x, y]
-        };
-        if let Some([x, y]) = received.legacy_xy {
-            let scale = if global { 1e7 } else { 1e4 };
-            let to_int = |v: f32| {
-                (f64::from(v) * scale)
-                    .round()
-                    .clamp(i32::MIN as f64, i32::MAX as f64) as i32
-            };
-            raw.x = to_int(x);
-            raw.y = to_int(y);
-        }
+        let [north_m, east_m] = position(received, &mut raw, origin, true)?;
         if raw.command == CMD_NAV_WAYPOINT {
             MissionItem::Waypoint { north_m, east_m }
         } else {
@@ -312,6 +330,117 @@ fn depth_warning(count: usize) -> String {
     format!("depth not controlled: z ignored on {count} item(s)")
 }
 
+/// One item of a fence upload (mission type FENCE), in local NED.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FenceItem {
+    /// A vertex of an inclusion polygon of `count` vertices.
+    Vertex {
+        count: u16,
+        point: [f64; 2],
+    },
+    Circle {
+        center: [f64; 2],
+        radius_m: f64,
+    },
+}
+
+/// Checks one fence item: FENCE_POLYGON_VERTEX_INCLUSION (5001, p1 the vertex count) or
+/// FENCE_CIRCLE_INCLUSION (5003, p1 the radius, m), x / y in local NED or a global frame. z and
+/// the other params are not read.
+pub fn convert_fence(
+    received: &ReceivedItem,
+    origin: Option<&GeoOrigin>,
+) -> Result<(StoredItem, FenceItem), ItemRefusal> {
+    use MavMissionResult::*;
+    let mut raw = received.item;
+    let seq = raw.seq;
+    let p1 = f64::from(raw.params[0]);
+    let item = match raw.command {
+        CMD_FENCE_POLYGON_VERTEX_INCLUSION => {
+            if !(p1.is_finite() && p1 >= 3.0 && p1 <= f64::from(MAX_ITEMS) && p1.fract() == 0.0)
+            {
+                return Err(refuse(
+                    MAV_MISSION_INVALID_PARAM1,
+                    format!("item {seq}: vertex count = {p1}: must be a whole number >= 3"),
+                ));
+            }
+            let point = position(received, &mut raw, origin, false)?;
+            FenceItem::Vertex {
+                count: p1 as u16,
+                point,
+            }
+        }
+        CMD_FENCE_CIRCLE_INCLUSION => {
+            if !(p1.is_finite() && p1 > 0.0) {
+                return Err(refuse(
+                    MAV_MISSION_INVALID_PARAM1,
+                    format!("item {seq}: fence radius = {p1}: must be a number > 0 (m)"),
+                ));
+            }
+            let center = position(received, &mut raw, origin, false)?;
+            FenceItem::Circle {
+                center,
+                radius_m: p1,
+            }
+        }
+        other => {
+            return Err(refuse(
+                MAV_MISSION_UNSUPPORTED,
+                format!(
+                    "item {seq}: fence command {other} not supported (5001 inclusion polygon vertex, 5003 inclusion circle)"
+                ),
+            ))
+        }
+    };
+    Ok((
+        StoredItem {
+            raw,
+            legacy_xy: received.legacy_xy,
+        },
+        item,
+    ))
+}
+
+/// The fence a whole fence upload describes: one inclusion circle or one inclusion polygon
+/// (`None`: no items, no fence).
+pub fn fence_shape(items: &[FenceItem]) -> Result<Option<super::fence::Shape>, String> {
+    use super::fence::Shape;
+    match items {
+        [] => Ok(None),
+        [FenceItem::Circle { center, radius_m }] => Ok(Some(Shape::Circle {
+            center: *center,
+            radius_m: *radius_m,
+        })),
+        [FenceItem::Vertex { count, .. }, ..] => {
+            let points: Vec<[f64; 2]> = items
+                .iter()
+                .filter_map(|item| match item {
+                    FenceItem::Vertex { count: c, point } if c == count => Some(*point),
+                    _ => None,
+                })
+                .collect();
+            if points.len() != items.len() || usize::from(*count) != items.len() {
+                return Err(format!(
+                    "fence refused: {} items, but vertex counts say {count} (one inclusion polygon)",
+                    items.len()
+                ));
+            }
+            let fence = super::fence::Fence {
+                shape: Shape::Polygon(points),
+                action: super::fence::FenceAction::Hold,
+            };
+            if fence.area_m2() < 1e-6 {
+                return Err("fence refused: the polygon encloses no area".to_string());
+            }
+            Ok(Some(fence.shape))
+        }
+        _ => Err(format!(
+            "fence refused: {} items; one inclusion circle or one inclusion polygon is supported",
+            items.len()
+        )),
+    }
+}
+
 /// Timing of uploads.
 #[derive(Debug, Clone, Copy)]
 pub struct RetryPolicy {
@@ -340,6 +469,8 @@ struct Upload {
     tries: u32,
     /// How many items ask for a depth.
     depths: usize,
+    /// A fence upload's items.
+    fence: Vec<FenceItem>,
 }
 
 /// What the GCS should tell the vehicle side after a mission message.
@@ -351,6 +482,8 @@ pub enum MissionEvent {
     SetCurrent(u16),
     /// Something worth a STATUSTEXT (severity warning).
     Warning(String),
+    /// A fence upload replaced the fence (`None`: cleared).
+    FenceReplaced(Option<super::fence::Shape>),
 }
 
 fn mission_type_enum(value: u8) -> MavMissionType {
@@ -370,6 +503,8 @@ pub struct MissionProtocol {
     origin: Option<GeoOrigin>,
     /// The last completed upload (peer, count), to re-acknowledge a repeated last item.
     last_done: Option<(SocketAddr, u16)>,
+    /// The fence as uploaded (mission type FENCE), bit-exact for download.
+    fence: Vec<StoredItem>,
 }
 
 impl MissionProtocol {
@@ -380,6 +515,7 @@ impl MissionProtocol {
             retry,
             origin,
             last_done: None,
+            fence: Vec::new(),
         }
     }
 
@@ -452,7 +588,12 @@ impl MissionProtocol {
             }
         }
         self.upload = None;
-        if mission_type != TYPE_MISSION {
+        if mission_type == TYPE_FENCE && count == 0 {
+            self.fence.clear();
+            Self::ack(out, from, target, MAV_MISSION_ACCEPTED, mission_type);
+            return Some(MissionEvent::FenceReplaced(None));
+        }
+        if mission_type != TYPE_MISSION && mission_type != TYPE_FENCE {
             Self::ack(out, from, target, MAV_MISSION_UNSUPPORTED, mission_type);
             return None;
         }
@@ -478,6 +619,7 @@ impl MissionProtocol {
             last_request: now,
             tries: 1,
             depths: 0,
+            fence: Vec::new(),
         };
         Self::request(out, &upload);
         self.upload = Some(upload);
@@ -529,6 +671,9 @@ impl MissionProtocol {
             Self::request(out, upload);
             return Vec::new();
         }
+        if upload.mission_type == TYPE_FENCE {
+            return self.on_fence_item(from, target, received, now, out);
+        }
         match convert(received, self.origin.as_ref()) {
             Err(refusal) => {
                 let mission_type = upload.mission_type;
@@ -575,6 +720,67 @@ impl MissionProtocol {
         }
     }
 
+    /// The next item of a fence upload (its sequence checked by the caller).
+    fn on_fence_item(
+        &mut self,
+        from: SocketAddr,
+        target: (u8, u8),
+        received: &ReceivedItem,
+        now: MonoTime,
+        out: &mut Outbox,
+    ) -> Vec<MissionEvent> {
+        let Some(upload) = self.upload.as_mut() else {
+            return Vec::new();
+        };
+        let (stored, item) = match convert_fence(received, self.origin.as_ref()) {
+            Ok(converted) => converted,
+            Err(refusal) => {
+                self.upload = None;
+                Self::ack(out, from, target, refusal.result, TYPE_FENCE);
+                return vec![MissionEvent::Warning(format!(
+                    "fence refused, stored fence unchanged: {}",
+                    refusal.reason
+                ))];
+            }
+        };
+        upload.received.push(stored);
+        upload.fence.push(item);
+        upload.tries = 1;
+        upload.last_request = now;
+        if upload.received.len() < usize::from(upload.count) {
+            Self::request(out, upload);
+            return Vec::new();
+        }
+        let Some(done) = self.upload.take() else {
+            return Vec::new();
+        };
+        match fence_shape(&done.fence) {
+            Ok(shape) => {
+                self.fence = done.received;
+                Self::ack(
+                    out,
+                    from,
+                    target,
+                    MavMissionResult::MAV_MISSION_ACCEPTED,
+                    TYPE_FENCE,
+                );
+                vec![MissionEvent::FenceReplaced(shape)]
+            }
+            Err(reason) => {
+                Self::ack(
+                    out,
+                    from,
+                    target,
+                    MavMissionResult::MAV_MISSION_INVALID,
+                    TYPE_FENCE,
+                );
+                vec![MissionEvent::Warning(format!(
+                    "{reason}; stored fence unchanged"
+                ))]
+            }
+        }
+    }
+
     /// Retries and time-outs of an upload.
     pub fn on_tick(&mut self, now: MonoTime, out: &mut Outbox) -> Option<MissionEvent> {
         let upload = self.upload.as_mut()?;
@@ -610,10 +816,10 @@ impl MissionProtocol {
         mission_type: u8,
         out: &mut Outbox,
     ) {
-        let count = if mission_type == TYPE_MISSION {
-            self.mission.len()
-        } else {
-            0
+        let count = match mission_type {
+            TYPE_MISSION => self.mission.len(),
+            TYPE_FENCE => self.fence.len() as u16,
+            _ => 0,
         };
         out.send(
             from,
@@ -637,9 +843,11 @@ impl MissionProtocol {
         int: bool,
         out: &mut Outbox,
     ) {
-        let stored = (mission_type == TYPE_MISSION)
-            .then(|| self.mission.raw.get(usize::from(seq)))
-            .flatten();
+        let stored = match mission_type {
+            TYPE_MISSION => self.mission.raw.get(usize::from(seq)),
+            TYPE_FENCE => self.fence.get(usize::from(seq)),
+            _ => None,
+        };
         let Some(stored) = stored else {
             Self::ack(
                 out,
@@ -680,23 +888,23 @@ impl MissionProtocol {
         target: (u8, u8),
         mission_type: u8,
         out: &mut Outbox,
-    ) -> Option<MissionEvent> {
+    ) -> Vec<MissionEvent> {
+        let mut events = Vec::new();
+        if self.upload.as_ref().is_some_and(|u| {
+            u.peer == from && (mission_type == TYPE_ALL || u.mission_type == mission_type)
+        }) {
+            self.upload = None;
+        }
         if mission_type == TYPE_MISSION || mission_type == TYPE_ALL {
-            if self.upload.as_ref().is_some_and(|u| u.peer == from) {
-                self.upload = None;
-            }
             self.mission = Mission::default();
             self.last_done = None;
-            Self::ack(
-                out,
-                from,
-                target,
-                MavMissionResult::MAV_MISSION_ACCEPTED,
-                mission_type,
-            );
-            return Some(MissionEvent::Replaced(self.mission.items.clone()));
+            events.push(MissionEvent::Replaced(self.mission.items.clone()));
         }
-        // Nothing of that type is kept: cleared already.
+        if mission_type == TYPE_FENCE || mission_type == TYPE_ALL {
+            self.fence.clear();
+            events.push(MissionEvent::FenceReplaced(None));
+        }
+        // A type we do not keep (rally points) is cleared already.
         Self::ack(
             out,
             from,
@@ -704,7 +912,7 @@ impl MissionProtocol {
             MavMissionResult::MAV_MISSION_ACCEPTED,
             mission_type,
         );
-        None
+        events
     }
 
     /// MISSION_SET_CURRENT.

@@ -250,6 +250,9 @@ pub struct Gcs {
     stats: GcsStats,
     link_loss: LinkLossMonitor,
     fence: Option<FenceMonitor>,
+    /// The breach action of a fence uploaded through the mission protocol (the `[fence]`
+    /// table's, or HOLD).
+    fence_action: FenceAction,
     /// What changed since the last [`Gcs::take_changes`] (for the state directory).
     changes: Changes,
 }
@@ -298,11 +301,15 @@ impl Gcs {
             changes: Changes::default(),
             link_loss: LinkLossMonitor::default(),
             fence: None,
+            fence_action: FenceAction::Hold,
         }
     }
 
     /// Watch `fence` from now on (`None`: no fence).
     pub fn set_fence(&mut self, fence: Option<fence::Fence>) {
+        if let Some(fence) = &fence {
+            self.fence_action = fence.action;
+        }
         self.fence = fence.map(FenceMonitor::new);
     }
 
@@ -617,6 +624,24 @@ impl Gcs {
             }
             MissionEvent::Warning(text) => {
                 self.statustext(MavSeverity::MAV_SEVERITY_WARNING, &text, datagrams)
+            }
+            MissionEvent::FenceReplaced(shape) => {
+                let text = match &shape {
+                    None => "fence cleared".to_string(),
+                    Some(fence::Shape::Circle { radius_m, .. }) => {
+                        format!("fence stored: circle of {radius_m} m")
+                    }
+                    Some(fence::Shape::Polygon(points)) => {
+                        format!("fence stored: polygon of {} vertices", points.len())
+                    }
+                };
+                self.fence = shape.map(|shape| {
+                    FenceMonitor::new(fence::Fence {
+                        shape,
+                        action: self.fence_action,
+                    })
+                });
+                self.statustext(MavSeverity::MAV_SEVERITY_INFO, &text, datagrams);
             }
         }
     }

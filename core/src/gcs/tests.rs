@@ -1039,3 +1039,140 @@ fn a_fence_breach_holds_once_and_reports_the_return() {
     let out = rig.tick(Duration::from_millis(20));
     assert_eq!(texts(&out), ["back inside the fence at N 10.0 E 0.0 m"]);
 }
+
+/// Uploads `items` as a fence (mission type FENCE); returns the final ACK result.
+fn upload_fence(rig: &mut Rig, items: &[MISSION_ITEM_INT_DATA]) -> MavMissionResult {
+    let mut replies = rig.send(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+        count: items.len() as u16,
+        target_system: 1,
+        target_component: 1,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_FENCE,
+        opaque_id: 0,
+    }));
+    loop {
+        match replies.pop() {
+            Some(MavMessage::MISSION_REQUEST_INT(r)) => {
+                assert_eq!(r.mission_type, MavMissionType::MAV_MISSION_TYPE_FENCE);
+                replies = rig.send(MavMessage::MISSION_ITEM_INT(items[r.seq as usize].clone()));
+            }
+            Some(MavMessage::MISSION_ACK(a)) => {
+                assert_eq!(a.mission_type, MavMissionType::MAV_MISSION_TYPE_FENCE);
+                return a.mavtype;
+            }
+            Some(_) => {}
+            None => panic!("fence upload stalled"),
+        }
+    }
+}
+
+fn fence_item(seq: u16, command: u16, p1: f32, lat_lon_e7: [i32; 2]) -> MISSION_ITEM_INT_DATA {
+    // The dialect's enum has the fence commands; build through the raw wire for any number.
+    let command = match command {
+        5001 => MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+        5003 => MavCmd::MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
+        _ => MavCmd::MAV_CMD_NAV_FENCE_RETURN_POINT,
+    };
+    MISSION_ITEM_INT_DATA {
+        param1: p1,
+        x: lat_lon_e7[0],
+        y: lat_lon_e7[1],
+        z: f32::NAN,
+        seq,
+        command,
+        target_system: 1,
+        target_component: 1,
+        frame: MavFrame::MAV_FRAME_GLOBAL_INT,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_FENCE,
+        ..Default::default()
+    }
+}
+
+#[test]
+fn a_fence_uploaded_through_the_mission_protocol_is_watched() {
+    let mut rig = Rig::new();
+    rig.send(heartbeat_of(MavType::MAV_TYPE_GCS));
+    // An inclusion circle of 50 m about the origin (47.0, 8.0).
+    let circle = [fence_item(0, 5003, 50.0, [470_000_000, 80_000_000])];
+    assert_eq!(
+        upload_fence(&mut rig, &circle),
+        MavMissionResult::MAV_MISSION_ACCEPTED
+    );
+    // The mission is untouched; the fence comes back bit-exact.
+    assert!(rig.gcs.mission().is_empty());
+    let replies = rig.send(MavMessage::MISSION_REQUEST_LIST(
+        MISSION_REQUEST_LIST_DATA {
+            target_system: 1,
+            target_component: 1,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_FENCE,
+        },
+    ));
+    assert!(
+        matches!(replies.first(), Some(MavMessage::MISSION_COUNT(c)) if c.count == 1),
+        "{replies:?}"
+    );
+    let replies = rig.send(MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+        seq: 0,
+        target_system: 1,
+        target_component: 1,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_FENCE,
+    }));
+    let Some(MavMessage::MISSION_ITEM_INT(back)) = replies.first() else {
+        panic!("{replies:?}")
+    };
+    assert_eq!(
+        (back.param1, back.x, back.y),
+        (50.0, 470_000_000, 80_000_000)
+    );
+    assert!(back.z.is_nan());
+
+    rig.vehicle.armed = true;
+    rig.vehicle.mode = FlightMode::Mission;
+    sync(&mut rig, Some([60.0, 0.0]));
+    let out = rig.tick(Duration::from_millis(20));
+    assert_eq!(texts(&out), ["fence breached at N 60.0 E 0.0 m: holding"]);
+    assert_eq!(rig.vehicle.mode, FlightMode::Hold);
+
+    // A polygon whose vertex counts disagree is refused; the circle stays.
+    let bad = [
+        fence_item(0, 5001, 4.0, [470_000_000, 80_000_000]),
+        fence_item(1, 5001, 4.0, [470_010_000, 80_000_000]),
+        fence_item(2, 5001, 4.0, [470_010_000, 80_010_000]),
+    ];
+    assert_eq!(
+        upload_fence(&mut rig, &bad),
+        MavMissionResult::MAV_MISSION_INVALID
+    );
+    let unsupported = [fence_item(0, 5000, 0.0, [470_000_000, 80_000_000])];
+    assert_eq!(
+        upload_fence(&mut rig, &unsupported),
+        MavMissionResult::MAV_MISSION_UNSUPPORTED
+    );
+    assert!(rig.gcs.failsafe_active(), "the circle is still watched");
+    // A triangle replaces it; the vehicle at (60, 0) is inside it.
+    let triangle = [
+        fence_item(0, 5001, 3.0, [469_990_000, 79_990_000]),
+        fence_item(1, 5001, 3.0, [470_020_000, 80_000_000]),
+        fence_item(2, 5001, 3.0, [469_990_000, 80_010_000]),
+    ];
+    assert_eq!(
+        upload_fence(&mut rig, &triangle),
+        MavMissionResult::MAV_MISSION_ACCEPTED
+    );
+    sync(&mut rig, Some([60.0, 0.0]));
+    assert!(texts(&rig.tick(Duration::from_millis(20))).is_empty());
+    assert!(!rig.gcs.failsafe_active());
+    // Clearing the fence type leaves the mission alone.
+    let replies = rig.send(MavMessage::MISSION_CLEAR_ALL(MISSION_CLEAR_ALL_DATA {
+        target_system: 1,
+        target_component: 1,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_FENCE,
+    }));
+    assert!(replies
+        .iter()
+        .any(|m| matches!(m, MavMessage::MISSION_ACK(a) if a.mavtype == MavMissionResult::MAV_MISSION_ACCEPTED)));
+    sync(&mut rig, Some([600.0, 0.0]));
+    assert!(
+        texts(&rig.tick(Duration::from_millis(20))).is_empty(),
+        "no fence"
+    );
+}
