@@ -7,7 +7,7 @@ use std::sync::Arc;
 use crate::gcs::{Changes, Gcs};
 use crate::guidance::MissionItem;
 use crate::state::records::{self, GroundParams};
-use crate::state::{Loaded, StateDir, StateError, MISSION, PARAMS};
+use crate::state::{Loaded, StateDir, StateError, FENCE, MISSION, PARAMS};
 
 /// The records of one service.
 #[derive(Debug)]
@@ -54,6 +54,14 @@ impl Persistence {
                 }
             }
         }
+        if let Loaded::Found(payload) = dir.load(FENCE)? {
+            match records::decode_fence(&payload, gcs.config().origin.as_ref()) {
+                Ok((items, shape)) => gcs.restore_fence(items, shape),
+                Err(reason) => {
+                    dir.set_aside(FENCE, &reason);
+                }
+            }
+        }
         let restored = Restored {
             params: ground.len(),
             mission: mission.as_ref().map(|m| m.items.clone()),
@@ -90,6 +98,9 @@ impl Persistence {
         }
         if changes.mission {
             self.write(MISSION, &records::encode_mission(gcs.mission()))?;
+        }
+        if changes.fence {
+            self.write(FENCE, &records::encode_items(gcs.fence_items()))?;
         }
         Ok(())
     }

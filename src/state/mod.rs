@@ -21,9 +21,11 @@ pub use dir::{Loaded, StateDir, StateError};
 pub const PARAMS: &str = "params";
 /// The record of the stored mission.
 pub const MISSION: &str = "mission";
+/// The record of the fence uploaded through the mission protocol.
+pub const FENCE: &str = "fence";
 /// The record of the signing timestamp.
 pub const SIGNING_TIMESTAMP: &str = "signing_timestamp";
 
 /// The records `--reset-state` moves aside: those that stand in for configuration values. (The
 /// signing timestamp is not one: it must never go back.)
-pub const FROM_CONFIG: [&str; 2] = [PARAMS, MISSION];
+pub const FROM_CONFIG: [&str; 3] = [PARAMS, MISSION, FENCE];

@@ -83,8 +83,12 @@ struct ItemRecord {
 }
 
 pub fn encode_mission(mission: &Mission) -> Vec<u8> {
-    let items: Vec<ItemRecord> = mission
-        .raw
+    encode_items(&mission.raw)
+}
+
+/// Items as received (a mission's or a fence's), bit-exact.
+pub fn encode_items(raw: &[StoredItem]) -> Vec<u8> {
+    let items: Vec<ItemRecord> = raw
         .iter()
         .map(|stored| {
             let r = &stored.raw;
@@ -106,10 +110,10 @@ pub fn encode_mission(mission: &Mission) -> Vec<u8> {
     serde_json::to_vec(&items).unwrap_or_default()
 }
 
-/// The mission of a `mission` payload, every item validated as an upload's would be.
-pub fn decode_mission(payload: &[u8], origin: Option<&GeoOrigin>) -> Result<Mission, String> {
-    let records: Vec<ItemRecord> = serde_json::from_slice(payload)
-        .map_err(|error| format!("not a mission record: {error}"))?;
+/// The items of a payload, as received (not validated yet).
+fn decode_items(payload: &[u8]) -> Result<Vec<ReceivedItem>, String> {
+    let records: Vec<ItemRecord> =
+        serde_json::from_slice(payload).map_err(|error| format!("not an item record: {error}"))?;
     if records.len() > usize::from(mission::MAX_ITEMS) {
         return Err(format!(
             "{} items, at most {}",
@@ -117,32 +121,61 @@ pub fn decode_mission(payload: &[u8], origin: Option<&GeoOrigin>) -> Result<Miss
             mission::MAX_ITEMS
         ));
     }
-    let mut raw = Vec::with_capacity(records.len());
-    let mut items = Vec::with_capacity(records.len());
-    for (index, record) in records.iter().enumerate() {
-        if usize::from(record.seq) != index {
-            return Err(format!("item {index} has seq {}", record.seq));
-        }
-        let item = RawMissionItem {
-            params: record.params.map(f32::from_bits),
-            x: record.x,
-            y: record.y,
-            z: f32::from_bits(record.z),
-            seq: record.seq,
-            command: record.command,
-            target_system: 0,
-            target_component: 0,
-            frame: record.frame,
-            current: record.current,
-            autocontinue: record.autocontinue,
-            mission_type: record.mission_type,
-        };
-        let legacy_xy = record.legacy_xy.map(|xy| xy.map(f32::from_bits));
-        let (stored, guidance) = mission::convert(&ReceivedItem { item, legacy_xy }, origin)
-            .map_err(|refusal| refusal.reason)?;
+    records
+        .iter()
+        .enumerate()
+        .map(|(index, record)| {
+            if usize::from(record.seq) != index {
+                return Err(format!("item {index} has seq {}", record.seq));
+            }
+            Ok(ReceivedItem {
+                item: RawMissionItem {
+                    params: record.params.map(f32::from_bits),
+                    x: record.x,
+                    y: record.y,
+                    z: f32::from_bits(record.z),
+                    seq: record.seq,
+                    command: record.command,
+                    target_system: 0,
+                    target_component: 0,
+                    frame: record.frame,
+                    current: record.current,
+                    autocontinue: record.autocontinue,
+                    mission_type: record.mission_type,
+                },
+                legacy_xy: record.legacy_xy.map(|xy| xy.map(f32::from_bits)),
+            })
+        })
+        .collect()
+}
+
+/// The fence of a `fence` payload: its items and the shape they make, validated as an upload.
+pub fn decode_fence(
+    payload: &[u8],
+    origin: Option<&GeoOrigin>,
+) -> Result<(Vec<StoredItem>, Option<crate::gcs::fence::Shape>), String> {
+    let mut raw = Vec::new();
+    let mut items = Vec::new();
+    for received in decode_items(payload)? {
+        let (stored, item) =
+            mission::convert_fence(&received, origin).map_err(|refusal| refusal.reason)?;
+        raw.push(stored);
+        items.push(item);
+    }
+    let shape = mission::fence_shape(&items)?;
+    Ok((raw, shape))
+}
+
+/// The mission of a `mission` payload, every item validated as an upload's would be.
+pub fn decode_mission(payload: &[u8], origin: Option<&GeoOrigin>) -> Result<Mission, String> {
+    let mut raw = Vec::new();
+    let mut items = Vec::new();
+    for received in decode_items(payload)? {
+        let (stored, guidance) =
+            mission::convert(&received, origin).map_err(|refusal| refusal.reason)?;
         raw.push(StoredItem {
             raw: stored.raw,
-            legacy_xy,
+            legacy_xy: received.legacy_xy,
         });
         items.push(guidance);
     }
@@ -220,6 +253,45 @@ mod tests {
         let error = decode_mission(&payload, None).unwrap_err();
         assert!(error.contains("no origin"), "{error}");
         assert!(decode_mission(b"{}", None).is_err());
+    }
+
+    #[test]
+    fn fences_come_back_as_the_same_shape() {
+        let vertex = |seq: u16, x: i32, y: i32| ReceivedItem {
+            item: RawMissionItem {
+                params: [3.0, 0.0, 0.0, 0.0],
+                x,
+                y,
+                z: f32::NAN,
+                seq,
+                command: mission::CMD_FENCE_POLYGON_VERTEX_INCLUSION,
+                frame: FRAME_LOCAL_NED,
+                mission_type: mission::TYPE_FENCE,
+                ..RawMissionItem::default()
+            },
+            legacy_xy: None,
+        };
+        let received = [
+            vertex(0, 0, 0),
+            vertex(1, 100_000, 0),
+            vertex(2, 0, 100_000),
+        ];
+        let mut raw = Vec::new();
+        let mut items = Vec::new();
+        for r in &received {
+            let (stored, item) = mission::convert_fence(r, None).unwrap();
+            raw.push(stored);
+            items.push(item);
+        }
+        let shape = mission::fence_shape(&items).unwrap();
+        let (back, back_shape) = decode_fence(&encode_items(&raw), None).unwrap();
+        assert_eq!(back_shape, shape);
+        assert!(
+            matches!(back_shape, Some(crate::gcs::fence::Shape::Polygon(ref p)) if p.len() == 3)
+        );
+        assert!(back.iter().zip(&raw).all(|(a, b)| a.raw.bits_eq(&b.raw)));
+        // Two vertices of a triangle: not a fence.
+        assert!(decode_fence(&encode_items(&raw[..2]), None).is_err());
     }
 
     #[test]

@@ -523,6 +523,16 @@ impl MissionProtocol {
         &self.mission
     }
 
+    /// The fence as uploaded.
+    pub fn fence_items(&self) -> &[StoredItem] {
+        &self.fence
+    }
+
+    /// Replaces the stored fence items with ones validated elsewhere (the state directory's).
+    pub fn restore_fence(&mut self, items: Vec<StoredItem>) {
+        self.fence = items;
+    }
+
     /// Replaces the stored mission with one validated elsewhere (the state directory's).
     pub fn restore(&mut self, mission: Mission) {
         self.mission = mission;

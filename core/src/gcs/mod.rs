@@ -264,11 +264,13 @@ pub struct Changes {
     pub params: Vec<usize>,
     /// The stored mission was replaced (or cleared).
     pub mission: bool,
+    /// The fence was replaced through the mission protocol (or cleared).
+    pub fence: bool,
 }
 
 impl Changes {
     pub fn is_empty(&self) -> bool {
-        self.params.is_empty() && !self.mission
+        self.params.is_empty() && !self.mission && !self.fence
     }
 }
 
@@ -303,6 +305,22 @@ impl Gcs {
             fence: None,
             fence_action: FenceAction::Hold,
         }
+    }
+
+    /// The fence items a restart brought back, and the shape they make.
+    pub fn restore_fence(&mut self, items: Vec<mission::StoredItem>, shape: Option<fence::Shape>) {
+        self.mission.restore_fence(items);
+        self.fence = shape.map(|shape| {
+            FenceMonitor::new(fence::Fence {
+                shape,
+                action: self.fence_action,
+            })
+        });
+    }
+
+    /// The fence items uploaded through the mission protocol.
+    pub fn fence_items(&self) -> &[mission::StoredItem] {
+        self.mission.fence_items()
     }
 
     /// Watch `fence` from now on (`None`: no fence).
@@ -626,6 +644,7 @@ impl Gcs {
                 self.statustext(MavSeverity::MAV_SEVERITY_WARNING, &text, datagrams)
             }
             MissionEvent::FenceReplaced(shape) => {
+                self.changes.fence = true;
                 let text = match &shape {
                     None => "fence cleared".to_string(),
                     Some(fence::Shape::Circle { radius_m, .. }) => {
