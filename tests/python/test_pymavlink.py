@@ -95,7 +95,8 @@ def test_circle_mission_with_mission_start(stack, ground_factory):
     assert n > 50, n
     assert rms < 0.5, f"radial error rms {rms:.3f} m"
     hb = ground.recv("HEARTBEAT", 3.0)
-    assert hb.custom_mode == 0x04040000  # still MISSION, holding at the end
+    # At the end: HOLD at the mission's last point.
+    hb = ground.recv("HEARTBEAT", 3.0, lambda m: m.custom_mode == 0x03040000)
     assert any("mission complete" in t for t in ground.statustexts), ground.statustexts
 
 
