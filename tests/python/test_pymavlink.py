@@ -94,9 +94,8 @@ def test_circle_mission_with_mission_start(stack, ground_factory):
     rms, n = radial_rms_after_capture(samples, (0.0, 0.0), 100.0)
     assert n > 50, n
     assert rms < 0.5, f"radial error rms {rms:.3f} m"
-    hb = ground.recv("HEARTBEAT", 3.0)
     # At the end: HOLD at the mission's last point.
-    hb = ground.recv("HEARTBEAT", 3.0, lambda m: m.custom_mode == 0x03040000)
+    ground.recv("HEARTBEAT", 3.0, lambda m: m.custom_mode == 0x03040000)
     assert any("mission complete" in t for t in ground.statustexts), ground.statustexts
 
 
