@@ -12,6 +12,7 @@ pub use auvpilot_core::{clock, control, gcs, guidance, pilot, vehicle_link};
 pub mod campaign;
 pub mod config;
 pub mod endpoint;
+pub mod runtime;
 pub mod service;
 pub mod sitl;
 pub mod state;

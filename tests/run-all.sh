@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Every test of auvpilot, from a fresh clone: the Rust suite (cargo nextest, release build, real
+# Every check of auvpilot, from a fresh clone: `cargo fmt --check`, clippy with warnings as
+# errors, the Rust suite (cargo nextest, release build, real
 # binaries and loopback sockets) and the Python suite against the real ground clients (pymavlink,
 # MAVSDK), installed at pinned versions into .venv. A missing tool fails the run.
 set -euo pipefail
@@ -10,11 +11,33 @@ if ! cargo nextest --version >/dev/null 2>&1; then
     cargo install cargo-nextest --locked
 fi
 
+# The Slurm test (tests/slurm.rs) starts a real one-node cluster: Debian's slurm-wlm and munge.
+if ! command -v slurmctld >/dev/null 2>&1 || ! command -v slurmd >/dev/null 2>&1 \
+    || ! command -v munged >/dev/null 2>&1 || ! command -v sbatch >/dev/null 2>&1; then
+    echo "Slurm or munge not found: installing slurm-wlm and munge" >&2
+    sudo=""
+    [ "$(id -u)" -eq 0 ] || sudo="sudo"
+    $sudo apt-get update
+    DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y --no-install-recommends slurm-wlm munge
+fi
+
 if [ ! -x .venv/bin/python ]; then
     python3 -m venv .venv
 fi
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
 
-cargo nextest run --release --workspace --no-fail-fast
+if ! cargo fmt --version >/dev/null 2>&1 || ! cargo clippy --version >/dev/null 2>&1; then
+    echo "rustfmt or clippy not found: installing them" >&2
+    rustup component add rustfmt clippy
+fi
+
+# Formatting and lints first: cheap, and a red CI names them before the long suite runs.
+cargo fmt --all --check
+cargo clippy --workspace --all-targets -- -D warnings
+
+# The Slurm test keeps both cores busy with its cluster's jobs: it runs on its own after the
+# rest, so that the real-time tests never share the machine with it.
+cargo nextest run --release --workspace --no-fail-fast -E 'not binary_id(auvpilot::slurm)'
+cargo nextest run --release --no-fail-fast --test slurm
 
 .venv/bin/python -m pytest tests/python -q

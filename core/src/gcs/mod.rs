@@ -33,6 +33,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use crate::clock::MonoTime;
+use crate::validation::positive;
 
 use auvpilot_dialect::auvpilot::MavProtocolCapability as Cap;
 use auvpilot_dialect::auvpilot::{
@@ -103,21 +104,11 @@ impl GcsConfig {
         if self.system_id == 0 {
             return Err("gcs.system_id = 0: must be in [1, 255]".to_string());
         }
-        if !(self.peer_timeout_s.is_finite() && self.peer_timeout_s > 0.0) {
-            return Err(format!(
-                "gcs.peer_timeout_s = {}: must be > 0",
-                self.peer_timeout_s
-            ));
-        }
+        positive("gcs.peer_timeout_s", self.peer_timeout_s)?;
         if self.max_peers == 0 {
             return Err("gcs.max_peers = 0: must be >= 1".to_string());
         }
-        if !(self.mission_retry_s.is_finite() && self.mission_retry_s > 0.0) {
-            return Err(format!(
-                "gcs.mission_retry_s = {}: must be > 0",
-                self.mission_retry_s
-            ));
-        }
+        positive("gcs.mission_retry_s", self.mission_retry_s)?;
         if self.mission_tries == 0 {
             return Err("gcs.mission_tries = 0: must be >= 1".to_string());
         }
@@ -234,6 +225,17 @@ pub struct GcsStats {
     pub ignored: u64,
 }
 
+/// How far mission progress has been reported to the ground stations.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct Reported {
+    /// The mission run it belongs to (each start or resume is a new run; 0: none yet).
+    run: u32,
+    /// The next item to report with MISSION_ITEM_REACHED.
+    next: u16,
+    /// "mission complete" was announced.
+    finished: bool,
+}
+
 /// The GCS side of the service.
 pub struct Gcs {
     config: GcsConfig,
@@ -242,8 +244,8 @@ pub struct Gcs {
     mission: MissionProtocol,
     tunables: Tunables,
     snapshot: VehicleSnapshot,
-    /// Mission progress already reported (run, next seq to report as reached, finished).
-    reported: (u32, u16, bool),
+    /// Mission progress already reported.
+    reported: Reported,
     /// Where a MISSION mode entered by DO_SET_MODE resumes.
     resume_seq: u16,
     statustext_id: u16,
@@ -296,7 +298,7 @@ impl Gcs {
             mission,
             tunables,
             snapshot: VehicleSnapshot::default(),
-            reported: (0, 0, false),
+            reported: Reported::default(),
             resume_seq: 0,
             statustext_id: 0,
             stats: GcsStats::default(),
@@ -831,7 +833,11 @@ impl Gcs {
         if progress.run == 0 {
             return;
         }
-        let (run, mut next, mut finished) = self.reported;
+        let Reported {
+            run,
+            mut next,
+            mut finished,
+        } = self.reported;
         if run != progress.run {
             next = progress.start_seq;
             finished = false;
@@ -863,7 +869,11 @@ impl Gcs {
         if progress.finished {
             self.resume_seq = 0;
         }
-        self.reported = (progress.run, next, finished);
+        self.reported = Reported {
+            run: progress.run,
+            next,
+            finished,
+        };
     }
 
     fn mission_current(&self, seq: Option<u16>) -> MavMessage {
