@@ -17,4 +17,5 @@ pub mod runtime;
 pub mod service;
 pub mod signing;
 pub mod sitl;
+pub mod state;
 pub mod tlog;

@@ -119,7 +119,12 @@ fn item(seq: u16, command: MavCmd, frame: MavFrame, p: [f32; 4]) -> MISSION_ITEM
         param4: p[3],
         x: 12_345,
         y: -67_890,
-        z: f32::NAN,
+        // DO_CHANGE_SPEED ignores z (MAVSDK sends NaN); a navigation item's must be a number.
+        z: if command == MavCmd::MAV_CMD_DO_CHANGE_SPEED {
+            f32::NAN
+        } else {
+            0.0
+        },
         seq,
         command,
         target_system: 1,
@@ -222,7 +227,7 @@ fn heartbeat_params_missions_and_junk_over_udp() {
     };
     assert_eq!(back.param3, 10.0);
     assert_eq!(back.param4.to_bits(), f32::NAN.to_bits());
-    assert_eq!(back.z.to_bits(), f32::NAN.to_bits());
+    assert_eq!(back.z.to_bits(), 0.0f32.to_bits());
     assert_eq!((back.x, back.y), (12_345, -67_890));
 
     // Junk and truncated frames from another socket: no answer, no crash.

@@ -5,8 +5,10 @@ use std::path::PathBuf;
 use clap::Args;
 
 use super::gcs_flags::GcsFlags;
+use auvpilot::gcs::GcsConfig;
 use auvpilot::service::config::ServiceConfig;
 use auvpilot::service::serve_with_gcs;
+use auvpilot::state::StateDir;
 
 #[derive(Debug, Args)]
 pub struct ServeArgs {
@@ -19,6 +21,54 @@ pub struct ServeArgs {
     /// with `sim --signing-key-file`); overrides `[vehicle_link] signing_key_file`.
     #[arg(long, value_name = "FILE")]
     pub vehicle_signing_key_file: Option<PathBuf>,
+    #[command(flatten)]
+    pub state: StateFlags,
+}
+
+/// Where parameters and missions set from the ground are kept (`serve`, `sitl --realtime`).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct StateFlags {
+    /// Keep parameters set from the ground, the stored mission and the signing timestamp in
+    /// this directory (created if needed); at start they win over the configuration's.
+    /// `serve`: default `state/` next to the configuration file; `sitl`: none.
+    #[arg(long, value_name = "DIR")]
+    pub state_dir: Option<PathBuf>,
+    /// Start from the configuration: move the persisted parameters and mission aside first
+    /// (as NAME.reset-N in the state directory).
+    #[arg(long)]
+    pub reset_state: bool,
+}
+
+/// With a state directory the signing timestamp is one of its records
+/// (`DIR/signing_timestamp`), unless the configuration names its own `timestamp_file`.
+pub fn keep_signing_timestamp_in(state: Option<&StateDir>, gcs: Option<&mut GcsConfig>) {
+    let (Some(dir), Some(gcs)) = (state, gcs) else {
+        return;
+    };
+    if let Some(signing) = gcs.signing.as_mut() {
+        if signing.timestamp_file.is_none() {
+            signing.use_state_dir(dir.path());
+        }
+    }
+}
+
+impl StateFlags {
+    /// Opens the state directory (`default` when no --state-dir), after --reset-state.
+    pub fn open(&self, default: Option<PathBuf>) -> anyhow::Result<Option<StateDir>> {
+        let Some(path) = self.state_dir.clone().or(default) else {
+            if self.reset_state {
+                anyhow::bail!("--reset-state needs --state-dir");
+            }
+            return Ok(None);
+        };
+        let dir = StateDir::open(path)?;
+        if self.reset_state {
+            for moved in dir.reset(&auvpilot::state::FROM_CONFIG)? {
+                eprintln!("--reset-state: moved {}", moved.display());
+            }
+        }
+        Ok(Some(dir))
+    }
 }
 
 pub fn run(args: ServeArgs) -> anyhow::Result<()> {
@@ -26,11 +76,18 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
     if let Some(path) = &args.vehicle_signing_key_file {
         loaded.link.signing_key_file = Some(path.clone());
     }
-    let gcs = args.gcs.apply(loaded.config.gcs.clone());
+    let mut gcs = args.gcs.apply(loaded.config.gcs.clone());
     if let Some(gcs) = &gcs {
         gcs.validate()
             .map_err(|message| anyhow::anyhow!("GCS link: {message}"))?;
     }
-    serve_with_gcs(&loaded, gcs)?;
+    let default_dir = args
+        .config
+        .parent()
+        .map(|parent| parent.join("state"))
+        .unwrap_or_else(|| PathBuf::from("state"));
+    let state = args.state.open(Some(default_dir))?;
+    keep_signing_timestamp_in(state.as_ref(), gcs.as_mut());
+    serve_with_gcs(&loaded, gcs, state)?;
     Ok(())
 }

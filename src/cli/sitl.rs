@@ -54,6 +54,9 @@ pub struct SitlArgs {
     /// Over UDP: sign the vehicle link (simulator <-> service) with the key in FILE.
     #[arg(long, value_name = "FILE")]
     pub vehicle_signing_key_file: Option<PathBuf>,
+    /// With the GCS link: parameters and missions set from the ground persist here.
+    #[command(flatten)]
+    pub state: super::serve::StateFlags,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -100,6 +103,7 @@ fn run_with_progress(
     pacing: Option<UdpPacing>,
     gcs: Option<&auvpilot::gcs::GcsConfig>,
     vehicle_signing: Option<&auvpilot_dialect::signing::SecretKey>,
+    state: Option<auvpilot::state::StateDir>,
 ) -> anyhow::Result<RunOutcome> {
     let bar = if std::io::stderr().is_terminal() {
         let bar = ProgressBar::new(0);
@@ -133,6 +137,7 @@ fn run_with_progress(
             options,
             gcs.cloned(),
             vehicle_signing.cloned(),
+            state,
         )
         .map(|outcome| (outcome.run.clone(), Some(outcome.link_summary()))),
     };
@@ -152,7 +157,7 @@ pub fn run(args: SitlArgs) -> anyhow::Result<()> {
         return compare(&args);
     }
     let pacing = pacing(&args)?;
-    let gcs = args.gcs.apply(None);
+    let mut gcs = args.gcs.apply(None);
     if let Some(gcs) = &gcs {
         if !args.realtime {
             anyhow::bail!("--gcs-listen / --gcs-target / --gcs-origin need --realtime");
@@ -160,13 +165,26 @@ pub fn run(args: SitlArgs) -> anyhow::Result<()> {
         gcs.validate()
             .map_err(|message| anyhow::anyhow!("GCS link: {message}"))?;
     }
+    if gcs.is_none() && (args.state.state_dir.is_some() || args.state.reset_state) {
+        anyhow::bail!(
+            "--state-dir / --reset-state need the GCS link (--gcs-listen or --gcs-target)"
+        );
+    }
+    let state = args.state.open(None)?;
+    super::serve::keep_signing_timestamp_in(state.as_ref(), gcs.as_mut());
     let loaded = load(&args, args.controller.as_deref())?;
     let vehicle_signing = match &args.vehicle_signing_key_file {
         Some(path) if pacing.is_some() => Some(auvpilot::signing::store::read_key(path)?),
         Some(_) => anyhow::bail!("--vehicle-signing-key-file needs --transport udp or --realtime"),
         None => None,
     };
-    let outcome = run_with_progress(&loaded, pacing, gcs.as_ref(), vehicle_signing.as_ref())?;
+    let outcome = run_with_progress(
+        &loaded,
+        pacing,
+        gcs.as_ref(),
+        vehicle_signing.as_ref(),
+        state,
+    )?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&outcome.report)?);
     } else {
@@ -221,7 +239,7 @@ fn compare(args: &SitlArgs) -> anyhow::Result<()> {
     );
     for kind in ControllerKind::ALL {
         let loaded = load(args, Some(kind.name()))?;
-        match run_with_progress(&loaded, pacing, None, None) {
+        match run_with_progress(&loaded, pacing, None, None, None) {
             Ok(outcome) => {
                 let r = &outcome.report;
                 let m = &r.metrics;

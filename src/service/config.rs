@@ -53,6 +53,16 @@
 //! unsigned_ids = [109]           # accepted unsigned (default: RADIO_STATUS)
 //! link_id = 0                    # our link id in signatures
 //! # timestamp_file = "gcs.key.timestamp"  # default; DIR/signing_timestamp with --state-dir
+//!
+//! [failsafe]                     # GCS link loss (wall clock), once a ground station was heard
+//! gcs_timeout_s = 5.0            # no GCS HEARTBEAT this long while armed: the link is lost
+//! gcs_action_mission = "continue" # in MISSION: "continue", "hold" or "disarm"
+//! gcs_action = "hold"            # in any other mode
+//!
+//! [fence]                        # optional horizontal inclusion fence (needs the GCS link)
+//! action = "hold"                # on breach: "hold", "disarm" or "report"
+//! circle = { center = { north_m = 0.0, east_m = 0.0 }, radius_m = 150.0 }
+//! # polygon = [{ latitude_deg = 47.0, longitude_deg = 8.0 }, ...]   # or a polygon
 //! ```
 //!
 //! `[gcs] tlog = "flight.tlog"` (or `--tlog`) writes every GCS-link frame to a .tlog;
@@ -94,6 +104,12 @@ pub struct ServiceConfig {
     /// The GCS link (`[gcs]`): on when the table is present (or `serve --gcs-listen/--gcs-target`).
     #[serde(default)]
     pub gcs: Option<crate::gcs::GcsConfig>,
+    /// The GCS link-loss failsafe (`[failsafe]`; also the FS_GCS_* parameters).
+    #[serde(default)]
+    pub failsafe: crate::gcs::failsafe::GcsLinkFailsafe,
+    /// An optional horizontal geofence (`[fence]`), watched by the GCS link.
+    #[serde(default)]
+    pub fence: Option<crate::gcs::fence::FenceConfig>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -178,6 +194,17 @@ impl ServiceConfig {
                 })?;
         let mut config: ServiceConfig = deserialize_table(table, &shown)?;
         let mut link = config.vehicle_link.resolve().map_err(invalid)?;
+        config.failsafe.validate("failsafe").map_err(invalid)?;
+        if let Some(fence) = &config.fence {
+            // Points in degrees are checked once the origin is known (it may come from
+            // --gcs-origin); everything else now.
+            let origin = crate::gcs::mission::GeoOrigin {
+                latitude_deg: 0.0,
+                longitude_deg: 0.0,
+            };
+            let origin = config.gcs.as_ref().and_then(|g| g.origin).unwrap_or(origin);
+            fence.resolve(Some(&origin)).map_err(invalid)?;
+        }
         let base = path.parent().unwrap_or_else(|| Path::new("."));
         link.signing_key_file = config
             .vehicle_link
@@ -363,6 +390,31 @@ mod tests {
     }
 
     #[test]
+    fn failsafe_and_fence_tables_load() {
+        let loaded = load(
+            "scenario = \"../missions/paper_circle.toml\"\n\
+             [failsafe]\ngcs_timeout_s = 3.0\ngcs_action_mission = \"hold\"\ngcs_action = \"disarm\"\n\
+             [fence]\naction = \"report\"\n\
+             polygon = [{ north_m = 0.0, east_m = 0.0 }, { north_m = 0.0, east_m = 10.0 }, { north_m = 10.0, east_m = 0.0 }]\n",
+        )
+        .unwrap();
+        let failsafe = &loaded.config.failsafe;
+        assert_eq!(failsafe.gcs_timeout_s, 3.0);
+        use crate::gcs::failsafe::LinkLossAction;
+        assert_eq!(failsafe.gcs_action_mission, LinkLossAction::Hold);
+        assert_eq!(failsafe.gcs_action, LinkLossAction::Disarm);
+        let fence = loaded.config.fence.as_ref().unwrap().resolve(None).unwrap();
+        assert!(fence.contains([2.0, 2.0]) && !fence.contains([8.0, 8.0]));
+        // Defaults: continue in MISSION, hold otherwise, 5 s; no fence.
+        let loaded = load("scenario = \"../missions/paper_circle.toml\"\n").unwrap();
+        assert_eq!(
+            loaded.config.failsafe,
+            crate::gcs::failsafe::GcsLinkFailsafe::default()
+        );
+        assert!(loaded.config.fence.is_none());
+    }
+
+    #[test]
     fn bad_values_name_the_key_and_value() {
         for (text, needles) in [
             (
@@ -392,6 +444,22 @@ mod tests {
             (
                 "scenario = \"../missions/paper_circle.toml\"\n[controller]\nalpha = 1.3\n",
                 vec!["controller.alpha", "1.3"],
+            ),
+            (
+                "scenario = \"../missions/paper_circle.toml\"\n[failsafe]\ngcs_timeout_s = 0.0\n",
+                vec!["failsafe.gcs_timeout_s = 0"],
+            ),
+            (
+                "scenario = \"../missions/paper_circle.toml\"\n[failsafe]\ngcs_action = \"land\"\n",
+                vec!["gcs_action", "land"],
+            ),
+            (
+                "scenario = \"../missions/paper_circle.toml\"\n[fence]\ncircle = { center = { north_m = 0.0, east_m = 0.0 }, radius_m = 0.0 }\n",
+                vec!["fence.circle.radius_m = 0"],
+            ),
+            (
+                "scenario = \"../missions/paper_circle.toml\"\n[fence]\naction = \"hold\"\n",
+                vec!["fence: needs a circle or a polygon"],
             ),
         ] {
             let error = load(text).unwrap_err().to_string();

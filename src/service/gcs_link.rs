@@ -22,8 +22,10 @@ use crate::gcs::params::{FailsafeSettings, Tunables};
 use crate::gcs::telemetry::{MissionProgress, VehicleSnapshot};
 use crate::gcs::{Datagrams, Gcs, GcsConfig, Refusal, VehicleControl};
 use crate::guidance::{GuidanceConfig, MissionItem, Trajectory};
+use crate::service::persist::Persistence;
 use crate::service::vehicle_side::{Mode, VehicleEvent, VehicleSide};
 use crate::signing::{LinkSigning, SetupOutcome};
+use crate::state::{StateDir, StateError};
 use crate::tlog::{unix_time_usec, Tlog};
 use auvpilot_dialect::auvpilot::MavSeverity;
 use auvpilot_dialect::codec::wall_clock_timestamp;
@@ -83,7 +85,8 @@ impl MissionRunner {
     }
 
     fn observe(&mut self, side: &VehicleSide) {
-        if side.mode() != Mode::Mission || self.progress.run == 0 {
+        let flying = side.mode() == Mode::Mission || side.mission_completed();
+        if !flying || self.progress.run == 0 {
             return;
         }
         if let Some(step) = side.latest_step() {
@@ -157,6 +160,7 @@ pub struct GcsEdge {
     /// Refusals already logged, and when the log may speak next.
     signing_logged: (u64, MonoTime),
     next_tlog_flush: MonoTime,
+    persistence: Option<Persistence>,
 }
 
 impl GcsEdge {
@@ -199,7 +203,63 @@ impl GcsEdge {
             tlog_vehicle_link,
             signing_logged: (0, now),
             next_tlog_flush: now,
+            persistence: None,
         })
+    }
+
+    /// Keeps parameters and the mission in `dir` from now on, and starts from what it holds:
+    /// persisted parameters over the configuration's, and a persisted mission instead of the
+    /// configuration's (flown at once when the vehicle starts in MISSION; an empty one, cleared
+    /// from the ground, makes such a start a HOLD).
+    pub fn restore_state(
+        &mut self,
+        dir: StateDir,
+        side: &mut VehicleSide,
+    ) -> Result<(), StateError> {
+        let (persistence, restored) = Persistence::restore(dir, &mut self.gcs)?;
+        self.persistence = Some(persistence);
+        let tunables = self.gcs.tunables().clone();
+        let mut control = Control {
+            side,
+            runner: &mut self.runner,
+        };
+        control.apply_tunables(&tunables);
+        if let Some(items) = restored.mission {
+            self.runner.items = items.clone();
+            if side.mode() == Mode::Mission {
+                if items.is_empty() {
+                    tracing::warn!("state: the stored mission is empty: holding instead");
+                    side.hold_here();
+                } else {
+                    side.set_trajectory(Trajectory::build(
+                        &items,
+                        &self.runner.guidance,
+                        0.0,
+                        None,
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Saves what the ground changed (before the caller sends this call's acknowledgements).
+    fn persist(&mut self, out: &mut Datagrams) {
+        let changes = self.gcs.take_changes();
+        let Some(persistence) = self.persistence.as_mut() else {
+            return;
+        };
+        if changes.is_empty() {
+            return;
+        }
+        if let Err(error) = persistence.save(&changes, &self.gcs) {
+            tracing::error!("state not saved: {error}");
+            self.gcs.statustext(
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                &format!("state not saved: {error}"),
+                out,
+            );
+        }
     }
 
     /// Binds the GCS link of a run: the scenario's gains and guidance as the starting
@@ -209,10 +269,12 @@ impl GcsEdge {
         config: GcsConfig,
         scenario: &crate::config::Scenario,
         link: &crate::service::config::LinkSettings,
+        gcs_failsafe: &crate::gcs::failsafe::GcsLinkFailsafe,
         now: MonoTime,
     ) -> std::io::Result<GcsEdge> {
         let failsafe = FailsafeSettings {
             state_timeout_s: link.state_timeout.as_secs_f64(),
+            link: gcs_failsafe.clone(),
         };
         Self::bind(
             config,
@@ -242,6 +304,11 @@ impl GcsEdge {
 
     pub fn gcs(&self) -> &Gcs {
         &self.gcs
+    }
+
+    /// Watch a geofence from now on.
+    pub fn set_fence(&mut self, fence: Option<crate::gcs::fence::Fence>) {
+        self.gcs.set_fence(fence);
     }
 
     /// Waits for one datagram (its length and source).
@@ -304,6 +371,7 @@ impl GcsEdge {
             };
             self.gcs.statustext(severity, &text, &mut out);
         }
+        self.persist(&mut out);
         self.send(out);
     }
 
@@ -314,7 +382,8 @@ impl GcsEdge {
             side,
             runner: &mut self.runner,
         };
-        let out = self.gcs.on_tick(now, &mut control);
+        let mut out = self.gcs.on_tick(now, &mut control);
+        self.persist(&mut out);
         self.send(out);
         self.log_signing(now);
         if now >= self.next_tlog_flush {

@@ -12,6 +12,7 @@
 pub mod config;
 pub mod gcs_link;
 pub mod latency;
+pub mod persist;
 
 use std::io::Write;
 use std::time::Duration;
@@ -34,6 +35,8 @@ pub enum ServiceError {
     Io(#[from] std::io::Error),
     #[error("setting up the pilot: {0}")]
     Setup(String),
+    #[error(transparent)]
+    State(#[from] crate::state::StateError),
 }
 
 /// Sees every control step of the service (the SITL runner records its report from here; the
@@ -369,14 +372,29 @@ fn log_status(side: &VehicleSide) {
 /// `auvpilot serve`: binds the vehicle-link socket, prints its address on stdout, and runs
 /// until SIGINT/SIGTERM.
 pub fn serve(loaded: &LoadedServiceConfig) -> Result<LinkReport, ServiceError> {
-    serve_with_gcs(loaded, loaded.config.gcs.clone())
+    serve_with_gcs(loaded, loaded.config.gcs.clone(), None)
 }
 
-/// [`serve`] with the GCS link of `gcs` (`None`: no GCS link).
+/// [`serve`] with the GCS link of `gcs` (`None`: no GCS link), keeping parameters and the
+/// mission in `state` (`None`: nothing persists).
 pub fn serve_with_gcs(
     loaded: &LoadedServiceConfig,
     gcs: Option<crate::gcs::GcsConfig>,
+    state: Option<crate::state::StateDir>,
 ) -> Result<LinkReport, ServiceError> {
+    let fence = match (&loaded.config.fence, &gcs) {
+        (None, _) => None,
+        (Some(_), None) => {
+            return Err(ServiceError::Setup(
+                "[fence] needs the GCS link ([gcs] or --gcs-listen)".to_string(),
+            ))
+        }
+        (Some(fence), Some(gcs)) => Some(
+            fence
+                .resolve(gcs.origin.as_ref())
+                .map_err(ServiceError::Setup)?,
+        ),
+    };
     crate::runtime::current_thread()?.block_on(async {
         let socket = UdpSocket::bind(loaded.link.bind).await?;
         let local = socket.local_addr()?;
@@ -398,9 +416,15 @@ pub fn serve_with_gcs(
                     config,
                     &loaded.scenario.scenario,
                     &loaded.link,
+                    &loaded.config.failsafe,
                     clock.now(),
                 )
                 .await?;
+                let mut edge = edge;
+                edge.set_fence(fence.clone());
+                if let Some(dir) = state {
+                    edge.restore_state(dir, &mut side)?;
+                }
                 let mut stdout = std::io::stdout().lock();
                 writeln!(stdout, "gcs link listening on {}", edge.local_addr()?)?;
                 stdout.flush()?;

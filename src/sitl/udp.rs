@@ -192,18 +192,20 @@ pub fn run_udp(
     pacing: UdpPacing,
     options: RunOptions,
 ) -> Result<UdpRunOutcome, SitlError> {
-    run_udp_with_gcs(loaded, pacing, options, None)
+    run_udp_with_gcs(loaded, pacing, options, None, None)
 }
 
 /// [`run_udp`] with the service's GCS link on (`sitl --realtime --gcs-listen ...`): the vehicle
-/// then starts disarmed in MANUAL with no mission stored, and waits for a ground station.
+/// then starts disarmed in MANUAL with no mission stored (or the one `state` kept), and waits
+/// for a ground station.
 pub fn run_udp_with_gcs(
     loaded: &LoadedScenario,
     pacing: UdpPacing,
     options: RunOptions,
     gcs: Option<crate::gcs::GcsConfig>,
+    state: Option<crate::state::StateDir>,
 ) -> Result<UdpRunOutcome, SitlError> {
-    run_udp_with_links(loaded, pacing, options, gcs, None)
+    run_udp_with_links(loaded, pacing, options, gcs, None, state)
 }
 
 /// [`run_udp_with_gcs`] with the vehicle link signed (both ends share `vehicle_signing`'s key,
@@ -214,6 +216,7 @@ pub fn run_udp_with_links(
     mut options: RunOptions,
     gcs: Option<crate::gcs::GcsConfig>,
     vehicle_signing: Option<auvpilot_dialect::signing::SecretKey>,
+    state: Option<crate::state::StateDir>,
 ) -> Result<UdpRunOutcome, SitlError> {
     let gcs_driven = gcs.is_some();
     let RunSetup {
@@ -291,10 +294,16 @@ pub fn run_udp_with_links(
                     config,
                     &loaded.scenario,
                     &link,
+                    &crate::gcs::failsafe::GcsLinkFailsafe::default(),
                     clock.now(),
                 )
                 .await
                 .map_err(transport("gcs socket"))?;
+                let mut edge = edge;
+                if let Some(dir) = state {
+                    edge.restore_state(dir, &mut side)
+                        .map_err(|error| SitlError::Transport(error.to_string()))?;
+                }
                 let local = edge.local_addr().map_err(transport("gcs socket"))?;
                 eprintln!("gcs link listening on {local}");
                 Some(edge)

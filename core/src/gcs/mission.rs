@@ -31,6 +31,9 @@ use super::Outbox;
 pub const CMD_NAV_WAYPOINT: u16 = MavCmd::MAV_CMD_NAV_WAYPOINT as u16;
 pub const CMD_NAV_LOITER_TURNS: u16 = MavCmd::MAV_CMD_NAV_LOITER_TURNS as u16;
 pub const CMD_DO_CHANGE_SPEED: u16 = MavCmd::MAV_CMD_DO_CHANGE_SPEED as u16;
+pub const CMD_FENCE_POLYGON_VERTEX_INCLUSION: u16 =
+    MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION as u16;
+pub const CMD_FENCE_CIRCLE_INCLUSION: u16 = MavCmd::MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION as u16;
 
 pub const FRAME_GLOBAL: u8 = MavFrame::MAV_FRAME_GLOBAL as u8;
 pub const FRAME_LOCAL_NED: u8 = MavFrame::MAV_FRAME_LOCAL_NED as u8;
@@ -40,6 +43,7 @@ pub const FRAME_GLOBAL_INT: u8 = MavFrame::MAV_FRAME_GLOBAL_INT as u8;
 pub const FRAME_GLOBAL_RELATIVE_ALT_INT: u8 = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT as u8;
 
 pub const TYPE_MISSION: u8 = MavMissionType::MAV_MISSION_TYPE_MISSION as u8;
+pub const TYPE_FENCE: u8 = MavMissionType::MAV_MISSION_TYPE_FENCE as u8;
 pub const TYPE_ALL: u8 = MavMissionType::MAV_MISSION_TYPE_ALL as u8;
 
 /// Most items a mission may have.
@@ -141,7 +145,107 @@ fn is_global(frame: u8) -> bool {
     )
 }
 
+/// The local NED position (north, east, m) of an item with a position, from its frame (local
+/// NED, or global through `origin`); x and y (and z when `check_z`) must be finite. A legacy
+/// item's float x / y are scaled into `raw` as MISSION_ITEM_INT carries them.
+fn position(
+    received: &ReceivedItem,
+    raw: &mut RawMissionItem,
+    origin: Option<&GeoOrigin>,
+    check_z: bool,
+) -> Result<[f64; 2], ItemRefusal> {
+    use MavMissionResult::*;
+    let seq = raw.seq;
+    let global = is_global(raw.frame);
+    if raw.frame != FRAME_LOCAL_NED && !global {
+        return Err(refuse(
+            MAV_MISSION_UNSUPPORTED_FRAME,
+            format!(
+                "item {seq}: frame {} not supported (1 local NED, 0/3/5/6 global)",
+                raw.frame
+            ),
+        ));
+    }
+    // Position in the frame's own units.
+    let (x, y) = match received.legacy_xy {
+        Some([x, y]) => (f64::from(x), f64::from(y)),
+        None if global => (f64::from(raw.x) * 1e-7, f64::from(raw.y) * 1e-7),
+        None => (f64::from(raw.x) * 1e-4, f64::from(raw.y) * 1e-4),
+    };
+    if !x.is_finite() {
+        return Err(refuse(
+            MAV_MISSION_INVALID_PARAM5_X,
+            format!("item {seq}: x = {x}: must be a number"),
+        ));
+    }
+    if !y.is_finite() {
+        return Err(refuse(
+            MAV_MISSION_INVALID_PARAM6_Y,
+            format!("item {seq}: y = {y}: must be a number"),
+        ));
+    }
+    if check_z && !raw.z.is_finite() {
+        return Err(refuse(
+            MAV_MISSION_INVALID_PARAM7,
+            format!(
+                "item {seq}: z = {}: must be a number (depth or altitude, m)",
+                raw.z
+            ),
+        ));
+    }
+    let north_east = if global {
+        let Some(origin) = origin else {
+            return Err(refuse(
+                MAV_MISSION_UNSUPPORTED_FRAME,
+                format!(
+                    "item {seq}: global frame {} but no origin is configured ([gcs.origin])",
+                    raw.frame
+                ),
+            ));
+        };
+        if x.abs() > 90.0 {
+            return Err(refuse(
+                MAV_MISSION_INVALID_PARAM5_X,
+                format!("item {seq}: latitude {x}: must be in [-90, 90]"),
+            ));
+        }
+        if y.abs() > 180.0 {
+            return Err(refuse(
+                MAV_MISSION_INVALID_PARAM6_Y,
+                format!("item {seq}: longitude {y}: must be in [-180, 180]"),
+            ));
+        }
+        origin.to_local(x, y)
+    } else {
+        [x, y]
+    };
+    if let Some([x, y]) = received.legacy_xy {
+        let scale = if global { 1e7 } else { 1e4 };
+        let to_int = |v: f32| {
+            (f64::from(v) * scale)
+                .round()
+                .clamp(i32::MIN as f64, i32::MAX as f64) as i32
+        };
+        raw.x = to_int(x);
+        raw.y = to_int(y);
+    }
+    Ok(north_east)
+}
+
 /// Checks one received item and turns it into a stored item and a guidance item.
+///
+/// What each command reads (everything it reads must be a finite number; every other field is
+/// ignored, whatever it holds):
+///
+/// | command | reads | ignored |
+/// | --- | --- | --- |
+/// | NAV_WAYPOINT (16) | x, y, z | p1 hold time, p2 acceptance radius, p3 pass radius, p4 yaw (NaN: unchanged) |
+/// | NAV_LOITER_TURNS (18) | x, y, z, p1 turns (> 0), p3 radius (m, > 0 clockwise, < 0 counter-clockwise) | p2, p4 |
+/// | DO_CHANGE_SPEED (178) | p2 speed (m/s, > 0) | p1 speed type, p3 throttle, p4, x, y, z (MAVSDK sends NaN) |
+///
+/// A refusal names the field with its MAV_MISSION_RESULT: INVALID_PARAM1..4, INVALID_PARAM5_X,
+/// INVALID_PARAM6_Y, INVALID_PARAM7 (z). The vehicle moves on the horizontal plane: a finite
+/// non-zero z is accepted but not flown ([`depth_ignored`] says so, once per upload).
 pub fn convert(
     received: &ReceivedItem,
     origin: Option<&GeoOrigin>,
@@ -161,70 +265,7 @@ pub fn convert(
         ));
     }
     let item = if nav {
-        let global = is_global(raw.frame);
-        if raw.frame != FRAME_LOCAL_NED && !global {
-            return Err(refuse(
-                MAV_MISSION_UNSUPPORTED_FRAME,
-                format!(
-                    "item {seq}: frame {} not supported (1 local NED, 0/3/5/6 global)",
-                    raw.frame
-                ),
-            ));
-        }
-        // Position in the frame's own units.
-        let (x, y) = match received.legacy_xy {
-            Some([x, y]) => (f64::from(x), f64::from(y)),
-            None if global => (f64::from(raw.x) * 1e-7, f64::from(raw.y) * 1e-7),
-            None => (f64::from(raw.x) * 1e-4, f64::from(raw.y) * 1e-4),
-        };
-        if !x.is_finite() {
-            return Err(refuse(
-                MAV_MISSION_INVALID_PARAM5_X,
-                format!("item {seq}: x = {x}: must be a number"),
-            ));
-        }
-        if !y.is_finite() {
-            return Err(refuse(
-                MAV_MISSION_INVALID_PARAM6_Y,
-                format!("item {seq}: y = {y}: must be a number"),
-            ));
-        }
-        let [north_m, east_m] = if global {
-            let Some(origin) = origin else {
-                return Err(refuse(
-                    MAV_MISSION_UNSUPPORTED_FRAME,
-                    format!(
-                        "item {seq}: global frame {} but no origin is configured ([gcs.origin])",
-                        raw.frame
-                    ),
-                ));
-            };
-            if x.abs() > 90.0 {
-                return Err(refuse(
-                    MAV_MISSION_INVALID_PARAM5_X,
-                    format!("item {seq}: latitude {x}: must be in [-90, 90]"),
-                ));
-            }
-            if y.abs() > 180.0 {
-                return Err(refuse(
-                    MAV_MISSION_INVALID_PARAM6_Y,
-                    format!("item {seq}: longitude {y}: must be in [-180, 180]"),
-                ));
-            }
-            origin.to_local(x, y)
-        } else {
-            [x, y]
-        };
-        if let Some([x, y]) = received.legacy_xy {
-            let scale = if global { 1e7 } else { 1e4 };
-            let to_int = |v: f32| {
-                (f64::from(v) * scale)
-                    .round()
-                    .clamp(i32::MIN as f64, i32::MAX as f64) as i32
-            };
-            raw.x = to_int(x);
-            raw.y = to_int(y);
-        }
+        let [north_m, east_m] = position(received, &mut raw, origin, true)?;
         if raw.command == CMD_NAV_WAYPOINT {
             MissionItem::Waypoint { north_m, east_m }
         } else {
@@ -280,6 +321,129 @@ pub fn convert(
     ))
 }
 
+/// The depth (or altitude) of a navigation item that asks for one, which this horizontal-plane
+/// vehicle does not control.
+pub fn depth_ignored(raw: &RawMissionItem) -> Option<f32> {
+    let nav = matches!(raw.command, CMD_NAV_WAYPOINT | CMD_NAV_LOITER_TURNS);
+    (nav && raw.z.is_finite() && raw.z != 0.0).then_some(raw.z)
+}
+
+/// The one warning of an upload whose items ask for depths (short enough for one STATUSTEXT).
+fn depth_warning(count: usize) -> String {
+    format!("depth not controlled: z ignored on {count} item(s)")
+}
+
+/// One item of a fence upload (mission type FENCE), in local NED.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FenceItem {
+    /// A vertex of an inclusion polygon of `count` vertices.
+    Vertex {
+        count: u16,
+        point: [f64; 2],
+    },
+    Circle {
+        center: [f64; 2],
+        radius_m: f64,
+    },
+}
+
+/// Checks one fence item: FENCE_POLYGON_VERTEX_INCLUSION (5001, p1 the vertex count) or
+/// FENCE_CIRCLE_INCLUSION (5003, p1 the radius, m), x / y in local NED or a global frame. z and
+/// the other params are not read.
+pub fn convert_fence(
+    received: &ReceivedItem,
+    origin: Option<&GeoOrigin>,
+) -> Result<(StoredItem, FenceItem), ItemRefusal> {
+    use MavMissionResult::*;
+    let mut raw = received.item;
+    let seq = raw.seq;
+    let p1 = f64::from(raw.params[0]);
+    let item = match raw.command {
+        CMD_FENCE_POLYGON_VERTEX_INCLUSION => {
+            if !(p1.is_finite() && p1 >= 3.0 && p1 <= f64::from(MAX_ITEMS) && p1.fract() == 0.0)
+            {
+                return Err(refuse(
+                    MAV_MISSION_INVALID_PARAM1,
+                    format!("item {seq}: vertex count = {p1}: must be a whole number >= 3"),
+                ));
+            }
+            let point = position(received, &mut raw, origin, false)?;
+            FenceItem::Vertex {
+                count: p1 as u16,
+                point,
+            }
+        }
+        CMD_FENCE_CIRCLE_INCLUSION => {
+            if !(p1.is_finite() && p1 > 0.0) {
+                return Err(refuse(
+                    MAV_MISSION_INVALID_PARAM1,
+                    format!("item {seq}: fence radius = {p1}: must be a number > 0 (m)"),
+                ));
+            }
+            let center = position(received, &mut raw, origin, false)?;
+            FenceItem::Circle {
+                center,
+                radius_m: p1,
+            }
+        }
+        other => {
+            return Err(refuse(
+                MAV_MISSION_UNSUPPORTED,
+                format!(
+                    "item {seq}: fence command {other} not supported (5001 inclusion polygon vertex, 5003 inclusion circle)"
+                ),
+            ))
+        }
+    };
+    Ok((
+        StoredItem {
+            raw,
+            legacy_xy: received.legacy_xy,
+        },
+        item,
+    ))
+}
+
+/// The fence a whole fence upload describes: one inclusion circle or one inclusion polygon
+/// (`None`: no items, no fence).
+pub fn fence_shape(items: &[FenceItem]) -> Result<Option<super::fence::Shape>, String> {
+    use super::fence::Shape;
+    match items {
+        [] => Ok(None),
+        [FenceItem::Circle { center, radius_m }] => Ok(Some(Shape::Circle {
+            center: *center,
+            radius_m: *radius_m,
+        })),
+        [FenceItem::Vertex { count, .. }, ..] => {
+            let points: Vec<[f64; 2]> = items
+                .iter()
+                .filter_map(|item| match item {
+                    FenceItem::Vertex { count: c, point } if c == count => Some(*point),
+                    _ => None,
+                })
+                .collect();
+            if points.len() != items.len() || usize::from(*count) != items.len() {
+                return Err(format!(
+                    "fence refused: {} items, but vertex counts say {count} (one inclusion polygon)",
+                    items.len()
+                ));
+            }
+            let fence = super::fence::Fence {
+                shape: Shape::Polygon(points),
+                action: super::fence::FenceAction::Hold,
+            };
+            if fence.area_m2() < 1e-6 {
+                return Err("fence refused: the polygon encloses no area".to_string());
+            }
+            Ok(Some(fence.shape))
+        }
+        _ => Err(format!(
+            "fence refused: {} items; one inclusion circle or one inclusion polygon is supported",
+            items.len()
+        )),
+    }
+}
+
 /// Timing of uploads.
 #[derive(Debug, Clone, Copy)]
 pub struct RetryPolicy {
@@ -306,6 +470,10 @@ struct Upload {
     items: Vec<MissionItem>,
     last_request: MonoTime,
     tries: u32,
+    /// How many items ask for a depth.
+    depths: usize,
+    /// A fence upload's items.
+    fence: Vec<FenceItem>,
 }
 
 /// What the GCS should tell the vehicle side after a mission message.
@@ -317,6 +485,8 @@ pub enum MissionEvent {
     SetCurrent(u16),
     /// Something worth a STATUSTEXT (severity warning).
     Warning(String),
+    /// A fence upload replaced the fence (`None`: cleared).
+    FenceReplaced(Option<super::fence::Shape>),
 }
 
 fn mission_type_enum(value: u8) -> MavMissionType {
@@ -336,6 +506,8 @@ pub struct MissionProtocol {
     origin: Option<GeoOrigin>,
     /// The last completed upload (peer, count), to re-acknowledge a repeated last item.
     last_done: Option<(SocketAddr, u16)>,
+    /// The fence as uploaded (mission type FENCE), bit-exact for download.
+    fence: Vec<StoredItem>,
 }
 
 impl MissionProtocol {
@@ -346,11 +518,28 @@ impl MissionProtocol {
             retry,
             origin,
             last_done: None,
+            fence: Vec::new(),
         }
     }
 
     pub fn mission(&self) -> &Mission {
         &self.mission
+    }
+
+    /// The fence as uploaded.
+    pub fn fence_items(&self) -> &[StoredItem] {
+        &self.fence
+    }
+
+    /// Replaces the stored fence items with ones validated elsewhere (the state directory's).
+    pub fn restore_fence(&mut self, items: Vec<StoredItem>) {
+        self.fence = items;
+    }
+
+    /// Replaces the stored mission with one validated elsewhere (the state directory's).
+    pub fn restore(&mut self, mission: Mission) {
+        self.mission = mission;
+        self.last_done = None;
     }
 
     pub fn origin(&self) -> Option<&GeoOrigin> {
@@ -412,7 +601,12 @@ impl MissionProtocol {
             }
         }
         self.upload = None;
-        if mission_type != TYPE_MISSION {
+        if mission_type == TYPE_FENCE && count == 0 {
+            self.fence.clear();
+            Self::ack(out, from, target, MAV_MISSION_ACCEPTED, mission_type);
+            return Some(MissionEvent::FenceReplaced(None));
+        }
+        if mission_type != TYPE_MISSION && mission_type != TYPE_FENCE {
             Self::ack(out, from, target, MAV_MISSION_UNSUPPORTED, mission_type);
             return None;
         }
@@ -437,6 +631,8 @@ impl MissionProtocol {
             items: Vec::with_capacity(usize::from(count)),
             last_request: now,
             tries: 1,
+            depths: 0,
+            fence: Vec::new(),
         };
         Self::request(out, &upload);
         self.upload = Some(upload);
@@ -451,7 +647,7 @@ impl MissionProtocol {
         received: &ReceivedItem,
         now: MonoTime,
         out: &mut Outbox,
-    ) -> Option<MissionEvent> {
+    ) -> Vec<MissionEvent> {
         let seq = received.item.seq;
         let Some(upload) = self.upload.as_mut().filter(|u| u.peer == from) else {
             // Not uploading: the ground station may have missed our final ACK.
@@ -464,7 +660,7 @@ impl MissionProtocol {
                     TYPE_MISSION,
                 );
             }
-            return None;
+            return Vec::new();
         };
         if received.item.mission_type != upload.mission_type {
             let mission_type = upload.mission_type;
@@ -476,38 +672,46 @@ impl MissionProtocol {
                 MavMissionResult::MAV_MISSION_INVALID_SEQUENCE,
                 mission_type,
             );
-            return Some(MissionEvent::Warning(format!(
+            return vec![MissionEvent::Warning(format!(
                 "mission upload cancelled: item {seq} has mission type {}",
                 received.item.mission_type
-            )));
+            ))];
         }
         let expected = upload.received.len() as u16;
         if seq != expected {
             // A gap or a duplicate: ask again for the one we need.
             upload.last_request = now;
             Self::request(out, upload);
-            return None;
+            return Vec::new();
+        }
+        if upload.mission_type == TYPE_FENCE {
+            return self.on_fence_item(from, target, received, now, out);
         }
         match convert(received, self.origin.as_ref()) {
             Err(refusal) => {
                 let mission_type = upload.mission_type;
                 self.upload = None;
                 Self::ack(out, from, target, refusal.result, mission_type);
-                Some(MissionEvent::Warning(format!(
+                vec![MissionEvent::Warning(format!(
                     "mission refused, stored mission unchanged: {}",
                     refusal.reason
-                )))
+                ))]
             }
             Ok((stored, item)) => {
+                if depth_ignored(&stored.raw).is_some() {
+                    upload.depths += 1;
+                }
                 upload.received.push(stored);
                 upload.items.push(item);
                 upload.tries = 1;
                 upload.last_request = now;
                 if upload.received.len() < usize::from(upload.count) {
                     Self::request(out, upload);
-                    return None;
+                    return Vec::new();
                 }
-                let done = self.upload.take()?;
+                let Some(done) = self.upload.take() else {
+                    return Vec::new();
+                };
                 self.mission = Mission {
                     raw: done.received,
                     items: done.items.into(),
@@ -520,7 +724,72 @@ impl MissionProtocol {
                     MavMissionResult::MAV_MISSION_ACCEPTED,
                     done.mission_type,
                 );
-                Some(MissionEvent::Replaced(self.mission.items.clone()))
+                let mut events = vec![MissionEvent::Replaced(self.mission.items.clone())];
+                if done.depths > 0 {
+                    events.push(MissionEvent::Warning(depth_warning(done.depths)));
+                }
+                events
+            }
+        }
+    }
+
+    /// The next item of a fence upload (its sequence checked by the caller).
+    fn on_fence_item(
+        &mut self,
+        from: SocketAddr,
+        target: (u8, u8),
+        received: &ReceivedItem,
+        now: MonoTime,
+        out: &mut Outbox,
+    ) -> Vec<MissionEvent> {
+        let Some(upload) = self.upload.as_mut() else {
+            return Vec::new();
+        };
+        let (stored, item) = match convert_fence(received, self.origin.as_ref()) {
+            Ok(converted) => converted,
+            Err(refusal) => {
+                self.upload = None;
+                Self::ack(out, from, target, refusal.result, TYPE_FENCE);
+                return vec![MissionEvent::Warning(format!(
+                    "fence refused, stored fence unchanged: {}",
+                    refusal.reason
+                ))];
+            }
+        };
+        upload.received.push(stored);
+        upload.fence.push(item);
+        upload.tries = 1;
+        upload.last_request = now;
+        if upload.received.len() < usize::from(upload.count) {
+            Self::request(out, upload);
+            return Vec::new();
+        }
+        let Some(done) = self.upload.take() else {
+            return Vec::new();
+        };
+        match fence_shape(&done.fence) {
+            Ok(shape) => {
+                self.fence = done.received;
+                Self::ack(
+                    out,
+                    from,
+                    target,
+                    MavMissionResult::MAV_MISSION_ACCEPTED,
+                    TYPE_FENCE,
+                );
+                vec![MissionEvent::FenceReplaced(shape)]
+            }
+            Err(reason) => {
+                Self::ack(
+                    out,
+                    from,
+                    target,
+                    MavMissionResult::MAV_MISSION_INVALID,
+                    TYPE_FENCE,
+                );
+                vec![MissionEvent::Warning(format!(
+                    "{reason}; stored fence unchanged"
+                ))]
             }
         }
     }
@@ -560,10 +829,10 @@ impl MissionProtocol {
         mission_type: u8,
         out: &mut Outbox,
     ) {
-        let count = if mission_type == TYPE_MISSION {
-            self.mission.len()
-        } else {
-            0
+        let count = match mission_type {
+            TYPE_MISSION => self.mission.len(),
+            TYPE_FENCE => self.fence.len() as u16,
+            _ => 0,
         };
         out.send(
             from,
@@ -587,9 +856,11 @@ impl MissionProtocol {
         int: bool,
         out: &mut Outbox,
     ) {
-        let stored = (mission_type == TYPE_MISSION)
-            .then(|| self.mission.raw.get(usize::from(seq)))
-            .flatten();
+        let stored = match mission_type {
+            TYPE_MISSION => self.mission.raw.get(usize::from(seq)),
+            TYPE_FENCE => self.fence.get(usize::from(seq)),
+            _ => None,
+        };
         let Some(stored) = stored else {
             Self::ack(
                 out,
@@ -630,23 +901,23 @@ impl MissionProtocol {
         target: (u8, u8),
         mission_type: u8,
         out: &mut Outbox,
-    ) -> Option<MissionEvent> {
+    ) -> Vec<MissionEvent> {
+        let mut events = Vec::new();
+        if self.upload.as_ref().is_some_and(|u| {
+            u.peer == from && (mission_type == TYPE_ALL || u.mission_type == mission_type)
+        }) {
+            self.upload = None;
+        }
         if mission_type == TYPE_MISSION || mission_type == TYPE_ALL {
-            if self.upload.as_ref().is_some_and(|u| u.peer == from) {
-                self.upload = None;
-            }
             self.mission = Mission::default();
             self.last_done = None;
-            Self::ack(
-                out,
-                from,
-                target,
-                MavMissionResult::MAV_MISSION_ACCEPTED,
-                mission_type,
-            );
-            return Some(MissionEvent::Replaced(self.mission.items.clone()));
+            events.push(MissionEvent::Replaced(self.mission.items.clone()));
         }
-        // Nothing of that type is kept: cleared already.
+        if mission_type == TYPE_FENCE || mission_type == TYPE_ALL {
+            self.fence.clear();
+            events.push(MissionEvent::FenceReplaced(None));
+        }
+        // A type we do not keep (rally points) is cleared already.
         Self::ack(
             out,
             from,
@@ -654,7 +925,7 @@ impl MissionProtocol {
             MavMissionResult::MAV_MISSION_ACCEPTED,
             mission_type,
         );
-        None
+        events
     }
 
     /// MISSION_SET_CURRENT.
@@ -667,5 +938,193 @@ impl MissionProtocol {
                 self.mission.len()
             )))
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gcs::wire::Wire;
+    use MavMissionResult::*;
+
+    fn nav(command: u16) -> RawMissionItem {
+        RawMissionItem {
+            params: [1.0, 0.0, 10.0, f32::NAN],
+            x: 10_000,
+            y: -20_000,
+            z: 0.0,
+            command,
+            frame: FRAME_LOCAL_NED,
+            autocontinue: 1,
+            ..RawMissionItem::default()
+        }
+    }
+
+    fn check(
+        item: RawMissionItem,
+        legacy_xy: Option<[f32; 2]>,
+    ) -> Result<MissionItem, ItemRefusal> {
+        convert(&ReceivedItem { item, legacy_xy }, None).map(|(_, item)| item)
+    }
+
+    fn result(item: RawMissionItem, legacy_xy: Option<[f32; 2]>) -> MavMissionResult {
+        match check(item, legacy_xy) {
+            Ok(_) => MAV_MISSION_ACCEPTED,
+            Err(refusal) => refusal.result,
+        }
+    }
+
+    #[test]
+    fn non_finite_fields_a_command_reads_are_refused_by_name() {
+        for command in [CMD_NAV_WAYPOINT, CMD_NAV_LOITER_TURNS] {
+            assert_eq!(result(nav(command), None), MAV_MISSION_ACCEPTED);
+            for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+                assert_eq!(
+                    result(nav(command), Some([bad, 0.0])),
+                    MAV_MISSION_INVALID_PARAM5_X
+                );
+                assert_eq!(
+                    result(nav(command), Some([0.0, bad])),
+                    MAV_MISSION_INVALID_PARAM6_Y
+                );
+                let item = RawMissionItem {
+                    z: bad,
+                    ..nav(command)
+                };
+                assert_eq!(
+                    result(item, None),
+                    MAV_MISSION_INVALID_PARAM7,
+                    "{command} z {bad}"
+                );
+            }
+        }
+        let loiter = nav(CMD_NAV_LOITER_TURNS);
+        for (index, expected) in [
+            (0, MAV_MISSION_INVALID_PARAM1),
+            (2, MAV_MISSION_INVALID_PARAM3),
+        ] {
+            let mut item = loiter;
+            item.params[index] = f32::NAN;
+            assert_eq!(result(item, None), expected);
+        }
+        let mut speed = nav(CMD_DO_CHANGE_SPEED);
+        speed.params = [1.0, f32::INFINITY, -1.0, 0.0];
+        assert_eq!(result(speed, None), MAV_MISSION_INVALID_PARAM2);
+        let error = check(
+            RawMissionItem {
+                z: f32::NAN,
+                seq: 4,
+                ..loiter
+            },
+            None,
+        )
+        .unwrap_err();
+        assert_eq!(
+            error.reason,
+            "item 4: z = NaN: must be a number (depth or altitude, m)"
+        );
+    }
+
+    #[test]
+    fn fields_a_command_does_not_read_are_ignored() {
+        // NAV_WAYPOINT: hold time, radii and yaw (NaN: unchanged) are not read.
+        let mut waypoint = nav(CMD_NAV_WAYPOINT);
+        waypoint.params = [f32::NAN, f32::INFINITY, f32::NAN, f32::NAN];
+        assert_eq!(
+            check(waypoint, None),
+            Ok(MissionItem::Waypoint {
+                north_m: 1.0,
+                east_m: -2.0
+            })
+        );
+        // NAV_LOITER_TURNS: p2 and p4 are not read.
+        let mut loiter = nav(CMD_NAV_LOITER_TURNS);
+        loiter.params = [2.0, f32::NAN, -5.0, f32::INFINITY];
+        assert!(check(loiter, None).is_ok());
+        // DO_CHANGE_SPEED: only the speed; MAVSDK's NaN z, and x / y whatever they hold.
+        let speed = RawMissionItem {
+            params: [f32::NAN, 0.5, f32::NAN, f32::NAN],
+            x: i32::MIN,
+            y: f32::NAN.to_bits() as i32,
+            z: f32::NAN,
+            command: CMD_DO_CHANGE_SPEED,
+            frame: FRAME_MISSION,
+            ..RawMissionItem::default()
+        };
+        assert_eq!(
+            check(speed, None),
+            Ok(MissionItem::ChangeSpeed { speed_m_s: 0.5 })
+        );
+        assert_eq!(
+            check(speed, Some([f32::NAN, f32::INFINITY])).map(|_| ()),
+            Ok(())
+        );
+        assert_eq!(depth_ignored(&speed), None);
+    }
+
+    fn upload(protocol: &mut MissionProtocol, items: &[RawMissionItem]) -> Vec<MissionEvent> {
+        let peer: SocketAddr = "127.0.0.1:14550".parse().unwrap();
+        let mut wire = Wire::new(1, 1);
+        let mut datagrams = Vec::new();
+        let mut out = Outbox {
+            wire: &mut wire,
+            datagrams: &mut datagrams,
+        };
+        let now = MonoTime::ZERO;
+        let mut events: Vec<MissionEvent> = protocol
+            .on_count(
+                peer,
+                (255, 190),
+                items.len() as u16,
+                TYPE_MISSION,
+                now,
+                &mut out,
+            )
+            .into_iter()
+            .collect();
+        for (seq, item) in items.iter().enumerate() {
+            let received = ReceivedItem {
+                item: RawMissionItem {
+                    seq: seq as u16,
+                    ..*item
+                },
+                legacy_xy: None,
+            };
+            events.extend(protocol.on_item(peer, (255, 190), &received, now, &mut out));
+        }
+        events
+    }
+
+    fn warnings(events: &[MissionEvent]) -> Vec<&str> {
+        events
+            .iter()
+            .filter_map(|e| match e {
+                MissionEvent::Warning(text) => Some(text.as_str()),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_depth_is_accepted_and_reported_once_per_upload() {
+        let mut protocol = MissionProtocol::new(None, RetryPolicy::default());
+        let deep = |z| RawMissionItem {
+            z,
+            ..nav(CMD_NAV_WAYPOINT)
+        };
+        let events = upload(&mut protocol, &[deep(0.0), deep(5.0), deep(-2.5)]);
+        assert!(matches!(events[0], MissionEvent::Replaced(ref items) if items.len() == 3));
+        assert_eq!(
+            warnings(&events),
+            ["depth not controlled: z ignored on 2 item(s)"]
+        );
+        let events = upload(&mut protocol, &[deep(0.0)]);
+        assert!(warnings(&events).is_empty());
+        assert_eq!(protocol.mission().len(), 1);
+        // A refused item: no depth warning, the stored mission stays.
+        let events = upload(&mut protocol, &[deep(3.0), deep(f32::NAN)]);
+        assert_eq!(warnings(&events).len(), 1);
+        assert!(warnings(&events)[0].starts_with("mission refused, stored mission unchanged"));
+        assert_eq!(protocol.mission().len(), 1);
     }
 }

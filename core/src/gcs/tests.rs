@@ -863,3 +863,316 @@ fn junk_never_panics_and_changes_nothing() {
     assert!(!rig.vehicle.armed);
     assert!(rig.gcs.peers().is_empty(), "junk made a peer");
 }
+
+/// The snapshot the vehicle side would give of the mock (at `position`, if any).
+fn sync(rig: &mut Rig, position: Option<[f64; 2]>) {
+    let snapshot = VehicleSnapshot {
+        armed: rig.vehicle.armed,
+        mode: rig.vehicle.mode,
+        state: position.map(|[north_m, east_m]| crate::pilot::StateSample {
+            time_usec: 1_000_000,
+            north_m,
+            east_m,
+            yaw_rad: 0.0,
+            north_velocity_m_s: 0.0,
+            east_velocity_m_s: 0.0,
+            yaw_rate_rad_s: 0.0,
+        }),
+        ..VehicleSnapshot::default()
+    };
+    rig.gcs.on_vehicle_step(&snapshot);
+}
+
+/// The STATUSTEXTs the client (port 40000) got, chunks joined.
+fn texts(out: &[(SocketAddr, MavMessage)]) -> Vec<String> {
+    let mut texts: Vec<(u16, String)> = Vec::new();
+    for (to, msg) in out {
+        let MavMessage::STATUSTEXT(t) = msg else {
+            continue;
+        };
+        if *to != addr(40000) {
+            continue;
+        }
+        let text = String::from_utf8_lossy(&t.text.to_vec())
+            .trim_end_matches('\0')
+            .to_string();
+        match texts.last_mut() {
+            Some((id, last)) if t.id != 0 && *id == t.id => last.push_str(&text),
+            _ => texts.push((t.id, text)),
+        }
+    }
+    texts.into_iter().map(|(_, text)| text).collect()
+}
+
+fn heartbeat_of(mavtype: MavType) -> MavMessage {
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        mavtype,
+        base_mode: MavModeFlag::empty(),
+        ..Default::default()
+    })
+}
+
+fn set_param(rig: &mut Rig, name: &str, value: f32, kind: ParamKind) {
+    let mut id = [0u8; 16];
+    id[..name.len()].copy_from_slice(name.as_bytes());
+    let replies = rig.send(MavMessage::PARAM_SET(PARAM_SET_DATA {
+        param_value: kind.encode(f64::from(value)),
+        target_system: 1,
+        target_component: 1,
+        param_id: id.into(),
+        param_type: kind.wire_type(),
+    }));
+    assert!(
+        replies
+            .iter()
+            .any(|m| matches!(m, MavMessage::PARAM_VALUE(_))),
+        "{name}: {replies:?}"
+    );
+}
+
+#[test]
+fn gcs_link_loss_holds_then_stays_held_until_commanded() {
+    let mut rig = Rig::new();
+    rig.vehicle.armed = true;
+    rig.vehicle.mode = FlightMode::Manual;
+    // A companion computer's heartbeat is not a ground station's.
+    rig.send(heartbeat_of(MavType::MAV_TYPE_ONBOARD_CONTROLLER));
+    sync(&mut rig, None);
+    assert!(texts(&rig.tick(Duration::from_secs(30))).is_empty());
+    rig.send(heartbeat_of(MavType::MAV_TYPE_GCS));
+    sync(&mut rig, None);
+    assert!(texts(&rig.tick(Duration::from_millis(4990))).is_empty());
+    assert_eq!(rig.vehicle.mode, FlightMode::Manual);
+    sync(&mut rig, None);
+    let out = rig.tick(Duration::from_millis(20));
+    assert_eq!(texts(&out), ["GCS link lost for 5.0 s: failsafe, holding"]);
+    assert_eq!(rig.vehicle.mode, FlightMode::Hold);
+    assert!(rig.vehicle.armed);
+    // The HEARTBEAT says CRITICAL while it lasts.
+    sync(&mut rig, None);
+    let Some(MavMessage::HEARTBEAT(hb)) = rig.gcs.stream_message(telemetry::Stream::Heartbeat)
+    else {
+        panic!()
+    };
+    assert_eq!(hb.system_status, MavState::MAV_STATE_CRITICAL);
+    assert!(texts(&rig.tick(Duration::from_secs(10))).is_empty(), "once");
+    let out = rig.send_from(40000, heartbeat_of(MavType::MAV_TYPE_GCS));
+    assert_eq!(
+        texts(&out),
+        ["GCS link back after 15.0 s: failsafe cleared"]
+    );
+    sync(&mut rig, None);
+    rig.tick(Duration::from_secs(1));
+    assert_eq!(rig.vehicle.mode, FlightMode::Hold, "held until commanded");
+}
+
+#[test]
+fn gcs_link_loss_actions_are_parameters() {
+    let mut rig = Rig::new();
+    rig.vehicle.armed = true;
+    rig.vehicle.mode = FlightMode::Mission;
+    rig.send(heartbeat_of(MavType::MAV_TYPE_GCS));
+    // MISSION: continue by default.
+    sync(&mut rig, None);
+    let out = rig.tick(Duration::from_secs(5));
+    assert_eq!(
+        texts(&out),
+        ["GCS link lost for 5.0 s: failsafe, continuing"]
+    );
+    assert_eq!(
+        (rig.vehicle.armed, rig.vehicle.mode),
+        (true, FlightMode::Mission)
+    );
+    rig.send(heartbeat_of(MavType::MAV_TYPE_GCS));
+    set_param(&mut rig, "FS_GCS_ACT_MIS", 2.0, ParamKind::Int32);
+    set_param(&mut rig, "FS_GCS_TMO", 1.5, ParamKind::Real32);
+    assert_eq!(rig.gcs.tunables().failsafe.link.gcs_timeout_s, 1.5);
+    sync(&mut rig, None);
+    assert!(texts(&rig.tick(Duration::from_millis(1400))).is_empty());
+    sync(&mut rig, None);
+    let out = rig.tick(Duration::from_millis(100));
+    assert!(texts(&out)[0].ends_with("disarming"), "{:?}", texts(&out));
+    assert!(!rig.vehicle.armed);
+    rig.send(heartbeat_of(MavType::MAV_TYPE_GCS));
+    sync(&mut rig, None);
+    rig.tick(Duration::from_secs(1));
+    assert!(!rig.vehicle.armed, "disarmed until commanded");
+    // Out of range: refused with the choices.
+    let mut id = [0u8; 16];
+    id[..10].copy_from_slice(b"FS_GCS_ACT");
+    let out = rig.send_from(
+        40000,
+        MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: ParamKind::Int32.encode(7.0),
+            target_system: 1,
+            target_component: 1,
+            param_id: id.into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_INT32,
+        }),
+    );
+    let text = texts(&out).join("");
+    assert!(text.contains("failsafe.gcs_action = 7"), "{text}");
+}
+
+#[test]
+fn a_fence_breach_holds_once_and_reports_the_return() {
+    let mut rig = Rig::new();
+    let fence: fence::FenceConfig = toml::from_str(
+        "circle = { center = { latitude_deg = 47.0, longitude_deg = 8.0 }, radius_m = 50.0 }",
+    )
+    .unwrap();
+    let origin = rig.gcs.config().origin;
+    rig.gcs
+        .set_fence(Some(fence.resolve(origin.as_ref()).unwrap()));
+    rig.send(heartbeat_of(MavType::MAV_TYPE_GCS));
+    rig.vehicle.armed = true;
+    rig.vehicle.mode = FlightMode::Mission;
+    sync(&mut rig, Some([30.0, 30.0]));
+    assert!(texts(&rig.tick(Duration::from_millis(20))).is_empty());
+    sync(&mut rig, Some([40.0, 35.0]));
+    let out = rig.tick(Duration::from_millis(20));
+    assert_eq!(texts(&out), ["fence breached at N 40.0 E 35.0 m: holding"]);
+    assert_eq!(rig.vehicle.mode, FlightMode::Hold);
+    sync(&mut rig, Some([41.0, 35.0]));
+    assert!(texts(&rig.tick(Duration::from_millis(20))).is_empty());
+    sync(&mut rig, Some([10.0, 0.0]));
+    let out = rig.tick(Duration::from_millis(20));
+    assert_eq!(texts(&out), ["back inside the fence at N 10.0 E 0.0 m"]);
+}
+
+/// Uploads `items` as a fence (mission type FENCE); returns the final ACK result.
+fn upload_fence(rig: &mut Rig, items: &[MISSION_ITEM_INT_DATA]) -> MavMissionResult {
+    let mut replies = rig.send(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+        count: items.len() as u16,
+        target_system: 1,
+        target_component: 1,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_FENCE,
+        opaque_id: 0,
+    }));
+    loop {
+        match replies.pop() {
+            Some(MavMessage::MISSION_REQUEST_INT(r)) => {
+                assert_eq!(r.mission_type, MavMissionType::MAV_MISSION_TYPE_FENCE);
+                replies = rig.send(MavMessage::MISSION_ITEM_INT(items[r.seq as usize].clone()));
+            }
+            Some(MavMessage::MISSION_ACK(a)) => {
+                assert_eq!(a.mission_type, MavMissionType::MAV_MISSION_TYPE_FENCE);
+                return a.mavtype;
+            }
+            Some(_) => {}
+            None => panic!("fence upload stalled"),
+        }
+    }
+}
+
+fn fence_item(seq: u16, command: u16, p1: f32, lat_lon_e7: [i32; 2]) -> MISSION_ITEM_INT_DATA {
+    // The dialect's enum has the fence commands; build through the raw wire for any number.
+    let command = match command {
+        5001 => MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+        5003 => MavCmd::MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
+        _ => MavCmd::MAV_CMD_NAV_FENCE_RETURN_POINT,
+    };
+    MISSION_ITEM_INT_DATA {
+        param1: p1,
+        x: lat_lon_e7[0],
+        y: lat_lon_e7[1],
+        z: f32::NAN,
+        seq,
+        command,
+        target_system: 1,
+        target_component: 1,
+        frame: MavFrame::MAV_FRAME_GLOBAL_INT,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_FENCE,
+        ..Default::default()
+    }
+}
+
+#[test]
+fn a_fence_uploaded_through_the_mission_protocol_is_watched() {
+    let mut rig = Rig::new();
+    rig.send(heartbeat_of(MavType::MAV_TYPE_GCS));
+    // An inclusion circle of 50 m about the origin (47.0, 8.0).
+    let circle = [fence_item(0, 5003, 50.0, [470_000_000, 80_000_000])];
+    assert_eq!(
+        upload_fence(&mut rig, &circle),
+        MavMissionResult::MAV_MISSION_ACCEPTED
+    );
+    // The mission is untouched; the fence comes back bit-exact.
+    assert!(rig.gcs.mission().is_empty());
+    let replies = rig.send(MavMessage::MISSION_REQUEST_LIST(
+        MISSION_REQUEST_LIST_DATA {
+            target_system: 1,
+            target_component: 1,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_FENCE,
+        },
+    ));
+    assert!(
+        matches!(replies.first(), Some(MavMessage::MISSION_COUNT(c)) if c.count == 1),
+        "{replies:?}"
+    );
+    let replies = rig.send(MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+        seq: 0,
+        target_system: 1,
+        target_component: 1,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_FENCE,
+    }));
+    let Some(MavMessage::MISSION_ITEM_INT(back)) = replies.first() else {
+        panic!("{replies:?}")
+    };
+    assert_eq!(
+        (back.param1, back.x, back.y),
+        (50.0, 470_000_000, 80_000_000)
+    );
+    assert!(back.z.is_nan());
+
+    rig.vehicle.armed = true;
+    rig.vehicle.mode = FlightMode::Mission;
+    sync(&mut rig, Some([60.0, 0.0]));
+    let out = rig.tick(Duration::from_millis(20));
+    assert_eq!(texts(&out), ["fence breached at N 60.0 E 0.0 m: holding"]);
+    assert_eq!(rig.vehicle.mode, FlightMode::Hold);
+
+    // A polygon whose vertex counts disagree is refused; the circle stays.
+    let bad = [
+        fence_item(0, 5001, 4.0, [470_000_000, 80_000_000]),
+        fence_item(1, 5001, 4.0, [470_010_000, 80_000_000]),
+        fence_item(2, 5001, 4.0, [470_010_000, 80_010_000]),
+    ];
+    assert_eq!(
+        upload_fence(&mut rig, &bad),
+        MavMissionResult::MAV_MISSION_INVALID
+    );
+    let unsupported = [fence_item(0, 5000, 0.0, [470_000_000, 80_000_000])];
+    assert_eq!(
+        upload_fence(&mut rig, &unsupported),
+        MavMissionResult::MAV_MISSION_UNSUPPORTED
+    );
+    assert!(rig.gcs.failsafe_active(), "the circle is still watched");
+    // A triangle replaces it; the vehicle at (60, 0) is inside it.
+    let triangle = [
+        fence_item(0, 5001, 3.0, [469_990_000, 79_990_000]),
+        fence_item(1, 5001, 3.0, [470_020_000, 80_000_000]),
+        fence_item(2, 5001, 3.0, [469_990_000, 80_010_000]),
+    ];
+    assert_eq!(
+        upload_fence(&mut rig, &triangle),
+        MavMissionResult::MAV_MISSION_ACCEPTED
+    );
+    sync(&mut rig, Some([60.0, 0.0]));
+    assert!(texts(&rig.tick(Duration::from_millis(20))).is_empty());
+    assert!(!rig.gcs.failsafe_active());
+    // Clearing the fence type leaves the mission alone.
+    let replies = rig.send(MavMessage::MISSION_CLEAR_ALL(MISSION_CLEAR_ALL_DATA {
+        target_system: 1,
+        target_component: 1,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_FENCE,
+    }));
+    assert!(replies
+        .iter()
+        .any(|m| matches!(m, MavMessage::MISSION_ACK(a) if a.mavtype == MavMissionResult::MAV_MISSION_ACCEPTED)));
+    sync(&mut rig, Some([600.0, 0.0]));
+    assert!(
+        texts(&rig.tick(Duration::from_millis(20))).is_empty(),
+        "no fence"
+    );
+}
