@@ -50,6 +50,8 @@ pub struct LinkSettings {
     pub heartbeat_interval: Duration,
     pub status_interval: Option<Duration>,
     pub limits: StateLimits,
+    /// The vehicle link's MAVLink 2 signing key file (resolved), when signed.
+    pub signing_key_file: Option<std::path::PathBuf>,
 }
 
 impl LinkSettings {
@@ -67,6 +69,7 @@ impl LinkSettings {
             heartbeat_interval: Duration::from_secs_f64(Self::DEFAULT_HEARTBEAT_INTERVAL_S),
             status_interval: None,
             limits: StateLimits::default(),
+            signing_key_file: None,
         }
     }
 }
@@ -232,6 +235,15 @@ impl VehicleSide {
 
     pub fn plant(&self) -> SocketAddr {
         self.assembler.plant()
+    }
+
+    /// MAVLink 2 signing of the vehicle link: everything sent signed, only signed frames in.
+    pub fn set_signing(
+        &mut self,
+        signing: Option<std::sync::Arc<auvpilot_dialect::codec::Signing>>,
+    ) {
+        self.assembler.set_signing(signing.clone());
+        self.encoder.set_signing(signing);
     }
 
     pub fn pilot(&self) -> &Pilot {

@@ -19,6 +19,18 @@ pub struct GcsFlags {
     /// Where local NED (0, 0) is, for mission items in global frames: LAT,LON in degrees.
     #[arg(long, value_name = "LAT,LON", value_parser = parse_origin)]
     pub gcs_origin: Option<GeoOrigin>,
+    /// MAVLink 2 signing on the GCS link with the key in FILE (64 hex digits on one line;
+    /// `auvpilot keygen FILE` makes one): everything sent is signed, only frames signed with
+    /// the key are accepted (RADIO_STATUS also unsigned). Turns the GCS link on.
+    #[arg(long, value_name = "FILE")]
+    pub signing_key_file: Option<std::path::PathBuf>,
+    /// Write every GCS-link frame in and out to FILE as a .tlog (8-byte big-endian unix time
+    /// in µs, then the frame). Turns the GCS link on.
+    #[arg(long, value_name = "FILE")]
+    pub tlog: Option<std::path::PathBuf>,
+    /// With --tlog: log the vehicle link's frames too.
+    #[arg(long, requires = "tlog")]
+    pub tlog_vehicle_link: bool,
 }
 
 fn parse_origin(text: &str) -> Result<GeoOrigin, String> {
@@ -42,8 +54,11 @@ impl GcsFlags {
     /// The GCS configuration: `base` (a `[gcs]` table) with the flags over it; `None` when
     /// neither turns the link on.
     pub fn apply(&self, base: Option<GcsConfig>) -> Option<GcsConfig> {
-        let on =
-            self.gcs_listen.is_some() || !self.gcs_target.is_empty() || self.gcs_origin.is_some();
+        let on = self.gcs_listen.is_some()
+            || !self.gcs_target.is_empty()
+            || self.gcs_origin.is_some()
+            || self.signing_key_file.is_some()
+            || self.tlog.is_some();
         let mut config = match (base, on) {
             (Some(config), _) => config,
             (None, true) => GcsConfig::default(),
@@ -59,6 +74,15 @@ impl GcsFlags {
         }
         if let Some(origin) = self.gcs_origin {
             config.origin = Some(origin);
+        }
+        if let Some(key_file) = &self.signing_key_file {
+            let mut settings = config.signing.take().unwrap_or_default();
+            settings.key_file = key_file.clone();
+            config.signing = Some(settings);
+        }
+        if let Some(tlog) = &self.tlog {
+            config.tlog = Some(tlog.clone());
+            config.tlog_vehicle_link |= self.tlog_vehicle_link;
         }
         Some(config)
     }

@@ -17,6 +17,8 @@
 //! heartbeat_interval_s = 1.0
 //! status_interval_s = 1.0        # a status line in the log (0 = none)
 //!
+//! # signing_key_file = "vehicle.key" # MAVLink 2 signing of the vehicle link (sim --signing-key-file)
+//!
 //! [vehicle_link.limits]          # plausibility of a state sample
 //! max_position_m = 100000.0
 //! max_speed_m_s = 20.0
@@ -46,7 +48,15 @@
 //! mission_current_hz = 10.0
 //! sys_status_hz = 10.0
 //! controller_state_hz = 10.0
+//! [gcs.signing]                  # MAVLink 2 signing (absent: unsigned)
+//! key_file = "gcs.key"           # 64 hex digits; `auvpilot keygen gcs.key` makes one
+//! unsigned_ids = [109]           # accepted unsigned (default: RADIO_STATUS)
+//! link_id = 0                    # our link id in signatures
+//! # timestamp_file = "gcs.key.timestamp"  # default; DIR/signing_timestamp with --state-dir
 //! ```
+//!
+//! `[gcs] tlog = "flight.tlog"` (or `--tlog`) writes every GCS-link frame to a .tlog;
+//! `tlog_vehicle_link = true` adds the vehicle link's.
 
 use std::net::{SocketAddr, ToSocketAddrs};
 use std::path::{Path, PathBuf};
@@ -98,6 +108,9 @@ pub struct VehicleLinkConfig {
     /// A status line in the log every so often (0 = none).
     pub status_interval_s: f64,
     pub limits: StateLimits,
+    /// MAVLink 2 signing of the vehicle link (the simulator or bridge needs the same key):
+    /// 64 hex digits on one line, relative to this file. Absent: unsigned.
+    pub signing_key_file: Option<PathBuf>,
 }
 
 impl Default for VehicleLinkConfig {
@@ -109,6 +122,7 @@ impl Default for VehicleLinkConfig {
             heartbeat_interval_s: LinkSettings::DEFAULT_HEARTBEAT_INTERVAL_S,
             status_interval_s: 1.0,
             limits: StateLimits::default(),
+            signing_key_file: None,
         }
     }
 }
@@ -162,12 +176,18 @@ impl ServiceConfig {
                     path: shown.clone(),
                     message: error.to_string(),
                 })?;
-        let config: ServiceConfig = deserialize_table(table, &shown)?;
-        let link = config.vehicle_link.resolve().map_err(invalid)?;
-        if let Some(gcs) = &config.gcs {
-            gcs.validate().map_err(invalid)?;
-        }
+        let mut config: ServiceConfig = deserialize_table(table, &shown)?;
+        let mut link = config.vehicle_link.resolve().map_err(invalid)?;
         let base = path.parent().unwrap_or_else(|| Path::new("."));
+        link.signing_key_file = config
+            .vehicle_link
+            .signing_key_file
+            .as_ref()
+            .map(|file| base.join(file));
+        if let Some(gcs) = &mut config.gcs {
+            gcs.validate().map_err(invalid)?;
+            gcs.resolve_paths(base);
+        }
         let scenario = config.scenario_for(base, &shown)?;
         if config.start.mode == Mode::Mission && scenario.scenario.mission.items.is_empty() {
             return Err(invalid(
@@ -275,6 +295,7 @@ impl VehicleLinkConfig {
             heartbeat_interval,
             status_interval,
             limits: self.limits,
+            signing_key_file: None,
         })
     }
 }

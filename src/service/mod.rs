@@ -75,14 +75,20 @@ pub fn vehicle_side_for(
     // The same construction as the SITL runner's, so that a UDP run flies the very same pilot.
     let pilot =
         (loaded.scenario.pilot()).map_err(|error| ServiceError::Setup(error.to_string()))?;
-    Ok(VehicleSide::new(
+    let mut side = VehicleSide::new(
         pilot,
         loaded.scenario.scenario.controller.clone(),
         &loaded.link,
         loaded.config.start.armed,
         loaded.config.start.mode,
         now,
-    ))
+    );
+    if let Some(path) = &loaded.link.signing_key_file {
+        let signing = auvpilot_dialect::codec::Signing::strict_from_key_file(path)
+            .map_err(ServiceError::Setup)?;
+        side.set_signing(Some(std::sync::Arc::new(signing)));
+    }
+    Ok(side)
 }
 
 /// Runtime knobs of [`run_vehicle_link`].
@@ -172,6 +178,7 @@ async fn service_loop<C: Clock, O: StepObserver>(
                 fired = true;
                 let now = clock.now();
                 if side.poll(now) {
+                    log_vehicle_link(&mut gcs, side.reply());
                     send(socket, side.reply(), plant, &mut send_errors).await;
                 }
                 forward_events(log.events(side), &mut gcs);
@@ -180,6 +187,9 @@ async fn service_loop<C: Clock, O: StepObserver>(
             received = socket.recv_from(&mut buffer) => match received {
                 Ok((len, source)) => {
                     let received_at = clock.now();
+                    if let Some(edge) = gcs.as_deref_mut() {
+                        edge.log_vehicle_link(&buffer[..len]);
+                    }
                     let handled = side.handle_datagram(&buffer[..len], source, received_at);
                     if handled.stepped {
                         if let Some(record) = side.latest_step() {
@@ -187,6 +197,7 @@ async fn service_loop<C: Clock, O: StepObserver>(
                         }
                     }
                     if handled.reply {
+                        log_vehicle_link(&mut gcs, side.reply());
                         send(socket, side.reply(), plant, &mut send_errors).await;
                     }
                     if handled.stepped {
@@ -228,6 +239,7 @@ async fn service_loop<C: Clock, O: StepObserver>(
     }
     // Thrusters to zero before anything else.
     let zero = side.shutdown().to_vec();
+    log_vehicle_link(&mut gcs, &zero);
     send(socket, &zero, plant, &mut send_errors).await;
     forward_events(log.events(side), &mut gcs);
     let report = LinkReport {
@@ -244,6 +256,13 @@ async fn service_loop<C: Clock, O: StepObserver>(
 fn forward_events(events: Vec<VehicleEvent>, gcs: &mut Option<&mut gcs_link::GcsEdge>) {
     if let (false, Some(edge)) = (events.is_empty(), gcs.as_deref_mut()) {
         edge.on_events(&events);
+    }
+}
+
+/// A vehicle-link datagram for the GCS link's flight log (when it logs the vehicle link).
+fn log_vehicle_link(gcs: &mut Option<&mut gcs_link::GcsEdge>, bytes: &[u8]) {
+    if let Some(edge) = gcs.as_deref_mut() {
+        edge.log_vehicle_link(bytes);
     }
 }
 
