@@ -8,6 +8,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::control::ControllerConfig;
 use crate::guidance::{GuidanceConfig, MissionItem};
+use crate::nav::NavConfig;
+use auvpilot_sim::environment::NoiseConfig;
+use auvpilot_sim::sensors::SensorsConfig;
 use auvpilot_sim::{EnvironmentConfig, VehicleError, VehicleSpec};
 
 #[derive(Debug, thiserror::Error)]
@@ -46,6 +49,13 @@ pub struct Scenario {
     pub initial: InitialConfig,
     #[serde(default)]
     pub environment: EnvironmentConfig,
+    /// What the plant tells the autopilot, and when (the one place for measurement noise and
+    /// sample loss).
+    #[serde(default)]
+    pub sensors: SensorsConfig,
+    /// The autopilot's navigation filter (its own model of the loop).
+    #[serde(default)]
+    pub navigation: NavConfig,
     #[serde(default)]
     pub controller: ControllerConfig,
     #[serde(default)]
@@ -65,6 +75,12 @@ pub struct RunConfig {
     pub trace_every: u32,
     /// Window for the mean wrench and gains (quiet, before the disturbance).
     pub quiet_window_s: [f64; 2],
+    /// The autopilot's control rate (absent: one control step per plant step, `1 / dt_s`).
+    /// The control period must be a whole number of plant steps.
+    pub control_rate_hz: Option<f64>,
+    /// Radial and heading errors on a circle count from this time on (absent: from
+    /// `metric_start_s`).
+    pub capture_s: Option<f64>,
 }
 
 impl Default for RunConfig {
@@ -75,6 +91,8 @@ impl Default for RunConfig {
             metric_start_s: 30.0,
             trace_every: 100,
             quiet_window_s: [100.0, 200.0],
+            control_rate_hz: None,
+            capture_s: None,
         }
     }
 }
@@ -128,7 +146,13 @@ impl Scenario {
         for assignment in overrides {
             apply_override(&mut table, assignment)?;
         }
-        let scenario: Scenario = deserialize_table(table, &shown)?;
+        let mut scenario: Scenario = deserialize_table(table, &shown)?;
+        scenario
+            .merge_noise()
+            .map_err(|message| ConfigError::Invalid {
+                path: shown.clone(),
+                message,
+            })?;
         scenario
             .validate()
             .map_err(|message| ConfigError::Invalid {
@@ -145,8 +169,62 @@ impl Scenario {
         })
     }
 
+    /// `[environment.noise]` is the old spelling of `[sensors.state]`: the two land in one
+    /// place (both given: refused). The simulator reads the environment's copy.
+    fn merge_noise(&mut self) -> Result<(), String> {
+        let old = self.environment.noise.clone();
+        let new = self.sensors.state.clone();
+        let default = NoiseConfig::default();
+        if old != default && new != default && old != new {
+            return Err(
+                "environment.noise and sensors.state both set: give the noise in [sensors.state]"
+                    .to_string(),
+            );
+        }
+        let merged = if new != default { new } else { old };
+        self.environment.noise = merged.clone();
+        self.sensors.state = merged;
+        Ok(())
+    }
+
+    /// The control period as a whole number of plant steps.
+    pub fn steps_per_control(&self) -> u64 {
+        match self.run.control_rate_hz {
+            None => 1,
+            Some(rate) => ((1.0 / rate) / self.run.dt_s).round().max(1.0) as u64,
+        }
+    }
+
+    /// Whether the run is the paper's ideal loop (one exact state per plant step).
+    pub fn is_ideal_loop(&self) -> bool {
+        self.sensors.is_ideal() && self.steps_per_control() == 1
+    }
+
     pub fn validate(&self) -> Result<(), String> {
         let run = &self.run;
+        if let Some(rate) = run.control_rate_hz {
+            let steps = (1.0 / rate) / run.dt_s;
+            if !(rate.is_finite() && rate > 0.0)
+                || steps < 1.0 - 1e-9
+                || (steps - steps.round()).abs() > 1e-6
+            {
+                return Err(format!(
+                    "run.control_rate_hz = {rate}: the control period must be a whole number \
+                     (>= 1) of plant steps of run.dt_s = {}",
+                    run.dt_s
+                ));
+            }
+        }
+        if let Some(capture) = run.capture_s {
+            if !(capture.is_finite() && capture >= 0.0 && capture < run.duration_s) {
+                return Err(format!(
+                    "run.capture_s = {capture}: must be in [0, run.duration_s = {})",
+                    run.duration_s
+                ));
+            }
+        }
+        self.sensors.validate()?;
+        self.navigation.validate("navigation")?;
         if !(run.dt_s.is_finite() && run.dt_s > 0.0) {
             return Err(format!("run.dt_s = {}: must be > 0", run.dt_s));
         }

@@ -8,6 +8,7 @@ pub mod config;
 pub mod control;
 pub mod gcs;
 pub mod guidance;
+pub mod nav;
 pub mod pilot;
 pub mod service;
 pub mod sitl;

@@ -8,13 +8,16 @@ pub mod allocation;
 pub mod endpoint;
 pub mod environment;
 pub mod model;
+pub mod sensors;
 pub mod simulator;
+pub mod thrusters;
 pub mod vehicle;
 
 pub use allocation::{Allocation, AllocationError, AllocationResult};
 pub use environment::{Environment, EnvironmentConfig};
 pub use model::{rotation, Plant, PlantState};
 pub use simulator::{MeasuredState, Simulator};
+pub use thrusters::{ThrusterDynamics, ThrusterDynamicsSpec};
 pub use vehicle::{ThrusterSpec, VehicleError, VehicleSpec};
 
 /// A body-frame wrench `[surge force N, sway force N, yaw moment N m]`.

@@ -5,6 +5,8 @@ use nalgebra::Vector3;
 use crate::allocation::Allocation;
 use crate::environment::{Environment, EnvironmentConfig};
 use crate::model::{current_in_body, rk4_combine, sin_cos_near, Plant, PlantState, SinCosGrid};
+use crate::allocation::MAX_THRUSTERS;
+use crate::thrusters::ThrusterDynamics;
 use crate::vehicle::{VehicleError, VehicleSpec};
 
 /// What the sensors report: NED position and velocity, heading and yaw rate.
@@ -31,6 +33,8 @@ pub struct Simulator {
     disturbance_phase: SinCosGrid,
     step_index: u64,
     dt_s: f64,
+    /// The vehicle's thruster dynamics (`None`: commands applied at once).
+    thrusters: Option<ThrusterDynamics>,
 }
 
 impl Simulator {
@@ -51,6 +55,9 @@ impl Simulator {
             disturbance_phase: SinCosGrid::new(),
             step_index: 0,
             dt_s,
+            thrusters: vehicle
+                .thruster_dynamics
+                .map(|spec| ThrusterDynamics::new(spec, dt_s)),
         })
     }
 
@@ -66,6 +73,11 @@ impl Simulator {
 
     pub fn dt_s(&self) -> f64 {
         self.dt_s
+    }
+
+    /// The thruster dynamics, when the vehicle has them.
+    pub fn thrusters(&self) -> Option<&ThrusterDynamics> {
+        self.thrusters.as_ref()
     }
 
     pub fn state(&self) -> &PlantState {
@@ -136,7 +148,16 @@ impl Simulator {
     /// Returns the wrench actually applied.
     #[inline]
     pub fn step_with_commands(&mut self, commands: &[f32]) -> Vector3<f64> {
-        let wrench = self.allocation.wrench_from_commands(commands);
+        let wrench = match &mut self.thrusters {
+            None => self.allocation.wrench_from_commands(commands),
+            Some(dynamics) => {
+                // The thrust the lagged, dead-banded channels deliver over this step.
+                let mut applied = [0.0f32; MAX_THRUSTERS];
+                dynamics.step(commands, &mut applied);
+                self.allocation
+                    .wrench_from_commands(&applied[..self.allocation.channels])
+            }
+        };
         self.step(&wrench);
         wrench
     }

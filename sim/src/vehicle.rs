@@ -27,6 +27,9 @@ pub struct VehicleSpec {
     pub yaw_inertia_kg_m2: f64,
     pub hydrodynamics: Hydrodynamics,
     pub actuator: ActuatorSpec,
+    /// How each actuator channel follows its command (absent: at once, the paper's actuator).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub thruster_dynamics: Option<crate::thrusters::ThrusterDynamicsSpec>,
 }
 
 /// Hydrodynamic derivatives in SNAME notation (added mass negative, damping negative).
@@ -155,6 +158,11 @@ impl VehicleSpec {
                     }
                 }
             }
+        }
+        if let Some(dynamics) = &self.thruster_dynamics {
+            dynamics
+                .validate("vehicle.thruster_dynamics")
+                .map_err(VehicleError::Invalid)?;
         }
         crate::allocation::Allocation::from_spec(&self.actuator)
             .map(|_| ())

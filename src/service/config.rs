@@ -242,6 +242,8 @@ impl ServiceConfig {
                         run: Default::default(),
                         initial: Default::default(),
                         environment: Default::default(),
+                        sensors: Default::default(),
+                        navigation: Default::default(),
                         controller: Default::default(),
                         guidance: Default::default(),
                         mission,

@@ -4,6 +4,7 @@
 
 pub mod figures;
 pub mod metrics;
+pub mod realistic;
 pub mod report;
 pub mod udp;
 
@@ -177,6 +178,9 @@ pub fn run_inprocess(
     loaded: &LoadedScenario,
     mut options: RunOptions,
 ) -> Result<RunOutcome, SitlError> {
+    if !loaded.scenario.is_ideal_loop() {
+        return realistic::run_realistic(loaded, options);
+    }
     let RunSetup {
         mut simulator,
         mut pilot,

@@ -26,6 +26,9 @@ pub struct Report {
     pub saturated_fraction: f64,
     pub wall_time_s: f64,
     pub realtime_factor: f64,
+    /// The realistic loop's figures (absent for the ideal loop).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub realistic_loop: Option<super::realistic::LoopFigures>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -85,6 +88,7 @@ impl Report {
             } else {
                 f64::INFINITY
             },
+            realistic_loop: None,
         }
     }
 
@@ -152,6 +156,9 @@ impl Report {
             self.max_abs_tau[2],
             100.0 * self.saturated_fraction
         ));
+        if let Some(figures) = &self.realistic_loop {
+            out.push_str(&figures.render());
+        }
         out.push_str(&format!(
             "Wall time {:.4} s for {} steps: {:.0}x real time\n",
             self.wall_time_s, self.steps, self.realtime_factor

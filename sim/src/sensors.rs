@@ -1,0 +1,411 @@
+//! The sensors (`[sensors]` of a scenario): what the plant tells the autopilot, and when.
+//!
+//! Two shapes of loop:
+//!
+//! - the ideal loop (no `attitude` and no `local_position` stream): one full state per control
+//!   instant, exact but for the noise and sample loss of `[sensors.state]` (the paper's loop);
+//! - streams: ATTITUDE and LOCAL_POSITION_NED (common.xml, as ArduSub sends them), each on its
+//!   own schedule (`rate_hz`, `phase_s`), stamped with its own sampling time (`time_boot_ms`),
+//!   delivered `latency_s` (plus a uniform `jitter_s`) later, with its own Gaussian noise and
+//!   sample loss. Jitter larger than the sampling period reorders the deliveries, as a real
+//!   link may.
+//!
+//! Every stream draws from its own generator seeded from the environment's seed, so adding or
+//! changing a stream never changes the disturbance, the current or another stream.
+
+use std::collections::VecDeque;
+
+use auvpilot_dialect::auvpilot::{ATTITUDE_DATA, LOCAL_POSITION_NED_DATA};
+use auvpilot_dialect::codec::MavMessage;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+use crate::environment::NoiseConfig;
+use crate::simulator::MeasuredState;
+
+/// `[sensors]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct SensorsConfig {
+    /// Noise and sample loss of the ideal loop's full state (what `[environment.noise]` used
+    /// to say; that spelling is still read and lands here).
+    pub state: NoiseConfig,
+    /// ATTITUDE: heading and yaw rate.
+    pub attitude: Option<StreamConfig>,
+    /// LOCAL_POSITION_NED: NED position and velocity.
+    pub local_position: Option<StreamConfig>,
+}
+
+/// One message stream.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StreamConfig {
+    pub rate_hz: f64,
+    /// Time of the first sample.
+    pub phase_s: f64,
+    /// From sampling to arrival at the autopilot.
+    pub latency_s: f64,
+    /// A further delay drawn uniformly from [0, jitter_s] for each sample.
+    pub jitter_s: f64,
+    /// Probability that a sample is lost.
+    pub loss_rate: f64,
+    /// Standard deviations of the quantities the stream carries.
+    pub position_m: f64,
+    pub velocity_m_s: f64,
+    pub heading_rad: f64,
+    pub yaw_rate_rad_s: f64,
+}
+
+impl Default for StreamConfig {
+    fn default() -> Self {
+        StreamConfig {
+            rate_hz: 10.0,
+            phase_s: 0.0,
+            latency_s: 0.0,
+            jitter_s: 0.0,
+            loss_rate: 0.0,
+            position_m: 0.0,
+            velocity_m_s: 0.0,
+            heading_rad: 0.0,
+            yaw_rate_rad_s: 0.0,
+        }
+    }
+}
+
+/// Which message a stream sends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StreamKind {
+    Attitude,
+    LocalPosition,
+}
+
+impl StreamKind {
+    pub fn key(self) -> &'static str {
+        match self {
+            StreamKind::Attitude => "attitude",
+            StreamKind::LocalPosition => "local_position",
+        }
+    }
+}
+
+impl StreamConfig {
+    fn validate(&self, kind: StreamKind) -> Result<(), String> {
+        let key = kind.key();
+        let check = |name: &str, value: f64, ok: bool, rule: &str| {
+            if value.is_finite() && ok {
+                Ok(())
+            } else {
+                Err(format!("sensors.{key}.{name} = {value}: must be {rule}"))
+            }
+        };
+        check("rate_hz", self.rate_hz, self.rate_hz > 0.0, "> 0")?;
+        check("phase_s", self.phase_s, self.phase_s >= 0.0, ">= 0")?;
+        check("latency_s", self.latency_s, self.latency_s >= 0.0, ">= 0")?;
+        check("jitter_s", self.jitter_s, self.jitter_s >= 0.0, ">= 0")?;
+        check(
+            "loss_rate",
+            self.loss_rate,
+            (0.0..1.0).contains(&self.loss_rate),
+            "in [0, 1)",
+        )?;
+        for (name, value) in [
+            ("position_m", self.position_m),
+            ("velocity_m_s", self.velocity_m_s),
+            ("heading_rad", self.heading_rad),
+            ("yaw_rate_rad_s", self.yaw_rate_rad_s),
+        ] {
+            check(name, value, value >= 0.0, ">= 0")?;
+        }
+        let carried: &[&str] = match kind {
+            StreamKind::Attitude => &["heading_rad", "yaw_rate_rad_s"],
+            StreamKind::LocalPosition => &["position_m", "velocity_m_s"],
+        };
+        for (name, value) in [
+            ("position_m", self.position_m),
+            ("velocity_m_s", self.velocity_m_s),
+            ("heading_rad", self.heading_rad),
+            ("yaw_rate_rad_s", self.yaw_rate_rad_s),
+        ] {
+            if value != 0.0 && !carried.contains(&name) {
+                return Err(format!(
+                    "sensors.{key}.{name} = {value}: this stream does not carry that quantity"
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl SensorsConfig {
+    /// Whether the loop is the ideal one (no message streams).
+    pub fn is_ideal(&self) -> bool {
+        self.attitude.is_none() && self.local_position.is_none()
+    }
+
+    /// The configured streams, in a fixed order.
+    pub fn streams(&self) -> impl Iterator<Item = (StreamKind, &StreamConfig)> {
+        [
+            (StreamKind::Attitude, self.attitude.as_ref()),
+            (StreamKind::LocalPosition, self.local_position.as_ref()),
+        ]
+        .into_iter()
+        .filter_map(|(kind, config)| config.map(|config| (kind, config)))
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        for (kind, config) in self.streams() {
+            config.validate(kind)?;
+        }
+        if !self.is_ideal() && self.state != NoiseConfig::default() {
+            return Err("sensors.state (the ideal loop's noise and loss) is not used with message \
+                 streams: give each stream's noise and loss_rate in its own table"
+                .to_string());
+        }
+        if self.attitude.is_some() != self.local_position.is_some() {
+            return Err(
+                "sensors: give both the attitude and the local_position stream, or neither"
+                    .to_string(),
+            );
+        }
+        Ok(())
+    }
+}
+
+/// A message on its way to the autopilot.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Delivery {
+    /// Simulation time at which it arrives.
+    pub deliver_at_s: f64,
+    pub message: MavMessage,
+}
+
+#[derive(Debug, Clone)]
+struct Stream {
+    kind: StreamKind,
+    config: StreamConfig,
+    rng: ChaCha8Rng,
+    samples: u64,
+    next_sample_s: f64,
+}
+
+/// The streams of a run: sampled from the truth, queued, delivered.
+#[derive(Debug, Clone)]
+pub struct SensorStreams {
+    streams: Vec<Stream>,
+    /// In order of delivery time (ties in order of sampling).
+    queue: VecDeque<Delivery>,
+    lost: u64,
+}
+
+/// Tolerance of the schedule against the rounding of step times.
+const SCHEDULE_EPSILON_S: f64 = 1e-9;
+
+impl SensorStreams {
+    pub fn new(config: &SensorsConfig, seed: u64) -> Self {
+        let streams = config
+            .streams()
+            .enumerate()
+            .map(|(index, (kind, config))| Stream {
+                kind,
+                config: *config,
+                // One generator per stream, apart from the environment's.
+                rng: ChaCha8Rng::seed_from_u64(
+                    seed ^ (0x5EED_0000_0000_0000 + 0x1_0000 * (index as u64 + 1)),
+                ),
+                samples: 0,
+                next_sample_s: config.phase_s,
+            })
+            .collect();
+        SensorStreams {
+            streams,
+            queue: VecDeque::with_capacity(64),
+            lost: 0,
+        }
+    }
+
+    /// Samples lost on purpose so far.
+    pub fn lost(&self) -> u64 {
+        self.lost
+    }
+
+    /// The earliest time a stream samples next.
+    pub fn next_sample_s(&self) -> f64 {
+        self.streams
+            .iter()
+            .map(|stream| stream.next_sample_s)
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// Samples every stream due at `time_s` from `truth` (the exact state at that time).
+    pub fn sample(&mut self, time_s: f64, truth: &MeasuredState) {
+        for index in 0..self.streams.len() {
+            let stream = &mut self.streams[index];
+            if time_s + SCHEDULE_EPSILON_S < stream.next_sample_s {
+                continue;
+            }
+            stream.samples += 1;
+            stream.next_sample_s = stream.config.phase_s + stream.samples as f64 / stream.config.rate_hz;
+            let config = stream.config;
+            let lost = config.loss_rate > 0.0 && stream.rng.gen::<f64>() < config.loss_rate;
+            if lost {
+                self.lost += 1;
+                continue;
+            }
+            let message = measure(stream, time_s, truth);
+            let jitter = if config.jitter_s > 0.0 {
+                stream.rng.gen::<f64>() * config.jitter_s
+            } else {
+                0.0
+            };
+            self.enqueue(Delivery {
+                deliver_at_s: time_s + config.latency_s + jitter,
+                message,
+            });
+        }
+    }
+
+    fn enqueue(&mut self, delivery: Delivery) {
+        // Behind every delivery due no later (stable: equal times keep their order).
+        let at = self
+            .queue
+            .iter()
+            .rposition(|queued| queued.deliver_at_s <= delivery.deliver_at_s)
+            .map_or(0, |index| index + 1);
+        self.queue.insert(at, delivery);
+    }
+
+    /// Hands every message due by `time_s` to `deliver`, in order of arrival.
+    pub fn deliver_due(&mut self, time_s: f64, mut deliver: impl FnMut(&MavMessage)) {
+        while self
+            .queue
+            .front()
+            .is_some_and(|front| front.deliver_at_s <= time_s + SCHEDULE_EPSILON_S)
+        {
+            if let Some(delivery) = self.queue.pop_front() {
+                deliver(&delivery.message);
+            }
+        }
+    }
+}
+
+fn gaussian(rng: &mut ChaCha8Rng, sigma: f64) -> f64 {
+    if sigma > 0.0 {
+        let sample: f64 = StandardNormal.sample(rng);
+        sigma * sample
+    } else {
+        0.0
+    }
+}
+
+/// The message of `stream` for the truth at `time_s`, with its noise, in the wire's types.
+fn measure(stream: &mut Stream, time_s: f64, truth: &MeasuredState) -> MavMessage {
+    let config = stream.config;
+    let rng = &mut stream.rng;
+    // The sampling time as the wire stamps it: whole milliseconds.
+    let time_boot_ms = (time_s * 1000.0).round() as u32;
+    match stream.kind {
+        StreamKind::Attitude => MavMessage::ATTITUDE(ATTITUDE_DATA {
+            time_boot_ms,
+            yaw: crate::wrap_angle_rad(truth.yaw_rad + gaussian(rng, config.heading_rad)) as f32,
+            yawspeed: (truth.yaw_rate_rad_s + gaussian(rng, config.yaw_rate_rad_s)) as f32,
+            ..Default::default()
+        }),
+        StreamKind::LocalPosition => {
+            let north = truth.north_m + gaussian(rng, config.position_m);
+            let east = truth.east_m + gaussian(rng, config.position_m);
+            let north_velocity = truth.north_velocity_m_s + gaussian(rng, config.velocity_m_s);
+            let east_velocity = truth.east_velocity_m_s + gaussian(rng, config.velocity_m_s);
+            MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                time_boot_ms,
+                x: north as f32,
+                y: east as f32,
+                vx: north_velocity as f32,
+                vy: east_velocity as f32,
+                ..Default::default()
+            })
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn truth(time_s: f64) -> MeasuredState {
+        MeasuredState {
+            time_s,
+            north_m: time_s,
+            east_m: 0.0,
+            yaw_rad: 0.1,
+            north_velocity_m_s: 1.0,
+            east_velocity_m_s: 0.0,
+            yaw_rate_rad_s: 0.0,
+        }
+    }
+
+    #[test]
+    fn each_stream_on_its_own_schedule_and_stamp_with_latency() {
+        let config = SensorsConfig {
+            attitude: Some(StreamConfig {
+                rate_hz: 10.0,
+                latency_s: 0.1,
+                ..Default::default()
+            }),
+            local_position: Some(StreamConfig {
+                rate_hz: 3.0,
+                phase_s: 0.05,
+                latency_s: 0.1,
+                ..Default::default()
+            }),
+            ..Default::default()
+        };
+        config.validate().unwrap();
+        let mut streams = SensorStreams::new(&config, 1);
+        let mut seen = Vec::new();
+        for step in 0..=1000u32 {
+            let time_s = f64::from(step) * 0.001;
+            streams.sample(time_s, &truth(time_s));
+            streams.deliver_due(time_s, |message| seen.push((step, message.clone())));
+        }
+        let attitude: Vec<(u32, u32)> = seen
+            .iter()
+            .filter_map(|(step, m)| match m {
+                MavMessage::ATTITUDE(a) => Some((*step, a.time_boot_ms)),
+                _ => None,
+            })
+            .collect();
+        let position: Vec<(u32, u32)> = seen
+            .iter()
+            .filter_map(|(step, m)| match m {
+                MavMessage::LOCAL_POSITION_NED(p) => Some((*step, p.time_boot_ms)),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(attitude[..3], [(100, 0), (200, 100), (300, 200)]);
+        assert_eq!(attitude.len(), 10);
+        assert_eq!(position[..3], [(150, 50), (484, 384), (817, 717)]);
+    }
+
+    #[test]
+    fn a_stream_without_its_partner_or_with_foreign_noise_is_refused() {
+        let lonely = SensorsConfig {
+            attitude: Some(StreamConfig::default()),
+            ..Default::default()
+        };
+        assert!(lonely.validate().unwrap_err().contains("both"));
+        let foreign = SensorsConfig {
+            attitude: Some(StreamConfig {
+                position_m: 0.1,
+                ..Default::default()
+            }),
+            local_position: Some(StreamConfig::default()),
+            ..Default::default()
+        };
+        assert!(foreign
+            .validate()
+            .unwrap_err()
+            .contains("sensors.attitude.position_m = 0.1"));
+    }
+}

@@ -1,0 +1,133 @@
+//! `[navigation]`: the filter's own model of the loop (autopilot configuration, separate from the
+//! plant's truth in `[sensors]` and the vehicle file's `[thruster_dynamics]`).
+
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NavConfig {
+    /// Measurement standard deviations the filter assumes.
+    pub position_m: f64,
+    pub velocity_m_s: f64,
+    pub heading_rad: f64,
+    pub yaw_rate_rad_s: f64,
+    /// The thrusters as the filter models them (first-order lag, dead band, rate limit).
+    pub thruster_time_constant_s: f64,
+    pub thruster_dead_band: f64,
+    pub thruster_rate_limit_per_s: f64,
+    /// The controller acts on the state predicted this far beyond the control instant (the
+    /// thrust it commands now builds up over about the thruster time constant). Absent: the
+    /// thruster time constant.
+    pub control_lead_s: Option<f64>,
+    /// Process noise: white acceleration on `[u, v, r]` (m/s^2, m/s^2, rad/s^2), standard
+    /// deviation over one second.
+    pub acceleration_noise: [f64; 3],
+    /// Random walk of the disturbance acceleration estimate (unmodelled forces, currents).
+    pub disturbance_noise: [f64; 3],
+    /// A measurement whose innovation exceeds this many standard deviations on any component is
+    /// an outlier (refused and counted); 0 turns the gate off.
+    pub gate_sigma: f64,
+    /// This many outliers in a row on one stream re-initialise the filter from it (a real jump,
+    /// e.g. a USBL fix after drifting).
+    pub outliers_to_reset: u32,
+    /// How far back a measurement may arrive and still be fused in sequence.
+    pub history_s: f64,
+    /// Heading (ATTITUDE or AUV_STATE) older than this at a control instant: failsafe.
+    pub heading_timeout_s: f64,
+    /// Position older than this: dead reckoning ...
+    pub position_timeout_s: f64,
+    /// ... for at most this long, then failsafe.
+    pub dead_reckon_s: f64,
+    /// Largest step of the plant's clock accepted as continuous; beyond it (either way) the
+    /// plant is taken to have rebooted or jumped and the filter starts again.
+    pub max_time_jump_s: f64,
+}
+
+impl Default for NavConfig {
+    fn default() -> Self {
+        NavConfig {
+            position_m: 0.05,
+            velocity_m_s: 0.02,
+            heading_rad: 0.01,
+            yaw_rate_rad_s: 0.005,
+            thruster_time_constant_s: 0.0,
+            thruster_dead_band: 0.0,
+            thruster_rate_limit_per_s: 0.0,
+            control_lead_s: None,
+            acceleration_noise: [0.05, 0.05, 0.1],
+            disturbance_noise: [0.02, 0.02, 0.05],
+            gate_sigma: 6.0,
+            outliers_to_reset: 5,
+            history_s: 1.0,
+            heading_timeout_s: 0.5,
+            position_timeout_s: 1.0,
+            dead_reckon_s: 2.0,
+            max_time_jump_s: 10.0,
+        }
+    }
+}
+
+impl NavConfig {
+    /// How far ahead of the control instant the controller looks.
+    pub fn lead_s(&self) -> f64 {
+        self.control_lead_s
+            .unwrap_or(self.thruster_time_constant_s)
+    }
+
+    /// Checks every value; the message names the key and the value.
+    pub fn validate(&self, prefix: &str) -> Result<(), String> {
+        let check = |key: &str, value: f64, ok: bool, rule: &str| {
+            if value.is_finite() && ok {
+                Ok(())
+            } else {
+                Err(format!("{prefix}.{key} = {value}: must be {rule}"))
+            }
+        };
+        for (key, value) in [
+            ("position_m", self.position_m),
+            ("velocity_m_s", self.velocity_m_s),
+            ("heading_rad", self.heading_rad),
+            ("yaw_rate_rad_s", self.yaw_rate_rad_s),
+            ("history_s", self.history_s),
+            ("heading_timeout_s", self.heading_timeout_s),
+            ("position_timeout_s", self.position_timeout_s),
+            ("max_time_jump_s", self.max_time_jump_s),
+        ] {
+            check(key, value, value > 0.0, "> 0")?;
+        }
+        for (key, value) in [
+            ("thruster_time_constant_s", self.thruster_time_constant_s),
+            ("thruster_rate_limit_per_s", self.thruster_rate_limit_per_s),
+            ("gate_sigma", self.gate_sigma),
+            ("dead_reckon_s", self.dead_reckon_s),
+        ] {
+            check(key, value, value >= 0.0, ">= 0")?;
+        }
+        if let Some(lead) = self.control_lead_s {
+            check("control_lead_s", lead, lead >= 0.0, ">= 0")?;
+        }
+        check(
+            "thruster_dead_band",
+            self.thruster_dead_band,
+            (0.0..1.0).contains(&self.thruster_dead_band),
+            "in [0, 1)",
+        )?;
+        for (axis, value) in self.acceleration_noise.iter().enumerate() {
+            check(
+                &format!("acceleration_noise[{axis}]"),
+                *value,
+                *value > 0.0,
+                "> 0",
+            )?;
+        }
+        for (axis, value) in self.disturbance_noise.iter().enumerate() {
+            check(
+                &format!("disturbance_noise[{axis}]"),
+                *value,
+                *value >= 0.0,
+                ">= 0",
+            )?;
+        }
+        Ok(())
+    }
+}

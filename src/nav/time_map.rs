@@ -1,0 +1,148 @@
+//! The plant's clock (`time_boot_ms`) mapped onto the service's monotonic clock:
+//! `service = offset + plant * scale`, where `scale` is service seconds per plant second (1 for a
+//! real vehicle, `1 / speedup` for a SITL run faster than real time).
+//!
+//! Each message gives a pair (plant stamp, arrival on the service's clock). The arrival is the
+//! mapped stamp plus a latency that is never negative, so:
+//! - `scale` is the least-squares slope over a window of recent pairs (jitter averages out);
+//! - `offset` follows the lower envelope of `arrival - stamp * scale` over the window (the
+//!   least-delayed messages), so jittery late messages do not drag it.
+//!
+//! A stamp that goes backwards by more than `max_jump_s` or forwards by more (a reboot or a
+//! reset clock) starts the mapping afresh; a stream that stops leaves the mapping as it was.
+
+use std::collections::VecDeque;
+
+/// Pairs kept for the fit.
+const WINDOW: usize = 64;
+/// Plant seconds spanned before the slope is trusted (before: `nominal_scale`).
+const MIN_SPAN_S: f64 = 2.0;
+
+#[derive(Debug, Clone)]
+pub struct TimeMap {
+    pairs: VecDeque<(f64, f64)>,
+    nominal_scale: f64,
+    max_jump_s: f64,
+    scale: f64,
+    offset: Option<f64>,
+    resets: u64,
+}
+
+impl TimeMap {
+    /// `nominal_scale`: service seconds per plant second assumed until measured.
+    pub fn new(nominal_scale: f64, max_jump_s: f64) -> Self {
+        TimeMap {
+            pairs: VecDeque::with_capacity(WINDOW + 1),
+            nominal_scale,
+            max_jump_s,
+            scale: nominal_scale,
+            offset: None,
+            resets: 0,
+        }
+    }
+
+    pub fn scale(&self) -> f64 {
+        self.scale
+    }
+
+    pub fn offset(&self) -> Option<f64> {
+        self.offset
+    }
+
+    /// Times the mapping started afresh after a jump of the plant's clock.
+    pub fn resets(&self) -> u64 {
+        self.resets
+    }
+
+    /// A message stamped `plant_s` arrived at `service_s`. Returns `false` when the stamp
+    /// jumped and the mapping started again from it.
+    pub fn observe(&mut self, plant_s: f64, service_s: f64) -> bool {
+        if !(plant_s.is_finite() && service_s.is_finite()) {
+            return true;
+        }
+        let mut continuous = true;
+        if let Some(&(last_plant, _)) = self.pairs.back() {
+            if (plant_s - last_plant).abs() > self.max_jump_s {
+                self.pairs.clear();
+                self.scale = self.nominal_scale;
+                self.offset = None;
+                self.resets += 1;
+                continuous = false;
+            }
+        }
+        self.pairs.push_back((plant_s, service_s));
+        if self.pairs.len() > WINDOW {
+            self.pairs.pop_front();
+        }
+        self.fit();
+        continuous
+    }
+
+    fn fit(&mut self) {
+        let n = self.pairs.len() as f64;
+        let (first, last) = match (self.pairs.front(), self.pairs.back()) {
+            (Some(first), Some(last)) => (first.0.min(last.0), first.0.max(last.0)),
+            _ => return,
+        };
+        let span = self
+            .pairs
+            .iter()
+            .fold((first, last), |(lo, hi), (t, _)| (lo.min(*t), hi.max(*t)));
+        if span.1 - span.0 >= MIN_SPAN_S {
+            let mean_t = self.pairs.iter().map(|p| p.0).sum::<f64>() / n;
+            let mean_s = self.pairs.iter().map(|p| p.1).sum::<f64>() / n;
+            let (mut stt, mut sts) = (0.0, 0.0);
+            for (t, s) in &self.pairs {
+                stt += (t - mean_t) * (t - mean_t);
+                sts += (t - mean_t) * (s - mean_s);
+            }
+            let slope = sts / stt;
+            if slope.is_finite() && slope > 0.0 {
+                self.scale = slope;
+            }
+        }
+        let scale = self.scale;
+        self.offset = self
+            .pairs
+            .iter()
+            .map(|(t, s)| s - t * scale)
+            .reduce(f64::min);
+    }
+
+    /// The service time of plant time `plant_s` (as the least-delayed messages arrive).
+    pub fn to_service(&self, plant_s: f64) -> Option<f64> {
+        self.offset.map(|offset| offset + plant_s * self.scale)
+    }
+
+    /// The plant time at service time `service_s`.
+    pub fn to_plant(&self, service_s: f64) -> Option<f64> {
+        self.offset.map(|offset| (service_s - offset) / self.scale)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn finds_offset_and_rate_through_jitter_and_restarts_on_a_reboot() {
+        let mut map = TimeMap::new(1.0, 10.0);
+        // A plant 10x faster than real time, 0.05 s latency plus up to 0.03 s of jitter.
+        let mut seed = 12345u64;
+        for n in 0..400 {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
+            let jitter = (seed >> 33) as f64 / (1u64 << 31) as f64 * 0.03;
+            let plant = n as f64 * 0.1;
+            map.observe(plant, 100.0 + plant / 10.0 + 0.05 + jitter);
+        }
+        assert!((map.scale() - 0.1).abs() < 2e-3, "{}", map.scale());
+        let at = map.to_service(40.0).unwrap();
+        assert!((at - (100.0 + 4.0 + 0.05)).abs() < 0.02, "{at}");
+        let back = map.to_plant(at).unwrap();
+        assert!((back - 40.0).abs() < 1e-9);
+        // The plant reboots: its clock is back at zero.
+        assert!(!map.observe(0.0, 200.0));
+        assert_eq!(map.resets(), 1);
+        assert!((map.to_service(1.0).unwrap() - 201.0).abs() < 1e-9);
+    }
+}

@@ -1,0 +1,394 @@
+//! The realistic loop in-process, in lockstep: the plant integrates at `run.dt_s`; its sensor
+//! streams sample on their own schedules and arrive late; the autopilot steps at
+//! `run.control_rate_hz`, at each control instant (a tick carrying simulation time) fusing what
+//! has arrived, predicting to the instant and commanding the thrusters, which the plant applies
+//! through its thruster dynamics. Messages travel as the wire's types (f32 fields, ms stamps),
+//! so the UDP transport gives the same bits.
+
+use std::time::Instant;
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use super::report::{Report, ReportHeader};
+use super::{RunOptions, RunOutcome, RunRecorder, RunSetup, SitlError};
+use crate::config::LoadedScenario;
+use crate::guidance::{MissionItem, Reference};
+use crate::nav::{Health, NavCounters, NavModel, Navigator, ThrustModel};
+use crate::pilot::{Setpoint, StateSample, StepOutput, CONTROL_CHANNELS};
+use auvpilot_sim::sensors::SensorStreams;
+use auvpilot_sim::{wrap_angle_rad, PlantState, Simulator};
+
+/// The realistic loop's own figures in the report.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LoopFigures {
+    pub control_rate_hz: f64,
+    /// From this time on (the circle captured).
+    pub capture_s: f64,
+    /// True distance from the circle's centre minus its radius.
+    pub radial_error_rms_m: f64,
+    pub radial_error_max_m: f64,
+    /// True heading against the circle's tangent at the vehicle.
+    pub heading_error_rms_rad: f64,
+    pub heading_error_max_rad: f64,
+    /// Total variation per second of each thruster's normalised command, after capture.
+    pub thruster_tv_per_s: Vec<f64>,
+    /// The filter's estimate at the control instants against the truth, after capture.
+    pub filter_position_error_rms_m: f64,
+    pub filter_position_error_max_m: f64,
+    pub filter_velocity_error_rms_m_s: f64,
+    pub filter_heading_error_rms_rad: f64,
+    pub filter_heading_error_max_rad: f64,
+    /// Control instants without a flyable estimate (failsafe, zero thrust).
+    pub failsafe_steps: u64,
+    pub dead_reckoning_steps: u64,
+    pub messages_fused: u64,
+    pub out_of_sequence: u64,
+    pub outliers: u64,
+    pub rejected: u64,
+}
+
+impl LoopFigures {
+    pub fn render(&self) -> String {
+        let tv: Vec<String> = self
+            .thruster_tv_per_s
+            .iter()
+            .map(|v| format!("{v:.3}"))
+            .collect();
+        format!(
+            "Loop at {:.0} Hz, after {} s: radial error rms {:.4} m, max {:.4} m; heading error rms {:.4} rad, max {:.4} rad\n\
+             Thruster command TV [{}] /s; failsafe {} and dead-reckoning {} control steps\n\
+             Filter vs truth: position rms {:.4} m, max {:.4} m; velocity rms {:.4} m/s; heading rms {:.4} rad, max {:.4} rad\n\
+             Filter: {} fused, {} out of sequence, {} outliers, {} refused\n",
+            self.control_rate_hz,
+            self.capture_s,
+            self.radial_error_rms_m,
+            self.radial_error_max_m,
+            self.heading_error_rms_rad,
+            self.heading_error_max_rad,
+            tv.join(", "),
+            self.failsafe_steps,
+            self.dead_reckoning_steps,
+            self.filter_position_error_rms_m,
+            self.filter_position_error_max_m,
+            self.filter_velocity_error_rms_m_s,
+            self.filter_heading_error_rms_rad,
+            self.filter_heading_error_max_rad,
+            self.messages_fused,
+            self.out_of_sequence,
+            self.outliers,
+            self.rejected,
+        )
+    }
+}
+
+/// rms and max of a stream of magnitudes.
+#[derive(Debug, Clone, Copy, Default)]
+struct RmsMax {
+    sum_squares: f64,
+    max: f64,
+    count: u64,
+}
+
+impl RmsMax {
+    fn add(&mut self, value: f64) {
+        self.sum_squares += value * value;
+        self.max = self.max.max(value.abs());
+        self.count += 1;
+    }
+
+    fn rms(&self) -> f64 {
+        if self.count == 0 {
+            0.0
+        } else {
+            (self.sum_squares / self.count as f64).sqrt()
+        }
+    }
+}
+
+/// Accumulates [`LoopFigures`] from the truth, the estimate and the commands.
+#[derive(Debug, Clone)]
+pub struct LoopRecorder {
+    circle: Option<([f64; 2], f64)>,
+    capture_s: f64,
+    radial: RmsMax,
+    heading: RmsMax,
+    filter_position: RmsMax,
+    filter_velocity: RmsMax,
+    filter_heading: RmsMax,
+    previous_controls: Option<[f32; CONTROL_CHANNELS]>,
+    total_variation: [f64; CONTROL_CHANNELS],
+    first_s: Option<f64>,
+    last_s: f64,
+    channels: usize,
+    pub failsafe_steps: u64,
+    pub dead_reckoning_steps: u64,
+}
+
+impl LoopRecorder {
+    pub fn new(loaded: &LoadedScenario, channels: usize) -> Self {
+        let scenario = &loaded.scenario;
+        let circle = scenario.mission.items.iter().find_map(|item| match item {
+            MissionItem::Circle {
+                center_m, radius_m, ..
+            } => Some((*center_m, *radius_m)),
+            _ => None,
+        });
+        LoopRecorder {
+            circle,
+            capture_s: scenario
+                .run
+                .capture_s
+                .unwrap_or(scenario.run.metric_start_s),
+            radial: RmsMax::default(),
+            heading: RmsMax::default(),
+            filter_position: RmsMax::default(),
+            filter_velocity: RmsMax::default(),
+            filter_heading: RmsMax::default(),
+            previous_controls: None,
+            total_variation: [0.0; CONTROL_CHANNELS],
+            first_s: None,
+            last_s: 0.0,
+            channels,
+            failsafe_steps: 0,
+            dead_reckoning_steps: 0,
+        }
+    }
+
+    /// One control instant: the truth, the reference, the estimate flown on (if any), the
+    /// commands sent.
+    pub fn record(
+        &mut self,
+        time_s: f64,
+        truth: &PlantState,
+        reference: &Reference,
+        estimate: Option<&StateSample>,
+        controls: &[f32; CONTROL_CHANNELS],
+    ) {
+        if time_s < self.capture_s {
+            return;
+        }
+        self.first_s.get_or_insert(time_s);
+        self.last_s = time_s;
+        let eta = &truth.eta_ned;
+        if let Some((center, radius)) = self.circle {
+            let (dn, de) = (eta[0] - center[0], eta[1] - center[1]);
+            self.radial.add(dn.hypot(de) - radius);
+            // The tangent at the vehicle, in the direction the reference moves.
+            let (mut tn, mut te) = (-de, dn);
+            if tn * reference.eta_dot[0] + te * reference.eta_dot[1] < 0.0 {
+                (tn, te) = (-tn, -te);
+            }
+            self.heading.add(wrap_angle_rad(eta[2] - te.atan2(tn)));
+        }
+        if let Some(estimate) = estimate {
+            let (sin, cos) = eta[2].sin_cos();
+            let nu = &truth.nu_body;
+            let (vn, ve) = (cos * nu[0] - sin * nu[1], sin * nu[0] + cos * nu[1]);
+            self.filter_position.add(
+                (estimate.north_m - eta[0]).hypot(estimate.east_m - eta[1]),
+            );
+            self.filter_velocity.add(
+                (estimate.north_velocity_m_s - vn).hypot(estimate.east_velocity_m_s - ve),
+            );
+            self.filter_heading
+                .add(wrap_angle_rad(estimate.yaw_rad - eta[2]));
+        }
+        if let Some(previous) = &self.previous_controls {
+            for channel in 0..self.channels {
+                self.total_variation[channel] +=
+                    f64::from((controls[channel] - previous[channel]).abs());
+            }
+        }
+        self.previous_controls = Some(*controls);
+    }
+
+    pub fn figures(&self, control_rate_hz: f64, nav: &NavCounters) -> LoopFigures {
+        let span = self.first_s.map_or(0.0, |first| self.last_s - first);
+        let per_second = |tv: f64| if span > 0.0 { tv / span } else { 0.0 };
+        LoopFigures {
+            control_rate_hz,
+            capture_s: self.capture_s,
+            radial_error_rms_m: self.radial.rms(),
+            radial_error_max_m: self.radial.max,
+            heading_error_rms_rad: self.heading.rms(),
+            heading_error_max_rad: self.heading.max,
+            thruster_tv_per_s: self.total_variation[..self.channels]
+                .iter()
+                .map(|tv| per_second(*tv))
+                .collect(),
+            filter_position_error_rms_m: self.filter_position.rms(),
+            filter_position_error_max_m: self.filter_position.max,
+            filter_velocity_error_rms_m_s: self.filter_velocity.rms(),
+            filter_heading_error_rms_rad: self.filter_heading.rms(),
+            filter_heading_error_max_rad: self.filter_heading.max,
+            failsafe_steps: self.failsafe_steps,
+            dead_reckoning_steps: self.dead_reckoning_steps,
+            messages_fused: nav.filter.fused,
+            out_of_sequence: nav.filter.out_of_sequence,
+            outliers: nav.filter.outliers,
+            rejected: nav.rejected(),
+        }
+    }
+}
+
+/// The autopilot's navigator for a scenario: the vehicle's model, the allocation, and the
+/// scenario's `[navigation]`.
+pub fn navigator_for(loaded: &LoadedScenario, simulator: &Simulator) -> Navigator {
+    let config = loaded.scenario.navigation;
+    Navigator::new(
+        config,
+        NavModel::from_spec(&loaded.vehicle),
+        ThrustModel {
+            allocation: simulator.allocation.clone(),
+            time_constant_s: config.thruster_time_constant_s,
+            dead_band: config.thruster_dead_band,
+            rate_limit_per_s: config.thruster_rate_limit_per_s,
+        },
+    )
+}
+
+/// The control side of one control instant: fuse nothing more (the caller delivered the
+/// messages), check health, estimate, step the pilot, remember the command.
+pub struct ControlStep {
+    pub output: StepOutput,
+    /// What the controller flew on (the estimate `lead_s` ahead of the instant).
+    pub estimate: Option<StateSample>,
+    pub health: Health,
+}
+
+/// Runs the pilot at `time_s` on the navigator's estimate (zero thrust when it is not flyable
+/// or the controller refuses).
+pub fn control_at(
+    navigator: &mut Navigator,
+    pilot: &mut crate::pilot::Pilot,
+    time_s: f64,
+    last_reference: &Reference,
+) -> Result<ControlStep, SitlError> {
+    let time_usec = (time_s * 1e6).round() as u64;
+    let health = navigator.health(time_s);
+    let lead_s = navigator.config().lead_s();
+    let estimate = health
+        .is_flyable()
+        .then(|| navigator.estimate(time_s + lead_s))
+        .flatten();
+    let output = match &estimate {
+        Some(sample) => pilot.step(sample)?,
+        None => StepOutput {
+            setpoint: Setpoint::zero(time_usec),
+            guidance: crate::guidance::GuidanceSample {
+                reference: *last_reference,
+                mission_index: None,
+                finished: false,
+            },
+        },
+    };
+    navigator.on_command(time_s, &output.setpoint.controls);
+    Ok(ControlStep {
+        output,
+        estimate,
+        health,
+    })
+}
+
+/// Runs a realistic-loop scenario in-process.
+pub fn run_realistic(
+    loaded: &LoadedScenario,
+    mut options: RunOptions,
+) -> Result<RunOutcome, SitlError> {
+    let RunSetup {
+        mut simulator,
+        mut pilot,
+        steps,
+    } = RunSetup::new(loaded)?;
+    let scenario = &loaded.scenario;
+    let mut recorder = RunRecorder::new(loaded, steps);
+    let channels = simulator.allocation.channels;
+    let mut loop_recorder = LoopRecorder::new(loaded, channels);
+    let mut navigator = navigator_for(loaded, &simulator);
+    let mut streams = SensorStreams::new(&scenario.sensors, scenario.environment.seed);
+    let ideal_sensors = scenario.sensors.is_ideal();
+    let steps_per_control = scenario.steps_per_control();
+    let control_rate_hz = 1.0 / (steps_per_control as f64 * scenario.run.dt_s);
+    let progress_every = (steps / 100).max(1);
+    let mut held: Option<StepOutput> = None;
+    let mut last_reference = Reference::hold(Vector3::from(scenario.initial.eta));
+    let started = Instant::now();
+    for index in 0..steps {
+        let time_s = simulator.time_s();
+        if !ideal_sensors && time_s + 1e-9 >= streams.next_sample_s() {
+            let truth = simulator.measure();
+            streams.sample(time_s, &truth);
+        }
+        if index.is_multiple_of(steps_per_control) {
+            // The tick: what has arrived, then the control step at this instant.
+            if ideal_sensors {
+                let measured = simulator.measure();
+                let lost = simulator.environment.sample_lost();
+                if !lost || held.is_none() {
+                    navigator.on_full_state(&StateSample::from_measured(&measured));
+                }
+            } else {
+                streams.deliver_due(time_s, |message| {
+                    navigator.on_message(message);
+                });
+            }
+            let step = control_at(&mut navigator, &mut pilot, time_s, &last_reference)?;
+            // The filter's error is judged at the instant itself.
+            let at_instant = step.estimate.and_then(|_| navigator.estimate(time_s));
+            match step.health {
+                Health::Good => {}
+                Health::DeadReckoning { .. } => loop_recorder.dead_reckoning_steps += 1,
+                _ => loop_recorder.failsafe_steps += 1,
+            }
+            last_reference = step.output.guidance.reference;
+            loop_recorder.record(
+                time_s,
+                simulator.state(),
+                &step.output.guidance.reference,
+                at_instant.as_ref(),
+                &step.output.setpoint.controls,
+            );
+            held = Some(step.output);
+        }
+        let Some(output) = &held else {
+            unreachable!("a setpoint is held from the first step on")
+        };
+        let telemetry = pilot.controller.telemetry_ref();
+        recorder.record(
+            index,
+            time_s,
+            simulator.state(),
+            output,
+            &telemetry.adaptive_gain,
+            &telemetry.sliding_surface,
+            &simulator,
+        );
+        simulator.step_with_commands(&output.setpoint.controls[..channels]);
+        if index.is_multiple_of(progress_every) {
+            if let Some(progress) = options.progress.as_mut() {
+                progress(index, steps);
+            }
+        }
+    }
+    let wall_time_s = started.elapsed().as_secs_f64();
+    if let Some(progress) = options.progress.as_mut() {
+        progress(steps, steps);
+    }
+    let header = ReportHeader {
+        scenario: &scenario.name,
+        controller: scenario.controller.kind.name(),
+        vehicle: &loaded.vehicle.name,
+        transport: "inproc",
+        dt_s: scenario.run.dt_s,
+        duration_s: scenario.run.duration_s,
+        metric_start_s: scenario.run.metric_start_s,
+        quiet_window_s: scenario.run.quiet_window_s,
+    };
+    let mut report = Report::new(&header, &recorder.metrics.summary(), steps, wall_time_s);
+    report.realistic_loop = Some(loop_recorder.figures(control_rate_hz, &navigator.counters()));
+    Ok(RunOutcome {
+        report,
+        trace: recorder.trace,
+    })
+}
