@@ -38,6 +38,7 @@ use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage};
 use tokio::net::UdpSocket;
 use tokio::sync::watch;
 
+use crate::sensors::SensorStreams;
 use crate::simulator::{MeasuredState, Simulator};
 
 /// The plant's MAVLink identity (component MAV_COMP_ID_IMU: where the vehicle state comes from).
@@ -45,6 +46,9 @@ pub const PLANT_SYSTEM_ID: u8 = 1;
 pub const PLANT_COMPONENT_ID: u8 = 200;
 /// Actuator channels of HIL_ACTUATOR_CONTROLS.
 pub const CONTROL_CHANNELS: usize = 16;
+
+/// How far ahead of the plant's clock a setpoint may be stamped when the plant sends streams.
+const STREAMS_LEAD_ALLOWANCE_USEC: u64 = 1_000_000;
 
 /// How the plant advances.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -310,6 +314,8 @@ pub struct SimCore {
     finished: bool,
     counters: EndpointCounters,
     last_wrench: Option<AUV_WRENCH_SETPOINT_DATA>,
+    /// Message streams (`[sensors]`): sent instead of the full state, each message when due.
+    streams: Option<SensorStreams>,
 }
 
 impl SimCore {
@@ -352,7 +358,23 @@ impl SimCore {
             finished,
             counters: EndpointCounters::default(),
             last_wrench: None,
+            streams: None,
         })
+    }
+
+    /// Sends `streams` (ATTITUDE, LOCAL_POSITION_NED on their own schedules, late, noisy)
+    /// instead of one full state per step. Real-time pacing only: in lockstep the autopilot
+    /// answers each state, which a stream of partial states does not allow.
+    pub fn with_streams(mut self, streams: SensorStreams) -> Result<Self, EndpointError> {
+        if self.config.pacing == Pacing::Lockstep {
+            return Err(EndpointError::Config(
+                "[sensors] message streams need real-time pacing (--realtime [--speedup N]); \
+                 lockstep runs of such scenarios go through `auvpilot sitl`"
+                    .to_string(),
+            ));
+        }
+        self.streams = Some(streams);
+        Ok(self)
     }
 
     pub fn simulator(&self) -> &Simulator {
@@ -557,7 +579,12 @@ impl SimCore {
                 self.next_lockstep_state(now, observer, out);
             }
             Pacing::Realtime { .. } => {
-                let newest = self.state_time_usec.unwrap_or(0);
+                let mut newest = self.state_time_usec.unwrap_or(0);
+                if self.streams.is_some() {
+                    // The autopilot places its control instants on our clock from arrival
+                    // times and its latency estimate: allow it to run a little ahead.
+                    newest = newest.saturating_add(STREAMS_LEAD_ALLOWANCE_USEC);
+                }
                 let older_than_held = self
                     .held
                     .is_some_and(|held| data.time_usec < held.time_usec);
@@ -628,8 +655,34 @@ impl SimCore {
     }
 
     fn measure_and_send(&mut self, now: Instant, out: &mut Outbox) {
+        if self.streams.is_some() {
+            self.send_streams(out);
+            return;
+        }
         if !self.measure() {
             self.send_state(now, out);
+        }
+    }
+
+    /// Samples the streams due now and sends whatever has arrived by now, in one datagram.
+    fn send_streams(&mut self, out: &mut Outbox) {
+        let Some(streams) = self.streams.as_mut() else {
+            return;
+        };
+        let time_s = self.simulator.time_s();
+        self.state_time_usec = Some((time_s * 1e6).round() as u64);
+        if time_s + 1e-9 >= streams.next_sample_s() {
+            let truth = self.simulator.measure();
+            streams.sample(time_s, &truth);
+        }
+        let encoder = &mut self.encoder;
+        let mut datagram = Vec::new();
+        streams.deliver_due(time_s, |message| {
+            encoder.encode(message, &mut datagram);
+        });
+        if let (false, Some(peer)) = (datagram.is_empty(), self.peer) {
+            out.push_with(peer, |bytes| bytes.extend_from_slice(&datagram));
+            self.counters.states_sent += 1;
         }
     }
 

@@ -159,9 +159,11 @@ impl SensorsConfig {
             config.validate(kind)?;
         }
         if !self.is_ideal() && self.state != NoiseConfig::default() {
-            return Err("sensors.state (the ideal loop's noise and loss) is not used with message \
+            return Err(
+                "sensors.state (the ideal loop's noise and loss) is not used with message \
                  streams: give each stream's noise and loss_rate in its own table"
-                .to_string());
+                    .to_string(),
+            );
         }
         if self.attitude.is_some() != self.local_position.is_some() {
             return Err(
@@ -246,7 +248,8 @@ impl SensorStreams {
                 continue;
             }
             stream.samples += 1;
-            stream.next_sample_s = stream.config.phase_s + stream.samples as f64 / stream.config.rate_hz;
+            stream.next_sample_s =
+                stream.config.phase_s + stream.samples as f64 / stream.config.rate_hz;
             let config = stream.config;
             let lost = config.loss_rate > 0.0 && stream.rng.gen::<f64>() < config.loss_rate;
             if lost {

@@ -3,9 +3,9 @@
 use nalgebra::Vector3;
 
 use crate::allocation::Allocation;
+use crate::allocation::MAX_THRUSTERS;
 use crate::environment::{Environment, EnvironmentConfig};
 use crate::model::{current_in_body, rk4_combine, sin_cos_near, Plant, PlantState, SinCosGrid};
-use crate::allocation::MAX_THRUSTERS;
 use crate::thrusters::ThrusterDynamics;
 use crate::vehicle::{VehicleError, VehicleSpec};
 

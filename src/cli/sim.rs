@@ -47,6 +47,8 @@ pub struct SimArgs {
 }
 
 struct PlantSetup {
+    /// The scenario, when the plant came from one (for its streams and the truth figures).
+    scenario: Option<auvpilot::config::LoadedScenario>,
     vehicle: VehicleSpec,
     environment: EnvironmentConfig,
     initial: PlantState,
@@ -64,6 +66,7 @@ fn plant_setup(path: &Path) -> anyhow::Result<PlantSetup> {
     if table.contains_key("mass_kg") {
         let vehicle = VehicleSpec::from_file(path)?;
         return Ok(PlantSetup {
+            scenario: None,
             name: vehicle.name.clone(),
             vehicle,
             environment: EnvironmentConfig::default(),
@@ -75,8 +78,9 @@ fn plant_setup(path: &Path) -> anyhow::Result<PlantSetup> {
         });
     }
     let loaded = Scenario::load(path, &[])?;
-    let scenario = loaded.scenario;
+    let scenario = loaded.scenario.clone();
     Ok(PlantSetup {
+        scenario: Some(loaded.clone()),
         name: scenario.name.clone(),
         vehicle: loaded.vehicle,
         environment: scenario.environment.clone(),
@@ -123,6 +127,17 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         ..EndpointConfig::default()
     };
     let mut core = SimCore::new(simulator, config, Instant::now())?;
+    if let Some(scenario) = setup
+        .scenario
+        .as_ref()
+        .map(|loaded| &loaded.scenario)
+        .filter(|scenario| !scenario.sensors.is_ideal())
+    {
+        let streams =
+            auvpilot_sim::sensors::SensorStreams::new(&scenario.sensors, scenario.environment.seed);
+        core = core.with_streams(streams)?;
+    }
+    let mut truth = setup.scenario.as_ref().map(TruthFigures::new);
 
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -152,7 +167,15 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
             dt_s,
             "simulator endpoint ready"
         );
-        run_endpoint(&socket, &mut core, &mut (), &mut shutdown).await;
+        match truth.as_mut() {
+            Some(truth) => run_endpoint(&socket, &mut core, truth, &mut shutdown).await,
+            None => run_endpoint(&socket, &mut core, &mut (), &mut shutdown).await,
+        }
+        if let Some(truth) = &truth {
+            let mut stdout = std::io::stdout().lock();
+            writeln!(stdout, "{}", truth.render())?;
+            stdout.flush()?;
+        }
         tracing::info!(
             time_s = core.simulator().time_s(),
             "sim stats: {}",
@@ -160,4 +183,57 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         );
         anyhow::Ok(())
     })
+}
+
+/// The truth's radial and heading errors on the scenario's circle after capture (the plant knows
+/// the truth; the autopilot across the link does not), printed when the run ends.
+struct TruthFigures {
+    recorder: auvpilot::sitl::realistic::LoopRecorder,
+    trajectory: auvpilot::guidance::Trajectory,
+    every: u64,
+}
+
+impl TruthFigures {
+    fn new(loaded: &auvpilot::config::LoadedScenario) -> Self {
+        let scenario = &loaded.scenario;
+        let initial = Vector3::from(scenario.initial.eta);
+        let trajectory = auvpilot::guidance::Trajectory::build(
+            &scenario.mission.items,
+            &scenario.guidance,
+            0.0,
+            scenario.guidance.transit.then_some(initial),
+        );
+        TruthFigures {
+            recorder: auvpilot::sitl::realistic::LoopRecorder::new(loaded, 0),
+            trajectory,
+            // Every 20 ms of plant time.
+            every: ((0.02 / scenario.run.dt_s).round() as u64).max(1),
+        }
+    }
+
+    fn render(&self) -> String {
+        let figures = self
+            .recorder
+            .figures(0.0, &auvpilot::nav::NavCounters::default());
+        format!(
+            "truth after {} s: radial error rms {:.4} m max {:.4} m; heading error rms {:.4} rad max {:.4} rad",
+            figures.capture_s,
+            figures.radial_error_rms_m,
+            figures.radial_error_max_m,
+            figures.heading_error_rms_rad,
+            figures.heading_error_max_rad
+        )
+    }
+}
+
+impl auvpilot_sim::endpoint::StepObserver for TruthFigures {
+    fn before_step(&mut self, simulator: &Simulator, info: &auvpilot_sim::endpoint::StepInfo) {
+        if !info.index.is_multiple_of(self.every) {
+            return;
+        }
+        let time_s = simulator.time_s();
+        let reference = self.trajectory.sample(time_s).reference;
+        self.recorder
+            .record(time_s, simulator.state(), &reference, None, &[0.0; 16]);
+    }
 }

@@ -15,6 +15,9 @@ pub struct NavConfig {
     pub thruster_time_constant_s: f64,
     pub thruster_dead_band: f64,
     pub thruster_rate_limit_per_s: f64,
+    /// Expected time from sampling to arrival (the service maps the plant's clock from arrival
+    /// times, which cannot tell the plant's clock offset from the latency).
+    pub latency_s: f64,
     /// The controller acts on the state predicted this far beyond the control instant (the
     /// thrust it commands now builds up over about the thruster time constant). Absent: the
     /// thruster time constant.
@@ -53,6 +56,7 @@ impl Default for NavConfig {
             thruster_time_constant_s: 0.0,
             thruster_dead_band: 0.0,
             thruster_rate_limit_per_s: 0.0,
+            latency_s: 0.0,
             control_lead_s: None,
             acceleration_noise: [0.05, 0.05, 0.1],
             disturbance_noise: [0.02, 0.02, 0.05],
@@ -70,8 +74,7 @@ impl Default for NavConfig {
 impl NavConfig {
     /// How far ahead of the control instant the controller looks.
     pub fn lead_s(&self) -> f64 {
-        self.control_lead_s
-            .unwrap_or(self.thruster_time_constant_s)
+        self.control_lead_s.unwrap_or(self.thruster_time_constant_s)
     }
 
     /// Checks every value; the message names the key and the value.
@@ -100,6 +103,7 @@ impl NavConfig {
             ("thruster_rate_limit_per_s", self.thruster_rate_limit_per_s),
             ("gate_sigma", self.gate_sigma),
             ("dead_reckon_s", self.dead_reckon_s),
+            ("latency_s", self.latency_s),
         ] {
             check(key, value, value >= 0.0, ">= 0")?;
         }

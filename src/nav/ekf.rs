@@ -284,7 +284,10 @@ impl Ekf {
 
     /// The newest belief.
     pub fn latest(&self) -> Option<&Posterior> {
-        self.history.back().map(|entry| &entry.after).or(self.base.as_ref())
+        self.history
+            .back()
+            .map(|entry| &entry.after)
+            .or(self.base.as_ref())
     }
 
     /// The commands sent at `time_s`, in effect until the next ones.
@@ -457,7 +460,10 @@ impl Ekf {
 
     /// Keeps `history_s` of history (and at most `MAX_HISTORY` entries).
     fn prune(&mut self) {
-        let newest = self.history.back().map_or(f64::NEG_INFINITY, |e| e.after.time_s);
+        let newest = self
+            .history
+            .back()
+            .map_or(f64::NEG_INFINITY, |e| e.after.time_s);
         while self.history.len() > MAX_HISTORY
             || self
                 .history
@@ -569,7 +575,11 @@ impl Ekf {
     }
 
     /// The measurement rows `(h(x), H, R, wrapped)` of one measurement, up to four.
-    fn rows(&self, x: &State, measurement: &Measurement) -> ([(f64, f64, SVector<f64, 9>, f64, bool); 4], usize) {
+    fn rows(
+        &self,
+        x: &State,
+        measurement: &Measurement,
+    ) -> ([(f64, f64, SVector<f64, 9>, f64, bool); 4], usize) {
         let [position, velocity, heading, yaw_rate] = self.variances;
         let mut rows = [(0.0, 0.0, SVector::<f64, 9>::zeros(), 0.0, false); 4];
         let unit = |index: usize| {

@@ -263,7 +263,11 @@ impl Navigator {
         let fate = self.ekf.on_measurement(stamped);
         if matches!(
             fate,
-            Fusion::Fused | Fusion::OutOfSequence | Fusion::Reset | Fusion::Started | Fusion::Waiting
+            Fusion::Fused
+                | Fusion::OutOfSequence
+                | Fusion::Reset
+                | Fusion::Started
+                | Fusion::Waiting
         ) {
             let slot = match stamped.measurement {
                 Measurement::Attitude { .. } => &mut self.health.heading_s,

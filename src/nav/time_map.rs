@@ -5,8 +5,9 @@
 //! Each message gives a pair (plant stamp, arrival on the service's clock). The arrival is the
 //! mapped stamp plus a latency that is never negative, so:
 //! - `scale` is the least-squares slope over a window of recent pairs (jitter averages out);
-//! - `offset` follows the lower envelope of `arrival - stamp * scale` over the window (the
-//!   least-delayed messages), so jittery late messages do not drag it.
+//! - `offset` follows the lower envelope of `arrival - stamp * scale` over the newest pairs (the
+//!   least-delayed messages), so jittery late messages do not drag it, and a shift of the
+//!   plant's clock is followed within a few messages.
 //!
 //! A stamp that goes backwards by more than `max_jump_s` or forwards by more (a reboot or a
 //! reset clock) starts the mapping afresh; a stream that stops leaves the mapping as it was.
@@ -15,6 +16,9 @@ use std::collections::VecDeque;
 
 /// Pairs kept for the fit.
 const WINDOW: usize = 64;
+/// The newest pairs the offset's lower envelope is taken over: short, so that a shift of the
+/// plant's clock (a stalled SITL re-basing its clock) is followed within about a second.
+const OFFSET_WINDOW: usize = 16;
 /// Plant seconds spanned before the slope is trusted (before: `nominal_scale`).
 const MIN_SPAN_S: f64 = 2.0;
 
@@ -105,6 +109,8 @@ impl TimeMap {
         self.offset = self
             .pairs
             .iter()
+            .rev()
+            .take(OFFSET_WINDOW)
             .map(|(t, s)| s - t * scale)
             .reduce(f64::min);
     }

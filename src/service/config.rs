@@ -76,6 +76,9 @@ pub struct ServiceConfig {
     pub guidance: Option<GuidanceConfig>,
     #[serde(default)]
     pub mission: Option<MissionConfig>,
+    /// The navigation filter's model of the loop (replaces the scenario's `[navigation]`).
+    #[serde(default)]
+    pub navigation: Option<crate::nav::NavConfig>,
     #[serde(default)]
     pub vehicle_link: VehicleLinkConfig,
     #[serde(default)]
@@ -96,6 +99,9 @@ pub struct VehicleLinkConfig {
     pub heartbeat_interval_s: f64,
     /// A status line in the log every so often (0 = none).
     pub status_interval_s: f64,
+    /// Control rate on the plant's time base for a plant that sends standard state streams
+    /// (ATTITUDE, LOCAL_POSITION_NED); a plant that sends AUV_STATE is answered state by state.
+    pub control_rate_hz: f64,
     pub limits: StateLimits,
 }
 
@@ -107,6 +113,7 @@ impl Default for VehicleLinkConfig {
             state_timeout_s: 0.5,
             heartbeat_interval_s: 1.0,
             status_interval_s: 1.0,
+            control_rate_hz: 50.0,
             limits: StateLimits::default(),
         }
     }
@@ -137,6 +144,7 @@ pub struct LinkSettings {
     pub state_timeout: Duration,
     pub heartbeat_interval: Duration,
     pub status_interval: Option<Duration>,
+    pub control_rate_hz: f64,
     pub limits: StateLimits,
 }
 
@@ -150,6 +158,7 @@ impl LinkSettings {
             state_timeout: Duration::from_secs_f64(defaults.state_timeout_s),
             heartbeat_interval: Duration::from_secs_f64(defaults.heartbeat_interval_s),
             status_interval: None,
+            control_rate_hz: defaults.control_rate_hz,
             limits: defaults.limits,
         }
     }
@@ -258,6 +267,10 @@ impl ServiceConfig {
             loaded.vehicle = VehicleSpec::from_file(&vehicle_path)?;
             loaded.scenario.vehicle = vehicle_path;
         }
+        if let Some(navigation) = &self.navigation {
+            navigation.validate("navigation").map_err(invalid)?;
+            loaded.scenario.navigation = *navigation;
+        }
         if let Some(controller) = &self.controller {
             loaded.scenario.controller = controller.clone();
         }
@@ -290,6 +303,12 @@ impl VehicleLinkConfig {
             Some(positive("status_interval_s", self.status_interval_s)?)
         };
         self.limits.validate("vehicle_link.limits")?;
+        if !(self.control_rate_hz.is_finite() && self.control_rate_hz > 0.0) {
+            return Err(format!(
+                "vehicle_link.control_rate_hz = {}: must be > 0",
+                self.control_rate_hz
+            ));
+        }
         let plant = resolve_address("vehicle_link.plant", &self.plant)?;
         if plant.ip().is_unspecified() || plant.port() == 0 {
             return Err(format!(
@@ -304,6 +323,7 @@ impl VehicleLinkConfig {
             state_timeout,
             heartbeat_interval,
             status_interval,
+            control_rate_hz: self.control_rate_hz,
             limits: self.limits,
         })
     }

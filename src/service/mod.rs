@@ -12,6 +12,7 @@
 pub mod config;
 pub mod gcs_link;
 pub mod latency;
+pub mod nav_loop;
 pub mod vehicle_side;
 
 use std::io::Write;
@@ -74,6 +75,8 @@ pub fn vehicle_side_for(
     // The same construction as the SITL runner's, so that a UDP run flies the very same pilot.
     let setup =
         RunSetup::new(&loaded.scenario).map_err(|error| ServiceError::Setup(error.to_string()))?;
+    let navigator = crate::sitl::realistic::navigator_for(&loaded.scenario, &setup.simulator);
+    let nav = nav_loop::NavLoop::new(navigator, loaded.link.control_rate_hz);
     Ok(VehicleSide::new(
         setup.pilot,
         loaded.scenario.scenario.controller.clone(),
@@ -81,7 +84,8 @@ pub fn vehicle_side_for(
         loaded.config.start.armed,
         loaded.config.start.mode,
         now,
-    ))
+    )
+    .with_navigation(nav))
 }
 
 /// Runtime knobs of [`run_vehicle_link`].

@@ -29,13 +29,15 @@ use nalgebra::Vector3;
 use crate::clock::MonoTime;
 use crate::control::{Controller, ControllerConfig, ControllerTelemetry};
 use crate::guidance::Trajectory;
+use crate::nav::Health;
 use crate::pilot::{hold_reference, Pilot, Setpoint, StateSample, StepOutput};
 use crate::service::config::LinkSettings;
+use crate::service::nav_loop::NavLoop;
 use crate::vehicle_link::{
     Candidate, LinkCounters, LinkEncoder, Reject, StateAssembler, Watchdog, WatchdogEvent,
 };
 use auvpilot_dialect::auvpilot::{MavState, HEARTBEAT_DATA};
-use auvpilot_dialect::codec::MavMessage;
+use auvpilot_dialect::codec::{decode_datagram, MavMessage};
 
 /// The flight mode, shared with the GCS link (one definition of the modes and their PX4
 /// custom-mode encoding).
@@ -61,6 +63,13 @@ pub enum VehicleEvent {
     FailsafeCleared { outage: Duration, state_usec: u64 },
     /// The controller refused a step (its states are reset and the thrusters zeroed for it).
     ControlError { state_usec: u64, message: String },
+    /// The navigation streams' health changed (heading or position stale, dead reckoning,
+    /// recovered); `failsafe` when it stops control.
+    Navigation {
+        state_usec: u64,
+        message: String,
+        failsafe: bool,
+    },
 }
 
 impl std::fmt::Display for VehicleEvent {
@@ -94,6 +103,11 @@ impl std::fmt::Display for VehicleEvent {
                 "control error at t = {:.3} s: {message}; thrusters zeroed",
                 *state_usec as f64 / 1e6
             ),
+            VehicleEvent::Navigation {
+                state_usec,
+                message,
+                ..
+            } => write!(f, "t = {:.3} s: {message}", *state_usec as f64 / 1e6),
         }
     }
 }
@@ -161,6 +175,13 @@ pub struct VehicleSide {
     out: Vec<u8>,
     control_errors: u64,
     last_reject: Option<Reject>,
+    /// Control at a fixed rate on the navigation filter, for a plant that sends standard
+    /// state messages (see `nav_loop`).
+    nav: Option<NavLoop>,
+    /// An AUV_STATE was seen: the plant is our lockstep simulator, answered state by state.
+    lockstep_seen: bool,
+    /// The navigation health stops control.
+    nav_failsafe: bool,
 }
 
 /// How often the service says hello while no state flows (so that a plant that has just
@@ -197,7 +218,21 @@ impl VehicleSide {
             out: Vec::with_capacity(512),
             control_errors: 0,
             last_reject: None,
+            nav: None,
+            lockstep_seen: false,
+            nav_failsafe: false,
         }
+    }
+
+    /// Flies standard state streams through `nav` (at its fixed control rate).
+    pub fn with_navigation(mut self, nav: NavLoop) -> Self {
+        self.nav = Some(nav);
+        self
+    }
+
+    /// The navigation loop, when there is one.
+    pub fn navigation(&self) -> Option<&NavLoop> {
+        self.nav.as_ref()
     }
 
     pub fn plant(&self) -> SocketAddr {
@@ -225,7 +260,7 @@ impl VehicleSide {
         VehicleStatus {
             armed: self.armed,
             mode: self.mode,
-            failsafe: self.watchdog.is_tripped(),
+            failsafe: self.watchdog.is_tripped() || self.nav_failsafe,
             state_time_usec: self.assembler.last_time_usec(),
             counters: *self.assembler.counters(),
             control_errors: self.control_errors,
@@ -241,7 +276,7 @@ impl VehicleSide {
     }
 
     pub fn failsafe_active(&self) -> bool {
-        self.watchdog.is_tripped()
+        self.watchdog.is_tripped() || self.nav_failsafe
     }
 
     /// The last good state from the plant.
@@ -261,7 +296,7 @@ impl VehicleSide {
 
     /// Arms: control from the next state on, with fresh controller states.
     pub fn arm(&mut self) -> Result<(), CommandDenied> {
-        if self.watchdog.is_tripped() {
+        if self.failsafe_active() {
             return Err(CommandDenied::FailsafeActive);
         }
         if !self.armed {
@@ -335,6 +370,11 @@ impl VehicleSide {
     /// One datagram from `source`, received at `now`.
     pub fn handle_datagram(&mut self, bytes: &[u8], source: SocketAddr, now: MonoTime) -> Handled {
         self.out.clear();
+        if self.nav.is_some() && !self.lockstep_seen && source == self.plant() {
+            if let Some(handled) = self.handle_streams(bytes, now) {
+                return handled;
+            }
+        }
         let mut candidates = std::mem::take(&mut self.candidates);
         candidates.clear();
         self.assembler
@@ -362,6 +402,102 @@ impl VehicleSide {
         }
         self.candidates = candidates;
         handled
+    }
+
+    /// Standard state messages (no AUV_STATE) go to the navigation loop; `None` hands the
+    /// datagram to the state assembler (our lockstep simulator's AUV_STATE, or no state at all).
+    fn handle_streams(&mut self, bytes: &[u8], now: MonoTime) -> Option<Handled> {
+        let outcome = decode_datagram(bytes, None);
+        let frames = &outcome.frames;
+        if frames
+            .iter()
+            .any(|(_, msg)| matches!(msg, MavMessage::AUV_STATE(_)))
+        {
+            self.lockstep_seen = true;
+            return None;
+        }
+        let streams = frames.iter().any(|(_, msg)| {
+            matches!(
+                msg,
+                MavMessage::ATTITUDE(_) | MavMessage::LOCAL_POSITION_NED(_)
+            )
+        });
+        if !streams {
+            return None;
+        }
+        let nav = self.nav.as_mut()?;
+        let mut taken = false;
+        for (_, msg) in frames {
+            taken |= nav.on_message(msg, now);
+        }
+        let mut handled = Handled::default();
+        if taken {
+            handled.accepted = true;
+            let state_usec = nav
+                .navigator
+                .stream_health()
+                .heading_s
+                .map_or(0, |t| (t * 1e6) as u64);
+            self.on_state_arrived(now, state_usec);
+        }
+        Some(handled)
+    }
+
+    /// The watchdog hears of good state; after an outage the controller starts afresh.
+    fn on_state_arrived(&mut self, now: MonoTime, state_usec: u64) {
+        if let Some(WatchdogEvent::Cleared { outage }) = self.watchdog.on_state(now) {
+            self.events
+                .push(VehicleEvent::FailsafeCleared { outage, state_usec });
+            self.reset_controller();
+            if self.mode == Mode::Mission {
+                let trajectory = self.pilot.trajectory().clone();
+                self.pilot.set_trajectory(trajectory);
+            }
+        }
+    }
+
+    /// One control instant of the navigation loop: health, estimate, control, setpoint.
+    fn nav_control(&mut self, now: MonoTime) -> bool {
+        let Some(nav) = self.nav.as_mut() else {
+            return false;
+        };
+        let Some(instant) = nav.due(now) else {
+            return false;
+        };
+        let time_usec = (instant.time_s * 1e6).round() as u64;
+        if let Some((previous, health)) = nav.health_changed(instant.health) {
+            let recovered = previous.is_some_and(|p| p != Health::Good) && health.is_flyable();
+            if health != Health::Good || recovered {
+                self.events.push(VehicleEvent::Navigation {
+                    state_usec: time_usec,
+                    message: if health == Health::Good {
+                        "navigation good again".to_string()
+                    } else {
+                        health.to_string()
+                    },
+                    failsafe: !health.is_flyable(),
+                });
+            }
+        }
+        let flyable = instant.health.is_flyable() && !self.watchdog.is_tripped();
+        self.nav_failsafe = !instant.health.is_flyable();
+        let lead_s = nav.navigator.config().lead_s();
+        let now_estimate = nav.navigator.estimate(instant.time_s);
+        let ahead = nav.navigator.estimate(instant.time_s + lead_s);
+        let mut setpoint = Setpoint::zero(time_usec);
+        if let (true, Some(now_state), Some(ahead)) = (flyable, now_estimate, ahead) {
+            self.latest_state = Some(now_state);
+            if let Some(record) = self.control_step(&ahead) {
+                setpoint = record.output.setpoint;
+                setpoint.time_usec = time_usec;
+            }
+        }
+        if let Some(nav) = self.nav.as_mut() {
+            nav.navigator.on_command(instant.time_s, &setpoint.controls);
+        }
+        self.last_setpoint = Some(setpoint);
+        self.encoder.setpoint(&setpoint, self.armed, &mut self.out);
+        true
     }
 
     fn on_good_state(&mut self, sample: &StateSample, now: MonoTime, handled: &mut Handled) {
@@ -465,14 +601,19 @@ impl VehicleSide {
             };
             self.next_heartbeat = now + interval;
         }
+        self.nav_control(now);
         !self.out.is_empty()
     }
 
     /// When [`VehicleSide::poll`] has work next.
     pub fn next_deadline(&self) -> MonoTime {
-        match self.watchdog.deadline() {
+        let deadline = match self.watchdog.deadline() {
             Some(deadline) => deadline.min(self.next_heartbeat),
             None => self.next_heartbeat,
+        };
+        match self.nav.as_ref().and_then(NavLoop::next_deadline) {
+            Some(control) => deadline.min(control),
+            None => deadline,
         }
     }
 

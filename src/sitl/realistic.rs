@@ -185,12 +185,10 @@ impl LoopRecorder {
             let (sin, cos) = eta[2].sin_cos();
             let nu = &truth.nu_body;
             let (vn, ve) = (cos * nu[0] - sin * nu[1], sin * nu[0] + cos * nu[1]);
-            self.filter_position.add(
-                (estimate.north_m - eta[0]).hypot(estimate.east_m - eta[1]),
-            );
-            self.filter_velocity.add(
-                (estimate.north_velocity_m_s - vn).hypot(estimate.east_velocity_m_s - ve),
-            );
+            self.filter_position
+                .add((estimate.north_m - eta[0]).hypot(estimate.east_m - eta[1]));
+            self.filter_velocity
+                .add((estimate.north_velocity_m_s - vn).hypot(estimate.east_velocity_m_s - ve));
             self.filter_heading
                 .add(wrap_angle_rad(estimate.yaw_rad - eta[2]));
         }
