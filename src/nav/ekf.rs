@@ -385,15 +385,28 @@ impl Ekf {
         for axis in 0..3 {
             p[(6 + axis, 6 + axis)] = 0.05f64.powi(2);
         }
-        self.base = Some(Posterior {
+        let start = Posterior {
             time_s,
             x,
             p,
             thrust: ThrustState {
                 channels: [0.0; MAX_THRUSTERS],
             },
-        });
+        };
+        self.base = Some(start);
+        // The two measurements as history (so that they count as seen, for duplicates).
         self.history.clear();
+        let mut first = waiting;
+        first.time_s = first.time_s.min(time_s);
+        for stamped in [first, stamped] {
+            self.history.push_back(Entry {
+                stamped,
+                after: start,
+            });
+        }
+        self.history
+            .make_contiguous()
+            .sort_by(|a, b| a.stamped.time_s.total_cmp(&b.stamped.time_s));
         Fusion::Started
     }
 
