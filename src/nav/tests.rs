@@ -114,8 +114,8 @@ fn fly(
         let expected = truth(u, r, time_s);
         position_error = position_error
             .max((estimate.north_m - expected[0]).hypot(estimate.east_m - expected[1]));
-        heading_error = heading_error
-            .max(auvpilot_sim::wrap_angle_rad(estimate.yaw_rad - expected[2]).abs());
+        heading_error =
+            heading_error.max(auvpilot_sim::wrap_angle_rad(estimate.yaw_rad - expected[2]).abs());
     }
     (position_error, heading_error)
 }
@@ -182,7 +182,10 @@ fn thruster_lag_is_in_the_prediction() {
     let u_instant = instant.estimate(1.5).unwrap().north_velocity_m_s;
     // 500 N on 215 kg for 0.5 s is at most 1.16 m/s; lagged it is about a third of that.
     assert!(u_instant > 0.8 && u_instant < 1.17, "{u_instant}");
-    assert!(u_lagged > 0.25 * u_instant && u_lagged < 0.5 * u_instant, "{u_lagged}");
+    assert!(
+        u_lagged > 0.25 * u_instant && u_lagged < 0.5 * u_instant,
+        "{u_lagged}"
+    );
 }
 
 #[test]

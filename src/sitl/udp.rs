@@ -190,6 +190,14 @@ pub fn run_udp(
     pacing: UdpPacing,
     options: RunOptions,
 ) -> Result<UdpRunOutcome, SitlError> {
+    if !loaded.scenario.is_ideal_loop() {
+        return Err(SitlError::Transport(
+            "a scenario with [sensors] streams or its own control rate runs in-process \
+             (auvpilot sitl, lockstep); over UDP run the plant and the service apart: \
+             `auvpilot sim --vehicle SCENARIO --realtime --speedup N` and `auvpilot serve`"
+                .to_string(),
+        ));
+    }
     run_udp_with_gcs(loaded, pacing, options, None)
 }
 

@@ -1,0 +1,192 @@
+//! The realistic loop: navigation streams on their own schedules, latency, noise and thruster
+//! lag, in lockstep in-process (deterministic) and against a separate plant process that sends
+//! only common.xml over UDP, sped up. The figures asserted are the targets.
+
+mod common;
+
+use std::io::{BufRead, BufReader};
+use std::process::{Output, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{auvpilot, root};
+
+fn sitl_json(scenario: &str, extra: &[&str]) -> serde_json::Value {
+    let output: Output = auvpilot()
+        .arg("sitl")
+        .arg(root().join(scenario))
+        .arg("--json")
+        .args(extra)
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    serde_json::from_slice(&output.stdout).unwrap()
+}
+
+fn figure(report: &serde_json::Value, key: &str) -> f64 {
+    report["realistic_loop"][key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("no realistic_loop.{key} in {report}"))
+}
+
+/// Radial rms and heading max after capture, with the thruster TV and the filter's error.
+fn check_targets(report: &serde_json::Value, radial_rms_m: f64, heading_max_rad: f64) {
+    let radial = figure(report, "radial_error_rms_m");
+    let heading = figure(report, "heading_error_max_rad");
+    assert!(
+        radial <= radial_rms_m,
+        "radial rms {radial} m > {radial_rms_m}"
+    );
+    assert!(
+        heading <= heading_max_rad,
+        "heading max {heading} rad > {heading_max_rad}"
+    );
+    // Smooth commands: well under one full-range swing per second on every thruster.
+    for tv in report["realistic_loop"]["thruster_tv_per_s"]
+        .as_array()
+        .unwrap()
+    {
+        let tv = tv.as_f64().unwrap();
+        assert!(tv > 0.0 && tv < 0.5, "thruster command TV {tv} /s");
+    }
+    let filter = figure(report, "filter_position_error_rms_m");
+    assert!(
+        filter > 0.0 && filter < 0.05,
+        "filter position rms {filter} m"
+    );
+    assert!(figure(report, "filter_heading_error_max_rad") < 0.05);
+    assert!(figure(report, "messages_fused") > 1000.0);
+}
+
+#[test]
+fn bluerov2_at_ardusub_default_rates_meets_the_targets_deterministically() {
+    let report = sitl_json("missions/bluerov2_realistic.toml", &[]);
+    check_targets(&report, 0.10, 0.10);
+    // Lockstep is deterministic: a second run gives the same figures, bit for bit.
+    let again = sitl_json("missions/bluerov2_realistic.toml", &[]);
+    for key in [
+        "radial_error_rms_m",
+        "heading_error_max_rad",
+        "filter_position_error_rms_m",
+    ] {
+        assert_eq!(figure(&report, key), figure(&again, key), "{key}");
+    }
+    assert_eq!(report["metrics"], again["metrics"]);
+}
+
+#[test]
+fn bluerov2_at_20_hz_and_50_ms_meets_the_tighter_targets() {
+    let report = sitl_json(
+        "missions/bluerov2_realistic.toml",
+        &[
+            "--set",
+            "sensors.attitude.rate_hz=20",
+            "--set",
+            "sensors.local_position.rate_hz=20",
+            "--set",
+            "sensors.attitude.latency_s=0.05",
+            "--set",
+            "sensors.local_position.latency_s=0.05",
+        ],
+    );
+    check_targets(&report, 0.02, 0.05);
+}
+
+#[test]
+fn paper_auv_through_the_realistic_loop_meets_the_targets() {
+    let report = sitl_json("missions/paper_realistic.toml", &[]);
+    check_targets(&report, 0.10, 0.10);
+}
+
+#[test]
+fn the_ideal_loop_reports_no_loop_figures() {
+    let report = sitl_json("missions/paper_circle.toml", &[]);
+    assert!(report.get("realistic_loop").is_none(), "{report}");
+}
+
+/// A child process killed (and reaped) when dropped.
+struct Child(std::process::Child);
+
+impl Drop for Child {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+#[test]
+fn serve_flies_the_bluerov2_circle_on_a_plant_that_sends_only_common_xml() {
+    // The plant: ATTITUDE at 10 Hz and LOCAL_POSITION_NED at 3 Hz on their own schedules,
+    // 100 ms late, noisy, thrusters with a 0.1 s lag and a 3 % dead band; 150 s of plant time at
+    // 10x real time. It prints the truth's errors when it finishes.
+    let mut sim = Child(
+        auvpilot()
+            .args(["sim", "--vehicle"])
+            .arg(root().join("missions/bluerov2_realistic.toml"))
+            .args([
+                "--listen",
+                "127.0.0.1:0",
+                "--realtime",
+                "--speedup",
+                "10",
+                "--duration",
+                "150",
+            ])
+            .env("RUST_LOG", "info")
+            .env("NO_COLOR", "1")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let mut sim_out = BufReader::new(sim.0.stdout.take().unwrap());
+    let mut first = String::new();
+    sim_out.read_line(&mut first).unwrap();
+    let plant = first
+        .trim()
+        .strip_prefix("listening on ")
+        .unwrap_or_else(|| panic!("unexpected {first:?}"))
+        .to_string();
+    let serve = Child(
+        auvpilot()
+            .args(["serve", "--config"])
+            .arg(root().join("config/bluerov2.toml"))
+            .args(["--plant", &plant, "--gcs-listen", "127.0.0.1:0"])
+            .env("RUST_LOG", "info")
+            .env("NO_COLOR", "1")
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let started = Instant::now();
+    let mut truth = String::new();
+    while truth.is_empty() {
+        assert!(
+            started.elapsed() < Duration::from_secs(60),
+            "the plant did not finish"
+        );
+        let mut line = String::new();
+        if sim_out.read_line(&mut line).unwrap() == 0 {
+            break;
+        }
+        if line.starts_with("truth after") {
+            truth = line;
+        }
+    }
+    drop(serve);
+    let numbers: Vec<f64> = truth
+        .split(|c: char| c.is_whitespace() || c == ';')
+        .filter_map(|word| word.parse().ok())
+        .collect();
+    // "truth after 60 s: radial error rms R m max R m; heading error rms H rad max H rad"
+    assert_eq!(numbers.len(), 5, "{truth:?}");
+    let (radial_rms, heading_max) = (numbers[1], numbers[4]);
+    assert!(radial_rms <= 0.10, "{truth}");
+    assert!(heading_max <= 0.10, "{truth}");
+    assert!(radial_rms > 0.0, "{truth}");
+    drop(sim);
+}
