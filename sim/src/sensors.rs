@@ -15,8 +15,6 @@
 
 use std::collections::VecDeque;
 
-use auvpilot_dialect::auvpilot::{ATTITUDE_DATA, LOCAL_POSITION_NED_DATA};
-use auvpilot_dialect::codec::MavMessage;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
@@ -24,6 +22,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::environment::NoiseConfig;
 use crate::simulator::MeasuredState;
+use auvpilot_core::maths::wrap_angle_rad;
 
 /// `[sensors]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
@@ -175,12 +174,39 @@ impl SensorsConfig {
     }
 }
 
+/// One sample as its message carries it: the wire's types (f32 fields, a millisecond stamp),
+/// so that every transport rounds alike. The edges put it into ATTITUDE or LOCAL_POSITION_NED.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum StreamMessage {
+    Attitude {
+        time_boot_ms: u32,
+        yaw_rad: f32,
+        yaw_rate_rad_s: f32,
+    },
+    LocalPosition {
+        time_boot_ms: u32,
+        north_m: f32,
+        east_m: f32,
+        north_velocity_m_s: f32,
+        east_velocity_m_s: f32,
+    },
+}
+
+impl StreamMessage {
+    pub fn time_boot_ms(&self) -> u32 {
+        match self {
+            StreamMessage::Attitude { time_boot_ms, .. }
+            | StreamMessage::LocalPosition { time_boot_ms, .. } => *time_boot_ms,
+        }
+    }
+}
+
 /// A message on its way to the autopilot.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Delivery {
     /// Simulation time at which it arrives.
     pub deliver_at_s: f64,
-    pub message: MavMessage,
+    pub message: StreamMessage,
 }
 
 #[derive(Debug, Clone)]
@@ -280,7 +306,7 @@ impl SensorStreams {
     }
 
     /// Hands every message due by `time_s` to `deliver`, in order of arrival.
-    pub fn deliver_due(&mut self, time_s: f64, mut deliver: impl FnMut(&MavMessage)) {
+    pub fn deliver_due(&mut self, time_s: f64, mut deliver: impl FnMut(&StreamMessage)) {
         while self
             .queue
             .front()
@@ -303,31 +329,29 @@ fn gaussian(rng: &mut ChaCha8Rng, sigma: f64) -> f64 {
 }
 
 /// The message of `stream` for the truth at `time_s`, with its noise, in the wire's types.
-fn measure(stream: &mut Stream, time_s: f64, truth: &MeasuredState) -> MavMessage {
+fn measure(stream: &mut Stream, time_s: f64, truth: &MeasuredState) -> StreamMessage {
     let config = stream.config;
     let rng = &mut stream.rng;
     // The sampling time as the wire stamps it: whole milliseconds.
     let time_boot_ms = (time_s * 1000.0).round() as u32;
     match stream.kind {
-        StreamKind::Attitude => MavMessage::ATTITUDE(ATTITUDE_DATA {
+        StreamKind::Attitude => StreamMessage::Attitude {
             time_boot_ms,
-            yaw: crate::wrap_angle_rad(truth.yaw_rad + gaussian(rng, config.heading_rad)) as f32,
-            yawspeed: (truth.yaw_rate_rad_s + gaussian(rng, config.yaw_rate_rad_s)) as f32,
-            ..Default::default()
-        }),
+            yaw_rad: wrap_angle_rad(truth.yaw_rad + gaussian(rng, config.heading_rad)) as f32,
+            yaw_rate_rad_s: (truth.yaw_rate_rad_s + gaussian(rng, config.yaw_rate_rad_s)) as f32,
+        },
         StreamKind::LocalPosition => {
             let north = truth.north_m + gaussian(rng, config.position_m);
             let east = truth.east_m + gaussian(rng, config.position_m);
             let north_velocity = truth.north_velocity_m_s + gaussian(rng, config.velocity_m_s);
             let east_velocity = truth.east_velocity_m_s + gaussian(rng, config.velocity_m_s);
-            MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+            StreamMessage::LocalPosition {
                 time_boot_ms,
-                x: north as f32,
-                y: east as f32,
-                vx: north_velocity as f32,
-                vy: east_velocity as f32,
-                ..Default::default()
-            })
+                north_m: north as f32,
+                east_m: east as f32,
+                north_velocity_m_s: north_velocity as f32,
+                east_velocity_m_s: east_velocity as f32,
+            }
         }
     }
 }
@@ -370,19 +394,19 @@ mod tests {
         for step in 0..=1000u32 {
             let time_s = f64::from(step) * 0.001;
             streams.sample(time_s, &truth(time_s));
-            streams.deliver_due(time_s, |message| seen.push((step, message.clone())));
+            streams.deliver_due(time_s, |message| seen.push((step, *message)));
         }
         let attitude: Vec<(u32, u32)> = seen
             .iter()
             .filter_map(|(step, m)| match m {
-                MavMessage::ATTITUDE(a) => Some((*step, a.time_boot_ms)),
+                StreamMessage::Attitude { time_boot_ms, .. } => Some((*step, *time_boot_ms)),
                 _ => None,
             })
             .collect();
         let position: Vec<(u32, u32)> = seen
             .iter()
             .filter_map(|(step, m)| match m {
-                MavMessage::LOCAL_POSITION_NED(p) => Some((*step, p.time_boot_ms)),
+                StreamMessage::LocalPosition { time_boot_ms, .. } => Some((*step, *time_boot_ms)),
                 _ => None,
             })
             .collect();

@@ -10,8 +10,8 @@ use clap::Args;
 use nalgebra::Vector3;
 
 use auvpilot::config::Scenario;
+use auvpilot::endpoint::{run_endpoint, EndpointConfig, Pacing, SimCore};
 use auvpilot::service::shutdown_signal;
-use auvpilot_sim::endpoint::{run_endpoint, EndpointConfig, Pacing, SimCore};
 use auvpilot_sim::{EnvironmentConfig, PlantState, Simulator, VehicleSpec};
 
 #[derive(Debug, Args)]
@@ -226,8 +226,8 @@ impl TruthFigures {
     }
 }
 
-impl auvpilot_sim::endpoint::StepObserver for TruthFigures {
-    fn before_step(&mut self, simulator: &Simulator, info: &auvpilot_sim::endpoint::StepInfo) {
+impl auvpilot::endpoint::StepObserver for TruthFigures {
+    fn before_step(&mut self, simulator: &Simulator, info: &auvpilot::endpoint::StepInfo) {
         if !info.index.is_multiple_of(self.every) {
             return;
         }

@@ -16,8 +16,10 @@ use crate::config::LoadedScenario;
 use crate::guidance::{MissionItem, Reference};
 use crate::nav::{Health, NavCounters, NavModel, Navigator, ThrustModel};
 use crate::pilot::{Setpoint, StateSample, StepOutput, CONTROL_CHANNELS};
+use auvpilot_core::allocation::Allocation;
+use auvpilot_core::maths::wrap_angle_rad;
 use auvpilot_sim::sensors::SensorStreams;
-use auvpilot_sim::{wrap_angle_rad, PlantState, Simulator};
+use auvpilot_sim::PlantState;
 
 /// The realistic loop's own figures in the report.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -232,13 +234,13 @@ impl LoopRecorder {
 
 /// The autopilot's navigator for a scenario: the vehicle's model, the allocation, and the
 /// scenario's `[navigation]`.
-pub fn navigator_for(loaded: &LoadedScenario, simulator: &Simulator) -> Navigator {
+pub fn navigator_for(loaded: &LoadedScenario, allocation: Allocation) -> Navigator {
     let config = loaded.scenario.navigation;
     Navigator::new(
         config,
         NavModel::from_spec(&loaded.vehicle),
         ThrustModel {
-            allocation: simulator.allocation.clone(),
+            allocation,
             time_constant_s: config.thruster_time_constant_s,
             dead_band: config.thruster_dead_band,
             rate_limit_per_s: config.thruster_rate_limit_per_s,
@@ -303,7 +305,7 @@ pub fn run_realistic(
     let mut recorder = RunRecorder::new(loaded, steps);
     let channels = simulator.allocation.channels;
     let mut loop_recorder = LoopRecorder::new(loaded, channels);
-    let mut navigator = navigator_for(loaded, &simulator);
+    let mut navigator = navigator_for(loaded, simulator.allocation.clone());
     let mut streams = SensorStreams::new(&scenario.sensors, scenario.environment.seed);
     let ideal_sensors = scenario.sensors.is_ideal();
     let steps_per_control = scenario.steps_per_control();
@@ -324,11 +326,11 @@ pub fn run_realistic(
                 let measured = simulator.measure();
                 let lost = simulator.environment.sample_lost();
                 if !lost || held.is_none() {
-                    navigator.on_full_state(&StateSample::from_measured(&measured));
+                    navigator.on_full_state(&super::state_sample(&measured));
                 }
             } else {
                 streams.deliver_due(time_s, |message| {
-                    navigator.on_message(message);
+                    navigator.on_message(&crate::endpoint::stream_message(message));
                 });
             }
             let step = control_at(&mut navigator, &mut pilot, time_s, &last_reference)?;

@@ -18,6 +18,7 @@
 
 pub mod config;
 pub mod ekf;
+pub mod nav_loop;
 pub mod time_map;
 
 use auvpilot_dialect::codec::MavMessage;
@@ -329,7 +330,7 @@ impl Navigator {
             time_usec,
             north_m: x[0],
             east_m: x[1],
-            yaw_rad: auvpilot_sim::wrap_angle_rad(x[2]),
+            yaw_rad: crate::maths::wrap_angle_rad(x[2]),
             north_velocity_m_s: cos * x[3] - sin * x[4],
             east_velocity_m_s: sin * x[3] + cos * x[4],
             yaw_rate_rad_s: x[5],

@@ -1,9 +1,9 @@
 //! The estimator against known trajectories, and bad input per stream.
 
 use super::*;
+use crate::allocation::Allocation;
+use crate::vehicle::ActuatorSpec;
 use auvpilot_dialect::auvpilot::{ATTITUDE_DATA, LOCAL_POSITION_NED_DATA};
-use auvpilot_sim::allocation::Allocation;
-use auvpilot_sim::vehicle::ActuatorSpec;
 
 const MAX_FORCE: f64 = 50_000.0;
 
@@ -60,7 +60,7 @@ fn steady_commands(u: f64, r: f64) -> [f32; 3] {
 fn attitude(t: f64, state: &[f64; 6]) -> MavMessage {
     MavMessage::ATTITUDE(ATTITUDE_DATA {
         time_boot_ms: (t * 1000.0).round() as u32,
-        yaw: auvpilot_sim::wrap_angle_rad(state[2]) as f32,
+        yaw: crate::maths::wrap_angle_rad(state[2]) as f32,
         yawspeed: state[5] as f32,
         ..Default::default()
     })
@@ -115,7 +115,7 @@ fn fly(
         position_error = position_error
             .max((estimate.north_m - expected[0]).hypot(estimate.east_m - expected[1]));
         heading_error =
-            heading_error.max(auvpilot_sim::wrap_angle_rad(estimate.yaw_rad - expected[2]).abs());
+            heading_error.max(crate::maths::wrap_angle_rad(estimate.yaw_rad - expected[2]).abs());
     }
     (position_error, heading_error)
 }
