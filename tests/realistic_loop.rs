@@ -190,3 +190,171 @@ fn serve_flies_the_bluerov2_circle_on_a_plant_that_sends_only_common_xml() {
     assert!(radial_rms > 0.0, "{truth}");
     drop(sim);
 }
+
+/// The service's vehicle side (sans-IO, on a manual clock) fed standard state streams.
+mod streams_into_the_service {
+    use std::net::SocketAddr;
+    use std::time::Duration;
+
+    use auvpilot::clock::{Clock, ManualClock};
+    use auvpilot::service::config::ServiceConfig;
+    use auvpilot::service::{vehicle_side_for, VehicleEvent, VehicleSide};
+    use auvpilot_dialect::auvpilot::{ATTITUDE_DATA, LOCAL_POSITION_NED_DATA};
+    use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage};
+
+    use super::root;
+
+    fn plant() -> SocketAddr {
+        "127.0.0.1:4560".parse().unwrap()
+    }
+
+    fn side(clock: &ManualClock) -> VehicleSide {
+        let loaded = ServiceConfig::load(&root().join("config/bluerov2.toml")).unwrap();
+        vehicle_side_for(&loaded, clock.now()).unwrap()
+    }
+
+    fn attitude(ms: u32, yaw: f32) -> MavMessage {
+        MavMessage::ATTITUDE(ATTITUDE_DATA {
+            time_boot_ms: ms,
+            yaw,
+            ..Default::default()
+        })
+    }
+
+    fn position(ms: u32, north: f32) -> MavMessage {
+        MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+            time_boot_ms: ms,
+            x: north,
+            y: 12.0,
+            ..Default::default()
+        })
+    }
+
+    fn send(side: &mut VehicleSide, clock: &ManualClock, messages: &[MavMessage]) {
+        let mut encoder = Encoder::new(1, 200);
+        let mut bytes = Vec::new();
+        for message in messages {
+            encoder.encode(message, &mut bytes);
+        }
+        let handled = side.handle_datagram(&bytes, plant(), clock.now());
+        assert!(
+            !handled.reply,
+            "streams are not answered message by message"
+        );
+    }
+
+    /// Polls until `until` (plant time = service time here), collecting every command sent.
+    fn run_until(side: &mut VehicleSide, clock: &ManualClock, until: Duration) -> Vec<[f32; 16]> {
+        let mut commands = Vec::new();
+        while clock.now().since_origin() < until {
+            let next = side.next_deadline().since_origin().min(until);
+            clock.set(auvpilot::clock::MonoTime::from_duration(
+                next.max(clock.now().since_origin() + Duration::from_micros(100)),
+            ));
+            if side.poll(clock.now()) {
+                for (_, message) in decode_datagram(side.reply(), None).frames {
+                    if let MavMessage::HIL_ACTUATOR_CONTROLS(data) = message {
+                        commands.push(data.controls);
+                    }
+                }
+            }
+        }
+        commands
+    }
+
+    #[test]
+    fn control_runs_at_its_own_rate_and_bad_input_per_stream_never_makes_a_nan_force() {
+        let clock = ManualClock::new();
+        let mut side = side(&clock);
+        // Armed, holding the pose it starts at (the fake plant here does not move).
+        side.set_mode(auvpilot::service::vehicle_side::Mode::Hold);
+        let mut events = Vec::new();
+        // 3 s of ATTITUDE at 10 Hz and LOCAL_POSITION_NED at 3 Hz with the usual defects: a
+        // NaN on each stream, a duplicate, a burst of reordered samples, a stamp from the past.
+        for n in 0..30u32 {
+            let ms = n * 100;
+            clock.set(auvpilot::clock::MonoTime::from_duration(
+                Duration::from_millis(u64::from(ms) + 100),
+            ));
+            let mut messages = vec![attitude(ms, 0.0)];
+            if n % 3 == 0 {
+                messages.push(position(ms + 50, 0.0));
+            }
+            match n {
+                10 => messages.push(attitude(ms + 10, f32::NAN)),
+                11 => messages.push(position(ms + 20, f32::NAN)),
+                12 => messages.push(attitude(ms, 0.0)),
+                13 => messages.extend([attitude(ms + 60, 0.0), attitude(ms + 30, 0.0)]),
+                14 => messages.push(attitude(ms.saturating_sub(5000), 0.0)),
+                _ => {}
+            }
+            send(&mut side, &clock, &messages);
+            let until = clock.now().since_origin() + Duration::from_millis(99);
+            for controls in run_until(&mut side, &clock, until) {
+                assert!(controls.iter().all(|c| c.is_finite()), "{controls:?}");
+            }
+            events.extend(side.take_events());
+        }
+        let nav = side.navigation().unwrap().navigator.counters();
+        assert_eq!(nav.nonfinite, 2, "{nav:?}");
+        assert!(nav.filter.duplicate >= 1, "{nav:?}");
+        assert!(nav.filter.out_of_sequence >= 1, "{nav:?}");
+        assert!(!side.failsafe_active());
+        // Control ran at 50 Hz of the plant's time, not once per message.
+        let steps = side.latest_step().map(|s| s.sample.time_usec).unwrap();
+        assert!(steps > 2_800_000, "{steps}");
+        // The heading stream stops (position goes on): failsafe within the heading timeout,
+        // thrusters to zero, and a message that says so.
+        for n in 30..40u32 {
+            let ms = n * 100;
+            clock.set(auvpilot::clock::MonoTime::from_duration(
+                Duration::from_millis(u64::from(ms) + 100),
+            ));
+            if n % 3 == 0 {
+                send(&mut side, &clock, &[position(ms + 50, 0.0)]);
+            }
+            let until = clock.now().since_origin() + Duration::from_millis(99);
+            let commands = run_until(&mut side, &clock, until);
+            if n >= 36 {
+                assert!(commands.iter().all(|c| c.iter().all(|v| *v == 0.0)));
+            }
+            events.extend(side.take_events());
+        }
+        assert!(side.failsafe_active());
+        let text: Vec<String> = events.iter().map(ToString::to_string).collect();
+        assert!(
+            events.iter().any(|e| matches!(
+                e,
+                VehicleEvent::Navigation { failsafe: true, message, .. } if message.contains("heading stale")
+            )),
+            "{text:?}"
+        );
+    }
+}
+
+#[test]
+fn environment_noise_is_the_old_spelling_of_sensors_state() {
+    let old = sitl_json(
+        "missions/bluerov2_circle.toml",
+        &[
+            "--set",
+            "environment.noise.position_m=0.01",
+            "--set",
+            "environment.noise.sample_loss_rate=0.1",
+        ],
+    );
+    let new = sitl_json(
+        "missions/bluerov2_circle.toml",
+        &[
+            "--set",
+            "sensors.state.position_m=0.01",
+            "--set",
+            "sensors.state.sample_loss_rate=0.1",
+        ],
+    );
+    assert_eq!(old["metrics"], new["metrics"]);
+    assert_ne!(
+        old["metrics"],
+        sitl_json("missions/bluerov2_circle.toml", &[])["metrics"]
+    );
+}

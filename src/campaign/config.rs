@@ -461,7 +461,7 @@ fn overrides_for(file: &CampaignFile, case: &RunCase) -> Vec<String> {
             float(a2)
         ),
         format!(
-            "environment.noise.sample_loss_rate={}",
+            "sensors.state.sample_loss_rate={}",
             float(case.sample_loss_rate)
         ),
         format!("environment.seed={}", case.seed),
@@ -469,20 +469,14 @@ fn overrides_for(file: &CampaignFile, case: &RunCase) -> Vec<String> {
     if let Some(level) = case.noise_level {
         let p = &file.noise;
         overrides.extend([
+            format!("sensors.state.position_m={}", float(level * p.position_m)),
+            format!("sensors.state.heading_rad={}", float(level * p.heading_rad)),
             format!(
-                "environment.noise.position_m={}",
-                float(level * p.position_m)
-            ),
-            format!(
-                "environment.noise.heading_rad={}",
-                float(level * p.heading_rad)
-            ),
-            format!(
-                "environment.noise.velocity_m_s={}",
+                "sensors.state.velocity_m_s={}",
                 float(level * p.velocity_m_s)
             ),
             format!(
-                "environment.noise.yaw_rate_rad_s={}",
+                "sensors.state.yaw_rate_rad_s={}",
                 float(level * p.yaw_rate_rad_s)
             ),
         ]);
