@@ -517,10 +517,9 @@ impl VehicleSide {
         let flyable = instant.health.is_flyable() && !self.watchdog.is_tripped();
         self.nav_failsafe = !instant.health.is_flyable();
         let lead_s = nav.navigator.config().lead_s();
-        let now_estimate = nav.navigator.estimate(instant.time_s);
-        let ahead = nav.navigator.estimate(instant.time_s + lead_s);
+        let estimates = nav.navigator.estimates(instant.time_s, lead_s);
         let mut setpoint = Setpoint::zero(time_usec);
-        if let (true, Some(now_state), Some(ahead)) = (flyable, now_estimate, ahead) {
+        if let (true, Some((now_state, ahead))) = (flyable, estimates) {
             self.latest_state = Some(now_state);
             if let Some(record) = self.control_step(&ahead) {
                 setpoint = record.output.setpoint;

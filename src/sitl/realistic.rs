@@ -252,7 +252,7 @@ pub fn navigator_for(loaded: &LoadedScenario, allocation: Allocation) -> Navigat
 /// messages), check health, estimate, step the pilot, remember the command.
 pub struct ControlStep {
     pub output: StepOutput,
-    /// What the controller flew on (the estimate `lead_s` ahead of the instant).
+    /// The estimate at the instant (the controller flew on the one `lead_s` ahead of it).
     pub estimate: Option<StateSample>,
     pub health: Health,
 }
@@ -268,12 +268,12 @@ pub fn control_at(
     let time_usec = (time_s * 1e6).round() as u64;
     let health = navigator.health(time_s);
     let lead_s = navigator.config().lead_s();
-    let estimate = health
+    let estimates = health
         .is_flyable()
-        .then(|| navigator.estimate(time_s + lead_s))
+        .then(|| navigator.estimates(time_s, lead_s))
         .flatten();
-    let output = match &estimate {
-        Some(sample) => pilot.step(sample)?,
+    let output = match &estimates {
+        Some((_, ahead)) => pilot.step(ahead)?,
         None => StepOutput {
             setpoint: Setpoint::zero(time_usec),
             guidance: crate::guidance::GuidanceSample {
@@ -286,7 +286,7 @@ pub fn control_at(
     navigator.on_command(time_s, &output.setpoint.controls);
     Ok(ControlStep {
         output,
-        estimate,
+        estimate: estimates.map(|(now, _)| now),
         health,
     })
 }
@@ -335,7 +335,7 @@ pub fn run_realistic(
             }
             let step = control_at(&mut navigator, &mut pilot, time_s, &last_reference)?;
             // The filter's error is judged at the instant itself.
-            let at_instant = step.estimate.and_then(|_| navigator.estimate(time_s));
+            let at_instant = step.estimate;
             match step.health {
                 Health::Good => {}
                 Health::DeadReckoning { .. } => loop_recorder.dead_reckoning_steps += 1,

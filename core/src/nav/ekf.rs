@@ -28,8 +28,10 @@ use crate::vehicle::VehicleSpec;
 pub type State = SVector<f64, 9>;
 pub type Covariance = SMatrix<f64, 9, 9>;
 
-/// Longest integration sub-step.
+/// Longest integration sub-step of the state.
 const MAX_STEP_S: f64 = 0.01;
+/// Longest step of the covariance propagation.
+const COVARIANCE_STEP_S: f64 = 0.05;
 
 /// The vehicle's rigid-body, added-mass and damping figures, as the filter uses them.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -235,6 +237,8 @@ pub struct Ekf {
     counters: FilterCounters,
     /// Measurement variances `[position, velocity, heading, yaw rate]`.
     variances: [f64; 4],
+    /// Changes whenever the newest belief may have changed (for predictions kept by callers).
+    revision: u64,
 }
 
 /// History entries kept at most (bounds the replay; well above a second of 10 Hz + 3 Hz).
@@ -259,7 +263,13 @@ impl Ekf {
             waiting: None,
             outliers_in_row: [0; 2],
             counters: FilterCounters::default(),
+            revision: 0,
         }
+    }
+
+    /// Changes whenever the newest belief may have changed.
+    pub fn revision(&self) -> u64 {
+        self.revision
     }
 
     pub fn config(&self) -> &NavConfig {
@@ -276,6 +286,7 @@ impl Ekf {
 
     /// Forgets everything but the configuration (a plant that rebooted).
     pub fn restart(&mut self) {
+        self.revision += 1;
         self.base = None;
         self.history.clear();
         self.commands.clear();
@@ -300,6 +311,7 @@ impl Ekf {
         // A command older than the newest replaces nothing before it: drop the later ones.
         while self.commands.back().is_some_and(|(t, _)| *t >= time_s) {
             self.commands.pop_back();
+            self.revision += 1;
         }
         self.commands.push_back((time_s, channels));
         if self.commands.len() > MAX_COMMANDS {
@@ -309,6 +321,7 @@ impl Ekf {
 
     /// One measurement.
     pub fn on_measurement(&mut self, stamped: Stamped) -> Fusion {
+        self.revision += 1;
         let Some(latest_time) = self.latest().map(|p| p.time_s) else {
             return self.start(stamped);
         };
@@ -510,8 +523,10 @@ impl Ekf {
         (current, next_change)
     }
 
-    /// Advances `belief` to `to_s` (the covariance too when `with_covariance`).
+    /// Advances `belief` to `to_s` (the covariance too when `with_covariance`, in steps of up to
+    /// `COVARIANCE_STEP_S`: it needs far less resolution than the state).
     pub fn predict(&self, belief: &mut Posterior, to_s: f64, with_covariance: bool) {
+        let mut covariance_due_s = 0.0;
         while belief.time_s < to_s {
             let (commands, next_change) = self.command_at(belief.time_s);
             let end = to_s.min(next_change).min(belief.time_s + MAX_STEP_S);
@@ -520,17 +535,14 @@ impl Ekf {
                 belief.time_s = end.max(belief.time_s);
                 break;
             }
-            let tau = self.thrust_model.wrench(&belief.thrust);
             if with_covariance {
-                let a = self.jacobian(&belief.x);
-                let f = Covariance::identity() + a * h;
-                let mut q = Covariance::zeros();
-                for axis in 0..3 {
-                    q[(3 + axis, 3 + axis)] = self.config.acceleration_noise[axis].powi(2) * h;
-                    q[(6 + axis, 6 + axis)] = self.config.disturbance_noise[axis].powi(2) * h;
+                covariance_due_s += h;
+                if covariance_due_s >= COVARIANCE_STEP_S || end >= to_s {
+                    self.propagate_covariance(belief, covariance_due_s);
+                    covariance_due_s = 0.0;
                 }
-                belief.p = f * belief.p * f.transpose() + q;
             }
+            let tau = self.thrust_model.wrench(&belief.thrust);
             // Heun: the thrust held at its value at the sub-step's start and end.
             let k1 = self.derivative(&belief.x, &tau);
             let guess = belief.x + k1 * h;
@@ -541,6 +553,18 @@ impl Ekf {
             belief.x[2] = wrap_angle_rad(belief.x[2]);
             belief.time_s = end;
         }
+    }
+
+    /// `P = F P F^T + Q h` with `F = I + A h`, `A` at the belief's state.
+    fn propagate_covariance(&self, belief: &mut Posterior, h: f64) {
+        let a = self.jacobian(&belief.x);
+        let f = Covariance::identity() + a * h;
+        let mut q = Covariance::zeros();
+        for axis in 0..3 {
+            q[(3 + axis, 3 + axis)] = self.config.acceleration_noise[axis].powi(2) * h;
+            q[(6 + axis, 6 + axis)] = self.config.disturbance_noise[axis].powi(2) * h;
+        }
+        belief.p = f * belief.p * f.transpose() + q;
     }
 
     #[inline]

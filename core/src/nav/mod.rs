@@ -139,6 +139,9 @@ pub struct Navigator {
     /// Stamp of the last jumped message and how many agreed in a row.
     jumped: Option<(f64, u32)>,
     counters: NavCounters,
+    /// The newest belief predicted to the last control instant, and the filter revision it was
+    /// predicted from: the next instant continues from it rather than from the belief.
+    predicted: Option<(u64, ekf::Posterior)>,
 }
 
 impl Navigator {
@@ -150,6 +153,7 @@ impl Navigator {
             newest_stamp_s: None,
             jumped: None,
             counters: NavCounters::default(),
+            predicted: None,
         }
     }
 
@@ -324,9 +328,43 @@ impl Navigator {
         }
         let mut belief = *self.ekf.latest()?;
         self.ekf.predict(&mut belief, time_s, false);
+        Some(sample_of(&belief, time_usec))
+    }
+
+    /// The state at the control instant `time_s` and `lead_s` beyond it (what the controller
+    /// acts on). Control instants only move forward, so the prediction continues from the last
+    /// instant's while no measurement came in between (the same figures as [`Self::estimate`]
+    /// to rounding, at a fraction of the cost).
+    pub fn estimates(&mut self, time_s: f64, lead_s: f64) -> Option<(StateSample, StateSample)> {
+        let time_usec = (time_s * 1e6).round() as u64;
+        if let Some(full) = self.full_state.filter(|s| s.time_usec == time_usec) {
+            if lead_s == 0.0 {
+                return Some((full, full));
+            }
+        }
+        let revision = self.ekf.revision();
+        let mut belief = match self.predicted {
+            Some((kept, belief)) if kept == revision && belief.time_s <= time_s => belief,
+            _ => *self.ekf.latest()?,
+        };
+        self.ekf.predict(&mut belief, time_s, false);
+        self.predicted = Some((revision, belief));
+        let now = match self.full_state.filter(|s| s.time_usec == time_usec) {
+            Some(full) => full,
+            None => sample_of(&belief, time_usec),
+        };
+        let ahead_s = time_s + lead_s;
+        self.ekf.predict(&mut belief, ahead_s, false);
+        Some((now, sample_of(&belief, (ahead_s * 1e6).round() as u64)))
+    }
+}
+
+/// A belief as a state sample (NED velocity from the body velocity).
+fn sample_of(belief: &ekf::Posterior, time_usec: u64) -> StateSample {
+    {
         let x = &belief.x;
         let (sin, cos) = x[2].sin_cos();
-        Some(StateSample {
+        StateSample {
             time_usec,
             north_m: x[0],
             east_m: x[1],
@@ -334,7 +372,7 @@ impl Navigator {
             north_velocity_m_s: cos * x[3] - sin * x[4],
             east_velocity_m_s: sin * x[3] + cos * x[4],
             yaw_rate_rad_s: x[5],
-        })
+        }
     }
 }
 
