@@ -265,6 +265,15 @@ impl VehicleSide {
         self
     }
 
+    /// The navigation streams' health at the last control instant (`None` while no standard
+    /// streams flow: a lockstep plant sends full states).
+    pub fn navigation_health(&self) -> Option<Health> {
+        self.nav
+            .as_ref()
+            .filter(|nav| nav.is_active())
+            .and_then(|nav| nav.last_health())
+    }
+
     /// The navigation loop, when there is one.
     pub fn navigation(&self) -> Option<&NavLoop> {
         self.nav.as_ref()

@@ -194,6 +194,7 @@ impl GcsEdge {
             controller: step.map(|s| s.telemetry).unwrap_or_default(),
             mission: self.runner.progress,
             steps: status.counters.states,
+            navigation: side.navigation_health(),
         };
         self.gcs.on_vehicle_step(&snapshot);
     }

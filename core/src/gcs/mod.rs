@@ -33,10 +33,10 @@ use crate::clock::MonoTime;
 
 use auvpilot_dialect::auvpilot::MavProtocolCapability as Cap;
 use auvpilot_dialect::auvpilot::{
-    AuvControllerKind, MavResult, MavSeverity, MavSysStatusSensor, MavSysStatusSensorExtended,
-    MissionState, ATTITUDE_DATA, AUTOPILOT_VERSION_DATA, AUV_CONTROLLER_STATE_DATA,
-    HOME_POSITION_DATA, LOCAL_POSITION_NED_DATA, MISSION_CURRENT_DATA, MISSION_ITEM_REACHED_DATA,
-    PARAM_VALUE_DATA, STATUSTEXT_DATA, SYS_STATUS_DATA,
+    AuvControllerKind, MavResult, MavSeverity, MavSysStatusSensorExtended, MissionState,
+    ATTITUDE_DATA, AUTOPILOT_VERSION_DATA, AUV_CONTROLLER_STATE_DATA, HOME_POSITION_DATA,
+    LOCAL_POSITION_NED_DATA, MISSION_CURRENT_DATA, MISSION_ITEM_REACHED_DATA, PARAM_VALUE_DATA,
+    STATUSTEXT_DATA, SYS_STATUS_DATA,
 };
 use auvpilot_dialect::codec::{MavHeader, MavMessage, Message};
 use serde::{Deserialize, Serialize};
@@ -751,11 +751,11 @@ impl Gcs {
             }
             Stream::MissionCurrent => self.mission_current(None),
             Stream::SysStatus => {
-                let none = MavSysStatusSensor::empty();
+                let nav = crate::nav::sys_status_sensors(s.navigation);
                 MavMessage::SYS_STATUS(SYS_STATUS_DATA {
-                    onboard_control_sensors_present: none,
-                    onboard_control_sensors_enabled: none,
-                    onboard_control_sensors_health: none,
+                    onboard_control_sensors_present: nav.present,
+                    onboard_control_sensors_enabled: nav.enabled,
+                    onboard_control_sensors_health: nav.healthy,
                     load: 0,
                     voltage_battery: u16::MAX,
                     current_battery: -1,

@@ -216,6 +216,8 @@ pub struct VehicleSnapshot {
     pub mission: MissionProgress,
     /// Control steps so far.
     pub steps: u64,
+    /// The navigation streams' health (`None`: the plant sends full states, no streams).
+    pub navigation: Option<crate::nav::Health>,
 }
 
 impl Default for VehicleSnapshot {
@@ -229,6 +231,7 @@ impl Default for VehicleSnapshot {
             controller: ControllerTelemetry::default(),
             mission: MissionProgress::default(),
             steps: 0,
+            navigation: None,
         }
     }
 }

@@ -21,6 +21,7 @@ pub mod ekf;
 pub mod nav_loop;
 pub mod time_map;
 
+use auvpilot_dialect::auvpilot::MavSysStatusSensor;
 use auvpilot_dialect::codec::MavMessage;
 
 pub use config::NavConfig;
@@ -92,6 +93,40 @@ impl std::fmt::Display for Health {
             ),
             Health::NoState => write!(f, "no navigation state yet"),
         }
+    }
+}
+
+/// SYS_STATUS sensor bits of the navigation streams: heading (ATTITUDE) as the AHRS, position
+/// (LOCAL_POSITION_NED) as an external position source. Present and enabled once streams flow;
+/// healthy only while fresh, so that a ground station sees dead reckoning as well as a failsafe.
+pub struct NavSensorBits {
+    pub present: MavSysStatusSensor,
+    pub enabled: MavSysStatusSensor,
+    pub healthy: MavSysStatusSensor,
+}
+
+/// The navigation part of SYS_STATUS's sensor bits for `health` (`None`: no streams, no bits).
+pub fn sys_status_sensors(health: Option<Health>) -> NavSensorBits {
+    let heading = MavSysStatusSensor::MAV_SYS_STATUS_AHRS;
+    let position = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_VISION_POSITION;
+    let Some(health) = health else {
+        let none = MavSysStatusSensor::empty();
+        return NavSensorBits {
+            present: none,
+            enabled: none,
+            healthy: none,
+        };
+    };
+    let healthy = match health {
+        Health::Good => heading | position,
+        Health::DeadReckoning { .. } | Health::PositionLost { .. } => heading,
+        Health::HeadingStale { .. } => position,
+        Health::NoState => MavSysStatusSensor::empty(),
+    };
+    NavSensorBits {
+        present: heading | position,
+        enabled: heading | position,
+        healthy,
     }
 }
 

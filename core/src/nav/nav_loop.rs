@@ -130,6 +130,11 @@ impl NavLoop {
         }
     }
 
+    /// Health at the last control instant.
+    pub fn last_health(&self) -> Option<Health> {
+        self.last_health
+    }
+
     pub fn period(&self) -> Duration {
         Duration::from_secs_f64(self.period_s)
     }

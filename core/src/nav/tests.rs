@@ -283,3 +283,22 @@ fn stale_heading_fails_safe_and_stale_position_dead_reckons_first() {
     assert!(matches!(slow.health(1.6), Health::HeadingStale { .. }));
     assert!(slow.health(1.6).to_string().contains("heading stale"));
 }
+
+#[test]
+fn sys_status_bits_say_which_stream_is_healthy() {
+    use auvpilot_dialect::auvpilot::MavSysStatusSensor as S;
+    let none = sys_status_sensors(None);
+    assert!(none.present.is_empty());
+    let good = sys_status_sensors(Some(Health::Good));
+    assert_eq!(
+        good.present,
+        S::MAV_SYS_STATUS_AHRS | S::MAV_SYS_STATUS_SENSOR_VISION_POSITION
+    );
+    assert_eq!(good.healthy, good.present);
+    let reckoning = sys_status_sensors(Some(Health::DeadReckoning {
+        position_age_s: 1.5,
+    }));
+    assert_eq!(reckoning.healthy, S::MAV_SYS_STATUS_AHRS);
+    let stale = sys_status_sensors(Some(Health::HeadingStale { age_s: 0.6 }));
+    assert_eq!(stale.healthy, S::MAV_SYS_STATUS_SENSOR_VISION_POSITION);
+}
