@@ -28,6 +28,9 @@ use crate::vehicle::VehicleSpec;
 pub type State = SVector<f64, 9>;
 pub type Covariance = SMatrix<f64, 9, 9>;
 
+/// One scalar measurement row: `(z, h(x), H, R, heading?)`.
+type Row = (f64, f64, SVector<f64, 9>, f64, bool);
+
 /// Longest integration sub-step of the state.
 const MAX_STEP_S: f64 = 0.01;
 /// Longest step of the covariance propagation.
@@ -613,11 +616,7 @@ impl Ekf {
     }
 
     /// The measurement rows `(h(x), H, R, wrapped)` of one measurement, up to four.
-    fn rows(
-        &self,
-        x: &State,
-        measurement: &Measurement,
-    ) -> ([(f64, f64, SVector<f64, 9>, f64, bool); 4], usize) {
+    fn rows(&self, x: &State, measurement: &Measurement) -> ([Row; 4], usize) {
         let [position, velocity, heading, yaw_rate] = self.variances;
         let mut rows = [(0.0, 0.0, SVector::<f64, 9>::zeros(), 0.0, false); 4];
         let unit = |index: usize| {
