@@ -12,6 +12,9 @@ pub use auvpilot_core::{clock, control, gcs, guidance, nav, pilot, vehicle_link}
 pub mod campaign;
 pub mod config;
 pub mod endpoint;
+pub mod fuzzing;
 pub mod runtime;
 pub mod service;
+pub mod signing;
 pub mod sitl;
+pub mod tlog;

@@ -54,6 +54,8 @@ pub struct LinkSettings {
     /// Control rate on the plant's time base for a plant that sends standard state streams.
     pub control_rate_hz: f64,
     pub limits: StateLimits,
+    /// The vehicle link's MAVLink 2 signing key file (resolved), when signed.
+    pub signing_key_file: Option<std::path::PathBuf>,
 }
 
 impl LinkSettings {
@@ -74,6 +76,7 @@ impl LinkSettings {
             status_interval: None,
             control_rate_hz: Self::DEFAULT_CONTROL_RATE_HZ,
             limits: StateLimits::default(),
+            signing_key_file: None,
         }
     }
 }
@@ -281,6 +284,15 @@ impl VehicleSide {
 
     pub fn plant(&self) -> SocketAddr {
         self.assembler.plant()
+    }
+
+    /// MAVLink 2 signing of the vehicle link: everything sent signed, only signed frames in.
+    pub fn set_signing(
+        &mut self,
+        signing: Option<std::sync::Arc<auvpilot_dialect::codec::Signing>>,
+    ) {
+        self.assembler.set_signing(signing.clone());
+        self.encoder.set_signing(signing);
     }
 
     pub fn pilot(&self) -> &Pilot {

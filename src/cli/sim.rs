@@ -44,6 +44,10 @@ pub struct SimArgs {
     /// A new autopilot address takes the link over once the peer is silent this long (s).
     #[arg(long, default_value_t = 1.0)]
     pub peer_timeout: f64,
+    /// MAVLink 2 signing of the vehicle link with the key in FILE (64 hex digits; the service
+    /// gets the same with `serve --vehicle-signing-key-file`).
+    #[arg(long, value_name = "FILE")]
+    pub signing_key_file: Option<PathBuf>,
 }
 
 struct PlantSetup {
@@ -138,6 +142,11 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         core = core.with_streams(streams)?;
     }
     let mut truth = setup.scenario.as_ref().map(TruthFigures::new);
+    if let Some(path) = &args.signing_key_file {
+        let signing = auvpilot_dialect::codec::Signing::strict_from_key_file(path)
+            .map_err(|message| anyhow::anyhow!(message))?;
+        core.set_signing(Some(std::sync::Arc::new(signing)));
+    }
 
     auvpilot::runtime::current_thread()?.block_on(async {
         let socket = tokio::net::UdpSocket::bind(args.listen)

@@ -78,7 +78,7 @@ pub fn vehicle_side_for(
     let navigator =
         crate::sitl::realistic::navigator_for(&loaded.scenario, pilot.allocation.clone());
     let nav = crate::nav::nav_loop::NavLoop::new(navigator, loaded.link.control_rate_hz);
-    Ok(VehicleSide::new(
+    let mut side = VehicleSide::new(
         pilot,
         loaded.scenario.scenario.controller.clone(),
         &loaded.link,
@@ -86,7 +86,13 @@ pub fn vehicle_side_for(
         loaded.config.start.mode,
         now,
     )
-    .with_navigation(nav))
+    .with_navigation(nav);
+    if let Some(path) = &loaded.link.signing_key_file {
+        let signing = auvpilot_dialect::codec::Signing::strict_from_key_file(path)
+            .map_err(ServiceError::Setup)?;
+        side.set_signing(Some(std::sync::Arc::new(signing)));
+    }
+    Ok(side)
 }
 
 /// Runtime knobs of [`run_vehicle_link`].
@@ -176,6 +182,7 @@ async fn service_loop<C: Clock, O: StepObserver>(
                 fired = true;
                 let now = clock.now();
                 if side.poll(now) {
+                    log_vehicle_link(&mut gcs, side.reply());
                     send(socket, side.reply(), plant, &mut send_errors).await;
                 }
                 forward_events(log.events(side), &mut gcs);
@@ -184,6 +191,9 @@ async fn service_loop<C: Clock, O: StepObserver>(
             received = socket.recv_from(&mut buffer) => match received {
                 Ok((len, source)) => {
                     let received_at = clock.now();
+                    if let Some(edge) = gcs.as_deref_mut() {
+                        edge.log_vehicle_link(&buffer[..len]);
+                    }
                     let handled = side.handle_datagram(&buffer[..len], source, received_at);
                     if handled.stepped {
                         if let Some(record) = side.latest_step() {
@@ -191,6 +201,7 @@ async fn service_loop<C: Clock, O: StepObserver>(
                         }
                     }
                     if handled.reply {
+                        log_vehicle_link(&mut gcs, side.reply());
                         send(socket, side.reply(), plant, &mut send_errors).await;
                     }
                     if handled.stepped {
@@ -232,6 +243,7 @@ async fn service_loop<C: Clock, O: StepObserver>(
     }
     // Thrusters to zero before anything else.
     let zero = side.shutdown().to_vec();
+    log_vehicle_link(&mut gcs, &zero);
     send(socket, &zero, plant, &mut send_errors).await;
     forward_events(log.events(side), &mut gcs);
     let report = LinkReport {
@@ -248,6 +260,13 @@ async fn service_loop<C: Clock, O: StepObserver>(
 fn forward_events(events: Vec<VehicleEvent>, gcs: &mut Option<&mut gcs_link::GcsEdge>) {
     if let (false, Some(edge)) = (events.is_empty(), gcs.as_deref_mut()) {
         edge.on_events(&events);
+    }
+}
+
+/// A vehicle-link datagram for the GCS link's flight log (when it logs the vehicle link).
+fn log_vehicle_link(gcs: &mut Option<&mut gcs_link::GcsEdge>, bytes: &[u8]) {
+    if let Some(edge) = gcs.as_deref_mut() {
+        edge.log_vehicle_link(bytes);
     }
 }
 

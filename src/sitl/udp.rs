@@ -208,8 +208,20 @@ pub fn run_udp(
 pub fn run_udp_with_gcs(
     loaded: &LoadedScenario,
     pacing: UdpPacing,
+    options: RunOptions,
+    gcs: Option<crate::gcs::GcsConfig>,
+) -> Result<UdpRunOutcome, SitlError> {
+    run_udp_with_links(loaded, pacing, options, gcs, None)
+}
+
+/// [`run_udp_with_gcs`] with the vehicle link signed (both ends share `vehicle_signing`'s key,
+/// each with its own state, as two programs would).
+pub fn run_udp_with_links(
+    loaded: &LoadedScenario,
+    pacing: UdpPacing,
     mut options: RunOptions,
     gcs: Option<crate::gcs::GcsConfig>,
+    vehicle_signing: Option<auvpilot_dialect::signing::SecretKey>,
 ) -> Result<UdpRunOutcome, SitlError> {
     let gcs_driven = gcs.is_some();
     let RunSetup {
@@ -238,6 +250,12 @@ pub fn run_udp_with_gcs(
         Instant::now(),
     )
     .map_err(|error| SitlError::Transport(error.to_string()))?;
+    let signing_for = |key: &auvpilot_dialect::signing::SecretKey| {
+        std::sync::Arc::new(auvpilot_dialect::codec::Signing::strict(key.clone()))
+    };
+    if let Some(key) = &vehicle_signing {
+        core.set_signing(Some(signing_for(key)));
+    }
 
     let runtime = crate::runtime::current_thread().map_err(transport("tokio runtime"))?;
     let started = Instant::now();
@@ -272,6 +290,9 @@ pub fn run_udp_with_gcs(
             mode,
             clock.now(),
         );
+        if let Some(key) = &vehicle_signing {
+            side.set_signing(Some(signing_for(key)));
+        }
         let mut gcs_edge = match gcs {
             Some(config) => {
                 let edge = crate::service::gcs_link::GcsEdge::bind_for_run(
@@ -289,7 +310,20 @@ pub fn run_udp_with_gcs(
             None => None,
         };
         let (stop_service, mut service_shutdown) = watch::channel(false);
-        let (_keep_sim_running, mut sim_shutdown) = watch::channel(false);
+        let (stop_sim, mut sim_shutdown) = watch::channel(false);
+        let _keep_sim_running = if gcs_driven {
+            // A ground-station-driven run lasts until it is stopped: SIGINT/SIGTERM stop the
+            // plant, which stops the service the usual way (thrusters to zero, the GCS link's
+            // counters logged, its signing timestamp stored, its flight log flushed).
+            let signals = crate::runtime::shutdown_signal().map_err(transport("signals"))?;
+            tokio::spawn(async move {
+                signals.await;
+                let _ = stop_sim.send(true);
+            });
+            None
+        } else {
+            Some(stop_sim)
+        };
         let mut plant_side = PlantSide {
             pairing: Rc::clone(&pairing),
             progress: &mut options.progress,

@@ -22,6 +22,7 @@ pub mod mission;
 pub mod modes;
 pub mod params;
 pub mod peers;
+pub mod signing;
 pub mod telemetry;
 pub mod wire;
 
@@ -76,6 +77,13 @@ pub struct GcsConfig {
     pub mission_tries: u32,
     /// Default stream rates (also the TEL_* parameters).
     pub telemetry: TelemetryRates,
+    /// MAVLink 2 signing (`[gcs.signing]`, `--signing-key-file`); absent: unsigned. Applied at
+    /// the link's edge (src/service/gcs_link.rs), never seen by the state machine.
+    pub signing: Option<signing::SigningSettings>,
+    /// Flight log (`tlog = "FILE"`, `--tlog FILE`): every frame in and out of the GCS link.
+    pub tlog: Option<std::path::PathBuf>,
+    /// With `tlog`: the vehicle link's frames too.
+    pub tlog_vehicle_link: bool,
 }
 
 impl Default for GcsConfig {
@@ -90,11 +98,24 @@ impl Default for GcsConfig {
             mission_retry_s: 1.5,
             mission_tries: 5,
             telemetry: TelemetryRates::default(),
+            signing: None,
+            tlog: None,
+            tlog_vehicle_link: false,
         }
     }
 }
 
 impl GcsConfig {
+    /// Relative paths (key file, tlog) are relative to `base` (the config file's directory).
+    pub fn resolve_paths(&mut self, base: &std::path::Path) {
+        if let Some(signing) = &mut self.signing {
+            signing.resolve_paths(base);
+        }
+        if let Some(tlog) = &mut self.tlog {
+            *tlog = base.join(&*tlog);
+        }
+    }
+
     pub fn validate(&self) -> Result<(), String> {
         if self.system_id == 0 {
             return Err("gcs.system_id = 0: must be in [1, 255]".to_string());
@@ -109,6 +130,9 @@ impl GcsConfig {
         }
         if let Some(origin) = &self.origin {
             origin.validate("gcs.origin")?;
+        }
+        if let Some(signing) = &self.signing {
+            signing.validate("gcs.signing")?;
         }
         self.telemetry.validate("gcs.telemetry")
     }
