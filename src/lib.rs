@@ -7,7 +7,7 @@
 //! the pilot and the sans-IO link state machines) is the `auvpilot_core` crate, the plant the
 //! `auvpilot_sim` crate. The core's modules are re-exported here under their own names.
 
-pub use auvpilot_core::{clock, control, gcs, guidance, pilot, vehicle_link};
+pub use auvpilot_core::{clock, control, gcs, guidance, nav, pilot, vehicle_link};
 
 pub mod campaign;
 pub mod config;

@@ -8,9 +8,13 @@
 
 pub mod environment;
 pub mod model;
+pub mod sensors;
 pub mod simulator;
+pub mod thrusters;
 
+pub use auvpilot_core::thrusters::ThrusterDynamicsSpec;
 pub use auvpilot_core::vehicle::{ThrusterSpec, VehicleError, VehicleSpec};
 pub use environment::{Environment, EnvironmentConfig};
 pub use model::{Plant, PlantState};
 pub use simulator::{MeasuredState, Simulator};
+pub use thrusters::ThrusterDynamics;

@@ -15,6 +15,9 @@ pub struct ServeArgs {
     /// Service configuration (TOML), e.g. config/serve.toml.
     #[arg(long, value_name = "FILE")]
     pub config: PathBuf,
+    /// The plant's address (host:port), instead of the config's `vehicle_link.plant`.
+    #[arg(long, value_name = "ADDR")]
+    pub plant: Option<String>,
     #[command(flatten)]
     pub gcs: GcsFlags,
     /// MAVLink 2 signing of the vehicle link with the key in FILE (the simulator gets the same
@@ -73,6 +76,16 @@ impl StateFlags {
 
 pub fn run(args: ServeArgs) -> anyhow::Result<()> {
     let mut loaded = ServiceConfig::load(&args.config)?;
+    if let Some(plant) = &args.plant {
+        // Checked as the config's key is; only the plant address changes.
+        let mut link = loaded.config.vehicle_link.clone();
+        link.plant = plant.clone();
+        let resolved = link
+            .resolve()
+            .map_err(|message| anyhow::anyhow!("--plant: {message}"))?;
+        loaded.link.plant = resolved.plant;
+        loaded.config.vehicle_link = link;
+    }
     if let Some(path) = &args.vehicle_signing_key_file {
         loaded.link.signing_key_file = Some(path.clone());
     }

@@ -97,6 +97,9 @@ pub struct ServiceConfig {
     pub guidance: Option<GuidanceConfig>,
     #[serde(default)]
     pub mission: Option<MissionConfig>,
+    /// The navigation filter's model of the loop (replaces the scenario's `[navigation]`).
+    #[serde(default)]
+    pub navigation: Option<crate::nav::NavConfig>,
     #[serde(default)]
     pub vehicle_link: VehicleLinkConfig,
     #[serde(default)]
@@ -123,6 +126,9 @@ pub struct VehicleLinkConfig {
     pub heartbeat_interval_s: f64,
     /// A status line in the log every so often (0 = none).
     pub status_interval_s: f64,
+    /// Control rate on the plant's time base for a plant that sends standard state streams
+    /// (ATTITUDE, LOCAL_POSITION_NED); a plant that sends AUV_STATE is answered state by state.
+    pub control_rate_hz: f64,
     pub limits: StateLimits,
     /// MAVLink 2 signing of the vehicle link (the simulator or bridge needs the same key):
     /// 64 hex digits on one line, relative to this file. Absent: unsigned.
@@ -137,6 +143,7 @@ impl Default for VehicleLinkConfig {
             state_timeout_s: LinkSettings::DEFAULT_STATE_TIMEOUT_S,
             heartbeat_interval_s: LinkSettings::DEFAULT_HEARTBEAT_INTERVAL_S,
             status_interval_s: 1.0,
+            control_rate_hz: 50.0,
             limits: StateLimits::default(),
             signing_key_file: None,
         }
@@ -264,6 +271,8 @@ impl ServiceConfig {
                         run: Default::default(),
                         initial: Default::default(),
                         environment: Default::default(),
+                        sensors: Default::default(),
+                        navigation: Default::default(),
                         controller: Default::default(),
                         guidance: Default::default(),
                         mission,
@@ -277,6 +286,10 @@ impl ServiceConfig {
             let vehicle_path = base.join(vehicle_path);
             loaded.vehicle = VehicleSpec::from_file(&vehicle_path)?;
             loaded.scenario.vehicle = vehicle_path;
+        }
+        if let Some(navigation) = &self.navigation {
+            navigation.validate("navigation").map_err(invalid)?;
+            loaded.scenario.navigation = *navigation;
         }
         if let Some(controller) = &self.controller {
             loaded.scenario.controller = controller.clone();
@@ -307,6 +320,12 @@ impl VehicleLinkConfig {
             Some(positive("status_interval_s", self.status_interval_s)?)
         };
         self.limits.validate("vehicle_link.limits")?;
+        if !(self.control_rate_hz.is_finite() && self.control_rate_hz > 0.0) {
+            return Err(format!(
+                "vehicle_link.control_rate_hz = {}: must be > 0",
+                self.control_rate_hz
+            ));
+        }
         let plant = resolve_address("vehicle_link.plant", &self.plant)?;
         if plant.ip().is_unspecified() || plant.port() == 0 {
             return Err(format!(
@@ -321,6 +340,7 @@ impl VehicleLinkConfig {
             state_timeout,
             heartbeat_interval,
             status_interval,
+            control_rate_hz: self.control_rate_hz,
             limits: self.limits,
             signing_key_file: None,
         })

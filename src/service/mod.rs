@@ -78,6 +78,9 @@ pub fn vehicle_side_for(
     // The same construction as the SITL runner's, so that a UDP run flies the very same pilot.
     let pilot =
         (loaded.scenario.pilot()).map_err(|error| ServiceError::Setup(error.to_string()))?;
+    let navigator =
+        crate::sitl::realistic::navigator_for(&loaded.scenario, pilot.allocation.clone());
+    let nav = crate::nav::nav_loop::NavLoop::new(navigator, loaded.link.control_rate_hz);
     let mut side = VehicleSide::new(
         pilot,
         loaded.scenario.scenario.controller.clone(),
@@ -85,7 +88,8 @@ pub fn vehicle_side_for(
         loaded.config.start.armed,
         loaded.config.start.mode,
         now,
-    );
+    )
+    .with_navigation(nav);
     if let Some(path) = &loaded.link.signing_key_file {
         let signing = auvpilot_dialect::codec::Signing::strict_from_key_file(path)
             .map_err(ServiceError::Setup)?;
