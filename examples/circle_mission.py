@@ -136,7 +136,10 @@ class Ground:
         self.heartbeat()
         hb = self.recv("HEARTBEAT", timeout)
         print(f"connected: system {hb.get_srcSystem()}, type {hb.type}, "
-              f"custom_mode {hb.custom_mode:#010x}")
+              f"custom_mode {hb.custom_mode}")
+        # The vehicle's position first: before its first state the vehicle cannot start a
+        # mission (MISSION_START is TEMPORARILY_REJECTED).
+        self.recv("LOCAL_POSITION_NED", timeout)
         return hb
 
     def command(self, command, *params, timeout=5.0):

@@ -12,11 +12,8 @@ use auvpilot_sim::{EnvironmentConfig, VehicleError, VehicleSpec};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("cannot read {path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    #[error("cannot read {path}: {error}")]
+    Io { path: String, error: std::io::Error },
     #[error("{path}: {message}")]
     Syntax { path: String, message: String },
     #[error("{path}: {key}: {message}")]
@@ -65,6 +62,9 @@ pub struct RunConfig {
     pub trace_every: u32,
     /// Window for the mean wrench and gains (quiet, before the disturbance).
     pub quiet_window_s: [f64; 2],
+    /// This scenario is the paper's (its figures are comparable with the paper's Table 1): the
+    /// report then shows the paper's values in brackets. Set only in missions/paper_circle.toml.
+    pub compare_with_paper: bool,
 }
 
 impl Default for RunConfig {
@@ -75,6 +75,7 @@ impl Default for RunConfig {
             metric_start_s: 30.0,
             trace_every: 100,
             quiet_window_s: [100.0, 200.0],
+            compare_with_paper: false,
         }
     }
 }
@@ -105,9 +106,9 @@ pub struct LoadedScenario {
 impl Scenario {
     /// Reads `path`, applies `overrides` (`KEY=VALUE`, TOML values, dotted keys), checks it.
     pub fn load(path: &Path, overrides: &[String]) -> Result<LoadedScenario, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        let text = std::fs::read_to_string(path).map_err(|error| ConfigError::Io {
             path: path.display().to_string(),
-            source,
+            error,
         })?;
         Self::load_str(&text, path, overrides)
     }

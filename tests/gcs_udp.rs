@@ -163,7 +163,7 @@ fn heartbeat_params_missions_and_junk_over_udp() {
     assert_eq!(hb.mavtype, MavType::MAV_TYPE_SUBMARINE);
     assert_eq!(hb.autopilot, MavAutopilot::MAV_AUTOPILOT_GENERIC);
     assert_eq!(hb.base_mode, MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED);
-    assert_eq!(hb.custom_mode, 0x0001_0000);
+    assert_eq!(hb.custom_mode, 19); // ArduSub's MANUAL
 
     // Parameters: the whole list, counted and indexed.
     client.send(MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {

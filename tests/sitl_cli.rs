@@ -252,3 +252,178 @@ fn readme_scenario_example_is_valid() {
     let report: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
     assert_eq!(report["controller"].as_str(), Some("ci-dlasmc"));
 }
+
+/// The README's sample report is what the binary prints for the paper's scenario (bar the
+/// wall-time line, which depends on the machine). On a mismatch the message carries the
+/// binary's output to paste into the README.
+#[test]
+fn readme_sample_report_is_the_binarys_output() {
+    let output = auvpilot()
+        .args(["sitl", "missions/paper_circle.toml"])
+        .current_dir(root())
+        .output()
+        .unwrap();
+    assert!(output.status.success());
+    let printed = String::from_utf8(output.stdout).unwrap();
+    let expected: String = printed
+        .lines()
+        .map(|line| {
+            if line.starts_with("Wall time") {
+                "Wall time ... s for 600000 steps: ...x real time".to_string()
+            } else {
+                line.to_string()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    let readme = std::fs::read_to_string(root().join("README.md")).unwrap();
+    let sample = readme
+        .split("<!-- sample report: `auvpilot sitl missions/paper_circle.toml` -->\n```\n")
+        .nth(1)
+        .and_then(|rest| rest.split("\n```").next())
+        .expect("README has the marked sample report");
+    assert_eq!(
+        sample, expected,
+        "README sample differs; the binary prints:\n{expected}"
+    );
+}
+
+#[test]
+fn short_runs_and_other_scenarios_say_what_they_do_not_have() {
+    // Shorter than the quiet window: said, not zero means.
+    let (output, _dir) = sitl_on(&paper_text(), &["--set", "run.duration_s=40"]);
+    assert!(output.status.success());
+    let text = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        text.contains("Quiet window 100-200 s: not reached (the run ended first)"),
+        "{text}"
+    );
+    assert!(!text.contains("mean tau [0.000"), "{text}");
+    // Not the paper's scenario (no `compare_with_paper`): no paper values in brackets.
+    let (output, _dir) = sitl_on(
+        &paper_text(),
+        &[
+            "--set",
+            "run.duration_s=40",
+            "--set",
+            "run.compare_with_paper=false",
+        ],
+    );
+    let text = String::from_utf8_lossy(&output.stdout);
+    assert!(!text.contains("[34.8379]"), "{text}");
+    assert!(!text.contains("in brackets"), "{text}");
+    let (output, _dir) = sitl_on(&paper_text(), &["--set", "run.duration_s=40"]);
+    let text = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        text.contains("[34.8379]") && text.contains("in brackets"),
+        "{text}"
+    );
+}
+
+#[test]
+fn logs_to_a_pipe_carry_no_colour_codes() {
+    let output = auvpilot()
+        .args([
+            "sitl",
+            "missions/paper_circle.toml",
+            "--set",
+            "run.duration_s=5",
+        ])
+        .args(["--set", "controller.kind=\"nope\""])
+        .current_dir(root())
+        .env("RUST_LOG", "debug")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        !stderr.contains('\u{1b}'),
+        "ANSI escape in piped log: {stderr:?}"
+    );
+}
+
+#[test]
+fn serve_config_copied_elsewhere_names_the_resolved_scenario_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("serve.toml");
+    let original = std::fs::read_to_string(root().join("config/serve.toml")).unwrap();
+    std::fs::write(&config, &original).unwrap();
+    let output = auvpilot()
+        .args(["serve", "--config"])
+        .arg(&config)
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    let resolved = dir.path().join("../missions/paper_circle.toml");
+    assert!(stderr.contains(&resolved.display().to_string()), "{stderr}");
+    assert_eq!(stderr.matches("os error 2").count(), 1, "{stderr}");
+    assert!(
+        stderr.contains("relative to this file's directory"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn serve_scenario_flag_replaces_the_configs() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("serve.toml");
+    let original = std::fs::read_to_string(root().join("config/serve.toml")).unwrap();
+    std::fs::write(&config, &original).unwrap();
+    let mut child = auvpilot()
+        .args(["serve", "--gcs-listen", "127.0.0.1:0", "--config"])
+        .arg(&config)
+        .arg("--scenario")
+        .arg(root().join("missions/paper_circle.toml"))
+        .stderr(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Loaded (the copied config alone fails at once): still running after a second.
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let running = child.try_wait().unwrap().is_none();
+    let _ = child.kill();
+    let output = child.wait_with_output().unwrap();
+    assert!(running, "{}", String::from_utf8_lossy(&output.stderr));
+}
+
+#[test]
+fn realtime_run_stopped_by_sigterm_reports_the_flight_so_far() {
+    let dir = tempfile::tempdir().unwrap();
+    let child = auvpilot()
+        .args([
+            "sitl",
+            "missions/paper_circle.toml",
+            "--realtime",
+            "--speedup",
+            "20",
+        ])
+        .args(["--no-figures", "--out"])
+        .arg(dir.path())
+        .current_dir(root())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // 2 s at 20x: about 40 s flown, past the metric start, far from the 600 s end.
+    std::thread::sleep(std::time::Duration::from_secs(2));
+    let killed = std::process::Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let output = child.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        output.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    assert!(stdout.contains("CUT SHORT by SIGTERM after"), "{stdout}");
+    assert!(stdout.contains("Tracking errors after 30 s"), "{stdout}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("report.json")).unwrap())
+            .unwrap();
+    let flown = report["cut_short"]["flown_s"].as_f64().unwrap();
+    assert!(flown > 30.0 && flown < 600.0, "{flown}");
+    assert_eq!(report["cut_short"]["by"].as_str(), Some("SIGTERM"));
+}

@@ -7,11 +7,8 @@ use serde::{Deserialize, Serialize};
 /// Errors reading or validating a vehicle description.
 #[derive(Debug, thiserror::Error)]
 pub enum VehicleError {
-    #[error("cannot read vehicle file {path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    #[error("cannot read vehicle file {path}: {error}")]
+    Io { path: String, error: std::io::Error },
     #[error("vehicle file {path}: {message}")]
     Parse { path: String, message: String },
     #[error("{0}")]
@@ -73,9 +70,9 @@ pub struct ThrusterSpec {
 
 impl VehicleSpec {
     pub fn from_file(path: &Path) -> Result<Self, VehicleError> {
-        let text = std::fs::read_to_string(path).map_err(|source| VehicleError::Io {
+        let text = std::fs::read_to_string(path).map_err(|error| VehicleError::Io {
             path: path.display().to_string(),
-            source,
+            error,
         })?;
         let spec: VehicleSpec = toml::from_str(&text).map_err(|error| VehicleError::Parse {
             path: path.display().to_string(),

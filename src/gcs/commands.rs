@@ -2,6 +2,12 @@
 //! command id, addressed to the requester, and sent to the requester only.
 //!
 //! DO_SET_MODE never arms or disarms: MAVSDK's p1 carries its stale idea of the armed bit.
+//! How a mode request is read is in [`super::modes`]; a request that names no mode of ours is
+//! DENIED with a STATUSTEXT that names the request and our modes.
+//!
+//! MISSION_START while the mission is being flown restarts it from `param1` (default 0), joined
+//! from the vehicle's current position *and velocity* (see `Trajectory::build_from_motion`), so
+//! the vehicle does not brake to a standstill first.
 
 use std::net::SocketAddr;
 use std::time::Duration;
@@ -11,12 +17,14 @@ use crate::clock::MonoTime;
 use auvpilot_dialect::auvpilot::{MavResult, MavSeverity, MESSAGE_INTERVAL_DATA};
 use auvpilot_dialect::codec::MavMessage;
 
-use super::modes::FlightMode;
+use super::modes::{self, FlightMode};
 use super::telemetry::{IntervalSetting, Stream};
 use super::wire::RawCommand;
 use super::{Datagrams, Gcs, Outbox, Refusal, VehicleControl};
 
 pub const CMD_DO_SET_MODE: u16 = 176;
+pub const CMD_DO_SET_STANDARD_MODE: u16 = 262;
+pub const CMD_GET_HOME_POSITION: u16 = 410;
 pub const CMD_DO_SET_MISSION_CURRENT: u16 = 224;
 pub const CMD_MISSION_START: u16 = 300;
 pub const CMD_COMPONENT_ARM_DISARM: u16 = 400;
@@ -24,9 +32,6 @@ pub const CMD_GET_MESSAGE_INTERVAL: u16 = 510;
 pub const CMD_SET_MESSAGE_INTERVAL: u16 = 511;
 pub const CMD_REQUEST_MESSAGE: u16 = 512;
 pub const CMD_REQUEST_AUTOPILOT_CAPABILITIES: u16 = 520;
-
-/// MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.
-const CUSTOM_MODE_ENABLED: u8 = 1;
 
 impl Gcs {
     pub(super) fn on_command(
@@ -39,8 +44,8 @@ impl Gcs {
         datagrams: &mut Datagrams,
     ) {
         let p = command.params;
-        // The reply that follows the ACK, if any.
-        let mut reply: Option<MavMessage> = None;
+        // The replies that follow the ACK, if any.
+        let mut replies: Vec<MavMessage> = Vec::new();
         let outcome: Result<(), Refusal> = match command.command {
             CMD_COMPONENT_ARM_DISARM => if p[0] == 1.0 {
                 vehicle.set_armed(true)
@@ -55,25 +60,25 @@ impl Gcs {
             .map(|()| {
                 self.snapshot.armed = p[0] == 1.0;
             }),
-            CMD_DO_SET_MODE => {
-                let base_mode = p[0] as u8;
-                let mode = if base_mode & CUSTOM_MODE_ENABLED != 0 {
-                    FlightMode::from_px4(p[1] as u8, p[2] as u8)
-                } else {
-                    None
-                };
+            CMD_DO_SET_MODE => match modes::from_do_set_mode(p[0], p[1], p[2]) {
+                Ok(mode) => self.switch_mode(mode, vehicle, datagrams),
+                Err(reason) => Err(Refusal::denied(reason)),
+            },
+            CMD_DO_SET_STANDARD_MODE => {
+                let mode = (p[0].is_finite() && (0.0..=255.0).contains(&p[0]))
+                    .then(|| FlightMode::from_standard_mode(p[0] as u8))
+                    .flatten();
                 match mode {
-                    Some(mode) => self.enter_mode(mode, vehicle).map(|()| {
-                        self.snapshot.mode = mode;
-                    }),
-                    None => Err(Refusal {
-                        result: MavResult::MAV_RESULT_UNSUPPORTED,
-                        reason: format!(
-                            "DO_SET_MODE {} {} {}: not a mode of ours (MANUAL 1, HOLD 4/3, MISSION 4/4)",
-                            p[0], p[1], p[2]
-                        ),
-                    }),
+                    Some(mode) => self.switch_mode(mode, vehicle, datagrams),
+                    None => Err(Refusal::denied(format!(
+                        "DO_SET_STANDARD_MODE {}: not a standard mode of ours (MISSION 6)",
+                        p[0]
+                    ))),
                 }
+            }
+            CMD_GET_HOME_POSITION => {
+                replies.push(self.home_position());
+                Ok(())
             }
             CMD_MISSION_START => {
                 let len = self.mission.mission().len();
@@ -87,9 +92,13 @@ impl Gcs {
                         } else {
                             0
                         };
+                    let was = self.snapshot.mode;
                     vehicle.start_mission(seq).map(|()| {
                         self.snapshot.mode = FlightMode::Mission;
                         self.resume_seq = seq;
+                        if was != FlightMode::Mission {
+                            self.mode_changed(datagrams);
+                        }
                     })
                 }
             }
@@ -117,7 +126,7 @@ impl Gcs {
                             .peers
                             .get_mut(from)
                             .and_then(|peer| peer.schedule.interval(stream, rates));
-                        reply = Some(MavMessage::MESSAGE_INTERVAL(MESSAGE_INTERVAL_DATA {
+                        replies.push(MavMessage::MESSAGE_INTERVAL(MESSAGE_INTERVAL_DATA {
                             interval_us: interval.map_or(-1, |d| d.as_micros() as i32),
                             message_id: id as u16,
                         }));
@@ -130,22 +139,21 @@ impl Gcs {
             }
             CMD_REQUEST_MESSAGE => {
                 let id = p[0];
-                let message = (id.is_finite() && id >= 0.0)
-                    .then(|| self.requested_message(id as u32))
-                    .flatten();
-                match message {
-                    Some(message) => {
-                        reply = Some(message);
-                        Ok(())
-                    }
-                    None => Err(Refusal {
+                let messages = (id.is_finite() && id >= 0.0)
+                    .then(|| self.requested_messages(id as u32, p[1]))
+                    .unwrap_or_default();
+                if messages.is_empty() {
+                    Err(Refusal {
                         result: MavResult::MAV_RESULT_UNSUPPORTED,
                         reason: String::new(),
-                    }),
+                    })
+                } else {
+                    replies = messages;
+                    Ok(())
                 }
             }
             CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
-                reply = Some(self.autopilot_version());
+                replies.push(self.autopilot_version());
                 Ok(())
             }
             _ => Err(Refusal {
@@ -163,7 +171,7 @@ impl Gcs {
                 datagrams,
             };
             out.command_ack(from, command.command, result, target);
-            if let Some(reply) = &reply {
+            for reply in &replies {
                 out.send(from, reply);
             }
         }
@@ -176,6 +184,22 @@ impl Gcs {
                 );
             }
         }
+    }
+
+    /// Enters `mode` (MISSION resumes the stored mission) and tells every ground station.
+    pub(super) fn switch_mode(
+        &mut self,
+        mode: FlightMode,
+        vehicle: &mut dyn VehicleControl,
+        datagrams: &mut Datagrams,
+    ) -> Result<(), Refusal> {
+        let was = self.snapshot.mode;
+        self.enter_mode(mode, vehicle)?;
+        self.snapshot.mode = mode;
+        if was != mode {
+            self.mode_changed(datagrams);
+        }
+        Ok(())
     }
 
     fn set_message_interval(

@@ -18,10 +18,12 @@
 #![allow(deprecated)]
 
 pub mod commands;
+pub mod ftp;
 pub mod mission;
 pub mod modes;
 pub mod params;
 pub mod peers;
+pub mod sensors;
 pub mod telemetry;
 pub mod wire;
 
@@ -33,10 +35,11 @@ use crate::clock::MonoTime;
 
 use auvpilot_dialect::auvpilot::MavProtocolCapability as Cap;
 use auvpilot_dialect::auvpilot::{
-    AuvControllerKind, MavResult, MavSeverity, MavSysStatusSensor, MavSysStatusSensorExtended,
+    AuvControllerKind, MavModeProperty, MavResult, MavSeverity, MavSysStatusSensorExtended,
     MissionState, ATTITUDE_DATA, AUTOPILOT_VERSION_DATA, AUV_CONTROLLER_STATE_DATA,
-    HOME_POSITION_DATA, LOCAL_POSITION_NED_DATA, MISSION_CURRENT_DATA, MISSION_ITEM_REACHED_DATA,
-    PARAM_VALUE_DATA, STATUSTEXT_DATA, SYS_STATUS_DATA,
+    AVAILABLE_MODES_DATA, CURRENT_MODE_DATA, GLOBAL_POSITION_INT_DATA, HOME_POSITION_DATA,
+    LOCAL_POSITION_NED_DATA, MISSION_CURRENT_DATA, MISSION_ITEM_REACHED_DATA, PARAM_VALUE_DATA,
+    STATUSTEXT_DATA, SYS_STATUS_DATA,
 };
 use auvpilot_dialect::codec::{MavHeader, MavMessage, Message};
 use serde::{Deserialize, Serialize};
@@ -489,16 +492,15 @@ impl Gcs {
                         return;
                     }
                     MavMessage::SET_MODE(d) => {
-                        if let Some(mode) = FlightMode::from_custom_mode(d.custom_mode) {
-                            if let Err(refusal) = self.enter_mode(mode, vehicle) {
-                                self.statustext(
-                                    MavSeverity::MAV_SEVERITY_WARNING,
-                                    &refusal.reason,
-                                    datagrams,
-                                );
-                            }
-                        }
+                        self.on_set_mode(&d, from, target, vehicle, datagrams);
                         return;
+                    }
+                    MavMessage::FILE_TRANSFER_PROTOCOL(d) => {
+                        // No file server: every request is refused at once (a client then
+                        // falls back, e.g. MAVProxy to PARAM_REQUEST_LIST) instead of timing
+                        // out. AUTOPILOT_VERSION does not claim MAV_PROTOCOL_CAPABILITY_FTP.
+                        let nak = ftp::refusal(&d, target);
+                        out.send(from, &MavMessage::FILE_TRANSFER_PROTOCOL(nak));
                     }
                     _ => {}
                 },
@@ -582,6 +584,54 @@ impl Gcs {
                     &format!("PARAM_SET refused: {error}"),
                     datagrams,
                 );
+            }
+        }
+    }
+
+    /// SET_MODE (the message): answered, as ArduPilot does, by a COMMAND_ACK for DO_SET_MODE,
+    /// which is what pymavlink scripts that send it wait for.
+    fn on_set_mode(
+        &mut self,
+        d: &auvpilot_dialect::auvpilot::SET_MODE_DATA,
+        from: SocketAddr,
+        target: (u8, u8),
+        vehicle: &mut dyn VehicleControl,
+        datagrams: &mut Datagrams,
+    ) {
+        let request = format!("SET_MODE {} {}", d.base_mode.bits(), d.custom_mode);
+        let outcome = if d.base_mode.bits() & modes::CUSTOM_MODE_ENABLED == 0 {
+            Err(Refusal::denied(format!(
+                "{request}: base_mode must carry MAV_MODE_FLAG_CUSTOM_MODE_ENABLED (1)"
+            )))
+        } else {
+            match FlightMode::from_custom_mode(d.custom_mode) {
+                Some(mode) => self.switch_mode(mode, vehicle, datagrams),
+                None => Err(Refusal::denied(modes::not_ours(&request))),
+            }
+        };
+        let result = outcome
+            .as_ref()
+            .map_or_else(|r| r.result, |()| MavResult::MAV_RESULT_ACCEPTED);
+        Outbox {
+            wire: &mut self.wire,
+            datagrams,
+        }
+        .command_ack(from, commands::CMD_DO_SET_MODE, result, target);
+        if let Err(refusal) = outcome {
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                &refusal.reason,
+                datagrams,
+            );
+        }
+    }
+
+    /// Every ground station hears of a mode change at once (HEARTBEAT and CURRENT_MODE), not
+    /// at the next second.
+    fn mode_changed(&mut self, datagrams: &mut Datagrams) {
+        for stream in [Stream::Heartbeat, Stream::CurrentMode] {
+            if let Some(msg) = self.stream_message(stream) {
+                self.broadcast(&msg, datagrams);
             }
         }
     }
@@ -810,11 +860,11 @@ impl Gcs {
             }
             Stream::MissionCurrent => self.mission_current(None),
             Stream::SysStatus => {
-                let none = MavSysStatusSensor::empty();
+                let bits = sensors::sensor_bits(s);
                 MavMessage::SYS_STATUS(SYS_STATUS_DATA {
-                    onboard_control_sensors_present: none,
-                    onboard_control_sensors_enabled: none,
-                    onboard_control_sensors_health: none,
+                    onboard_control_sensors_present: bits.present,
+                    onboard_control_sensors_enabled: bits.enabled,
+                    onboard_control_sensors_health: bits.health,
                     load: 0,
                     voltage_battery: u16::MAX,
                     current_battery: -1,
@@ -830,6 +880,32 @@ impl Gcs {
                     onboard_control_sensors_health_extended: MavSysStatusSensorExtended::empty(),
                 })
             }
+            Stream::GlobalPositionInt => {
+                let st = s.state?;
+                let origin = self.mission.origin()?;
+                let [lat, lon] = origin.to_global(st.north_m, st.east_m);
+                let cm_s = |v: f64| (v * 100.0).round().clamp(-32767.0, 32767.0) as i16;
+                let heading_cdeg = st.yaw_rad.to_degrees().rem_euclid(360.0) * 100.0;
+                MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+                    time_boot_ms,
+                    lat: (lat * 1e7).round() as i32,
+                    lon: (lon * 1e7).round() as i32,
+                    // A 3-DOF horizontal model: at the surface, depth not modelled.
+                    alt: 0,
+                    relative_alt: 0,
+                    vx: cm_s(st.north_velocity_m_s),
+                    vy: cm_s(st.east_velocity_m_s),
+                    vz: 0,
+                    // 0..35999 (36000 would read as unknown's neighbour).
+                    hdg: (heading_cdeg.round() as u16) % 36000,
+                })
+            }
+            Stream::HomePosition => self.home_position(),
+            Stream::CurrentMode => MavMessage::CURRENT_MODE(CURRENT_MODE_DATA {
+                standard_mode: s.mode.standard_mode(),
+                custom_mode: s.mode.custom_mode(),
+                intended_custom_mode: s.mode.custom_mode(),
+            }),
             Stream::ControllerState => {
                 let c = &s.controller;
                 let v = |v: &nalgebra::Vector3<f64>| [v[0] as f32, v[1] as f32, v[2] as f32];
@@ -847,16 +923,28 @@ impl Gcs {
         })
     }
 
-    /// A message REQUEST_MESSAGE may ask for.
-    fn requested_message(&self, message_id: u32) -> Option<MavMessage> {
+    /// What REQUEST_MESSAGE(`message_id`, `param2`) asks for (empty: nothing we have).
+    fn requested_messages(&self, message_id: u32, param2: f32) -> Vec<MavMessage> {
         match message_id {
-            148 => Some(self.autopilot_version()),
-            242 => Some(self.home_position()),
+            148 => vec![self.autopilot_version()],
+            242 => vec![self.home_position()],
             22 => {
                 // PARAM_VALUE: REQUEST_MESSAGE's p2 names the index; without it, the first.
-                params::value(0, &self.tunables).map(MavMessage::PARAM_VALUE)
+                let index = if param2.is_finite() && param2 >= 0.0 {
+                    param2 as usize
+                } else {
+                    0
+                };
+                params::value(index, &self.tunables)
+                    .map(MavMessage::PARAM_VALUE)
+                    .into_iter()
+                    .collect()
             }
-            id => Stream::from_message_id(id).and_then(|s| self.stream_message(s)),
+            435 => available_modes(param2),
+            id => Stream::from_message_id(id)
+                .and_then(|s| self.stream_message(s))
+                .into_iter()
+                .collect(),
         }
     }
 
@@ -869,10 +957,15 @@ impl Gcs {
             parts.next().map_or(0, version),
         );
         MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
+            // What we do, and nothing more: no FTP (so clients need not try it), no fence or
+            // rally, no offboard setpoints. Every parameter is REAL32 (integer-valued ones
+            // carry integral values), so bytewise and C-cast encodings coincide; C_CAST says
+            // what a client that casts (MAVProxy, ArduPilot's tools) should do, and MAVSDK,
+            // which decodes bytewise for a generic autopilot, reads the same REAL32 value.
             capabilities: Cap::MAV_PROTOCOL_CAPABILITY_MISSION_INT
                 | Cap::MAV_PROTOCOL_CAPABILITY_MAVLINK2
                 | Cap::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | Cap::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE,
+                | Cap::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST,
             uid: 0x4155_5650_0000_0000 | u64::from(self.config.system_id),
             // PX4 layout: major << 24 | minor << 16 | patch << 8 | type (255 = release).
             flight_sw_version: (major << 24) | (minor << 16) | (patch << 8) | 255,
@@ -888,6 +981,8 @@ impl Gcs {
         })
     }
 
+    /// Home is the local origin (0, 0): in local terms always, and on the globe when a
+    /// geographic origin is configured (latitude / longitude 0 without one).
     fn home_position(&self) -> MavMessage {
         let [lat, lon] = self
             .mission
@@ -912,6 +1007,28 @@ impl Gcs {
     pub fn param_value(&self, index: usize) -> Option<PARAM_VALUE_DATA> {
         params::value(index, &self.tunables)
     }
+}
+
+/// AVAILABLE_MODES: all of them (`index` 0), or the one with that 1-based index.
+fn available_modes(index: f32) -> Vec<MavMessage> {
+    let all = index == 0.0 || !index.is_finite();
+    FlightMode::ALL
+        .into_iter()
+        .filter(|mode| all || f32::from(mode.index()) == index)
+        .map(|mode| {
+            let mut name = [0u8; 35];
+            let text = mode.name().as_bytes();
+            name[..text.len()].copy_from_slice(text);
+            MavMessage::AVAILABLE_MODES(AVAILABLE_MODES_DATA {
+                number_modes: FlightMode::ALL.len() as u8,
+                mode_index: mode.index(),
+                standard_mode: mode.standard_mode(),
+                custom_mode: mode.custom_mode(),
+                properties: MavModeProperty::empty(),
+                mode_name: name.into(),
+            })
+        })
+        .collect()
 }
 
 fn controller_kind(kind: ControllerKind) -> AuvControllerKind {

@@ -58,35 +58,30 @@ impl Tunables {
     }
 }
 
+/// How a value travels. Every parameter is REAL32, integer-valued ones included (with
+/// integral values): MAVProxy and ArduPilot's tools cast INT32 values to the float field,
+/// MAVSDK and QGC (for a non-ArduPilot autopilot) copy their bytes, and no INT32 encoding
+/// satisfies both, whereas a REAL32 reads the same in every client.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ParamKind {
     Real32,
-    /// Carried bytewise in the float field (PARAM_ENCODE_BYTEWISE).
-    Int32,
+    /// REAL32 on the wire, but only integral values are accepted (an index or a choice).
+    Integer,
 }
 
 impl ParamKind {
     pub fn wire_type(self) -> MavParamType {
-        match self {
-            ParamKind::Real32 => MavParamType::MAV_PARAM_TYPE_REAL32,
-            ParamKind::Int32 => MavParamType::MAV_PARAM_TYPE_INT32,
-        }
+        MavParamType::MAV_PARAM_TYPE_REAL32
     }
 
     /// The float field's value for `value`.
     pub fn encode(self, value: f64) -> f32 {
-        match self {
-            ParamKind::Real32 => value as f32,
-            ParamKind::Int32 => f32::from_bits((value as i32) as u32),
-        }
+        value as f32
     }
 
     /// The value a float field carries.
     pub fn decode(self, wire: f32) -> f64 {
-        match self {
-            ParamKind::Real32 => f64::from(wire),
-            ParamKind::Int32 => f64::from(wire.to_bits() as i32),
-        }
+        f64::from(wire)
     }
 }
 
@@ -181,14 +176,14 @@ pub static PARAMS: [ParamSpec; 27] = [
     ParamSpec {
         name: "CTL_KIND",
         key: "controller.kind",
-        kind: ParamKind::Int32,
+        kind: ParamKind::Integer,
         get: |t| f64::from(t.controller.kind.index()),
         set: set_kind,
     },
     ParamSpec {
         name: "CTL_SWITCHING",
         key: "controller.switching",
-        kind: ParamKind::Int32,
+        kind: ParamKind::Integer,
         get: |t| switching_index(t.controller.switching),
         set: set_switching,
     },
@@ -278,6 +273,12 @@ pub fn set(
         });
     }
     let value = spec.kind.decode(wire_value);
+    if spec.kind == ParamKind::Integer && value.fract() != 0.0 {
+        return Err(ParamError::OutOfRange {
+            name: spec.name,
+            message: format!("{} = {value}: must be a whole number", spec.key),
+        });
+    }
     let mut candidate = tunables.clone();
     (spec.set)(&mut candidate, value)
         .and_then(|()| candidate.validate())
@@ -359,25 +360,34 @@ mod tests {
         assert_eq!(tunables, Tunables::default());
         let kind = find(b"CTL_KIND\0\0\0").unwrap();
         assert!(matches!(
-            set(
-                kind,
-                2.0,
-                MavParamType::MAV_PARAM_TYPE_REAL32,
-                &mut tunables
-            ),
+            set(kind, 2.0, MavParamType::MAV_PARAM_TYPE_INT32, &mut tunables),
             Err(ParamError::WrongType { .. })
         ));
-        let bad_kind = ParamKind::Int32.encode(9.0);
         assert!(set(
             kind,
-            bad_kind,
-            MavParamType::MAV_PARAM_TYPE_INT32,
+            9.0,
+            MavParamType::MAV_PARAM_TYPE_REAL32,
             &mut tunables
         )
         .is_err());
-        let pid = ParamKind::Int32.encode(2.0);
-        set(kind, pid, MavParamType::MAV_PARAM_TYPE_INT32, &mut tunables).unwrap();
+        let half = set(
+            kind,
+            1.5,
+            MavParamType::MAV_PARAM_TYPE_REAL32,
+            &mut tunables,
+        )
+        .unwrap_err();
+        assert!(half.to_string().contains("whole number"), "{half}");
+        assert_eq!(tunables, Tunables::default());
+        set(
+            kind,
+            2.0,
+            MavParamType::MAV_PARAM_TYPE_REAL32,
+            &mut tunables,
+        )
+        .unwrap();
         assert_eq!(tunables.controller.kind, ControllerKind::Pid);
+        assert_eq!(value(kind, &tunables).unwrap().param_value, 2.0);
         // REAL32 values are exact as f32.
         let gamma = find(b"CTL_GAMMA").unwrap();
         set(

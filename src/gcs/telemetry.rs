@@ -26,16 +26,25 @@ pub enum Stream {
     MissionCurrent,
     SysStatus,
     ControllerState,
+    /// Only with a geographic origin; at the local position's rate.
+    GlobalPositionInt,
+    /// 0.5 Hz (a map's home marker; MAVProxy asks for it every 2 s until it has one).
+    HomePosition,
+    /// 0.5 Hz, as the standard-modes protocol asks (and on every change).
+    CurrentMode,
 }
 
 impl Stream {
-    pub const ALL: [Stream; 6] = [
+    pub const ALL: [Stream; 9] = [
         Stream::Heartbeat,
         Stream::LocalPositionNed,
         Stream::Attitude,
         Stream::MissionCurrent,
         Stream::SysStatus,
         Stream::ControllerState,
+        Stream::GlobalPositionInt,
+        Stream::HomePosition,
+        Stream::CurrentMode,
     ];
 
     pub fn message_id(self) -> u32 {
@@ -45,6 +54,9 @@ impl Stream {
             Stream::Attitude => 30,
             Stream::LocalPositionNed => 32,
             Stream::MissionCurrent => 42,
+            Stream::GlobalPositionInt => 33,
+            Stream::HomePosition => 242,
+            Stream::CurrentMode => 436,
             Stream::ControllerState => 31000,
         }
     }
@@ -106,7 +118,8 @@ impl TelemetryRates {
     pub fn interval(&self, stream: Stream) -> Option<Duration> {
         let hz = match stream {
             Stream::Heartbeat => 1.0,
-            Stream::LocalPositionNed => self.local_position_hz,
+            Stream::HomePosition | Stream::CurrentMode => 0.5,
+            Stream::LocalPositionNed | Stream::GlobalPositionInt => self.local_position_hz,
             Stream::Attitude => self.attitude_hz,
             Stream::MissionCurrent => self.mission_current_hz,
             Stream::SysStatus => self.sys_status_hz,

@@ -262,7 +262,7 @@ fn heartbeat_goes_to_targets_and_peers() {
     };
     assert_eq!(hb.mavtype, MavType::MAV_TYPE_SUBMARINE);
     assert_eq!(hb.base_mode, MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED);
-    assert_eq!(hb.custom_mode, 0x0001_0000);
+    assert_eq!(hb.custom_mode, 19); // ArduSub's MANUAL
 
     // A client that sends first becomes a peer, and gets its replies at its address.
     let replies = rig.send_from(
@@ -341,9 +341,9 @@ fn telemetry_streams_at_their_rates() {
     assert_eq!(to_target, 10);
     let (result, _) = rig.command(
         MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-        [33.0, 20_000.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        [74.0, 20_000.0, 0.0, 0.0, 0.0, 0.0, 0.0],
     );
-    assert_eq!(result, MavResult::MAV_RESULT_DENIED);
+    assert_eq!(result, MavResult::MAV_RESULT_DENIED); // VFR_HUD: not a stream of ours
 }
 
 #[test]
@@ -362,9 +362,8 @@ fn request_message_answers() {
         })
         .expect("AUTOPILOT_VERSION follows the ACK");
     let caps = version.capabilities.bits();
-    for bit in [4u64, 8192, 8, 16] {
-        assert_ne!(caps & bit, 0, "capability {bit}");
-    }
+    // MISSION_INT, MAVLINK2, COMMAND_INT, PARAM_ENCODE_C_CAST; no FTP (32), no BYTEWISE (16).
+    assert_eq!(caps, 4 | 8192 | 8 | 131_072, "capabilities {caps}");
     let (result, replies) = rig.command(
         MavCmd::MAV_CMD_REQUEST_MESSAGE,
         [242.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
@@ -755,11 +754,11 @@ fn parameters_list_get_set() {
     let mut id = [0u8; 16];
     id[..8].copy_from_slice(b"CTL_KIND");
     rig.send(MavMessage::PARAM_SET(PARAM_SET_DATA {
-        param_value: ParamKind::Int32.encode(1.0),
+        param_value: ParamKind::Integer.encode(1.0),
         target_system: 1,
         target_component: 1,
         param_id: id.into(),
-        param_type: MavParamType::MAV_PARAM_TYPE_INT32,
+        param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
     }));
     let replies = rig.send(MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
         param_index: -1,
@@ -770,8 +769,8 @@ fn parameters_list_get_set() {
     let MavMessage::PARAM_VALUE(v) = &replies[0] else {
         panic!()
     };
-    assert_eq!(v.param_value.to_bits(), 1);
-    assert_eq!(v.param_type, MavParamType::MAV_PARAM_TYPE_INT32);
+    assert_eq!(v.param_value, 1.0);
+    assert_eq!(v.param_type, MavParamType::MAV_PARAM_TYPE_REAL32);
     let replies = rig.send(MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
         param_index: 0,
         target_system: 1,

@@ -397,6 +397,13 @@ impl Builder<'_> {
     }
 }
 
+/// How close to the first item's start a moving vehicle must be to enter it at speed.
+pub const MOTION_CAPTURE_M: f64 = 1.0;
+/// How well its heading must already match the item's (30 degrees).
+pub const MOTION_CAPTURE_RAD: f64 = std::f64::consts::FRAC_PI_6;
+/// Below this forward speed a restart is flown from rest.
+pub const MOTION_MIN_SPEED_M_S: f64 = 0.05;
+
 impl Trajectory {
     /// Builds the trajectory of `items`, starting at `start_time_s`. With `transit_from`, it
     /// first goes from that pose (turn, line, turn) to the start of the first item; without it
@@ -406,6 +413,44 @@ impl Trajectory {
         config: &GuidanceConfig,
         start_time_s: f64,
         transit_from: Option<Vector3<f64>>,
+    ) -> Trajectory {
+        Self::build_at_rate(items, config, start_time_s, transit_from, 0.0)
+    }
+
+    /// As [`Trajectory::build`] from `pose`, for a vehicle already moving forward at
+    /// `forward_speed_m_s` (a mission restarted while it is being flown). When the first item
+    /// starts where the vehicle is (within [`MOTION_CAPTURE_M`], heading within
+    /// [`MOTION_CAPTURE_RAD`]), it is entered at the vehicle's speed (capped at the item's),
+    /// not from rest: no braking to a standstill and accelerating again. Otherwise the transit
+    /// is flown as usual (the join still starts from the vehicle's velocity).
+    pub fn build_from_motion(
+        items: &[MissionItem],
+        config: &GuidanceConfig,
+        start_time_s: f64,
+        pose: Vector3<f64>,
+        forward_speed_m_s: f64,
+    ) -> Trajectory {
+        let here = [pose[0], pose[1]];
+        let captured = Self::item_start(items, Some(here)).is_some_and(|(start, heading)| {
+            let distance = (start[0] - here[0]).hypot(start[1] - here[1]);
+            let turn = auvpilot_sim::wrap_angle_rad(heading - pose[2]).abs();
+            distance <= MOTION_CAPTURE_M && turn <= MOTION_CAPTURE_RAD
+        });
+        if captured && forward_speed_m_s > MOTION_MIN_SPEED_M_S {
+            Self::build_at_rate(items, config, start_time_s, Some(pose), forward_speed_m_s)
+        } else {
+            Self::build(items, config, start_time_s, Some(pose))
+        }
+    }
+
+    /// `build`, optionally (`start_rate > 0`, with `transit_from`) entering the first item at
+    /// that path rate from the transit pose, without the transit.
+    fn build_at_rate(
+        items: &[MissionItem],
+        config: &GuidanceConfig,
+        start_time_s: f64,
+        transit_from: Option<Vector3<f64>>,
+        start_rate: f64,
     ) -> Trajectory {
         let mut speed = config.speed_m_s;
         let (position, heading) = match transit_from {
@@ -420,7 +465,9 @@ impl Trajectory {
             heading_rad: heading,
             rate: 0.0,
         };
-        if transit_from.is_some() {
+        if transit_from.is_some() && start_rate > 0.0 {
+            builder.rate = start_rate;
+        } else if transit_from.is_some() {
             if let Some((start, start_heading)) = Self::item_start(items, Some(position)) {
                 builder.line_to(start, speed, 0.0, None);
                 builder.turn_to(start_heading, None);

@@ -167,15 +167,32 @@ pub struct LoadedServiceConfig {
 
 impl ServiceConfig {
     pub fn load(path: &Path) -> Result<LoadedServiceConfig, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        Self::load_with_scenario(path, None)
+    }
+
+    /// As `load`, with `scenario` (a path relative to the working directory, as given on the
+    /// command line) in place of the file's `scenario` key.
+    pub fn load_with_scenario(
+        path: &Path,
+        scenario: Option<&Path>,
+    ) -> Result<LoadedServiceConfig, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|error| ConfigError::Io {
             path: path.display().to_string(),
-            source,
+            error,
         })?;
-        Self::load_str(&text, path)
+        Self::load_str_with_scenario(&text, path, scenario)
     }
 
     /// As `load`, from text; `path` names the source and anchors relative paths.
     pub fn load_str(text: &str, path: &Path) -> Result<LoadedServiceConfig, ConfigError> {
+        Self::load_str_with_scenario(text, path, None)
+    }
+
+    fn load_str_with_scenario(
+        text: &str,
+        path: &Path,
+        scenario: Option<&Path>,
+    ) -> Result<LoadedServiceConfig, ConfigError> {
         let shown = path.display().to_string();
         let invalid = |message: String| ConfigError::Invalid {
             path: shown.clone(),
@@ -187,7 +204,11 @@ impl ServiceConfig {
                     path: shown.clone(),
                     message: error.to_string(),
                 })?;
-        let config: ServiceConfig = deserialize_table(table, &shown)?;
+        let mut config: ServiceConfig = deserialize_table(table, &shown)?;
+        if let Some(scenario) = scenario {
+            config.scenario =
+                Some(std::path::absolute(scenario).unwrap_or_else(|_| scenario.to_path_buf()));
+        }
         let link = config.vehicle_link.resolve().map_err(invalid)?;
         if let Some(gcs) = &config.gcs {
             gcs.validate().map_err(invalid)?;
@@ -215,7 +236,18 @@ impl ServiceConfig {
             message,
         };
         let mut loaded = match &self.scenario {
-            Some(scenario_path) => Scenario::load(&base.join(scenario_path), &[])?,
+            Some(scenario_path) => {
+                // Relative to this file's directory; named as resolved, with the cause once.
+                let joined = base.join(scenario_path);
+                let resolved = std::path::absolute(&joined).unwrap_or(joined);
+                Scenario::load(&resolved, &[]).map_err(|error| match error {
+                    ConfigError::Io { path, error } => invalid(format!(
+                        "scenario = {:?} (relative to this file's directory): cannot read {path}: {error}",
+                        scenario_path.display().to_string()
+                    )),
+                    other => other,
+                })?
+            }
             None => {
                 let vehicle_path = self.vehicle.as_ref().ok_or_else(|| {
                     invalid(

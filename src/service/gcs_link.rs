@@ -56,11 +56,16 @@ impl MissionRunner {
             ));
         };
         let pose = Vector3::new(state.north_m, state.east_m, state.yaw_rad);
-        let trajectory = Trajectory::build(
+        // Restarted while moving (MISSION_START during the mission, arming in MISSION): enter
+        // the item at the current forward speed when the vehicle is already on it.
+        let (sin, cos) = state.yaw_rad.sin_cos();
+        let forward_m_s = state.north_velocity_m_s * cos + state.east_velocity_m_s * sin;
+        let trajectory = Trajectory::build_from_motion(
             &self.items[from..],
             &self.guidance,
             state.time_s(),
-            Some(pose),
+            pose,
+            forward_m_s,
         );
         side.set_trajectory(trajectory);
         self.progress = MissionProgress {
@@ -142,6 +147,8 @@ pub struct GcsEdge {
     runner: MissionRunner,
     buffer: Vec<u8>,
     pub send_errors: u64,
+    /// Whether "first vehicle state" was said (commands that need a pose work from then on).
+    state_announced: bool,
 }
 
 impl GcsEdge {
@@ -165,6 +172,7 @@ impl GcsEdge {
             runner: MissionRunner::new(guidance.clone()),
             buffer: vec![0u8; 65_536],
             send_errors: 0,
+            state_announced: false,
         })
     }
 
@@ -182,6 +190,17 @@ impl GcsEdge {
     }
 
     fn refresh(&mut self, side: &VehicleSide) {
+        if !self.state_announced {
+            if let Some(state) = side.latest_state() {
+                // Until now MISSION_START is TEMPORARILY_REJECTED (no pose to start from):
+                // scripts and test rigs wait for this line (or for LOCAL_POSITION_NED).
+                eprintln!(
+                    "gcs link: first vehicle state at t = {:.3} s",
+                    state.time_s()
+                );
+                self.state_announced = true;
+            }
+        }
         self.runner.observe(side);
         let status = side.status();
         let step = side.latest_step();

@@ -15,6 +15,9 @@ struct Panel {
     y_label: String,
     series: Vec<Series>,
     x_range: Option<(f64, f64)>,
+    /// The y scale covers only the points from this time on (earlier ones are clipped at the
+    /// panel's edge): a large start offset would otherwise flatten the rest of the run.
+    y_from: Option<f64>,
     equal_aspect: bool,
 }
 
@@ -33,7 +36,8 @@ fn bounds(panel: &Panel) -> ((f64, f64), (f64, f64)) {
                     continue;
                 }
             }
-            if x.is_finite() && y.is_finite() {
+            let counted = panel.y_from.is_none_or(|from| x >= from);
+            if x.is_finite() && y.is_finite() && counted {
                 x0 = x0.min(x);
                 x1 = x1.max(x);
                 y0 = y0.min(y);
@@ -78,11 +82,16 @@ fn draw(
             .configure_mesh()
             .x_desc(panel.x_label)
             .y_desc(panel.y_label.as_str())
+            .x_label_formatter(&|v| tick(*v, x1 - x0))
+            .y_label_formatter(&|v| tick(*v, y1 - y0))
             .draw()
             .map_err(|e| e.to_string())?;
         for (index, (name, points)) in panel.series.iter().enumerate() {
             let colour = COLOURS[index % COLOURS.len()];
-            let visible = points.iter().copied().filter(|(x, _)| *x >= x0 && *x <= x1);
+            let visible = points
+                .iter()
+                .filter(|(x, _)| *x >= x0 && *x <= x1)
+                .map(|&(x, y)| (x, y.clamp(y0, y1)));
             chart
                 .draw_series(LineSeries::new(visible, colour.stroke_width(2)))
                 .map_err(|e| e.to_string())?
@@ -94,6 +103,7 @@ fn draw(
         if panel.series.len() > 1 {
             chart
                 .configure_series_labels()
+                .position(emptiest_corner(panel, (x0, x1), (y0, y1)))
                 .background_style(WHITE.mix(0.8))
                 .border_style(BLACK)
                 .draw()
@@ -101,6 +111,48 @@ fn draw(
         }
     }
     root.present().map_err(|e| e.to_string())
+}
+
+/// A tick label with as many decimals as the axis span needs, and never "-0".
+fn tick(value: f64, span: f64) -> String {
+    let decimals = if span > 0.0 && span.is_finite() {
+        (2.0 - span.log10().floor()).clamp(0.0, 6.0) as usize
+    } else {
+        2
+    };
+    let text = format!("{value:.decimals$}");
+    match text.strip_prefix('-') {
+        Some(rest) if rest.chars().all(|c| c == '0' || c == '.') => rest.to_string(),
+        _ => text,
+    }
+}
+
+/// The corner of the panel (a fifth of its width and height) that the fewest points fall in:
+/// where the legend hides the least of the data.
+fn emptiest_corner(
+    panel: &Panel,
+    (x0, x1): (f64, f64),
+    (y0, y1): (f64, f64),
+) -> SeriesLabelPosition {
+    let (w, h) = ((x1 - x0) * 0.35, (y1 - y0) * 0.25);
+    let corners = [
+        (SeriesLabelPosition::UpperRight, x1 - w, x1, y1 - h, y1),
+        (SeriesLabelPosition::UpperLeft, x0, x0 + w, y1 - h, y1),
+        (SeriesLabelPosition::LowerRight, x1 - w, x1, y0, y0 + h),
+        (SeriesLabelPosition::LowerLeft, x0, x0 + w, y0, y0 + h),
+    ];
+    let count = |(lx, hx, ly, hy): (f64, f64, f64, f64)| {
+        panel
+            .series
+            .iter()
+            .flat_map(|(_, points)| points)
+            .filter(|&&(x, y)| x >= lx && x <= hx && y >= ly && y <= hy)
+            .count()
+    };
+    corners
+        .into_iter()
+        .min_by_key(|(_, lx, hx, ly, hy)| count((*lx, *hx, *ly, *hy)))
+        .map_or(SeriesLabelPosition::UpperRight, |corner| corner.0)
 }
 
 fn column(rows: &[TraceRow], pick: impl Fn(&TraceRow) -> f64) -> Vec<(f64, f64)> {
@@ -120,6 +172,7 @@ fn per_axis(
     units: &[(&str, &str); 3],
     pick: impl Fn(&TraceRow, usize) -> Vec<(String, f64)>,
     x_range: Option<(f64, f64)>,
+    y_from: Option<f64>,
 ) -> Vec<Panel> {
     (0..3)
         .map(|axis| {
@@ -135,6 +188,7 @@ fn per_axis(
                 y_label: units[axis].1.to_string(),
                 series,
                 x_range,
+                y_from,
                 equal_aspect: false,
             }
         })
@@ -170,6 +224,7 @@ pub fn write_figures(dir: &Path, rows: &[TraceRow]) -> Result<Vec<PathBuf>, Stri
             ),
         ],
         x_range: None,
+        y_from: None,
         equal_aspect: true,
     };
     emit("fig3_path.png", (800, 800), (1, 1), vec![path_panel])?;
@@ -177,13 +232,24 @@ pub fn write_figures(dir: &Path, rows: &[TraceRow]) -> Result<Vec<PathBuf>, Stri
     let end = rows.last().map(|r| r.time_s).unwrap_or(1.0);
     let error =
         |row: &TraceRow, axis: usize| vec![(format!("e_{}", AXES[axis].0), row.error[axis])];
-    let full = per_axis("error", rows, &AXES, error, None);
+    // The full-run panels scale to the error after the start-up (Table 1's 30 s, or the
+    // second half of a shorter run); the start-up offset is clipped at the edge.
+    let settled = 30.0f64.min(end / 2.0);
+    let full = per_axis(
+        &format!("error (scale from t = {settled} s)"),
+        rows,
+        &AXES,
+        error,
+        None,
+        Some(settled),
+    );
     let zoom = per_axis(
         "error (disturbance window)",
         rows,
         &AXES,
         error,
         Some((190.0f64.min(end), 410.0f64.min(end))),
+        None,
     );
     let mut panels = Vec::new();
     for (f, z) in full.into_iter().zip(zoom) {
@@ -195,11 +261,13 @@ pub fn write_figures(dir: &Path, rows: &[TraceRow]) -> Result<Vec<PathBuf>, Stri
     let surface = |row: &TraceRow, axis: usize| {
         vec![(format!("s_{}", AXES[axis].0), row.sliding_surface[axis])]
     };
+    // s = e_dot + lambda e: a velocity.
+    let surface_units = [("x", "m/s"), ("y", "m/s"), ("psi", "rad/s")];
     emit(
         "fig5_sliding_surfaces.png",
         (1000, 1000),
         (3, 1),
-        per_axis("sliding surface", rows, &AXES, surface, None),
+        per_axis("sliding surface", rows, &surface_units, surface, None, None),
     )?;
 
     let velocity_units = [
@@ -213,7 +281,7 @@ pub fn write_figures(dir: &Path, rows: &[TraceRow]) -> Result<Vec<PathBuf>, Stri
         "fig6_velocities.png",
         (1000, 1000),
         (3, 1),
-        per_axis("velocity", rows, &velocity_units, velocity, None),
+        per_axis("velocity", rows, &velocity_units, velocity, None, None),
     )?;
 
     let gains = |row: &TraceRow, axis: usize| {
@@ -230,7 +298,7 @@ pub fn write_figures(dir: &Path, rows: &[TraceRow]) -> Result<Vec<PathBuf>, Stri
         "fig7_gains.png",
         (1000, 1000),
         (3, 1),
-        per_axis("adaptive gain vs |d|", rows, &gain_units, gains, None),
+        per_axis("adaptive gain vs |d|", rows, &gain_units, gains, None, None),
     )?;
 
     let effort = |row: &TraceRow, axis: usize| vec![(WRENCH[axis].0.to_string(), row.tau[axis])];
@@ -238,7 +306,21 @@ pub fn write_figures(dir: &Path, rows: &[TraceRow]) -> Result<Vec<PathBuf>, Stri
         "fig8_control.png",
         (1000, 1000),
         (3, 1),
-        per_axis("control effort", rows, &WRENCH, effort, None),
+        per_axis("control effort", rows, &WRENCH, effort, None, None),
     )?;
     Ok(written)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ticks_never_read_minus_zero() {
+        assert_eq!(tick(-0.0, 1.0), "0.00");
+        assert_eq!(tick(-0.0004, 1.0), "0.00");
+        assert_eq!(tick(-0.25, 1.0), "-0.25");
+        assert_eq!(tick(-3.0e-7, 200.0), "0");
+        assert_eq!(tick(150.0, 200.0), "150");
+    }
 }

@@ -120,6 +120,11 @@ pub struct Summary {
     pub quiet_mean_gain: [f64; 3],
     pub max_abs_wrench: [f64; 3],
     pub saturated_fraction: f64,
+    /// Steps inside the metric window and the quiet window (0: the run did not reach it).
+    pub metric_samples: u64,
+    pub quiet_samples: u64,
+    /// State time of the last step seen.
+    pub last_time_s: f64,
 }
 
 impl MetricsAccumulator {
@@ -253,6 +258,9 @@ impl MetricsAccumulator {
             quiet_mean_gain: [0, 1, 2].map(|a| self.quiet_sum_gain[a] / quiet),
             max_abs_wrench: [0, 1, 2].map(|a| self.max_abs_wrench[a]),
             saturated_fraction: self.saturated_steps as f64 / self.steps.max(1) as f64,
+            metric_samples: self.samples,
+            quiet_samples: self.quiet_samples,
+            last_time_s: self.last_time_s,
         }
     }
 }

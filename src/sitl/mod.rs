@@ -235,6 +235,7 @@ pub fn run_inprocess(
         duration_s: scenario.run.duration_s,
         metric_start_s: scenario.run.metric_start_s,
         quiet_window_s: scenario.run.quiet_window_s,
+        compare_with_paper: scenario.run.compare_with_paper,
     };
     let report = Report::new(&header, &recorder.metrics.summary(), steps, wall_time_s);
     Ok(RunOutcome {

@@ -18,6 +18,9 @@ pub struct Report {
     pub metric_start_s: f64,
     pub steps: u64,
     pub metrics: Metrics,
+    /// Steps the metrics are over (0: the run ended before `metric_start_s`).
+    #[serde(default)]
+    pub metric_samples: u64,
     pub chattering_tv_per_s: [f64; 3],
     /// rms of each wrench component above 1 Hz over its rms below 1 Hz.
     pub chattering_hf_ratio: [f64; 3],
@@ -26,6 +29,20 @@ pub struct Report {
     pub saturated_fraction: f64,
     pub wall_time_s: f64,
     pub realtime_factor: f64,
+    /// Whether the scenario marks itself as the paper's (`run.compare_with_paper`): only
+    /// then are the paper's Table 1 values shown next to ours.
+    #[serde(default)]
+    pub compare_with_paper: bool,
+    /// Present when the run was stopped before its end (e.g. `sitl --realtime` by SIGTERM).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cut_short: Option<CutShort>,
+}
+
+/// A run stopped early: what stopped it, and how far it got (state time).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CutShort {
+    pub by: String,
+    pub flown_s: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -34,6 +51,9 @@ pub struct QuietWindow {
     pub end_s: f64,
     pub mean_tau: [f64; 3],
     pub mean_k: [f64; 3],
+    /// Steps the means are over (0: the run ended before the window).
+    #[serde(default)]
+    pub samples: u64,
 }
 
 /// Paper Table 1, proposed controller, after 30 s: (norm, mean, max) for x, y, psi.
@@ -55,6 +75,7 @@ pub struct ReportHeader<'a> {
     pub duration_s: f64,
     pub metric_start_s: f64,
     pub quiet_window_s: [f64; 2],
+    pub compare_with_paper: bool,
 }
 
 impl Report {
@@ -76,6 +97,7 @@ impl Report {
                 end_s: header.quiet_window_s[1],
                 mean_tau: summary.quiet_mean_wrench,
                 mean_k: summary.quiet_mean_gain,
+                samples: summary.quiet_samples,
             },
             max_abs_tau: summary.max_abs_wrench,
             saturated_fraction: summary.saturated_fraction,
@@ -85,13 +107,29 @@ impl Report {
             } else {
                 f64::INFINITY
             },
+            compare_with_paper: header.compare_with_paper,
+            cut_short: None,
+            metric_samples: summary.metric_samples,
         }
     }
 
-    /// The human-readable report: Table 1 next to the paper's, chattering, quiet window, timing.
+    /// Marks the report as that of a run stopped by `by` after `flown_s` of state time (the
+    /// real-time factor then counts the time flown).
+    pub fn cut_short(mut self, by: &str, flown_s: f64) -> Self {
+        if self.wall_time_s > 0.0 {
+            self.realtime_factor = flown_s / self.wall_time_s;
+        }
+        self.cut_short = Some(CutShort {
+            by: by.to_string(),
+            flown_s,
+        });
+        self
+    }
+
+    /// The human-readable report: Table 1 (next to the paper's, for the paper's scenario),
+    /// chattering, quiet window, timing.
     pub fn render(&self) -> String {
         let mut out = String::new();
-        let m = &self.metrics;
         out.push_str(&format!(
             "scenario {} | controller {} | vehicle {} | transport {} | dt {} s | {} s\n",
             self.scenario,
@@ -101,50 +139,44 @@ impl Report {
             self.dt_s,
             self.duration_s
         ));
-        out.push_str(&format!(
-            "Tracking errors after {} s (Table 1 semantics; paper's proposed controller in brackets)\n",
-            self.metric_start_s
-        ));
-        out.push_str(&format!(
-            "  {:<8} {:>20} {:>20} {:>20}\n",
-            "axis", "norm", "mean |e|", "max |e|"
-        ));
-        for (name, axis, paper) in [
-            ("x (m)", &m.x, PAPER_TABLE_1[0]),
-            ("y (m)", &m.y, PAPER_TABLE_1[1]),
-            ("psi (rad)", &m.psi, PAPER_TABLE_1[2]),
-        ] {
+        if let Some(cut) = &self.cut_short {
             out.push_str(&format!(
-                "  {:<8} {:>10.4} [{:>7.4}] {:>10.4} [{:>7.4}] {:>10.4} [{:>7.4}]\n",
-                name, axis.norm, paper.0, axis.mean, paper.1, axis.max, paper.2
+                "CUT SHORT by {} after {:.1} s of {} s: the figures below are of the flight so far\n",
+                cut.by, cut.flown_s, self.duration_s
             ));
         }
-        out.push_str(&format!(
-            "  {:<8} {:>10.4} [{:>7.4}] {:>10.4} [{:>7.4}]   sigma_max {:.4}\n",
-            "combined",
-            m.combined.norm,
-            PAPER_COMBINED.0,
-            m.combined.mean,
-            PAPER_COMBINED.1,
-            m.combined.sigma_max
-        ));
+        if self.metric_samples == 0 {
+            out.push_str(&format!(
+                "Tracking errors after {} s: none (the run ended before {} s)\n",
+                self.metric_start_s, self.metric_start_s
+            ));
+        } else {
+            self.render_table(&mut out);
+        }
         let [tx, ty, tn] = self.chattering_tv_per_s;
         let [hx, hy, hn] = self.chattering_hf_ratio;
         out.push_str(&format!(
             "Chattering: TV of tau {tx:.1} N/s, {ty:.1} N/s, {tn:.1} N m/s; rms >1 Hz / <1 Hz {hx:.3}, {hy:.3}, {hn:.3}\n"
         ));
         let q = &self.quiet_window;
-        out.push_str(&format!(
-            "Quiet window {}-{} s: mean tau [{:.3}, {:.3}, {:.3}], mean k [{:.3}, {:.3}, {:.3}]\n",
-            q.start_s,
-            q.end_s,
-            q.mean_tau[0],
-            q.mean_tau[1],
-            q.mean_tau[2],
-            q.mean_k[0],
-            q.mean_k[1],
-            q.mean_k[2]
-        ));
+        if q.samples == 0 {
+            out.push_str(&format!(
+                "Quiet window {}-{} s: not reached (the run ended first)\n",
+                q.start_s, q.end_s
+            ));
+        } else {
+            out.push_str(&format!(
+                "Quiet window {}-{} s: mean tau [{:.3}, {:.3}, {:.3}], mean k [{:.3}, {:.3}, {:.3}]\n",
+                q.start_s,
+                q.end_s,
+                q.mean_tau[0],
+                q.mean_tau[1],
+                q.mean_tau[2],
+                q.mean_k[0],
+                q.mean_k[1],
+                q.mean_k[2]
+            ));
+        }
         out.push_str(&format!(
             "Peak |tau| [{:.1}, {:.1}, {:.1}]; thrusters saturated in {:.2}% of steps\n",
             self.max_abs_tau[0],
@@ -157,6 +189,56 @@ impl Report {
             self.wall_time_s, self.steps, self.realtime_factor
         ));
         out
+    }
+}
+
+impl Report {
+    /// Table 1: ours, with the paper's in brackets when the scenario is the paper's.
+    fn render_table(&self, out: &mut String) {
+        let m = &self.metrics;
+        let paper = self.compare_with_paper;
+        out.push_str(&format!(
+            "Tracking errors after {} s (Table 1 semantics{})\n",
+            self.metric_start_s,
+            if paper {
+                "; paper's proposed controller in brackets"
+            } else {
+                ""
+            }
+        ));
+        let cell = |ours: f64, theirs: f64| {
+            if paper {
+                format!("{ours:>10.4} [{theirs:>7.4}]")
+            } else {
+                format!("{ours:>10.4}          ")
+            }
+        };
+        out.push_str(&format!(
+            "  {:<8} {:>20} {:>20} {:>20}\n",
+            "axis", "norm", "mean |e|", "max |e|"
+        ));
+        for (name, axis, table) in [
+            ("x (m)", &m.x, PAPER_TABLE_1[0]),
+            ("y (m)", &m.y, PAPER_TABLE_1[1]),
+            ("psi (rad)", &m.psi, PAPER_TABLE_1[2]),
+        ] {
+            let row = format!(
+                "  {:<8} {} {} {}",
+                name,
+                cell(axis.norm, table.0),
+                cell(axis.mean, table.1),
+                cell(axis.max, table.2)
+            );
+            out.push_str(row.trim_end());
+            out.push('\n');
+        }
+        out.push_str(&format!(
+            "  {:<8} {} {}   sigma_max {:.4}\n",
+            "combined",
+            cell(m.combined.norm, PAPER_COMBINED.0),
+            cell(m.combined.mean, PAPER_COMBINED.1),
+            m.combined.sigma_max
+        ));
     }
 }
 

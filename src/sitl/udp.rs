@@ -195,6 +195,24 @@ pub fn run_udp(
 
 /// [`run_udp`] with the service's GCS link on (`sitl --realtime --gcs-listen ...`): the vehicle
 /// then starts disarmed in MANUAL with no mission stored, and waits for a ground station.
+/// Resolves on SIGTERM or Ctrl-C (never, where the handlers cannot be installed).
+async fn termination() -> &'static str {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        if let Ok(mut term) = signal(SignalKind::terminate()) {
+            return tokio::select! {
+                _ = term.recv() => "SIGTERM",
+                _ = tokio::signal::ctrl_c() => "SIGINT",
+            };
+        }
+    }
+    match tokio::signal::ctrl_c().await {
+        Ok(()) => "SIGINT",
+        Err(_) => std::future::pending().await,
+    }
+}
+
 pub fn run_udp_with_gcs(
     loaded: &LoadedScenario,
     pacing: UdpPacing,
@@ -234,6 +252,7 @@ pub fn run_udp_with_gcs(
         .build()
         .map_err(transport("tokio runtime"))?;
     let started = Instant::now();
+    let mut stopped_by: Option<&'static str> = None;
     let service = runtime.block_on(async {
         let localhost = SocketAddr::from(([127, 0, 0, 1], 0));
         let sim_socket = UdpSocket::bind(localhost)
@@ -296,7 +315,16 @@ pub fn run_udp_with_gcs(
         let mut service_side = ServiceSide(Rc::clone(&pairing));
         let runtime_options = RuntimeOptions::default();
         let sim = async {
-            run_endpoint(&sim_socket, &mut core, &mut plant_side, &mut sim_shutdown).await;
+            if pacing == UdpPacing::Lockstep {
+                run_endpoint(&sim_socket, &mut core, &mut plant_side, &mut sim_shutdown).await;
+            } else {
+                // A real-time run may be stopped (SIGTERM, Ctrl-C): the plant stops there and
+                // the report covers the flight so far.
+                tokio::select! {
+                    () = run_endpoint(&sim_socket, &mut core, &mut plant_side, &mut sim_shutdown) => {}
+                    by = termination() => stopped_by = Some(by),
+                }
+            }
             let _ = stop_service.send(true);
         };
         let service = run_service(
@@ -334,9 +362,15 @@ pub fn run_udp_with_gcs(
         duration_s: scenario.run.duration_s,
         metric_start_s: scenario.run.metric_start_s,
         quiet_window_s: scenario.run.quiet_window_s,
+        compare_with_paper: scenario.run.compare_with_paper,
     };
     let recorder = pairing.recorder;
-    let report = Report::new(&header, &recorder.metrics.summary(), steps, wall_time_s);
+    let summary = recorder.metrics.summary();
+    let mut report = Report::new(&header, &summary, steps, wall_time_s);
+    if let Some(by) = stopped_by {
+        tracing::warn!("run cut short by {by} at t = {:.1} s", summary.last_time_s);
+        report = report.cut_short(by, summary.last_time_s);
+    }
     Ok(UdpRunOutcome {
         run: RunOutcome {
             report,

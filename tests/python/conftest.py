@@ -82,9 +82,11 @@ class Stack:
         self.stderr = open(self.stderr_path, "w")
         self.proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=self.stderr,
                                      env={**os.environ, "RUST_LOG": "warn"})
+        # Ready once the GCS link has the vehicle's first state: before it, MISSION_START is
+        # (rightly) TEMPORARILY_REJECTED, as there is no pose to start from.
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline:
-            if "gcs link listening" in self.stderr_path.read_text():
+            if "gcs link: first vehicle state" in self.stderr_path.read_text():
                 return
             assert self.proc.poll() is None, self.stderr_path.read_text()
             time.sleep(0.05)

@@ -98,7 +98,7 @@ def test_mission_raw_circle_with_do_set_mode(stack_factory, mavsdk_factory, grou
     assert math.isnan(back[1].param4)
     Action(system).arm()
     raw.start_mission()  # DO_SET_MODE 4 / 4, with MAVSDK's idea of the armed bit in p1
-    hb = watcher.recv("HEARTBEAT", 3.0, lambda m: m.custom_mode == 0x04040000)
+    hb = watcher.recv("HEARTBEAT", 3.0, lambda m: m.custom_mode == 3)  # AUTO
     assert hb.base_mode & 128
     samples = fly_and_record(watcher, last_seq=1, timeout=60)
     rms, n = radial_rms_after_capture(samples, (0.0, 0.0), 100.0)
@@ -141,16 +141,16 @@ def test_mavsdk_parameters(stack_factory, mavsdk_factory, ground_factory):
     system = mavsdk_factory(url)
     param = Param(system)
     everything = param.get_all_params()
-    names = {p.name for p in everything.int_params} | {p.name for p in everything.float_params}
-    assert {"CTL_KIND", "CTL_SWITCHING"} <= {p.name for p in everything.int_params}
-    assert {"CTL_GAMMA", "CTL_ALPHA", "TEL_LPOS_HZ"} <= {p.name for p in everything.float_params}
-    assert len(names) == len(everything.int_params) + len(everything.float_params)
+    # Every parameter is REAL32, integer-valued ones with integral values.
+    assert not everything.int_params, [p.name for p in everything.int_params]
+    names = {p.name for p in everything.float_params}
+    assert {"CTL_KIND", "CTL_SWITCHING", "CTL_GAMMA", "CTL_ALPHA", "TEL_LPOS_HZ"} <= names
     assert param.get_param_float("CTL_GAMMA") == 400.0
     param.set_param_float("CTL_GAMMA", 250.0)
     assert param.get_param_float("CTL_GAMMA") == 250.0
-    assert param.get_param_int("CTL_KIND") == 0
-    param.set_param_int("CTL_KIND", 2)  # pid
-    assert param.get_param_int("CTL_KIND") == 2
+    assert param.get_param_float("CTL_KIND") == 0.0
+    param.set_param_float("CTL_KIND", 2.0)  # pid
+    assert param.get_param_float("CTL_KIND") == 2.0
     with pytest.raises(ParamError):
         param.set_param_float("CTL_ALPHA", 1.5)
     assert abs(param.get_param_float("CTL_ALPHA") - 0.99) < 1e-6

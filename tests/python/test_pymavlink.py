@@ -8,9 +8,10 @@ import sys
 import time
 
 from conftest import (
+    ORIGIN,
     CMD_ARM_DISARM, CMD_DO_SET_MODE, CMD_MISSION_START, CMD_REQUEST_MESSAGE,
     CMD_SET_MESSAGE_INTERVAL, FRAME_LOCAL_NED, MISSION_ACCEPTED, REPO, RESULT_ACCEPTED,
-    RESULT_DENIED, RESULT_UNSUPPORTED, circle_items, float_as_int, free_udp_port, int_as_float,
+    RESULT_DENIED, RESULT_UNSUPPORTED, circle_items, free_udp_port, int_as_float,
     random_bytes, same_item,
 )
 
@@ -48,15 +49,83 @@ def test_heartbeat_fields(stack, ground_factory):
     assert hb.type == 12  # MAV_TYPE_SUBMARINE
     assert hb.autopilot == 0  # MAV_AUTOPILOT_GENERIC
     assert hb.base_mode == 1  # CUSTOM_MODE_ENABLED, disarmed
-    assert hb.custom_mode == 0x00010000  # PX4 manual
+    assert hb.custom_mode == 19  # ArduSub's MANUAL
+    # pymavlink names it, and sets modes by name, from ArduSub's table.
+    assert ground.link.flightmode == "MANUAL", ground.link.flightmode
     assert hb.system_status == 3  # STANDBY
     assert ground.command(CMD_ARM_DISARM, 1.0).result == RESULT_ACCEPTED
     hb = ground.recv("HEARTBEAT", 3.0, lambda m: m.get_srcSystem() == 1 and m.base_mode & 128)
     assert hb.base_mode == 1 | 128
     assert hb.system_status == 4  # ACTIVE
-    assert ground.command(CMD_DO_SET_MODE, 1.0, 4.0, 3.0).result == RESULT_ACCEPTED
-    hb = ground.recv("HEARTBEAT", 3.0, lambda m: m.custom_mode == 0x03040000)
+    assert ground.command(CMD_DO_SET_MODE, 1.0, 4.0, 3.0).result == RESULT_ACCEPTED  # MAVSDK's
+    hb = ground.recv("HEARTBEAT", 3.0, lambda m: m.custom_mode == 16)
     assert hb.base_mode & 128, "DO_SET_MODE must not disarm"
+    assert ground.link.flightmode == "POSHOLD", ground.link.flightmode
+    # pymavlink's own set_mode by name: DO_SET_MODE(1, 19, 0).
+    assert ground.link.mode_mapping()["MANUAL"] == 19
+    ground.link.set_mode("MANUAL")
+    ground.recv("COMMAND_ACK", 3.0, lambda m: m.command == CMD_DO_SET_MODE and m.result == 0)
+    ground.recv("HEARTBEAT", 3.0, lambda m: m.custom_mode == 19)
+
+
+def test_unknown_modes_are_refused_with_a_reason(stack, ground_factory):
+    ground = ground_factory(f"udpout:127.0.0.1:{stack.gcs_port}")
+    ground.connect()
+    # ArduSub's STABILIZE (0) and GUIDED (4), PX4's POSCTL... pair, and junk: DENIED, named.
+    for params in [(1.0, 0.0, 0.0), (1.0, 4.0, 0.0), (1.0, 4.0, 5.0), (1.0, 2.5, 0.0)]:
+        ack = ground.command(CMD_DO_SET_MODE, *params)
+        assert ack.result == RESULT_DENIED, (params, ack)
+        ground.recv("STATUSTEXT", 2.0, lambda m: "not a mode of ours" in m.text)
+    # The SET_MODE message is answered too (as ArduPilot does), here with a refusal.
+    ground.mav.set_mode_send(1, 1, 7)
+    ack = ground.recv("COMMAND_ACK", 3.0, lambda m: m.command == CMD_DO_SET_MODE)
+    assert ack.result == RESULT_DENIED
+    hb = ground.recv("HEARTBEAT", 3.0, lambda m: m.get_srcSystem() == 1)
+    assert hb.custom_mode == 19, "a refused mode changes nothing"
+
+
+def test_standard_modes_home_and_global_position(stack, ground_factory):
+    ground = ground_factory(f"udpout:127.0.0.1:{stack.gcs_port}")
+    ground.connect()
+    ground.command(CMD_REQUEST_MESSAGE, 435.0, 0.0)
+    modes = {}
+    while len(modes) < 3:
+        msg = ground.recv("AVAILABLE_MODES", 3.0)
+        modes[msg.mode_name] = (msg.custom_mode, msg.standard_mode, msg.number_modes)
+    assert modes == {"MANUAL": (19, 0, 3), "POSHOLD": (16, 0, 3), "AUTO": (3, 6, 3)}, modes
+    current = ground.recv("CURRENT_MODE", 3.0)
+    assert (current.custom_mode, current.standard_mode) == (19, 0)
+    # HOME_POSITION: streamed, on request (GET_HOME_POSITION, REQUEST_MESSAGE), at the origin.
+    home = ground.recv("HOME_POSITION", 3.0)
+    assert (home.latitude, home.longitude) == (round(ORIGIN[0] * 1e7), round(ORIGIN[1] * 1e7))
+    assert (home.x, home.y, home.z) == (0.0, 0.0, 0.0)
+    assert ground.command(410).result == RESULT_ACCEPTED
+    ground.recv("HOME_POSITION", 1.0)
+    # GLOBAL_POSITION_INT with the configured origin agrees with LOCAL_POSITION_NED.
+    local = ground.recv("LOCAL_POSITION_NED", 3.0)
+    glob = ground.recv("GLOBAL_POSITION_INT", 3.0)
+    north = math.radians(glob.lat / 1e7 - ORIGIN[0]) * 6_378_137.0
+    east = (math.radians(glob.lon / 1e7 - ORIGIN[1]) * 6_378_137.0
+            * math.cos(math.radians(ORIGIN[0])))
+    assert math.hypot(north - local.x, east - local.y) < 0.5, (north, east, local)
+    # SYS_STATUS: the estimate present and healthy, no fence (and so no breach).
+    status = ground.recv("SYS_STATUS", 3.0)
+    ahrs, fence, motors = 0x200000, 0x100000, 0x8000
+    assert status.onboard_control_sensors_present & ahrs
+    assert status.onboard_control_sensors_health & ahrs
+    assert not status.onboard_control_sensors_present & fence
+    assert status.onboard_control_sensors_health & fence
+    assert not status.onboard_control_sensors_enabled & motors  # disarmed
+    # MAVLink FTP: a NAK at once (no file server), not a timeout.
+    payload = bytes([7, 0, 0, 4, 0, 0, 0, 0]) + bytes(4) + b"@PARAM/param.pck"
+    ground.mav.file_transfer_protocol_send(0, 1, 1, list(payload.ljust(251, b"\0")))
+    nak = ground.recv("FILE_TRANSFER_PROTOCOL", 1.0)
+    assert list(nak.payload[:6]) == [8, 0, 0, 129, 1, 4] and nak.payload[12] == 10
+    # Capability bits: no FTP, C-cast parameter encoding (every parameter is REAL32).
+    ground.command(CMD_REQUEST_MESSAGE, 148.0)
+    caps = ground.recv("AUTOPILOT_VERSION", 3.0).capabilities
+    assert caps == 4 | 8 | 8192 | 131072, caps  # MISSION_INT, COMMAND_INT, MAVLINK2, C_CAST
+    assert not caps & 32 and not caps & 16, "no FTP, not PARAM_ENCODE_BYTEWISE"
 
 
 def test_two_ground_stations_at_once(stack_factory, ground_factory):
@@ -95,7 +164,7 @@ def test_circle_mission_with_mission_start(stack, ground_factory):
     assert n > 50, n
     assert rms < 0.5, f"radial error rms {rms:.3f} m"
     hb = ground.recv("HEARTBEAT", 3.0)
-    assert hb.custom_mode == 0x04040000  # still MISSION, holding at the end
+    assert hb.custom_mode == 3  # still AUTO (MISSION), holding at the end
     assert any("mission complete" in t for t in ground.statustexts), ground.statustexts
 
 
@@ -131,7 +200,7 @@ def test_telemetry_rates_interval_and_request(stack, ground_factory):
     # REQUEST_MESSAGE: AUTOPILOT_VERSION with the capabilities MAVSDK needs, HOME_POSITION.
     assert ground.command(CMD_REQUEST_MESSAGE, 148.0).result == RESULT_ACCEPTED
     version = ground.recv("AUTOPILOT_VERSION", 2.0)
-    for bit in (4, 8, 16, 8192):  # MISSION_INT, COMMAND_INT, PARAM_ENCODE_BYTEWISE, MAVLINK2
+    for bit in (4, 8, 8192):  # MISSION_INT, COMMAND_INT, MAVLINK2
         assert version.capabilities & bit, bit
     assert ground.command(CMD_REQUEST_MESSAGE, 242.0).result == RESULT_ACCEPTED
     home = ground.recv("HOME_POSITION", 2.0)
@@ -165,14 +234,18 @@ def test_parameters_list_get_set(stack, ground_factory):
     assert abs(refused.param_value - 0.99) < 1e-6
     ground.recv("STATUSTEXT", 2.0, lambda m: "CTL_ALPHA" in m.text)
     assert abs(ground.param("CTL_ALPHA").param_value - 0.99) < 1e-6
-    # Wrong type (INT32 for a REAL32) is refused too.
+    # Wrong type (INT32: every parameter is REAL32) is refused too.
     assert ground.set_param("CTL_GAMMA", int_as_float(5), param_type=6).param_value == 400.0
+    assert values[0].param_id == "CTL_KIND" and values[0].param_type == 9
 
-    # The controller choice (INT32, bytewise) and a gain show up in AUV_CONTROLLER_STATE.
+    # The controller choice (integer-valued, REAL32) and a gain show up in
+    # AUV_CONTROLLER_STATE; a fraction is refused.
     assert ground.command(CMD_ARM_DISARM, 1.0).result == RESULT_ACCEPTED
-    assert ground.command(CMD_DO_SET_MODE, 1.0, 4.0, 3.0).result == RESULT_ACCEPTED
-    kind = ground.set_param("CTL_KIND", int_as_float(1), param_type=6)  # fixed-smc
-    assert float_as_int(kind.param_value) == 1 and kind.param_type == 6
+    assert ground.command(CMD_DO_SET_MODE, 1.0, 16.0).result == RESULT_ACCEPTED  # POSHOLD
+    assert ground.set_param("CTL_KIND", 1.5).param_value == 0.0
+    ground.recv("STATUSTEXT", 2.0, lambda m: "whole number" in m.text)
+    kind = ground.set_param("CTL_KIND", 1.0)  # fixed-smc
+    assert kind.param_value == 1.0 and kind.param_type == 9
     ground.set_param("CTL_FIXED_GAIN", 7.5)
     state = ground.recv("AUV_CONTROLLER_STATE", 3.0,
                         lambda m: m.controller == 1 and abs(m.adaptive_gain[0] - 7.5) < 1e-6)
