@@ -10,7 +10,7 @@ use std::f64::consts::{FRAC_PI_2, PI, TAU};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-use auvpilot_sim::model::SinCosGrid;
+use crate::maths::SinCosGrid;
 use profile::{Progress, TrapezoidProfile};
 
 /// Desired pose, velocity and acceleration in NED: `[x m, y m, psi rad]` and derivatives.
@@ -323,7 +323,7 @@ fn unwrap_near(heading_rad: f64, near_rad: f64) -> f64 {
 }
 
 fn sf_wrap(angle_rad: f64) -> f64 {
-    auvpilot_sim::wrap_angle_rad(angle_rad)
+    crate::maths::wrap_angle_rad(angle_rad)
 }
 
 struct Builder<'a> {
@@ -433,7 +433,7 @@ impl Trajectory {
         let here = [pose[0], pose[1]];
         let captured = Self::item_start(items, Some(here)).is_some_and(|(start, heading)| {
             let distance = (start[0] - here[0]).hypot(start[1] - here[1]);
-            let turn = auvpilot_sim::wrap_angle_rad(heading - pose[2]).abs();
+            let turn = crate::maths::wrap_angle_rad(heading - pose[2]).abs();
             distance <= MOTION_CAPTURE_M && turn <= MOTION_CAPTURE_RAD
         });
         if captured && forward_speed_m_s > MOTION_MIN_SPEED_M_S {
