@@ -139,9 +139,11 @@ impl Gcs {
             }
             CMD_REQUEST_MESSAGE => {
                 let id = p[0];
-                let messages = (id.is_finite() && id >= 0.0)
-                    .then(|| self.requested_messages(id as u32, p[1]))
-                    .unwrap_or_default();
+                let messages = if id.is_finite() && id >= 0.0 {
+                    self.requested_messages(id as u32, p[1])
+                } else {
+                    Vec::new()
+                };
                 if messages.is_empty() {
                     Err(Refusal {
                         result: MavResult::MAV_RESULT_UNSUPPORTED,
