@@ -36,19 +36,20 @@ fn bounds(panel: &Panel) -> ((f64, f64), (f64, f64)) {
                     continue;
                 }
             }
-            let counted = panel.y_from.is_none_or(|from| x >= from);
-            if x.is_finite() && y.is_finite() && counted {
+            if x.is_finite() && y.is_finite() {
                 x0 = x0.min(x);
                 x1 = x1.max(x);
-                y0 = y0.min(y);
-                y1 = y1.max(y);
+                if panel.y_from.is_none_or(|from| x >= from) {
+                    y0 = y0.min(y);
+                    y1 = y1.max(y);
+                }
             }
         }
     }
     if let Some(range) = panel.x_range {
         (x0, x1) = range;
     }
-    if x0 > x1 {
+    if x0 > x1 || y0 > y1 {
         return ((0.0, 1.0), (0.0, 1.0));
     }
     if panel.equal_aspect {
@@ -322,5 +323,34 @@ mod tests {
         assert_eq!(tick(-0.25, 1.0), "-0.25");
         assert_eq!(tick(-3.0e-7, 200.0), "0");
         assert_eq!(tick(150.0, 200.0), "150");
+    }
+
+    fn panel(points: Vec<(f64, f64)>, y_from: Option<f64>) -> Panel {
+        Panel {
+            title: String::new(),
+            x_label: "t (s)",
+            y_label: String::new(),
+            series: vec![("e".to_string(), points)],
+            x_range: None,
+            y_from,
+            equal_aspect: false,
+        }
+    }
+
+    #[test]
+    fn the_start_offset_does_not_set_the_scale_and_the_legend_avoids_the_data() {
+        let p = panel(vec![(0.0, 100.0), (40.0, 1.0), (50.0, -1.0)], Some(30.0));
+        let ((x0, x1), (y0, y1)) = bounds(&p);
+        assert_eq!((x0, x1), (0.0, 50.0));
+        assert!(y0 > -1.2 && y1 < 1.2, "{y0} {y1}");
+        // Data along the top: the legend goes to a lower corner.
+        let top: Vec<(f64, f64)> = (0..=100).map(|i| (f64::from(i), 10.0)).collect();
+        let mut p = panel(top, None);
+        p.series[0].1.push((50.0, 0.0));
+        let corner = emptiest_corner(&p, (0.0, 100.0), (0.0, 10.0));
+        assert!(matches!(
+            corner,
+            SeriesLabelPosition::LowerLeft | SeriesLabelPosition::LowerRight
+        ));
     }
 }

@@ -417,3 +417,26 @@ def test_arming_is_refused_during_a_failsafe(tmp_path, ground_factory):
     finally:
         proc.terminate()
         proc.wait(5)
+
+
+def test_mission_start_while_flying_joins_from_the_current_motion(stack, ground_factory):
+    """MISSION_START during the mission restarts it from item 0; on the circle it is flying the
+    vehicle enters it at its current speed: it does not brake to a standstill."""
+    ground = ground_factory(f"udpout:127.0.0.1:{stack.gcs_port}")
+    ground.connect()
+    assert ground.upload(circle_items(turns=0.6)) == MISSION_ACCEPTED
+    assert ground.command(CMD_ARM_DISARM, 1.0).result == RESULT_ACCEPTED
+    assert ground.command(CMD_MISSION_START, 0.0, 1.0).result == RESULT_ACCEPTED
+
+    def speed(m):
+        return math.hypot(m.vx, m.vy)
+
+    # On the circle at cruise speed (the transit from 10 m outside is done).
+    ground.recv("LOCAL_POSITION_NED", 30.0,
+                lambda m: abs(math.hypot(m.x, m.y) - 100.0) < 0.3 and speed(m) > 0.95)
+    assert ground.command(CMD_MISSION_START, 0.0, 1.0).result == RESULT_ACCEPTED
+    after = [m for _, m in ground.collect(1.5, types=["LOCAL_POSITION_NED"])]
+    assert len(after) > 5
+    slowest = min(speed(m) for m in after)
+    assert slowest > 0.9, f"braked to {slowest:.2f} m/s after MISSION_START"
+    assert max(abs(math.hypot(m.x, m.y) - 100.0) for m in after) < 0.5

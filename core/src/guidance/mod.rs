@@ -673,6 +673,49 @@ mod tests {
         }
     }
 
+    /// MISSION_START while flying the circle: the restart enters the circle at the vehicle's
+    /// speed (no stop), with smooth derivatives; from off the circle, or at rest, it transits
+    /// from rest as before.
+    #[test]
+    fn restart_on_the_item_keeps_the_speed() {
+        let items = [
+            MissionItem::ChangeSpeed { speed_m_s: 1.0 },
+            MissionItem::Circle {
+                center_m: [0.0, 0.0],
+                radius_m: 100.0,
+                direction: Direction::CounterClockwise,
+                start_phase_deg: None,
+                turns: 0.5,
+            },
+        ];
+        let config = GuidanceConfig::default();
+        // On the circle at phase 30 deg, heading along it (counter-clockwise: phase - 90 deg).
+        let phase = 30f64.to_radians();
+        let pose = Vector3::new(
+            100.0 * phase.cos(),
+            100.0 * phase.sin(),
+            phase - std::f64::consts::FRAC_PI_2,
+        );
+        let moving = Trajectory::build_from_motion(&items, &config, 50.0, pose, 0.85);
+        let speed = |t: &Trajectory, at: f64| {
+            let r = t.sample(at).reference;
+            r.eta_dot[0].hypot(r.eta_dot[1])
+        };
+        assert!((speed(&moving, 50.0) - 0.85).abs() < 1e-6);
+        for step in 0..200 {
+            let at = 50.0 + f64::from(step) * 0.1;
+            assert!(speed(&moving, at) >= 0.85 - 1e-6, "slows at {at}");
+        }
+        assert!((moving.sample(50.0).reference.eta - pose).norm() < 1e-6);
+        check_derivatives(&moving);
+        // At rest, or 10 m off the circle: the usual transit from rest.
+        let rest = Trajectory::build_from_motion(&items, &config, 50.0, pose, 0.0);
+        assert!(speed(&rest, 50.0) < 1e-9);
+        let off = Vector3::new(110.0 * phase.cos(), 110.0 * phase.sin(), pose[2]);
+        let transit = Trajectory::build_from_motion(&items, &config, 50.0, off, 0.85);
+        assert!(speed(&transit, 50.0) < 1e-9);
+    }
+
     /// Velocities and accelerations are the derivatives of the pose, and heading never jumps.
     fn check_derivatives(trajectory: &Trajectory) {
         let h = 1e-4;
