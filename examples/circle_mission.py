@@ -59,7 +59,7 @@ def load_dialect(xml: pathlib.Path, out_dir: pathlib.Path):
 
 def mission_items(scenario: dict, turns_override=None):
     """The scenario's mission as MISSION_ITEM_INT field tuples, with the circle encoding of
-    shared/spec/mavlink.md: DO_CHANGE_SPEED (frame MISSION, p1 = 1, p2 = speed, p3 = -1),
+    the GCS link (README): DO_CHANGE_SPEED (frame MISSION, p1 = 1, p2 = speed, p3 = -1),
     then NAV_LOITER_TURNS (frame LOCAL_NED, p1 = turns, p3 = +-radius, x/y = centre * 1e4)."""
     speed = scenario.get("guidance", {}).get("speed_m_s", 1.0)
     items = [dict(command=MAV_CMD_DO_CHANGE_SPEED, frame=MAV_FRAME_MISSION,
