@@ -93,14 +93,18 @@ def test_standard_modes_home_and_global_position(stack, ground_factory):
         msg = ground.recv("AVAILABLE_MODES", 3.0)
         modes[msg.mode_name] = (msg.custom_mode, msg.standard_mode, msg.number_modes)
     assert modes == {"MANUAL": (19, 0, 3), "POSHOLD": (16, 0, 3), "AUTO": (3, 6, 3)}, modes
-    current = ground.recv("CURRENT_MODE", 3.0)
+    # CURRENT_MODE and HOME_POSITION are streamed at 0.5 Hz (and answer requests).
+    current = ground.recv("CURRENT_MODE", 5.0)
     assert (current.custom_mode, current.standard_mode) == (19, 0)
-    # HOME_POSITION: streamed, on request (GET_HOME_POSITION, REQUEST_MESSAGE), at the origin.
-    home = ground.recv("HOME_POSITION", 3.0)
+    home = ground.recv("HOME_POSITION", 5.0)
     assert (home.latitude, home.longitude) == (round(ORIGIN[0] * 1e7), round(ORIGIN[1] * 1e7))
     assert (home.x, home.y, home.z) == (0.0, 0.0, 0.0)
-    assert ground.command(410).result == RESULT_ACCEPTED
-    ground.recv("HOME_POSITION", 1.0)
+    # GET_HOME_POSITION: the ACK, then HOME_POSITION at once.
+    ground.mav.command_long_send(*ground.target, 410, 0, 0, 0, 0, 0, 0, 0, 0)
+    got = [m for _, m in ground.collect(1.0, types=["COMMAND_ACK", "HOME_POSITION"])]
+    acks = [i for i, m in enumerate(got) if m.get_type() == "COMMAND_ACK" and m.command == 410]
+    assert acks and got[acks[0]].result == RESULT_ACCEPTED, got
+    assert any(m.get_type() == "HOME_POSITION" for m in got[acks[0]:]), got
     # GLOBAL_POSITION_INT with the configured origin agrees with LOCAL_POSITION_NED.
     local = ground.recv("LOCAL_POSITION_NED", 3.0)
     glob = ground.recv("GLOBAL_POSITION_INT", 3.0)
