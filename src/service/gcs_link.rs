@@ -57,15 +57,13 @@ impl MissionRunner {
         };
         let pose = Vector3::new(state.north_m, state.east_m, state.yaw_rad);
         // Restarted while moving (MISSION_START during the mission, arming in MISSION): enter
-        // the item at the current forward speed when the vehicle is already on it.
-        let (sin, cos) = state.yaw_rad.sin_cos();
-        let forward_m_s = state.north_velocity_m_s * cos + state.east_velocity_m_s * sin;
+        // the item at the current speed along it when the vehicle is already on it.
         let trajectory = Trajectory::build_from_motion(
             &self.items[from..],
             &self.guidance,
             state.time_s(),
             pose,
-            forward_m_s,
+            [state.north_velocity_m_s, state.east_velocity_m_s],
         );
         side.set_trajectory(trajectory);
         self.progress = MissionProgress {

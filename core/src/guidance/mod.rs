@@ -417,29 +417,32 @@ impl Trajectory {
         Self::build_at_rate(items, config, start_time_s, transit_from, 0.0)
     }
 
-    /// As [`Trajectory::build`] from `pose`, for a vehicle already moving forward at
-    /// `forward_speed_m_s` (a mission restarted while it is being flown). When the first item
-    /// starts where the vehicle is (within [`MOTION_CAPTURE_M`], heading within
-    /// [`MOTION_CAPTURE_RAD`]), it is entered at the vehicle's speed (capped at the item's),
-    /// not from rest: no braking to a standstill and accelerating again. Otherwise the transit
-    /// is flown as usual (the join still starts from the vehicle's velocity).
+    /// As [`Trajectory::build`] from `pose`, for a vehicle already moving with
+    /// `velocity_ned_m_s` (north, east) (a mission restarted while it is being flown). When the
+    /// first item starts where the vehicle is (within [`MOTION_CAPTURE_M`], heading within
+    /// [`MOTION_CAPTURE_RAD`]), it is entered at the vehicle's speed along it (capped at the
+    /// item's), not from rest: no braking to a standstill and accelerating again. Otherwise
+    /// the transit is flown as usual (the join still starts from the vehicle's velocity).
     pub fn build_from_motion(
         items: &[MissionItem],
         config: &GuidanceConfig,
         start_time_s: f64,
         pose: Vector3<f64>,
-        forward_speed_m_s: f64,
+        velocity_ned_m_s: [f64; 2],
     ) -> Trajectory {
         let here = [pose[0], pose[1]];
-        let captured = Self::item_start(items, Some(here)).is_some_and(|(start, heading)| {
+        let along = Self::item_start(items, Some(here)).and_then(|(start, heading)| {
             let distance = (start[0] - here[0]).hypot(start[1] - here[1]);
             let turn = crate::maths::wrap_angle_rad(heading - pose[2]).abs();
-            distance <= MOTION_CAPTURE_M && turn <= MOTION_CAPTURE_RAD
+            let (sin, cos) = heading.sin_cos();
+            let speed_along = velocity_ned_m_s[0] * cos + velocity_ned_m_s[1] * sin;
+            (distance <= MOTION_CAPTURE_M && turn <= MOTION_CAPTURE_RAD).then_some(speed_along)
         });
-        if captured && forward_speed_m_s > MOTION_MIN_SPEED_M_S {
-            Self::build_at_rate(items, config, start_time_s, Some(pose), forward_speed_m_s)
-        } else {
-            Self::build(items, config, start_time_s, Some(pose))
+        match along {
+            Some(speed) if speed > MOTION_MIN_SPEED_M_S => {
+                Self::build_at_rate(items, config, start_time_s, Some(pose), speed)
+            }
+            _ => Self::build(items, config, start_time_s, Some(pose)),
         }
     }
 
@@ -696,7 +699,8 @@ mod tests {
             100.0 * phase.sin(),
             phase - std::f64::consts::FRAC_PI_2,
         );
-        let moving = Trajectory::build_from_motion(&items, &config, 50.0, pose, 0.85);
+        let along = [0.85 * pose[2].cos(), 0.85 * pose[2].sin()];
+        let moving = Trajectory::build_from_motion(&items, &config, 50.0, pose, along);
         let speed = |t: &Trajectory, at: f64| {
             let r = t.sample(at).reference;
             r.eta_dot[0].hypot(r.eta_dot[1])
@@ -709,10 +713,10 @@ mod tests {
         assert!((moving.sample(50.0).reference.eta - pose).norm() < 1e-6);
         check_derivatives(&moving);
         // At rest, or 10 m off the circle: the usual transit from rest.
-        let rest = Trajectory::build_from_motion(&items, &config, 50.0, pose, 0.0);
+        let rest = Trajectory::build_from_motion(&items, &config, 50.0, pose, [0.0, 0.0]);
         assert!(speed(&rest, 50.0) < 1e-9);
         let off = Vector3::new(110.0 * phase.cos(), 110.0 * phase.sin(), pose[2]);
-        let transit = Trajectory::build_from_motion(&items, &config, 50.0, off, 0.85);
+        let transit = Trajectory::build_from_motion(&items, &config, 50.0, off, along);
         assert!(speed(&transit, 50.0) < 1e-9);
     }
 
