@@ -6,8 +6,9 @@ mod common;
 use nalgebra::Vector3;
 
 use auvpilot::config::Scenario;
+use auvpilot::endpoint::state_sample;
 use auvpilot::guidance::{Direction, MissionItem, Trajectory};
-use auvpilot::sitl::{state_sample, RunSetup};
+use auvpilot::sitl::RunSetup;
 
 struct Flight {
     speed_at_restart_m_s: f64,
@@ -34,7 +35,6 @@ fn fly(restart: impl Fn(&[MissionItem], Vector3<f64>, f64, [f64; 2]) -> Trajecto
             turns: 0.6,
         },
     ];
-    let guidance = &loaded.scenario.guidance;
     let channels = simulator.allocation.channels;
     let restart_at_s = 120.0;
     let mut flight = Flight {

@@ -22,6 +22,7 @@ use std::time::{Duration, Instant};
 use nalgebra::Vector3;
 use tokio::net::UdpSocket;
 use tokio::sync::watch;
+use tracing::Instrument;
 
 use super::report::{Report, ReportHeader};
 use super::{RunOptions, RunOutcome, RunRecorder, RunSetup, SitlError};
@@ -38,6 +39,7 @@ use crate::service::{
     run_service, LinkReport, RuntimeOptions, StepObserver as ServiceStepObserver, StepRecord,
     VehicleSide,
 };
+use crate::vehicle_link::time_usec_from_s;
 use auvpilot_sim::Simulator;
 
 /// How the plant advances in a UDP run.
@@ -105,7 +107,7 @@ impl Pairing {
 
     /// Before the first setpoint (real time only): zero thrust against the reference.
     fn no_setpoint_yet(&self, time_s: f64) -> Entry {
-        let time_usec = (time_s * 1e6).round() as u64;
+        let time_usec = time_usec_from_s(time_s);
         Entry {
             time_usec,
             output: StepOutput {
@@ -247,10 +249,7 @@ pub fn run_udp_with_gcs(
     )
     .map_err(|error| SitlError::Transport(error.to_string()))?;
 
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .map_err(transport("tokio runtime"))?;
+    let runtime = crate::runtime::current_thread().map_err(transport("tokio runtime"))?;
     let started = Instant::now();
     let mut stopped_by: Option<&'static str> = None;
     let service = runtime.block_on(async {
@@ -286,13 +285,10 @@ pub fn run_udp_with_gcs(
         );
         let mut gcs_edge = match gcs {
             Some(config) => {
-                let edge = crate::service::gcs_link::GcsEdge::bind(
+                let edge = crate::service::gcs_link::GcsEdge::bind_for_run(
                     config,
-                    &loaded.scenario.controller,
-                    &loaded.scenario.guidance,
-                    crate::gcs::params::FailsafeSettings {
-                        state_timeout_s: link.state_timeout.as_secs_f64(),
-                    },
+                    &loaded.scenario,
+                    &link,
                     clock.now(),
                 )
                 .await
@@ -315,13 +311,15 @@ pub fn run_udp_with_gcs(
         let mut service_side = ServiceSide(Rc::clone(&pairing));
         let runtime_options = RuntimeOptions::default();
         let sim = async {
+            let endpoint = run_endpoint(&sim_socket, &mut core, &mut plant_side, &mut sim_shutdown)
+                .instrument(tracing::info_span!("sim", local = %plant));
             if pacing == UdpPacing::Lockstep {
-                run_endpoint(&sim_socket, &mut core, &mut plant_side, &mut sim_shutdown).await;
+                endpoint.await;
             } else {
                 // A real-time run may be stopped (SIGTERM, Ctrl-C): the plant stops there and
                 // the report covers the flight so far.
                 tokio::select! {
-                    () = run_endpoint(&sim_socket, &mut core, &mut plant_side, &mut sim_shutdown) => {}
+                    () = endpoint => {}
                     by = termination() => stopped_by = Some(by),
                 }
             }

@@ -27,6 +27,9 @@ use auvpilot_dialect::auvpilot::{
 use auvpilot_dialect::codec::{decode_datagram, Encoder, MavHeader, MavMessage};
 
 pub use watchdog::{Watchdog, WatchdogEvent};
+// The wire's units, defined next to the structs they fill: both ends of the link (the service
+// and the simulator endpoint) and the in-process SITL take them from here.
+pub use crate::pilot::{time_usec_from_s, CONTROL_CHANNELS};
 
 /// The autopilot's MAVLink identity on the vehicle link.
 pub const AUTOPILOT_SYSTEM_ID: u8 = 1;
@@ -67,9 +70,7 @@ impl StateLimits {
             ("max_yaw_rate_rad_s", self.max_yaw_rate_rad_s),
             ("max_time_jump_s", self.max_time_jump_s),
         ] {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(format!("{prefix}.{key} = {value}: must be > 0"));
-            }
+            crate::validation::positive(&format!("{prefix}.{key}"), value)?;
         }
         Ok(())
     }
