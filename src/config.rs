@@ -20,11 +20,8 @@ use auvpilot_sim::{EnvironmentConfig, VehicleError, VehicleSpec};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("cannot read {path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    #[error("cannot read {path}: {error}")]
+    Io { path: String, error: std::io::Error },
     #[error("{path}: {message}")]
     Syntax { path: String, message: String },
     #[error("{path}: {key}: {message}")]
@@ -86,6 +83,9 @@ pub struct RunConfig {
     /// Radial and heading errors on a circle count from this time on (absent: from
     /// `metric_start_s`).
     pub capture_s: Option<f64>,
+    /// This scenario is the paper's (its figures are comparable with the paper's Table 1): the
+    /// report then shows the paper's values in brackets. Set only in missions/paper_circle.toml.
+    pub compare_with_paper: bool,
 }
 
 impl Default for RunConfig {
@@ -98,6 +98,7 @@ impl Default for RunConfig {
             quiet_window_s: [100.0, 200.0],
             control_rate_hz: None,
             capture_s: None,
+            compare_with_paper: false,
         }
     }
 }
@@ -156,9 +157,9 @@ impl LoadedScenario {
 impl Scenario {
     /// Reads `path`, applies `overrides` (`KEY=VALUE`, TOML values, dotted keys), checks it.
     pub fn load(path: &Path, overrides: &[String]) -> Result<LoadedScenario, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        let text = std::fs::read_to_string(path).map_err(|error| ConfigError::Io {
             path: path.display().to_string(),
-            source,
+            error,
         })?;
         Self::load_str(&text, path, overrides)
     }

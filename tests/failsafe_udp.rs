@@ -9,8 +9,8 @@ use std::time::{Duration, Instant};
 use auvpilot_dialect::auvpilot::*;
 use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage};
 
-const HOLD: u32 = 0x0304_0000;
-const MISSION: u32 = 0x0404_0000;
+const HOLD: u32 = 16; // ArduSub-numbered custom modes: POSHOLD
+const MISSION: u32 = 3; // AUTO
 
 struct Stack(Child);
 
@@ -228,7 +228,7 @@ fn gcs_link_loss_holds_then_disarms_and_each_stays_until_commanded() {
     ground.listen(0.3, true, |_| false);
     ground.arm();
     assert!(ground.listen(2.0, true, |g| g.armed()));
-    assert_eq!(ground.mode(), Some(0x0001_0000), "MANUAL");
+    assert_eq!(ground.mode(), Some(19), "MANUAL");
 
     // Silence: after 1.5 s, HOLD (the default outside MISSION), and CRITICAL.
     ground.hello();
@@ -260,7 +260,8 @@ fn gcs_link_loss_holds_then_disarms_and_each_stays_until_commanded() {
 
     // FS_GCS_ACT = 2: silence disarms, and it stays disarmed.
     let disarm = int_param(&mut ground, "FS_GCS_ACT", 2);
-    ground.set_param("FS_GCS_ACT", disarm, MavParamType::MAV_PARAM_TYPE_INT32);
+    // Integer-valued parameters are REAL32 with integral values (read the same by every client).
+    ground.set_param("FS_GCS_ACT", disarm, MavParamType::MAV_PARAM_TYPE_REAL32);
     ground.listen(0.3, true, |_| false);
     assert!(ground.armed());
     assert!(

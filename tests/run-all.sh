@@ -2,7 +2,7 @@
 # Every check of auvpilot, from a fresh clone: `cargo fmt --check`, clippy with warnings as
 # errors, the Rust suite (cargo nextest, release build, real
 # binaries and loopback sockets) and the Python suite against the real ground clients (pymavlink,
-# MAVSDK), installed at pinned versions into .venv. A missing tool fails the run.
+# MAVSDK, MAVProxy), installed at pinned versions into .venv. A missing tool fails the run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -25,6 +25,8 @@ if [ ! -x .venv/bin/python ]; then
     python3 -m venv .venv
 fi
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
+# MAVProxy without its GUI dependencies (what it needs headless is in requirements.txt).
+.venv/bin/python -m pip install --quiet --disable-pip-version-check --no-deps -r tests/python/requirements-nodeps.txt
 
 if ! cargo fmt --version >/dev/null 2>&1 || ! cargo clippy --version >/dev/null 2>&1; then
     echo "rustfmt or clippy not found: installing them" >&2

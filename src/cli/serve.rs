@@ -18,6 +18,10 @@ pub struct ServeArgs {
     /// The plant's address (host:port), instead of the config's `vehicle_link.plant`.
     #[arg(long, value_name = "ADDR")]
     pub plant: Option<String>,
+    /// Fly this scenario (relative to the working directory) instead of the config's
+    /// `scenario`.
+    #[arg(long, value_name = "FILE")]
+    pub scenario: Option<PathBuf>,
     #[command(flatten)]
     pub gcs: GcsFlags,
     /// MAVLink 2 signing of the vehicle link with the key in FILE (the simulator gets the same
@@ -75,7 +79,7 @@ impl StateFlags {
 }
 
 pub fn run(args: ServeArgs) -> anyhow::Result<()> {
-    let mut loaded = ServiceConfig::load(&args.config)?;
+    let mut loaded = ServiceConfig::load_with_scenario(&args.config, args.scenario.as_deref())?;
     if let Some(plant) = &args.plant {
         // Checked as the config's key is; only the plant address changes.
         let mut link = loaded.config.vehicle_link.clone();

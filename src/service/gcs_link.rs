@@ -67,11 +67,14 @@ impl MissionRunner {
             ));
         };
         let pose = Vector3::new(state.north_m, state.east_m, state.yaw_rad);
-        let trajectory = Trajectory::build(
+        // Restarted while moving (MISSION_START during the mission, arming in MISSION): enter
+        // the item at the current speed along it when the vehicle is already on it.
+        let trajectory = Trajectory::build_from_motion(
             &self.items[from..],
             &self.guidance,
             state.time_s(),
-            Some(pose),
+            pose,
+            [state.north_velocity_m_s, state.east_velocity_m_s],
         );
         side.set_trajectory(trajectory);
         self.progress = MissionProgress {
@@ -161,6 +164,8 @@ pub struct GcsEdge {
     signing_logged: (u64, MonoTime),
     next_tlog_flush: MonoTime,
     persistence: Option<Persistence>,
+    /// Whether "first vehicle state" was said (commands that need a pose work from then on).
+    state_announced: bool,
 }
 
 impl GcsEdge {
@@ -204,6 +209,7 @@ impl GcsEdge {
             signing_logged: (0, now),
             next_tlog_flush: now,
             persistence: None,
+            state_announced: false,
         })
     }
 
@@ -317,6 +323,17 @@ impl GcsEdge {
     }
 
     fn refresh(&mut self, side: &VehicleSide) {
+        if !self.state_announced {
+            if let Some(state) = side.latest_state() {
+                // Until now MISSION_START is TEMPORARILY_REJECTED (no pose to start from):
+                // scripts and test rigs wait for this line (or for LOCAL_POSITION_NED).
+                eprintln!(
+                    "gcs link: first vehicle state at t = {:.3} s",
+                    state.time_s()
+                );
+                self.state_announced = true;
+            }
+        }
         self.runner.observe(side);
         let status = side.status();
         let step = side.latest_step();

@@ -384,6 +384,7 @@ pub fn run_realistic(
         duration_s: scenario.run.duration_s,
         metric_start_s: scenario.run.metric_start_s,
         quiet_window_s: scenario.run.quiet_window_s,
+        compare_with_paper: scenario.run.compare_with_paper,
     };
     let mut report = Report::new(&header, &recorder.metrics.summary(), steps, wall_time_s);
     report.realistic_loop = Some(loop_recorder.figures(control_rate_hz, &navigator.counters()));

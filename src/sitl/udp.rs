@@ -203,6 +203,24 @@ pub fn run_udp(
     run_udp_with_gcs(loaded, pacing, options, None, None)
 }
 
+/// Resolves on SIGTERM or Ctrl-C (never, where the handlers cannot be installed).
+async fn termination() -> &'static str {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        if let Ok(mut term) = signal(SignalKind::terminate()) {
+            return tokio::select! {
+                _ = term.recv() => "SIGTERM",
+                _ = tokio::signal::ctrl_c() => "SIGINT",
+            };
+        }
+    }
+    match tokio::signal::ctrl_c().await {
+        Ok(()) => "SIGINT",
+        Err(_) => std::future::pending().await,
+    }
+}
+
 /// [`run_udp`] with the service's GCS link on (`sitl --realtime --gcs-listen ...`): the vehicle
 /// then starts disarmed in MANUAL with no mission stored (or the one `state` kept), and waits
 /// for a ground station.
@@ -262,6 +280,7 @@ pub fn run_udp_with_links(
 
     let runtime = crate::runtime::current_thread().map_err(transport("tokio runtime"))?;
     let started = Instant::now();
+    let mut stopped_by: Option<&'static str> = None;
     let service = runtime.block_on(async {
         let localhost = SocketAddr::from(([127, 0, 0, 1], 0));
         let sim_socket = UdpSocket::bind(localhost)
@@ -343,9 +362,18 @@ pub fn run_udp_with_links(
         let mut service_side = ServiceSide(Rc::clone(&pairing));
         let runtime_options = RuntimeOptions::default();
         let sim = async {
-            run_endpoint(&sim_socket, &mut core, &mut plant_side, &mut sim_shutdown)
-                .instrument(tracing::info_span!("sim", local = %plant))
-                .await;
+            let endpoint = run_endpoint(&sim_socket, &mut core, &mut plant_side, &mut sim_shutdown)
+                .instrument(tracing::info_span!("sim", local = %plant));
+            if pacing == UdpPacing::Lockstep {
+                endpoint.await;
+            } else {
+                // A real-time run may be stopped (SIGTERM, Ctrl-C): the plant stops there and
+                // the report covers the flight so far.
+                tokio::select! {
+                    () = endpoint => {}
+                    by = termination() => stopped_by = Some(by),
+                }
+            }
             let _ = stop_service.send(true);
         };
         let service = run_service(
@@ -383,9 +411,15 @@ pub fn run_udp_with_links(
         duration_s: scenario.run.duration_s,
         metric_start_s: scenario.run.metric_start_s,
         quiet_window_s: scenario.run.quiet_window_s,
+        compare_with_paper: scenario.run.compare_with_paper,
     };
     let recorder = pairing.recorder;
-    let report = Report::new(&header, &recorder.metrics.summary(), steps, wall_time_s);
+    let summary = recorder.metrics.summary();
+    let mut report = Report::new(&header, &summary, steps, wall_time_s);
+    if let Some(by) = stopped_by {
+        tracing::warn!("run cut short by {by} at t = {:.1} s", summary.last_time_s);
+        report = report.cut_short(by, summary.last_time_s);
+    }
     Ok(UdpRunOutcome {
         run: RunOutcome {
             report,

@@ -2,18 +2,22 @@
 //! command id, addressed to the requester, and sent to the requester only.
 //!
 //! DO_SET_MODE never arms or disarms: MAVSDK's p1 carries its stale idea of the armed bit.
+//! How a mode request is read is in [`super::modes`]; a request that names no mode of ours is
+//! DENIED with a STATUSTEXT that names the request and our modes.
+//!
+//! MISSION_START while the mission is being flown restarts it from `param1` (default 0), joined
+//! from the vehicle's current position *and velocity* (see `Trajectory::build_from_motion`), so
+//! the vehicle does not brake to a standstill first.
 
 use std::net::SocketAddr;
 use std::time::Duration;
 
 use crate::clock::MonoTime;
 
-use auvpilot_dialect::auvpilot::{
-    MavCmd, MavModeFlag, MavResult, MavSeverity, MESSAGE_INTERVAL_DATA,
-};
+use auvpilot_dialect::auvpilot::{MavCmd, MavResult, MavSeverity, MESSAGE_INTERVAL_DATA};
 use auvpilot_dialect::codec::MavMessage;
 
-use super::modes::FlightMode;
+use super::modes::{self, FlightMode};
 use super::telemetry::{IntervalSetting, Stream};
 use super::wire::RawCommand;
 use super::{Datagrams, Gcs, Outbox, Refusal, VehicleControl};
@@ -21,6 +25,8 @@ use super::{Datagrams, Gcs, Outbox, Refusal, VehicleControl};
 // The commands we answer, as the raw u16 a command frame carries (commands the dialect's
 // `MavCmd` does not know must still be acknowledged, so matching happens on the number).
 pub const CMD_DO_SET_MODE: u16 = MavCmd::MAV_CMD_DO_SET_MODE as u16;
+pub const CMD_DO_SET_STANDARD_MODE: u16 = MavCmd::MAV_CMD_DO_SET_STANDARD_MODE as u16;
+pub const CMD_GET_HOME_POSITION: u16 = MavCmd::MAV_CMD_GET_HOME_POSITION as u16;
 pub const CMD_DO_SET_MISSION_CURRENT: u16 = MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT as u16;
 pub const CMD_MISSION_START: u16 = MavCmd::MAV_CMD_MISSION_START as u16;
 pub const CMD_COMPONENT_ARM_DISARM: u16 = MavCmd::MAV_CMD_COMPONENT_ARM_DISARM as u16;
@@ -30,12 +36,7 @@ pub const CMD_REQUEST_MESSAGE: u16 = MavCmd::MAV_CMD_REQUEST_MESSAGE as u16;
 pub const CMD_REQUEST_AUTOPILOT_CAPABILITIES: u16 =
     MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES as u16;
 
-const CUSTOM_MODE_ENABLED: u8 = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits();
-
 impl Gcs {
-    /// Answers one command: its handler decides, then the one COMMAND_ACK (with the same
-    /// `command`) goes out, the handler's reply after it, and a STATUSTEXT with the reason of a
-    /// refusal.
     pub(super) fn on_command(
         &mut self,
         command: &RawCommand,
@@ -45,9 +46,128 @@ impl Gcs {
         vehicle: &mut dyn VehicleControl,
         datagrams: &mut Datagrams,
     ) {
-        let outcome = self.dispatch(command, from, now, vehicle, datagrams);
+        let p = command.params;
+        // The replies that follow the ACK, if any.
+        let mut replies: Vec<MavMessage> = Vec::new();
+        let outcome: Result<(), Refusal> = match command.command {
+            CMD_COMPONENT_ARM_DISARM => if p[0] == 1.0 {
+                vehicle.set_armed(true)
+            } else if p[0] == 0.0 {
+                vehicle.set_armed(false)
+            } else {
+                Err(Refusal::denied(format!(
+                    "ARM_DISARM: param1 = {}: must be 0 or 1",
+                    p[0]
+                )))
+            }
+            .map(|()| {
+                self.snapshot.armed = p[0] == 1.0;
+            }),
+            CMD_DO_SET_MODE => match modes::from_do_set_mode(p[0], p[1], p[2]) {
+                Ok(mode) => self.switch_mode(mode, vehicle, datagrams),
+                Err(reason) => Err(Refusal::denied(reason)),
+            },
+            CMD_DO_SET_STANDARD_MODE => {
+                let mode = (p[0].is_finite() && (0.0..=255.0).contains(&p[0]))
+                    .then(|| FlightMode::from_standard_mode(p[0] as u8))
+                    .flatten();
+                match mode {
+                    Some(mode) => self.switch_mode(mode, vehicle, datagrams),
+                    None => Err(Refusal::denied(format!(
+                        "DO_SET_STANDARD_MODE {}: not a standard mode of ours (MISSION 6)",
+                        p[0]
+                    ))),
+                }
+            }
+            CMD_GET_HOME_POSITION => {
+                replies.push(self.home_position());
+                Ok(())
+            }
+            CMD_MISSION_START => {
+                let len = self.mission.mission().len();
+                if len == 0 {
+                    Err(Refusal::denied("mission start refused: no mission stored"))
+                } else {
+                    let first = p[0];
+                    let seq =
+                        if first.is_finite() && first >= 0.0 && (first as u32) < u32::from(len) {
+                            first as u16
+                        } else {
+                            0
+                        };
+                    let was = self.snapshot.mode;
+                    vehicle.start_mission(seq).map(|()| {
+                        self.snapshot.mode = FlightMode::Mission;
+                        self.resume_seq = seq;
+                        if was != FlightMode::Mission {
+                            self.mode_changed(datagrams);
+                        }
+                    })
+                }
+            }
+            CMD_DO_SET_MISSION_CURRENT => {
+                let len = self.mission.mission().len();
+                let seq = p[0];
+                if seq.is_finite() && seq >= 0.0 && (seq as u32) < u32::from(len) {
+                    if let Some(event) = self.mission.on_set_current(seq as u16) {
+                        self.on_mission_event(event, vehicle, datagrams);
+                    }
+                    Ok(())
+                } else {
+                    Err(Refusal::denied(format!(
+                        "DO_SET_MISSION_CURRENT {seq}: the mission has {len} items"
+                    )))
+                }
+            }
+            CMD_SET_MESSAGE_INTERVAL => self.set_message_interval(p[0], p[1], from, now),
+            CMD_GET_MESSAGE_INTERVAL => {
+                let id = p[0] as u32;
+                match Stream::from_message_id(id) {
+                    Some(stream) => {
+                        let rates = &self.tunables.telemetry;
+                        let interval = self
+                            .peers
+                            .get_mut(from)
+                            .and_then(|peer| peer.schedule.interval(stream, rates));
+                        replies.push(MavMessage::MESSAGE_INTERVAL(MESSAGE_INTERVAL_DATA {
+                            interval_us: interval.map_or(-1, |d| d.as_micros() as i32),
+                            message_id: id as u16,
+                        }));
+                        Ok(())
+                    }
+                    None => Err(Refusal::denied(format!(
+                        "GET_MESSAGE_INTERVAL: message {id} is not streamed"
+                    ))),
+                }
+            }
+            CMD_REQUEST_MESSAGE => {
+                let id = p[0];
+                let messages = if id.is_finite() && id >= 0.0 {
+                    self.requested_messages(id as u32, p[1])
+                } else {
+                    Vec::new()
+                };
+                if messages.is_empty() {
+                    Err(Refusal {
+                        result: MavResult::MAV_RESULT_UNSUPPORTED,
+                        reason: String::new(),
+                    })
+                } else {
+                    replies = messages;
+                    Ok(())
+                }
+            }
+            CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
+                replies.push(self.autopilot_version());
+                Ok(())
+            }
+            _ => Err(Refusal {
+                result: MavResult::MAV_RESULT_UNSUPPORTED,
+                reason: String::new(),
+            }),
+        };
         let result = match &outcome {
-            Ok(_) => MavResult::MAV_RESULT_ACCEPTED,
+            Ok(()) => MavResult::MAV_RESULT_ACCEPTED,
             Err(refusal) => refusal.result,
         };
         {
@@ -56,7 +176,7 @@ impl Gcs {
                 datagrams,
             };
             out.command_ack(from, command.command, result, target);
-            if let Ok(Some(reply)) = &outcome {
+            for reply in &replies {
                 out.send(from, reply);
             }
         }
@@ -71,150 +191,20 @@ impl Gcs {
         }
     }
 
-    /// One handler per command; each returns the message to send after the ACK, if any.
-    fn dispatch(
+    /// Enters `mode` (MISSION resumes the stored mission) and tells every ground station.
+    pub(super) fn switch_mode(
         &mut self,
-        command: &RawCommand,
-        from: SocketAddr,
-        now: MonoTime,
-        vehicle: &mut dyn VehicleControl,
-        datagrams: &mut Datagrams,
-    ) -> Result<Option<MavMessage>, Refusal> {
-        let p = command.params;
-        match command.command {
-            CMD_COMPONENT_ARM_DISARM => self.on_arm_disarm(p[0], vehicle).map(|()| None),
-            CMD_DO_SET_MODE => self.on_set_mode(p, vehicle).map(|()| None),
-            CMD_MISSION_START => self.on_mission_start(p[0], vehicle).map(|()| None),
-            CMD_DO_SET_MISSION_CURRENT => self
-                .on_set_mission_current(p[0], vehicle, datagrams)
-                .map(|()| None),
-            CMD_SET_MESSAGE_INTERVAL => self
-                .set_message_interval(p[0], p[1], from, now)
-                .map(|()| None),
-            CMD_GET_MESSAGE_INTERVAL => self.on_get_message_interval(p[0], from).map(Some),
-            CMD_REQUEST_MESSAGE => self.on_request_message(p[0]).map(Some),
-            CMD_REQUEST_AUTOPILOT_CAPABILITIES => Ok(Some(self.autopilot_version())),
-            _ => Err(Refusal {
-                result: MavResult::MAV_RESULT_UNSUPPORTED,
-                reason: String::new(),
-            }),
-        }
-    }
-
-    /// COMPONENT_ARM_DISARM: param 1 is 1 (arm) or 0 (disarm).
-    fn on_arm_disarm(&mut self, arm: f32, vehicle: &mut dyn VehicleControl) -> Result<(), Refusal> {
-        if arm == 1.0 {
-            vehicle.set_armed(true)
-        } else if arm == 0.0 {
-            vehicle.set_armed(false)
-        } else {
-            Err(Refusal::denied(format!(
-                "ARM_DISARM: param1 = {arm}: must be 0 or 1"
-            )))
-        }
-        .map(|()| {
-            self.snapshot.armed = arm == 1.0;
-        })
-    }
-
-    /// DO_SET_MODE by PX4 custom mode (param 2 main mode, param 3 sub mode); never arms.
-    fn on_set_mode(
-        &mut self,
-        p: [f32; 7],
-        vehicle: &mut dyn VehicleControl,
-    ) -> Result<(), Refusal> {
-        let base_mode = p[0] as u8;
-        let mode = if base_mode & CUSTOM_MODE_ENABLED != 0 {
-            FlightMode::from_px4(p[1] as u8, p[2] as u8)
-        } else {
-            None
-        };
-        match mode {
-            Some(mode) => self.enter_mode(mode, vehicle).map(|()| {
-                self.snapshot.mode = mode;
-            }),
-            None => Err(Refusal {
-                result: MavResult::MAV_RESULT_UNSUPPORTED,
-                reason: format!(
-                    "DO_SET_MODE {} {} {}: not a mode of ours (MANUAL 1, HOLD 4/3, MISSION 4/4)",
-                    p[0], p[1], p[2]
-                ),
-            }),
-        }
-    }
-
-    /// MISSION_START from item `first` (param 1; out of range: from the first item).
-    fn on_mission_start(
-        &mut self,
-        first: f32,
-        vehicle: &mut dyn VehicleControl,
-    ) -> Result<(), Refusal> {
-        let len = self.mission.mission().len();
-        if len == 0 {
-            return Err(Refusal::denied("mission start refused: no mission stored"));
-        }
-        let seq = if first.is_finite() && first >= 0.0 && (first as u32) < u32::from(len) {
-            first as u16
-        } else {
-            0
-        };
-        vehicle.start_mission(seq).map(|()| {
-            self.snapshot.mode = FlightMode::Mission;
-            self.resume_seq = seq;
-        })
-    }
-
-    /// DO_SET_MISSION_CURRENT: continue the mission from item `seq` (param 1).
-    fn on_set_mission_current(
-        &mut self,
-        seq: f32,
+        mode: FlightMode,
         vehicle: &mut dyn VehicleControl,
         datagrams: &mut Datagrams,
     ) -> Result<(), Refusal> {
-        let len = self.mission.mission().len();
-        if !(seq.is_finite() && seq >= 0.0 && (seq as u32) < u32::from(len)) {
-            return Err(Refusal::denied(format!(
-                "DO_SET_MISSION_CURRENT {seq}: the mission has {len} items"
-            )));
-        }
-        if let Some(event) = self.mission.on_set_current(seq as u16) {
-            self.on_mission_event(event, vehicle, datagrams);
+        let was = self.snapshot.mode;
+        self.enter_mode(mode, vehicle)?;
+        self.snapshot.mode = mode;
+        if was != mode {
+            self.mode_changed(datagrams);
         }
         Ok(())
-    }
-
-    /// GET_MESSAGE_INTERVAL: the peer's interval of one stream, as MESSAGE_INTERVAL.
-    fn on_get_message_interval(
-        &mut self,
-        message_id: f32,
-        from: SocketAddr,
-    ) -> Result<MavMessage, Refusal> {
-        let id = message_id as u32;
-        let Some(stream) = Stream::from_message_id(id) else {
-            return Err(Refusal::denied(format!(
-                "GET_MESSAGE_INTERVAL: message {id} is not streamed"
-            )));
-        };
-        let rates = &self.tunables.telemetry;
-        let interval = self
-            .peers
-            .get_mut(from)
-            .and_then(|peer| peer.schedule.interval(stream, rates));
-        Ok(MavMessage::MESSAGE_INTERVAL(MESSAGE_INTERVAL_DATA {
-            interval_us: interval.map_or(-1, |d| d.as_micros() as i32),
-            message_id: id as u16,
-        }))
-    }
-
-    /// REQUEST_MESSAGE: the message of id param 1, if we can produce it.
-    fn on_request_message(&mut self, message_id: f32) -> Result<MavMessage, Refusal> {
-        (message_id.is_finite() && message_id >= 0.0)
-            .then(|| self.requested_message(message_id as u32))
-            .flatten()
-            .ok_or(Refusal {
-                result: MavResult::MAV_RESULT_UNSUPPORTED,
-                reason: String::new(),
-            })
     }
 
     fn set_message_interval(

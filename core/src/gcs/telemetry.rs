@@ -10,8 +10,9 @@ use std::time::Duration;
 use crate::clock::MonoTime;
 
 use auvpilot_dialect::auvpilot::{
-    ATTITUDE_DATA, AUV_CONTROLLER_STATE_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
-    MISSION_CURRENT_DATA, SYS_STATUS_DATA,
+    ATTITUDE_DATA, AUV_CONTROLLER_STATE_DATA, CURRENT_MODE_DATA, GLOBAL_POSITION_INT_DATA,
+    HEARTBEAT_DATA, HOME_POSITION_DATA, LOCAL_POSITION_NED_DATA, MISSION_CURRENT_DATA,
+    SYS_STATUS_DATA,
 };
 use mavlink_core::MessageData;
 use serde::{Deserialize, Serialize};
@@ -31,16 +32,25 @@ pub enum Stream {
     MissionCurrent,
     SysStatus,
     ControllerState,
+    /// Only with a geographic origin; at the local position's rate.
+    GlobalPositionInt,
+    /// 0.5 Hz (a map's home marker; MAVProxy asks for it every 2 s until it has one).
+    HomePosition,
+    /// 0.5 Hz, as the standard-modes protocol asks (and on every change).
+    CurrentMode,
 }
 
 impl Stream {
-    pub const ALL: [Stream; 6] = [
+    pub const ALL: [Stream; 9] = [
         Stream::Heartbeat,
         Stream::LocalPositionNed,
         Stream::Attitude,
         Stream::MissionCurrent,
         Stream::SysStatus,
         Stream::ControllerState,
+        Stream::GlobalPositionInt,
+        Stream::HomePosition,
+        Stream::CurrentMode,
     ];
 
     pub fn message_id(self) -> u32 {
@@ -50,6 +60,9 @@ impl Stream {
             Stream::Attitude => ATTITUDE_DATA::ID,
             Stream::LocalPositionNed => LOCAL_POSITION_NED_DATA::ID,
             Stream::MissionCurrent => MISSION_CURRENT_DATA::ID,
+            Stream::GlobalPositionInt => GLOBAL_POSITION_INT_DATA::ID,
+            Stream::HomePosition => HOME_POSITION_DATA::ID,
+            Stream::CurrentMode => CURRENT_MODE_DATA::ID,
             Stream::ControllerState => AUV_CONTROLLER_STATE_DATA::ID,
         }
     }
@@ -111,7 +124,8 @@ impl TelemetryRates {
     pub fn interval(&self, stream: Stream) -> Option<Duration> {
         let hz = match stream {
             Stream::Heartbeat => 1.0,
-            Stream::LocalPositionNed => self.local_position_hz,
+            Stream::HomePosition | Stream::CurrentMode => 0.5,
+            Stream::LocalPositionNed | Stream::GlobalPositionInt => self.local_position_hz,
             Stream::Attitude => self.attitude_hz,
             Stream::MissionCurrent => self.mission_current_hz,
             Stream::SysStatus => self.sys_status_hz,

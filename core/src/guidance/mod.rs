@@ -385,6 +385,13 @@ impl Builder<'_> {
     }
 }
 
+/// How close to the first item's start a moving vehicle must be to enter it at speed.
+pub const MOTION_CAPTURE_M: f64 = 1.0;
+/// How well its heading must already match the item's (30 degrees).
+pub const MOTION_CAPTURE_RAD: f64 = std::f64::consts::FRAC_PI_6;
+/// Below this forward speed a restart is flown from rest.
+pub const MOTION_MIN_SPEED_M_S: f64 = 0.05;
+
 impl Trajectory {
     /// Builds the trajectory of `items`, starting at `start_time_s`. With `transit_from`, it
     /// first goes from that pose (turn, line, turn) to the start of the first item; without it
@@ -394,6 +401,47 @@ impl Trajectory {
         config: &GuidanceConfig,
         start_time_s: f64,
         transit_from: Option<Vector3<f64>>,
+    ) -> Trajectory {
+        Self::build_at_rate(items, config, start_time_s, transit_from, 0.0)
+    }
+
+    /// As [`Trajectory::build`] from `pose`, for a vehicle already moving with
+    /// `velocity_ned_m_s` (north, east) (a mission restarted while it is being flown). When the
+    /// first item starts where the vehicle is (within [`MOTION_CAPTURE_M`], heading within
+    /// [`MOTION_CAPTURE_RAD`]), it is entered at the vehicle's speed along it (capped at the
+    /// item's), not from rest: no braking to a standstill and accelerating again. Otherwise
+    /// the transit is flown as usual (the join still starts from the vehicle's velocity).
+    pub fn build_from_motion(
+        items: &[MissionItem],
+        config: &GuidanceConfig,
+        start_time_s: f64,
+        pose: Vector3<f64>,
+        velocity_ned_m_s: [f64; 2],
+    ) -> Trajectory {
+        let here = [pose[0], pose[1]];
+        let along = Self::item_start(items, Some(here)).and_then(|(start, heading)| {
+            let distance = (start[0] - here[0]).hypot(start[1] - here[1]);
+            let turn = crate::maths::wrap_angle_rad(heading - pose[2]).abs();
+            let (sin, cos) = heading.sin_cos();
+            let speed_along = velocity_ned_m_s[0] * cos + velocity_ned_m_s[1] * sin;
+            (distance <= MOTION_CAPTURE_M && turn <= MOTION_CAPTURE_RAD).then_some(speed_along)
+        });
+        match along {
+            Some(speed) if speed > MOTION_MIN_SPEED_M_S => {
+                Self::build_at_rate(items, config, start_time_s, Some(pose), speed)
+            }
+            _ => Self::build(items, config, start_time_s, Some(pose)),
+        }
+    }
+
+    /// `build`, optionally (`start_rate > 0`, with `transit_from`) entering the first item at
+    /// that path rate from the transit pose, without the transit.
+    fn build_at_rate(
+        items: &[MissionItem],
+        config: &GuidanceConfig,
+        start_time_s: f64,
+        transit_from: Option<Vector3<f64>>,
+        start_rate: f64,
     ) -> Trajectory {
         let mut speed = config.speed_m_s;
         let (position, heading) = match transit_from {
@@ -408,7 +456,9 @@ impl Trajectory {
             heading_rad: heading,
             rate: 0.0,
         };
-        if transit_from.is_some() {
+        if transit_from.is_some() && start_rate > 0.0 {
+            builder.rate = start_rate;
+        } else if transit_from.is_some() {
             if let Some((start, start_heading)) = Self::item_start(items, Some(position)) {
                 builder.line_to(start, speed, 0.0, None);
                 builder.turn_to(start_heading, None);
@@ -617,6 +667,50 @@ mod tests {
             assert!((r.eta_ddot[1] + 0.01 * cos).abs() < 1e-9);
             assert!((r.eta_dot[2] + 0.01).abs() < 1e-12);
         }
+    }
+
+    /// MISSION_START while flying the circle: the restart enters the circle at the vehicle's
+    /// speed (no stop), with smooth derivatives; from off the circle, or at rest, it transits
+    /// from rest as before.
+    #[test]
+    fn restart_on_the_item_keeps_the_speed() {
+        let items = [
+            MissionItem::ChangeSpeed { speed_m_s: 1.0 },
+            MissionItem::Circle {
+                center_m: [0.0, 0.0],
+                radius_m: 100.0,
+                direction: Direction::CounterClockwise,
+                start_phase_deg: None,
+                turns: 0.5,
+            },
+        ];
+        let config = GuidanceConfig::default();
+        // On the circle at phase 30 deg, heading along it (counter-clockwise: phase - 90 deg).
+        let phase = 30f64.to_radians();
+        let pose = Vector3::new(
+            100.0 * phase.cos(),
+            100.0 * phase.sin(),
+            phase - std::f64::consts::FRAC_PI_2,
+        );
+        let along = [0.85 * pose[2].cos(), 0.85 * pose[2].sin()];
+        let moving = Trajectory::build_from_motion(&items, &config, 50.0, pose, along);
+        let speed = |t: &Trajectory, at: f64| {
+            let r = t.sample(at).reference;
+            r.eta_dot[0].hypot(r.eta_dot[1])
+        };
+        assert!((speed(&moving, 50.0) - 0.85).abs() < 1e-6);
+        for step in 0..200 {
+            let at = 50.0 + f64::from(step) * 0.1;
+            assert!(speed(&moving, at) >= 0.85 - 1e-6, "slows at {at}");
+        }
+        assert!((moving.sample(50.0).reference.eta - pose).norm() < 1e-6);
+        check_derivatives(&moving);
+        // At rest, or 10 m off the circle: the usual transit from rest.
+        let rest = Trajectory::build_from_motion(&items, &config, 50.0, pose, [0.0, 0.0]);
+        assert!(speed(&rest, 50.0) < 1e-9);
+        let off = Vector3::new(110.0 * phase.cos(), 110.0 * phase.sin(), pose[2]);
+        let transit = Trajectory::build_from_motion(&items, &config, 50.0, off, along);
+        assert!(speed(&transit, 50.0) < 1e-9);
     }
 
     /// Velocities and accelerations are the derivatives of the pose, and heading never jumps.
