@@ -2,6 +2,7 @@
 //! horizontal plane with the dual-layer adaptive sliding-mode controller of Zendehdel, Sadati &
 //! Ranjbar (2019), and with the improvements of `shared/spec/beyond.md`.
 
+pub mod ardusub;
 pub mod campaign;
 pub mod clock;
 pub mod config;

@@ -9,6 +9,8 @@ use anyhow::Context;
 use clap::Args;
 use nalgebra::Vector3;
 
+use auvpilot::ardusub::standin::{run_standin, StandInConfig, StandInCore};
+use auvpilot::ardusub::SubMode;
 use auvpilot::config::Scenario;
 use auvpilot::service::shutdown_signal;
 use auvpilot_sim::endpoint::{run_endpoint, EndpointConfig, Pacing, SimCore};
@@ -44,6 +46,47 @@ pub struct SimArgs {
     /// A new autopilot address takes the link over once the peer is silent this long (s).
     #[arg(long, default_value_t = 1.0)]
     pub peer_timeout: f64,
+    /// What the endpoint speaks: `hil` (HIL_ACTUATOR_CONTROLS, lockstep or real time) or
+    /// `ardusub` (a stand-in for ArduSub on a BlueROV2: pilot input, real time).
+    #[arg(long, default_value = "hil", value_parser = ["hil", "ardusub"])]
+    pub personality: String,
+    #[command(flatten)]
+    pub ardusub: ArduSubArgs,
+}
+
+/// Options of the ArduSub personality.
+#[derive(Debug, Args)]
+pub struct ArduSubArgs {
+    /// SYSID_THISMAV.
+    #[arg(long, default_value_t = 1)]
+    pub system_id: u8,
+    /// SYSID_MYGCS: the only system id whose MANUAL_CONTROL is taken.
+    #[arg(long, default_value_t = 255)]
+    pub gcs_system_id: u8,
+    /// JS_GAIN_DEFAULT.
+    #[arg(long, default_value_t = 0.5)]
+    pub joystick_gain: f64,
+    /// FS_PILOT_TIMEOUT (s).
+    #[arg(long, default_value_t = 3.0)]
+    pub pilot_timeout: f64,
+    /// Refuse to arm with this PreArm reason.
+    #[arg(long, value_name = "REASON")]
+    pub refuse_arm: Option<String>,
+    /// Refuse to enter this mode (e.g. MANUAL); repeatable.
+    #[arg(long, value_name = "MODE")]
+    pub refuse_mode: Vec<String>,
+    /// Answer SET_MESSAGE_INTERVAL with UNSUPPORTED.
+    #[arg(long)]
+    pub refuse_message_interval: bool,
+    /// Drop every MANUAL_CONTROL from this simulation time (s) on.
+    #[arg(long, value_name = "SECONDS")]
+    pub pilot_input_lost_at: Option<f64>,
+    /// Stop ATTITUDE and LOCAL_POSITION_NED from this simulation time (s) on.
+    #[arg(long, value_name = "SECONDS")]
+    pub streams_stop_at: Option<f64>,
+    /// Write the true track (t, north, east, yaw at 10 Hz) as CSV here on exit.
+    #[arg(long, value_name = "FILE")]
+    pub trace: Option<PathBuf>,
 }
 
 struct PlantSetup {
@@ -52,6 +95,7 @@ struct PlantSetup {
     initial: PlantState,
     dt_s: f64,
     name: String,
+    sensors: auvpilot_sim::sensors::SensorsConfig,
 }
 
 /// A vehicle file has `mass_kg` at its top level; anything else is read as a scenario.
@@ -72,6 +116,7 @@ fn plant_setup(path: &Path) -> anyhow::Result<PlantSetup> {
                 nu_body: Vector3::zeros(),
             },
             dt_s: 0.001,
+            sensors: Default::default(),
         });
     }
     let loaded = Scenario::load(path, &[])?;
@@ -85,6 +130,7 @@ fn plant_setup(path: &Path) -> anyhow::Result<PlantSetup> {
             nu_body: Vector3::from(scenario.initial.nu),
         },
         dt_s: scenario.run.dt_s,
+        sensors: scenario.sensors.clone(),
     })
 }
 
@@ -107,7 +153,16 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         Some(duration) => anyhow::bail!("--duration {duration}: must be > 0"),
         None => None,
     };
-    let simulator = Simulator::new(&setup.vehicle, setup.environment, setup.initial, dt_s)?;
+    let seed = setup.environment.seed;
+    let simulator = Simulator::new(
+        &setup.vehicle,
+        setup.environment.clone(),
+        setup.initial,
+        dt_s,
+    )?;
+    if args.personality == "ardusub" {
+        return run_ardusub(&args, &setup, simulator, seed);
+    }
     let pacing = if args.realtime {
         Pacing::Realtime {
             speedup: args.speedup,
@@ -160,4 +215,76 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         );
         anyhow::Ok(())
     })
+}
+
+/// `--personality ardusub`: the stand-in in real time (`--speedup` times faster).
+fn run_ardusub(
+    args: &SimArgs,
+    setup: &PlantSetup,
+    simulator: Simulator,
+    seed: u64,
+) -> anyhow::Result<()> {
+    let options = &args.ardusub;
+    let mut refuse_modes = Vec::new();
+    for name in &options.refuse_mode {
+        refuse_modes.push(
+            SubMode::from_name(name)
+                .with_context(|| format!("--refuse-mode {name}: not an ArduSub mode"))?,
+        );
+    }
+    if !(options.pilot_timeout.is_finite() && options.pilot_timeout > 0.0) {
+        anyhow::bail!("--pilot-timeout {}: must be > 0", options.pilot_timeout);
+    }
+    let config = StandInConfig {
+        system_id: options.system_id,
+        gcs_system_id: options.gcs_system_id,
+        joystick_gain: options.joystick_gain,
+        pilot_timeout_s: options.pilot_timeout,
+        speedup: args.speedup,
+        refuse_arm: options.refuse_arm.clone(),
+        refuse_modes,
+        refuse_message_interval: options.refuse_message_interval,
+        pilot_input_lost_at_s: options.pilot_input_lost_at,
+        streams_stop_at_s: options.streams_stop_at,
+        ..StandInConfig::default()
+    };
+    let mut core = StandInCore::new(simulator, &setup.vehicle, &setup.sensors, seed, config)
+        .map_err(|error| anyhow::anyhow!(error))?;
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    runtime.block_on(async {
+        let socket = tokio::net::UdpSocket::bind(args.listen)
+            .await
+            .with_context(|| format!("binding {}", args.listen))?;
+        let local = socket.local_addr()?;
+        let signals = shutdown_signal()?;
+        let (stop, mut shutdown) = tokio::sync::watch::channel(false);
+        tokio::spawn(async move {
+            signals.await;
+            let _ = stop.send(true);
+        });
+        {
+            let mut stdout = std::io::stdout().lock();
+            writeln!(stdout, "listening on {local}")?;
+            stdout.flush()?;
+        }
+        tracing::info!(
+            plant = %setup.name,
+            vehicle = %setup.vehicle.name,
+            speedup = args.speedup,
+            "ardusub stand-in ready"
+        );
+        run_standin(&socket, &mut core, &mut shutdown).await;
+        anyhow::Ok(())
+    })?;
+    tracing::info!("ardusub stats: {}", core.summary());
+    if let Some(path) = &options.trace {
+        let mut text = String::from("t_s,north_m,east_m,yaw_rad\n");
+        for [t, north, east, yaw] in core.trace() {
+            text.push_str(&format!("{t:.3},{north:.6},{east:.6},{yaw:.6}\n"));
+        }
+        std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
 }

@@ -54,6 +54,7 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
+use crate::ardusub::{ArduSubConfig, Protocol};
 use crate::config::{deserialize_table, ConfigError, LoadedScenario, MissionConfig, Scenario};
 use crate::control::ControllerConfig;
 use crate::guidance::GuidanceConfig;
@@ -97,6 +98,10 @@ pub struct VehicleLinkConfig {
     /// A status line in the log every so often (0 = none).
     pub status_interval_s: f64,
     pub limits: StateLimits,
+    /// `"hil"` (HIL_ACTUATOR_CONTROLS) or `"ardusub"` (MANUAL_CONTROL to ArduSub).
+    pub protocol: Protocol,
+    /// `[vehicle_link.ardusub]`: the ArduSub session (with `protocol = "ardusub"`).
+    pub ardusub: ArduSubConfig,
 }
 
 impl Default for VehicleLinkConfig {
@@ -108,6 +113,8 @@ impl Default for VehicleLinkConfig {
             heartbeat_interval_s: 1.0,
             status_interval_s: 1.0,
             limits: StateLimits::default(),
+            protocol: Protocol::Hil,
+            ardusub: ArduSubConfig::default(),
         }
     }
 }
@@ -138,6 +145,8 @@ pub struct LinkSettings {
     pub heartbeat_interval: Duration,
     pub status_interval: Option<Duration>,
     pub limits: StateLimits,
+    pub protocol: Protocol,
+    pub ardusub: ArduSubConfig,
 }
 
 impl LinkSettings {
@@ -151,6 +160,8 @@ impl LinkSettings {
             heartbeat_interval: Duration::from_secs_f64(defaults.heartbeat_interval_s),
             status_interval: None,
             limits: defaults.limits,
+            protocol: Protocol::Hil,
+            ardusub: ArduSubConfig::default(),
         }
     }
 }
@@ -290,6 +301,7 @@ impl VehicleLinkConfig {
             Some(positive("status_interval_s", self.status_interval_s)?)
         };
         self.limits.validate("vehicle_link.limits")?;
+        self.ardusub.validate("vehicle_link.ardusub")?;
         let plant = resolve_address("vehicle_link.plant", &self.plant)?;
         if plant.ip().is_unspecified() || plant.port() == 0 {
             return Err(format!(
@@ -305,6 +317,8 @@ impl VehicleLinkConfig {
             heartbeat_interval,
             status_interval,
             limits: self.limits,
+            protocol: self.protocol,
+            ardusub: self.ardusub.clone(),
         })
     }
 }

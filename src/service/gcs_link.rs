@@ -240,6 +240,13 @@ impl GcsEdge {
         self.send(out);
     }
 
+    /// One STATUSTEXT to every ground station (the ArduSub session's reports).
+    pub fn statustext(&mut self, severity: MavSeverity, text: &str) {
+        let mut out = Datagrams::new();
+        self.gcs.statustext(severity, text, &mut out);
+        self.send(out);
+    }
+
     pub fn next_deadline(&self, now: MonoTime) -> MonoTime {
         self.gcs.next_deadline(now)
     }

@@ -20,7 +20,9 @@ use std::time::Duration;
 use tokio::net::UdpSocket;
 use tokio::sync::watch;
 
+use crate::ardusub::ArduSubSession;
 use crate::clock::{Clock, MonoTime, SystemClock};
+use auvpilot_dialect::auvpilot::MavSeverity;
 use crate::sitl::RunSetup;
 use crate::vehicle_link::LinkCounters;
 use config::{LinkSettings, LoadedServiceConfig};
@@ -84,6 +86,38 @@ pub fn vehicle_side_for(
     ))
 }
 
+/// The ArduSub session a loaded configuration asks for (`vehicle_link.protocol = "ardusub"`),
+/// with its joystick map from `[vehicle_link.ardusub]` or the vehicle file.
+pub fn ardusub_session_for(
+    loaded: &LoadedServiceConfig,
+    now: MonoTime,
+) -> Result<Option<ArduSubSession>, ServiceError> {
+    if loaded.link.protocol != crate::ardusub::Protocol::Ardusub {
+        return Ok(None);
+    }
+    let config = loaded.link.ardusub.clone();
+    let full_scale = match config.full_scale {
+        Some(scale) => scale,
+        None => crate::ardusub::FullScale::for_vehicle(&loaded.scenario.vehicle).map_err(|error| {
+            ServiceError::Setup(format!(
+                "vehicle_link.ardusub.full_scale: not given, and {error}"
+            ))
+        })?,
+    };
+    let map = crate::ardusub::JoystickMap {
+        gain: config.joystick_gain,
+        full_scale,
+    };
+    tracing::info!(
+        gain = map.gain,
+        surge_n = ?full_scale.surge_n,
+        sway_n = ?full_scale.sway_n,
+        yaw_nm = ?full_scale.yaw_nm,
+        "ardusub protocol: MANUAL_CONTROL full scale"
+    );
+    Ok(Some(ArduSubSession::new(config, map, loaded.link.plant, now)))
+}
+
 /// Runtime knobs of [`run_vehicle_link`].
 #[derive(Debug, Clone, Default)]
 pub struct RuntimeOptions {
@@ -110,12 +144,16 @@ pub async fn run_vehicle_link<C: Clock, O: StepObserver>(
     shutdown: &mut watch::Receiver<bool>,
     options: &RuntimeOptions,
 ) -> LinkReport {
-    run_service(socket, side, clock, observer, shutdown, options, None).await
+    run_service(socket, side, clock, observer, shutdown, options, None, None).await
 }
 
 /// [`run_vehicle_link`] with the GCS link on its own socket, in the same task: its datagrams
 /// and its timer are branches of the same `select!`, after the vehicle link's (which wins
 /// when both are ready), and telemetry is encoded only when the GCS timer fires.
+/// With `ardusub`, the vehicle link speaks to ArduSub ([`crate::ardusub`]): the vehicle side's
+/// HIL frames stay unsent and the session's own frames (heartbeat, commands, MANUAL_CONTROL) go
+/// out on its timer.
+#[allow(clippy::too_many_arguments)]
 pub async fn run_service<C: Clock, O: StepObserver>(
     socket: &UdpSocket,
     side: &mut VehicleSide,
@@ -124,6 +162,7 @@ pub async fn run_service<C: Clock, O: StepObserver>(
     shutdown: &mut watch::Receiver<bool>,
     options: &RuntimeOptions,
     mut gcs: Option<&mut gcs_link::GcsEdge>,
+    mut ardusub: Option<&mut ArduSubSession>,
 ) -> LinkReport {
     let span = tracing::info_span!("vehicle_link", plant = %side.plant());
     let _entered = span.enter();
@@ -139,6 +178,9 @@ pub async fn run_service<C: Clock, O: StepObserver>(
     tokio::pin!(sleep);
     let gcs_sleep = tokio::time::sleep(Duration::ZERO);
     tokio::pin!(gcs_sleep);
+    let ardusub_sleep = tokio::time::sleep(Duration::ZERO);
+    tokio::pin!(ardusub_sleep);
+    let hil = ardusub.is_none();
     loop {
         if *shutdown.borrow() {
             break;
@@ -154,7 +196,7 @@ pub async fn run_service<C: Clock, O: StepObserver>(
             () = &mut sleep => {
                 fired = true;
                 let now = clock.now();
-                if side.poll(now) {
+                if side.poll(now) && hil {
                     send(socket, side.reply(), plant, &mut send_errors).await;
                 }
                 forward_events(log.events(side), &mut gcs);
@@ -169,8 +211,14 @@ pub async fn run_service<C: Clock, O: StepObserver>(
                             observer.on_step(record);
                         }
                     }
-                    if handled.reply {
+                    if handled.reply && hil {
                         send(socket, side.reply(), plant, &mut send_errors).await;
+                    }
+                    if let Some(session) = ardusub.as_deref_mut() {
+                        session.on_datagram(&buffer[..len], source, received_at, side);
+                        flush_ardusub(socket, session, &mut send_errors, &mut gcs).await;
+                        let wait = session.next_deadline().saturating_since(clock.now());
+                        ardusub_sleep.as_mut().reset(tokio::time::Instant::now() + wait);
                     }
                     if handled.stepped {
                         control_steps += 1;
@@ -199,6 +247,14 @@ pub async fn run_service<C: Clock, O: StepObserver>(
                     gcs_sleep.as_mut().reset(tokio::time::Instant::now() + wait);
                 }
             }
+            () = &mut ardusub_sleep, if !hil => {
+                if let Some(session) = ardusub.as_deref_mut() {
+                    session.on_tick(clock.now(), side);
+                    flush_ardusub(socket, session, &mut send_errors, &mut gcs).await;
+                    let wait = session.next_deadline().saturating_since(clock.now());
+                    ardusub_sleep.as_mut().reset(tokio::time::Instant::now() + wait);
+                }
+            }
         }
         // Re-arm the timer when it fired or when its work moved earlier; the watchdog deadline
         // moves later with every state, which costs one spurious wake-up per timeout at most.
@@ -211,7 +267,13 @@ pub async fn run_service<C: Clock, O: StepObserver>(
     }
     // Thrusters to zero before anything else.
     let zero = side.shutdown().to_vec();
-    send(socket, &zero, plant, &mut send_errors).await;
+    match ardusub.as_deref_mut() {
+        None => send(socket, &zero, plant, &mut send_errors).await,
+        Some(session) => {
+            session.shutdown(side);
+            flush_ardusub(socket, session, &mut send_errors, &mut gcs).await;
+        }
+    }
     forward_events(log.events(side), &mut gcs);
     let report = LinkReport {
         counters: *side.counters(),
@@ -227,6 +289,29 @@ pub async fn run_service<C: Clock, O: StepObserver>(
 fn forward_events(events: Vec<VehicleEvent>, gcs: &mut Option<&mut gcs_link::GcsEdge>) {
     if let (false, Some(edge)) = (events.is_empty(), gcs.as_deref_mut()) {
         edge.on_events(&events);
+    }
+}
+
+/// Sends the ArduSub session's frames and hands its events to the log and the GCS link.
+async fn flush_ardusub(
+    socket: &UdpSocket,
+    session: &mut ArduSubSession,
+    errors: &mut u64,
+    gcs: &mut Option<&mut gcs_link::GcsEdge>,
+) {
+    let bytes = session.take_output();
+    if !bytes.is_empty() {
+        send(socket, &bytes, session.vehicle(), errors).await;
+    }
+    for event in session.take_events() {
+        if event.severity as u32 <= MavSeverity::MAV_SEVERITY_WARNING as u32 {
+            tracing::warn!("{}", event.text);
+        } else {
+            tracing::info!("{}", event.text);
+        }
+        if let Some(edge) = gcs.as_deref_mut() {
+            edge.statustext(event.severity, &event.text);
+        }
     }
 }
 
@@ -406,6 +491,7 @@ pub fn serve_with_gcs(
             "serving"
         );
         let options = RuntimeOptions::from_link(&loaded.link);
+        let mut session = ardusub_session_for(loaded, clock.now())?;
         Ok(run_service(
             &socket,
             &mut side,
@@ -414,6 +500,7 @@ pub fn serve_with_gcs(
             &mut shutdown,
             &options,
             gcs_edge.as_mut(),
+            session.as_mut(),
         )
         .await)
     })

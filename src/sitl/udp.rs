@@ -307,6 +307,7 @@ pub fn run_udp_with_gcs(
             &mut service_shutdown,
             &runtime_options,
             gcs_edge.as_mut(),
+            None,
         );
         let ((), report) = tokio::join!(sim, service);
         Ok::<LinkReport, SitlError>(report)

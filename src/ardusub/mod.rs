@@ -1,0 +1,221 @@
+//! Flying a vehicle through ArduSub: the service as a companion-computer autopilot.
+//!
+//! ArduSub takes no actuator commands from outside; it takes pilot input. With
+//! `vehicle_link.protocol = "ardusub"` the service:
+//!
+//! - reads ArduSub's ATTITUDE and LOCAL_POSITION_NED (each at its own rate and stamp) as its
+//!   state, exactly as from any plant that speaks common.xml;
+//! - turns the controller's wrench into MANUAL_CONTROL x (forward), y (lateral), r (yaw), with
+//!   z = 500 (neutral), through the inverse of ArduSub's joystick gain and Vectored mixing
+//!   ([`mixing`]), sent at a steady rate on the vehicle's time base whenever it is armed;
+//! - runs the session ([`session`]): heartbeat as an onboard controller, stream rates requested,
+//!   ArduSub kept armed in MANUAL while the service is armed (whatever the service's own mode:
+//!   HOLD and MISSION are computed here) and disarmed when it disarms, every change confirmed
+//!   from ArduSub's HEARTBEAT, refusals and ArduSub's own failsafes reported, never fought.
+//!
+//! [`standin`] is a test vehicle: the bundled plant behind an ArduSub personality
+//! (`auvpilot sim --personality ardusub`).
+
+pub mod mixing;
+pub mod session;
+pub mod standin;
+
+use serde::{Deserialize, Serialize};
+
+pub use mixing::{FullScale, JoystickMap};
+pub use session::{ArduSubSession, SessionEvent};
+
+/// ArduSub's custom modes (`ArduSub/mode.h`, `Mode::Number`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SubMode {
+    Stabilize = 0,
+    Acro = 1,
+    AltHold = 2,
+    Auto = 3,
+    Guided = 4,
+    Circle = 7,
+    Surface = 9,
+    PosHold = 16,
+    Manual = 19,
+}
+
+impl SubMode {
+    pub const ALL: [SubMode; 9] = [
+        SubMode::Stabilize,
+        SubMode::Acro,
+        SubMode::AltHold,
+        SubMode::Auto,
+        SubMode::Guided,
+        SubMode::Circle,
+        SubMode::Surface,
+        SubMode::PosHold,
+        SubMode::Manual,
+    ];
+
+    pub fn from_custom_mode(custom_mode: u32) -> Option<SubMode> {
+        Self::ALL
+            .into_iter()
+            .find(|mode| *mode as u32 == custom_mode)
+    }
+
+    pub fn from_name(name: &str) -> Option<SubMode> {
+        Self::ALL
+            .into_iter()
+            .find(|mode| mode.name().eq_ignore_ascii_case(name))
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            SubMode::Stabilize => "STABILIZE",
+            SubMode::Acro => "ACRO",
+            SubMode::AltHold => "ALT_HOLD",
+            SubMode::Auto => "AUTO",
+            SubMode::Guided => "GUIDED",
+            SubMode::Circle => "CIRCLE",
+            SubMode::Surface => "SURFACE",
+            SubMode::PosHold => "POSHOLD",
+            SubMode::Manual => "MANUAL",
+        }
+    }
+}
+
+/// Name of a custom mode as ArduSub numbers them (or the number).
+pub fn mode_name(custom_mode: u32) -> String {
+    SubMode::from_custom_mode(custom_mode)
+        .map_or_else(|| format!("mode {custom_mode}"), |m| m.name().to_string())
+}
+
+/// How the vehicle link talks to the vehicle (`vehicle_link.protocol`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Protocol {
+    /// HIL_ACTUATOR_CONTROLS per thruster (the bundled simulator, a HIL bridge).
+    #[default]
+    Hil,
+    /// MANUAL_CONTROL pilot input to ArduSub.
+    Ardusub,
+}
+
+/// `[vehicle_link.ardusub]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ArduSubConfig {
+    /// ArduSub's SYSID_THISMAV: commands and MANUAL_CONTROL are targeted at it.
+    pub system_id: u8,
+    pub component_id: u8,
+    /// ArduSub's SYSID_MYGCS: the only system id it takes pilot input from; ours on this link.
+    pub gcs_system_id: u8,
+    /// Our component id (MAV_COMP_ID_ONBOARD_COMPUTER).
+    pub gcs_component_id: u8,
+    /// MANUAL_CONTROL rate while armed, on the vehicle's time base.
+    pub manual_control_hz: f64,
+    /// Stream rates requested on connect (SET_MESSAGE_INTERVAL, else REQUEST_DATA_STREAM).
+    pub attitude_hz: f64,
+    pub local_position_hz: f64,
+    /// ArduSub's pilot gain (JS_GAIN_DEFAULT); MANUAL_CONTROL is scaled by its inverse.
+    pub joystick_gain: f64,
+    /// What the frame delivers per axis at full input; absent: from the vehicle file through
+    /// the Vectored frame's factors.
+    pub full_scale: Option<FullScale>,
+    /// Vehicle seconds per wall-clock second assumed until the streams measure it (a stand-in
+    /// run faster than real time).
+    pub speedup: f64,
+    /// Vehicle seconds without ArduSub's HEARTBEAT before it is reported unreachable (at start)
+    /// or lost.
+    pub connect_timeout_s: f64,
+    pub heartbeat_timeout_s: f64,
+    /// A command not confirmed within this long is sent again, up to `command_tries` times.
+    pub command_timeout_s: f64,
+    pub command_tries: u32,
+}
+
+impl Default for ArduSubConfig {
+    fn default() -> Self {
+        ArduSubConfig {
+            system_id: 1,
+            component_id: 1,
+            gcs_system_id: 255,
+            gcs_component_id: 191,
+            manual_control_hz: 20.0,
+            attitude_hz: 25.0,
+            local_position_hz: 10.0,
+            joystick_gain: 0.5,
+            full_scale: None,
+            speedup: 1.0,
+            connect_timeout_s: 5.0,
+            heartbeat_timeout_s: 3.0,
+            command_timeout_s: 1.0,
+            command_tries: 3,
+        }
+    }
+}
+
+impl ArduSubConfig {
+    /// Checks every key; the message names `prefix.key` and the value.
+    pub fn validate(&self, prefix: &str) -> Result<(), String> {
+        if self.system_id == 0 || self.gcs_system_id == 0 {
+            return Err(format!(
+                "{prefix}.system_id = {}, gcs_system_id = {}: must be in [1, 255]",
+                self.system_id, self.gcs_system_id
+            ));
+        }
+        for (key, value) in [
+            ("manual_control_hz", self.manual_control_hz),
+            ("attitude_hz", self.attitude_hz),
+            ("local_position_hz", self.local_position_hz),
+            ("speedup", self.speedup),
+            ("connect_timeout_s", self.connect_timeout_s),
+            ("heartbeat_timeout_s", self.heartbeat_timeout_s),
+            ("command_timeout_s", self.command_timeout_s),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(format!("{prefix}.{key} = {value}: must be > 0"));
+            }
+        }
+        if !(0.1..=1.0).contains(&self.joystick_gain) {
+            return Err(format!(
+                "{prefix}.joystick_gain = {}: must be in [0.1, 1] (ArduSub's JS_GAIN range)",
+                self.joystick_gain
+            ));
+        }
+        if self.command_tries == 0 {
+            return Err(format!("{prefix}.command_tries = 0: must be >= 1"));
+        }
+        if let Some(scale) = &self.full_scale {
+            scale.validate(&format!("{prefix}.full_scale"))?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn modes_round_trip_and_config_checks_name_the_key() {
+        for mode in SubMode::ALL {
+            assert_eq!(SubMode::from_custom_mode(mode as u32), Some(mode));
+            assert_eq!(SubMode::from_name(mode.name()), Some(mode));
+        }
+        assert_eq!(SubMode::Manual as u32, 19);
+        assert_eq!(mode_name(5), "mode 5");
+        let bad = ArduSubConfig {
+            joystick_gain: 2.0,
+            ..Default::default()
+        };
+        assert!(bad
+            .validate("vehicle_link.ardusub")
+            .unwrap_err()
+            .contains("vehicle_link.ardusub.joystick_gain = 2"));
+        let bad = ArduSubConfig {
+            manual_control_hz: 0.0,
+            ..Default::default()
+        };
+        assert!(bad
+            .validate("v")
+            .unwrap_err()
+            .contains("v.manual_control_hz = 0"));
+        ArduSubConfig::default().validate("v").unwrap();
+    }
+}

@@ -1,0 +1,754 @@
+//! The ArduSub session, sans-IO: ArduSub's datagrams and the service's monotonic time in,
+//! datagrams for ArduSub and events for the operator out. It reads the service's
+//! [`VehicleSide`] (armed, mode, failsafe, the controller's last wrench) and disarms it when
+//! ArduSub cannot or will not be flown.
+//!
+//! - On ArduSub's first HEARTBEAT (MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_TYPE_SUBMARINE; anything
+//!   else is refused and never commanded) it asks for ATTITUDE and LOCAL_POSITION_NED at the
+//!   configured rates with MAV_CMD_SET_MESSAGE_INTERVAL, and falls back to REQUEST_DATA_STREAM
+//!   (EXTRA1, POSITION) when that is refused or never acknowledged.
+//! - While the service is armed it brings ArduSub into MANUAL (MAV_CMD_DO_SET_MODE) and arms it
+//!   (MAV_CMD_COMPONENT_ARM_DISARM); when the service disarms it disarms ArduSub (if it armed
+//!   it). A change counts as done only when ArduSub's HEARTBEAT shows it (base_mode's armed bit,
+//!   custom_mode); a COMMAND_ACK refusal ends the attempt with the reason (and ArduSub's latest
+//!   STATUSTEXT), an unanswered command is sent again up to `command_tries` times.
+//! - MANUAL_CONTROL goes out at `manual_control_hz` whenever the service is armed: neutral until
+//!   ArduSub is confirmed armed in MANUAL, then the controller's wrench through
+//!   [`JoystickMap`]; neutral again whenever the service has no fresh control step (failsafe,
+//!   the service's own MANUAL mode, stale steps).
+//! - ArduSub's own failsafes win: if it disarms or leaves MANUAL by itself while flown, the
+//!   session stops commanding, says why, and disarms the service; nothing is sent to undo it.
+//!   Arming the service again starts afresh.
+//!
+//! Every interval here (heartbeat, output rate, timeouts) is in vehicle seconds, scheduled on
+//! the service's clock through the [`TimeMap`] the stream stamps measure (before they flow,
+//! `speedup` is assumed), so a stand-in run faster than real time sees the same rates in its
+//! own time.
+
+
+// REQUEST_DATA_STREAM (and SET_MODE) are superseded in common.xml, but ArduSub serves them.
+#![allow(deprecated)]
+
+use std::net::SocketAddr;
+use std::time::Duration;
+
+use auvpilot_dialect::auvpilot::{
+    MavAutopilot, MavCmd, MavDataStream, MavModeFlag, MavResult, MavSeverity, MavState, MavType,
+    COMMAND_LONG_DATA, HEARTBEAT_DATA, MANUAL_CONTROL_DATA, REQUEST_DATA_STREAM_DATA,
+};
+use auvpilot_dialect::codec::{decode_datagram, Encoder, MavHeader, MavMessage};
+
+use super::{mode_name, ArduSubConfig, JoystickMap, SubMode};
+use crate::clock::MonoTime;
+use crate::gcs::modes::FlightMode;
+use crate::nav::TimeMap;
+use crate::service::VehicleSide;
+
+/// Message ids of the streams the service asks for.
+const ATTITUDE_ID: f32 = 30.0;
+const LOCAL_POSITION_NED_ID: f32 = 32.0;
+/// A control step older than this (vehicle seconds) is no demand any more.
+const MAX_STEP_AGE_S: f64 = 0.5;
+/// ArduSub's STATUSTEXT is quoted as the reason of what follows within this long.
+const REASON_WINDOW_S: f64 = 2.0;
+
+/// Something to tell the operator (log and GCS STATUSTEXT).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SessionEvent {
+    pub severity: MavSeverity,
+    pub text: String,
+}
+
+/// Where the link to ArduSub stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LinkState {
+    /// No HEARTBEAT yet (`reported`: the silence has been reported).
+    Waiting { reported: bool },
+    Connected,
+    /// HEARTBEAT stopped after it was connected.
+    Lost,
+    /// The system at the address is no ArduSub: never commanded.
+    Incompatible,
+}
+
+/// The state change the session is waiting for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Change {
+    Manual,
+    Arm,
+    Disarm,
+}
+
+impl Change {
+    fn verb(self) -> &'static str {
+        match self {
+            Change::Manual => "switch to MANUAL",
+            Change::Arm => "arm",
+            Change::Disarm => "disarm",
+        }
+    }
+
+    fn command(self) -> MavCmd {
+        match self {
+            Change::Manual => MavCmd::MAV_CMD_DO_SET_MODE,
+            Change::Arm | Change::Disarm => MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Pending {
+    change: Change,
+    sent_at: MonoTime,
+    tries: u32,
+}
+
+/// ArduSub as its HEARTBEAT last showed it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Heard {
+    pub armed: bool,
+    pub custom_mode: u32,
+    pub at: MonoTime,
+}
+
+impl Heard {
+    fn in_manual(&self) -> bool {
+        self.custom_mode == SubMode::Manual as u32
+    }
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct StreamRequest {
+    sent_at: Option<MonoTime>,
+    tries: u32,
+    accepted: u32,
+    done: bool,
+}
+
+/// What the session sent and heard.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SessionCounters {
+    pub manual_control: u64,
+    pub commands: u64,
+    pub heartbeats_heard: u64,
+    pub statustexts: u64,
+}
+
+/// See the module documentation.
+#[derive(Debug)]
+pub struct ArduSubSession {
+    config: ArduSubConfig,
+    map: JoystickMap,
+    vehicle: SocketAddr,
+    encoder: Encoder,
+    time: TimeMap,
+    started_at: MonoTime,
+    link: LinkState,
+    heard: Option<Heard>,
+    streams: StreamRequest,
+    pending: Option<Pending>,
+    /// ArduSub confirmed armed in MANUAL while the service is armed: the wrench flows.
+    engaged: bool,
+    /// Why commanding stopped (until the service is armed again).
+    halted: Option<String>,
+    service_armed: bool,
+    we_armed: bool,
+    next_heartbeat: MonoTime,
+    next_manual: MonoTime,
+    /// The last control step's state time and when it was first seen.
+    step_seen: Option<(u64, MonoTime)>,
+    last_statustext: Option<(String, MonoTime)>,
+    events: Vec<SessionEvent>,
+    out: Vec<u8>,
+    counters: SessionCounters,
+}
+
+impl ArduSubSession {
+    pub fn new(
+        config: ArduSubConfig,
+        map: JoystickMap,
+        vehicle: SocketAddr,
+        now: MonoTime,
+    ) -> Self {
+        let encoder = Encoder::new(config.gcs_system_id, config.gcs_component_id);
+        let time = TimeMap::new(1.0 / config.speedup, 10.0);
+        ArduSubSession {
+            config,
+            map,
+            vehicle,
+            encoder,
+            time,
+            started_at: now,
+            link: LinkState::Waiting { reported: false },
+            heard: None,
+            streams: StreamRequest::default(),
+            pending: None,
+            engaged: false,
+            halted: None,
+            service_armed: false,
+            we_armed: false,
+            next_heartbeat: now,
+            next_manual: now,
+            step_seen: None,
+            last_statustext: None,
+            events: Vec::new(),
+            out: Vec::with_capacity(256),
+            counters: SessionCounters::default(),
+        }
+    }
+
+    pub fn link(&self) -> LinkState {
+        self.link
+    }
+
+    pub fn heard(&self) -> Option<&Heard> {
+        self.heard.as_ref()
+    }
+
+    pub fn engaged(&self) -> bool {
+        self.engaged
+    }
+
+    pub fn halted(&self) -> Option<&str> {
+        self.halted.as_deref()
+    }
+
+    pub fn counters(&self) -> &SessionCounters {
+        &self.counters
+    }
+
+    pub fn vehicle(&self) -> SocketAddr {
+        self.vehicle
+    }
+
+    /// Frames for ArduSub since the last call (one datagram), emptied by the call.
+    pub fn take_output(&mut self) -> Vec<u8> {
+        std::mem::take(&mut self.out)
+    }
+
+    pub fn take_events(&mut self) -> Vec<SessionEvent> {
+        std::mem::take(&mut self.events)
+    }
+
+    /// Vehicle seconds as a duration on the service's clock.
+    fn vehicle_duration(&self, seconds: f64) -> Duration {
+        Duration::from_secs_f64((seconds * self.time.scale()).max(0.0))
+    }
+
+    /// When [`ArduSubSession::on_tick`] has work next.
+    pub fn next_deadline(&self) -> MonoTime {
+        let mut deadline = self.next_heartbeat.min(self.next_manual);
+        if let Some(pending) = &self.pending {
+            deadline = deadline.min(pending.sent_at + self.vehicle_duration(self.config.command_timeout_s));
+        }
+        let check = self.started_at + self.vehicle_duration(self.config.connect_timeout_s);
+        if matches!(self.link, LinkState::Waiting { reported: false }) {
+            deadline = deadline.min(check);
+        }
+        if let Some(heard) = &self.heard {
+            deadline = deadline.min(heard.at + self.vehicle_duration(self.config.heartbeat_timeout_s));
+        }
+        deadline
+    }
+
+    fn event(&mut self, severity: MavSeverity, text: String) {
+        self.events.push(SessionEvent { severity, text });
+    }
+
+    /// ArduSub's latest STATUSTEXT, when recent enough to explain what just happened.
+    fn reason(&self, now: MonoTime) -> String {
+        match &self.last_statustext {
+            Some((text, at))
+                if now.saturating_since(*at) <= self.vehicle_duration(REASON_WINDOW_S) =>
+            {
+                format!(" (ArduSub: {text})")
+            }
+            _ => String::new(),
+        }
+    }
+
+    /// Stops commanding and disarms the service, with `text` for the operator.
+    fn halt(&mut self, side: &mut VehicleSide, text: String) {
+        self.event(MavSeverity::MAV_SEVERITY_CRITICAL, text.clone());
+        self.halted = Some(text);
+        self.engaged = false;
+        self.pending = None;
+        self.we_armed = false;
+        side.disarm();
+        self.service_armed = false;
+    }
+
+    /// One datagram from `source`, received at `now`.
+    pub fn on_datagram(
+        &mut self,
+        bytes: &[u8],
+        source: SocketAddr,
+        now: MonoTime,
+        side: &mut VehicleSide,
+    ) {
+        if source != self.vehicle {
+            return;
+        }
+        for (header, message) in decode_datagram(bytes, None).frames {
+            if header.system_id == u32::from(self.config.system_id) {
+                self.on_message(&header, &message, now, side);
+            }
+        }
+        self.step(now, side);
+    }
+
+    fn on_message(
+        &mut self,
+        header: &MavHeader,
+        message: &MavMessage,
+        now: MonoTime,
+        side: &mut VehicleSide,
+    ) {
+        match message {
+            MavMessage::HEARTBEAT(data) if header.component_id == self.config.component_id => {
+                self.on_heartbeat(data, now)
+            }
+            MavMessage::COMMAND_ACK(ack)
+                if ack.target_system == 0 || ack.target_system == self.config.gcs_system_id =>
+            {
+                self.on_ack(ack.command, ack.result, now, side)
+            }
+            MavMessage::STATUSTEXT(data) => {
+                let text = data.text.to_str().unwrap_or("(not UTF-8)").trim_end_matches('\0');
+                let text = text.to_string();
+                self.counters.statustexts += 1;
+                self.event(data.severity, format!("ArduSub: {text}"));
+                self.last_statustext = Some((text, now));
+            }
+            MavMessage::ATTITUDE(data) => self.observe_stamp(data.time_boot_ms, now),
+            MavMessage::LOCAL_POSITION_NED(data) => self.observe_stamp(data.time_boot_ms, now),
+            _ => {}
+        }
+    }
+
+    fn observe_stamp(&mut self, time_boot_ms: u32, now: MonoTime) {
+        self.time
+            .observe(f64::from(time_boot_ms) / 1000.0, now.since_origin().as_secs_f64());
+    }
+
+    fn on_heartbeat(&mut self, data: &HEARTBEAT_DATA, now: MonoTime) {
+        self.counters.heartbeats_heard += 1;
+        let is_sub = data.autopilot == MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA
+            && data.mavtype == MavType::MAV_TYPE_SUBMARINE;
+        if !is_sub {
+            if self.link != LinkState::Incompatible {
+                self.link = LinkState::Incompatible;
+                self.event(
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    format!(
+                        "vehicle at {} (system {}) is {:?} / {:?}, not ArduSub \
+                         (MAV_TYPE_SUBMARINE / MAV_AUTOPILOT_ARDUPILOTMEGA): not commanding it",
+                        self.vehicle, self.config.system_id, data.mavtype, data.autopilot
+                    ),
+                );
+            }
+            return;
+        }
+        if self.link == LinkState::Incompatible {
+            return;
+        }
+        let heard = Heard {
+            armed: data.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
+            custom_mode: data.custom_mode,
+            at: now,
+        };
+        match self.link {
+            LinkState::Connected => {}
+            LinkState::Lost => self.event(
+                MavSeverity::MAV_SEVERITY_NOTICE,
+                "ArduSub HEARTBEAT back; arm again to fly".to_string(),
+            ),
+            _ => {
+                self.event(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    format!(
+                        "ArduSub connected at {} ({}, {})",
+                        self.vehicle,
+                        mode_name(heard.custom_mode),
+                        if heard.armed { "armed" } else { "disarmed" }
+                    ),
+                );
+                self.streams = StreamRequest::default();
+            }
+        }
+        self.link = LinkState::Connected;
+        self.heard = Some(heard);
+    }
+
+    fn on_ack(&mut self, command: MavCmd, result: MavResult, now: MonoTime, side: &mut VehicleSide) {
+        if command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL && !self.streams.done {
+            if result == MavResult::MAV_RESULT_ACCEPTED {
+                self.streams.accepted += 1;
+                if self.streams.accepted >= 2 {
+                    self.streams.done = true;
+                    self.event(
+                        MavSeverity::MAV_SEVERITY_INFO,
+                        format!(
+                            "ArduSub streams: ATTITUDE at {} Hz, LOCAL_POSITION_NED at {} Hz",
+                            self.config.attitude_hz, self.config.local_position_hz
+                        ),
+                    );
+                }
+            } else {
+                self.fall_back_to_data_streams(format!("refused ({result:?})"));
+            }
+            return;
+        }
+        let Some(pending) = self.pending else {
+            return;
+        };
+        if pending.change.command() != command {
+            return;
+        }
+        match result {
+            MavResult::MAV_RESULT_ACCEPTED | MavResult::MAV_RESULT_IN_PROGRESS => {}
+            refused => {
+                let reason = self.reason(now);
+                self.halt(
+                    side,
+                    format!(
+                        "ArduSub refused to {} ({refused:?}){reason}: the service stops \
+                         commanding and disarms",
+                        pending.change.verb()
+                    ),
+                );
+            }
+        }
+    }
+
+    /// Timers at `now`.
+    pub fn on_tick(&mut self, now: MonoTime, side: &mut VehicleSide) {
+        if now >= self.next_heartbeat {
+            self.next_heartbeat = now + self.vehicle_duration(1.0);
+            self.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                custom_mode: 0,
+                mavtype: MavType::MAV_TYPE_GCS,
+                autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+                base_mode: MavModeFlag::empty(),
+                system_status: MavState::MAV_STATE_ACTIVE,
+                mavlink_version: 3,
+            }));
+        }
+        self.step(now, side);
+        if now >= self.next_manual {
+            let period = self.vehicle_duration(1.0 / self.config.manual_control_hz);
+            // Steady: on the schedule, never bunched after a late wake-up.
+            self.next_manual = self.next_manual + period;
+            if self.next_manual <= now {
+                self.next_manual = now + period;
+            }
+            if self.sending(side) {
+                let inputs = self.inputs(now, side);
+                self.send_manual_control(inputs);
+            }
+        }
+    }
+
+    /// MANUAL_CONTROL flows: the service is armed and ArduSub is there to be flown.
+    fn sending(&self, side: &VehicleSide) -> bool {
+        side.is_armed() && self.link == LinkState::Connected && self.halted.is_none()
+    }
+
+    /// The MANUAL_CONTROL x, y, r for now: the last fresh control step's wrench once ArduSub is
+    /// flown, neutral otherwise.
+    fn inputs(&mut self, now: MonoTime, side: &VehicleSide) -> [i16; 3] {
+        let step = side.latest_step();
+        if let Some(record) = step {
+            let time_usec = record.sample.time_usec;
+            if self.step_seen.is_none_or(|(seen, _)| seen != time_usec) {
+                self.step_seen = Some((time_usec, now));
+            }
+        }
+        let fresh = self.step_seen.is_some_and(|(_, at)| {
+            now.saturating_since(at) <= self.vehicle_duration(MAX_STEP_AGE_S)
+        });
+        let flying = self.engaged
+            && fresh
+            && !side.failsafe_active()
+            && side.mode() != FlightMode::Manual;
+        match step {
+            Some(record) if flying => self.map.inputs(&record.output.setpoint.wrench),
+            _ => [0; 3],
+        }
+    }
+
+    fn send_manual_control(&mut self, [x, y, r]: [i16; 3]) {
+        self.counters.manual_control += 1;
+        self.send(&MavMessage::MANUAL_CONTROL(MANUAL_CONTROL_DATA {
+            x,
+            y,
+            z: 500,
+            r,
+            buttons: 0,
+            target: self.config.system_id,
+            ..Default::default()
+        }));
+    }
+
+    /// Reacts to what is known now: timeouts, ArduSub's state against the service's wish.
+    fn step(&mut self, now: MonoTime, side: &mut VehicleSide) {
+        let armed = side.is_armed();
+        if armed && !self.service_armed {
+            // Arming the service again starts afresh after a halt.
+            self.halted = None;
+        }
+        if !armed {
+            self.engaged = false;
+        }
+        self.service_armed = armed;
+        if !self.check_link(now, side) {
+            return;
+        }
+        let Some(heard) = self.heard else {
+            return;
+        };
+        if self.engaged && !(heard.armed && heard.in_manual()) {
+            let what = if heard.armed {
+                format!("left MANUAL for {}", mode_name(heard.custom_mode))
+            } else {
+                "disarmed".to_string()
+            };
+            let reason = self.reason(now);
+            self.halt(
+                side,
+                format!(
+                    "ArduSub {what} by itself{reason}: the service stops commanding and disarms; \
+                     arm again from the ground station"
+                ),
+            );
+            return;
+        }
+        if self.halted.is_some() {
+            return;
+        }
+        self.request_streams(now);
+        if armed {
+            if heard.armed && heard.in_manual() {
+                if !self.engaged {
+                    self.engaged = true;
+                    self.pending = None;
+                    self.event(
+                        MavSeverity::MAV_SEVERITY_INFO,
+                        "ArduSub armed in MANUAL: the service is flying it".to_string(),
+                    );
+                }
+            } else if !heard.in_manual() {
+                self.change(Change::Manual, now, side);
+            } else {
+                self.change(Change::Arm, now, side);
+            }
+        } else if heard.armed && self.we_armed {
+            self.change(Change::Disarm, now, side);
+        } else if !heard.armed {
+            if self.we_armed && self.pending.is_some_and(|p| p.change == Change::Disarm) {
+                self.event(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    "ArduSub disarmed".to_string(),
+                );
+            }
+            self.we_armed = false;
+            self.pending = None;
+        }
+    }
+
+    /// Reports silence and loss; `true` when ArduSub can be commanded.
+    fn check_link(&mut self, now: MonoTime, side: &mut VehicleSide) -> bool {
+        match self.link {
+            LinkState::Waiting { reported } => {
+                let silent = now.saturating_since(self.started_at);
+                if !reported && silent >= self.vehicle_duration(self.config.connect_timeout_s) {
+                    self.link = LinkState::Waiting { reported: true };
+                    side.disarm();
+                    self.service_armed = false;
+                    self.event(
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        format!(
+                            "no HEARTBEAT from ArduSub (system {}) at {} for {:.1} s: not \
+                             flying, thrust demands stop",
+                            self.config.system_id, self.vehicle, self.config.connect_timeout_s
+                        ),
+                    );
+                }
+                if reported && side.is_armed() {
+                    side.disarm();
+                    self.service_armed = false;
+                    self.event(
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        format!("cannot arm: no HEARTBEAT from ArduSub at {}", self.vehicle),
+                    );
+                }
+                false
+            }
+            LinkState::Incompatible | LinkState::Lost => {
+                if side.is_armed() {
+                    side.disarm();
+                    self.service_armed = false;
+                    self.event(
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        format!("cannot arm: no ArduSub to fly at {}", self.vehicle),
+                    );
+                }
+                false
+            }
+            LinkState::Connected => {
+                let silent = self
+                    .heard
+                    .map_or(Duration::ZERO, |heard| now.saturating_since(heard.at));
+                if silent >= self.vehicle_duration(self.config.heartbeat_timeout_s) {
+                    self.link = LinkState::Lost;
+                    self.engaged = false;
+                    self.pending = None;
+                    self.we_armed = false;
+                    let was_armed = side.is_armed();
+                    side.disarm();
+                    self.service_armed = false;
+                    self.event(
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        format!(
+                            "ArduSub HEARTBEAT lost for {:.1} s: thrust demands stop{}",
+                            self.config.heartbeat_timeout_s,
+                            if was_armed { ", service disarmed" } else { "" }
+                        ),
+                    );
+                    return false;
+                }
+                true
+            }
+        }
+    }
+
+    /// Sends the command for `change` (again, when unconfirmed for too long).
+    fn change(&mut self, change: Change, now: MonoTime, side: &mut VehicleSide) {
+        let timeout = self.vehicle_duration(self.config.command_timeout_s);
+        let tries = match self.pending {
+            Some(pending) if pending.change == change => {
+                if now.saturating_since(pending.sent_at) < timeout {
+                    return;
+                }
+                if pending.tries >= self.config.command_tries {
+                    let reason = self.reason(now);
+                    self.halt(
+                        side,
+                        format!(
+                            "ArduSub did not {} after {} tries ({} s each){reason}: the service \
+                             stops commanding and disarms",
+                            change.verb(),
+                            pending.tries,
+                            self.config.command_timeout_s
+                        ),
+                    );
+                    return;
+                }
+                pending.tries + 1
+            }
+            _ => 1,
+        };
+        self.pending = Some(Pending {
+            change,
+            sent_at: now,
+            tries,
+        });
+        if change == Change::Arm {
+            self.we_armed = true;
+        }
+        let (param1, param2) = match change {
+            // DO_SET_MODE: base mode with the custom-mode flag, then ArduSub's mode number.
+            Change::Manual => (
+                MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32,
+                SubMode::Manual as u32 as f32,
+            ),
+            Change::Arm => (1.0, 0.0),
+            Change::Disarm => (0.0, 0.0),
+        };
+        self.command(change.command(), param1, param2);
+    }
+
+    fn command(&mut self, command: MavCmd, param1: f32, param2: f32) {
+        self.counters.commands += 1;
+        self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1,
+            param2,
+            command,
+            target_system: self.config.system_id,
+            target_component: self.config.component_id,
+            ..Default::default()
+        }));
+    }
+
+    /// SET_MESSAGE_INTERVAL for both streams until both are acknowledged.
+    fn request_streams(&mut self, now: MonoTime) {
+        if self.streams.done {
+            return;
+        }
+        let timeout = self.vehicle_duration(self.config.command_timeout_s);
+        if self
+            .streams
+            .sent_at
+            .is_some_and(|at| now.saturating_since(at) < timeout)
+        {
+            return;
+        }
+        if self.streams.tries >= self.config.command_tries {
+            self.fall_back_to_data_streams("never acknowledged".to_string());
+            return;
+        }
+        self.streams.tries += 1;
+        self.streams.sent_at = Some(now);
+        self.streams.accepted = 0;
+        for (id, hz) in [
+            (ATTITUDE_ID, self.config.attitude_hz),
+            (LOCAL_POSITION_NED_ID, self.config.local_position_hz),
+        ] {
+            self.command(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, id, (1e6 / hz) as f32);
+        }
+    }
+
+    /// REQUEST_DATA_STREAM: EXTRA1 carries ATTITUDE, POSITION carries LOCAL_POSITION_NED
+    /// (`GCS_Mavlink.cpp`'s stream tables), at whole hertz.
+    fn fall_back_to_data_streams(&mut self, why: String) {
+        self.streams.done = true;
+        self.event(
+            MavSeverity::MAV_SEVERITY_WARNING,
+            format!("ArduSub SET_MESSAGE_INTERVAL {why}: asking with REQUEST_DATA_STREAM"),
+        );
+        for (stream, hz) in [
+            (MavDataStream::MAV_DATA_STREAM_EXTRA1, self.config.attitude_hz),
+            (MavDataStream::MAV_DATA_STREAM_POSITION, self.config.local_position_hz),
+        ] {
+            self.send(&MavMessage::REQUEST_DATA_STREAM(REQUEST_DATA_STREAM_DATA {
+                req_message_rate: hz.round().clamp(1.0, 1000.0) as u16,
+                target_system: self.config.system_id,
+                target_component: self.config.component_id,
+                req_stream_id: stream,
+                start_stop: 1,
+            }));
+        }
+    }
+
+    /// On shutdown: neutral input, and ArduSub disarmed if the service armed it.
+    pub fn shutdown(&mut self, side: &VehicleSide) {
+        if self.link != LinkState::Connected {
+            return;
+        }
+        if side.is_armed() || self.engaged {
+            self.send_manual_control([0; 3]);
+        }
+        if self.we_armed || self.engaged {
+            self.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 0.0);
+            self.event(
+                MavSeverity::MAV_SEVERITY_INFO,
+                "service stopping: ArduSub disarmed".to_string(),
+            );
+        }
+        self.engaged = false;
+    }
+
+    fn send(&mut self, message: &MavMessage) {
+        self.encoder.encode(message, &mut self.out);
+    }
+}

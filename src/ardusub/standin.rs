@@ -1,0 +1,821 @@
+//! A stand-in for ArduSub on a BlueROV2, for tests: the bundled plant behind ArduSub's
+//! MAVLink personality (`auvpilot sim --personality ardusub`). It lives in the endpoint layer;
+//! the plant crate knows nothing of it.
+//!
+//! What it takes from ArduSub, file by file:
+//! - `GCS_MAVLink_Sub.cpp`: HEARTBEAT as MAV_TYPE_SUBMARINE / MAV_AUTOPILOT_ARDUPILOTMEGA,
+//!   base_mode STABILIZE | MANUAL_INPUT | CUSTOM_MODE (+ GUIDED in AUTO, GUIDED, CIRCLE, POSHOLD;
+//!   + SAFETY_ARMED when armed), custom_mode the mode number, system_status CRITICAL during a
+//!   failsafe, ACTIVE armed, STANDBY otherwise; MANUAL_CONTROL taken only from SYSID_MYGCS and
+//!   only when targeted at SYSID_THISMAV, and then it refreshes the pilot-input timer;
+//! - `joystick.cpp`, `mode_manual.cpp`, `AP_Motors6DOF.cpp`: the joystick gain, the RC
+//!   normalisation and the Vectored frame's mixing ([`super::mixing`]); thrust flows only armed
+//!   in MANUAL (the other modes would run ArduSub's own controllers on these inputs);
+//! - `failsafe.cpp`, `failsafe_pilot_input_check`: no pilot input for FS_PILOT_TIMEOUT (3 s) ->
+//!   "Lost manual control", neutral controls, disarm; once per loss, whether armed or not;
+//! - `GCS_Common.cpp`: COMMAND_ACK for COMPONENT_ARM_DISARM, DO_SET_MODE (and SET_MODE),
+//!   SET_MESSAGE_INTERVAL; REQUEST_DATA_STREAM unanswered; STATUSTEXT for refusals;
+//! - `Parameters.cpp` stream defaults: ATTITUDE 10 Hz (EXTRA1), LOCAL_POSITION_NED 3 Hz
+//!   (POSITION), each on its own schedule and stamp (`time_boot_ms`), or the requested rates.
+//!
+//! The plant runs in real time (`speedup` times faster) from the first datagram; the motor
+//! outputs are taken as normalised thrust (MOT_THST_EXPO 0, no slew) and applied through the
+//! vehicle file's thrusters, their lag and dead band included. Options make it misbehave for
+//! the tests: refuse to arm or to enter a mode, lose the pilot input or the streams after a
+//! while, refuse SET_MESSAGE_INTERVAL.
+
+
+// REQUEST_DATA_STREAM (and SET_MODE) are superseded in common.xml, but ArduSub serves them.
+#![allow(deprecated)]
+
+use std::net::SocketAddr;
+use std::time::{Duration, Instant};
+
+use auvpilot_dialect::auvpilot::{
+    MavAutopilot, MavCmd, MavDataStream, MavModeFlag, MavResult, MavSeverity, MavState, MavType,
+    COMMAND_ACK_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA, MANUAL_CONTROL_DATA, STATUSTEXT_DATA,
+};
+use auvpilot_dialect::codec::{decode_datagram, Encoder, MavHeader, MavMessage};
+use auvpilot_sim::sensors::{SensorStreams, SensorsConfig, StreamConfig, StreamKind};
+use auvpilot_sim::Simulator;
+
+use super::mixing::{joystick_pwm_us, norm_input, vectored_motor_outputs, VectoredWiring};
+use super::{mode_name, SubMode};
+
+/// ArduSub's default stream rates (SR*_EXTRA1 and SR*_POSITION).
+pub const DEFAULT_ATTITUDE_HZ: f64 = 10.0;
+pub const DEFAULT_LOCAL_POSITION_HZ: f64 = 3.0;
+
+/// How the stand-in behaves.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StandInConfig {
+    pub system_id: u8,
+    pub component_id: u8,
+    /// SYSID_MYGCS.
+    pub gcs_system_id: u8,
+    /// JS_GAIN_DEFAULT.
+    pub joystick_gain: f64,
+    /// FS_PILOT_TIMEOUT, seconds.
+    pub pilot_timeout_s: f64,
+    pub speedup: f64,
+    /// Refuse to arm, with this PreArm reason.
+    pub refuse_arm: Option<String>,
+    /// Modes it refuses to enter.
+    pub refuse_modes: Vec<SubMode>,
+    /// Answer SET_MESSAGE_INTERVAL with UNSUPPORTED (REQUEST_DATA_STREAM still works).
+    pub refuse_message_interval: bool,
+    /// Drop all MANUAL_CONTROL from this simulation time on (a pilot link that fails).
+    pub pilot_input_lost_at_s: Option<f64>,
+    /// Stop ATTITUDE and LOCAL_POSITION_NED from this simulation time on.
+    pub streams_stop_at_s: Option<f64>,
+    /// The most wall-clock time caught up at once after a stall.
+    pub max_catch_up: Duration,
+}
+
+impl Default for StandInConfig {
+    fn default() -> Self {
+        StandInConfig {
+            system_id: 1,
+            component_id: 1,
+            gcs_system_id: 255,
+            joystick_gain: 0.5,
+            pilot_timeout_s: 3.0,
+            speedup: 1.0,
+            refuse_arm: None,
+            refuse_modes: Vec::new(),
+            refuse_message_interval: false,
+            pilot_input_lost_at_s: None,
+            streams_stop_at_s: None,
+            max_catch_up: Duration::from_millis(250),
+        }
+    }
+}
+
+/// What the stand-in did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct StandInCounters {
+    pub steps: u64,
+    pub manual_control: u64,
+    /// MANUAL_CONTROL applied as thrust (armed in MANUAL).
+    pub manual_control_applied: u64,
+    pub manual_control_wrong_sysid: u64,
+    pub manual_control_wrong_target: u64,
+    /// Dropped on purpose (`pilot_input_lost_at_s`).
+    pub manual_control_lost: u64,
+    pub arms: u64,
+    pub disarms: u64,
+    pub arm_refusals: u64,
+    pub mode_changes: u64,
+    pub mode_refusals: u64,
+    pub pilot_failsafes: u64,
+    pub interval_requests: u64,
+    pub data_stream_requests: u64,
+    pub attitude_sent: u64,
+    pub local_position_sent: u64,
+    pub garbled: u64,
+    pub stalls: u64,
+}
+
+impl std::fmt::Display for StandInCounters {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "steps={} manual_control={} applied={} wrong_sysid={} wrong_target={} lost={} \
+             arms={} disarms={} arm_refusals={} mode_changes={} mode_refusals={} \
+             pilot_failsafes={} interval_requests={} data_stream_requests={} attitude_sent={} \
+             local_position_sent={} garbled={} stalls={}",
+            self.steps,
+            self.manual_control,
+            self.manual_control_applied,
+            self.manual_control_wrong_sysid,
+            self.manual_control_wrong_target,
+            self.manual_control_lost,
+            self.arms,
+            self.disarms,
+            self.arm_refusals,
+            self.mode_changes,
+            self.mode_refusals,
+            self.pilot_failsafes,
+            self.interval_requests,
+            self.data_stream_requests,
+            self.attitude_sent,
+            self.local_position_sent,
+            self.garbled,
+            self.stalls
+        )
+    }
+}
+
+/// One of ArduSub's streams: its schedule, noise and latency (the scenario's `[sensors]` table
+/// when it has one), at a rate that a request can change.
+#[derive(Debug)]
+struct Stream {
+    kind: StreamKind,
+    base: StreamConfig,
+    seed: u64,
+    generation: u64,
+    rate_hz: f64,
+    current: Option<SensorStreams>,
+    /// Streams of earlier rates, delivering what they had sampled.
+    retired: Vec<SensorStreams>,
+}
+
+impl Stream {
+    fn new(kind: StreamKind, base: StreamConfig, rate_hz: f64, seed: u64) -> Self {
+        let mut stream = Stream {
+            kind,
+            base,
+            seed,
+            generation: 0,
+            rate_hz,
+            current: None,
+            retired: Vec::new(),
+        };
+        stream.set_rate(rate_hz, base.phase_s);
+        stream
+    }
+
+    fn set_rate(&mut self, rate_hz: f64, from_s: f64) {
+        self.rate_hz = rate_hz;
+        self.generation += 1;
+        let config = StreamConfig {
+            rate_hz,
+            phase_s: from_s,
+            ..self.base
+        };
+        let one = match self.kind {
+            StreamKind::Attitude => SensorsConfig {
+                attitude: Some(config),
+                ..Default::default()
+            },
+            StreamKind::LocalPosition => SensorsConfig {
+                local_position: Some(config),
+                ..Default::default()
+            },
+        };
+        let fresh = SensorStreams::new(&one, self.seed.wrapping_add(self.generation));
+        if let Some(old) = self.current.replace(fresh) {
+            self.retired.push(old);
+            // Anything older has long been delivered (latency is far below a rate change).
+            if self.retired.len() > 4 {
+                self.retired.remove(0);
+            }
+        }
+    }
+
+    fn stop(&mut self) {
+        if let Some(old) = self.current.take() {
+            self.retired.push(old);
+        }
+    }
+}
+
+/// ArduSub's state and the plant, sans-IO: datagrams and wall-clock instants in, datagrams out.
+#[derive(Debug)]
+pub struct StandInCore {
+    simulator: Simulator,
+    wiring: VectoredWiring,
+    config: StandInConfig,
+    encoder: Encoder,
+    peer: Option<SocketAddr>,
+    /// The wall-clock instant of step `epoch.1`.
+    epoch: Option<(Instant, u64)>,
+    armed: bool,
+    mode: SubMode,
+    commands: [f32; 4],
+    last_input: Option<[i16; 4]>,
+    last_pilot_input_s: f64,
+    pilot_failsafe: bool,
+    streams: [Stream; 2],
+    next_heartbeat_s: f64,
+    out: Vec<u8>,
+    counters: StandInCounters,
+    trace: Vec<[f64; 4]>,
+    next_trace_s: f64,
+}
+
+impl StandInCore {
+    /// `sensors`: the scenario's streams (noise, latency, phase), if any.
+    pub fn new(
+        simulator: Simulator,
+        vehicle: &auvpilot_sim::VehicleSpec,
+        sensors: &SensorsConfig,
+        seed: u64,
+        config: StandInConfig,
+    ) -> Result<Self, String> {
+        if !(config.speedup.is_finite() && config.speedup > 0.0) {
+            return Err(format!("speedup = {}: must be > 0", config.speedup));
+        }
+        if !(0.1..=1.0).contains(&config.joystick_gain) {
+            return Err(format!(
+                "joystick gain = {}: must be in [0.1, 1]",
+                config.joystick_gain
+            ));
+        }
+        let wiring = VectoredWiring::for_vehicle(vehicle)?;
+        let streams = [
+            Stream::new(
+                StreamKind::Attitude,
+                sensors.attitude.unwrap_or_default(),
+                DEFAULT_ATTITUDE_HZ,
+                seed,
+            ),
+            Stream::new(
+                StreamKind::LocalPosition,
+                sensors.local_position.unwrap_or_default(),
+                DEFAULT_LOCAL_POSITION_HZ,
+                seed ^ 0xA5A5,
+            ),
+        ];
+        Ok(StandInCore {
+            simulator,
+            wiring,
+            encoder: Encoder::new(config.system_id, config.component_id),
+            config,
+            peer: None,
+            epoch: None,
+            armed: false,
+            mode: SubMode::Manual,
+            commands: [0.0; 4],
+            last_input: None,
+            last_pilot_input_s: 0.0,
+            pilot_failsafe: false,
+            streams,
+            next_heartbeat_s: 0.0,
+            out: Vec::with_capacity(512),
+            counters: StandInCounters::default(),
+            trace: Vec::new(),
+            next_trace_s: 0.0,
+        })
+    }
+
+    pub fn counters(&self) -> &StandInCounters {
+        &self.counters
+    }
+
+    pub fn simulator(&self) -> &Simulator {
+        &self.simulator
+    }
+
+    pub fn armed(&self) -> bool {
+        self.armed
+    }
+
+    pub fn mode(&self) -> SubMode {
+        self.mode
+    }
+
+    pub fn last_input(&self) -> Option<[i16; 4]> {
+        self.last_input
+    }
+
+    pub fn stream_rates_hz(&self) -> [f64; 2] {
+        [self.streams[0].rate_hz, self.streams[1].rate_hz]
+    }
+
+    /// The truth at 10 Hz: `[t, north, east, yaw]`.
+    pub fn trace(&self) -> &[[f64; 4]] {
+        &self.trace
+    }
+
+    pub fn peer(&self) -> Option<SocketAddr> {
+        self.peer
+    }
+
+    /// The datagram to send to the peer (emptied by the call).
+    pub fn take_output(&mut self) -> Option<(SocketAddr, Vec<u8>)> {
+        if self.out.is_empty() {
+            return None;
+        }
+        let bytes = std::mem::take(&mut self.out);
+        self.peer.map(|peer| (peer, bytes))
+    }
+
+    fn dt_wall_s(&self) -> f64 {
+        self.simulator.dt_s() / self.config.speedup
+    }
+
+    /// When [`StandInCore::on_timer`] has a step to run.
+    pub fn next_deadline(&self, now: Instant) -> Instant {
+        match self.epoch {
+            Some((epoch, epoch_step)) => {
+                let next = self.simulator.step_index() + 1 - epoch_step;
+                epoch + Duration::from_secs_f64(next as f64 * self.dt_wall_s())
+            }
+            None => now + Duration::from_secs(3600),
+        }
+    }
+
+    fn time_s(&self) -> f64 {
+        self.simulator.time_s()
+    }
+
+    fn send(&mut self, message: &MavMessage) {
+        self.encoder.encode(message, &mut self.out);
+    }
+
+    fn statustext(&mut self, severity: MavSeverity, text: &str) {
+        let mut buf = [0u8; 50];
+        let bytes = text.as_bytes();
+        let len = bytes.len().min(50);
+        buf[..len].copy_from_slice(&bytes[..len]);
+        tracing::info!("ardusub statustext: {text}");
+        self.send(&MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+            severity,
+            text: buf.into(),
+            id: 0,
+            chunk_seq: 0,
+        }));
+    }
+
+    /// One datagram from `source` at `now`.
+    pub fn on_datagram(&mut self, bytes: &[u8], source: SocketAddr, now: Instant) {
+        let outcome = decode_datagram(bytes, None);
+        self.counters.garbled += (outcome.garbled + outcome.rejected.len()) as u64;
+        if outcome.frames.is_empty() {
+            return;
+        }
+        // ArduSub's UDP link answers whoever spoke last.
+        self.peer = Some(source);
+        if self.epoch.is_none() {
+            self.epoch = Some((now, self.simulator.step_index()));
+            self.heartbeat();
+        }
+        for (header, message) in &outcome.frames {
+            self.on_message(header, message);
+        }
+    }
+
+    fn on_message(&mut self, header: &MavHeader, message: &MavMessage) {
+        match message {
+            MavMessage::MANUAL_CONTROL(data) => self.on_manual_control(header, data),
+            MavMessage::COMMAND_LONG(data)
+                if data.target_system == 0 || data.target_system == self.config.system_id =>
+            {
+                let result = self.on_command(data);
+                self.send(&MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                    command: data.command,
+                    result,
+                    progress: 0,
+                    result_param2: 0,
+                    target_system: header.system_id.min(255) as u8,
+                    target_component: header.component_id,
+                }));
+            }
+            MavMessage::SET_MODE(data) if data.target_system == self.config.system_id => {
+                self.set_mode(data.custom_mode);
+            }
+            MavMessage::REQUEST_DATA_STREAM(data)
+                if data.target_system == self.config.system_id =>
+            {
+                self.counters.data_stream_requests += 1;
+                let hz = f64::from(data.req_message_rate);
+                let time_s = self.time_s();
+                let which: &[usize] = match data.req_stream_id {
+                    MavDataStream::MAV_DATA_STREAM_EXTRA1 => &[0],
+                    MavDataStream::MAV_DATA_STREAM_POSITION => &[1],
+                    MavDataStream::MAV_DATA_STREAM_ALL => &[0, 1],
+                    _ => &[],
+                };
+                for index in which {
+                    if data.start_stop == 0 || hz <= 0.0 {
+                        self.streams[*index].stop();
+                    } else {
+                        self.streams[*index].set_rate(hz, time_s);
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// `GCS_MAVLink_Sub.cpp`, MANUAL_CONTROL: from SYSID_MYGCS, targeted at us.
+    fn on_manual_control(&mut self, header: &MavHeader, data: &MANUAL_CONTROL_DATA) {
+        self.counters.manual_control += 1;
+        if header.system_id != u32::from(self.config.gcs_system_id) {
+            self.counters.manual_control_wrong_sysid += 1;
+            return;
+        }
+        if data.target != self.config.system_id {
+            self.counters.manual_control_wrong_target += 1;
+            return;
+        }
+        if self
+            .config
+            .pilot_input_lost_at_s
+            .is_some_and(|at| self.time_s() >= at)
+        {
+            self.counters.manual_control_lost += 1;
+            return;
+        }
+        self.last_pilot_input_s = self.time_s();
+        self.last_input = Some([data.x, data.y, data.z, data.r]);
+        if self.armed && self.mode == SubMode::Manual {
+            self.counters.manual_control_applied += 1;
+            let gain = self.config.joystick_gain;
+            let norm = |axis: i16| norm_input(joystick_pwm_us(axis, gain));
+            let outputs = vectored_motor_outputs(norm(data.x), norm(data.y), norm(data.r));
+            self.commands = self.wiring.thruster_commands(&outputs);
+        } else {
+            self.commands = [0.0; 4];
+        }
+    }
+
+    fn on_command(&mut self, data: &COMMAND_LONG_DATA) -> MavResult {
+        match data.command {
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
+                if data.param1 == 1.0 {
+                    self.arm()
+                } else if data.param1 == 0.0 {
+                    self.disarm("disarmed by command");
+                    MavResult::MAV_RESULT_ACCEPTED
+                } else {
+                    MavResult::MAV_RESULT_DENIED
+                }
+            }
+            MavCmd::MAV_CMD_DO_SET_MODE => {
+                let base = data.param1 as u32;
+                if base & MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as u32 == 0 {
+                    return MavResult::MAV_RESULT_DENIED;
+                }
+                self.set_mode(data.param2 as u32)
+            }
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => self.set_interval(data.param1, data.param2),
+            _ => MavResult::MAV_RESULT_UNSUPPORTED,
+        }
+    }
+
+    fn arm(&mut self) -> MavResult {
+        if self.armed {
+            return MavResult::MAV_RESULT_ACCEPTED;
+        }
+        if let Some(reason) = self.config.refuse_arm.clone() {
+            self.counters.arm_refusals += 1;
+            self.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, &format!("PreArm: {reason}"));
+            return MavResult::MAV_RESULT_FAILED;
+        }
+        self.armed = true;
+        self.counters.arms += 1;
+        self.commands = [0.0; 4];
+        self.statustext(MavSeverity::MAV_SEVERITY_INFO, "Arming motors");
+        self.heartbeat();
+        MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    fn disarm(&mut self, why: &str) {
+        self.commands = [0.0; 4];
+        if !self.armed {
+            return;
+        }
+        self.armed = false;
+        self.counters.disarms += 1;
+        tracing::info!("ardusub {why}");
+        self.statustext(MavSeverity::MAV_SEVERITY_INFO, "Disarming motors");
+        self.heartbeat();
+    }
+
+    fn set_mode(&mut self, custom_mode: u32) -> MavResult {
+        let Some(mode) = SubMode::from_custom_mode(custom_mode) else {
+            self.counters.mode_refusals += 1;
+            return MavResult::MAV_RESULT_FAILED;
+        };
+        if self.config.refuse_modes.contains(&mode) {
+            self.counters.mode_refusals += 1;
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                &format!("Flight mode change failed: {}", mode.name()),
+            );
+            return MavResult::MAV_RESULT_FAILED;
+        }
+        if mode != self.mode {
+            self.counters.mode_changes += 1;
+            tracing::info!("ardusub mode {} -> {}", self.mode.name(), mode.name());
+            self.mode = mode;
+            // mode_manual.cpp init: neutral controls on entry.
+            self.commands = [0.0; 4];
+            self.heartbeat();
+        }
+        MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    /// MAV_CMD_SET_MESSAGE_INTERVAL: param1 message id, param2 interval in us (0 default,
+    /// -1 off).
+    fn set_interval(&mut self, message_id: f32, interval_us: f32) -> MavResult {
+        self.counters.interval_requests += 1;
+        if self.config.refuse_message_interval {
+            return MavResult::MAV_RESULT_UNSUPPORTED;
+        }
+        let (index, default_hz) = match message_id as u32 {
+            30 => (0, DEFAULT_ATTITUDE_HZ),
+            32 => (1, DEFAULT_LOCAL_POSITION_HZ),
+            _ => return MavResult::MAV_RESULT_DENIED,
+        };
+        let time_s = self.time_s();
+        if interval_us < 0.0 {
+            self.streams[index].stop();
+        } else {
+            let hz = if interval_us == 0.0 {
+                default_hz
+            } else {
+                1e6 / f64::from(interval_us)
+            };
+            if !(hz.is_finite() && hz > 0.0 && hz <= 400.0) {
+                return MavResult::MAV_RESULT_DENIED;
+            }
+            tracing::info!(
+                "ardusub {} at {hz} Hz",
+                if index == 0 { "ATTITUDE" } else { "LOCAL_POSITION_NED" }
+            );
+            self.streams[index].set_rate(hz, time_s);
+        }
+        MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    fn heartbeat(&mut self) {
+        let mut base_mode = MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED
+            | MavModeFlag::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+            | MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+        if matches!(
+            self.mode,
+            SubMode::Auto | SubMode::Guided | SubMode::Circle | SubMode::PosHold
+        ) {
+            base_mode |= MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED;
+        }
+        if self.armed {
+            base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+        }
+        let system_status = if self.pilot_failsafe {
+            MavState::MAV_STATE_CRITICAL
+        } else if self.armed {
+            MavState::MAV_STATE_ACTIVE
+        } else {
+            MavState::MAV_STATE_STANDBY
+        };
+        self.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: self.mode as u32,
+            mavtype: MavType::MAV_TYPE_SUBMARINE,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            base_mode,
+            system_status,
+            mavlink_version: 3,
+        }));
+    }
+
+    /// Runs the steps due by `now`.
+    pub fn on_timer(&mut self, now: Instant) {
+        let Some((epoch, epoch_step)) = self.epoch else {
+            return;
+        };
+        let dt_wall_s = self.dt_wall_s();
+        let elapsed_s = now.saturating_duration_since(epoch).as_secs_f64();
+        let mut due = epoch_step + (elapsed_s / dt_wall_s).floor() as u64;
+        let behind_s = due.saturating_sub(self.simulator.step_index()) as f64 * dt_wall_s;
+        if behind_s > self.config.max_catch_up.as_secs_f64() {
+            self.counters.stalls += 1;
+            tracing::warn!(behind_s, "stand-in fell behind the wall clock: re-basing");
+            self.epoch = Some((now, self.simulator.step_index()));
+            due = self.simulator.step_index();
+        }
+        while self.simulator.step_index() < due {
+            self.step();
+        }
+    }
+
+    fn step(&mut self) {
+        let commands = if self.armed { self.commands } else { [0.0; 4] };
+        self.simulator.step_with_commands(&commands);
+        self.counters.steps += 1;
+        let time_s = self.time_s();
+        let truth = self.simulator.measure();
+        if time_s + 1e-9 >= self.next_trace_s {
+            self.next_trace_s += 0.1;
+            self.trace
+                .push([time_s, truth.north_m, truth.east_m, truth.yaw_rad]);
+        }
+        let streaming = self.config.streams_stop_at_s.is_none_or(|at| time_s < at);
+        let mut delivered = Vec::new();
+        for stream in &mut self.streams {
+            if !streaming {
+                stream.stop();
+            }
+            if let Some(current) = &mut stream.current {
+                current.sample(time_s, &truth);
+                current.deliver_due(time_s, |message| delivered.push(message.clone()));
+            }
+            for old in &mut stream.retired {
+                old.deliver_due(time_s, |message| delivered.push(message.clone()));
+            }
+        }
+        for message in &delivered {
+            match message {
+                MavMessage::ATTITUDE(_) => self.counters.attitude_sent += 1,
+                _ => self.counters.local_position_sent += 1,
+            }
+            self.send(message);
+        }
+        self.pilot_input_check(time_s);
+        if time_s + 1e-9 >= self.next_heartbeat_s {
+            self.next_heartbeat_s = time_s + 1.0;
+            self.heartbeat();
+        }
+    }
+
+    /// `failsafe.cpp`, `failsafe_pilot_input_check`.
+    fn pilot_input_check(&mut self, time_s: f64) {
+        if time_s < self.last_pilot_input_s + self.config.pilot_timeout_s {
+            self.pilot_failsafe = false;
+            return;
+        }
+        if self.pilot_failsafe {
+            return;
+        }
+        self.pilot_failsafe = true;
+        self.counters.pilot_failsafes += 1;
+        self.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, "Lost manual control");
+        self.commands = [0.0; 4];
+        self.disarm("disarmed by the pilot-input failsafe");
+    }
+
+    /// A one-line summary for the log.
+    pub fn summary(&self) -> String {
+        let input = self
+            .last_input
+            .map_or("none".to_string(), |[x, y, z, r]| format!("x={x} y={y} z={z} r={r}"));
+        format!(
+            "t={:.3} armed={} mode={} last_input {input} attitude_hz={} local_position_hz={}; {}",
+            self.time_s(),
+            self.armed,
+            mode_name(self.mode as u32),
+            self.streams[0].rate_hz,
+            self.streams[1].rate_hz,
+            self.counters
+        )
+    }
+}
+
+/// Drives `core` over `socket` until `shutdown` turns true (or its sender is dropped). Never
+/// fails on what it receives; failed sends are logged and skipped.
+pub async fn run_standin(
+    socket: &tokio::net::UdpSocket,
+    core: &mut StandInCore,
+    shutdown: &mut tokio::sync::watch::Receiver<bool>,
+) {
+    let mut buffer = vec![0u8; 65_536];
+    let sleep = tokio::time::sleep(Duration::from_secs(3600));
+    tokio::pin!(sleep);
+    let mut next_status = Instant::now() + Duration::from_secs(1);
+    loop {
+        if let Some((to, bytes)) = core.take_output() {
+            if let Err(error) = socket.send_to(&bytes, to).await {
+                tracing::debug!(%to, %error, "send failed");
+            }
+        }
+        if *shutdown.borrow() {
+            break;
+        }
+        tokio::select! {
+            biased;
+            changed = shutdown.changed() => {
+                if changed.is_err() || *shutdown.borrow() {
+                    break;
+                }
+            }
+            () = &mut sleep => {
+                let now = Instant::now();
+                core.on_timer(now);
+                if now >= next_status {
+                    next_status = now + Duration::from_secs(1);
+                    tracing::info!("ardusub status: {}", core.summary());
+                }
+            }
+            received = socket.recv_from(&mut buffer) => match received {
+                Ok((len, source)) => core.on_datagram(&buffer[..len], source, Instant::now()),
+                Err(error) => tracing::debug!(%error, "receive failed"),
+            },
+        }
+        let next = core.next_deadline(Instant::now());
+        sleep.as_mut().reset(next.into());
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use auvpilot_sim::{EnvironmentConfig, PlantState, VehicleSpec};
+    use nalgebra::Vector3;
+
+    fn core(config: StandInConfig) -> StandInCore {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/sim/vehicles/bluerov2.toml");
+        let vehicle = VehicleSpec::from_file(std::path::Path::new(path)).unwrap();
+        let initial = PlantState {
+            eta_ned: Vector3::zeros(),
+            nu_body: Vector3::zeros(),
+        };
+        let simulator =
+            Simulator::new(&vehicle, EnvironmentConfig::default(), initial, 0.001).unwrap();
+        StandInCore::new(simulator, &vehicle, &SensorsConfig::default(), 1, config).unwrap()
+    }
+
+    fn datagram(system_id: u8, messages: &[MavMessage]) -> Vec<u8> {
+        let mut encoder = Encoder::new(system_id, 191);
+        let mut out = Vec::new();
+        for message in messages {
+            encoder.encode(message, &mut out);
+        }
+        out
+    }
+
+    fn manual(x: i16) -> MavMessage {
+        MavMessage::MANUAL_CONTROL(MANUAL_CONTROL_DATA {
+            x,
+            z: 500,
+            target: 1,
+            ..Default::default()
+        })
+    }
+
+    fn arm() -> MavMessage {
+        MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            param1: 1.0,
+            target_system: 1,
+            target_component: 1,
+            ..Default::default()
+        })
+    }
+
+    fn peer() -> SocketAddr {
+        "127.0.0.1:5000".parse().unwrap()
+    }
+
+    #[test]
+    fn pilot_input_only_from_the_gcs_id_and_only_armed_in_manual() {
+        let mut core = core(StandInConfig::default());
+        let start = Instant::now();
+        core.on_datagram(&datagram(255, &[manual(500)]), peer(), start);
+        assert_eq!(core.counters().manual_control_applied, 0, "not armed");
+        core.on_datagram(&datagram(255, &[arm(), manual(500)]), peer(), start);
+        assert!(core.armed());
+        assert_eq!(core.counters().manual_control_applied, 1);
+        // Forward at half scale, gain 0.5: motor input 0.25 on each, front ones reversed.
+        assert_eq!(core.commands, [0.25, 0.25, 0.25, 0.25]);
+        core.on_datagram(&datagram(254, &[manual(1000)]), peer(), start);
+        assert_eq!(core.counters().manual_control_wrong_sysid, 1);
+        assert_eq!(core.commands, [0.25; 4]);
+    }
+
+    #[test]
+    fn the_pilot_input_failsafe_disarms_after_its_timeout() {
+        let mut core = core(StandInConfig {
+            max_catch_up: Duration::from_secs(10),
+            ..Default::default()
+        });
+        let start = Instant::now();
+        core.on_datagram(&datagram(255, &[arm(), manual(0)]), peer(), start);
+        core.on_timer(start + Duration::from_millis(2900));
+        assert!(core.armed());
+        core.on_timer(start + Duration::from_millis(3100));
+        assert!(!core.armed());
+        assert_eq!(core.counters().pilot_failsafes, 1);
+    }
+}
