@@ -208,7 +208,9 @@ impl JoystickMap {
                 continue;
             }
             let motor_input = demand / self.full_scale.of(axis, demand);
-            *input = (1000.0 * motor_input / self.gain).round().clamp(-1000.0, 1000.0) as i16;
+            *input = (1000.0 * motor_input / self.gain)
+                .round()
+                .clamp(-1000.0, 1000.0) as i16;
         }
         inputs
     }
@@ -270,7 +272,10 @@ mod tests {
             gain: 0.5,
             full_scale: scale,
         };
-        assert_eq!(map.inputs(&Vector3::new(1e6, -1e6, f64::NAN)), [1000, -1000, 0]);
+        assert_eq!(
+            map.inputs(&Vector3::new(1e6, -1e6, f64::NAN)),
+            [1000, -1000, 0]
+        );
         assert_eq!(joystick_pwm_us(1000, 0.5), 1700);
         assert_eq!(joystick_pwm_us(-1000, 1.0), 1100);
         assert_eq!(norm_input(1700), 0.5);

@@ -25,7 +25,6 @@
 //! `speedup` is assumed), so a stand-in run faster than real time sees the same rates in its
 //! own time.
 
-
 // REQUEST_DATA_STREAM (and SET_MODE) are superseded in common.xml, but ArduSub serves them.
 #![allow(deprecated)]
 
@@ -63,7 +62,9 @@ pub struct SessionEvent {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LinkState {
     /// No HEARTBEAT yet (`reported`: the silence has been reported).
-    Waiting { reported: bool },
+    Waiting {
+        reported: bool,
+    },
     Connected,
     /// HEARTBEAT stopped after it was connected.
     Lost,
@@ -239,14 +240,16 @@ impl ArduSubSession {
     pub fn next_deadline(&self) -> MonoTime {
         let mut deadline = self.next_heartbeat.min(self.next_manual);
         if let Some(pending) = &self.pending {
-            deadline = deadline.min(pending.sent_at + self.vehicle_duration(self.config.command_timeout_s));
+            deadline = deadline
+                .min(pending.sent_at + self.vehicle_duration(self.config.command_timeout_s));
         }
         let check = self.started_at + self.vehicle_duration(self.config.connect_timeout_s);
         if matches!(self.link, LinkState::Waiting { reported: false }) {
             deadline = deadline.min(check);
         }
         if let Some(heard) = &self.heard {
-            deadline = deadline.min(heard.at + self.vehicle_duration(self.config.heartbeat_timeout_s));
+            deadline =
+                deadline.min(heard.at + self.vehicle_duration(self.config.heartbeat_timeout_s));
         }
         deadline
     }
@@ -314,7 +317,11 @@ impl ArduSubSession {
                 self.on_ack(ack.command, ack.result, now, side)
             }
             MavMessage::STATUSTEXT(data) => {
-                let text = data.text.to_str().unwrap_or("(not UTF-8)").trim_end_matches('\0');
+                let text = data
+                    .text
+                    .to_str()
+                    .unwrap_or("(not UTF-8)")
+                    .trim_end_matches('\0');
                 let text = text.to_string();
                 self.counters.statustexts += 1;
                 self.event(data.severity, format!("ArduSub: {text}"));
@@ -327,8 +334,10 @@ impl ArduSubSession {
     }
 
     fn observe_stamp(&mut self, time_boot_ms: u32, now: MonoTime) {
-        self.time
-            .observe(f64::from(time_boot_ms) / 1000.0, now.since_origin().as_secs_f64());
+        self.time.observe(
+            f64::from(time_boot_ms) / 1000.0,
+            now.since_origin().as_secs_f64(),
+        );
     }
 
     fn on_heartbeat(&mut self, data: &HEARTBEAT_DATA, now: MonoTime) {
@@ -353,7 +362,9 @@ impl ArduSubSession {
             return;
         }
         let heard = Heard {
-            armed: data.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
+            armed: data
+                .base_mode
+                .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
             custom_mode: data.custom_mode,
             at: now,
         };
@@ -380,7 +391,13 @@ impl ArduSubSession {
         self.heard = Some(heard);
     }
 
-    fn on_ack(&mut self, command: MavCmd, result: MavResult, now: MonoTime, side: &mut VehicleSide) {
+    fn on_ack(
+        &mut self,
+        command: MavCmd,
+        result: MavResult,
+        now: MonoTime,
+        side: &mut VehicleSide,
+    ) {
         if command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL && !self.streams.done {
             if result == MavResult::MAV_RESULT_ACCEPTED {
                 self.streams.accepted += 1;
@@ -467,10 +484,8 @@ impl ArduSubSession {
         let fresh = self.step_seen.is_some_and(|(_, at)| {
             now.saturating_since(at) <= self.vehicle_duration(MAX_STEP_AGE_S)
         });
-        let flying = self.engaged
-            && fresh
-            && !side.failsafe_active()
-            && side.mode() != FlightMode::Manual;
+        let flying =
+            self.engaged && fresh && !side.failsafe_active() && side.mode() != FlightMode::Manual;
         match step {
             Some(record) if flying => self.map.inputs(&record.output.setpoint.wrench),
             _ => [0; 3],
@@ -717,8 +732,14 @@ impl ArduSubSession {
             format!("ArduSub SET_MESSAGE_INTERVAL {why}: asking with REQUEST_DATA_STREAM"),
         );
         for (stream, hz) in [
-            (MavDataStream::MAV_DATA_STREAM_EXTRA1, self.config.attitude_hz),
-            (MavDataStream::MAV_DATA_STREAM_POSITION, self.config.local_position_hz),
+            (
+                MavDataStream::MAV_DATA_STREAM_EXTRA1,
+                self.config.attitude_hz,
+            ),
+            (
+                MavDataStream::MAV_DATA_STREAM_POSITION,
+                self.config.local_position_hz,
+            ),
         ] {
             self.send(&MavMessage::REQUEST_DATA_STREAM(REQUEST_DATA_STREAM_DATA {
                 req_message_rate: hz.round().clamp(1.0, 1000.0) as u16,

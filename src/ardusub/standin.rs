@@ -24,7 +24,6 @@
 //! the tests: refuse to arm or to enter a mode, lose the pilot input or the streams after a
 //! while, refuse SET_MESSAGE_INTERVAL.
 
-
 // REQUEST_DATA_STREAM (and SET_MODE) are superseded in common.xml, but ArduSub serves them.
 #![allow(deprecated)]
 
@@ -36,6 +35,7 @@ use auvpilot_dialect::auvpilot::{
     COMMAND_ACK_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA, MANUAL_CONTROL_DATA, STATUSTEXT_DATA,
 };
 use auvpilot_dialect::codec::{decode_datagram, Encoder, MavHeader, MavMessage};
+use auvpilot_sim::endpoint::{StepInfo, StepObserver};
 use auvpilot_sim::sensors::{SensorStreams, SensorsConfig, StreamConfig, StreamKind};
 use auvpilot_sim::Simulator;
 
@@ -491,7 +491,10 @@ impl StandInCore {
         }
         if let Some(reason) = self.config.refuse_arm.clone() {
             self.counters.arm_refusals += 1;
-            self.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, &format!("PreArm: {reason}"));
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                &format!("PreArm: {reason}"),
+            );
             return MavResult::MAV_RESULT_FAILED;
         }
         self.armed = true;
@@ -564,7 +567,11 @@ impl StandInCore {
             }
             tracing::info!(
                 "ardusub {} at {hz} Hz",
-                if index == 0 { "ATTITUDE" } else { "LOCAL_POSITION_NED" }
+                if index == 0 {
+                    "ATTITUDE"
+                } else {
+                    "LOCAL_POSITION_NED"
+                }
             );
             self.streams[index].set_rate(hz, time_s);
         }
@@ -601,8 +608,8 @@ impl StandInCore {
         }));
     }
 
-    /// Runs the steps due by `now`.
-    pub fn on_timer(&mut self, now: Instant) {
+    /// Runs the steps due by `now`; `observer` sees the plant before each.
+    pub fn on_timer(&mut self, now: Instant, observer: &mut impl StepObserver) {
         let Some((epoch, epoch_step)) = self.epoch else {
             return;
         };
@@ -617,6 +624,12 @@ impl StandInCore {
             due = self.simulator.step_index();
         }
         while self.simulator.step_index() < due {
+            let info = StepInfo {
+                index: self.simulator.step_index(),
+                setpoint_time_usec: None,
+                sample_lost: false,
+            };
+            observer.before_step(&self.simulator, &info);
             self.step();
         }
     }
@@ -678,9 +691,9 @@ impl StandInCore {
 
     /// A one-line summary for the log.
     pub fn summary(&self) -> String {
-        let input = self
-            .last_input
-            .map_or("none".to_string(), |[x, y, z, r]| format!("x={x} y={y} z={z} r={r}"));
+        let input = self.last_input.map_or("none".to_string(), |[x, y, z, r]| {
+            format!("x={x} y={y} z={z} r={r}")
+        });
         format!(
             "t={:.3} armed={} mode={} last_input {input} attitude_hz={} local_position_hz={}; {}",
             self.time_s(),
@@ -698,6 +711,7 @@ impl StandInCore {
 pub async fn run_standin(
     socket: &tokio::net::UdpSocket,
     core: &mut StandInCore,
+    observer: &mut impl StepObserver,
     shutdown: &mut tokio::sync::watch::Receiver<bool>,
 ) {
     let mut buffer = vec![0u8; 65_536];
@@ -722,7 +736,7 @@ pub async fn run_standin(
             }
             () = &mut sleep => {
                 let now = Instant::now();
-                core.on_timer(now);
+                core.on_timer(now, observer);
                 if now >= next_status {
                     next_status = now + Duration::from_secs(1);
                     tracing::info!("ardusub status: {}", core.summary());
@@ -812,9 +826,9 @@ mod tests {
         });
         let start = Instant::now();
         core.on_datagram(&datagram(255, &[arm(), manual(0)]), peer(), start);
-        core.on_timer(start + Duration::from_millis(2900));
+        core.on_timer(start + Duration::from_millis(2900), &mut ());
         assert!(core.armed());
-        core.on_timer(start + Duration::from_millis(3100));
+        core.on_timer(start + Duration::from_millis(3100), &mut ());
         assert!(!core.armed());
         assert_eq!(core.counters().pilot_failsafes, 1);
     }

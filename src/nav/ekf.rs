@@ -284,7 +284,10 @@ impl Ekf {
 
     /// The newest belief.
     pub fn latest(&self) -> Option<&Posterior> {
-        self.history.back().map(|entry| &entry.after).or(self.base.as_ref())
+        self.history
+            .back()
+            .map(|entry| &entry.after)
+            .or(self.base.as_ref())
     }
 
     /// The commands sent at `time_s`, in effect until the next ones.
@@ -382,15 +385,28 @@ impl Ekf {
         for axis in 0..3 {
             p[(6 + axis, 6 + axis)] = 0.05f64.powi(2);
         }
-        self.base = Some(Posterior {
+        let start = Posterior {
             time_s,
             x,
             p,
             thrust: ThrustState {
                 channels: [0.0; MAX_THRUSTERS],
             },
-        });
+        };
+        self.base = Some(start);
+        // The two measurements as history (so that they count as seen, for duplicates).
         self.history.clear();
+        let mut first = waiting;
+        first.time_s = first.time_s.min(time_s);
+        for stamped in [first, stamped] {
+            self.history.push_back(Entry {
+                stamped,
+                after: start,
+            });
+        }
+        self.history
+            .make_contiguous()
+            .sort_by(|a, b| a.stamped.time_s.total_cmp(&b.stamped.time_s));
         Fusion::Started
     }
 
@@ -457,7 +473,10 @@ impl Ekf {
 
     /// Keeps `history_s` of history (and at most `MAX_HISTORY` entries).
     fn prune(&mut self) {
-        let newest = self.history.back().map_or(f64::NEG_INFINITY, |e| e.after.time_s);
+        let newest = self
+            .history
+            .back()
+            .map_or(f64::NEG_INFINITY, |e| e.after.time_s);
         while self.history.len() > MAX_HISTORY
             || self
                 .history
@@ -569,7 +588,11 @@ impl Ekf {
     }
 
     /// The measurement rows `(h(x), H, R, wrapped)` of one measurement, up to four.
-    fn rows(&self, x: &State, measurement: &Measurement) -> ([(f64, f64, SVector<f64, 9>, f64, bool); 4], usize) {
+    fn rows(
+        &self,
+        x: &State,
+        measurement: &Measurement,
+    ) -> ([(f64, f64, SVector<f64, 9>, f64, bool); 4], usize) {
         let [position, velocity, heading, yaw_rate] = self.variances;
         let mut rows = [(0.0, 0.0, SVector::<f64, 9>::zeros(), 0.0, false); 4];
         let unit = |index: usize| {

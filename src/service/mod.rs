@@ -12,6 +12,7 @@
 pub mod config;
 pub mod gcs_link;
 pub mod latency;
+pub mod nav_loop;
 pub mod vehicle_side;
 
 use std::io::Write;
@@ -22,9 +23,9 @@ use tokio::sync::watch;
 
 use crate::ardusub::ArduSubSession;
 use crate::clock::{Clock, MonoTime, SystemClock};
-use auvpilot_dialect::auvpilot::MavSeverity;
 use crate::sitl::RunSetup;
 use crate::vehicle_link::LinkCounters;
+use auvpilot_dialect::auvpilot::MavSeverity;
 use config::{LinkSettings, LoadedServiceConfig};
 use latency::{LatencyHistogram, LatencySummary};
 pub use vehicle_side::{StepRecord, VehicleEvent, VehicleSide};
@@ -76,6 +77,8 @@ pub fn vehicle_side_for(
     // The same construction as the SITL runner's, so that a UDP run flies the very same pilot.
     let setup =
         RunSetup::new(&loaded.scenario).map_err(|error| ServiceError::Setup(error.to_string()))?;
+    let navigator = crate::sitl::realistic::navigator_for(&loaded.scenario, &setup.simulator);
+    let nav = nav_loop::NavLoop::new(navigator, loaded.link.control_rate_hz);
     Ok(VehicleSide::new(
         setup.pilot,
         loaded.scenario.scenario.controller.clone(),
@@ -83,7 +86,8 @@ pub fn vehicle_side_for(
         loaded.config.start.armed,
         loaded.config.start.mode,
         now,
-    ))
+    )
+    .with_navigation(nav))
 }
 
 /// The ArduSub session a loaded configuration asks for (`vehicle_link.protocol = "ardusub"`),
@@ -98,11 +102,13 @@ pub fn ardusub_session_for(
     let config = loaded.link.ardusub.clone();
     let full_scale = match config.full_scale {
         Some(scale) => scale,
-        None => crate::ardusub::FullScale::for_vehicle(&loaded.scenario.vehicle).map_err(|error| {
-            ServiceError::Setup(format!(
-                "vehicle_link.ardusub.full_scale: not given, and {error}"
-            ))
-        })?,
+        None => {
+            crate::ardusub::FullScale::for_vehicle(&loaded.scenario.vehicle).map_err(|error| {
+                ServiceError::Setup(format!(
+                    "vehicle_link.ardusub.full_scale: not given, and {error}"
+                ))
+            })?
+        }
     };
     let map = crate::ardusub::JoystickMap {
         gain: config.joystick_gain,
@@ -115,7 +121,12 @@ pub fn ardusub_session_for(
         yaw_nm = ?full_scale.yaw_nm,
         "ardusub protocol: MANUAL_CONTROL full scale"
     );
-    Ok(Some(ArduSubSession::new(config, map, loaded.link.plant, now)))
+    Ok(Some(ArduSubSession::new(
+        config,
+        map,
+        loaded.link.plant,
+        now,
+    )))
 }
 
 /// Runtime knobs of [`run_vehicle_link`].
