@@ -158,7 +158,8 @@ pub struct ArduSubSession {
     next_manual: MonoTime,
     /// The last control step's state time and when it was first seen.
     step_seen: Option<(u64, MonoTime)>,
-    last_statustext: Option<(String, MonoTime)>,
+    /// ArduSub's recent STATUSTEXT, oldest first.
+    recent_texts: Vec<(String, MonoTime)>,
     events: Vec<SessionEvent>,
     out: Vec<u8>,
     counters: SessionCounters,
@@ -191,7 +192,7 @@ impl ArduSubSession {
             next_heartbeat: now,
             next_manual: now,
             step_seen: None,
-            last_statustext: None,
+            recent_texts: Vec::new(),
             events: Vec::new(),
             out: Vec::with_capacity(256),
             counters: SessionCounters::default(),
@@ -258,15 +259,19 @@ impl ArduSubSession {
         self.events.push(SessionEvent { severity, text });
     }
 
-    /// ArduSub's latest STATUSTEXT, when recent enough to explain what just happened.
+    /// ArduSub's STATUSTEXT of the last moments, which explain what just happened.
     fn reason(&self, now: MonoTime) -> String {
-        match &self.last_statustext {
-            Some((text, at))
-                if now.saturating_since(*at) <= self.vehicle_duration(REASON_WINDOW_S) =>
-            {
-                format!(" (ArduSub: {text})")
-            }
-            _ => String::new(),
+        let window = self.vehicle_duration(REASON_WINDOW_S);
+        let texts: Vec<&str> = self
+            .recent_texts
+            .iter()
+            .filter(|(_, at)| now.saturating_since(*at) <= window)
+            .map(|(text, _)| text.as_str())
+            .collect();
+        if texts.is_empty() {
+            String::new()
+        } else {
+            format!(" (ArduSub: {})", texts.join("; "))
         }
     }
 
@@ -325,7 +330,10 @@ impl ArduSubSession {
                 let text = text.to_string();
                 self.counters.statustexts += 1;
                 self.event(data.severity, format!("ArduSub: {text}"));
-                self.last_statustext = Some((text, now));
+                self.recent_texts.push((text, now));
+                if self.recent_texts.len() > 4 {
+                    self.recent_texts.remove(0);
+                }
             }
             MavMessage::ATTITUDE(data) => self.observe_stamp(data.time_boot_ms, now),
             MavMessage::LOCAL_POSITION_NED(data) => self.observe_stamp(data.time_boot_ms, now),

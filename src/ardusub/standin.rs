@@ -53,6 +53,8 @@ pub struct StandInConfig {
     pub component_id: u8,
     /// SYSID_MYGCS.
     pub gcs_system_id: u8,
+    /// The mode at boot.
+    pub mode: SubMode,
     /// JS_GAIN_DEFAULT.
     pub joystick_gain: f64,
     /// FS_PILOT_TIMEOUT, seconds.
@@ -78,6 +80,7 @@ impl Default for StandInConfig {
             system_id: 1,
             component_id: 1,
             gcs_system_id: 255,
+            mode: SubMode::Manual,
             joystick_gain: 0.5,
             pilot_timeout_s: 3.0,
             speedup: 1.0,
@@ -271,11 +274,11 @@ impl StandInCore {
             simulator,
             wiring,
             encoder: Encoder::new(config.system_id, config.component_id),
+            mode: config.mode,
             config,
             peer: None,
             epoch: None,
             armed: false,
-            mode: SubMode::Manual,
             commands: [0.0; 4],
             last_input: None,
             last_pilot_input_s: 0.0,

@@ -72,6 +72,9 @@ pub struct ArduSubArgs {
     /// Refuse to arm with this PreArm reason.
     #[arg(long, value_name = "REASON")]
     pub refuse_arm: Option<String>,
+    /// The mode at boot (ArduSub's is MANUAL: `joystick.cpp`, `init_joystick`).
+    #[arg(long, default_value = "MANUAL", value_name = "MODE")]
+    pub mode: String,
     /// Refuse to enter this mode (e.g. MANUAL); repeatable.
     #[arg(long, value_name = "MODE")]
     pub refuse_mode: Vec<String>,
@@ -311,7 +314,10 @@ fn run_ardusub(
     if !(options.pilot_timeout.is_finite() && options.pilot_timeout > 0.0) {
         anyhow::bail!("--pilot-timeout {}: must be > 0", options.pilot_timeout);
     }
+    let mode = SubMode::from_name(&options.mode)
+        .with_context(|| format!("--mode {}: not an ArduSub mode", options.mode))?;
     let config = StandInConfig {
+        mode,
         system_id: options.system_id,
         gcs_system_id: options.gcs_system_id,
         joystick_gain: options.joystick_gain,

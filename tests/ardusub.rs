@@ -1,0 +1,475 @@
+//! The service flying a BlueROV2 through ArduSub, over UDP with the real binaries: `auvpilot
+//! serve` with `vehicle_link.protocol = "ardusub"` against `auvpilot sim --personality ardusub`,
+//! sped up five times. The ground station is a socket of the test that the service pushes
+//! its STATUSTEXT to.
+
+#[path = "common/child.rs"]
+mod child;
+mod common;
+
+use std::net::{SocketAddr, UdpSocket};
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use auvpilot_dialect::codec::{decode_datagram, MavMessage};
+use child::Child;
+use common::root;
+
+const SPEEDUP: f64 = 5.0;
+
+/// STATUSTEXT the service sent to the test's ground-station socket, chunks joined.
+struct Gcs {
+    socket: UdpSocket,
+    /// (STATUSTEXT id, text so far): chunks of one id are joined in place.
+    texts: Arc<Mutex<Vec<(u16, String)>>>,
+}
+
+impl Gcs {
+    fn new() -> Gcs {
+        let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
+        socket
+            .set_read_timeout(Some(Duration::from_millis(100)))
+            .unwrap();
+        let texts = Arc::new(Mutex::new(Vec::<(u16, String)>::new()));
+        let reader = socket.try_clone().unwrap();
+        let sink = Arc::clone(&texts);
+        std::thread::spawn(move || {
+            let mut buffer = [0u8; 4096];
+            // Ends when the test drops its side (the socket errors only on close).
+            loop {
+                let Ok(len) = reader.recv(&mut buffer) else {
+                    if Arc::strong_count(&sink) == 1 {
+                        return;
+                    }
+                    continue;
+                };
+                for (_, message) in decode_datagram(&buffer[..len], None).frames {
+                    if let MavMessage::STATUSTEXT(data) = message {
+                        let text = data.text.to_str().unwrap_or("").trim_end_matches('\0');
+                        let mut texts = sink.lock().unwrap();
+                        match texts
+                            .iter_mut()
+                            .find(|(id, _)| data.id != 0 && *id == data.id)
+                        {
+                            Some((_, whole)) => whole.push_str(text),
+                            None => texts.push((data.id, text.to_string())),
+                        }
+                    }
+                }
+            }
+        });
+        Gcs { socket, texts }
+    }
+
+    fn addr(&self) -> SocketAddr {
+        self.socket.local_addr().unwrap()
+    }
+
+    /// How many texts have come so far.
+    fn mark(&self) -> usize {
+        self.texts.lock().unwrap().len()
+    }
+
+    /// The first text holding `needle`, once its last chunks have had time to arrive.
+    fn wait_for(&self, timeout: Duration, needle: &str) -> Option<String> {
+        self.wait_for_from(0, timeout, needle)
+    }
+
+    /// As [`Gcs::wait_for`], among the texts from the `mark`-th on.
+    fn wait_for_from(&self, mark: usize, timeout: Duration, needle: &str) -> Option<String> {
+        let deadline = Instant::now() + timeout;
+        while Instant::now() < deadline {
+            let found = self
+                .texts
+                .lock()
+                .unwrap()
+                .iter()
+                .skip(mark)
+                .position(|(_, text)| text.contains(needle))
+                .map(|index| index + mark);
+            if let Some(index) = found {
+                std::thread::sleep(Duration::from_millis(300));
+                return Some(self.texts.lock().unwrap()[index].1.clone());
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        None
+    }
+
+    fn all(&self) -> String {
+        let texts = self.texts.lock().unwrap();
+        texts
+            .iter()
+            .map(|(_, text)| text.as_str())
+            .collect::<Vec<_>>()
+            .join("\n")
+    }
+}
+
+/// config/bluerov2_ardusub.toml for a test: absolute paths, the stand-in's address, the test's
+/// ground station, armed from the start, `speedup`, and `edits` on top.
+fn serve_config(dir: &Path, plant: SocketAddr, gcs: SocketAddr, edits: &[(&str, &str)]) -> PathBuf {
+    let mut text = std::fs::read_to_string(root().join("config/bluerov2_ardusub.toml")).unwrap();
+    let root = root().display().to_string();
+    for (from, to) in [
+        ("\"../", format!("\"{root}/")),
+        (
+            "plant = \"127.0.0.1:14770\"",
+            format!("plant = \"{plant}\""),
+        ),
+        (
+            "listen = \"127.0.0.1:14560\"",
+            format!("listen = \"127.0.0.1:0\"\ntargets = [\"{gcs}\"]"),
+        ),
+        ("armed = false", "armed = true".to_string()),
+        (
+            "connect_timeout_s = 5.0",
+            format!("connect_timeout_s = 5.0\nspeedup = {SPEEDUP}"),
+        ),
+    ] {
+        assert!(text.contains(from), "{from}");
+        text = text.replace(from, &to);
+    }
+    for (from, to) in edits {
+        assert!(text.contains(from), "{from}");
+        text = text.replace(from, to);
+    }
+    let path = dir.join("serve.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// The stand-in on the realistic BlueROV2 scenario, sped up, with `extra` options.
+fn stand_in(extra: &[&str]) -> Child {
+    let scenario = root().join("missions/bluerov2_realistic.toml");
+    let speedup = SPEEDUP.to_string();
+    let mut args = vec![
+        "sim",
+        "--personality",
+        "ardusub",
+        "--vehicle",
+        scenario.to_str().unwrap(),
+        "--listen",
+        "127.0.0.1:0",
+        "--realtime",
+        "--speedup",
+        &speedup,
+    ];
+    args.extend_from_slice(extra);
+    Child::spawn(&args)
+}
+
+/// A `key=value` number of a log line.
+fn field(line: &str, key: &str) -> Option<f64> {
+    line.split_whitespace()
+        .find_map(|part| part.strip_prefix(key)?.strip_prefix('='))?
+        .trim_end_matches([';', ','])
+        .parse()
+        .ok()
+}
+
+/// The stand-in's latest status line once its time has reached `time_s`.
+fn status_at(sim: &Child, time_s: f64, timeout: Duration) -> String {
+    sim.wait_for(timeout, |line| {
+        let status = line.split("ardusub status: ").nth(1)?;
+        (field(status, "t")? >= time_s).then(|| status.to_string())
+    })
+    .unwrap_or_else(|| panic!("stand-in never reached t = {time_s}:\n{}", sim.stderr()))
+}
+
+/// A log line of `child` holds `needle` (within a few seconds).
+fn logged(child: &Child, needle: &str) -> bool {
+    child
+        .wait_for(Duration::from_secs(5), |line| {
+            line.contains(needle).then_some(())
+        })
+        .is_some()
+}
+
+fn serve(config: &Path) -> Child {
+    Child::spawn(&["serve", "--config", config.to_str().unwrap()])
+}
+
+/// Radial error rms and heading error max (against the circle's tangent at the vehicle's own
+/// bearing) of the stand-in's true track between `from_s` and `to_s`, for the counter-clockwise
+/// 10 m circle about the origin.
+fn circle_figures(trace: &Path, from_s: f64, to_s: f64) -> (f64, f64, usize) {
+    let text = std::fs::read_to_string(trace).unwrap();
+    let (mut sum, mut max_heading, mut count) = (0.0, 0.0f64, 0usize);
+    for line in text.lines().skip(1) {
+        let values: Vec<f64> = line.split(',').map(|v| v.parse().unwrap()).collect();
+        let [t, north, east, yaw] = values[..] else {
+            panic!("{line}")
+        };
+        if t < from_s || t > to_s {
+            continue;
+        }
+        let radial = north.hypot(east) - 10.0;
+        let tangent = east.atan2(north) - std::f64::consts::FRAC_PI_2;
+        let heading = (yaw - tangent + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+            - std::f64::consts::PI;
+        sum += radial * radial;
+        max_heading = max_heading.max(heading.abs());
+        count += 1;
+    }
+    ((sum / count.max(1) as f64).sqrt(), max_heading, count)
+}
+
+#[test]
+fn flies_the_bluerov2_circle_through_the_ardusub_stand_in_and_disarms_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let trace = dir.path().join("trace.csv");
+    let mut sim = stand_in(&["--trace", trace.to_str().unwrap()]);
+    let gcs = Gcs::new();
+    let config = serve_config(dir.path(), sim.bound_address(), gcs.addr(), &[]);
+    let mut service = serve(&config);
+    assert!(
+        gcs.wait_for(Duration::from_secs(10), "ArduSub armed in MANUAL")
+            .is_some(),
+        "{}\n{}",
+        gcs.all(),
+        service.stderr()
+    );
+    // 100 s of the vehicle's time: 20 s of wall clock.
+    let status = status_at(&sim, 100.0, Duration::from_secs(60));
+    service.terminate();
+    let after = status_at(
+        &sim,
+        field(&status, "t").unwrap() + 3.0,
+        Duration::from_secs(10),
+    );
+    sim.terminate();
+    let t = field(&status, "t").unwrap();
+    // The rates the service asked for, as the stand-in sent them, and MANUAL_CONTROL at 20 Hz
+    // of the vehicle's time although the run is five times faster than real time.
+    assert!(
+        sim.stderr().contains("ardusub ATTITUDE at 25 Hz"),
+        "{}",
+        sim.stderr()
+    );
+    assert!(sim.stderr().contains("ardusub LOCAL_POSITION_NED at 10 Hz"));
+    let rate = |key: &str| field(&status, key).unwrap() / t;
+    assert!((24.0..=25.5).contains(&rate("attitude_sent")), "{status}");
+    assert!(
+        (9.5..=10.5).contains(&rate("local_position_sent")),
+        "{status}"
+    );
+    assert!((18.5..=21.0).contains(&rate("manual_control")), "{status}");
+    assert!(field(&status, "applied").unwrap() > 1500.0, "{status}");
+    assert_eq!(field(&status, "wrong_sysid"), Some(0.0), "{status}");
+    // Disarmed when the service stopped.
+    assert!(after.contains("armed=false"), "{after}");
+    assert_eq!(field(&after, "arms"), Some(1.0), "{after}");
+    assert_eq!(field(&after, "disarms"), Some(1.0), "{after}");
+    assert!(service
+        .stderr()
+        .contains("service stopping: ArduSub disarmed"));
+    let (radial_rms_m, heading_max_rad, samples) = circle_figures(&trace, 60.0, t);
+    eprintln!(
+        "ardusub circle 60..{t:.1} s: radial rms {radial_rms_m:.4} m, heading max \
+         {heading_max_rad:.4} rad ({samples} samples)"
+    );
+    assert!(samples > 350, "{samples}");
+    assert!(radial_rms_m <= 0.15, "radial rms {radial_rms_m}");
+    assert!(heading_max_rad <= 0.15, "heading max {heading_max_rad}");
+}
+
+#[test]
+fn manual_control_from_a_wrong_system_id_is_ignored() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut sim = stand_in(&[]);
+    let gcs = Gcs::new();
+    let config = serve_config(
+        dir.path(),
+        sim.bound_address(),
+        gcs.addr(),
+        &[("gcs_system_id = 255", "gcs_system_id = 254")],
+    );
+    let mut service = serve(&config);
+    let status = status_at(&sim, 10.0, Duration::from_secs(30));
+    // ArduSub took none of it, so its pilot-input failsafe disarmed it, which the service
+    // reports and respects.
+    let reported = gcs
+        .wait_for(Duration::from_secs(10), "disarmed by itself")
+        .unwrap_or_else(|| panic!("{}\n{}", gcs.all(), service.stderr()));
+    service.terminate();
+    sim.terminate();
+    assert!(reported.contains("Lost manual control"), "{reported}");
+    assert!(field(&status, "wrong_sysid").unwrap() >= 40.0, "{status}");
+    assert_eq!(field(&status, "applied"), Some(0.0), "{status}");
+    assert!(status.contains("last_input none"), "{status}");
+}
+
+#[test]
+fn the_stand_ins_pilot_input_failsafe_is_reported_and_respected() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut sim = stand_in(&["--pilot-input-lost-at", "20"]);
+    let gcs = Gcs::new();
+    let config = serve_config(dir.path(), sim.bound_address(), gcs.addr(), &[]);
+    let mut service = serve(&config);
+    let reported = gcs
+        .wait_for(Duration::from_secs(20), "disarmed by itself")
+        .unwrap_or_else(|| panic!("{}\n{}", gcs.all(), service.stderr()));
+    assert!(reported.contains("Lost manual control"), "{reported}");
+    assert!(logged(
+        &service,
+        "ArduSub disarmed by itself (ArduSub: Lost manual control"
+    ));
+    // Respected: ten more seconds of the vehicle's time and no new arming.
+    let status = status_at(&sim, 35.0, Duration::from_secs(20));
+    service.terminate();
+    sim.terminate();
+    assert!(status.contains("armed=false"), "{status}");
+    assert_eq!(field(&status, "arms"), Some(1.0), "{status}");
+    assert_eq!(field(&status, "pilot_failsafes"), Some(1.0), "{status}");
+}
+
+#[test]
+fn a_refused_mode_change_is_reported_and_nothing_is_armed() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut sim = stand_in(&["--mode", "STABILIZE", "--refuse-mode", "MANUAL"]);
+    let gcs = Gcs::new();
+    let config = serve_config(dir.path(), sim.bound_address(), gcs.addr(), &[]);
+    let mut service = serve(&config);
+    let reported = gcs
+        .wait_for(Duration::from_secs(10), "refused to switch to MANUAL")
+        .unwrap_or_else(|| panic!("{}\n{}", gcs.all(), service.stderr()));
+    assert!(reported.contains("Flight mode change failed"), "{reported}");
+    let status = status_at(&sim, 10.0, Duration::from_secs(20));
+    service.terminate();
+    sim.terminate();
+    assert_eq!(field(&status, "arms"), Some(0.0), "{status}");
+    assert_eq!(field(&status, "mode_refusals"), Some(1.0), "{status}");
+    assert_eq!(field(&status, "applied"), Some(0.0), "{status}");
+}
+
+#[test]
+fn an_ardusub_that_refuses_to_arm_is_reported_and_thrust_demands_stop() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut sim = stand_in(&["--refuse-arm", "Leak detected"]);
+    let gcs = Gcs::new();
+    let config = serve_config(dir.path(), sim.bound_address(), gcs.addr(), &[]);
+    let mut service = serve(&config);
+    let reported = gcs
+        .wait_for(Duration::from_secs(10), "refused to arm")
+        .unwrap_or_else(|| panic!("{}\n{}", gcs.all(), service.stderr()));
+    assert!(reported.contains("PreArm: Leak detected"), "{reported}");
+    assert!(service
+        .stderr()
+        .contains("ArduSub refused to arm (MAV_RESULT_FAILED)"));
+    let early = status_at(&sim, 8.0, Duration::from_secs(20));
+    let late = status_at(&sim, 16.0, Duration::from_secs(20));
+    service.terminate();
+    sim.terminate();
+    assert_eq!(field(&late, "arms"), Some(0.0), "{late}");
+    // No MANUAL_CONTROL after the refusal.
+    assert_eq!(
+        field(&early, "manual_control"),
+        field(&late, "manual_control"),
+        "{early}\n{late}"
+    );
+}
+
+#[test]
+fn an_ardusub_that_never_answers_is_reported_and_gets_no_pilot_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let silent = UdpSocket::bind("127.0.0.1:0").unwrap();
+    silent
+        .set_read_timeout(Some(Duration::from_millis(100)))
+        .unwrap();
+    let gcs = Gcs::new();
+    let config = serve_config(dir.path(), silent.local_addr().unwrap(), gcs.addr(), &[]);
+    let mut service = serve(&config);
+    let reported = gcs
+        .wait_for(Duration::from_secs(10), "no HEARTBEAT from ArduSub")
+        .unwrap_or_else(|| panic!("{}\n{}", gcs.all(), service.stderr()));
+    assert!(reported.contains("thrust demands stop"), "{reported}");
+    assert!(service
+        .stderr()
+        .contains("no HEARTBEAT from ArduSub (system 1)"));
+    // What reached the silent address in the meantime: heartbeats, never MANUAL_CONTROL.
+    let deadline = Instant::now() + Duration::from_secs(2);
+    let (mut heartbeats, mut manual) = (0, 0);
+    let mut buffer = [0u8; 2048];
+    while Instant::now() < deadline {
+        if let Ok(len) = silent.recv(&mut buffer) {
+            for (_, message) in decode_datagram(&buffer[..len], None).frames {
+                match message {
+                    MavMessage::HEARTBEAT(_) => heartbeats += 1,
+                    MavMessage::MANUAL_CONTROL(_) => manual += 1,
+                    _ => {}
+                }
+            }
+        }
+    }
+    service.terminate();
+    assert!(heartbeats >= 5, "{heartbeats}");
+    assert_eq!(manual, 0);
+    assert!(
+        service.stderr().contains("armed=false"),
+        "{}",
+        service.stderr()
+    );
+}
+
+#[test]
+fn a_vehicle_that_is_no_ardusub_is_reported_and_never_commanded() {
+    let dir = tempfile::tempdir().unwrap();
+    // The bundled simulator's own personality: MAV_AUTOPILOT_INVALID.
+    let scenario = root().join("missions/bluerov2_realistic.toml");
+    let mut sim = Child::spawn(&[
+        "sim",
+        "--vehicle",
+        scenario.to_str().unwrap(),
+        "--listen",
+        "127.0.0.1:0",
+        "--realtime",
+    ]);
+    let gcs = Gcs::new();
+    // Its component 200 in place of ArduSub's autopilot component.
+    let config = serve_config(
+        dir.path(),
+        sim.bound_address(),
+        gcs.addr(),
+        &[("component_id = 1", "component_id = 200")],
+    );
+    let mut service = serve(&config);
+    let reported = gcs
+        .wait_for(Duration::from_secs(10), "not ArduSub")
+        .unwrap_or_else(|| panic!("{}\n{}", gcs.all(), service.stderr()));
+    assert!(reported.contains("MAV_AUTOPILOT_INVALID"), "{reported}");
+    std::thread::sleep(Duration::from_secs(1));
+    service.terminate();
+    sim.terminate();
+    // Nothing but our heartbeats reached it: no command, no pilot input.
+    let stats = sim.stderr();
+    let line = stats
+        .lines()
+        .rfind(|line| line.contains("sim stats:"))
+        .unwrap_or_else(|| panic!("{stats}"));
+    assert_eq!(field(line, "ignored"), Some(0.0), "{line}");
+    assert_eq!(field(line, "setpoints_applied"), Some(0.0), "{line}");
+}
+
+#[test]
+fn streams_that_stop_are_reported_and_the_pilot_input_goes_neutral() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut sim = stand_in(&["--streams-stop-at", "20"]);
+    let gcs = Gcs::new();
+    let config = serve_config(dir.path(), sim.bound_address(), gcs.addr(), &[]);
+    let mut service = serve(&config);
+    status_at(&sim, 20.0, Duration::from_secs(20));
+    let mark = gcs.mark();
+    let reported = gcs
+        .wait_for_from(mark, Duration::from_secs(20), "failsafe")
+        .unwrap_or_else(|| panic!("{}\n{}", gcs.all(), service.stderr()));
+    let status = status_at(&sim, 30.0, Duration::from_secs(20));
+    service.terminate();
+    sim.terminate();
+    assert!(
+        status.contains("last_input x=0 y=0 z=500 r=0"),
+        "{reported}\n{status}"
+    );
+    assert!(field(&status, "applied").unwrap() > 100.0, "{status}");
+}
