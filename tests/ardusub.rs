@@ -265,6 +265,7 @@ fn flies_the_bluerov2_circle_through_the_ardusub_stand_in_and_disarms_it() {
     assert!(service
         .stderr()
         .contains("service stopping: ArduSub disarmed"));
+    eprintln!("stand-in: {}", sim.stdout());
     let (radial_rms_m, heading_max_rad, samples) = circle_figures(&trace, 60.0, t);
     eprintln!(
         "ardusub circle 60..{t:.1} s: radial rms {radial_rms_m:.4} m, heading max \
@@ -459,7 +460,8 @@ fn streams_that_stop_are_reported_and_the_pilot_input_goes_neutral() {
     let gcs = Gcs::new();
     let config = serve_config(dir.path(), sim.bound_address(), gcs.addr(), &[]);
     let mut service = serve(&config);
-    status_at(&sim, 20.0, Duration::from_secs(20));
+    // Before the streams stop (status lines come every 5 s of the vehicle's time).
+    status_at(&sim, 12.0, Duration::from_secs(20));
     let mark = gcs.mark();
     let reported = gcs
         .wait_for_from(mark, Duration::from_secs(20), "failsafe")
