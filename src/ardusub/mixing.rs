@@ -21,7 +21,8 @@
 //! than in reverse). `W_full` comes from the vehicle file through the same factors, or from the
 //! configuration.
 
-use auvpilot_sim::{Allocation, ThrusterSpec, VehicleSpec};
+use auvpilot_core::allocation::Allocation;
+use auvpilot_core::vehicle::{ActuatorSpec, ThrusterSpec, VehicleSpec};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
@@ -70,8 +71,8 @@ impl VectoredWiring {
     /// sense; refuses a layout that is not a Vectored frame.
     pub fn for_vehicle(vehicle: &VehicleSpec) -> Result<Self, String> {
         let thrusters: &[ThrusterSpec] = match &vehicle.actuator {
-            auvpilot_sim::vehicle::ActuatorSpec::Thrusters { thrusters } => thrusters,
-            auvpilot_sim::vehicle::ActuatorSpec::Wrench { .. } => {
+            ActuatorSpec::Thrusters { thrusters } => thrusters,
+            ActuatorSpec::Wrench { .. } => {
                 return Err(format!(
                     "vehicle {}: a wrench actuator, not ArduSub's Vectored frame of four thrusters",
                     vehicle.name
@@ -284,7 +285,7 @@ mod tests {
     #[test]
     fn a_wrench_actuator_is_no_vectored_frame() {
         let mut vehicle = bluerov2();
-        vehicle.actuator = auvpilot_sim::vehicle::ActuatorSpec::Wrench {
+        vehicle.actuator = ActuatorSpec::Wrench {
             max_surge_force_n: 1.0,
             max_sway_force_n: 1.0,
             max_yaw_moment_nm: 1.0,

@@ -30,12 +30,12 @@
 use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 
+use crate::endpoint::{stream_message, StepInfo, StepObserver};
 use auvpilot_dialect::auvpilot::{
     MavAutopilot, MavCmd, MavDataStream, MavModeFlag, MavResult, MavSeverity, MavState, MavType,
     COMMAND_ACK_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA, MANUAL_CONTROL_DATA, STATUSTEXT_DATA,
 };
 use auvpilot_dialect::codec::{decode_datagram, Encoder, MavHeader, MavMessage};
-use auvpilot_sim::endpoint::{StepInfo, StepObserver};
 use auvpilot_sim::sensors::{SensorStreams, SensorsConfig, StreamConfig, StreamKind};
 use auvpilot_sim::Simulator;
 
@@ -656,10 +656,10 @@ impl StandInCore {
             }
             if let Some(current) = &mut stream.current {
                 current.sample(time_s, &truth);
-                current.deliver_due(time_s, |message| delivered.push(message.clone()));
+                current.deliver_due(time_s, |message| delivered.push(stream_message(message)));
             }
             for old in &mut stream.retired {
-                old.deliver_due(time_s, |message| delivered.push(message.clone()));
+                old.deliver_due(time_s, |message| delivered.push(stream_message(message)));
             }
         }
         for message in &delivered {

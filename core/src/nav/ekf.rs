@@ -20,9 +20,10 @@ use std::collections::VecDeque;
 use nalgebra::{SMatrix, SVector, Vector3};
 
 use super::config::NavConfig;
-use auvpilot_sim::allocation::{Allocation, MAX_THRUSTERS};
-use auvpilot_sim::thrusters::apply_dead_band;
-use auvpilot_sim::{wrap_angle_rad, VehicleSpec};
+use crate::allocation::{Allocation, MAX_THRUSTERS};
+use crate::maths::wrap_angle_rad;
+use crate::thrusters::apply_dead_band;
+use crate::vehicle::VehicleSpec;
 
 pub type State = SVector<f64, 9>;
 pub type Covariance = SMatrix<f64, 9, 9>;

@@ -38,14 +38,44 @@ use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage};
 use tokio::net::UdpSocket;
 use tokio::sync::watch;
 
-use crate::sensors::SensorStreams;
-use crate::simulator::{MeasuredState, Simulator};
+use auvpilot_sim::sensors::{SensorStreams, StreamMessage};
+use auvpilot_sim::{MeasuredState, Simulator};
 
 /// The plant's MAVLink identity (component MAV_COMP_ID_IMU: where the vehicle state comes from).
 pub const PLANT_SYSTEM_ID: u8 = 1;
 pub const PLANT_COMPONENT_ID: u8 = 200;
 /// Actuator channels of HIL_ACTUATOR_CONTROLS.
 pub const CONTROL_CHANNELS: usize = 16;
+
+/// A sensor stream's sample as its common.xml message.
+pub fn stream_message(message: &StreamMessage) -> MavMessage {
+    match *message {
+        StreamMessage::Attitude {
+            time_boot_ms,
+            yaw_rad,
+            yaw_rate_rad_s,
+        } => MavMessage::ATTITUDE(ATTITUDE_DATA {
+            time_boot_ms,
+            yaw: yaw_rad,
+            yawspeed: yaw_rate_rad_s,
+            ..Default::default()
+        }),
+        StreamMessage::LocalPosition {
+            time_boot_ms,
+            north_m,
+            east_m,
+            north_velocity_m_s,
+            east_velocity_m_s,
+        } => MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+            time_boot_ms,
+            x: north_m,
+            y: east_m,
+            vx: north_velocity_m_s,
+            vy: east_velocity_m_s,
+            ..Default::default()
+        }),
+    }
+}
 
 /// How far ahead of the plant's clock a setpoint may be stamped when the plant sends streams.
 const STREAMS_LEAD_ALLOWANCE_USEC: u64 = 1_000_000;
@@ -235,10 +265,9 @@ impl Outbox {
     }
 }
 
-/// State time of a measurement in microseconds, rounded exactly as the autopilot's
-/// `StateSample::from_measured` does.
+/// State time of a measurement in microseconds, rounded exactly as the in-process SITL does.
 pub fn time_usec_of(measured: &MeasuredState) -> u64 {
-    (measured.time_s * 1e6).round() as u64
+    crate::pilot::time_usec_from_s(measured.time_s)
 }
 
 /// The three state messages of one measurement.
@@ -678,7 +707,7 @@ impl SimCore {
         let encoder = &mut self.encoder;
         let mut datagram = Vec::new();
         streams.deliver_due(time_s, |message| {
-            encoder.encode(message, &mut datagram);
+            encoder.encode(&stream_message(message), &mut datagram);
         });
         if let (false, Some(peer)) = (datagram.is_empty(), self.peer) {
             out.push_with(peer, |bytes| bytes.extend_from_slice(&datagram));
@@ -817,13 +846,12 @@ impl StatsLog {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::environment::EnvironmentConfig;
-    use crate::model::PlantState;
-    use crate::vehicle::VehicleSpec;
+    use auvpilot_sim::{EnvironmentConfig, PlantState, VehicleSpec};
     use nalgebra::Vector3;
 
     fn simulator(loss: f64) -> Simulator {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("vehicles/paper_auv.toml");
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("sim/vehicles/paper_auv.toml");
         let vehicle = VehicleSpec::from_file(&path).unwrap();
         let mut environment = EnvironmentConfig::default();
         environment.noise.sample_loss_rate = loss;
