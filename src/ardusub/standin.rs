@@ -4,8 +4,8 @@
 //!
 //! What it takes from ArduSub, file by file:
 //! - `GCS_MAVLink_Sub.cpp`: HEARTBEAT as MAV_TYPE_SUBMARINE / MAV_AUTOPILOT_ARDUPILOTMEGA,
-//!   base_mode STABILIZE | MANUAL_INPUT | CUSTOM_MODE (+ GUIDED in AUTO, GUIDED, CIRCLE, POSHOLD;
-//!   + SAFETY_ARMED when armed), custom_mode the mode number, system_status CRITICAL during a
+//!   base_mode STABILIZE | MANUAL_INPUT | CUSTOM_MODE (plus GUIDED in AUTO, GUIDED, CIRCLE,
+//!   POSHOLD, and SAFETY_ARMED when armed), custom_mode the mode number, system_status CRITICAL during a
 //!   failsafe, ACTIVE armed, STANDBY otherwise; MANUAL_CONTROL taken only from SYSID_MYGCS and
 //!   only when targeted at SYSID_THISMAV, and then it refreshes the pilot-input timer;
 //! - `joystick.cpp`, `mode_manual.cpp`, `AP_Motors6DOF.cpp`: the joystick gain, the RC

@@ -279,7 +279,7 @@ pub async fn run_service<C: Clock, O: StepObserver>(
     }
     // Thrusters to zero before anything else.
     let zero = side.shutdown().to_vec();
-    match ardusub.as_deref_mut() {
+    match ardusub {
         None => send(socket, &zero, plant, &mut send_errors).await,
         Some(session) => {
             session.shutdown(side);
