@@ -218,4 +218,27 @@ mod tests {
             .contains("v.manual_control_hz = 0"));
         ArduSubConfig::default().validate("v").unwrap();
     }
+
+    #[test]
+    fn the_bluerov2_ardusub_config_loads() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/config/bluerov2_ardusub.toml");
+        let loaded =
+            crate::service::config::ServiceConfig::load(std::path::Path::new(path)).unwrap();
+        let link = &loaded.config.vehicle_link;
+        assert_eq!(link.protocol, Protocol::Ardusub);
+        assert_eq!(link.ardusub.gcs_system_id, 255);
+        assert_eq!(link.ardusub.manual_control_hz, 20.0);
+        assert!(!loaded.config.start.armed);
+        let bad = std::fs::read_to_string(path)
+            .unwrap()
+            .replace("manual_control_hz = 20.0", "manual_control_hz = -1.0");
+        let error =
+            crate::service::config::ServiceConfig::load_str(&bad, std::path::Path::new(path))
+                .unwrap_err()
+                .to_string();
+        assert!(
+            error.contains("vehicle_link.ardusub.manual_control_hz = -1"),
+            "{error}"
+        );
+    }
 }

@@ -17,6 +17,9 @@
 //! heartbeat_interval_s = 1.0
 //! status_interval_s = 1.0        # a status line in the log (0 = none)
 //!
+//! protocol = "hil"               # or "ardusub": MANUAL_CONTROL to ArduSub, with
+//!                                # [vehicle_link.ardusub] (config/bluerov2_ardusub.toml)
+//!
 //! [vehicle_link.limits]          # plausibility of a state sample
 //! max_position_m = 100000.0
 //! max_speed_m_s = 20.0
