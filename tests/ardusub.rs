@@ -475,3 +475,81 @@ fn streams_that_stop_are_reported_and_the_pilot_input_goes_neutral() {
     );
     assert!(field(&status, "applied").unwrap() > 100.0, "{status}");
 }
+
+#[test]
+fn disarming_the_service_from_the_ground_station_disarms_ardusub() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut sim = stand_in(&[]);
+    let gcs = Gcs::new();
+    let config = serve_config(dir.path(), sim.bound_address(), gcs.addr(), &[]);
+    let mut service = serve(&config);
+    assert!(gcs
+        .wait_for(Duration::from_secs(10), "ArduSub armed in MANUAL")
+        .is_some());
+    // The service's second stdout line: "gcs link listening on ADDR".
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let gcs_link: SocketAddr = loop {
+        if let Some(addr) = service
+            .stdout()
+            .lines()
+            .find_map(|line| line.strip_prefix("gcs link listening on "))
+            .and_then(|addr| addr.trim().parse().ok())
+        {
+            break addr;
+        }
+        assert!(Instant::now() < deadline, "{}", service.stdout());
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let mut encoder = auvpilot_dialect::codec::Encoder::new(255, 190);
+    let disarm = encoder.encode_to_vec(&MavMessage::COMMAND_LONG(
+        auvpilot_dialect::auvpilot::COMMAND_LONG_DATA {
+            command: auvpilot_dialect::auvpilot::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            param1: 0.0,
+            target_system: 2,
+            target_component: 1,
+            ..Default::default()
+        },
+    ));
+    gcs.socket.send_to(&disarm, gcs_link).unwrap();
+    assert!(
+        gcs.wait_for(Duration::from_secs(10), "ArduSub disarmed")
+            .is_some(),
+        "{}\n{}",
+        gcs.all(),
+        service.stderr()
+    );
+    let status = status_at(&sim, 12.0, Duration::from_secs(20));
+    service.terminate();
+    sim.terminate();
+    assert!(status.contains("armed=false"), "{status}");
+    assert_eq!(field(&status, "disarms"), Some(1.0), "{status}");
+    assert_eq!(field(&status, "arms"), Some(1.0), "{status}");
+}
+
+#[test]
+fn without_set_message_interval_the_rates_are_asked_with_request_data_stream() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut sim = stand_in(&["--refuse-message-interval"]);
+    let gcs = Gcs::new();
+    let config = serve_config(dir.path(), sim.bound_address(), gcs.addr(), &[]);
+    let mut service = serve(&config);
+    let reported = gcs
+        .wait_for(Duration::from_secs(10), "REQUEST_DATA_STREAM")
+        .unwrap_or_else(|| panic!("{}\n{}", gcs.all(), service.stderr()));
+    assert!(
+        reported.contains("refused (MAV_RESULT_UNSUPPORTED)"),
+        "{reported}"
+    );
+    let status = status_at(&sim, 8.0, Duration::from_secs(20));
+    service.terminate();
+    sim.terminate();
+    assert!(
+        status.contains("attitude_hz=25 local_position_hz=10"),
+        "{status}"
+    );
+    assert_eq!(
+        field(&status, "data_stream_requests"),
+        Some(2.0),
+        "{status}"
+    );
+}
