@@ -13,6 +13,7 @@ use crate::guidance::{GuidanceConfig, MissionItem, Trajectory};
 use crate::nav::NavConfig;
 use crate::pilot::Pilot;
 use auvpilot_core::allocation::Allocation;
+use auvpilot_core::validation;
 use auvpilot_sim::environment::NoiseConfig;
 use auvpilot_sim::sensors::SensorsConfig;
 use auvpilot_sim::{EnvironmentConfig, VehicleError, VehicleSpec};
@@ -257,9 +258,7 @@ impl Scenario {
         }
         self.sensors.validate()?;
         self.navigation.validate("navigation")?;
-        if !(run.dt_s.is_finite() && run.dt_s > 0.0) {
-            return Err(format!("run.dt_s = {}: must be > 0", run.dt_s));
-        }
+        validation::positive("run.dt_s", run.dt_s)?;
         let whole_us = (run.dt_s * 1e6).round();
         if whole_us < 1.0 || (run.dt_s * 1e6 - whole_us).abs() > 1e-6 {
             return Err(format!(
@@ -267,9 +266,7 @@ impl Scenario {
                 run.dt_s
             ));
         }
-        if !(run.duration_s.is_finite() && run.duration_s > 0.0) {
-            return Err(format!("run.duration_s = {}: must be > 0", run.duration_s));
-        }
+        validation::positive("run.duration_s", run.duration_s)?;
         if !(run.metric_start_s.is_finite()
             && run.metric_start_s >= 0.0
             && run.metric_start_s < run.duration_s)

@@ -13,5 +13,6 @@ pub mod ardusub;
 pub mod campaign;
 pub mod config;
 pub mod endpoint;
+pub mod runtime;
 pub mod service;
 pub mod sitl;
