@@ -49,7 +49,7 @@ fn nav_control_step(c: &mut Criterion) {
     let step =
         |navigator: &mut auvpilot::nav::Navigator, pilot: &mut auvpilot::pilot::Pilot, ms: u32| {
             navigator.on_message(&attitude(ms));
-            if ms % 300 == 0 {
+            if ms.is_multiple_of(300) {
                 navigator.on_message(&position(ms));
             }
             let time_s = f64::from(ms) / 1000.0 + 0.1;

@@ -613,6 +613,7 @@ impl Ekf {
     }
 
     /// The measurement rows `(h(x), H, R, wrapped)` of one measurement, up to four.
+    #[allow(clippy::type_complexity)]
     fn rows(
         &self,
         x: &State,

@@ -93,7 +93,7 @@ impl NavLoop {
         let plant_s = index as f64 * self.period_s - self.navigator.config().latency_s;
         self.time_map
             .to_service(plant_s)
-            .map(|s| MonoTime::from_secs_f64(s))
+            .map(MonoTime::from_secs_f64)
     }
 
     /// The control instant due at `now`, if any (late ones are skipped, never bunched).
