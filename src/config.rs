@@ -235,6 +235,7 @@ impl Scenario {
 
     pub fn validate(&self) -> Result<(), String> {
         let run = &self.run;
+        validation::positive("run.dt_s", run.dt_s)?;
         if let Some(rate) = run.control_rate_hz {
             let steps = (1.0 / rate) / run.dt_s;
             if !(rate.is_finite() && rate > 0.0)
@@ -258,7 +259,6 @@ impl Scenario {
         }
         self.sensors.validate()?;
         self.navigation.validate("navigation")?;
-        validation::positive("run.dt_s", run.dt_s)?;
         let whole_us = (run.dt_s * 1e6).round();
         if whole_us < 1.0 || (run.dt_s * 1e6 - whole_us).abs() > 1e-6 {
             return Err(format!(

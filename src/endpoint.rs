@@ -54,7 +54,7 @@ pub fn stream_message(message: &StreamMessage) -> MavMessage {
             time_boot_ms,
             yaw_rad,
             yaw_rate_rad_s,
-        } => MavMessage::ATTITUDE(ATTITUDE_DATA {
+        } => MavMessage::ATTITUDE(auvpilot_dialect::auvpilot::ATTITUDE_DATA {
             time_boot_ms,
             yaw: yaw_rad,
             yawspeed: yaw_rate_rad_s,
@@ -66,7 +66,7 @@ pub fn stream_message(message: &StreamMessage) -> MavMessage {
             east_m,
             north_velocity_m_s,
             east_velocity_m_s,
-        } => MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+        } => MavMessage::LOCAL_POSITION_NED(auvpilot_dialect::auvpilot::LOCAL_POSITION_NED_DATA {
             time_boot_ms,
             x: north_m,
             y: east_m,
