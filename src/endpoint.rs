@@ -31,8 +31,8 @@ use std::ops::Range;
 use std::time::{Duration, Instant};
 
 use auvpilot_dialect::auvpilot::{
-    MavAutopilot, MavModeFlag, MavState, MavType, ATTITUDE_DATA, AUV_WRENCH_SETPOINT_DATA,
-    HEARTBEAT_DATA, HIL_ACTUATOR_CONTROLS_DATA, LOCAL_POSITION_NED_DATA,
+    MavAutopilot, MavModeFlag, MavState, MavType, AUV_WRENCH_SETPOINT_DATA, HEARTBEAT_DATA,
+    HIL_ACTUATOR_CONTROLS_DATA,
 };
 use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage};
 use tokio::net::UdpSocket;
