@@ -9,6 +9,7 @@
 
 pub use auvpilot_core::{clock, control, gcs, guidance, nav, pilot, vehicle_link};
 
+pub mod ardusub;
 pub mod campaign;
 pub mod config;
 pub mod endpoint;

@@ -18,6 +18,8 @@
 //! status_interval_s = 1.0        # a status line in the log (0 = none)
 //!
 //! # signing_key_file = "vehicle.key" # MAVLink 2 signing of the vehicle link (sim --signing-key-file)
+//! protocol = "hil"               # or "ardusub": MANUAL_CONTROL to ArduSub, with
+//!                                # [vehicle_link.ardusub] (config/bluerov2_ardusub.toml)
 //!
 //! [vehicle_link.limits]          # plausibility of a state sample
 //! max_position_m = 100000.0
@@ -74,6 +76,7 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
+use crate::ardusub::{ArduSubConfig, Protocol};
 use crate::config::{deserialize_table, ConfigError, LoadedScenario, MissionConfig, Scenario};
 use crate::control::ControllerConfig;
 use crate::gcs::modes::FlightMode as Mode;
@@ -133,6 +136,10 @@ pub struct VehicleLinkConfig {
     /// MAVLink 2 signing of the vehicle link (the simulator or bridge needs the same key):
     /// 64 hex digits on one line, relative to this file. Absent: unsigned.
     pub signing_key_file: Option<PathBuf>,
+    /// `"hil"` (HIL_ACTUATOR_CONTROLS) or `"ardusub"` (MANUAL_CONTROL to ArduSub).
+    pub protocol: Protocol,
+    /// `[vehicle_link.ardusub]`: the ArduSub session (with `protocol = "ardusub"`).
+    pub ardusub: ArduSubConfig,
 }
 
 impl Default for VehicleLinkConfig {
@@ -146,6 +153,8 @@ impl Default for VehicleLinkConfig {
             control_rate_hz: 50.0,
             limits: StateLimits::default(),
             signing_key_file: None,
+            protocol: Protocol::Hil,
+            ardusub: ArduSubConfig::default(),
         }
     }
 }
@@ -352,6 +361,7 @@ impl VehicleLinkConfig {
             Some(positive("status_interval_s", self.status_interval_s)?)
         };
         self.limits.validate("vehicle_link.limits")?;
+        self.ardusub.validate("vehicle_link.ardusub")?;
         if !(self.control_rate_hz.is_finite() && self.control_rate_hz > 0.0) {
             return Err(format!(
                 "vehicle_link.control_rate_hz = {}: must be > 0",

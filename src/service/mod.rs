@@ -21,10 +21,12 @@ use tokio::net::UdpSocket;
 use tokio::sync::watch;
 use tracing::Instrument;
 
+use crate::ardusub::ArduSubSession;
 use crate::clock::{Clock, MonoTime, SystemClock};
 use crate::vehicle_link::LinkCounters;
 /// The vehicle side is the core's sans-IO state machine; this module runs it on sockets.
 pub use auvpilot_core::vehicle_side;
+use auvpilot_dialect::auvpilot::MavSeverity;
 use config::{LinkSettings, LoadedServiceConfig};
 use latency::{LatencyHistogram, LatencySummary};
 pub use vehicle_side::{StepRecord, VehicleEvent, VehicleSide};
@@ -98,6 +100,46 @@ pub fn vehicle_side_for(
     Ok(side)
 }
 
+/// The ArduSub session a loaded configuration asks for (`vehicle_link.protocol = "ardusub"`),
+/// with its joystick map from `[vehicle_link.ardusub]` or the vehicle file.
+pub fn ardusub_session_for(
+    loaded: &LoadedServiceConfig,
+    now: MonoTime,
+) -> Result<Option<ArduSubSession>, ServiceError> {
+    let link = &loaded.config.vehicle_link;
+    if link.protocol != crate::ardusub::Protocol::Ardusub {
+        return Ok(None);
+    }
+    let config = link.ardusub.clone();
+    let full_scale = match config.full_scale {
+        Some(scale) => scale,
+        None => {
+            crate::ardusub::FullScale::for_vehicle(&loaded.scenario.vehicle).map_err(|error| {
+                ServiceError::Setup(format!(
+                    "vehicle_link.ardusub.full_scale: not given, and {error}"
+                ))
+            })?
+        }
+    };
+    let map = crate::ardusub::JoystickMap {
+        gain: config.joystick_gain,
+        full_scale,
+    };
+    tracing::info!(
+        gain = map.gain,
+        surge_n = ?full_scale.surge_n,
+        sway_n = ?full_scale.sway_n,
+        yaw_nm = ?full_scale.yaw_nm,
+        "ardusub protocol: MANUAL_CONTROL full scale"
+    );
+    Ok(Some(ArduSubSession::new(
+        config,
+        map,
+        loaded.link.plant,
+        now,
+    )))
+}
+
 /// Runtime knobs of [`run_vehicle_link`].
 #[derive(Debug, Clone, Default)]
 pub struct RuntimeOptions {
@@ -124,12 +166,16 @@ pub async fn run_vehicle_link<C: Clock, O: StepObserver>(
     shutdown: &mut watch::Receiver<bool>,
     options: &RuntimeOptions,
 ) -> LinkReport {
-    run_service(socket, side, clock, observer, shutdown, options, None).await
+    run_service(socket, side, clock, observer, shutdown, options, None, None).await
 }
 
 /// [`run_vehicle_link`] with the GCS link on its own socket, in the same task: its datagrams
 /// and its timer are branches of the same `select!`, after the vehicle link's (which wins
 /// when both are ready), and telemetry is encoded only when the GCS timer fires.
+/// With `ardusub`, the vehicle link speaks to ArduSub ([`crate::ardusub`]): the vehicle side's
+/// HIL frames stay unsent and the session's own frames (heartbeat, commands, MANUAL_CONTROL) go
+/// out on its timer.
+#[allow(clippy::too_many_arguments)]
 pub async fn run_service<C: Clock, O: StepObserver>(
     socket: &UdpSocket,
     side: &mut VehicleSide,
@@ -138,16 +184,20 @@ pub async fn run_service<C: Clock, O: StepObserver>(
     shutdown: &mut watch::Receiver<bool>,
     options: &RuntimeOptions,
     gcs: Option<&mut gcs_link::GcsEdge>,
+    ardusub: Option<&mut ArduSubSession>,
 ) -> LinkReport {
     // Instrumented, not entered: the span covers this future's polls only, so that what runs
     // beside it in the same task (the simulator in the UDP SITL) logs under its own name.
     let span = tracing::info_span!("vehicle_link", plant = %side.plant());
-    service_loop(socket, side, clock, observer, shutdown, options, gcs)
-        .instrument(span)
-        .await
+    service_loop(
+        socket, side, clock, observer, shutdown, options, gcs, ardusub,
+    )
+    .instrument(span)
+    .await
 }
 
 /// The loop of [`run_service`], inside its span.
+#[allow(clippy::too_many_arguments)]
 async fn service_loop<C: Clock, O: StepObserver>(
     socket: &UdpSocket,
     side: &mut VehicleSide,
@@ -156,6 +206,7 @@ async fn service_loop<C: Clock, O: StepObserver>(
     shutdown: &mut watch::Receiver<bool>,
     options: &RuntimeOptions,
     mut gcs: Option<&mut gcs_link::GcsEdge>,
+    mut ardusub: Option<&mut ArduSubSession>,
 ) -> LinkReport {
     let plant = side.plant();
     let mut buffer = vec![0u8; 65_536];
@@ -169,6 +220,9 @@ async fn service_loop<C: Clock, O: StepObserver>(
     tokio::pin!(sleep);
     let gcs_sleep = tokio::time::sleep(Duration::ZERO);
     tokio::pin!(gcs_sleep);
+    let ardusub_sleep = tokio::time::sleep(Duration::ZERO);
+    tokio::pin!(ardusub_sleep);
+    let hil = ardusub.is_none();
     loop {
         if *shutdown.borrow() {
             break;
@@ -184,7 +238,7 @@ async fn service_loop<C: Clock, O: StepObserver>(
             () = &mut sleep => {
                 fired = true;
                 let now = clock.now();
-                if side.poll(now) {
+                if side.poll(now) && hil {
                     log_vehicle_link(&mut gcs, side.reply());
                     send(socket, side.reply(), plant, &mut send_errors).await;
                 }
@@ -203,9 +257,15 @@ async fn service_loop<C: Clock, O: StepObserver>(
                             observer.on_step(record);
                         }
                     }
-                    if handled.reply {
+                    if handled.reply && hil {
                         log_vehicle_link(&mut gcs, side.reply());
                         send(socket, side.reply(), plant, &mut send_errors).await;
+                    }
+                    if let Some(session) = ardusub.as_deref_mut() {
+                        session.on_datagram(&buffer[..len], source, received_at, side);
+                        flush_ardusub(socket, session, &mut send_errors, &mut gcs).await;
+                        let wait = session.next_deadline().saturating_since(clock.now());
+                        ardusub_sleep.as_mut().reset(tokio::time::Instant::now() + wait);
                     }
                     if handled.stepped {
                         control_steps += 1;
@@ -234,6 +294,14 @@ async fn service_loop<C: Clock, O: StepObserver>(
                     gcs_sleep.as_mut().reset(tokio::time::Instant::now() + wait);
                 }
             }
+            () = &mut ardusub_sleep, if !hil => {
+                if let Some(session) = ardusub.as_deref_mut() {
+                    session.on_tick(clock.now(), side);
+                    flush_ardusub(socket, session, &mut send_errors, &mut gcs).await;
+                    let wait = session.next_deadline().saturating_since(clock.now());
+                    ardusub_sleep.as_mut().reset(tokio::time::Instant::now() + wait);
+                }
+            }
         }
         // Re-arm the timer when it fired or when its work moved earlier; the watchdog deadline
         // moves later with every state, which costs one spurious wake-up per timeout at most.
@@ -246,8 +314,16 @@ async fn service_loop<C: Clock, O: StepObserver>(
     }
     // Thrusters to zero before anything else.
     let zero = side.shutdown().to_vec();
-    log_vehicle_link(&mut gcs, &zero);
-    send(socket, &zero, plant, &mut send_errors).await;
+    match ardusub {
+        None => {
+            log_vehicle_link(&mut gcs, &zero);
+            send(socket, &zero, plant, &mut send_errors).await;
+        }
+        Some(session) => {
+            session.shutdown(side);
+            flush_ardusub(socket, session, &mut send_errors, &mut gcs).await;
+        }
+    }
     forward_events(log.events(side), &mut gcs);
     let report = LinkReport {
         counters: *side.counters(),
@@ -270,6 +346,29 @@ fn forward_events(events: Vec<VehicleEvent>, gcs: &mut Option<&mut gcs_link::Gcs
 fn log_vehicle_link(gcs: &mut Option<&mut gcs_link::GcsEdge>, bytes: &[u8]) {
     if let Some(edge) = gcs.as_deref_mut() {
         edge.log_vehicle_link(bytes);
+    }
+}
+
+/// Sends the ArduSub session's frames and hands its events to the log and the GCS link.
+async fn flush_ardusub(
+    socket: &UdpSocket,
+    session: &mut ArduSubSession,
+    errors: &mut u64,
+    gcs: &mut Option<&mut gcs_link::GcsEdge>,
+) {
+    let bytes = session.take_output();
+    if !bytes.is_empty() {
+        send(socket, &bytes, session.vehicle(), errors).await;
+    }
+    for event in session.take_events() {
+        if event.severity as u32 <= MavSeverity::MAV_SEVERITY_WARNING as u32 {
+            tracing::warn!("{}", event.text);
+        } else {
+            tracing::info!("{}", event.text);
+        }
+        if let Some(edge) = gcs.as_deref_mut() {
+            edge.statustext(event.severity, &event.text);
+        }
     }
 }
 
@@ -444,6 +543,7 @@ pub fn serve_with_gcs(
             "serving"
         );
         let options = RuntimeOptions::from_link(&loaded.link);
+        let mut session = ardusub_session_for(loaded, clock.now())?;
         Ok(run_service(
             &socket,
             &mut side,
@@ -452,6 +552,7 @@ pub fn serve_with_gcs(
             &mut shutdown,
             &options,
             gcs_edge.as_mut(),
+            session.as_mut(),
         )
         .await)
     })
