@@ -147,12 +147,14 @@ class Ground:
         self.target = (1, 1)
         self.statustexts = []
         self.last_hello = 0.0
+        self.hellos_sent = 0
 
     def close(self):
         self.link.close()
 
     def hello(self):
         self.mav.heartbeat_send(6, 8, 0, 0, 0)
+        self.hellos_sent += 1
         self.last_hello = time.monotonic()
 
     def keepalive(self):

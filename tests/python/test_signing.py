@@ -91,8 +91,9 @@ def test_signed_session_end_to_end(stack_factory, ground_factory, key_file):
     assert signing.goodsig_count > 50, signing.goodsig_count
     assert (signing.badsig_count, signing.reject_count) == (0, 0)
     counters = stop_and_read_counters(stack)
-    # HEARTBEAT, MISSION_COUNT, 2 items, REQUEST_LIST, 2 REQUEST_INT, MISSION_ACK, 2 commands.
-    assert counters["accepted_signed"] == 10, counters
+    # MISSION_COUNT, 2 items, REQUEST_LIST, 2 REQUEST_INT, MISSION_ACK, 2 commands, and every
+    # HEARTBEAT the ground sent (one at connect, then one a second while it listens).
+    assert counters["accepted_signed"] == 9 + ground.hellos_sent, counters
     assert counters["signed_out"] >= signing.goodsig_count, counters
     for cause in ("unsigned", "bad_signature", "replay", "stale_stream"):
         assert counters[cause] == 0, counters
