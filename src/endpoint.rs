@@ -87,6 +87,28 @@ pub enum Pacing {
     Lockstep,
     /// Step on the wall clock, `speedup` times faster, holding the last setpoint.
     Realtime { speedup: f64 },
+    /// Lockstep paced by the wall clock: step `t -> t + dt` only once the setpoint for `t` has
+    /// arrived, and send the state for `t + dt` no earlier than its wall-clock instant
+    /// (`speedup` times faster). Lateness slips the wall clock, never the control loop: for a
+    /// plant and an autopilot in one process (`sitl --realtime`), where holding a setpoint
+    /// over a step the autopilot had no chance to compute measures the scheduler, not the
+    /// controller.
+    PacedLockstep { speedup: f64 },
+}
+
+impl Pacing {
+    /// The speed-up over real time, for the paced kinds.
+    fn speedup(self) -> Option<f64> {
+        match self {
+            Pacing::Lockstep => None,
+            Pacing::Realtime { speedup } | Pacing::PacedLockstep { speedup } => Some(speedup),
+        }
+    }
+
+    /// Each step waits for the setpoint of the state before it.
+    fn is_lockstep(self) -> bool {
+        matches!(self, Pacing::Lockstep | Pacing::PacedLockstep { .. })
+    }
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -310,6 +332,8 @@ pub struct SimCore {
     state_time_usec: Option<u64>,
     /// Lockstep: the current state is out and its setpoint has not arrived.
     awaiting: bool,
+    /// Paced lockstep: the next state is measured and waits for its wall-clock instant.
+    waiting_for_wall: bool,
     sent_at: Instant,
     held: Option<HeldSetpoint>,
     /// The current step's sample was lost.
@@ -338,7 +362,7 @@ impl SimCore {
         config: EndpointConfig,
         now: Instant,
     ) -> Result<Self, EndpointError> {
-        if let Pacing::Realtime { speedup } = config.pacing {
+        if let Some(speedup) = config.pacing.speedup() {
             if !(speedup.is_finite() && speedup > 0.0) {
                 return Err(EndpointError::Config(format!(
                     "speedup = {speedup}: must be > 0"
@@ -364,6 +388,7 @@ impl SimCore {
             state_datagram: Vec::with_capacity(256),
             state_time_usec: None,
             awaiting: false,
+            waiting_for_wall: false,
             sent_at: now,
             held: None,
             current_lost: false,
@@ -381,7 +406,7 @@ impl SimCore {
     /// instead of one full state per step. Real-time pacing only: in lockstep the autopilot
     /// answers each state, which a stream of partial states does not allow.
     pub fn with_streams(mut self, streams: SensorStreams) -> Result<Self, EndpointError> {
-        if self.config.pacing == Pacing::Lockstep {
+        if self.config.pacing.is_lockstep() {
             return Err(EndpointError::Config(
                 "[sensors] message streams need real-time pacing (--realtime [--speedup N]); \
                  lockstep runs of such scenarios go through `auvpilot sitl`"
@@ -450,14 +475,29 @@ impl SimCore {
                 }
             }
             Pacing::Realtime { speedup } => {
-                if let Some((epoch, epoch_step)) = self.epoch {
-                    let next = self.simulator.step_index() + 1 - epoch_step;
-                    let offset = Duration::from_secs_f64(next as f64 * self.dt_wall_s(speedup));
-                    deadline = deadline.min(epoch + offset);
+                if let Some(due) = self.wall_instant(self.simulator.step_index() + 1, speedup) {
+                    deadline = deadline.min(due);
+                }
+            }
+            Pacing::PacedLockstep { speedup } => {
+                if self.awaiting {
+                    deadline = deadline.min(self.sent_at + self.config.retry_interval);
+                }
+                if self.waiting_for_wall {
+                    if let Some(due) = self.wall_instant(self.simulator.step_index(), speedup) {
+                        deadline = deadline.min(due);
+                    }
                 }
             }
         }
         deadline
+    }
+
+    /// Real time: the wall-clock instant of step `step`.
+    fn wall_instant(&self, step: u64, speedup: f64) -> Option<Instant> {
+        let (epoch, epoch_step) = self.epoch?;
+        let offset = step.saturating_sub(epoch_step) as f64 * self.dt_wall_s(speedup);
+        Some(epoch + Duration::from_secs_f64(offset))
     }
 
     fn dt_wall_s(&self, speedup: f64) -> f64 {
@@ -529,7 +569,12 @@ impl SimCore {
         if let (Pacing::Realtime { speedup }, Some(_)) = (self.config.pacing, self.epoch) {
             self.run_due_steps(speedup, now, observer, out);
         }
-        if self.config.pacing == Pacing::Lockstep
+        if let (Pacing::PacedLockstep { speedup }, true) =
+            (self.config.pacing, self.waiting_for_wall)
+        {
+            self.send_when_due(speedup, now, observer, out);
+        }
+        if self.config.pacing.is_lockstep()
             && self.awaiting
             && now.saturating_duration_since(self.sent_at) >= self.config.retry_interval
         {
@@ -555,7 +600,41 @@ impl SimCore {
                 self.epoch = Some((now, self.simulator.step_index()));
                 self.measure_and_send(now, out);
             }
+            Pacing::PacedLockstep { .. } => {
+                self.epoch = Some((now, self.simulator.step_index()));
+                self.next_lockstep_state(now, observer, out);
+            }
         }
+    }
+
+    /// Paced lockstep: the next state goes out at its wall-clock instant, or now if that has
+    /// passed; beyond `max_catch_up` behind, the plant's clock is re-based (a stall).
+    fn send_when_due(
+        &mut self,
+        speedup: f64,
+        now: Instant,
+        observer: &mut impl StepObserver,
+        out: &mut Outbox,
+    ) {
+        let step = self.simulator.step_index();
+        let Some(due) = self.wall_instant(step, speedup) else {
+            return;
+        };
+        if now < due {
+            self.waiting_for_wall = true;
+            return;
+        }
+        self.waiting_for_wall = false;
+        let behind = now.saturating_duration_since(due);
+        if behind > self.config.max_catch_up {
+            self.counters.stalls += 1;
+            tracing::warn!(
+                behind_s = behind.as_secs_f64(),
+                "plant fell behind the wall clock: re-basing its clock"
+            );
+            self.epoch = Some((now, step));
+        }
+        self.next_lockstep_state(now, observer, out);
     }
 
     fn on_setpoint(
@@ -592,6 +671,17 @@ impl SimCore {
                 self.awaiting = false;
                 self.advance(observer);
                 self.next_lockstep_state(now, observer, out);
+            }
+            Pacing::PacedLockstep { speedup } => {
+                if !self.awaiting || self.state_time_usec != Some(data.time_usec) {
+                    self.counters.stale_setpoints += 1;
+                    return;
+                }
+                self.held = Some(setpoint);
+                self.counters.setpoints_applied += 1;
+                self.awaiting = false;
+                self.advance(observer);
+                self.send_when_due(speedup, now, observer, out);
             }
             Pacing::Realtime { .. } => {
                 let mut newest = self.state_time_usec.unwrap_or(0);

@@ -259,7 +259,10 @@ pub fn run_udp_with_links(
     }));
     let endpoint_pacing = match pacing {
         UdpPacing::Lockstep => Pacing::Lockstep,
-        UdpPacing::Realtime { speedup } => Pacing::Realtime { speedup },
+        // Plant and service share this process and its event loop: a step waits for its
+        // setpoint, so a busy machine slows the run down instead of stretching the control
+        // period (see `Pacing::PacedLockstep`).
+        UdpPacing::Realtime { speedup } => Pacing::PacedLockstep { speedup },
     };
     let mut core = SimCore::new(
         simulator,

@@ -74,11 +74,10 @@ class Stack:
         args = [str(BIN), "sitl", str(SCENARIO), "--realtime", "--speedup", str(speedup),
                 "--gcs-listen", f"127.0.0.1:{self.gcs_port}",
                 "--gcs-origin", f"{ORIGIN[0]},{ORIGIN[1]}",
-                "--set", "run.duration_s=100000",
-                # No paper disturbance (150 N from 200 to 400 s of state time): at 25x a busy
-                # machine moves a test's mission start by tens of seconds of state time, and a
-                # flight that ran into the window tracked worse than one that did not.
-                "--set", "environment.disturbance.amplitude=[0.0, 0.0, 0.0]"]
+                # The paper's scenario, disturbance included: the real-time SITL steps in
+                # lockstep paced by the wall clock, so a busy machine slows the flight down but
+                # never lengthens the control period.
+                "--set", "run.duration_s=100000"]
         for target in targets:
             args += ["--gcs-target", target]
         args += list(extra)
