@@ -1170,6 +1170,96 @@ mod tests {
     }
 
     #[test]
+    fn paced_lockstep_waits_for_each_setpoint_and_for_the_wall_clock() {
+        let now = Instant::now();
+        let config = EndpointConfig {
+            pacing: Pacing::PacedLockstep { speedup: 10.0 },
+            ..EndpointConfig::default()
+        };
+        let retry = config.retry_interval;
+        let mut core = SimCore::new(simulator(0.0), config, now).unwrap();
+        let mut out = Outbox::default();
+        let at = |micros: u64| now + Duration::from_micros(micros);
+        core.on_datagram(
+            &frames(&[plant_heartbeat()]),
+            peer(),
+            now,
+            &mut (),
+            &mut out,
+        );
+        assert_eq!(sent_states(&out), vec![(peer(), 0)]);
+        out.clear();
+        // However late the wall clock, no step without the setpoint for the current state:
+        // the state is sent again instead.
+        core.on_timer(now + retry * 2, &mut (), &mut out);
+        assert_eq!(core.simulator().step_index(), 0);
+        assert_eq!(sent_states(&out), vec![(peer(), 0)]);
+        out.clear();
+        // Answered early: step 1's state waits for its instant (1 ms / 10 after the start).
+        core.on_datagram(
+            &frames(&[setpoint(0, 0.5)]),
+            peer(),
+            at(10),
+            &mut (),
+            &mut out,
+        );
+        assert_eq!(core.simulator().step_index(), 1);
+        assert!(sent_states(&out).is_empty());
+        let due = core.next_deadline();
+        assert!(due > at(99) && due <= at(101), "{:?}", due - now);
+        core.on_timer(at(50), &mut (), &mut out);
+        assert!(sent_states(&out).is_empty());
+        core.on_timer(due, &mut (), &mut out);
+        assert_eq!(sent_states(&out), vec![(peer(), 1000)]);
+        out.clear();
+        // Answered late: the next state goes out at once, the plant a little behind.
+        core.on_datagram(
+            &frames(&[setpoint(1000, 0.4)]),
+            peer(),
+            at(1000),
+            &mut (),
+            &mut out,
+        );
+        assert_eq!(sent_states(&out), vec![(peer(), 2000)]);
+        assert_eq!(core.held().unwrap().controls[0], 0.4);
+        out.clear();
+        // A setpoint for another state is stale and steps nothing.
+        core.on_datagram(
+            &frames(&[setpoint(1000, 0.3)]),
+            peer(),
+            at(1100),
+            &mut (),
+            &mut out,
+        );
+        assert_eq!(core.counters().stale_setpoints, 1);
+        assert_eq!(core.simulator().step_index(), 2);
+        // Far behind (a stalled process): the clock is re-based, no catching up at once.
+        let late = now + Duration::from_secs(10);
+        core.on_datagram(
+            &frames(&[setpoint(2000, 0.2)]),
+            peer(),
+            late,
+            &mut (),
+            &mut out,
+        );
+        assert_eq!(core.counters().stalls, 1);
+        assert_eq!(sent_states(&out), vec![(peer(), 3000)]);
+        out.clear();
+        core.on_datagram(
+            &frames(&[setpoint(3000, 0.2)]),
+            peer(),
+            late,
+            &mut (),
+            &mut out,
+        );
+        assert!(
+            sent_states(&out).is_empty(),
+            "step 4 is due 0.1 ms after the re-base"
+        );
+        assert_eq!(core.counters().setpoints_applied, 4);
+    }
+
+    #[test]
     fn max_steps_finishes_the_run() {
         let now = Instant::now();
         let config = EndpointConfig {
