@@ -3,6 +3,7 @@
 use std::net::SocketAddr;
 
 use auvpilot::gcs::mission::GeoOrigin;
+use auvpilot::gcs::modes::ModeNumbers;
 use auvpilot::gcs::GcsConfig;
 
 /// The command-line flags of the GCS link (`serve`, `sitl --realtime`).
@@ -31,6 +32,18 @@ pub struct GcsFlags {
     /// With --tlog: log the vehicle link's frames too.
     #[arg(long, requires = "tlog")]
     pub tlog_vehicle_link: bool,
+    /// How HEARTBEAT's custom_mode numbers the modes: ardusub (default: MAVProxy, pymavlink,
+    /// QGroundControl name them) or px4 (MAVSDK's flight_mode() telemetry reads them).
+    /// Turns the GCS link on.
+    #[arg(long, value_name = "NUMBERS", value_parser = parse_mode_numbers)]
+    pub gcs_mode_numbers: Option<ModeNumbers>,
+}
+
+fn parse_mode_numbers(text: &str) -> Result<ModeNumbers, String> {
+    ModeNumbers::from_key(text).ok_or_else(|| {
+        let known: Vec<_> = ModeNumbers::ALL.iter().map(|n| n.key()).collect();
+        format!("{text:?}: expected one of {}", known.join(", "))
+    })
 }
 
 fn parse_origin(text: &str) -> Result<GeoOrigin, String> {
@@ -58,7 +71,8 @@ impl GcsFlags {
             || !self.gcs_target.is_empty()
             || self.gcs_origin.is_some()
             || self.signing_key_file.is_some()
-            || self.tlog.is_some();
+            || self.tlog.is_some()
+            || self.gcs_mode_numbers.is_some();
         let mut config = match (base, on) {
             (Some(config), _) => config,
             (None, true) => GcsConfig::default(),
@@ -83,6 +97,9 @@ impl GcsFlags {
         if let Some(tlog) = &self.tlog {
             config.tlog = Some(tlog.clone());
             config.tlog_vehicle_link |= self.tlog_vehicle_link;
+        }
+        if let Some(numbers) = self.gcs_mode_numbers {
+            config.mode_numbers = numbers;
         }
         Some(config)
     }

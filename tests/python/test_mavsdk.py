@@ -15,6 +15,7 @@ from mavsdk.plugins.action import Action
 from mavsdk.plugins.mission import Mission, MissionItem as PlanItem, MissionPlan
 from mavsdk.plugins.mission_raw import MissionItem, MissionRaw
 from mavsdk.plugins.param import Param, ParamError
+from mavsdk.plugins.telemetry import FlightMode, Telemetry
 
 from conftest import ORIGIN, free_udp_port
 from test_pymavlink import fly_and_record, radial_rms_after_capture
@@ -49,10 +50,69 @@ def mavsdk_factory():
         instance.destroy()
 
 
-def mavsdk_stack(stack_factory):
+def mavsdk_stack(stack_factory, extra=()):
     port = free_udp_port()
-    stack = stack_factory(targets=[f"127.0.0.1:{port}"])
+    stack = stack_factory(targets=[f"127.0.0.1:{port}"], extra=extra)
     return stack, f"udpin://127.0.0.1:{port}"
+
+
+def wait_flight_mode(telemetry, mode, timeout=5.0):
+    deadline = time.monotonic() + timeout
+    while telemetry.flight_mode() != mode:
+        assert time.monotonic() < deadline, (telemetry.flight_mode(), mode)
+        time.sleep(0.05)
+
+
+# Our modes in PX4's custom_mode layout (main mode in byte 2, sub mode in byte 3).
+PX4_MANUAL, PX4_HOLD, PX4_MISSION = 0x0001_0000, 0x0304_0000, 0x0404_0000
+
+
+def test_mavsdk_reports_each_mode_with_px4_mode_numbers(stack_factory, mavsdk_factory, ground_factory):
+    stack, url = mavsdk_stack(stack_factory, extra=["--gcs-mode-numbers", "px4"])
+    system = mavsdk_factory(url)
+    telemetry = Telemetry(system)
+    watcher = ground_factory(f"udpout:127.0.0.1:{stack.gcs_port}")
+    assert watcher.connect().custom_mode == PX4_MANUAL
+    wait_flight_mode(telemetry, FlightMode.MANUAL)
+    MissionRaw(system).upload_mission(raw_circle(turns=0.3))
+    action = Action(system)
+    action.arm()
+    # Set by MAVSDK.
+    action.hold()
+    wait_flight_mode(telemetry, FlightMode.HOLD)
+    MissionRaw(system).start_mission()
+    wait_flight_mode(telemetry, FlightMode.MISSION)
+    # Set by another ground station, in PX4's numbers: DO_SET_MODE pairs and SET_MODE.
+    assert watcher.command(176, 1.0, 1.0, 0.0).result == 0
+    wait_flight_mode(telemetry, FlightMode.MANUAL)
+    assert watcher.command(176, 1.0, 4.0, 3.0).result == 0
+    wait_flight_mode(telemetry, FlightMode.HOLD)
+    watcher.mav.set_mode_send(1, 1, PX4_MISSION)
+    assert watcher.recv("COMMAND_ACK", 3.0, lambda m: m.command == 176).result == 0
+    wait_flight_mode(telemetry, FlightMode.MISSION)
+    assert watcher.recv("HEARTBEAT", 3.0, lambda m: m.get_srcSystem() == 1).custom_mode == PX4_MISSION
+    # ArduSub's numbers mean nothing in this numbering: refused with a reason, mode unchanged.
+    ack = watcher.command(176, 1.0, 3.0, 0.0)
+    assert ack.result == 2  # DENIED
+    watcher.recv("STATUSTEXT", 3.0, lambda m: "not a mode of ours" in m.text)
+    assert telemetry.flight_mode() == FlightMode.MISSION
+    action.disarm()
+
+
+def test_mavsdk_sets_but_cannot_name_ardusub_numbers(stack_factory, mavsdk_factory, ground_factory):
+    """The default numbering (ArduSub's, for MAVProxy and pymavlink): MAVSDK decodes a generic
+    autopilot's custom_mode as PX4's, so its telemetry names none of our modes; its hold and
+    mission commands (PX4 pairs) still work, as HEARTBEAT shows."""
+    stack, url = mavsdk_stack(stack_factory)
+    system = mavsdk_factory(url)
+    telemetry = Telemetry(system)
+    watcher = ground_factory(f"udpout:127.0.0.1:{stack.gcs_port}")
+    assert watcher.connect().custom_mode == 19  # MANUAL
+    Action(system).arm()
+    Action(system).hold()
+    watcher.recv("HEARTBEAT", 3.0, lambda m: m.custom_mode == 16)  # POSHOLD
+    assert telemetry.flight_mode() == FlightMode.UNKNOWN
+    Action(system).disarm()
 
 
 def test_mavsdk_connects_both_ways(stack_factory, mavsdk_factory):

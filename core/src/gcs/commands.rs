@@ -17,7 +17,7 @@ use crate::clock::MonoTime;
 use auvpilot_dialect::auvpilot::{MavCmd, MavResult, MavSeverity, MESSAGE_INTERVAL_DATA};
 use auvpilot_dialect::codec::MavMessage;
 
-use super::modes::{self, FlightMode};
+use super::modes::FlightMode;
 use super::telemetry::{IntervalSetting, Stream};
 use super::wire::RawCommand;
 use super::{Datagrams, Gcs, Outbox, Refusal, VehicleControl};
@@ -63,7 +63,7 @@ impl Gcs {
             .map(|()| {
                 self.snapshot.armed = p[0] == 1.0;
             }),
-            CMD_DO_SET_MODE => match modes::from_do_set_mode(p[0], p[1], p[2]) {
+            CMD_DO_SET_MODE => match self.config.mode_numbers.from_do_set_mode(p[0], p[1], p[2]) {
                 Ok(mode) => self.switch_mode(mode, vehicle, datagrams),
                 Err(reason) => Err(Refusal::denied(reason)),
             },

@@ -92,6 +92,9 @@ pub struct GcsConfig {
     pub tlog: Option<std::path::PathBuf>,
     /// With `tlog`: the vehicle link's frames too.
     pub tlog_vehicle_link: bool,
+    /// How `custom_mode` numbers the modes (`"ardusub"`, the default, or `"px4"` for MAVSDK's
+    /// telemetry): see [`modes`].
+    pub mode_numbers: modes::ModeNumbers,
 }
 
 impl Default for GcsConfig {
@@ -109,6 +112,7 @@ impl Default for GcsConfig {
             signing: None,
             tlog: None,
             tlog_vehicle_link: false,
+            mode_numbers: modes::ModeNumbers::default(),
         }
     }
 }
@@ -750,9 +754,10 @@ impl Gcs {
                 "{request}: base_mode must carry MAV_MODE_FLAG_CUSTOM_MODE_ENABLED (1)"
             )))
         } else {
-            match FlightMode::from_custom_mode(d.custom_mode) {
+            let numbers = self.config.mode_numbers;
+            match numbers.from_custom_mode(d.custom_mode) {
                 Some(mode) => self.switch_mode(mode, vehicle, datagrams),
-                None => Err(Refusal::denied(modes::not_ours(&request))),
+                None => Err(Refusal::denied(numbers.not_ours(&request))),
             }
         };
         let result = outcome
@@ -989,7 +994,12 @@ impl Gcs {
             Stream::Heartbeat => {
                 // CRITICAL while any failsafe is active, the vehicle side's or ours.
                 let failsafe = s.failsafe || self.failsafe_active();
-                MavMessage::HEARTBEAT(modes::heartbeat(s.armed, s.mode, failsafe))
+                MavMessage::HEARTBEAT(modes::heartbeat_numbered(
+                    self.config.mode_numbers,
+                    s.armed,
+                    s.mode,
+                    failsafe,
+                ))
             }
             Stream::LocalPositionNed => {
                 let st = s.state?;
@@ -1062,8 +1072,8 @@ impl Gcs {
             Stream::HomePosition => self.home_position(),
             Stream::CurrentMode => MavMessage::CURRENT_MODE(CURRENT_MODE_DATA {
                 standard_mode: s.mode.standard_mode(),
-                custom_mode: s.mode.custom_mode(),
-                intended_custom_mode: s.mode.custom_mode(),
+                custom_mode: self.config.mode_numbers.custom_mode(s.mode),
+                intended_custom_mode: self.config.mode_numbers.custom_mode(s.mode),
             }),
             Stream::ControllerState => {
                 let c = &s.controller;
@@ -1099,7 +1109,7 @@ impl Gcs {
                     .into_iter()
                     .collect()
             }
-            435 => available_modes(param2),
+            435 => available_modes(self.config.mode_numbers, param2),
             id => Stream::from_message_id(id)
                 .and_then(|s| self.stream_message(s))
                 .into_iter()
@@ -1169,20 +1179,20 @@ impl Gcs {
 }
 
 /// AVAILABLE_MODES: all of them (`index` 0), or the one with that 1-based index.
-fn available_modes(index: f32) -> Vec<MavMessage> {
+fn available_modes(numbers: modes::ModeNumbers, index: f32) -> Vec<MavMessage> {
     let all = index == 0.0 || !index.is_finite();
     FlightMode::ALL
         .into_iter()
         .filter(|mode| all || f32::from(mode.index()) == index)
         .map(|mode| {
             let mut name = [0u8; 35];
-            let text = mode.name().as_bytes();
+            let text = numbers.name(mode).as_bytes();
             name[..text.len()].copy_from_slice(text);
             MavMessage::AVAILABLE_MODES(AVAILABLE_MODES_DATA {
                 number_modes: FlightMode::ALL.len() as u8,
                 mode_index: mode.index(),
                 standard_mode: mode.standard_mode(),
-                custom_mode: mode.custom_mode(),
+                custom_mode: numbers.custom_mode(mode),
                 properties: MavModeProperty::empty(),
                 mode_name: name.into(),
             })

@@ -1,31 +1,21 @@
 //! Flight modes: their numbers, their names, the HEARTBEAT, and how a ground station's
 //! request for a mode is read.
 //!
-//! # The scheme, and why
+//! # The numbering, and why
 //!
-//! HEARTBEAT says `MAV_TYPE_SUBMARINE`, `MAV_AUTOPILOT_GENERIC`, and `custom_mode` is the
-//! mode's number in ArduSub's table: MANUAL 19, POSHOLD 16 (our HOLD), AUTO 3 (our MISSION).
-//! What each ground station does with that, read from its source:
+//! HEARTBEAT says `MAV_TYPE_SUBMARINE`, `MAV_AUTOPILOT_GENERIC`; `custom_mode` (also in
+//! CURRENT_MODE and AVAILABLE_MODES) numbers the modes in one of two ways ([`ModeNumbers`]):
+//! ArduSub's table by default (MANUAL 19, POSHOLD 16 for our HOLD, AUTO 3 for our MISSION),
+//! which pymavlink and MAVProxy name for any non-PX4 autopilot and QGroundControl reads through
+//! AVAILABLE_MODES; or PX4's layout (main mode in byte 2, sub mode in byte 3), which MAVSDK
+//! decodes for any non-ArduPilot autopilot. No value reads right in both (ArduSub's numbers
+//! have no PX4 bytes, PX4 values are in no ArduPilot table), and announcing PX4 or ArduPilot
+//! breaks MAVProxy's `mode` command or MAVSDK's mode commands: docs/protocols.md ("Mode
+//! numbers") has the clients' code paths.
 //!
-//! - pymavlink (and so MAVProxy, which calls it): for any autopilot but PX4 it names
-//!   `custom_mode` with ArduPilot's table for the vehicle type (a submarine: ArduSub's), and
-//!   `set_mode("AUTO")` sends DO_SET_MODE(CUSTOM_MODE_ENABLED, 3, 0). MAVProxy's `mode AUTO`,
-//!   its prompt and its mode list all come from that table. Announcing PX4 instead would make
-//!   pymavlink decode PX4 modes, but MAVProxy's `mode` command then hands pymavlink a PX4
-//!   table entry (a tuple) where it expects a number, and fails on every mode.
-//! - MAVSDK: for a generic autopilot it sets modes with PX4's (main, sub) pair,
-//!   DO_SET_MODE(flags, 4, 4) for mission and (flags, 4, 3) for hold; we accept those pairs.
-//!   It also decodes `custom_mode` with PX4's layout, so its `flight_mode()` telemetry reads
-//!   Unknown for these numbers (its ArduPilot tables do not cover submarines and refuse to
-//!   set any mode on one). MAVSDK clients read the mode from CURRENT_MODE or HEARTBEAT.
-//! - QGroundControl: a generic autopilot gets no mode table of its own; it reads the
-//!   standard-modes messages (AVAILABLE_MODES, CURRENT_MODE) and sets the announced
-//!   `custom_mode` with SET_MODE, both of which we serve.
-//!
-//! A DO_SET_MODE is read as follows: `param1` must carry CUSTOM_MODE_ENABLED; with
-//! `param3 == 0`, `param2` is a number of the table above; with `param3 != 0`,
-//! (`param2`, `param3`) is a PX4 pair. Anything else is refused with a reason, never mapped
-//! to a neighbouring mode.
+//! A request is read in the link's numbering (see [`ModeNumbers::from_do_set_mode`]); MAVSDK's
+//! PX4 AUTO pairs are read in both. Anything else is refused with a reason, never mapped to a
+//! neighbouring mode.
 //!
 //! `base_mode` is always built explicitly: the generated bitflags default to their first
 //! flag, which for MAV_MODE_FLAG would claim SAFETY_ARMED.
@@ -41,12 +31,119 @@ pub const ARDUSUB_POSHOLD: u32 = 16;
 pub const ARDUSUB_MANUAL: u32 = 19;
 
 /// PX4's main modes and AUTO sub-modes (what MAVSDK sends for a generic autopilot).
+pub const PX4_MAIN_MANUAL: u8 = 1;
 pub const PX4_MAIN_AUTO: u8 = 4;
 pub const PX4_AUTO_LOITER: u8 = 3;
 pub const PX4_AUTO_MISSION: u8 = 4;
 
 /// MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.
 pub const CUSTOM_MODE_ENABLED: u8 = 1;
+
+/// How `custom_mode` numbers our modes (`[gcs] mode_numbers`, `--gcs-mode-numbers`): no one
+/// numbering reads right in every client (see the module docs), so the link has two.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ModeNumbers {
+    /// ArduSub's numbers (MANUAL 19, POSHOLD 16, AUTO 3): MAVProxy, pymavlink, QGroundControl.
+    #[default]
+    Ardusub,
+    /// PX4's layout (main mode in byte 2, sub mode in byte 3): MANUAL (1, 0), AUTO_LOITER
+    /// (4, 3), AUTO_MISSION (4, 4), what MAVSDK decodes for a generic autopilot.
+    Px4,
+}
+
+impl ModeNumbers {
+    pub const ALL: [ModeNumbers; 2] = [ModeNumbers::Ardusub, ModeNumbers::Px4];
+
+    /// The value of `mode_numbers` / `--gcs-mode-numbers`.
+    pub fn key(self) -> &'static str {
+        match self {
+            ModeNumbers::Ardusub => "ardusub",
+            ModeNumbers::Px4 => "px4",
+        }
+    }
+
+    pub fn from_key(key: &str) -> Option<ModeNumbers> {
+        Self::ALL.into_iter().find(|numbers| numbers.key() == key)
+    }
+
+    /// HEARTBEAT / CURRENT_MODE / AVAILABLE_MODES `custom_mode` of `mode`.
+    pub fn custom_mode(self, mode: FlightMode) -> u32 {
+        match self {
+            ModeNumbers::Ardusub => mode.custom_mode(),
+            ModeNumbers::Px4 => {
+                let (main, sub) = mode.px4_pair();
+                (u32::from(sub) << 24) | (u32::from(main) << 16)
+            }
+        }
+    }
+
+    /// From a SET_MODE `custom_mode`.
+    pub fn from_custom_mode(self, custom_mode: u32) -> Option<FlightMode> {
+        FlightMode::ALL
+            .into_iter()
+            .find(|&mode| self.custom_mode(mode) == custom_mode)
+    }
+
+    /// The mode's name in AVAILABLE_MODES: what the clients of this numbering call it.
+    pub fn name(self, mode: FlightMode) -> &'static str {
+        match (self, mode) {
+            (ModeNumbers::Ardusub, _) => mode.name(),
+            (ModeNumbers::Px4, FlightMode::Manual) => "MANUAL",
+            (ModeNumbers::Px4, FlightMode::Hold) => "HOLD",
+            (ModeNumbers::Px4, FlightMode::Mission) => "MISSION",
+        }
+    }
+
+    /// The reason a mode request names no mode of ours: for the STATUSTEXT.
+    pub fn not_ours(self, request: &str) -> String {
+        match self {
+            ModeNumbers::Ardusub => not_ours(request),
+            ModeNumbers::Px4 => format!(
+                "{request}: not a mode of ours (PX4 numbering: MANUAL 1 0, HOLD 4 3, MISSION 4 4)"
+            ),
+        }
+    }
+
+    /// Reads DO_SET_MODE's (param1, param2, param3); `Err` says why it names none of our
+    /// modes. ArduSub numbering: `param3 == 0` gives an ArduSub number in `param2`, otherwise
+    /// (`param2`, `param3`) is a PX4 AUTO pair (MAVSDK's hold and mission). PX4 numbering:
+    /// (`param2`, `param3`) is a PX4 pair, MANUAL's (1, 0) included, or `param2` alone the
+    /// whole `custom_mode` (what QGroundControl sends back from AVAILABLE_MODES).
+    pub fn from_do_set_mode(
+        self,
+        base_mode: f32,
+        custom: f32,
+        sub: f32,
+    ) -> Result<FlightMode, String> {
+        let request = || format!("DO_SET_MODE {base_mode} {custom} {sub}");
+        let integral = |v: f32| v.is_finite() && v >= 0.0 && v.fract() == 0.0;
+        if !(integral(base_mode) && integral(custom) && integral(sub)) {
+            return Err(self.not_ours(&request()));
+        }
+        if base_mode > 255.0 || (base_mode as u8) & CUSTOM_MODE_ENABLED == 0 {
+            return Err(format!(
+                "{}: param1 must carry MAV_MODE_FLAG_CUSTOM_MODE_ENABLED (1)",
+                request()
+            ));
+        }
+        let pair = (custom <= 255.0 && sub <= 255.0).then(|| (custom as u8, sub as u8));
+        let found = match self {
+            ModeNumbers::Ardusub if sub == 0.0 => (custom <= u32::MAX as f32)
+                .then(|| FlightMode::from_custom_mode(custom as u32))
+                .flatten(),
+            // A whole custom_mode in param2 (as QGroundControl sends the announced one).
+            ModeNumbers::Px4 if custom > 255.0 && sub == 0.0 => (custom <= u32::MAX as f32)
+                .then(|| self.from_custom_mode(custom as u32))
+                .flatten(),
+            // PX4's MANUAL pair has sub mode 0, read above as an ArduSub number.
+            ModeNumbers::Ardusub | ModeNumbers::Px4 => {
+                pair.and_then(|(main, sub)| FlightMode::from_px4(main, sub))
+            }
+        };
+        found.ok_or_else(|| self.not_ours(&request()))
+    }
+}
 
 /// What the vehicle does (when armed; disarmed means zero thrust in every mode).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -80,13 +177,20 @@ impl FlightMode {
             .find(|mode| mode.custom_mode() == custom_mode)
     }
 
+    /// PX4's (main, sub) pair for the mode.
+    pub fn px4_pair(self) -> (u8, u8) {
+        match self {
+            FlightMode::Manual => (PX4_MAIN_MANUAL, 0),
+            FlightMode::Hold => (PX4_MAIN_AUTO, PX4_AUTO_LOITER),
+            FlightMode::Mission => (PX4_MAIN_AUTO, PX4_AUTO_MISSION),
+        }
+    }
+
     /// The mode a PX4 (main, sub) pair asks for, if it is one of ours.
     pub fn from_px4(main: u8, sub: u8) -> Option<FlightMode> {
-        match (main, sub) {
-            (PX4_MAIN_AUTO, PX4_AUTO_LOITER) => Some(FlightMode::Hold),
-            (PX4_MAIN_AUTO, PX4_AUTO_MISSION) => Some(FlightMode::Mission),
-            _ => None,
-        }
+        Self::ALL
+            .into_iter()
+            .find(|mode| mode.px4_pair() == (main, sub))
     }
 
     /// The name pymavlink and MAVProxy show (ArduSub's).
@@ -129,33 +233,24 @@ pub fn not_ours(request: &str) -> String {
     format!("{request}: not a mode of ours (MANUAL 19, POSHOLD 16, AUTO 3)")
 }
 
-/// Reads DO_SET_MODE's (param1, param2, param3); `Err` says why it names none of our modes.
+/// Reads DO_SET_MODE's (param1, param2, param3) in ArduSub numbering (the default); see
+/// [`ModeNumbers::from_do_set_mode`].
 pub fn from_do_set_mode(base_mode: f32, custom: f32, sub: f32) -> Result<FlightMode, String> {
-    let request = || format!("DO_SET_MODE {base_mode} {custom} {sub}");
-    let integral = |v: f32| v.is_finite() && v >= 0.0 && v.fract() == 0.0;
-    if !(integral(base_mode) && integral(custom) && integral(sub)) {
-        return Err(not_ours(&request()));
-    }
-    if base_mode > 255.0 || (base_mode as u8) & CUSTOM_MODE_ENABLED == 0 {
-        return Err(format!(
-            "{}: param1 must carry MAV_MODE_FLAG_CUSTOM_MODE_ENABLED (1)",
-            request()
-        ));
-    }
-    let found = if sub == 0.0 {
-        (custom <= u32::MAX as f32)
-            .then(|| FlightMode::from_custom_mode(custom as u32))
-            .flatten()
-    } else if custom <= 255.0 && sub <= 255.0 {
-        FlightMode::from_px4(custom as u8, sub as u8)
-    } else {
-        None
-    };
-    found.ok_or_else(|| not_ours(&request()))
+    ModeNumbers::Ardusub.from_do_set_mode(base_mode, custom, sub)
 }
 
-/// Our HEARTBEAT for the given state.
+/// Our HEARTBEAT for the given state, in ArduSub numbering.
 pub fn heartbeat(armed: bool, mode: FlightMode, failsafe: bool) -> HEARTBEAT_DATA {
+    heartbeat_numbered(ModeNumbers::Ardusub, armed, mode, failsafe)
+}
+
+/// Our HEARTBEAT for the given state, `custom_mode` in `numbers`.
+pub fn heartbeat_numbered(
+    numbers: ModeNumbers,
+    armed: bool,
+    mode: FlightMode,
+    failsafe: bool,
+) -> HEARTBEAT_DATA {
     let mut base_mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
     if armed {
         base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
@@ -168,7 +263,7 @@ pub fn heartbeat(armed: bool, mode: FlightMode, failsafe: bool) -> HEARTBEAT_DAT
         MavState::MAV_STATE_STANDBY
     };
     HEARTBEAT_DATA {
-        custom_mode: mode.custom_mode(),
+        custom_mode: numbers.custom_mode(mode),
         mavtype: MavType::MAV_TYPE_SUBMARINE,
         autopilot: MavAutopilot::MAV_AUTOPILOT_GENERIC,
         base_mode,
@@ -216,6 +311,56 @@ mod tests {
         }
         let error = from_do_set_mode(0.0, 3.0, 0.0).unwrap_err();
         assert!(error.contains("CUSTOM_MODE_ENABLED"), "{error}");
+    }
+
+    #[test]
+    fn px4_numbering_is_px4s_layout_and_reads_px4_pairs_only() {
+        let px4 = ModeNumbers::Px4;
+        assert_eq!(px4.custom_mode(FlightMode::Manual), 0x0001_0000);
+        assert_eq!(px4.custom_mode(FlightMode::Hold), 0x0304_0000);
+        assert_eq!(px4.custom_mode(FlightMode::Mission), 0x0404_0000);
+        for numbers in ModeNumbers::ALL {
+            for mode in FlightMode::ALL {
+                assert_eq!(
+                    numbers.from_custom_mode(numbers.custom_mode(mode)),
+                    Some(mode)
+                );
+            }
+            assert_eq!(ModeNumbers::from_key(numbers.key()), Some(numbers));
+        }
+        // Each numbering refuses the other's values: never a neighbouring mode.
+        assert_eq!(px4.from_custom_mode(3), None);
+        assert_eq!(px4.from_custom_mode(19), None);
+        assert_eq!(ModeNumbers::Ardusub.from_custom_mode(0x0404_0000), None);
+        assert_eq!(
+            px4.from_do_set_mode(129.0, 1.0, 0.0),
+            Ok(FlightMode::Manual)
+        );
+        assert_eq!(px4.from_do_set_mode(1.0, 4.0, 3.0), Ok(FlightMode::Hold));
+        assert_eq!(px4.from_do_set_mode(1.0, 4.0, 4.0), Ok(FlightMode::Mission));
+        assert_eq!(
+            px4.from_do_set_mode(1.0, 50_593_792.0, 0.0),
+            Ok(FlightMode::Hold)
+        );
+        assert!(px4.from_do_set_mode(1.0, 50_593_796.0, 0.0).is_err());
+        for (p2, p3) in [
+            (3.0, 0.0),
+            (16.0, 0.0),
+            (19.0, 0.0),
+            (3.0, 3.0),
+            (4.0, 0.0),
+            (2.0, 0.0),
+        ] {
+            let error = px4.from_do_set_mode(1.0, p2, p3).unwrap_err();
+            assert!(error.contains("PX4 numbering"), "{error}");
+        }
+        // In ArduSub numbering (1, 0) is ArduSub's ACRO, not PX4's MANUAL.
+        assert!(from_do_set_mode(1.0, 1.0, 0.0).is_err());
+        let hb = heartbeat_numbered(px4, true, FlightMode::Hold, false);
+        assert_eq!(hb.custom_mode, 0x0304_0000);
+        assert_eq!(hb.autopilot, MavAutopilot::MAV_AUTOPILOT_GENERIC);
+        assert_eq!(px4.name(FlightMode::Hold), "HOLD");
+        assert_eq!(ModeNumbers::Ardusub.name(FlightMode::Hold), "POSHOLD");
     }
 
     #[test]

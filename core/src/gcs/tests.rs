@@ -1175,3 +1175,95 @@ fn a_fence_uploaded_through_the_mission_protocol_is_watched() {
         "no fence"
     );
 }
+
+#[test]
+fn px4_mode_numbers_reach_heartbeat_current_mode_and_available_modes() {
+    let mut rig = Rig::with_config(GcsConfig {
+        targets: vec![addr(14550)],
+        mode_numbers: super::modes::ModeNumbers::Px4,
+        ..GcsConfig::default()
+    });
+    let heartbeat = |out: &[(SocketAddr, MavMessage)]| {
+        out.iter().find_map(|(_, m)| match m {
+            MavMessage::HEARTBEAT(hb) => Some(hb.custom_mode),
+            _ => None,
+        })
+    };
+    assert_eq!(
+        heartbeat(&rig.tick(Duration::from_millis(1))),
+        Some(0x0001_0000)
+    );
+    let (result, replies) = rig.command(
+        MavCmd::MAV_CMD_REQUEST_MESSAGE,
+        [435.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    assert_eq!(result, MavResult::MAV_RESULT_ACCEPTED);
+    let modes: Vec<(u32, String)> = replies
+        .iter()
+        .filter_map(|m| match m {
+            MavMessage::AVAILABLE_MODES(a) => Some((
+                a.custom_mode,
+                a.mode_name.to_str().unwrap_or("").to_string(),
+            )),
+            _ => None,
+        })
+        .collect();
+    let expected = [
+        (0x0001_0000, "MANUAL"),
+        (0x0304_0000, "HOLD"),
+        (0x0404_0000, "MISSION"),
+    ];
+    let expected: Vec<(u32, String)> = expected.iter().map(|(c, n)| (*c, n.to_string())).collect();
+    assert_eq!(modes, expected);
+    rig.command(
+        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    // SET_MODE with the announced HOLD: accepted, and every peer hears of it at once.
+    let out = rig.send_from(
+        40000,
+        MavMessage::SET_MODE(auvpilot_dialect::auvpilot::SET_MODE_DATA {
+            custom_mode: 0x0304_0000,
+            target_system: 1,
+            base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+        }),
+    );
+    assert_eq!(rig.vehicle.mode, FlightMode::Hold);
+    assert_eq!(heartbeat(&out), Some(0x0304_0000));
+    assert!(out
+        .iter()
+        .any(|(_, m)| matches!(m, MavMessage::CURRENT_MODE(c)
+        if c.custom_mode == 0x0304_0000 && c.intended_custom_mode == 0x0304_0000)));
+    // PX4's MANUAL pair; ArduSub's MANUAL number is refused, the mode kept.
+    let (result, _) = rig.command(
+        MavCmd::MAV_CMD_DO_SET_MODE,
+        [1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    assert_eq!(result, MavResult::MAV_RESULT_ACCEPTED);
+    assert_eq!(rig.vehicle.mode, FlightMode::Manual);
+    let (result, replies) = rig.command(
+        MavCmd::MAV_CMD_DO_SET_MODE,
+        [1.0, 4.0, 3.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    assert_eq!(result, MavResult::MAV_RESULT_ACCEPTED);
+    assert!(texts_of(&replies).is_empty());
+    let (result, replies) = rig.command(
+        MavCmd::MAV_CMD_DO_SET_MODE,
+        [1.0, 19.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    assert_eq!(result, MavResult::MAV_RESULT_DENIED);
+    assert!(texts_of(&replies)
+        .concat()
+        .contains("not a mode of ours (PX4 numbering"));
+    assert_eq!(rig.vehicle.mode, FlightMode::Hold);
+}
+
+fn texts_of(replies: &[MavMessage]) -> Vec<String> {
+    replies
+        .iter()
+        .filter_map(|m| match m {
+            MavMessage::STATUSTEXT(s) => Some(s.text.to_str().unwrap_or("").to_string()),
+            _ => None,
+        })
+        .collect()
+}
