@@ -44,6 +44,7 @@ pub const FRAME_GLOBAL_RELATIVE_ALT_INT: u8 = MavFrame::MAV_FRAME_GLOBAL_RELATIV
 
 pub const TYPE_MISSION: u8 = MavMissionType::MAV_MISSION_TYPE_MISSION as u8;
 pub const TYPE_FENCE: u8 = MavMissionType::MAV_MISSION_TYPE_FENCE as u8;
+pub const TYPE_RALLY: u8 = MavMissionType::MAV_MISSION_TYPE_RALLY as u8;
 pub const TYPE_ALL: u8 = MavMissionType::MAV_MISSION_TYPE_ALL as u8;
 
 /// Most items a mission may have.
@@ -491,8 +492,8 @@ pub enum MissionEvent {
 
 fn mission_type_enum(value: u8) -> MavMissionType {
     match value {
-        1 => MavMissionType::MAV_MISSION_TYPE_FENCE,
-        2 => MavMissionType::MAV_MISSION_TYPE_RALLY,
+        TYPE_FENCE => MavMissionType::MAV_MISSION_TYPE_FENCE,
+        TYPE_RALLY => MavMissionType::MAV_MISSION_TYPE_RALLY,
         TYPE_ALL => MavMissionType::MAV_MISSION_TYPE_ALL,
         _ => MavMissionType::MAV_MISSION_TYPE_MISSION,
     }
@@ -664,18 +665,12 @@ impl MissionProtocol {
         };
         if received.item.mission_type != upload.mission_type {
             let mission_type = upload.mission_type;
-            self.upload = None;
-            Self::ack(
-                out,
-                from,
-                target,
-                MavMissionResult::MAV_MISSION_INVALID_SEQUENCE,
-                mission_type,
-            );
-            return vec![MissionEvent::Warning(format!(
+            let text = format!(
                 "mission upload cancelled: item {seq} has mission type {}",
                 received.item.mission_type
-            ))];
+            );
+            let result = MavMissionResult::MAV_MISSION_INVALID_SEQUENCE;
+            return self.refuse_upload(out, from, target, result, mission_type, text);
         }
         let expected = upload.received.len() as u16;
         if seq != expected {
@@ -687,50 +682,36 @@ impl MissionProtocol {
         if upload.mission_type == TYPE_FENCE {
             return self.on_fence_item(from, target, received, now, out);
         }
-        match convert(received, self.origin.as_ref()) {
+        let (stored, item) = match convert(received, self.origin.as_ref()) {
+            Ok(converted) => converted,
             Err(refusal) => {
                 let mission_type = upload.mission_type;
-                self.upload = None;
-                Self::ack(out, from, target, refusal.result, mission_type);
-                vec![MissionEvent::Warning(format!(
+                let text = format!(
                     "mission refused, stored mission unchanged: {}",
                     refusal.reason
-                ))]
-            }
-            Ok((stored, item)) => {
-                if depth_ignored(&stored.raw).is_some() {
-                    upload.depths += 1;
-                }
-                upload.received.push(stored);
-                upload.items.push(item);
-                upload.tries = 1;
-                upload.last_request = now;
-                if upload.received.len() < usize::from(upload.count) {
-                    Self::request(out, upload);
-                    return Vec::new();
-                }
-                let Some(done) = self.upload.take() else {
-                    return Vec::new();
-                };
-                self.mission = Mission {
-                    raw: done.received,
-                    items: done.items.into(),
-                };
-                self.last_done = Some((from, done.count));
-                Self::ack(
-                    out,
-                    from,
-                    target,
-                    MavMissionResult::MAV_MISSION_ACCEPTED,
-                    done.mission_type,
                 );
-                let mut events = vec![MissionEvent::Replaced(self.mission.items.clone())];
-                if done.depths > 0 {
-                    events.push(MissionEvent::Warning(depth_warning(done.depths)));
-                }
-                events
+                return self.refuse_upload(out, from, target, refusal.result, mission_type, text);
             }
+        };
+        if depth_ignored(&stored.raw).is_some() {
+            upload.depths += 1;
         }
+        upload.items.push(item);
+        let Some(done) = self.accept_item(stored, now, out) else {
+            return Vec::new();
+        };
+        self.mission = Mission {
+            raw: done.received,
+            items: done.items.into(),
+        };
+        self.last_done = Some((from, done.count));
+        let accepted = MavMissionResult::MAV_MISSION_ACCEPTED;
+        Self::ack(out, from, target, accepted, done.mission_type);
+        let mut events = vec![MissionEvent::Replaced(self.mission.items.clone())];
+        if done.depths > 0 {
+            events.push(MissionEvent::Warning(depth_warning(done.depths)));
+        }
+        events
     }
 
     /// The next item of a fence upload (its sequence checked by the caller).
@@ -748,50 +729,63 @@ impl MissionProtocol {
         let (stored, item) = match convert_fence(received, self.origin.as_ref()) {
             Ok(converted) => converted,
             Err(refusal) => {
-                self.upload = None;
-                Self::ack(out, from, target, refusal.result, TYPE_FENCE);
-                return vec![MissionEvent::Warning(format!(
-                    "fence refused, stored fence unchanged: {}",
-                    refusal.reason
-                ))];
+                let text = format!("fence refused, stored fence unchanged: {}", refusal.reason);
+                return self.refuse_upload(out, from, target, refusal.result, TYPE_FENCE, text);
             }
         };
-        upload.received.push(stored);
         upload.fence.push(item);
-        upload.tries = 1;
-        upload.last_request = now;
-        if upload.received.len() < usize::from(upload.count) {
-            Self::request(out, upload);
-            return Vec::new();
-        }
-        let Some(done) = self.upload.take() else {
+        let Some(done) = self.accept_item(stored, now, out) else {
             return Vec::new();
         };
         match fence_shape(&done.fence) {
             Ok(shape) => {
                 self.fence = done.received;
-                Self::ack(
-                    out,
-                    from,
-                    target,
-                    MavMissionResult::MAV_MISSION_ACCEPTED,
-                    TYPE_FENCE,
-                );
+                let accepted = MavMissionResult::MAV_MISSION_ACCEPTED;
+                Self::ack(out, from, target, accepted, TYPE_FENCE);
                 vec![MissionEvent::FenceReplaced(shape)]
             }
             Err(reason) => {
-                Self::ack(
-                    out,
-                    from,
-                    target,
-                    MavMissionResult::MAV_MISSION_INVALID,
-                    TYPE_FENCE,
-                );
+                let invalid = MavMissionResult::MAV_MISSION_INVALID;
+                Self::ack(out, from, target, invalid, TYPE_FENCE);
                 vec![MissionEvent::Warning(format!(
                     "{reason}; stored fence unchanged"
                 ))]
             }
         }
+    }
+
+    /// Keeps an upload's converted item: asks for the next one, or hands back the finished
+    /// upload (no longer under way) when that was the last.
+    fn accept_item(
+        &mut self,
+        stored: StoredItem,
+        now: MonoTime,
+        out: &mut Outbox,
+    ) -> Option<Upload> {
+        let upload = self.upload.as_mut()?;
+        upload.received.push(stored);
+        upload.tries = 1;
+        upload.last_request = now;
+        if upload.received.len() < usize::from(upload.count) {
+            Self::request(out, upload);
+            return None;
+        }
+        self.upload.take()
+    }
+
+    /// Ends the upload with `result`; the stored mission or fence stays.
+    fn refuse_upload(
+        &mut self,
+        out: &mut Outbox,
+        to: SocketAddr,
+        target: (u8, u8),
+        result: MavMissionResult,
+        mission_type: u8,
+        text: String,
+    ) -> Vec<MissionEvent> {
+        self.upload = None;
+        Self::ack(out, to, target, result, mission_type);
+        vec![MissionEvent::Warning(text)]
     }
 
     /// Retries and time-outs of an upload.

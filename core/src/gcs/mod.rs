@@ -40,11 +40,10 @@ use crate::validation::positive;
 
 use auvpilot_dialect::auvpilot::MavProtocolCapability as Cap;
 use auvpilot_dialect::auvpilot::{
-    AuvControllerKind, MavModeProperty, MavResult, MavSeverity, MavSysStatusSensorExtended,
-    MavType, MissionState, ATTITUDE_DATA, AUTOPILOT_VERSION_DATA, AUV_CONTROLLER_STATE_DATA,
-    AVAILABLE_MODES_DATA, CURRENT_MODE_DATA, GLOBAL_POSITION_INT_DATA, HOME_POSITION_DATA,
-    LOCAL_POSITION_NED_DATA, MISSION_CURRENT_DATA, MISSION_ITEM_REACHED_DATA, PARAM_VALUE_DATA,
-    STATUSTEXT_DATA, SYS_STATUS_DATA,
+    AuvControllerKind, MavResult, MavSeverity, MavSysStatusSensorExtended, MavType, MissionState,
+    ATTITUDE_DATA, AUTOPILOT_VERSION_DATA, AUV_CONTROLLER_STATE_DATA, CURRENT_MODE_DATA,
+    GLOBAL_POSITION_INT_DATA, HOME_POSITION_DATA, LOCAL_POSITION_NED_DATA, MISSION_CURRENT_DATA,
+    MISSION_ITEM_REACHED_DATA, PARAM_VALUE_DATA, STATUSTEXT_DATA, SYS_STATUS_DATA,
 };
 use auvpilot_dialect::codec::{MavHeader, MavMessage, Message};
 use serde::{Deserialize, Serialize};
@@ -540,101 +539,150 @@ impl Gcs {
         datagrams: &mut Datagrams,
     ) {
         let target = (header.system_id as u8, header.component_id);
-        let mut events = Vec::new();
-        let mut gcs_heartbeat = false;
-        {
-            let mut out = Outbox {
-                wire: &mut self.wire,
-                datagrams,
-            };
-            match incoming {
-                Incoming::Command(command) => {
-                    self.on_command(&command, from, target, now, vehicle, datagrams);
-                    return;
-                }
-                Incoming::MissionItem(item) => {
-                    events.extend(self.mission.on_item(from, target, &item, now, &mut out));
-                }
-                Incoming::Message(msg) => match msg {
-                    MavMessage::MISSION_COUNT(d) => events.extend(self.mission.on_count(
-                        from,
-                        target,
-                        d.count,
-                        d.mission_type as u8,
-                        now,
-                        &mut out,
-                    )),
-                    MavMessage::MISSION_REQUEST_LIST(d) => {
-                        self.mission
-                            .on_request_list(from, target, d.mission_type as u8, &mut out)
-                    }
-                    MavMessage::MISSION_REQUEST_INT(d) => self.mission.on_request(
-                        from,
-                        target,
-                        d.seq,
-                        d.mission_type as u8,
-                        true,
-                        &mut out,
-                    ),
-                    MavMessage::MISSION_REQUEST(d) => self.mission.on_request(
-                        from,
-                        target,
-                        d.seq,
-                        d.mission_type as u8,
-                        false,
-                        &mut out,
-                    ),
-                    MavMessage::MISSION_CLEAR_ALL(d) => events.extend(self.mission.on_clear_all(
-                        from,
-                        target,
-                        d.mission_type as u8,
-                        &mut out,
-                    )),
-                    MavMessage::MISSION_SET_CURRENT(d) => {
-                        events.extend(self.mission.on_set_current(d.seq))
-                    }
-                    MavMessage::PARAM_REQUEST_LIST(_) => {
-                        for index in 0..usize::from(params::count()) {
-                            if let Some(value) = params::value(index, &self.tunables) {
-                                out.send(from, &MavMessage::PARAM_VALUE(value));
-                            }
-                        }
-                    }
-                    MavMessage::PARAM_REQUEST_READ(d) => {
-                        let index = if d.param_index >= 0 {
-                            Some(d.param_index as usize)
-                        } else {
-                            params::find(&<[u8; 16]>::from(d.param_id))
-                        };
-                        if let Some(value) = index.and_then(|i| params::value(i, &self.tunables)) {
-                            out.send(from, &MavMessage::PARAM_VALUE(value));
-                        }
-                    }
-                    MavMessage::PARAM_SET(d) => {
-                        self.on_param_set(&d, from, vehicle, datagrams);
-                        return;
-                    }
-                    MavMessage::SET_MODE(d) => {
-                        self.on_set_mode(&d, from, target, vehicle, datagrams);
-                        return;
-                    }
-                    MavMessage::HEARTBEAT(d) if d.mavtype == MavType::MAV_TYPE_GCS => {
-                        gcs_heartbeat = true;
-                    }
-                    MavMessage::FILE_TRANSFER_PROTOCOL(d) => {
-                        // No file server: every request is refused at once (a client then
-                        // falls back, e.g. MAVProxy to PARAM_REQUEST_LIST) instead of timing
-                        // out. AUTOPILOT_VERSION does not claim MAV_PROTOCOL_CAPABILITY_FTP.
-                        let nak = ftp::refusal(&d, target);
-                        out.send(from, &MavMessage::FILE_TRANSFER_PROTOCOL(nak));
-                    }
-                    _ => {}
-                },
+        match incoming {
+            Incoming::Command(command) => {
+                let request = commands::Request {
+                    from,
+                    target,
+                    now,
+                    vehicle,
+                    datagrams,
+                };
+                self.on_command(&command, request);
+            }
+            Incoming::MissionItem(item) => {
+                let mut out = Outbox {
+                    wire: &mut self.wire,
+                    datagrams,
+                };
+                let events = self.mission.on_item(from, target, &item, now, &mut out);
+                self.on_mission_events(events, vehicle, datagrams);
+            }
+            Incoming::Message(msg) => self.on_message(msg, from, target, now, vehicle, datagrams),
+        }
+    }
+
+    /// A message that is neither a command nor a mission item.
+    fn on_message(
+        &mut self,
+        msg: MavMessage,
+        from: SocketAddr,
+        target: (u8, u8),
+        now: MonoTime,
+        vehicle: &mut dyn VehicleControl,
+        datagrams: &mut Datagrams,
+    ) {
+        match msg {
+            MavMessage::PARAM_REQUEST_LIST(_) => self.send_all_params(from, datagrams),
+            MavMessage::PARAM_REQUEST_READ(d) => self.on_param_read(&d, from, datagrams),
+            MavMessage::PARAM_SET(d) => self.on_param_set(&d, from, vehicle, datagrams),
+            MavMessage::SET_MODE(d) => self.on_set_mode(&d, from, target, vehicle, datagrams),
+            MavMessage::HEARTBEAT(d) if d.mavtype == MavType::MAV_TYPE_GCS => {
+                self.on_gcs_heartbeat(now, datagrams)
+            }
+            MavMessage::FILE_TRANSFER_PROTOCOL(d) => {
+                // No file server: every request is refused at once (a client then falls back,
+                // e.g. MAVProxy to PARAM_REQUEST_LIST) instead of timing out.
+                // AUTOPILOT_VERSION does not claim MAV_PROTOCOL_CAPABILITY_FTP.
+                let nak = ftp::refusal(&d, target);
+                self.outbox(datagrams)
+                    .send(from, &MavMessage::FILE_TRANSFER_PROTOCOL(nak));
+            }
+            msg => {
+                let events = self.on_mission_message(&msg, from, target, now, datagrams);
+                self.on_mission_events(events, vehicle, datagrams);
             }
         }
-        if gcs_heartbeat {
-            self.on_gcs_heartbeat(now, datagrams);
+    }
+
+    /// The mission protocol's messages (items excepted); anything else is ignored.
+    fn on_mission_message(
+        &mut self,
+        msg: &MavMessage,
+        from: SocketAddr,
+        target: (u8, u8),
+        now: MonoTime,
+        datagrams: &mut Datagrams,
+    ) -> Vec<MissionEvent> {
+        let mut out = Outbox {
+            wire: &mut self.wire,
+            datagrams,
+        };
+        let mission = &mut self.mission;
+        match msg {
+            MavMessage::MISSION_COUNT(d) => {
+                let kind = d.mission_type as u8;
+                mission
+                    .on_count(from, target, d.count, kind, now, &mut out)
+                    .into_iter()
+                    .collect()
+            }
+            MavMessage::MISSION_REQUEST_LIST(d) => {
+                mission.on_request_list(from, target, d.mission_type as u8, &mut out);
+                Vec::new()
+            }
+            MavMessage::MISSION_REQUEST_INT(d) => {
+                let kind = d.mission_type as u8;
+                mission.on_request(from, target, d.seq, kind, true, &mut out);
+                Vec::new()
+            }
+            MavMessage::MISSION_REQUEST(d) => {
+                let kind = d.mission_type as u8;
+                mission.on_request(from, target, d.seq, kind, false, &mut out);
+                Vec::new()
+            }
+            MavMessage::MISSION_CLEAR_ALL(d) => {
+                mission.on_clear_all(from, target, d.mission_type as u8, &mut out)
+            }
+            MavMessage::MISSION_SET_CURRENT(d) => {
+                mission.on_set_current(d.seq).into_iter().collect()
+            }
+            _ => Vec::new(),
         }
+    }
+
+    fn send_all_params(&mut self, from: SocketAddr, datagrams: &mut Datagrams) {
+        let mut out = Outbox {
+            wire: &mut self.wire,
+            datagrams,
+        };
+        for index in 0..usize::from(params::count()) {
+            if let Some(value) = params::value(index, &self.tunables) {
+                out.send(from, &MavMessage::PARAM_VALUE(value));
+            }
+        }
+    }
+
+    fn on_param_read(
+        &mut self,
+        d: &auvpilot_dialect::auvpilot::PARAM_REQUEST_READ_DATA,
+        from: SocketAddr,
+        datagrams: &mut Datagrams,
+    ) {
+        let index = if d.param_index >= 0 {
+            Some(d.param_index as usize)
+        } else {
+            params::find(&<[u8; 16]>::from(d.param_id))
+        };
+        if let Some(value) = index.and_then(|i| params::value(i, &self.tunables)) {
+            self.outbox(datagrams)
+                .send(from, &MavMessage::PARAM_VALUE(value));
+        }
+    }
+
+    fn outbox<'a>(&'a mut self, datagrams: &'a mut Datagrams) -> Outbox<'a> {
+        Outbox {
+            wire: &mut self.wire,
+            datagrams,
+        }
+    }
+
+    fn on_mission_events(
+        &mut self,
+        events: Vec<MissionEvent>,
+        vehicle: &mut dyn VehicleControl,
+        datagrams: &mut Datagrams,
+    ) {
         for event in events {
             self.on_mission_event(event, vehicle, datagrams);
         }
@@ -735,45 +783,6 @@ impl Gcs {
                     datagrams,
                 );
             }
-        }
-    }
-
-    /// SET_MODE (the message): answered, as ArduPilot does, by a COMMAND_ACK for DO_SET_MODE,
-    /// which is what pymavlink scripts that send it wait for.
-    fn on_set_mode(
-        &mut self,
-        d: &auvpilot_dialect::auvpilot::SET_MODE_DATA,
-        from: SocketAddr,
-        target: (u8, u8),
-        vehicle: &mut dyn VehicleControl,
-        datagrams: &mut Datagrams,
-    ) {
-        let request = format!("SET_MODE {} {}", d.base_mode.bits(), d.custom_mode);
-        let outcome = if d.base_mode.bits() & modes::CUSTOM_MODE_ENABLED == 0 {
-            Err(Refusal::denied(format!(
-                "{request}: base_mode must carry MAV_MODE_FLAG_CUSTOM_MODE_ENABLED (1)"
-            )))
-        } else {
-            let numbers = self.config.mode_numbers;
-            match numbers.from_custom_mode(d.custom_mode) {
-                Some(mode) => self.switch_mode(mode, vehicle, datagrams),
-                None => Err(Refusal::denied(numbers.not_ours(&request))),
-            }
-        };
-        let result = outcome
-            .as_ref()
-            .map_or_else(|r| r.result, |()| MavResult::MAV_RESULT_ACCEPTED);
-        Outbox {
-            wire: &mut self.wire,
-            datagrams,
-        }
-        .command_ack(from, commands::CMD_DO_SET_MODE, result, target);
-        if let Err(refusal) = outcome {
-            self.statustext(
-                MavSeverity::MAV_SEVERITY_WARNING,
-                &refusal.reason,
-                datagrams,
-            );
         }
     }
 
@@ -1092,32 +1101,7 @@ impl Gcs {
         })
     }
 
-    /// What REQUEST_MESSAGE(`message_id`, `param2`) asks for (empty: nothing we have).
-    fn requested_messages(&self, message_id: u32, param2: f32) -> Vec<MavMessage> {
-        match message_id {
-            148 => vec![self.autopilot_version()],
-            242 => vec![self.home_position()],
-            22 => {
-                // PARAM_VALUE: REQUEST_MESSAGE's p2 names the index; without it, the first.
-                let index = if param2.is_finite() && param2 >= 0.0 {
-                    param2 as usize
-                } else {
-                    0
-                };
-                params::value(index, &self.tunables)
-                    .map(MavMessage::PARAM_VALUE)
-                    .into_iter()
-                    .collect()
-            }
-            435 => available_modes(self.config.mode_numbers, param2),
-            id => Stream::from_message_id(id)
-                .and_then(|s| self.stream_message(s))
-                .into_iter()
-                .collect(),
-        }
-    }
-
-    fn autopilot_version(&self) -> MavMessage {
+    pub(super) fn autopilot_version(&self) -> MavMessage {
         let version = |s: &str| s.parse::<u32>().unwrap_or(0);
         let mut parts = env!("CARGO_PKG_VERSION").split('.');
         let (major, minor, patch) = (
@@ -1152,7 +1136,7 @@ impl Gcs {
 
     /// Home is the local origin (0, 0): in local terms always, and on the globe when a
     /// geographic origin is configured (latitude / longitude 0 without one).
-    fn home_position(&self) -> MavMessage {
+    pub(super) fn home_position(&self) -> MavMessage {
         let [lat, lon] = self
             .mission
             .origin()
@@ -1176,28 +1160,6 @@ impl Gcs {
     pub fn param_value(&self, index: usize) -> Option<PARAM_VALUE_DATA> {
         params::value(index, &self.tunables)
     }
-}
-
-/// AVAILABLE_MODES: all of them (`index` 0), or the one with that 1-based index.
-fn available_modes(numbers: modes::ModeNumbers, index: f32) -> Vec<MavMessage> {
-    let all = index == 0.0 || !index.is_finite();
-    FlightMode::ALL
-        .into_iter()
-        .filter(|mode| all || f32::from(mode.index()) == index)
-        .map(|mode| {
-            let mut name = [0u8; 35];
-            let text = numbers.name(mode).as_bytes();
-            name[..text.len()].copy_from_slice(text);
-            MavMessage::AVAILABLE_MODES(AVAILABLE_MODES_DATA {
-                number_modes: FlightMode::ALL.len() as u8,
-                mode_index: mode.index(),
-                standard_mode: mode.standard_mode(),
-                custom_mode: numbers.custom_mode(mode),
-                properties: MavModeProperty::empty(),
-                mode_name: name.into(),
-            })
-        })
-        .collect()
 }
 
 fn controller_kind(kind: ControllerKind) -> AuvControllerKind {

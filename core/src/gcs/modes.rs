@@ -127,7 +127,7 @@ impl ModeNumbers {
                 request()
             ));
         }
-        let pair = (custom <= 255.0 && sub <= 255.0).then(|| (custom as u8, sub as u8));
+        let pair = (custom <= 255.0 && sub <= 255.0).then_some((custom as u8, sub as u8));
         let found = match self {
             ModeNumbers::Ardusub if sub == 0.0 => (custom <= u32::MAX as f32)
                 .then(|| FlightMode::from_custom_mode(custom as u32))

@@ -137,15 +137,20 @@ impl Rig {
         (ack.result, replies)
     }
 
-    /// Uploads `items` with the client's protocol; returns the final ACK result.
-    fn upload(&mut self, items: &[MISSION_ITEM_INT_DATA]) -> MavMissionResult {
-        let mut replies = self.send(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
-            count: items.len() as u16,
+    /// MISSION_COUNT: an upload of `count` items of `mission_type` begins.
+    fn count(&mut self, count: u16, mission_type: MavMissionType) -> Vec<MavMessage> {
+        self.send(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+            count,
             target_system: 1,
             target_component: 1,
-            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+            mission_type,
             opaque_id: 0,
-        }));
+        }))
+    }
+
+    /// Uploads `items` with the client's protocol; returns the final ACK result.
+    fn upload(&mut self, items: &[MISSION_ITEM_INT_DATA]) -> MavMissionResult {
+        let mut replies = self.count(items.len() as u16, MavMissionType::MAV_MISSION_TYPE_MISSION);
         loop {
             let Some(reply) = replies.pop() else {
                 panic!("upload stalled")
@@ -524,40 +529,31 @@ fn bad_items_are_refused_and_the_stored_mission_stays() {
     let mut rig = Rig::new();
     let good = circle_mission();
     assert_eq!(rig.upload(&good), MavMissionResult::MAV_MISSION_ACCEPTED);
+    // Item `seq` of the good mission with one field spoilt.
+    let spoilt = |seq: usize, spoil: fn(&mut MISSION_ITEM_INT_DATA)| {
+        let mut item = good[seq].clone();
+        spoil(&mut item);
+        item
+    };
     let cases: Vec<(MISSION_ITEM_INT_DATA, MavMissionResult)> = vec![
         (
-            MISSION_ITEM_INT_DATA {
-                command: MavCmd::MAV_CMD_NAV_TAKEOFF,
-                ..good[1].clone()
-            },
+            spoilt(1, |i| i.command = MavCmd::MAV_CMD_NAV_TAKEOFF),
             MavMissionResult::MAV_MISSION_UNSUPPORTED,
         ),
         (
-            MISSION_ITEM_INT_DATA {
-                frame: MavFrame::MAV_FRAME_BODY_NED,
-                ..good[1].clone()
-            },
+            spoilt(1, |i| i.frame = MavFrame::MAV_FRAME_BODY_NED),
             MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME,
         ),
         (
-            MISSION_ITEM_INT_DATA {
-                param1: f32::NAN,
-                ..good[1].clone()
-            },
+            spoilt(1, |i| i.param1 = f32::NAN),
             MavMissionResult::MAV_MISSION_INVALID_PARAM1,
         ),
         (
-            MISSION_ITEM_INT_DATA {
-                param3: 0.0,
-                ..good[1].clone()
-            },
+            spoilt(1, |i| i.param3 = 0.0),
             MavMissionResult::MAV_MISSION_INVALID_PARAM3,
         ),
         (
-            MISSION_ITEM_INT_DATA {
-                param2: f32::NAN,
-                ..good[0].clone()
-            },
+            spoilt(0, |i| i.param2 = f32::NAN),
             MavMissionResult::MAV_MISSION_INVALID_PARAM2,
         ),
     ];
@@ -579,13 +575,7 @@ fn bad_items_are_refused_and_the_stored_mission_stays() {
 #[test]
 fn unknown_command_in_an_item_is_unsupported() {
     let mut rig = Rig::new();
-    rig.send(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
-        count: 1,
-        target_system: 1,
-        target_component: 1,
-        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
-        opaque_id: 0,
-    }));
+    rig.count(1, MavMissionType::MAV_MISSION_TYPE_MISSION);
     let mut item = super::wire::RawMissionItem {
         command: 61_234,
         frame: 1,
@@ -610,13 +600,7 @@ fn abandoned_upload_times_out_and_changes_nothing() {
         rig.upload(&circle_mission()),
         MavMissionResult::MAV_MISSION_ACCEPTED
     );
-    rig.send(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
-        count: 3,
-        target_system: 1,
-        target_component: 1,
-        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
-        opaque_id: 0,
-    }));
+    rig.count(3, MavMissionType::MAV_MISSION_TYPE_MISSION);
     let replies = rig.send(MavMessage::MISSION_ITEM_INT(MISSION_ITEM_INT_DATA {
         seq: 0,
         ..circle_mission()[0].clone()
@@ -649,13 +633,7 @@ fn abandoned_upload_times_out_and_changes_nothing() {
 fn gaps_and_duplicates_are_re_requested() {
     let mut rig = Rig::new();
     let items = circle_mission();
-    rig.send(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
-        count: 2,
-        target_system: 1,
-        target_component: 1,
-        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
-        opaque_id: 0,
-    }));
+    rig.count(2, MavMissionType::MAV_MISSION_TYPE_MISSION);
     let replies = rig.send(MavMessage::MISSION_ITEM_INT(items[1].clone()));
     assert!(matches!(&replies[0], MavMessage::MISSION_REQUEST_INT(r) if r.seq == 0));
     rig.send(MavMessage::MISSION_ITEM_INT(items[0].clone()));
@@ -671,13 +649,7 @@ fn gaps_and_duplicates_are_re_requested() {
 #[test]
 fn legacy_mission_item_is_accepted() {
     let mut rig = Rig::new();
-    rig.send(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
-        count: 1,
-        target_system: 1,
-        target_component: 1,
-        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
-        opaque_id: 0,
-    }));
+    rig.count(1, MavMissionType::MAV_MISSION_TYPE_MISSION);
     let replies = rig.send(MavMessage::MISSION_ITEM(MISSION_ITEM_DATA {
         param1: 1.0,
         param3: 5.0,
@@ -1041,13 +1013,7 @@ fn a_fence_breach_holds_once_and_reports_the_return() {
 
 /// Uploads `items` as a fence (mission type FENCE); returns the final ACK result.
 fn upload_fence(rig: &mut Rig, items: &[MISSION_ITEM_INT_DATA]) -> MavMissionResult {
-    let mut replies = rig.send(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
-        count: items.len() as u16,
-        target_system: 1,
-        target_component: 1,
-        mission_type: MavMissionType::MAV_MISSION_TYPE_FENCE,
-        opaque_id: 0,
-    }));
+    let mut replies = rig.count(items.len() as u16, MavMissionType::MAV_MISSION_TYPE_FENCE);
     loop {
         match replies.pop() {
             Some(MavMessage::MISSION_REQUEST_INT(r)) => {

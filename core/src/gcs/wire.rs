@@ -201,39 +201,33 @@ fn decode_raw(message_id: u32, payload: &[u8]) -> Option<Incoming> {
     }
 }
 
+/// MISSION_ITEM_INT and the legacy MISSION_ITEM share every field but x / y: `$x`, `$y`.
+macro_rules! raw_item_from {
+    ($d:expr, $x:expr, $y:expr) => {
+        RawMissionItem {
+            params: [$d.param1, $d.param2, $d.param3, $d.param4],
+            x: $x,
+            y: $y,
+            z: $d.z,
+            seq: $d.seq,
+            command: $d.command as u16,
+            target_system: $d.target_system,
+            target_component: $d.target_component,
+            frame: $d.frame as u8,
+            current: $d.current,
+            autocontinue: $d.autocontinue,
+            mission_type: $d.mission_type as u8,
+        }
+    };
+}
+
 fn from_mission_item_int(d: &MISSION_ITEM_INT_DATA) -> RawMissionItem {
-    RawMissionItem {
-        params: [d.param1, d.param2, d.param3, d.param4],
-        x: d.x,
-        y: d.y,
-        z: d.z,
-        seq: d.seq,
-        command: d.command as u16,
-        target_system: d.target_system,
-        target_component: d.target_component,
-        frame: d.frame as u8,
-        current: d.current,
-        autocontinue: d.autocontinue,
-        mission_type: d.mission_type as u8,
-    }
+    raw_item_from!(d, d.x, d.y)
 }
 
 fn from_mission_item(d: &MISSION_ITEM_DATA) -> ReceivedItem {
     ReceivedItem {
-        item: RawMissionItem {
-            params: [d.param1, d.param2, d.param3, d.param4],
-            x: 0,
-            y: 0,
-            z: d.z,
-            seq: d.seq,
-            command: d.command as u16,
-            target_system: d.target_system,
-            target_component: d.target_component,
-            frame: d.frame as u8,
-            current: d.current,
-            autocontinue: d.autocontinue,
-            mission_type: d.mission_type as u8,
-        },
+        item: raw_item_from!(d, 0, 0),
         legacy_xy: Some([d.x, d.y]),
     }
 }
