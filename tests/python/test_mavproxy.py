@@ -71,6 +71,7 @@ class Session:
 
     def __init__(self, port, workdir):
         self.log_path = workdir / "session.txt"
+        self.mission_complete = False
         self.log = open(self.log_path, "w")
         env = {**os.environ, "TERM": "dumb", "PYTHONUNBUFFERED": "1"}
         self.child = pexpect.spawn(
@@ -93,9 +94,11 @@ class Session:
 
     def position(self, timeout=10):
         """(lat, lon) of the last GLOBAL_POSITION_INT MAVProxy holds (its `status` command),
-        both from the same message."""
+        both from the same message. What MAVProxy printed before the answer is searched for
+        the end of the mission too: pexpect drops it once the answer matched."""
         self.child.sendline("status GLOBAL_POSITION_INT")
         self.expect(r"GLOBAL_POSITION_INT {[^}]*\blat : (-?\d+), lon : (-?\d+)", timeout)
+        self.mission_complete |= "mission complete" in self.child.before
         return int(self.child.match.group(1)) / 1e7, int(self.child.match.group(2)) / 1e7
 
     def close(self):
@@ -159,7 +162,7 @@ def test_mavproxy_session_flies_a_global_circle(stack, session_factory, tmp_path
     s.child.timeout = 120
     for _ in range(400):
         index = s.child.expect([r"mission complete", pexpect.TIMEOUT], timeout=0.3)
-        if index == 0:
+        if index == 0 or s.mission_complete:
             break
         north, east = to_local(*s.position())
         radial_errors.append(abs(math.hypot(north - CENTRE_M[0], east - CENTRE_M[1]) - RADIUS_M))

@@ -208,6 +208,9 @@ def test_setup_signing_only_signed_and_disarmed(stack_factory, ground_factory, k
     assert key_file.read_text() == new_key.hex() + "\n"
     assert key_file.stat().st_mode & 0o777 == 0o600
     # The old key's request goes unanswered; what the vehicle sends no longer verifies for it.
+    # First read what was sent before the switch and is still queued for us (telemetry signed
+    # with the old key, more of it when the machine is busy).
+    real.collect(0.3)
     real.mav.param_request_read_send(1, 1, PARAM.encode(), -1)
     assert silent(real, 0.5), "old key still answered"
     renewed = signed_ground(ground_factory, stack, new_key)
