@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use super::config::amplitude_text;
 use super::{CampaignError, CampaignPlan, RunRow, Shard};
+use crate::output::csv::{shortest3, write_rows, Shortest};
 
 /// Tells a part file from any other JSON, and its schema version.
 pub const PART_FORMAT: &str = "auvpilot-campaign-part/1";
@@ -342,60 +343,87 @@ pub fn render_table(campaign: &str, rows: &[RunRow]) -> String {
     out
 }
 
-pub const CSV_HEADER: &str = "index,controller,nominal_inertia_factor,current_speed_m_s,current_direction_deg,disturbance_surge_n,disturbance_sway_n,disturbance_yaw_nm,noise_level,sample_loss_rate,seed,status,diverged,max_e_x_m,max_e_y_m,max_e_psi_rad,mean_e_x_m,mean_e_y_m,mean_e_psi_rad,tv_tau_x_n_per_s,tv_tau_y_n_per_s,tv_tau_n_nm_per_s,max_abs_tau_x_n,max_abs_tau_y_n,max_abs_tau_n_nm,saturated_fraction,error";
+/// One line of `summary.csv`: the field names are the header. Empty cells for the metrics of
+/// a run that stopped early and for a noise level the campaign did not vary.
+#[derive(Serialize, Default)]
+struct SummaryCsvRow<'a> {
+    index: usize,
+    controller: &'a str,
+    nominal_inertia_factor: Shortest,
+    current_speed_m_s: Shortest,
+    current_direction_deg: Shortest,
+    disturbance_surge_n: Shortest,
+    disturbance_sway_n: Shortest,
+    disturbance_yaw_nm: Shortest,
+    noise_level: Option<Shortest>,
+    sample_loss_rate: Shortest,
+    seed: u64,
+    status: &'a str,
+    diverged: bool,
+    max_e_x_m: Option<Shortest>,
+    max_e_y_m: Option<Shortest>,
+    max_e_psi_rad: Option<Shortest>,
+    mean_e_x_m: Option<Shortest>,
+    mean_e_y_m: Option<Shortest>,
+    mean_e_psi_rad: Option<Shortest>,
+    tv_tau_x_n_per_s: Option<Shortest>,
+    tv_tau_y_n_per_s: Option<Shortest>,
+    tv_tau_n_nm_per_s: Option<Shortest>,
+    max_abs_tau_x_n: Option<Shortest>,
+    max_abs_tau_y_n: Option<Shortest>,
+    max_abs_tau_n_nm: Option<Shortest>,
+    saturated_fraction: Option<Shortest>,
+    error: &'a str,
+}
 
-/// RFC 4180 quoting, only where needed.
-fn csv_field(text: &str) -> String {
-    if text.contains([',', '"', '\n', '\r']) {
-        format!("\"{}\"", text.replace('"', "\"\""))
-    } else {
-        text.to_string()
+impl<'a> From<&'a RunRow> for SummaryCsvRow<'a> {
+    fn from(row: &'a RunRow) -> Self {
+        let c = &row.case;
+        let metric = |pick: fn(&super::RunMetrics) -> [f64; 3]| {
+            let values = row.metrics.as_ref().map(|m| shortest3(pick(m)));
+            [0, 1, 2].map(|axis| values.map(|v| v[axis]))
+        };
+        let [max_e_x_m, max_e_y_m, max_e_psi_rad] = metric(|m| m.max_error);
+        let [mean_e_x_m, mean_e_y_m, mean_e_psi_rad] = metric(|m| m.mean_error);
+        let [tv_tau_x_n_per_s, tv_tau_y_n_per_s, tv_tau_n_nm_per_s] = metric(|m| m.tv_tau_per_s);
+        let [max_abs_tau_x_n, max_abs_tau_y_n, max_abs_tau_n_nm] = metric(|m| m.max_abs_tau);
+        let [disturbance_surge_n, disturbance_sway_n, disturbance_yaw_nm] =
+            shortest3(c.disturbance_amplitude);
+        SummaryCsvRow {
+            index: row.index,
+            controller: &c.controller,
+            nominal_inertia_factor: Shortest(c.nominal_inertia_factor),
+            current_speed_m_s: Shortest(c.current_speed_m_s),
+            current_direction_deg: Shortest(c.current_direction_deg),
+            disturbance_surge_n,
+            disturbance_sway_n,
+            disturbance_yaw_nm,
+            noise_level: c.noise_level.map(Shortest),
+            sample_loss_rate: Shortest(c.sample_loss_rate),
+            seed: c.seed,
+            status: row.status(),
+            diverged: row.diverged,
+            max_e_x_m,
+            max_e_y_m,
+            max_e_psi_rad,
+            mean_e_x_m,
+            mean_e_y_m,
+            mean_e_psi_rad,
+            tv_tau_x_n_per_s,
+            tv_tau_y_n_per_s,
+            tv_tau_n_nm_per_s,
+            max_abs_tau_x_n,
+            max_abs_tau_y_n,
+            max_abs_tau_n_nm,
+            saturated_fraction: row.metrics.as_ref().map(|m| Shortest(m.saturated_fraction)),
+            error: row.error.as_deref().unwrap_or_default(),
+        }
     }
 }
 
-/// The CSV of the table; floats in full (shortest round-trip) precision, empty cells for the
-/// metrics of a run that stopped early and for a noise level the campaign did not vary.
+/// The CSV of the table; floats in full (shortest round-trip) precision.
 pub fn write_csv(out: &mut impl Write, rows: &[RunRow]) -> std::io::Result<()> {
-    writeln!(out, "{CSV_HEADER}")?;
-    for row in rows {
-        let c = &row.case;
-        write!(
-            out,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{}",
-            row.index,
-            csv_field(&c.controller),
-            c.nominal_inertia_factor,
-            c.current_speed_m_s,
-            c.current_direction_deg,
-            c.disturbance_amplitude[0],
-            c.disturbance_amplitude[1],
-            c.disturbance_amplitude[2],
-            c.noise_level
-                .map(|level| level.to_string())
-                .unwrap_or_default(),
-            c.sample_loss_rate,
-            c.seed,
-            row.status(),
-            row.diverged
-        )?;
-        match &row.metrics {
-            Some(m) => {
-                for group in [m.max_error, m.mean_error, m.tv_tau_per_s, m.max_abs_tau] {
-                    for value in group {
-                        write!(out, ",{value}")?;
-                    }
-                }
-                write!(out, ",{}", m.saturated_fraction)?;
-            }
-            None => write!(out, "{}", ",".repeat(13))?,
-        }
-        writeln!(
-            out,
-            ",{}",
-            csv_field(row.error.as_deref().unwrap_or_default())
-        )?;
-    }
-    Ok(())
+    write_rows(out, rows.iter().map(SummaryCsvRow::from))
 }
 
 #[cfg(test)]
@@ -435,7 +463,7 @@ mod tests {
         let mut out = Vec::new();
         write_csv(&mut out, &[row(0, false), row(1, true)]).unwrap();
         let text = String::from_utf8(out).unwrap();
-        let columns = CSV_HEADER.split(',').count();
+        let columns = 27;
         let lines: Vec<&str> = text.lines().collect();
         assert_eq!(lines[1].split(',').count(), columns);
         assert!(lines[2].ends_with("\"controller diverged at t = 5.690 s on the x axis, k\""));

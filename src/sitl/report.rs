@@ -1,10 +1,9 @@
 //! The run report (`report.json`, stable schema) and the trace (`trace.csv`).
 
-use std::io::Write;
-
 use serde::{Deserialize, Serialize};
 
 use super::metrics::{Metrics, Summary};
+use crate::output::csv::{shortest3, write_rows, Shortest};
 
 /// `report.json`. Fields listed in the README are stable; tools read them.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -265,28 +264,81 @@ pub struct TraceRow {
     pub saturated: bool,
 }
 
-pub const TRACE_HEADER: &str = "t_s,x_m,y_m,psi_rad,x_d_m,y_d_m,psi_d_rad,e_x_m,e_y_m,e_psi_rad,u_m_s,v_m_s,r_rad_s,tau_x_n,tau_y_n,tau_n_nm,s_x,s_y,s_psi,k_x,k_y,k_psi,d_x,d_y,d_psi,saturated";
+/// One line of `trace.csv`: the field names are the header.
+#[derive(Serialize, Default)]
+struct TraceCsvRow {
+    t_s: Shortest,
+    x_m: Shortest,
+    y_m: Shortest,
+    psi_rad: Shortest,
+    x_d_m: Shortest,
+    y_d_m: Shortest,
+    psi_d_rad: Shortest,
+    e_x_m: Shortest,
+    e_y_m: Shortest,
+    e_psi_rad: Shortest,
+    u_m_s: Shortest,
+    v_m_s: Shortest,
+    r_rad_s: Shortest,
+    tau_x_n: Shortest,
+    tau_y_n: Shortest,
+    tau_n_nm: Shortest,
+    s_x: Shortest,
+    s_y: Shortest,
+    s_psi: Shortest,
+    k_x: Shortest,
+    k_y: Shortest,
+    k_psi: Shortest,
+    d_x: Shortest,
+    d_y: Shortest,
+    d_psi: Shortest,
+    /// 1 when the thrusters saturated, else 0.
+    saturated: u8,
+}
 
-pub fn write_trace(path: &std::path::Path, rows: &[TraceRow]) -> std::io::Result<()> {
-    let mut file = std::io::BufWriter::new(std::fs::File::create(path)?);
-    writeln!(file, "{TRACE_HEADER}")?;
-    for row in rows {
-        write!(file, "{}", row.time_s)?;
-        for group in [
-            &row.eta,
-            &row.eta_reference,
-            &row.error,
-            &row.nu,
-            &row.tau,
-            &row.sliding_surface,
-            &row.gain,
-            &row.lumped_disturbance,
-        ] {
-            for value in group {
-                write!(file, ",{value}")?;
-            }
+impl From<&TraceRow> for TraceCsvRow {
+    fn from(row: &TraceRow) -> Self {
+        let [x_m, y_m, psi_rad] = shortest3(row.eta);
+        let [x_d_m, y_d_m, psi_d_rad] = shortest3(row.eta_reference);
+        let [e_x_m, e_y_m, e_psi_rad] = shortest3(row.error);
+        let [u_m_s, v_m_s, r_rad_s] = shortest3(row.nu);
+        let [tau_x_n, tau_y_n, tau_n_nm] = shortest3(row.tau);
+        let [s_x, s_y, s_psi] = shortest3(row.sliding_surface);
+        let [k_x, k_y, k_psi] = shortest3(row.gain);
+        let [d_x, d_y, d_psi] = shortest3(row.lumped_disturbance);
+        TraceCsvRow {
+            t_s: Shortest(row.time_s),
+            x_m,
+            y_m,
+            psi_rad,
+            x_d_m,
+            y_d_m,
+            psi_d_rad,
+            e_x_m,
+            e_y_m,
+            e_psi_rad,
+            u_m_s,
+            v_m_s,
+            r_rad_s,
+            tau_x_n,
+            tau_y_n,
+            tau_n_nm,
+            s_x,
+            s_y,
+            s_psi,
+            k_x,
+            k_y,
+            k_psi,
+            d_x,
+            d_y,
+            d_psi,
+            saturated: u8::from(row.saturated),
         }
-        writeln!(file, ",{}", u8::from(row.saturated))?;
     }
-    file.flush()
+}
+
+/// Writes `trace.csv`.
+pub fn write_trace(path: &std::path::Path, rows: &[TraceRow]) -> std::io::Result<()> {
+    let file = std::io::BufWriter::new(std::fs::File::create(path)?);
+    write_rows(file, rows.iter().map(TraceCsvRow::from))
 }
