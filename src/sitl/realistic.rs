@@ -375,17 +375,7 @@ pub fn run_realistic(
     if let Some(progress) = options.progress.as_mut() {
         progress(steps, steps);
     }
-    let header = ReportHeader {
-        scenario: &scenario.name,
-        controller: scenario.controller.kind.name(),
-        vehicle: &loaded.vehicle.name,
-        transport: "inproc",
-        dt_s: scenario.run.dt_s,
-        duration_s: scenario.run.duration_s,
-        metric_start_s: scenario.run.metric_start_s,
-        quiet_window_s: scenario.run.quiet_window_s,
-        compare_with_paper: scenario.run.compare_with_paper,
-    };
+    let header = ReportHeader::of(loaded, "inproc");
     let mut report = Report::new(&header, &recorder.metrics.summary(), steps, wall_time_s);
     report.realistic_loop = Some(loop_recorder.figures(control_rate_hz, &navigator.counters()));
     Ok(RunOutcome {

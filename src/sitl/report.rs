@@ -3,6 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::metrics::{Metrics, Summary};
+use crate::config::LoadedScenario;
 use crate::output::csv::{shortest3, write_rows, Shortest};
 
 /// `report.json`. Fields listed in the README are stable; tools read them.
@@ -78,6 +79,24 @@ pub struct ReportHeader<'a> {
     pub metric_start_s: f64,
     pub quiet_window_s: [f64; 2],
     pub compare_with_paper: bool,
+}
+
+impl<'a> ReportHeader<'a> {
+    /// The header of a run of `loaded` over `transport` (`inproc`, `udp`, `udp-realtime`).
+    pub fn of(loaded: &'a LoadedScenario, transport: &'a str) -> Self {
+        let scenario = &loaded.scenario;
+        ReportHeader {
+            scenario: &scenario.name,
+            controller: scenario.controller.kind.name(),
+            vehicle: &loaded.vehicle.name,
+            transport,
+            dt_s: scenario.run.dt_s,
+            duration_s: scenario.run.duration_s,
+            metric_start_s: scenario.run.metric_start_s,
+            quiet_window_s: scenario.run.quiet_window_s,
+            compare_with_paper: scenario.run.compare_with_paper,
+        }
+    }
 }
 
 impl Report {

@@ -399,21 +399,11 @@ pub fn run_udp_with_links(
     if let Some(error) = pairing.error {
         return Err(SitlError::Transport(error));
     }
-    let scenario = &loaded.scenario;
-    let header = ReportHeader {
-        scenario: &scenario.name,
-        controller: scenario.controller.kind.name(),
-        vehicle: &loaded.vehicle.name,
-        transport: match pacing {
-            UdpPacing::Lockstep => "udp",
-            UdpPacing::Realtime { .. } => "udp-realtime",
-        },
-        dt_s: scenario.run.dt_s,
-        duration_s: scenario.run.duration_s,
-        metric_start_s: scenario.run.metric_start_s,
-        quiet_window_s: scenario.run.quiet_window_s,
-        compare_with_paper: scenario.run.compare_with_paper,
+    let transport = match pacing {
+        UdpPacing::Lockstep => "udp",
+        UdpPacing::Realtime { .. } => "udp-realtime",
     };
+    let header = ReportHeader::of(loaded, transport);
     let recorder = pairing.recorder;
     let summary = recorder.metrics.summary();
     let mut report = Report::new(&header, &summary, steps, wall_time_s);
