@@ -1,31 +1,22 @@
-//! State-to-setpoint latency: a fixed-size histogram (constant memory however long the service
-//! runs), read out as percentiles.
+//! State-to-setpoint latency: an HDR histogram (constant memory however long the service runs,
+//! three significant digits from 1 ns to a minute), read out as percentiles.
 
 use std::time::Duration;
 
+use hdrhistogram::Histogram;
 use serde::Serialize;
 
-/// Bucket edges: 100 ns steps below 100 us, 10 us steps below 10 ms, 1 ms steps below 1 s.
-const FINE_NS: u64 = 100;
-const FINE_END_NS: u64 = 100_000;
-const MID_NS: u64 = 10_000;
-const MID_END_NS: u64 = 10_000_000;
-const COARSE_NS: u64 = 1_000_000;
-const COARSE_END_NS: u64 = 1_000_000_000;
-const FINE_BUCKETS: usize = (FINE_END_NS / FINE_NS) as usize;
-const MID_BUCKETS: usize = ((MID_END_NS - FINE_END_NS) / MID_NS) as usize;
-const COARSE_BUCKETS: usize = ((COARSE_END_NS - MID_END_NS) / COARSE_NS) as usize;
-const BUCKETS: usize = FINE_BUCKETS + MID_BUCKETS + COARSE_BUCKETS + 1;
+/// The largest latency told apart from larger ones; longer ones count as this.
+const HIGHEST_NS: u64 = 60_000_000_000;
+/// Each recorded value is kept to within 0.1 %.
+const SIGNIFICANT_DIGITS: u8 = 3;
 
 #[derive(Debug, Clone)]
 pub struct LatencyHistogram {
-    counts: Vec<u64>,
-    count: u64,
-    max_ns: u64,
-    sum_ns: u128,
+    histogram: Histogram<u64>,
 }
 
-/// Percentiles of a histogram, in microseconds (each the upper edge of its bucket).
+/// Percentiles of a histogram, in microseconds (each to the histogram's three digits).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
 pub struct LatencySummary {
     pub count: u64,
@@ -53,79 +44,33 @@ impl Default for LatencyHistogram {
 
 impl LatencyHistogram {
     pub fn new() -> Self {
-        LatencyHistogram {
-            counts: vec![0; BUCKETS],
-            count: 0,
-            max_ns: 0,
-            sum_ns: 0,
-        }
-    }
-
-    fn bucket(ns: u64) -> usize {
-        if ns < FINE_END_NS {
-            (ns / FINE_NS) as usize
-        } else if ns < MID_END_NS {
-            FINE_BUCKETS + ((ns - FINE_END_NS) / MID_NS) as usize
-        } else if ns < COARSE_END_NS {
-            FINE_BUCKETS + MID_BUCKETS + ((ns - MID_END_NS) / COARSE_NS) as usize
-        } else {
-            BUCKETS - 1
-        }
-    }
-
-    fn upper_edge_ns(bucket: usize) -> u64 {
-        if bucket < FINE_BUCKETS {
-            (bucket as u64 + 1) * FINE_NS
-        } else if bucket < FINE_BUCKETS + MID_BUCKETS {
-            FINE_END_NS + ((bucket - FINE_BUCKETS) as u64 + 1) * MID_NS
-        } else if bucket < BUCKETS - 1 {
-            MID_END_NS + ((bucket - FINE_BUCKETS - MID_BUCKETS) as u64 + 1) * COARSE_NS
-        } else {
-            u64::MAX
-        }
+        let histogram = Histogram::new_with_max(HIGHEST_NS, SIGNIFICANT_DIGITS)
+            .expect("constant bounds within hdrhistogram's range");
+        LatencyHistogram { histogram }
     }
 
     pub fn record(&mut self, latency: Duration) {
         let ns = u64::try_from(latency.as_nanos()).unwrap_or(u64::MAX);
-        self.counts[Self::bucket(ns)] += 1;
-        self.count += 1;
-        self.max_ns = self.max_ns.max(ns);
-        self.sum_ns += u128::from(ns);
+        self.histogram.saturating_record(ns);
     }
 
     pub fn count(&self) -> u64 {
-        self.count
+        self.histogram.len()
     }
 
-    /// The `q`-quantile (0..=1): the upper edge of the bucket that holds it, capped at the
-    /// largest value recorded.
+    /// The `q`-quantile (0..=1), to the histogram's resolution.
     pub fn quantile(&self, q: f64) -> Duration {
-        if self.count == 0 {
-            return Duration::ZERO;
-        }
-        let rank = ((q.clamp(0.0, 1.0) * self.count as f64).ceil() as u64).max(1);
-        let mut seen = 0;
-        for (bucket, count) in self.counts.iter().enumerate() {
-            seen += count;
-            if seen >= rank {
-                return Duration::from_nanos(Self::upper_edge_ns(bucket).min(self.max_ns));
-            }
-        }
-        Duration::from_nanos(self.max_ns)
+        Duration::from_nanos(self.histogram.value_at_quantile(q.clamp(0.0, 1.0)))
     }
 
     pub fn summary(&self) -> LatencySummary {
-        let us = |d: Duration| d.as_secs_f64() * 1e6;
+        let us = |ns: u64| ns as f64 / 1e3;
         LatencySummary {
-            count: self.count,
-            p50_us: us(self.quantile(0.5)),
-            p99_us: us(self.quantile(0.99)),
-            max_us: self.max_ns as f64 / 1e3,
-            mean_us: if self.count > 0 {
-                self.sum_ns as f64 / self.count as f64 / 1e3
-            } else {
-                0.0
-            },
+            count: self.count(),
+            p50_us: us(self.histogram.value_at_quantile(0.5)),
+            p99_us: us(self.histogram.value_at_quantile(0.99)),
+            max_us: us(self.histogram.max()),
+            mean_us: self.histogram.mean() / 1e3,
         }
     }
 }
@@ -134,34 +79,44 @@ impl LatencyHistogram {
 mod tests {
     use super::*;
 
+    /// Within the histogram's 0.1 % of `expected_us`.
+    fn close(value_us: f64, expected_us: f64) -> bool {
+        (value_us - expected_us).abs() <= expected_us * 1e-3
+    }
+
     #[test]
-    fn percentiles_land_in_the_right_bucket() {
+    fn percentiles_are_within_a_tenth_of_a_percent() {
         let mut histogram = LatencyHistogram::new();
         for micros in 1..=100u64 {
             histogram.record(Duration::from_micros(micros * 10));
         }
         let summary = histogram.summary();
         assert_eq!(summary.count, 100);
-        // 50th value: 500 us, reported as the upper edge of its 10 us bucket.
-        assert!((summary.p50_us - 510.0).abs() < 1e-6, "{summary}");
-        assert!((summary.p99_us - 1000.0).abs() < 1e-6, "{summary}");
-        assert_eq!(summary.max_us, 1000.0);
-        assert!((summary.mean_us - 505.0).abs() < 1e-9);
+        // The 50th of 10, 20, ..., 1000 us is 500 us; the 99th 990 us.
+        assert!(close(summary.p50_us, 500.0), "{summary}");
+        assert!(close(summary.p99_us, 990.0), "{summary}");
+        assert!(close(summary.max_us, 1000.0), "{summary}");
+        assert!(close(summary.mean_us, 505.0), "{summary}");
         histogram.record(Duration::from_secs(5));
-        assert_eq!(histogram.quantile(1.0), Duration::from_secs(5));
+        assert!(close(histogram.quantile(1.0).as_secs_f64(), 5.0));
         assert_eq!(LatencyHistogram::new().quantile(0.5), Duration::ZERO);
+        assert_eq!(LatencyHistogram::new().summary().count, 0);
     }
 
     #[test]
-    fn fine_buckets_resolve_microseconds() {
+    fn microseconds_are_resolved_and_hours_saturate() {
         let mut histogram = LatencyHistogram::new();
         for _ in 0..99 {
             histogram.record(Duration::from_nanos(7_250));
         }
         histogram.record(Duration::from_micros(80));
-        // The upper edge of the 7.2-7.3 us bucket.
-        assert_eq!(histogram.quantile(0.5), Duration::from_nanos(7_300));
-        assert_eq!(histogram.quantile(0.99), Duration::from_nanos(7_300));
-        assert_eq!(histogram.quantile(0.999), Duration::from_micros(80));
+        assert!(close(histogram.quantile(0.5).as_nanos() as f64, 7_250.0));
+        assert!(close(histogram.quantile(0.99).as_nanos() as f64, 7_250.0));
+        assert!(close(histogram.quantile(0.999).as_nanos() as f64, 80_000.0));
+        // Beyond the top: counted at the top, not dropped, no panic.
+        histogram.record(Duration::from_secs(3_600));
+        histogram.record(Duration::MAX);
+        assert_eq!(histogram.count(), 102);
+        assert!(close(histogram.quantile(1.0).as_secs_f64(), 60.0));
     }
 }
