@@ -9,8 +9,9 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use super::config::amplitude_text;
-use super::{CampaignError, CampaignPlan, RunRow, Shard};
+use super::{CampaignError, CampaignPlan, RunMetrics, RunRow, Shard};
 use crate::output::csv::{shortest3, write_rows, Shortest};
+use crate::output::table::{Align, Column, TextTable};
 
 /// Tells a part file from any other JSON, and its schema version.
 pub const PART_FORMAT: &str = "auvpilot-campaign-part/1";
@@ -179,67 +180,84 @@ pub(super) fn compact(value: f64) -> String {
     }
 }
 
-const TABLE_COLUMNS: [(&str, usize); 23] = [
-    ("run", 4),
-    ("controller", 10),
-    ("M_hat x", 7),
-    ("Vc m/s", 6),
-    ("Vc deg", 6),
-    ("dist", 11),
-    ("noise", 5),
-    ("loss", 5),
-    ("seed", 5),
-    ("max e_x", 8),
-    ("max e_y", 8),
-    ("max e_psi", 9),
-    ("mean e_x", 9),
-    ("mean e_y", 9),
-    ("mean e_psi", 10),
-    ("TV tau_x", 9),
-    ("TV tau_y", 9),
-    ("TV tau_n", 9),
-    ("max|tau_x|", 10),
-    ("max|tau_y|", 10),
-    ("max|tau_n|", 10),
-    ("sat %", 6),
-    ("status", 8),
+/// The per-run table's columns: the case, then the metrics, then the status.
+const RUN_COLUMNS: [Column; 23] = [
+    ("run", Align::Right),
+    ("controller", Align::Left),
+    ("M_hat x", Align::Right),
+    ("Vc m/s", Align::Right),
+    ("Vc deg", Align::Right),
+    ("dist", Align::Right),
+    ("noise", Align::Right),
+    ("loss", Align::Right),
+    ("seed", Align::Right),
+    ("max e_x", Align::Right),
+    ("max e_y", Align::Right),
+    ("max e_psi", Align::Right),
+    ("mean e_x", Align::Right),
+    ("mean e_y", Align::Right),
+    ("mean e_psi", Align::Right),
+    ("TV tau_x", Align::Right),
+    ("TV tau_y", Align::Right),
+    ("TV tau_n", Align::Right),
+    ("max|tau_x|", Align::Right),
+    ("max|tau_y|", Align::Right),
+    ("max|tau_n|", Align::Right),
+    ("sat %", Align::Right),
+    ("status", Align::Left),
 ];
 
-fn table_line(cells: &[String]) -> String {
-    let mut line = String::new();
-    for (index, (cell, (_, width))) in cells.iter().zip(TABLE_COLUMNS).enumerate() {
-        if index > 0 {
-            line.push(' ');
-        }
-        // Names on the left, numbers on the right.
-        if index == 1 || index == TABLE_COLUMNS.len() - 1 {
-            line.push_str(&format!("{cell:<width$}"));
-        } else {
-            line.push_str(&format!("{cell:>width$}"));
-        }
-    }
-    line.trim_end().to_string()
-}
+/// The worst-case table's columns.
+const WORST_COLUMNS: [Column; 12] = [
+    ("controller", Align::Left),
+    ("runs", Align::Right),
+    ("diverged", Align::Right),
+    ("max e_x", Align::Right),
+    ("max e_y", Align::Right),
+    ("max e_psi", Align::Right),
+    ("TV tau_x", Align::Right),
+    ("TV tau_y", Align::Right),
+    ("TV tau_n", Align::Right),
+    ("max|tau_x|", Align::Right),
+    ("max|tau_y|", Align::Right),
+    ("max|tau_n|", Align::Right),
+];
+
+/// The per-axis metrics the tables show, in column order.
+const METRIC_GROUPS: [fn(&RunMetrics) -> [f64; 3]; 4] = [
+    |m| m.max_error,
+    |m| m.mean_error,
+    |m| m.tv_tau_per_s,
+    |m| m.max_abs_tau,
+];
 
 /// The summary table: one row per run, then the worst case per controller, then why the runs
 /// that stopped early stopped.
 pub fn render_table(campaign: &str, rows: &[RunRow]) -> String {
-    let mut out = String::new();
+    let mut out = headline(campaign, rows);
+    out.push_str(&runs_table(rows));
+    out.push_str("\nworst case per controller over the runs that finished\n");
+    out.push_str(&worst_case_table(rows));
+    out.push_str(&stopped_early(rows));
+    out
+}
+
+/// `campaign NAME: N runs, D diverged, F failed (units)`.
+fn headline(campaign: &str, rows: &[RunRow]) -> String {
     let diverged = rows.iter().filter(|row| row.diverged).count();
     let failed = rows
         .iter()
         .filter(|row| row.error.is_some() && !row.diverged)
         .count();
-    out.push_str(&format!(
+    format!(
         "campaign {campaign}: {} runs, {diverged} diverged, {failed} failed (errors in m, m, rad after the metric start; TV in N/s, N/s, N m/s; tau in N, N, N m)\n",
         rows.len()
-    ));
-    let header: Vec<String> = TABLE_COLUMNS
-        .iter()
-        .map(|(name, _)| name.to_string())
-        .collect();
-    out.push_str(&table_line(&header));
-    out.push('\n');
+    )
+}
+
+/// One row per run: its case, its metrics (`-` for a run that stopped early), its status.
+fn runs_table(rows: &[RunRow]) -> String {
+    let mut table = TextTable::new(&RUN_COLUMNS);
     for row in rows {
         let c = &row.case;
         let mut cells = vec![
@@ -256,89 +274,76 @@ pub fn render_table(campaign: &str, rows: &[RunRow]) -> String {
         ];
         match &row.metrics {
             Some(m) => {
-                for group in [m.max_error, m.mean_error, m.tv_tau_per_s, m.max_abs_tau] {
-                    cells.extend(group.iter().map(|value| compact(*value)));
+                for pick in METRIC_GROUPS {
+                    cells.extend(pick(m).iter().map(|value| compact(*value)));
                 }
                 cells.push(format!("{:.2}", 100.0 * m.saturated_fraction));
             }
             None => cells.extend(std::iter::repeat_n("-".to_string(), 13)),
         }
         cells.push(row.status().to_string());
-        out.push_str(&table_line(&cells));
-        out.push('\n');
+        table.row(cells);
     }
+    table.render("")
+}
 
-    // Worst case per controller, in the order the controllers first appear.
+/// Per controller, in the order the controllers first appear: its runs, how many diverged,
+/// and the worst of each metric over its runs that finished (max |e|, TV of tau, max |tau|).
+fn worst_case_table(rows: &[RunRow]) -> String {
     let mut controllers: Vec<&str> = Vec::new();
     for row in rows {
         if !controllers.contains(&row.case.controller.as_str()) {
             controllers.push(&row.case.controller);
         }
     }
-    out.push_str("\nworst case per controller over the runs that finished\n");
-    out.push_str(&format!(
-        "{:<10} {:>5} {:>8} {:>8} {:>8} {:>9} {:>9} {:>9} {:>9} {:>10} {:>10} {:>10}\n",
-        "controller",
-        "runs",
-        "diverged",
-        "max e_x",
-        "max e_y",
-        "max e_psi",
-        "TV tau_x",
-        "TV tau_y",
-        "TV tau_n",
-        "max|tau_x|",
-        "max|tau_y|",
-        "max|tau_n|"
-    ));
+    let mut table = TextTable::new(&WORST_COLUMNS);
     for controller in controllers {
         let of: Vec<&RunRow> = rows
             .iter()
             .filter(|row| row.case.controller == controller)
             .collect();
-        let finished: Vec<_> = of.iter().filter_map(|row| row.metrics.as_ref()).collect();
-        let worst = |pick: &dyn Fn(&super::RunMetrics) -> [f64; 3], axis: usize| {
-            if finished.is_empty() {
-                "-".to_string()
-            } else {
-                compact(
-                    finished
-                        .iter()
-                        .map(|m| pick(m)[axis])
-                        .fold(f64::MIN, f64::max),
-                )
-            }
-        };
-        let max_error = |m: &super::RunMetrics| m.max_error;
-        let tv = |m: &super::RunMetrics| m.tv_tau_per_s;
-        let tau = |m: &super::RunMetrics| m.max_abs_tau;
-        out.push_str(&format!(
-            "{:<10} {:>5} {:>8} {:>8} {:>8} {:>9} {:>9} {:>9} {:>9} {:>10} {:>10} {:>10}\n",
-            controller,
-            of.len(),
-            of.iter().filter(|row| row.diverged).count(),
-            worst(&max_error, 0),
-            worst(&max_error, 1),
-            worst(&max_error, 2),
-            worst(&tv, 0),
-            worst(&tv, 1),
-            worst(&tv, 2),
-            worst(&tau, 0),
-            worst(&tau, 1),
-            worst(&tau, 2),
-        ));
-    }
-    let stopped: Vec<&RunRow> = rows.iter().filter(|row| row.error.is_some()).collect();
-    if !stopped.is_empty() {
-        out.push_str("\nruns that stopped early\n");
-        for row in stopped {
-            out.push_str(&format!(
-                "run {} ({}): {}\n",
-                row.index,
-                row.case.label(),
-                row.error.as_deref().unwrap_or_default()
-            ));
+        let finished: Vec<&RunMetrics> = of.iter().filter_map(|row| row.metrics.as_ref()).collect();
+        let mut cells = vec![
+            controller.to_string(),
+            of.len().to_string(),
+            of.iter().filter(|row| row.diverged).count().to_string(),
+        ];
+        // The mean error is not a worst case: the table skips it.
+        for pick in [METRIC_GROUPS[0], METRIC_GROUPS[2], METRIC_GROUPS[3]] {
+            cells.extend((0..3).map(|axis| worst(&finished, pick, axis)));
         }
+        table.row(cells);
+    }
+    table.render("")
+}
+
+/// The largest value of one metric's axis over `finished`, `-` when none finished.
+fn worst(finished: &[&RunMetrics], pick: fn(&RunMetrics) -> [f64; 3], axis: usize) -> String {
+    if finished.is_empty() {
+        return "-".to_string();
+    }
+    compact(
+        finished
+            .iter()
+            .map(|m| pick(m)[axis])
+            .fold(f64::MIN, f64::max),
+    )
+}
+
+/// `run I (case): error` for each run that stopped early.
+fn stopped_early(rows: &[RunRow]) -> String {
+    let stopped: Vec<&RunRow> = rows.iter().filter(|row| row.error.is_some()).collect();
+    if stopped.is_empty() {
+        return String::new();
+    }
+    let mut out = "\nruns that stopped early\n".to_string();
+    for row in stopped {
+        out.push_str(&format!(
+            "run {} ({}): {}\n",
+            row.index,
+            row.case.label(),
+            row.error.as_deref().unwrap_or_default()
+        ));
     }
     out
 }
@@ -379,7 +384,7 @@ struct SummaryCsvRow<'a> {
 impl<'a> From<&'a RunRow> for SummaryCsvRow<'a> {
     fn from(row: &'a RunRow) -> Self {
         let c = &row.case;
-        let metric = |pick: fn(&super::RunMetrics) -> [f64; 3]| {
+        let metric = |pick: fn(&RunMetrics) -> [f64; 3]| {
             let values = row.metrics.as_ref().map(|m| shortest3(pick(m)));
             [0, 1, 2].map(|axis| values.map(|v| v[axis]))
         };

@@ -11,6 +11,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use super::gcs_flags::GcsFlags;
 use auvpilot::config::{LoadedScenario, Scenario};
 use auvpilot::control::ControllerKind;
+use auvpilot::output::table::{Align, Column, TextTable};
 use auvpilot::sitl::report::write_trace;
 use auvpilot::sitl::udp::{run_udp_with_links, UdpPacing};
 use auvpilot::sitl::{figures, run_inprocess, RunOptions, RunOutcome};
@@ -219,39 +220,51 @@ fn write_outputs(dir: &PathBuf, outcome: &RunOutcome, with_figures: bool) -> any
     Ok(())
 }
 
+/// The columns of `--compare`: mean and max |e|, TV of tau and max |tau| per axis.
+const COMPARE_COLUMNS: [Column; 13] = [
+    ("controller", Align::Left),
+    ("mean e_x", Align::Right),
+    ("mean e_y", Align::Right),
+    ("mean e_p", Align::Right),
+    ("max e_x", Align::Right),
+    ("max e_y", Align::Right),
+    ("max e_p", Align::Right),
+    ("TV tau1", Align::Right),
+    ("TV tau2", Align::Right),
+    ("TV tau3", Align::Right),
+    ("max|t1|", Align::Right),
+    ("max|t2|", Align::Right),
+    ("max|t3|", Align::Right),
+];
+
+/// Every controller on the scenario, one table row each; the controllers whose run failed are
+/// listed under the table with the reason.
 fn compare(args: &SitlArgs) -> anyhow::Result<()> {
     let pacing = pacing(args)?;
-    println!(
-        "{:<10} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8} {:>8}",
-        "controller",
-        "mean e_x",
-        "mean e_y",
-        "mean e_p",
-        "max e_x",
-        "max e_y",
-        "max e_p",
-        "TV tau1",
-        "TV tau2",
-        "TV tau3",
-        "max|t1|",
-        "max|t2|",
-        "max|t3|"
-    );
+    let mut table = TextTable::new(&COMPARE_COLUMNS);
+    let mut failures = String::new();
     for kind in ControllerKind::ALL {
         let loaded = load(args, Some(kind.name()))?;
         match run_with_progress(&loaded, pacing, None, None, None) {
             Ok(outcome) => {
-                let r = &outcome.report;
-                let m = &r.metrics;
-                println!(
-                    "{:<10} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>9.1} {:>9.1} {:>9.1} {:>8.0} {:>8.0} {:>8.0}",
-                    kind.name(), m.x.mean, m.y.mean, m.psi.mean, m.x.max, m.y.max, m.psi.max,
-                    r.chattering_tv_per_s[0], r.chattering_tv_per_s[1], r.chattering_tv_per_s[2],
-                    r.max_abs_tau[0], r.max_abs_tau[1], r.max_abs_tau[2]
-                );
+                table.row(compare_row(kind.name(), &outcome.report));
             }
-            Err(error) => println!("{:<10} failed: {error:#}", kind.name()),
+            Err(error) => failures.push_str(&format!("{} failed: {error:#}\n", kind.name())),
         }
     }
+    print!("{}{failures}", table.render(""));
     Ok(())
+}
+
+fn compare_row(name: &str, report: &auvpilot::sitl::report::Report) -> Vec<String> {
+    let m = &report.metrics;
+    let mut cells = vec![name.to_string()];
+    let fixed = |decimals: usize, values: &[f64]| -> Vec<String> {
+        values.iter().map(|v| format!("{v:.decimals$}")).collect()
+    };
+    cells.extend(fixed(4, &[m.x.mean, m.y.mean, m.psi.mean]));
+    cells.extend(fixed(4, &[m.x.max, m.y.max, m.psi.max]));
+    cells.extend(fixed(1, &report.chattering_tv_per_s));
+    cells.extend(fixed(0, &report.max_abs_tau));
+    cells
 }

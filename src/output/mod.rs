@@ -2,3 +2,4 @@
 //! figures (`plot`). The SITL reports and the campaign summaries build their files from these.
 
 pub mod csv;
+pub mod table;

@@ -15,6 +15,7 @@ use super::{RunOptions, RunOutcome, RunRecorder, RunSetup, SitlError};
 use crate::config::LoadedScenario;
 use crate::guidance::{MissionItem, Reference};
 use crate::nav::{Health, NavCounters, NavModel, Navigator, ThrustModel};
+use crate::output::table::{Align, TextTable};
 use crate::pilot::{Setpoint, StateSample, StepOutput, CONTROL_CHANNELS};
 use auvpilot_core::allocation::Allocation;
 use auvpilot_core::maths::wrap_angle_rad;
@@ -52,35 +53,66 @@ pub struct LoopFigures {
 
 impl LoopFigures {
     pub fn render(&self) -> String {
+        let mut out = format!(
+            "Loop at {:.0} Hz, after {} s (truth against the circle; the filter's estimate against the truth):\n",
+            self.control_rate_hz, self.capture_s
+        );
+        let mut table = TextTable::new(&[
+            ("error", Align::Left),
+            ("rms", Align::Right),
+            ("max", Align::Right),
+        ]);
+        let cells = |name: &str, rms: f64, max: Option<f64>| {
+            [
+                name.to_string(),
+                format!("{rms:.4}"),
+                max.map_or_else(String::new, |max| format!("{max:.4}")),
+            ]
+        };
+        table
+            .row(cells(
+                "radial (m)",
+                self.radial_error_rms_m,
+                Some(self.radial_error_max_m),
+            ))
+            .row(cells(
+                "heading (rad)",
+                self.heading_error_rms_rad,
+                Some(self.heading_error_max_rad),
+            ))
+            .row(cells(
+                "filter position (m)",
+                self.filter_position_error_rms_m,
+                Some(self.filter_position_error_max_m),
+            ))
+            .row(cells(
+                "filter velocity (m/s)",
+                self.filter_velocity_error_rms_m_s,
+                None,
+            ))
+            .row(cells(
+                "filter heading (rad)",
+                self.filter_heading_error_rms_rad,
+                Some(self.filter_heading_error_max_rad),
+            ));
+        out.push_str(&table.render("  "));
         let tv: Vec<String> = self
             .thruster_tv_per_s
             .iter()
             .map(|v| format!("{v:.3}"))
             .collect();
-        format!(
-            "Loop at {:.0} Hz, after {} s: radial error rms {:.4} m, max {:.4} m; heading error rms {:.4} rad, max {:.4} rad\n\
-             Thruster command TV [{}] /s; failsafe {} and dead-reckoning {} control steps\n\
-             Filter vs truth: position rms {:.4} m, max {:.4} m; velocity rms {:.4} m/s; heading rms {:.4} rad, max {:.4} rad\n\
+        out.push_str(&format!(
+            "Thruster command TV [{}] /s; failsafe {} and dead-reckoning {} control steps\n\
              Filter: {} fused, {} out of sequence, {} outliers, {} refused\n",
-            self.control_rate_hz,
-            self.capture_s,
-            self.radial_error_rms_m,
-            self.radial_error_max_m,
-            self.heading_error_rms_rad,
-            self.heading_error_max_rad,
             tv.join(", "),
             self.failsafe_steps,
             self.dead_reckoning_steps,
-            self.filter_position_error_rms_m,
-            self.filter_position_error_max_m,
-            self.filter_velocity_error_rms_m_s,
-            self.filter_heading_error_rms_rad,
-            self.filter_heading_error_max_rad,
             self.messages_fused,
             self.out_of_sequence,
             self.outliers,
             self.rejected,
-        )
+        ));
+        out
     }
 }
 

@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 use super::metrics::{Metrics, Summary};
 use crate::config::LoadedScenario;
 use crate::output::csv::{shortest3, write_rows, Shortest};
+use crate::output::table::{Align, TextTable};
 
 /// `report.json`. Fields listed in the README are stable; tools read them.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -220,7 +221,6 @@ impl Report {
 impl Report {
     /// Table 1: ours, with the paper's in brackets when the scenario is the paper's.
     fn render_table(&self, out: &mut String) {
-        let m = &self.metrics;
         let paper = self.compare_with_paper;
         out.push_str(&format!(
             "Tracking errors after {} s (Table 1 semantics{})\n",
@@ -233,37 +233,39 @@ impl Report {
         ));
         let cell = |ours: f64, theirs: f64| {
             if paper {
-                format!("{ours:>10.4} [{theirs:>7.4}]")
+                format!("{ours:.4} [{theirs:.4}]")
             } else {
-                format!("{ours:>10.4}          ")
+                format!("{ours:.4}")
             }
         };
-        out.push_str(&format!(
-            "  {:<8} {:>20} {:>20} {:>20}\n",
-            "axis", "norm", "mean |e|", "max |e|"
-        ));
-        for (name, axis, table) in [
+        let mut table = TextTable::new(&[
+            ("axis", Align::Left),
+            ("norm", Align::Right),
+            ("mean |e|", Align::Right),
+            ("max |e|", Align::Right),
+            ("sigma_max", Align::Right),
+        ]);
+        let m = &self.metrics;
+        for (name, axis, (norm, mean, max)) in [
             ("x (m)", &m.x, PAPER_TABLE_1[0]),
             ("y (m)", &m.y, PAPER_TABLE_1[1]),
             ("psi (rad)", &m.psi, PAPER_TABLE_1[2]),
         ] {
-            let row = format!(
-                "  {:<8} {} {} {}",
-                name,
-                cell(axis.norm, table.0),
-                cell(axis.mean, table.1),
-                cell(axis.max, table.2)
-            );
-            out.push_str(row.trim_end());
-            out.push('\n');
+            table.row([
+                name.to_string(),
+                cell(axis.norm, norm),
+                cell(axis.mean, mean),
+                cell(axis.max, max),
+            ]);
         }
-        out.push_str(&format!(
-            "  {:<8} {} {}   sigma_max {:.4}\n",
-            "combined",
+        table.row([
+            "combined".to_string(),
             cell(m.combined.norm, PAPER_COMBINED.0),
             cell(m.combined.mean, PAPER_COMBINED.1),
-            m.combined.sigma_max
-        ));
+            String::new(),
+            format!("{:.4}", m.combined.sigma_max),
+        ]);
+        out.push_str(&table.render("  "));
     }
 }
 
