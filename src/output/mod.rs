@@ -2,4 +2,5 @@
 //! figures (`plot`). The SITL reports and the campaign summaries build their files from these.
 
 pub mod csv;
+pub mod plot;
 pub mod table;
