@@ -25,8 +25,21 @@ use serde::{Deserialize, Serialize};
 pub use mixing::{FullScale, JoystickMap};
 pub use session::{ArduSubSession, SessionEvent};
 
-/// ArduSub's custom modes (`ArduSub/mode.h`, `Mode::Number`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// ArduSub's custom modes (`ArduSub/mode.h`, `Mode::Number`), named as ArduSub names them
+/// (`--mode` and `--refuse-mode` take the names in any case).
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    strum::IntoStaticStr,
+    strum::EnumString,
+    strum::EnumIter,
+    strum::FromRepr,
+)]
+#[strum(serialize_all = "SCREAMING_SNAKE_CASE", ascii_case_insensitive)]
+#[repr(u32)]
 pub enum SubMode {
     Stabilize = 0,
     Acro = 1,
@@ -35,47 +48,22 @@ pub enum SubMode {
     Guided = 4,
     Circle = 7,
     Surface = 9,
+    #[strum(serialize = "POSHOLD")]
     PosHold = 16,
     Manual = 19,
 }
 
 impl SubMode {
-    pub const ALL: [SubMode; 9] = [
-        SubMode::Stabilize,
-        SubMode::Acro,
-        SubMode::AltHold,
-        SubMode::Auto,
-        SubMode::Guided,
-        SubMode::Circle,
-        SubMode::Surface,
-        SubMode::PosHold,
-        SubMode::Manual,
-    ];
-
     pub fn from_custom_mode(custom_mode: u32) -> Option<SubMode> {
-        Self::ALL
-            .into_iter()
-            .find(|mode| *mode as u32 == custom_mode)
+        Self::from_repr(custom_mode)
     }
 
     pub fn from_name(name: &str) -> Option<SubMode> {
-        Self::ALL
-            .into_iter()
-            .find(|mode| mode.name().eq_ignore_ascii_case(name))
+        name.parse().ok()
     }
 
     pub fn name(self) -> &'static str {
-        match self {
-            SubMode::Stabilize => "STABILIZE",
-            SubMode::Acro => "ACRO",
-            SubMode::AltHold => "ALT_HOLD",
-            SubMode::Auto => "AUTO",
-            SubMode::Guided => "GUIDED",
-            SubMode::Circle => "CIRCLE",
-            SubMode::Surface => "SURFACE",
-            SubMode::PosHold => "POSHOLD",
-            SubMode::Manual => "MANUAL",
-        }
+        self.into()
     }
 }
 
@@ -194,10 +182,30 @@ mod tests {
 
     #[test]
     fn modes_round_trip_and_config_checks_name_the_key() {
-        for mode in SubMode::ALL {
+        use strum::IntoEnumIterator;
+        let names: Vec<&str> = SubMode::iter().map(SubMode::name).collect();
+        assert_eq!(
+            names,
+            [
+                "STABILIZE",
+                "ACRO",
+                "ALT_HOLD",
+                "AUTO",
+                "GUIDED",
+                "CIRCLE",
+                "SURFACE",
+                "POSHOLD",
+                "MANUAL"
+            ]
+        );
+        for mode in SubMode::iter() {
             assert_eq!(SubMode::from_custom_mode(mode as u32), Some(mode));
             assert_eq!(SubMode::from_name(mode.name()), Some(mode));
+            let lower = mode.name().to_ascii_lowercase();
+            assert_eq!(SubMode::from_name(&lower), Some(mode));
         }
+        assert_eq!(SubMode::from_custom_mode(5), None);
+        assert_eq!(SubMode::from_name("POS_HOLD"), None);
         assert_eq!(SubMode::Manual as u32, 19);
         assert_eq!(mode_name(5), "mode 5");
         let bad = ArduSubConfig {

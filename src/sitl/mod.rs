@@ -20,7 +20,7 @@ use crate::pilot::{Pilot, StepOutput};
 use auvpilot_core::maths::rotation;
 use auvpilot_sim::{PlantState, Simulator, VehicleError};
 use metrics::MetricsAccumulator;
-use report::{Report, ReportHeader, TraceRow};
+use report::{Report, ReportHeader, RunTransport, TraceRow};
 
 #[derive(Debug, thiserror::Error)]
 pub enum SitlError {
@@ -218,7 +218,7 @@ pub fn run_inprocess(
     if let Some(progress) = options.progress.as_mut() {
         progress(steps, steps);
     }
-    let header = ReportHeader::of(loaded, "inproc");
+    let header = ReportHeader::of(loaded, RunTransport::Inproc);
     let report = Report::new(&header, &recorder.metrics.summary(), steps, wall_time_s);
     Ok(RunOutcome {
         report,

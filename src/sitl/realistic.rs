@@ -10,7 +10,7 @@ use std::time::Instant;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-use super::report::{Report, ReportHeader};
+use super::report::{Report, ReportHeader, RunTransport};
 use super::{RunOptions, RunOutcome, RunRecorder, RunSetup, SitlError};
 use crate::config::LoadedScenario;
 use crate::guidance::{MissionItem, Reference};
@@ -407,7 +407,7 @@ pub fn run_realistic(
     if let Some(progress) = options.progress.as_mut() {
         progress(steps, steps);
     }
-    let header = ReportHeader::of(loaded, "inproc");
+    let header = ReportHeader::of(loaded, RunTransport::Inproc);
     let mut report = Report::new(&header, &recorder.metrics.summary(), steps, wall_time_s);
     report.realistic_loop = Some(loop_recorder.figures(control_rate_hz, &navigator.counters()));
     Ok(RunOutcome {

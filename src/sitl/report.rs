@@ -69,12 +69,24 @@ pub const PAPER_TABLE_1: [(f64, f64, f64); 3] = [
 /// Paper Table 1, combined error: (norm, mean).
 pub const PAPER_COMBINED: (f64, f64) = (52.4064, 0.0387);
 
+/// How a run's simulator and autopilot talked (the report's `transport`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, strum::IntoStaticStr)]
+#[strum(serialize_all = "kebab-case")]
+pub enum RunTransport {
+    /// In-process structs.
+    Inproc,
+    /// MAVLink over loopback UDP, in lockstep.
+    Udp,
+    /// MAVLink over loopback UDP, the plant on the wall clock.
+    UdpRealtime,
+}
+
 /// The header fields of a report, known before the run.
 pub struct ReportHeader<'a> {
     pub scenario: &'a str,
     pub controller: &'a str,
     pub vehicle: &'a str,
-    pub transport: &'a str,
+    pub transport: RunTransport,
     pub dt_s: f64,
     pub duration_s: f64,
     pub metric_start_s: f64,
@@ -83,8 +95,8 @@ pub struct ReportHeader<'a> {
 }
 
 impl<'a> ReportHeader<'a> {
-    /// The header of a run of `loaded` over `transport` (`inproc`, `udp`, `udp-realtime`).
-    pub fn of(loaded: &'a LoadedScenario, transport: &'a str) -> Self {
+    /// The header of a run of `loaded` over `transport`.
+    pub fn of(loaded: &'a LoadedScenario, transport: RunTransport) -> Self {
         let scenario = &loaded.scenario;
         ReportHeader {
             scenario: &scenario.name,
@@ -106,7 +118,7 @@ impl Report {
             scenario: header.scenario.to_string(),
             controller: header.controller.to_string(),
             vehicle: header.vehicle.to_string(),
-            transport: header.transport.to_string(),
+            transport: <&str>::from(header.transport).to_string(),
             dt_s: header.dt_s,
             duration_s: header.duration_s,
             metric_start_s: header.metric_start_s,
@@ -362,4 +374,20 @@ impl From<&TraceRow> for TraceCsvRow {
 pub fn write_trace(path: &std::path::Path, rows: &[TraceRow]) -> std::io::Result<()> {
     let file = std::io::BufWriter::new(std::fs::File::create(path)?);
     write_rows(file, rows.iter().map(TraceCsvRow::from))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::RunTransport;
+
+    #[test]
+    fn transports_keep_their_report_names() {
+        let names = [
+            RunTransport::Inproc,
+            RunTransport::Udp,
+            RunTransport::UdpRealtime,
+        ]
+        .map(<&str>::from);
+        assert_eq!(names, ["inproc", "udp", "udp-realtime"]);
+    }
 }

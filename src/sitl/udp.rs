@@ -24,7 +24,7 @@ use tokio::net::UdpSocket;
 use tokio::sync::watch;
 use tracing::Instrument;
 
-use super::report::{Report, ReportHeader};
+use super::report::{Report, ReportHeader, RunTransport};
 use super::{RunOptions, RunOutcome, RunRecorder, RunSetup, SitlError};
 use crate::clock::{Clock, SystemClock};
 use crate::config::LoadedScenario;
@@ -400,8 +400,8 @@ pub fn run_udp_with_links(
         return Err(SitlError::Transport(error));
     }
     let transport = match pacing {
-        UdpPacing::Lockstep => "udp",
-        UdpPacing::Realtime { .. } => "udp-realtime",
+        UdpPacing::Lockstep => RunTransport::Udp,
+        UdpPacing::Realtime { .. } => RunTransport::UdpRealtime,
     };
     let header = ReportHeader::of(loaded, transport);
     let recorder = pairing.recorder;

@@ -41,66 +41,72 @@ pub fn pose_error(eta_ned: &Vector3<f64>, reference: &Reference) -> Vector3<f64>
     error
 }
 
-/// Which law runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+/// Which law runs. The name is the scenario's `controller.kind` (and `--controller`), the
+/// discriminant the index on the wire (AUV_CONTROLLER_KIND) and in parameters; the
+/// declaration order is the order `sitl --compare` runs them in.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Serialize,
+    Deserialize,
+    strum::IntoStaticStr,
+    strum::EnumString,
+    strum::FromRepr,
+    strum::VariantArray,
+)]
+#[repr(u8)]
 pub enum ControllerKind {
     /// The paper's dual-layer adaptive SMC, eqs. (25)-(43).
     #[serde(rename = "dlasmc")]
-    Dlasmc,
+    #[strum(serialize = "dlasmc")]
+    Dlasmc = 0,
     /// DL-ASMC with the implicit (backward Euler) first layer.
     #[serde(rename = "dlasmc+")]
-    DlasmcPlus,
+    #[strum(serialize = "dlasmc+")]
+    DlasmcPlus = 3,
     /// DL-ASMC+ with a conditional integrator.
     #[serde(rename = "ci-dlasmc")]
-    CiDlasmc,
+    #[strum(serialize = "ci-dlasmc")]
+    CiDlasmc = 4,
     /// Conventional SMC with a fixed gain.
     #[serde(rename = "fixed-smc")]
-    FixedSmc,
+    #[strum(serialize = "fixed-smc")]
+    FixedSmc = 1,
     /// Earth-frame PID with acceleration feed-forward.
     #[serde(rename = "pid")]
-    Pid,
+    #[strum(serialize = "pid")]
+    Pid = 2,
 }
 
 impl ControllerKind {
-    pub const ALL: [ControllerKind; 5] = [
-        ControllerKind::Dlasmc,
-        ControllerKind::DlasmcPlus,
-        ControllerKind::CiDlasmc,
-        ControllerKind::FixedSmc,
-        ControllerKind::Pid,
-    ];
+    pub const ALL: &'static [ControllerKind] = <Self as strum::VariantArray>::VARIANTS;
 
     pub fn name(self) -> &'static str {
-        match self {
-            ControllerKind::Dlasmc => "dlasmc",
-            ControllerKind::DlasmcPlus => "dlasmc+",
-            ControllerKind::CiDlasmc => "ci-dlasmc",
-            ControllerKind::FixedSmc => "fixed-smc",
-            ControllerKind::Pid => "pid",
-        }
+        self.into()
     }
 
     pub fn from_name(name: &str) -> Option<ControllerKind> {
-        Self::ALL.into_iter().find(|kind| kind.name() == name)
+        name.parse().ok()
     }
 
     /// Index used on the wire (AUV_CONTROLLER_KIND) and in parameters.
     pub fn index(self) -> u8 {
-        match self {
-            ControllerKind::Dlasmc => 0,
-            ControllerKind::FixedSmc => 1,
-            ControllerKind::Pid => 2,
-            ControllerKind::DlasmcPlus => 3,
-            ControllerKind::CiDlasmc => 4,
-        }
+        self as u8
     }
 
     pub fn from_index(index: u8) -> Option<ControllerKind> {
-        Self::ALL.into_iter().find(|kind| kind.index() == index)
+        Self::from_repr(index)
     }
 
     pub fn names() -> String {
-        Self::ALL.map(ControllerKind::name).join(", ")
+        Self::ALL
+            .iter()
+            .map(|kind| kind.name())
+            .collect::<Vec<_>>()
+            .join(", ")
     }
 }
 
@@ -511,5 +517,46 @@ impl Controller {
             Controller::Adaptive(controller) => controller.reset(),
             Controller::Pid(controller) => controller.reset(),
         }
+    }
+}
+
+#[cfg(test)]
+mod kind_tests {
+    use super::ControllerKind;
+
+    /// The names (scenario files, `--controller`) and the wire indices (AUV_CONTROLLER_KIND,
+    /// the `controller.kind` parameter) are fixed: ground stations and files depend on them.
+    #[test]
+    fn names_and_wire_indices_are_fixed() {
+        let expected = [
+            (ControllerKind::Dlasmc, "dlasmc", 0),
+            (ControllerKind::DlasmcPlus, "dlasmc+", 3),
+            (ControllerKind::CiDlasmc, "ci-dlasmc", 4),
+            (ControllerKind::FixedSmc, "fixed-smc", 1),
+            (ControllerKind::Pid, "pid", 2),
+        ];
+        assert_eq!(
+            ControllerKind::ALL,
+            expected.map(|(kind, _, _)| kind).as_slice()
+        );
+        for (kind, name, index) in expected {
+            assert_eq!(kind.name(), name);
+            assert_eq!(kind.index(), index);
+            assert_eq!(ControllerKind::from_name(name), Some(kind));
+            assert_eq!(ControllerKind::from_index(index), Some(kind));
+            // The scenario's TOML spells it as `--controller` does.
+            let toml_name: String = toml::Value::try_from(kind)
+                .unwrap()
+                .as_str()
+                .unwrap()
+                .into();
+            assert_eq!(toml_name, name);
+        }
+        assert_eq!(ControllerKind::from_name("DLASMC"), None);
+        assert_eq!(ControllerKind::from_index(5), None);
+        assert_eq!(
+            ControllerKind::names(),
+            "dlasmc, dlasmc+, ci-dlasmc, fixed-smc, pid"
+        );
     }
 }
