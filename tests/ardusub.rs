@@ -3,8 +3,6 @@
 //! sped up five times. The ground station is a socket of the test that the service pushes
 //! its STATUSTEXT to.
 
-#[path = "common/child.rs"]
-mod child;
 mod common;
 
 use std::net::{SocketAddr, UdpSocket};
@@ -13,7 +11,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use auvpilot_dialect::codec::{decode_datagram, MavMessage};
-use child::Child;
+use common::child::Child;
 use common::root;
 
 const SPEEDUP: f64 = 5.0;

@@ -2,70 +2,33 @@
 //! port, the plant flying), a raw ground station that stops its heartbeats, and a mission that
 //! runs to its end.
 
-use std::net::{SocketAddr, UdpSocket};
-use std::process::{Child, Command, Stdio};
+mod common;
+
 use std::time::{Duration, Instant};
 
 use auvpilot_dialect::auvpilot::*;
-use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage};
+use auvpilot_dialect::codec::MavMessage;
+use common::child::Child;
+use common::ground::GroundLink;
 
 const HOLD: u32 = 16; // ArduSub-numbered custom modes: POSHOLD
 const MISSION: u32 = 3; // AUTO
 
-struct Stack(Child);
-
-impl Drop for Stack {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn start(speedup: &str) -> (Stack, SocketAddr) {
-    let port = UdpSocket::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    let root = env!("CARGO_MANIFEST_DIR");
-    let child = Command::new(env!("CARGO_BIN_EXE_auvpilot"))
-        .args([
-            "sitl",
-            &format!("{root}/missions/paper_circle.toml"),
-            "--realtime",
-            "--speedup",
-            speedup,
-            "--gcs-listen",
-            &format!("127.0.0.1:{port}"),
-            "--set",
-            "run.duration_s=100000",
-        ])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("auvpilot starts");
-    (Stack(child), SocketAddr::from(([127, 0, 0, 1], port)))
+fn start(speedup: &str) -> (Child, std::net::SocketAddr) {
+    common::realtime_sitl_with_gcs(speedup)
 }
 
 struct Ground {
-    socket: UdpSocket,
-    encoder: Encoder,
-    to: SocketAddr,
+    link: GroundLink,
     texts: Vec<String>,
     heartbeat: Option<HEARTBEAT_DATA>,
     position: Option<[f32; 2]>,
 }
 
 impl Ground {
-    fn new(to: SocketAddr) -> Self {
-        let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
-        socket
-            .set_read_timeout(Some(Duration::from_millis(20)))
-            .unwrap();
+    fn new(to: std::net::SocketAddr) -> Self {
         Ground {
-            socket,
-            encoder: Encoder::new(255, 190),
-            to,
+            link: GroundLink::new(to, Duration::from_millis(20)),
             texts: Vec::new(),
             heartbeat: None,
             position: None,
@@ -73,16 +36,11 @@ impl Ground {
     }
 
     fn send(&mut self, msg: MavMessage) {
-        let bytes = self.encoder.encode_to_vec(&msg);
-        self.socket.send_to(&bytes, self.to).unwrap();
+        self.link.send(msg);
     }
 
     fn hello(&mut self) {
-        self.send(MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            mavtype: MavType::MAV_TYPE_GCS,
-            base_mode: MavModeFlag::empty(),
-            ..Default::default()
-        }));
+        self.link.hello();
     }
 
     /// Listens for `seconds` (saying hello when `alive`), keeping the latest
@@ -90,25 +48,22 @@ impl Ground {
     fn listen(&mut self, seconds: f64, alive: bool, until: impl Fn(&Ground) -> bool) -> bool {
         let deadline = Instant::now() + Duration::from_secs_f64(seconds);
         let mut next_hello = Instant::now();
-        let mut buf = [0u8; 2048];
         while Instant::now() < deadline {
             if alive && Instant::now() >= next_hello {
                 self.hello();
                 // Four times the usual rate, so jitter never makes a gap of a timeout.
                 next_hello += Duration::from_millis(250);
             }
-            if let Ok((len, _)) = self.socket.recv_from(&mut buf) {
-                for (_, msg) in decode_datagram(&buf[..len], None).frames {
-                    match msg {
-                        MavMessage::HEARTBEAT(hb) => self.heartbeat = Some(hb),
-                        MavMessage::STATUSTEXT(t) => self.texts.push(
-                            String::from_utf8_lossy(&t.text.to_vec())
-                                .trim_end_matches('\0')
-                                .to_string(),
-                        ),
-                        MavMessage::LOCAL_POSITION_NED(p) => self.position = Some([p.x, p.y]),
-                        _ => {}
-                    }
+            for msg in self.link.receive() {
+                match msg {
+                    MavMessage::HEARTBEAT(hb) => self.heartbeat = Some(hb),
+                    MavMessage::STATUSTEXT(t) => self.texts.push(
+                        String::from_utf8_lossy(&t.text.to_vec())
+                            .trim_end_matches('\0')
+                            .to_string(),
+                    ),
+                    MavMessage::LOCAL_POSITION_NED(p) => self.position = Some([p.x, p.y]),
+                    _ => {}
                 }
             }
             if until(self) {
@@ -141,20 +96,13 @@ impl Ground {
             target_component: 1,
             ..Default::default()
         }));
-        let deadline = Instant::now() + Duration::from_secs(2);
-        let mut buf = [0u8; 2048];
-        while Instant::now() < deadline {
-            if let Ok((len, _)) = self.socket.recv_from(&mut buf) {
-                for (_, msg) in decode_datagram(&buf[..len], None).frames {
-                    if let MavMessage::COMMAND_ACK(ack) = msg {
-                        if ack.command == command {
-                            return ack.result;
-                        }
-                    }
-                }
-            }
+        match self.link.wait(
+            Duration::from_secs(2),
+            |m| matches!(m, MavMessage::COMMAND_ACK(ack) if ack.command == command),
+        ) {
+            Some(MavMessage::COMMAND_ACK(ack)) => ack.result,
+            _ => panic!("no COMMAND_ACK for {command:?}"),
         }
-        panic!("no COMMAND_ACK for {command:?}");
     }
 
     fn set_param(&mut self, name: &str, value: f32, param_type: MavParamType) {
@@ -194,26 +142,19 @@ fn int_param(ground: &mut Ground, name: &str, value: i32) -> f32 {
         target_component: 1,
         param_id: id.into(),
     }));
-    let deadline = Instant::now() + Duration::from_secs(2);
-    let mut buf = [0u8; 2048];
-    while Instant::now() < deadline {
-        if let Ok((len, _)) = ground.socket.recv_from(&mut buf) {
-            for (_, msg) in decode_datagram(&buf[..len], None).frames {
-                if let MavMessage::PARAM_VALUE(v) = msg {
-                    if <[u8; 16]>::from(v.param_id) == id {
-                        // Its value now is 1 (hold): bytewise that is the bits 1, cast 1.0.
-                        assert!(v.param_value.to_bits() == 1 || v.param_value == 1.0);
-                        return if v.param_value.to_bits() == 1 {
-                            f32::from_bits(value as u32)
-                        } else {
-                            value as f32
-                        };
-                    }
-                }
-            }
-        }
+    let Some(MavMessage::PARAM_VALUE(v)) = ground.link.wait(
+        Duration::from_secs(2),
+        |m| matches!(m, MavMessage::PARAM_VALUE(v) if <[u8; 16]>::from(v.param_id) == id),
+    ) else {
+        panic!("{name}: no PARAM_VALUE");
+    };
+    // Its value now is 1 (hold): bytewise that is the bits 1, cast 1.0.
+    assert!(v.param_value.to_bits() == 1 || v.param_value == 1.0);
+    if v.param_value.to_bits() == 1 {
+        f32::from_bits(value as u32)
+    } else {
+        value as f32
     }
-    panic!("{name}: no PARAM_VALUE");
 }
 
 #[test]

@@ -1,115 +1,14 @@
 //! The GCS link over real UDP sockets: the real binary (`sitl --realtime` with the GCS link on
 //! an ephemeral port), a raw socket speaking our dialect's codec.
 
-use std::net::{SocketAddr, UdpSocket};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+mod common;
+
+use std::net::UdpSocket;
+use std::time::Duration;
 
 use auvpilot_dialect::auvpilot::*;
-use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage};
-
-struct Stack {
-    child: Child,
-    gcs: SocketAddr,
-}
-
-impl Drop for Stack {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-fn free_port() -> u16 {
-    UdpSocket::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-fn start() -> Stack {
-    let port = free_port();
-    let root = env!("CARGO_MANIFEST_DIR");
-    let child = Command::new(env!("CARGO_BIN_EXE_auvpilot"))
-        .args([
-            "sitl",
-            &format!("{root}/missions/paper_circle.toml"),
-            "--realtime",
-            "--speedup",
-            "10",
-            "--gcs-listen",
-            &format!("127.0.0.1:{port}"),
-            "--set",
-            "run.duration_s=100000",
-        ])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("auvpilot starts");
-    Stack {
-        child,
-        gcs: SocketAddr::from(([127, 0, 0, 1], port)),
-    }
-}
-
-struct Client {
-    socket: UdpSocket,
-    encoder: Encoder,
-    to: SocketAddr,
-}
-
-impl Client {
-    fn new(to: SocketAddr) -> Self {
-        let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
-        socket
-            .set_read_timeout(Some(Duration::from_millis(50)))
-            .unwrap();
-        Client {
-            socket,
-            encoder: Encoder::new(255, 190),
-            to,
-        }
-    }
-
-    fn send(&mut self, msg: MavMessage) {
-        let bytes = self.encoder.encode_to_vec(&msg);
-        self.socket.send_to(&bytes, self.to).unwrap();
-    }
-
-    /// Messages until `want` matches one (returned) or `timeout`.
-    fn wait(&self, timeout: Duration, want: impl Fn(&MavMessage) -> bool) -> Option<MavMessage> {
-        let deadline = Instant::now() + timeout;
-        let mut buf = [0u8; 2048];
-        while Instant::now() < deadline {
-            if let Ok((len, _)) = self.socket.recv_from(&mut buf) {
-                for (_, msg) in decode_datagram(&buf[..len], None).frames {
-                    if want(&msg) {
-                        return Some(msg);
-                    }
-                }
-            }
-        }
-        None
-    }
-
-    /// Keeps saying hello until the autopilot answers (it may still be starting).
-    fn connect(&mut self) -> HEARTBEAT_DATA {
-        for _ in 0..100 {
-            self.send(MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-                mavtype: MavType::MAV_TYPE_GCS,
-                base_mode: MavModeFlag::empty(),
-                ..Default::default()
-            }));
-            if let Some(MavMessage::HEARTBEAT(hb)) = self.wait(Duration::from_millis(200), |m| {
-                matches!(m, MavMessage::HEARTBEAT(_))
-            }) {
-                return hb;
-            }
-        }
-        panic!("no heartbeat from the autopilot");
-    }
-}
+use auvpilot_dialect::codec::{Encoder, MavMessage};
+use common::ground::GroundLink as Client;
 
 fn item(seq: u16, command: MavCmd, frame: MavFrame, p: [f32; 4]) -> MISSION_ITEM_INT_DATA {
     MISSION_ITEM_INT_DATA {
@@ -162,9 +61,9 @@ fn upload(client: &mut Client, items: &[MISSION_ITEM_INT_DATA]) -> MavMissionRes
 
 #[test]
 fn heartbeat_params_missions_and_junk_over_udp() {
-    let stack = start();
-    let mut client = Client::new(stack.gcs);
-    let hb = client.connect();
+    let (_stack, gcs) = common::realtime_sitl_with_gcs("10");
+    let mut client = Client::new(gcs, Duration::from_millis(50));
+    let hb = client.connect(100, Duration::from_millis(200));
     assert_eq!(hb.mavtype, MavType::MAV_TYPE_SUBMARINE);
     assert_eq!(hb.autopilot, MavAutopilot::MAV_AUTOPILOT_GENERIC);
     assert_eq!(hb.base_mode, MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED);
@@ -251,7 +150,7 @@ fn heartbeat_params_missions_and_junk_over_udp() {
                 .map(|k| (seed >> (k % 24)) as u8)
                 .collect()
         };
-        junk.send_to(&bytes, stack.gcs).unwrap();
+        junk.send_to(&bytes, gcs).unwrap();
     }
     // Addressed to another system: ignored.
     client.send(MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {

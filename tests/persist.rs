@@ -7,7 +7,7 @@
 
 mod common;
 
-use std::net::{SocketAddr, UdpSocket};
+use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -15,16 +15,10 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use auvpilot_dialect::auvpilot::*;
-use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage};
+use auvpilot_dialect::codec::MavMessage;
+use common::free_port;
+use common::ground::GroundLink;
 use rand::{Rng, SeedableRng};
-
-fn free_port() -> u16 {
-    UdpSocket::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 /// A service configuration in `dir`: no plant behind it (the GCS link works regardless),
 /// starting disarmed in MANUAL.
@@ -59,62 +53,29 @@ fn spawn(config: &Path, extra: &[&str], log: &Path) -> Child {
         .expect("auvpilot serve starts")
 }
 
-struct Client {
-    socket: UdpSocket,
-    encoder: Encoder,
-    to: SocketAddr,
+/// The ground station of these tests: [`GroundLink`] and the parameter protocol.
+struct Client(GroundLink);
+
+impl std::ops::Deref for Client {
+    type Target = GroundLink;
+    fn deref(&self) -> &GroundLink {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for Client {
+    fn deref_mut(&mut self) -> &mut GroundLink {
+        &mut self.0
+    }
 }
 
 impl Client {
     fn new(to: SocketAddr) -> Self {
-        let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
-        socket
-            .set_read_timeout(Some(Duration::from_millis(20)))
-            .unwrap();
-        Client {
-            socket,
-            encoder: Encoder::new(255, 190),
-            to,
-        }
-    }
-
-    fn send(&mut self, msg: MavMessage) {
-        let bytes = self.encoder.encode_to_vec(&msg);
-        let _ = self.socket.send_to(&bytes, self.to);
-    }
-
-    fn wait(&self, timeout: Duration, want: impl Fn(&MavMessage) -> bool) -> Option<MavMessage> {
-        let deadline = Instant::now() + timeout;
-        let mut buf = [0u8; 2048];
-        while Instant::now() < deadline {
-            if let Ok((len, _)) = self.socket.recv_from(&mut buf) {
-                for (_, msg) in decode_datagram(&buf[..len], None).frames {
-                    if want(&msg) {
-                        return Some(msg);
-                    }
-                }
-            }
-        }
-        None
+        Client(GroundLink::new(to, Duration::from_millis(20)))
     }
 
     fn connect(&mut self) {
-        for _ in 0..250 {
-            self.send(MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-                mavtype: MavType::MAV_TYPE_GCS,
-                base_mode: MavModeFlag::empty(),
-                ..Default::default()
-            }));
-            if self
-                .wait(Duration::from_millis(40), |m| {
-                    matches!(m, MavMessage::HEARTBEAT(_))
-                })
-                .is_some()
-            {
-                return;
-            }
-        }
-        panic!("no heartbeat from the service");
+        self.0.connect(250, Duration::from_millis(40));
     }
 
     fn param(&mut self, name: &str) -> f32 {

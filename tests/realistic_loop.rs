@@ -4,10 +4,10 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader};
-use std::process::{Output, Stdio};
-use std::time::{Duration, Instant};
+use std::process::Output;
+use std::time::Duration;
 
+use common::child::Child;
 use common::{auvpilot, root};
 
 fn sitl_json(scenario: &str, extra: &[&str]) -> serde_json::Value {
@@ -107,76 +107,40 @@ fn the_ideal_loop_reports_no_loop_figures() {
     assert!(report.get("realistic_loop").is_none(), "{report}");
 }
 
-/// A child process killed (and reaped) when dropped.
-struct Child(std::process::Child);
-
-impl Drop for Child {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 #[test]
 fn serve_flies_the_bluerov2_circle_on_a_plant_that_sends_only_common_xml() {
     // The plant: ATTITUDE at 10 Hz and LOCAL_POSITION_NED at 3 Hz on their own schedules,
     // 100 ms late, noisy, thrusters with a 0.1 s lag and a 3 % dead band; 150 s of plant time at
     // 10x real time. It prints the truth's errors when it finishes.
-    let mut sim = Child(
-        auvpilot()
-            .args(["sim", "--vehicle"])
-            .arg(root().join("missions/bluerov2_realistic.toml"))
-            .args([
-                "--listen",
-                "127.0.0.1:0",
-                "--realtime",
-                "--speedup",
-                "10",
-                "--duration",
-                "150",
-            ])
-            .env("RUST_LOG", "info")
-            .env("NO_COLOR", "1")
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap(),
-    );
-    let mut sim_out = BufReader::new(sim.0.stdout.take().unwrap());
-    let mut first = String::new();
-    sim_out.read_line(&mut first).unwrap();
-    let plant = first
-        .trim()
-        .strip_prefix("listening on ")
-        .unwrap_or_else(|| panic!("unexpected {first:?}"))
-        .to_string();
-    let serve = Child(
-        auvpilot()
-            .args(["serve", "--config"])
-            .arg(root().join("config/bluerov2.toml"))
-            .args(["--plant", &plant, "--gcs-listen", "127.0.0.1:0"])
-            .env("RUST_LOG", "info")
-            .env("NO_COLOR", "1")
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap(),
-    );
-    let started = Instant::now();
-    let mut truth = String::new();
-    while truth.is_empty() {
-        assert!(
-            started.elapsed() < Duration::from_secs(60),
-            "the plant did not finish"
-        );
-        let mut line = String::new();
-        if sim_out.read_line(&mut line).unwrap() == 0 {
-            break;
-        }
-        if line.starts_with("truth after") {
-            truth = line;
-        }
-    }
+    let vehicle = root().join("missions/bluerov2_realistic.toml");
+    let sim = Child::spawn(&[
+        "sim",
+        "--vehicle",
+        vehicle.to_str().unwrap(),
+        "--listen",
+        "127.0.0.1:0",
+        "--realtime",
+        "--speedup",
+        "10",
+        "--duration",
+        "150",
+    ]);
+    let plant = sim.bound_address().to_string();
+    let config = root().join("config/bluerov2.toml");
+    let serve = Child::spawn(&[
+        "serve",
+        "--config",
+        config.to_str().unwrap(),
+        "--plant",
+        &plant,
+        "--gcs-listen",
+        "127.0.0.1:0",
+    ]);
+    let truth = sim
+        .wait_stdout(Duration::from_secs(60), |line| {
+            line.starts_with("truth after").then(|| line.to_string())
+        })
+        .unwrap_or_else(|| panic!("the plant did not finish; stdout:\n{}", sim.stdout()));
     drop(serve);
     let numbers: Vec<f64> = truth
         .split(|c: char| c.is_whitespace() || c == ';')

@@ -2,17 +2,15 @@
 //! `serve`) over real UDP sockets on ephemeral loopback ports. Every process a test starts is
 //! killed by its guard when the test ends, pass or fail.
 
-use std::io::{BufRead, BufReader, Read};
 use std::net::{SocketAddr, UdpSocket};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
-use std::sync::mpsc;
-use std::sync::{Arc, Mutex};
+use std::process::Output;
 use std::time::{Duration, Instant};
 
 mod common;
 
-use common::auvpilot;
+use common::child::Child;
+use common::{auvpilot, free_port};
 
 use auvpilot_dialect::auvpilot::{
     MavModeFlag, ATTITUDE_DATA, AUV_STATE_DATA, HEARTBEAT_DATA, HIL_ACTUATOR_CONTROLS_DATA,
@@ -32,179 +30,6 @@ fn paper_scenario(dir: &Path, name: &str, edits: &[(&str, &str)]) -> PathBuf {
     let path = dir.join(name);
     std::fs::write(&path, text).unwrap();
     path
-}
-
-/// Removes ANSI colour sequences from a log line.
-fn strip_ansi(line: &str) -> String {
-    let mut out = String::with_capacity(line.len());
-    let mut chars = line.chars();
-    while let Some(c) = chars.next() {
-        if c == '\u{1b}' {
-            for c in chars.by_ref() {
-                if c.is_ascii_alphabetic() {
-                    break;
-                }
-            }
-        } else {
-            out.push(c);
-        }
-    }
-    out
-}
-
-/// A child process that is killed (and reaped) when dropped. Its stderr lines are collected
-/// with the instant each was read; its first stdout line is the address it bound.
-struct Child {
-    child: std::process::Child,
-    lines: Arc<Mutex<Vec<(Instant, String)>>>,
-    stdout_first: mpsc::Receiver<String>,
-}
-
-impl Child {
-    fn spawn(args: &[&str]) -> Child {
-        let mut child = auvpilot()
-            .args(args)
-            .env("RUST_LOG", "info")
-            .env("NO_COLOR", "1")
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let lines = Arc::new(Mutex::new(Vec::new()));
-        let stderr = child.stderr.take().unwrap();
-        let sink = Arc::clone(&lines);
-        std::thread::spawn(move || {
-            for line in BufReader::new(stderr).lines() {
-                let Ok(line) = line else { break };
-                sink.lock()
-                    .unwrap()
-                    .push((Instant::now(), strip_ansi(&line)));
-            }
-        });
-        let stdout = child.stdout.take().unwrap();
-        let (sender, stdout_first) = mpsc::channel();
-        std::thread::spawn(move || {
-            let mut reader = BufReader::new(stdout);
-            let mut first = String::new();
-            if reader.read_line(&mut first).is_ok() {
-                let _ = sender.send(first.trim().to_string());
-            }
-            let mut rest = Vec::new();
-            let _ = reader.read_to_end(&mut rest);
-        });
-        Child {
-            child,
-            lines,
-            stdout_first,
-        }
-    }
-
-    /// The address in the first stdout line (`... on ADDR[,...]`).
-    fn bound_address(&self) -> SocketAddr {
-        let line = self
-            .stdout_first
-            .recv_timeout(Duration::from_secs(20))
-            .unwrap_or_else(|_| panic!("no address on stdout; stderr:\n{}", self.stderr()));
-        let after_on = line
-            .split(" on ")
-            .nth(1)
-            .unwrap_or_else(|| panic!("unexpected first line {line:?}"));
-        after_on
-            .split([',', ' '])
-            .next()
-            .unwrap()
-            .parse()
-            .unwrap_or_else(|error| panic!("{line:?}: {error}"))
-    }
-
-    fn stderr(&self) -> String {
-        self.lines
-            .lock()
-            .unwrap()
-            .iter()
-            .map(|(_, line)| line.as_str())
-            .collect::<Vec<_>>()
-            .join("\n")
-    }
-
-    /// Waits for a stderr line read after `after` for which `test` holds; returns when it was
-    /// read and the line.
-    fn wait_line(
-        &self,
-        after: Instant,
-        timeout: Duration,
-        test: impl Fn(&str) -> bool,
-    ) -> Option<(Instant, String)> {
-        let deadline = Instant::now() + timeout;
-        loop {
-            if let Some(found) = self
-                .lines
-                .lock()
-                .unwrap()
-                .iter()
-                .find(|(at, line)| *at >= after && test(line))
-            {
-                return Some(found.clone());
-            }
-            if Instant::now() > deadline {
-                return None;
-            }
-            std::thread::sleep(Duration::from_millis(5));
-        }
-    }
-
-    fn signal(&self, name: &str) {
-        let status = Command::new("kill")
-            .args([format!("-{name}"), self.child.id().to_string()])
-            .status()
-            .unwrap();
-        assert!(status.success());
-    }
-
-    /// Sends `signal` and waits for a clean exit.
-    fn stop_with(&mut self, signal: &str) {
-        self.signal(signal);
-        let deadline = Instant::now() + Duration::from_secs(10);
-        loop {
-            if let Some(status) = self.child.try_wait().unwrap() {
-                // Let the reader thread take the last lines.
-                std::thread::sleep(Duration::from_millis(100));
-                assert!(
-                    status.success(),
-                    "exit {status} after SIG{signal}; stderr:\n{}",
-                    self.stderr()
-                );
-                return;
-            }
-            assert!(
-                Instant::now() < deadline,
-                "no exit after SIG{signal}; stderr:\n{}",
-                self.stderr()
-            );
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    }
-
-    fn kill(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-impl Drop for Child {
-    fn drop(&mut self) {
-        self.kill();
-    }
-}
-
-/// A loopback port that was free a moment ago.
-fn free_port() -> u16 {
-    UdpSocket::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 fn socket() -> UdpSocket {

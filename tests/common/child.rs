@@ -1,5 +1,6 @@
 //! A child `auvpilot` process for the integration tests: killed (and reaped) when dropped, its
-//! stderr lines collected as they come, its first stdout line (the address it bound) at hand.
+//! stderr lines collected with the instant each was read, its stdout lines collected too (the
+//! first one is the address it bound).
 
 use std::io::{BufRead, BufReader, Read};
 use std::net::SocketAddr;
@@ -25,16 +26,18 @@ pub fn strip_ansi(line: &str) -> String {
     out
 }
 
+type Lines = Arc<Mutex<Vec<(Instant, String)>>>;
+
 pub struct Child {
     child: std::process::Child,
-    lines: Arc<Mutex<Vec<String>>>,
-    stdout_lines: Arc<Mutex<Vec<String>>>,
+    lines: Lines,
+    stdout_lines: Lines,
     first: mpsc::Receiver<String>,
 }
 
 impl Child {
     pub fn spawn(args: &[&str]) -> Child {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_auvpilot"))
+        let mut child = super::auvpilot()
             .args(args)
             .env("RUST_LOG", "info")
             .env("NO_COLOR", "1")
@@ -43,16 +46,18 @@ impl Child {
             .stderr(Stdio::piped())
             .spawn()
             .unwrap();
-        let lines = Arc::new(Mutex::new(Vec::new()));
+        let lines = Lines::default();
         let sink = Arc::clone(&lines);
         let stderr = child.stderr.take().unwrap();
         std::thread::spawn(move || {
             for line in BufReader::new(stderr).lines() {
                 let Ok(line) = line else { break };
-                sink.lock().unwrap().push(strip_ansi(&line));
+                sink.lock()
+                    .unwrap()
+                    .push((Instant::now(), strip_ansi(&line)));
             }
         });
-        let stdout_lines = Arc::new(Mutex::new(Vec::new()));
+        let stdout_lines = Lines::default();
         let out_sink = Arc::clone(&stdout_lines);
         let stdout = child.stdout.take().unwrap();
         let (sender, first) = mpsc::channel();
@@ -65,7 +70,10 @@ impl Child {
                     let _ = sender.send(line.trim().to_string());
                     sent = true;
                 }
-                out_sink.lock().unwrap().push(line.trim().to_string());
+                out_sink
+                    .lock()
+                    .unwrap()
+                    .push((Instant::now(), line.trim().to_string()));
                 line.clear();
             }
             let _ = reader.read_to_end(&mut Vec::new());
@@ -97,58 +105,116 @@ impl Child {
     }
 
     pub fn stderr(&self) -> String {
-        self.lines.lock().unwrap().join("\n")
+        joined(&self.lines)
     }
 
     pub fn stdout(&self) -> String {
-        self.stdout_lines.lock().unwrap().join("\n")
+        joined(&self.stdout_lines)
     }
 
     /// Waits up to `timeout` for a stderr line for which `test` gives a value.
     pub fn wait_for<T>(&self, timeout: Duration, test: impl Fn(&str) -> Option<T>) -> Option<T> {
-        let deadline = Instant::now() + timeout;
-        loop {
-            if let Some(found) = self.lines.lock().unwrap().iter().find_map(|l| test(l)) {
-                return Some(found);
-            }
-            if Instant::now() > deadline {
-                return None;
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
+        wait_in(&self.lines, timeout, |_, line| test(line))
     }
 
-    /// Sends SIGTERM and waits for a clean exit.
-    pub fn terminate(&mut self) {
+    /// Waits up to `timeout` for a stdout line for which `test` gives a value.
+    pub fn wait_stdout<T>(&self, timeout: Duration, test: impl Fn(&str) -> Option<T>) -> Option<T> {
+        wait_in(&self.stdout_lines, timeout, |_, line| test(line))
+    }
+
+    /// Waits for a stderr line read after `after` for which `test` holds; returns when it was
+    /// read and the line.
+    pub fn wait_line(
+        &self,
+        after: Instant,
+        timeout: Duration,
+        test: impl Fn(&str) -> bool,
+    ) -> Option<(Instant, String)> {
+        wait_in(&self.lines, timeout, |at, line| {
+            (at >= after && test(line)).then(|| (at, line.to_string()))
+        })
+    }
+
+    /// Sends the signal `name` (`TERM`, `INT`, ...).
+    pub fn signal(&self, name: &str) {
         let status = Command::new("kill")
-            .args(["-TERM", &self.child.id().to_string()])
+            .args([format!("-{name}"), self.child.id().to_string()])
             .status()
             .unwrap();
         assert!(status.success());
+    }
+
+    /// Sends `signal` and waits for a clean exit.
+    pub fn stop_with(&mut self, signal: &str) {
+        self.signal(signal);
         let deadline = Instant::now() + Duration::from_secs(10);
         loop {
             if let Some(status) = self.child.try_wait().unwrap() {
+                // Let the reader threads take the last lines.
                 std::thread::sleep(Duration::from_millis(100));
                 assert!(
                     status.success(),
-                    "exit {status} after SIGTERM; stderr:\n{}",
+                    "exit {status} after SIG{signal}; stderr:\n{}",
                     self.stderr()
                 );
                 return;
             }
             assert!(
                 Instant::now() < deadline,
-                "no exit after SIGTERM; stderr:\n{}",
+                "no exit after SIG{signal}; stderr:\n{}",
                 self.stderr()
             );
             std::thread::sleep(Duration::from_millis(10));
         }
     }
+
+    /// Sends SIGTERM and waits for a clean exit.
+    pub fn terminate(&mut self) {
+        self.stop_with("TERM");
+    }
+
+    /// Kills the process (SIGKILL) and reaps it.
+    pub fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
 }
 
 impl Drop for Child {
     fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        self.kill();
+    }
+}
+
+fn joined(lines: &Lines) -> String {
+    lines
+        .lock()
+        .unwrap()
+        .iter()
+        .map(|(_, line)| line.as_str())
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+/// Polls `lines` every 5 ms until `test` gives a value for one of them or `timeout` passes.
+fn wait_in<T>(
+    lines: &Lines,
+    timeout: Duration,
+    test: impl Fn(Instant, &str) -> Option<T>,
+) -> Option<T> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Some(found) = lines
+            .lock()
+            .unwrap()
+            .iter()
+            .find_map(|(at, line)| test(*at, line))
+        {
+            return Some(found);
+        }
+        if Instant::now() > deadline {
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(5));
     }
 }

@@ -1,6 +1,10 @@
 //! Helpers shared by the integration tests that run the real `auvpilot` binary.
 #![allow(dead_code)] // each test crate uses its own subset
 
+pub mod child;
+pub mod ground;
+
+use std::net::{SocketAddr, UdpSocket};
 use std::path::PathBuf;
 use std::process::Command;
 
@@ -72,4 +76,33 @@ pub fn campaign_command() -> Command {
         command.env_remove(name);
     }
     command
+}
+
+/// A loopback port that was free a moment ago.
+pub fn free_port() -> u16 {
+    UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// `sitl --realtime` of the paper scenario at `speedup`, flying (almost) forever, with its GCS
+/// link on a free loopback port: the process and that port's address.
+pub fn realtime_sitl_with_gcs(speedup: &str) -> (child::Child, SocketAddr) {
+    let port = free_port();
+    let scenario = root().join("missions/paper_circle.toml");
+    let listen = format!("127.0.0.1:{port}");
+    let child = child::Child::spawn(&[
+        "sitl",
+        scenario.to_str().unwrap(),
+        "--realtime",
+        "--speedup",
+        speedup,
+        "--gcs-listen",
+        &listen,
+        "--set",
+        "run.duration_s=100000",
+    ]);
+    (child, SocketAddr::from(([127, 0, 0, 1], port)))
 }
