@@ -7,9 +7,9 @@ use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use nalgebra::Vector3;
 
 use auvpilot::config::Scenario;
-use auvpilot::control::{Controller, ControllerConfig, VehicleState};
-use auvpilot::guidance::Reference;
 use auvpilot::sitl::{run_inprocess, RunOptions};
+use auvpilot_core::control::{Controller, ControllerConfig, VehicleState};
+use auvpilot_core::guidance::Reference;
 use auvpilot_sim::{EnvironmentConfig, PlantState, Simulator, VehicleSpec};
 
 fn paper_scenario() -> auvpilot::config::LoadedScenario {

@@ -46,20 +46,21 @@ fn nav_control_step(c: &mut Criterion) {
     let lead_s = navigator.config().lead_s();
     // Five seconds of streams first, so that the history and the commands are in steady state.
     let mut ms = 0u32;
-    let step =
-        |navigator: &mut auvpilot::nav::Navigator, pilot: &mut auvpilot::pilot::Pilot, ms: u32| {
-            navigator.on_message(&attitude(ms));
-            if ms.is_multiple_of(300) {
-                navigator.on_message(&position(ms));
-            }
-            let time_s = f64::from(ms) / 1000.0 + 0.1;
-            let (_, ahead) = navigator.estimates(time_s, lead_s).expect("started");
-            // Holding the pose the (motionless) streams report: the same work as tracking.
-            let hold = auvpilot::pilot::hold_reference(nalgebra::Vector3::new(0.0, 12.0, 0.0));
-            let output = pilot.step_with_reference(&ahead, hold).expect("control");
-            navigator.on_command(time_s, &output.setpoint.controls);
-            output.setpoint.controls[0]
-        };
+    let step = |navigator: &mut auvpilot_core::nav::Navigator,
+                pilot: &mut auvpilot_core::pilot::Pilot,
+                ms: u32| {
+        navigator.on_message(&attitude(ms));
+        if ms.is_multiple_of(300) {
+            navigator.on_message(&position(ms));
+        }
+        let time_s = f64::from(ms) / 1000.0 + 0.1;
+        let (_, ahead) = navigator.estimates(time_s, lead_s).expect("started");
+        // Holding the pose the (motionless) streams report: the same work as tracking.
+        let hold = auvpilot_core::pilot::hold_reference(nalgebra::Vector3::new(0.0, 12.0, 0.0));
+        let output = pilot.step_with_reference(&ahead, hold).expect("control");
+        navigator.on_command(time_s, &output.setpoint.controls);
+        output.setpoint.controls[0]
+    };
     for _ in 0..50 {
         step(&mut navigator, &mut pilot, ms);
         ms += 100;

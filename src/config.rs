@@ -8,11 +8,11 @@ use serde::{Deserialize, Serialize};
 
 use nalgebra::Vector3;
 
-use crate::control::ControllerConfig;
-use crate::guidance::{GuidanceConfig, MissionItem, Trajectory};
-use crate::nav::NavConfig;
-use crate::pilot::Pilot;
 use auvpilot_core::allocation::Allocation;
+use auvpilot_core::control::ControllerConfig;
+use auvpilot_core::guidance::{GuidanceConfig, MissionItem, Trajectory};
+use auvpilot_core::nav::NavConfig;
+use auvpilot_core::pilot::Pilot;
 use auvpilot_core::validation;
 use auvpilot_sim::environment::NoiseConfig;
 use auvpilot_sim::sensors::SensorsConfig;

@@ -38,8 +38,8 @@ use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage, Signing};
 use tokio::net::UdpSocket;
 use tokio::sync::watch;
 
-use crate::pilot::StateSample;
-use crate::vehicle_link::{state_messages, time_usec_from_s, CONTROL_CHANNELS};
+use auvpilot_core::pilot::StateSample;
+use auvpilot_core::vehicle_link::{state_messages, time_usec_from_s, CONTROL_CHANNELS};
 use auvpilot_sim::sensors::{SensorStreams, StreamMessage};
 use auvpilot_sim::{MeasuredState, Simulator};
 

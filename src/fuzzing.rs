@@ -23,17 +23,17 @@ use auvpilot_dialect::auvpilot::*;
 use auvpilot_dialect::codec::{decode_datagram, split_frames, Encoder, MavMessage, Signing};
 use auvpilot_dialect::signing::{SecretKey, SigningPolicy, SigningState};
 
-use crate::clock::MonoTime;
 use crate::config::{LoadedScenario, Scenario};
-use crate::gcs::modes::FlightMode;
-use crate::gcs::params::{self, Tunables};
-use crate::gcs::{Gcs, GcsConfig, Refusal, VehicleControl};
-use crate::guidance::MissionItem;
-use crate::pilot::StateSample;
 use crate::service::config::LinkSettings;
 use crate::service::vehicle_side::{Mode, VehicleSide};
 use crate::sitl::RunSetup;
-use crate::vehicle_link::state_messages;
+use auvpilot_core::clock::MonoTime;
+use auvpilot_core::gcs::modes::FlightMode;
+use auvpilot_core::gcs::params::{self, Tunables};
+use auvpilot_core::gcs::{Gcs, GcsConfig, Refusal, VehicleControl};
+use auvpilot_core::guidance::MissionItem;
+use auvpilot_core::pilot::StateSample;
+use auvpilot_core::vehicle_link::state_messages;
 
 /// The fuzz targets by name (the names of `fuzz/fuzz_targets/*.rs` and `fuzz/corpus/*/`).
 pub const TARGETS: [&str; 4] = ["codec", "mission", "params", "vehicle_link"];
@@ -136,7 +136,7 @@ pub fn codec(data: &[u8]) {
         );
     }
     // The GCS link's own decoder (raw commands and items) on the same bytes.
-    let _ = crate::gcs::wire::decode(data);
+    let _ = auvpilot_core::gcs::wire::decode(data);
 }
 
 /// A vehicle that does what it is told (the GCS state machine is the target).
@@ -178,14 +178,14 @@ struct GcsRig {
     vehicle: Obedient,
     client: Encoder,
     /// Raw frames (items with any command id) from the ground station.
-    items: crate::gcs::wire::Wire,
+    items: auvpilot_core::gcs::wire::Wire,
     now: MonoTime,
 }
 
 impl GcsRig {
     fn new() -> GcsRig {
         let config = GcsConfig {
-            origin: Some(crate::gcs::mission::GeoOrigin {
+            origin: Some(auvpilot_core::gcs::mission::GeoOrigin {
                 latitude_deg: 47.0,
                 longitude_deg: 8.0,
             }),
@@ -195,7 +195,7 @@ impl GcsRig {
             gcs: Gcs::new(config, Tunables::default(), MonoTime::ZERO),
             vehicle: Obedient::default(),
             client: Encoder::new(255, 190),
-            items: crate::gcs::wire::Wire::new(255, 190),
+            items: auvpilot_core::gcs::wire::Wire::new(255, 190),
             now: MonoTime::ZERO,
         }
     }
@@ -220,7 +220,7 @@ impl GcsRig {
 }
 
 /// Every datagram the GCS link sends is exactly one well-formed frame.
-fn check_answers(out: &crate::gcs::Datagrams) {
+fn check_answers(out: &auvpilot_core::gcs::Datagrams) {
     for (_, bytes) in out {
         let scan = split_frames(bytes);
         assert_eq!(
@@ -236,14 +236,14 @@ fn check_answers(out: &crate::gcs::Datagrams) {
 const COMMANDS: [u16; 8] = [16, 17, 18, 19, 21, 178, 300, 176];
 
 /// A MISSION_ITEM_INT frame with any command id, frame and field values.
-fn item(c: &mut Cursor<'_>, wire: &mut crate::gcs::wire::Wire) -> Vec<u8> {
+fn item(c: &mut Cursor<'_>, wire: &mut auvpilot_core::gcs::wire::Wire) -> Vec<u8> {
     let command_byte = c.u8();
     let command = if command_byte < 200 {
         COMMANDS[usize::from(command_byte) % COMMANDS.len()]
     } else {
         c.u16()
     };
-    let item = crate::gcs::wire::RawMissionItem {
+    let item = auvpilot_core::gcs::wire::RawMissionItem {
         params: [c.f32(), c.f32(), c.f32(), c.f32()],
         x: c.i32(),
         y: c.i32(),
@@ -551,7 +551,7 @@ pub fn seeds() -> Vec<(&'static str, String, Vec<u8>)> {
     SigningState::new(SecretKey::from_bytes(KEY), SigningPolicy::default(), 7).sign(&mut signed, 7);
     let item_frame = item(
         &mut Cursor::new(&[1, 0, 0, 0x80, 0x3f]),
-        &mut crate::gcs::wire::Wire::new(255, 190),
+        &mut auvpilot_core::gcs::wire::Wire::new(255, 190),
     );
     let mut two = heartbeat.clone();
     two.extend_from_slice(&item_frame);

@@ -5,9 +5,8 @@
 //! This crate is the edges: the service runtime, the simulator endpoint, the SITL and campaign
 //! runners, the reports and the CLI. The autopilot itself (guidance, controllers, allocation,
 //! the pilot and the sans-IO link state machines) is the `auvpilot_core` crate, the plant the
-//! `auvpilot_sim` crate. The core's modules are re-exported here under their own names.
-
-pub use auvpilot_core::{clock, control, gcs, guidance, nav, pilot, vehicle_link};
+//! `auvpilot_sim` crate; code that needs them names those crates (no re-exports here, so every
+//! path says which crate a thing lives in).
 
 pub mod ardusub;
 pub mod campaign;

@@ -5,9 +5,9 @@
 use std::path::PathBuf;
 
 use auvpilot::config::{LoadedScenario, Scenario};
-use auvpilot::control::ControlError;
 use auvpilot::sitl::report::Report;
 use auvpilot::sitl::{run_inprocess, RunOptions, SitlError};
+use auvpilot_core::control::ControlError;
 use auvpilot_sim::environment::NoiseConfig;
 use auvpilot_sim::{EnvironmentConfig, PlantState, Simulator, VehicleSpec};
 use nalgebra::Vector3;

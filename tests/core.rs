@@ -6,9 +6,9 @@ use nalgebra::{Matrix3, Vector3};
 use proptest::prelude::*;
 
 use auvpilot::config::Scenario;
-use auvpilot::control::{TrackingError, VehicleState};
-use auvpilot::guidance::Reference;
 use auvpilot::sitl::{run_inprocess, RunOptions, RunOutcome};
+use auvpilot_core::control::{TrackingError, VehicleState};
+use auvpilot_core::guidance::Reference;
 use auvpilot_core::maths::rotation;
 use auvpilot_sim::model::rk4_step;
 use auvpilot_sim::{Plant, PlantState, VehicleSpec};

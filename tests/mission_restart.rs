@@ -7,8 +7,8 @@ use nalgebra::Vector3;
 
 use auvpilot::config::Scenario;
 use auvpilot::endpoint::state_sample;
-use auvpilot::guidance::{Direction, MissionItem, Trajectory};
 use auvpilot::sitl::RunSetup;
+use auvpilot_core::guidance::{Direction, MissionItem, Trajectory};
 
 struct Flight {
     speed_at_restart_m_s: f64,

@@ -160,9 +160,9 @@ mod streams_into_the_service {
     use std::net::SocketAddr;
     use std::time::Duration;
 
-    use auvpilot::clock::{Clock, ManualClock};
     use auvpilot::service::config::ServiceConfig;
     use auvpilot::service::{vehicle_side_for, VehicleEvent, VehicleSide};
+    use auvpilot_core::clock::{Clock, ManualClock};
     use auvpilot_dialect::auvpilot::{ATTITUDE_DATA, LOCAL_POSITION_NED_DATA};
     use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage};
 
@@ -212,7 +212,7 @@ mod streams_into_the_service {
         let mut commands = Vec::new();
         while clock.now().since_origin() < until {
             let next = side.next_deadline().since_origin().min(until);
-            clock.set(auvpilot::clock::MonoTime::from_duration(
+            clock.set(auvpilot_core::clock::MonoTime::from_duration(
                 next.max(clock.now().since_origin() + Duration::from_micros(100)),
             ));
             if side.poll(clock.now()) {
@@ -237,7 +237,7 @@ mod streams_into_the_service {
         // NaN on each stream, a duplicate, a burst of reordered samples, a stamp from the past.
         for n in 0..30u32 {
             let ms = n * 100;
-            clock.set(auvpilot::clock::MonoTime::from_duration(
+            clock.set(auvpilot_core::clock::MonoTime::from_duration(
                 Duration::from_millis(u64::from(ms) + 100),
             ));
             let mut messages = vec![attitude(ms, 0.0)];
@@ -271,7 +271,7 @@ mod streams_into_the_service {
         // thrusters to zero, and a message that says so.
         for n in 30..40u32 {
             let ms = n * 100;
-            clock.set(auvpilot::clock::MonoTime::from_duration(
+            clock.set(auvpilot_core::clock::MonoTime::from_duration(
                 Duration::from_millis(u64::from(ms) + 100),
             ));
             if n % 3 == 0 {

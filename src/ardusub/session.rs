@@ -38,10 +38,10 @@ use auvpilot_dialect::auvpilot::{
 use auvpilot_dialect::codec::{decode_datagram, Encoder, MavHeader, MavMessage};
 
 use super::{mode_name, ArduSubConfig, JoystickMap, SubMode};
-use crate::clock::MonoTime;
-use crate::gcs::modes::FlightMode;
-use crate::nav::TimeMap;
 use crate::service::VehicleSide;
+use auvpilot_core::clock::MonoTime;
+use auvpilot_core::gcs::modes::FlightMode;
+use auvpilot_core::nav::TimeMap;
 
 /// Message ids of the streams the service asks for.
 const ATTITUDE_ID: f32 = 30.0;

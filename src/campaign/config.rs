@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use super::CampaignError;
 use crate::config::{apply_override, deserialize_table, LoadedScenario, Scenario};
-use crate::control::ControllerKind;
+use auvpilot_core::control::ControllerKind;
 
 /// `CAMPAIGN.toml` as written.
 #[derive(Debug, Clone, PartialEq, Deserialize)]

@@ -2,8 +2,8 @@
 
 use std::net::SocketAddr;
 
-use auvpilot::gcs::mission::GeoOrigin;
-use auvpilot::gcs::GcsConfig;
+use auvpilot_core::gcs::mission::GeoOrigin;
+use auvpilot_core::gcs::GcsConfig;
 
 /// The command-line flags of the GCS link (`serve`, `sitl --realtime`).
 #[derive(Debug, Clone, Default, clap::Args)]

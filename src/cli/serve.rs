@@ -5,10 +5,10 @@ use std::path::PathBuf;
 use clap::Args;
 
 use super::gcs_flags::GcsFlags;
-use auvpilot::gcs::GcsConfig;
 use auvpilot::service::config::ServiceConfig;
 use auvpilot::service::serve_with_gcs;
 use auvpilot::state::StateDir;
+use auvpilot_core::gcs::GcsConfig;
 
 #[derive(Debug, Args)]
 pub struct ServeArgs {

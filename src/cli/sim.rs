@@ -259,7 +259,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
 /// the truth; the autopilot across the link does not), printed when the run ends.
 struct TruthFigures {
     recorder: auvpilot::sitl::realistic::LoopRecorder,
-    trajectory: auvpilot::guidance::Trajectory,
+    trajectory: auvpilot_core::guidance::Trajectory,
     every: u64,
 }
 
@@ -267,7 +267,7 @@ impl TruthFigures {
     fn new(loaded: &auvpilot::config::LoadedScenario) -> Self {
         let scenario = &loaded.scenario;
         let initial = Vector3::from(scenario.initial.eta);
-        let trajectory = auvpilot::guidance::Trajectory::build(
+        let trajectory = auvpilot_core::guidance::Trajectory::build(
             &scenario.mission.items,
             &scenario.guidance,
             0.0,
@@ -284,7 +284,7 @@ impl TruthFigures {
     fn render(&self) -> String {
         let figures = self
             .recorder
-            .figures(0.0, &auvpilot::nav::NavCounters::default());
+            .figures(0.0, &auvpilot_core::nav::NavCounters::default());
         format!(
             "truth after {} s: radial error rms {:.4} m max {:.4} m; heading error rms {:.4} rad max {:.4} rad",
             figures.capture_s,

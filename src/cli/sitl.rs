@@ -10,10 +10,10 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use super::gcs_flags::GcsFlags;
 use auvpilot::config::{LoadedScenario, Scenario};
-use auvpilot::control::ControllerKind;
 use auvpilot::sitl::report::write_trace;
 use auvpilot::sitl::udp::{run_udp_with_links, UdpPacing};
 use auvpilot::sitl::{figures, run_inprocess, RunOptions, RunOutcome};
+use auvpilot_core::control::ControllerKind;
 
 #[derive(Debug, Args)]
 pub struct SitlArgs {
@@ -101,7 +101,7 @@ fn load(args: &SitlArgs, controller: Option<&str>) -> anyhow::Result<LoadedScena
 fn run_with_progress(
     loaded: &LoadedScenario,
     pacing: Option<UdpPacing>,
-    gcs: Option<&auvpilot::gcs::GcsConfig>,
+    gcs: Option<&auvpilot_core::gcs::GcsConfig>,
     vehicle_signing: Option<&auvpilot_dialect::signing::SecretKey>,
     state: Option<auvpilot::state::StateDir>,
 ) -> anyhow::Result<RunOutcome> {

@@ -78,10 +78,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::ardusub::{ArduSubConfig, Protocol};
 use crate::config::{deserialize_table, ConfigError, LoadedScenario, MissionConfig, Scenario};
-use crate::control::ControllerConfig;
-use crate::gcs::modes::FlightMode as Mode;
-use crate::guidance::GuidanceConfig;
-use crate::vehicle_link::StateLimits;
+use auvpilot_core::control::ControllerConfig;
+use auvpilot_core::gcs::modes::FlightMode as Mode;
+use auvpilot_core::guidance::GuidanceConfig;
+use auvpilot_core::vehicle_link::StateLimits;
 pub use auvpilot_core::vehicle_side::LinkSettings;
 use auvpilot_sim::VehicleSpec;
 
@@ -102,20 +102,20 @@ pub struct ServiceConfig {
     pub mission: Option<MissionConfig>,
     /// The navigation filter's model of the loop (replaces the scenario's `[navigation]`).
     #[serde(default)]
-    pub navigation: Option<crate::nav::NavConfig>,
+    pub navigation: Option<auvpilot_core::nav::NavConfig>,
     #[serde(default)]
     pub vehicle_link: VehicleLinkConfig,
     #[serde(default)]
     pub start: StartConfig,
     /// The GCS link (`[gcs]`): on when the table is present (or `serve --gcs-listen/--gcs-target`).
     #[serde(default)]
-    pub gcs: Option<crate::gcs::GcsConfig>,
+    pub gcs: Option<auvpilot_core::gcs::GcsConfig>,
     /// The GCS link-loss failsafe (`[failsafe]`; also the FS_GCS_* parameters).
     #[serde(default)]
-    pub failsafe: crate::gcs::failsafe::GcsLinkFailsafe,
+    pub failsafe: auvpilot_core::gcs::failsafe::GcsLinkFailsafe,
     /// An optional horizontal geofence (`[fence]`), watched by the GCS link.
     #[serde(default)]
-    pub fence: Option<crate::gcs::fence::FenceConfig>,
+    pub fence: Option<auvpilot_core::gcs::fence::FenceConfig>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -235,7 +235,7 @@ impl ServiceConfig {
         if let Some(fence) = &config.fence {
             // Points in degrees are checked once the origin is known (it may come from
             // --gcs-origin); everything else now.
-            let origin = crate::gcs::mission::GeoOrigin {
+            let origin = auvpilot_core::gcs::mission::GeoOrigin {
                 latitude_deg: 0.0,
                 longitude_deg: 0.0,
             };
@@ -462,7 +462,7 @@ mod tests {
         .unwrap();
         let failsafe = &loaded.config.failsafe;
         assert_eq!(failsafe.gcs_timeout_s, 3.0);
-        use crate::gcs::failsafe::LinkLossAction;
+        use auvpilot_core::gcs::failsafe::LinkLossAction;
         assert_eq!(failsafe.gcs_action_mission, LinkLossAction::Hold);
         assert_eq!(failsafe.gcs_action, LinkLossAction::Disarm);
         let fence = loaded.config.fence.as_ref().unwrap().resolve(None).unwrap();
@@ -471,7 +471,7 @@ mod tests {
         let loaded = load("scenario = \"../missions/paper_circle.toml\"\n").unwrap();
         assert_eq!(
             loaded.config.failsafe,
-            crate::gcs::failsafe::GcsLinkFailsafe::default()
+            auvpilot_core::gcs::failsafe::GcsLinkFailsafe::default()
         );
         assert!(loaded.config.fence.is_none());
     }

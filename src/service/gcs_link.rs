@@ -16,17 +16,17 @@ use std::sync::Arc;
 use nalgebra::Vector3;
 use tokio::net::UdpSocket;
 
-use crate::clock::MonoTime;
-use crate::gcs::modes::FlightMode;
-use crate::gcs::params::{FailsafeSettings, Tunables};
-use crate::gcs::telemetry::{MissionProgress, VehicleSnapshot};
-use crate::gcs::{Datagrams, Gcs, GcsConfig, Refusal, VehicleControl};
-use crate::guidance::{GuidanceConfig, MissionItem, Trajectory};
 use crate::service::persist::Persistence;
 use crate::service::vehicle_side::{Mode, VehicleEvent, VehicleSide};
 use crate::signing::{LinkSigning, SetupOutcome};
 use crate::state::{StateDir, StateError};
 use crate::tlog::{unix_time_usec, Tlog};
+use auvpilot_core::clock::MonoTime;
+use auvpilot_core::gcs::modes::FlightMode;
+use auvpilot_core::gcs::params::{FailsafeSettings, Tunables};
+use auvpilot_core::gcs::telemetry::{MissionProgress, VehicleSnapshot};
+use auvpilot_core::gcs::{Datagrams, Gcs, GcsConfig, Refusal, VehicleControl};
+use auvpilot_core::guidance::{GuidanceConfig, MissionItem, Trajectory};
 use auvpilot_dialect::auvpilot::MavSeverity;
 use auvpilot_dialect::codec::wall_clock_timestamp;
 use std::time::Duration;
@@ -172,7 +172,7 @@ impl GcsEdge {
     /// Binds `config.listen`; `tunables` start from the service's configuration.
     pub async fn bind(
         config: GcsConfig,
-        controller: &crate::control::ControllerConfig,
+        controller: &auvpilot_core::control::ControllerConfig,
         guidance: &GuidanceConfig,
         failsafe: FailsafeSettings,
         now: MonoTime,
@@ -182,7 +182,7 @@ impl GcsEdge {
                 LinkSigning::open(
                     settings,
                     config.system_id,
-                    crate::gcs::COMPONENT_ID,
+                    auvpilot_core::gcs::COMPONENT_ID,
                     wall_clock_timestamp(),
                 )
                 .map_err(std::io::Error::other)?,
@@ -275,7 +275,7 @@ impl GcsEdge {
         config: GcsConfig,
         scenario: &crate::config::Scenario,
         link: &crate::service::config::LinkSettings,
-        gcs_failsafe: &crate::gcs::failsafe::GcsLinkFailsafe,
+        gcs_failsafe: &auvpilot_core::gcs::failsafe::GcsLinkFailsafe,
         now: MonoTime,
     ) -> std::io::Result<GcsEdge> {
         let failsafe = FailsafeSettings {
@@ -313,7 +313,7 @@ impl GcsEdge {
     }
 
     /// Watch a geofence from now on.
-    pub fn set_fence(&mut self, fence: Option<crate::gcs::fence::Fence>) {
+    pub fn set_fence(&mut self, fence: Option<auvpilot_core::gcs::fence::Fence>) {
         self.gcs.set_fence(fence);
     }
 

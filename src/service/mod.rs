@@ -22,8 +22,8 @@ use tokio::sync::watch;
 use tracing::Instrument;
 
 use crate::ardusub::ArduSubSession;
-use crate::clock::{Clock, MonoTime, SystemClock};
-use crate::vehicle_link::LinkCounters;
+use auvpilot_core::clock::{Clock, MonoTime, SystemClock};
+use auvpilot_core::vehicle_link::LinkCounters;
 /// The vehicle side is the core's sans-IO state machine; this module runs it on sockets.
 pub use auvpilot_core::vehicle_side;
 use auvpilot_dialect::auvpilot::MavSeverity;
@@ -82,7 +82,7 @@ pub fn vehicle_side_for(
         (loaded.scenario.pilot()).map_err(|error| ServiceError::Setup(error.to_string()))?;
     let navigator =
         crate::sitl::realistic::navigator_for(&loaded.scenario, pilot.allocation.clone());
-    let nav = crate::nav::nav_loop::NavLoop::new(navigator, loaded.link.control_rate_hz);
+    let nav = auvpilot_core::nav::nav_loop::NavLoop::new(navigator, loaded.link.control_rate_hz);
     let mut side = VehicleSide::new(
         pilot,
         loaded.scenario.scenario.controller.clone(),
@@ -482,7 +482,7 @@ pub fn serve(loaded: &LoadedServiceConfig) -> Result<LinkReport, ServiceError> {
 /// mission in `state` (`None`: nothing persists).
 pub fn serve_with_gcs(
     loaded: &LoadedServiceConfig,
-    gcs: Option<crate::gcs::GcsConfig>,
+    gcs: Option<auvpilot_core::gcs::GcsConfig>,
     state: Option<crate::state::StateDir>,
 ) -> Result<LinkReport, ServiceError> {
     let fence = match (&loaded.config.fence, &gcs) {

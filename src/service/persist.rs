@@ -4,10 +4,10 @@
 
 use std::sync::Arc;
 
-use crate::gcs::{Changes, Gcs};
-use crate::guidance::MissionItem;
 use crate::state::records::{self, GroundParams};
 use crate::state::{Loaded, StateDir, StateError, FENCE, MISSION, PARAMS};
+use auvpilot_core::gcs::{Changes, Gcs};
+use auvpilot_core::guidance::MissionItem;
 
 /// The records of one service.
 #[derive(Debug)]

@@ -13,11 +13,11 @@ use std::time::Instant;
 use nalgebra::{Matrix3, Vector3};
 
 use crate::config::LoadedScenario;
-use crate::control::{pose_error, ControlError, TrackingError, VehicleState};
 use crate::endpoint::state_sample;
-use crate::guidance::Reference;
-use crate::pilot::{Pilot, StepOutput};
+use auvpilot_core::control::{pose_error, ControlError, TrackingError, VehicleState};
+use auvpilot_core::guidance::Reference;
 use auvpilot_core::maths::rotation;
+use auvpilot_core::pilot::{Pilot, StepOutput};
 use auvpilot_sim::{PlantState, Simulator, VehicleError};
 use metrics::MetricsAccumulator;
 use report::{Report, ReportHeader, TraceRow};

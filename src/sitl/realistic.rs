@@ -13,11 +13,11 @@ use serde::{Deserialize, Serialize};
 use super::report::{Report, ReportHeader};
 use super::{RunOptions, RunOutcome, RunRecorder, RunSetup, SitlError};
 use crate::config::LoadedScenario;
-use crate::guidance::{MissionItem, Reference};
-use crate::nav::{Health, NavCounters, NavModel, Navigator, ThrustModel};
-use crate::pilot::{Setpoint, StateSample, StepOutput, CONTROL_CHANNELS};
 use auvpilot_core::allocation::Allocation;
+use auvpilot_core::guidance::{MissionItem, Reference};
 use auvpilot_core::maths::wrap_angle_rad;
+use auvpilot_core::nav::{Health, NavCounters, NavModel, Navigator, ThrustModel};
+use auvpilot_core::pilot::{Setpoint, StateSample, StepOutput, CONTROL_CHANNELS};
 use auvpilot_sim::sensors::SensorStreams;
 use auvpilot_sim::PlantState;
 
@@ -261,7 +261,7 @@ pub struct ControlStep {
 /// or the controller refuses).
 pub fn control_at(
     navigator: &mut Navigator,
-    pilot: &mut crate::pilot::Pilot,
+    pilot: &mut auvpilot_core::pilot::Pilot,
     time_s: f64,
     last_reference: &Reference,
 ) -> Result<ControlStep, SitlError> {
@@ -276,7 +276,7 @@ pub fn control_at(
         Some((_, ahead)) => pilot.step(ahead)?,
         None => StepOutput {
             setpoint: Setpoint::zero(time_usec),
-            guidance: crate::guidance::GuidanceSample {
+            guidance: auvpilot_core::guidance::GuidanceSample {
                 reference: *last_reference,
                 mission_index: None,
                 finished: false,

@@ -26,20 +26,20 @@ use tracing::Instrument;
 
 use super::report::{Report, ReportHeader};
 use super::{RunOptions, RunOutcome, RunRecorder, RunSetup, SitlError};
-use crate::clock::{Clock, SystemClock};
 use crate::config::LoadedScenario;
 use crate::endpoint::{
     run_endpoint, EndpointConfig, EndpointCounters, Pacing, SimCore, StepInfo, StepObserver,
 };
-use crate::guidance::Trajectory;
-use crate::pilot::{Setpoint, StepOutput};
 use crate::service::config::LinkSettings;
 use crate::service::vehicle_side::Mode;
 use crate::service::{
     run_service, LinkReport, RuntimeOptions, StepObserver as ServiceStepObserver, StepRecord,
     VehicleSide,
 };
-use crate::vehicle_link::time_usec_from_s;
+use auvpilot_core::clock::{Clock, SystemClock};
+use auvpilot_core::guidance::Trajectory;
+use auvpilot_core::pilot::{Setpoint, StepOutput};
+use auvpilot_core::vehicle_link::time_usec_from_s;
 use auvpilot_sim::Simulator;
 
 /// How the plant advances in a UDP run.
@@ -228,7 +228,7 @@ pub fn run_udp_with_gcs(
     loaded: &LoadedScenario,
     pacing: UdpPacing,
     options: RunOptions,
-    gcs: Option<crate::gcs::GcsConfig>,
+    gcs: Option<auvpilot_core::gcs::GcsConfig>,
     state: Option<crate::state::StateDir>,
 ) -> Result<UdpRunOutcome, SitlError> {
     run_udp_with_links(loaded, pacing, options, gcs, None, state)
@@ -240,7 +240,7 @@ pub fn run_udp_with_links(
     loaded: &LoadedScenario,
     pacing: UdpPacing,
     mut options: RunOptions,
-    gcs: Option<crate::gcs::GcsConfig>,
+    gcs: Option<auvpilot_core::gcs::GcsConfig>,
     vehicle_signing: Option<auvpilot_dialect::signing::SecretKey>,
     state: Option<crate::state::StateDir>,
 ) -> Result<UdpRunOutcome, SitlError> {
@@ -321,7 +321,7 @@ pub fn run_udp_with_links(
                     config,
                     &loaded.scenario,
                     &link,
-                    &crate::gcs::failsafe::GcsLinkFailsafe::default(),
+                    &auvpilot_core::gcs::failsafe::GcsLinkFailsafe::default(),
                     clock.now(),
                 )
                 .await

@@ -14,9 +14,9 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
-use crate::gcs::mission::{self, GeoOrigin, Mission, StoredItem};
-use crate::gcs::params::{self, Tunables};
-use crate::gcs::wire::{RawMissionItem, ReceivedItem};
+use auvpilot_core::gcs::mission::{self, GeoOrigin, Mission, StoredItem};
+use auvpilot_core::gcs::params::{self, Tunables};
+use auvpilot_core::gcs::wire::{RawMissionItem, ReceivedItem};
 
 /// Parameters set from the ground: name -> value (as the parameter's getter gives it).
 pub type GroundParams = BTreeMap<String, f64>;
@@ -153,7 +153,7 @@ fn decode_items(payload: &[u8]) -> Result<Vec<ReceivedItem>, String> {
 pub fn decode_fence(
     payload: &[u8],
     origin: Option<&GeoOrigin>,
-) -> Result<(Vec<StoredItem>, Option<crate::gcs::fence::Shape>), String> {
+) -> Result<(Vec<StoredItem>, Option<auvpilot_core::gcs::fence::Shape>), String> {
     let mut raw = Vec::new();
     let mut items = Vec::new();
     for received in decode_items(payload)? {
@@ -188,7 +188,7 @@ pub fn decode_mission(payload: &[u8], origin: Option<&GeoOrigin>) -> Result<Miss
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::gcs::mission::{CMD_DO_CHANGE_SPEED, CMD_NAV_WAYPOINT, FRAME_LOCAL_NED};
+    use auvpilot_core::gcs::mission::{CMD_DO_CHANGE_SPEED, CMD_NAV_WAYPOINT, FRAME_LOCAL_NED};
 
     fn item(seq: u16, command: u16, x: i32) -> ReceivedItem {
         ReceivedItem {
@@ -287,7 +287,7 @@ mod tests {
         let (back, back_shape) = decode_fence(&encode_items(&raw), None).unwrap();
         assert_eq!(back_shape, shape);
         assert!(
-            matches!(back_shape, Some(crate::gcs::fence::Shape::Polygon(ref p)) if p.len() == 3)
+            matches!(back_shape, Some(auvpilot_core::gcs::fence::Shape::Polygon(ref p)) if p.len() == 3)
         );
         assert!(back.iter().zip(&raw).all(|(a, b)| a.raw.bits_eq(&b.raw)));
         // Two vertices of a triangle: not a fence.
