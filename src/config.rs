@@ -170,6 +170,18 @@ impl Scenario {
         path: &Path,
         overrides: &[String],
     ) -> Result<LoadedScenario, ConfigError> {
+        let scenario = Self::parse(text, path, overrides)?.checked(path)?;
+        let vehicle = scenario.load_vehicle(path)?;
+        Ok(LoadedScenario {
+            scenario,
+            vehicle,
+            source: path.to_path_buf(),
+        })
+    }
+
+    /// The scenario as written in `text` with `overrides` applied, before the checks: what a
+    /// campaign varies typed values of (then [`Scenario::checked`]).
+    pub fn parse(text: &str, path: &Path, overrides: &[String]) -> Result<Scenario, ConfigError> {
         let shown = path.display().to_string();
         let mut table: toml::Table =
             text.parse()
@@ -180,27 +192,25 @@ impl Scenario {
         for assignment in overrides {
             apply_override(&mut table, assignment)?;
         }
-        let mut scenario: Scenario = deserialize_table(table, &shown)?;
-        scenario
-            .merge_noise()
-            .map_err(|message| ConfigError::Invalid {
-                path: shown.clone(),
-                message,
-            })?;
-        scenario
-            .validate()
-            .map_err(|message| ConfigError::Invalid {
-                path: shown.clone(),
-                message,
-            })?;
+        deserialize_table(table, &shown)
+    }
+
+    /// The parsed scenario with its two spellings of the state noise merged, checked; errors
+    /// name `path`.
+    pub fn checked(mut self, path: &Path) -> Result<Scenario, ConfigError> {
+        let invalid = |message: String| ConfigError::Invalid {
+            path: path.display().to_string(),
+            message,
+        };
+        self.merge_noise().map_err(invalid)?;
+        self.validate().map_err(invalid)?;
+        Ok(self)
+    }
+
+    /// The vehicle description the scenario names, relative to the scenario file at `path`.
+    pub fn load_vehicle(&self, path: &Path) -> Result<VehicleSpec, ConfigError> {
         let base = path.parent().unwrap_or_else(|| Path::new("."));
-        let vehicle_path = base.join(&scenario.vehicle);
-        let vehicle = VehicleSpec::from_file(&vehicle_path)?;
-        Ok(LoadedScenario {
-            scenario,
-            vehicle,
-            source: path.to_path_buf(),
-        })
+        Ok(VehicleSpec::from_file(&base.join(&self.vehicle))?)
     }
 
     /// `[environment.noise]` is the old spelling of `[sensors.state]`: the two land in one

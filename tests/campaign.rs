@@ -274,7 +274,7 @@ fn the_example_campaign_covers_the_spec_stress_cases() {
         let has = |inertia: f64, speed: f64, amplitude: f64| {
             plan.runs.iter().any(|run| {
                 let c = &run.case;
-                c.controller == controller
+                c.controller.name() == controller
                     && c.nominal_inertia_factor == inertia
                     && c.current_speed_m_s == speed
                     && c.current_direction_deg == 0.0

@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 use super::CampaignError;
 use crate::config::{apply_override, deserialize_table, LoadedScenario, Scenario};
 use auvpilot_core::control::ControllerKind;
+use auvpilot_sim::VehicleSpec;
 
 /// `CAMPAIGN.toml` as written.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -73,7 +74,7 @@ pub struct Variations {
 /// The variation values of one run (a row's left-hand columns).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunCase {
-    pub controller: String,
+    pub controller: ControllerKind,
     pub nominal_inertia_factor: f64,
     pub current_speed_m_s: f64,
     pub current_direction_deg: f64,
@@ -90,7 +91,7 @@ impl RunCase {
     pub fn label(&self) -> String {
         format!(
             "{} M x{} current {} m/s @ {} deg disturbance {} noise {} loss {} seed {}",
-            self.controller,
+            self.controller.name(),
             self.nominal_inertia_factor,
             self.current_speed_m_s,
             self.current_direction_deg,
@@ -103,6 +104,30 @@ impl RunCase {
     }
 }
 
+impl RunCase {
+    /// Sets the case's values in `scenario` (as parsed, before its checks): each varied
+    /// quantity lands in the one field the scenario file would give it. The noise standard
+    /// deviations are `noise_level` times `noise`'s, when the campaign varies the level.
+    pub fn apply(&self, scenario: &mut Scenario, noise: &NoiseProfile) {
+        let controller = &mut scenario.controller;
+        controller.kind = self.controller;
+        controller.nominal_inertia_factor = self.nominal_inertia_factor;
+        let environment = &mut scenario.environment;
+        environment.current.speed_m_s = self.current_speed_m_s;
+        environment.current.direction_deg = self.current_direction_deg;
+        environment.disturbance.amplitude = self.disturbance_amplitude;
+        environment.seed = self.seed;
+        let state = &mut scenario.sensors.state;
+        state.sample_loss_rate = self.sample_loss_rate;
+        if let Some(level) = self.noise_level {
+            state.position_m = level * noise.position_m;
+            state.heading_rad = level * noise.heading_rad;
+            state.velocity_m_s = level * noise.velocity_m_s;
+            state.yaw_rate_rad_s = level * noise.yaw_rate_rad_s;
+        }
+    }
+}
+
 /// `450` when the three axes agree, `150/150/100` otherwise.
 pub fn amplitude_text(amplitude: &[f64; 3]) -> String {
     if amplitude[0] == amplitude[1] && amplitude[1] == amplitude[2] {
@@ -112,13 +137,12 @@ pub fn amplitude_text(amplitude: &[f64; 3]) -> String {
     }
 }
 
-/// One run of the campaign: where it sits in the product, its values, and the overrides that
-/// make its scenario from the base.
+/// One run of the campaign: where it sits in the product and its values, which make its
+/// scenario from the base ([`RunCase::apply`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunSpec {
     pub index: usize,
     pub case: RunCase,
-    pub overrides: Vec<String>,
 }
 
 /// A parsed and checked campaign, expanded into its runs.
@@ -128,7 +152,12 @@ pub struct CampaignPlan {
     /// The campaign file (or the path named for text given directly).
     pub source: PathBuf,
     pub scenario_path: PathBuf,
-    scenario_text: String,
+    /// The base scenario as parsed, with the campaign's `set` applied and before its checks:
+    /// every run applies its case to a copy, then checks it.
+    base: Scenario,
+    /// The noise at level 1 the cases scale.
+    noise: NoiseProfile,
+    vehicle: VehicleSpec,
     pub runs: Vec<RunSpec>,
     /// Identifies the campaign in shard parts, so that parts of different campaigns (or of a
     /// changed scenario) are never merged.
@@ -180,13 +209,22 @@ impl CampaignPlan {
             })?;
         // Check the base overrides on their own first, so that a bad `set` entry is reported
         // as such and not as a failure of the first run.
-        let base =
-            Scenario::load_str(&scenario_text, &scenario_path, &file.set).map_err(|error| {
-                CampaignError::Scenario {
-                    campaign: shown.clone(),
-                    error,
-                }
-            })?;
+        let scenario_error = |error| CampaignError::Scenario {
+            campaign: shown.clone(),
+            error,
+        };
+        let parsed =
+            Scenario::parse(&scenario_text, &scenario_path, &file.set).map_err(scenario_error)?;
+        let base = LoadedScenario {
+            scenario: parsed
+                .clone()
+                .checked(&scenario_path)
+                .map_err(scenario_error)?,
+            vehicle: parsed
+                .load_vehicle(&scenario_path)
+                .map_err(scenario_error)?,
+            source: scenario_path.clone(),
+        };
         if file.variations.nominal_inertia_factor.is_some()
             && base.scenario.controller.nominal_inertia.is_some()
         {
@@ -199,7 +237,11 @@ impl CampaignPlan {
         // The vehicle file is not in the scenario text; its parsed form stands for it.
         let vehicle = format!("{:?}", base.vehicle);
         let scenario_fingerprint = fingerprint(&[&scenario_text, &vehicle], &[]);
-        let fingerprint = fingerprint(&[&file.name, &scenario_text, &vehicle], &runs);
+        let assignments: Vec<String> = runs
+            .iter()
+            .flat_map(|run| case_assignments(&file, &run.case))
+            .collect();
+        let fingerprint = fingerprint(&[&file.name, &scenario_text, &vehicle], &assignments);
         let scenario_modified_unix_s = std::fs::metadata(&scenario_path)
             .and_then(|metadata| metadata.modified())
             .ok()
@@ -209,7 +251,9 @@ impl CampaignPlan {
             name: file.name,
             source: path.to_path_buf(),
             scenario_path,
-            scenario_text,
+            base: parsed,
+            noise: file.noise,
+            vehicle: base.vehicle,
             runs,
             fingerprint,
             scenario_fingerprint,
@@ -219,13 +263,21 @@ impl CampaignPlan {
 
     /// The scenario of one run, checked.
     pub fn load_run(&self, run: &RunSpec) -> Result<LoadedScenario, CampaignError> {
-        Scenario::load_str(&self.scenario_text, &self.scenario_path, &run.overrides).map_err(
-            |error| CampaignError::RunConfig {
-                index: run.index,
-                case: run.case.label(),
-                error,
-            },
-        )
+        let mut scenario = self.base.clone();
+        run.case.apply(&mut scenario, &self.noise);
+        let scenario =
+            scenario
+                .checked(&self.scenario_path)
+                .map_err(|error| CampaignError::RunConfig {
+                    index: run.index,
+                    case: run.case.label(),
+                    error,
+                })?;
+        Ok(LoadedScenario {
+            scenario,
+            vehicle: self.vehicle.clone(),
+            source: self.scenario_path.clone(),
+        })
     }
 }
 
@@ -365,10 +417,14 @@ fn no_duplicates(key: &str, values: impl Iterator<Item = String>) -> Result<(), 
 fn expand(file: &CampaignFile, base: &LoadedScenario) -> Result<Vec<RunSpec>, String> {
     let s = &base.scenario;
     let v = &file.variations;
-    let controllers = v
-        .controller
-        .clone()
-        .unwrap_or_else(|| vec![s.controller.kind.name().to_string()]);
+    let controllers: Vec<ControllerKind> = match &v.controller {
+        // Every name was checked in `CampaignFile::validate`.
+        Some(names) => names
+            .iter()
+            .filter_map(|name| ControllerKind::from_name(name))
+            .collect(),
+        None => vec![s.controller.kind],
+    };
     let pick =
         |list: &Option<Vec<f64>>, base_value: f64| list.clone().unwrap_or_else(|| vec![base_value]);
     let inertia = pick(
@@ -408,7 +464,7 @@ fn expand(file: &CampaignFile, base: &LoadedScenario) -> Result<Vec<RunSpec>, St
     };
 
     let mut runs = Vec::with_capacity(total);
-    for controller in &controllers {
+    for &controller in &controllers {
         for &factor in &inertia {
             for &speed in &speeds {
                 for &direction in &directions {
@@ -417,7 +473,7 @@ fn expand(file: &CampaignFile, base: &LoadedScenario) -> Result<Vec<RunSpec>, St
                             for &loss in &losses {
                                 for &seed in &seeds {
                                     let case = RunCase {
-                                        controller: controller.clone(),
+                                        controller,
                                         nominal_inertia_factor: factor,
                                         current_speed_m_s: speed,
                                         current_direction_deg: direction,
@@ -426,11 +482,9 @@ fn expand(file: &CampaignFile, base: &LoadedScenario) -> Result<Vec<RunSpec>, St
                                         sample_loss_rate: loss,
                                         seed,
                                     };
-                                    let overrides = overrides_for(file, &case);
                                     runs.push(RunSpec {
                                         index: runs.len(),
                                         case,
-                                        overrides,
                                     });
                                 }
                             }
@@ -448,13 +502,15 @@ fn float(value: f64) -> String {
     format!("{value:?}")
 }
 
-/// The base `set`, then the case's values as scenario overrides. Values the campaign does not
-/// vary are set to the base scenario's own, which changes nothing and keeps every run explicit.
-fn overrides_for(file: &CampaignFile, case: &RunCase) -> Vec<String> {
+/// The base `set`, then the case's values, as the `KEY=VALUE` assignments they stand for: the
+/// text the campaign's fingerprint is computed over (never parsed back; runs apply the case
+/// typed). The text is fixed so that fingerprints stay the same across releases, and values the
+/// campaign does not vary are in it too (the base scenario's own).
+fn case_assignments(file: &CampaignFile, case: &RunCase) -> Vec<String> {
     let mut overrides = file.set.clone();
     let [a0, a1, a2] = case.disturbance_amplitude;
     overrides.extend([
-        format!("controller.kind=\"{}\"", case.controller),
+        format!("controller.kind=\"{}\"", case.controller.name()),
         format!(
             "controller.nominal_inertia_factor={}",
             float(case.nominal_inertia_factor)
@@ -497,9 +553,9 @@ fn overrides_for(file: &CampaignFile, case: &RunCase) -> Vec<String> {
     overrides
 }
 
-/// FNV-1a (64 bit) over the name, the scenario, the vehicle and every run's overrides: stable
+/// FNV-1a (64 bit) over the name, the scenario, the vehicle and every run's assignments: stable
 /// across platforms and releases, unlike `std`'s hasher, and needs no dependency.
-fn fingerprint(texts: &[&str], runs: &[RunSpec]) -> String {
+fn fingerprint(texts: &[&str], assignments: &[String]) -> String {
     let mut hash: u64 = 0xcbf2_9ce4_8422_2325;
     let mut feed = |bytes: &[u8]| {
         for byte in bytes {
@@ -513,10 +569,8 @@ fn fingerprint(texts: &[&str], runs: &[RunSpec]) -> String {
     for text in texts {
         feed(text.as_bytes());
     }
-    for run in runs {
-        for assignment in &run.overrides {
-            feed(assignment.as_bytes());
-        }
+    for assignment in assignments {
+        feed(assignment.as_bytes());
     }
     format!("{hash:016x}")
 }
@@ -545,10 +599,10 @@ mod tests {
         );
         let plan = CampaignPlan::load(&path, &[]).unwrap();
         assert_eq!(plan.runs.len(), 8);
-        assert_eq!(plan.runs[0].case.controller, "dlasmc");
+        assert_eq!(plan.runs[0].case.controller, ControllerKind::Dlasmc);
         assert_eq!(plan.runs[1].case.seed, 2);
         assert_eq!(plan.runs[2].case.noise_level, Some(2.0));
-        assert_eq!(plan.runs[4].case.controller, "ci-dlasmc");
+        assert_eq!(plan.runs[4].case.controller, ControllerKind::CiDlasmc);
         let loaded = plan.load_run(&plan.runs[7]).unwrap();
         assert_eq!(loaded.scenario.environment.seed, 2);
         assert_eq!(loaded.scenario.environment.noise.position_m, 0.02);

@@ -104,8 +104,8 @@ pub fn write_figure(path: &Path, campaign: &str, rows: &[RunRow]) -> Result<(), 
             keys.push(key);
             representatives.push(row);
         }
-        if !controllers.contains(&row.case.controller.as_str()) {
-            controllers.push(&row.case.controller);
+        if !controllers.contains(&row.case.controller.name()) {
+            controllers.push(row.case.controller.name());
         }
     }
     let labels = case_labels(rows, &representatives);
@@ -215,7 +215,10 @@ pub fn write_figure(path: &Path, campaign: &str, rows: &[RunRow]) -> Result<(), 
             let colour = COLOURS[which % COLOURS.len()];
             let mut points: Vec<(usize, f64)> = Vec::new();
             let mut diverged: Vec<usize> = Vec::new();
-            for row in rows.iter().filter(|row| row.case.controller == *controller) {
+            for row in rows
+                .iter()
+                .filter(|row| row.case.controller.name() == *controller)
+            {
                 match &row.metrics {
                     Some(m) => {
                         let value = (panel.pick)(m)[panel.axis];

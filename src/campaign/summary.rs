@@ -243,7 +243,7 @@ pub fn render_table(campaign: &str, rows: &[RunRow]) -> String {
         let c = &row.case;
         let mut cells = vec![
             row.index.to_string(),
-            c.controller.clone(),
+            c.controller.name().to_string(),
             c.nominal_inertia_factor.to_string(),
             c.current_speed_m_s.to_string(),
             c.current_direction_deg.to_string(),
@@ -270,8 +270,8 @@ pub fn render_table(campaign: &str, rows: &[RunRow]) -> String {
     // Worst case per controller, in the order the controllers first appear.
     let mut controllers: Vec<&str> = Vec::new();
     for row in rows {
-        if !controllers.contains(&row.case.controller.as_str()) {
-            controllers.push(&row.case.controller);
+        if !controllers.contains(&row.case.controller.name()) {
+            controllers.push(row.case.controller.name());
         }
     }
     out.push_str("\nworst case per controller over the runs that finished\n");
@@ -293,7 +293,7 @@ pub fn render_table(campaign: &str, rows: &[RunRow]) -> String {
     for controller in controllers {
         let of: Vec<&RunRow> = rows
             .iter()
-            .filter(|row| row.case.controller == controller)
+            .filter(|row| row.case.controller.name() == controller)
             .collect();
         let finished: Vec<_> = of.iter().filter_map(|row| row.metrics.as_ref()).collect();
         let worst = |pick: &dyn Fn(&super::RunMetrics) -> [f64; 3], axis: usize| {
@@ -363,7 +363,7 @@ pub fn write_csv(out: &mut impl Write, rows: &[RunRow]) -> std::io::Result<()> {
             out,
             "{},{},{},{},{},{},{},{},{},{},{},{},{}",
             row.index,
-            csv_field(&c.controller),
+            csv_field(c.controller.name()),
             c.nominal_inertia_factor,
             c.current_speed_m_s,
             c.current_direction_deg,
@@ -407,7 +407,7 @@ mod tests {
         RunRow {
             index,
             case: RunCase {
-                controller: "dlasmc".to_string(),
+                controller: auvpilot_core::control::ControllerKind::Dlasmc,
                 nominal_inertia_factor: 1.3,
                 current_speed_m_s: 0.5,
                 current_direction_deg: 0.0,
