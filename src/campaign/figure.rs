@@ -128,8 +128,8 @@ impl<'a> Cases<'a> {
                 keys.push(key);
                 representatives.push(row);
             }
-            if !controllers.contains(&row.case.controller.as_str()) {
-                controllers.push(&row.case.controller);
+            if !controllers.contains(&row.case.controller.name()) {
+                controllers.push(row.case.controller.name());
             }
         }
         let labels = case_labels(rows, &representatives);
@@ -270,7 +270,7 @@ fn draw_panel<DB: DrawingBackend>(
         for row in cases
             .rows
             .iter()
-            .filter(|row| row.case.controller == *controller)
+            .filter(|row| row.case.controller.name() == *controller)
         {
             let at = SegmentValue::CenterOf(cases.case_of(row));
             match &row.metrics {

@@ -262,7 +262,7 @@ fn runs_table(rows: &[RunRow]) -> String {
         let c = &row.case;
         let mut cells = vec![
             row.index.to_string(),
-            c.controller.clone(),
+            c.controller.name().to_string(),
             c.nominal_inertia_factor.to_string(),
             c.current_speed_m_s.to_string(),
             c.current_direction_deg.to_string(),
@@ -292,15 +292,15 @@ fn runs_table(rows: &[RunRow]) -> String {
 fn worst_case_table(rows: &[RunRow]) -> String {
     let mut controllers: Vec<&str> = Vec::new();
     for row in rows {
-        if !controllers.contains(&row.case.controller.as_str()) {
-            controllers.push(&row.case.controller);
+        if !controllers.contains(&row.case.controller.name()) {
+            controllers.push(row.case.controller.name());
         }
     }
     let mut table = TextTable::new(&WORST_COLUMNS);
     for controller in controllers {
         let of: Vec<&RunRow> = rows
             .iter()
-            .filter(|row| row.case.controller == controller)
+            .filter(|row| row.case.controller.name() == controller)
             .collect();
         let finished: Vec<&RunMetrics> = of.iter().filter_map(|row| row.metrics.as_ref()).collect();
         let mut cells = vec![
@@ -396,7 +396,7 @@ impl<'a> From<&'a RunRow> for SummaryCsvRow<'a> {
             shortest3(c.disturbance_amplitude);
         SummaryCsvRow {
             index: row.index,
-            controller: &c.controller,
+            controller: c.controller.name(),
             nominal_inertia_factor: Shortest(c.nominal_inertia_factor),
             current_speed_m_s: Shortest(c.current_speed_m_s),
             current_direction_deg: Shortest(c.current_direction_deg),
@@ -440,7 +440,7 @@ mod tests {
         RunRow {
             index,
             case: RunCase {
-                controller: "dlasmc".to_string(),
+                controller: auvpilot_core::control::ControllerKind::Dlasmc,
                 nominal_inertia_factor: 1.3,
                 current_speed_m_s: 0.5,
                 current_direction_deg: 0.0,
