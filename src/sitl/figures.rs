@@ -117,6 +117,36 @@ fn gain_panels(rows: &[TraceRow]) -> Vec<LinePanel> {
     per_axis("adaptive gain vs |d|", rows, &GAIN, &gains)
 }
 
+/// One PNG: its file name, size, grid of panels (rows, columns), and how to build the panels.
+struct Figure<'a> {
+    name: &'static str,
+    size_px: (u32, u32),
+    grid: (usize, usize),
+    panels: Box<dyn Fn() -> Vec<LinePanel> + 'a>,
+}
+
+impl<'a> Figure<'a> {
+    /// One panel, 800 px square.
+    fn square(name: &'static str, panels: impl Fn() -> Vec<LinePanel> + 'a) -> Self {
+        Figure {
+            name,
+            size_px: (800, 800),
+            grid: (1, 1),
+            panels: Box::new(panels),
+        }
+    }
+
+    /// Three panels (one per axis) stacked, 1000 px square.
+    fn column(name: &'static str, panels: impl Fn() -> Vec<LinePanel> + 'a) -> Self {
+        Figure {
+            name,
+            size_px: (1000, 1000),
+            grid: (3, 1),
+            panels: Box::new(panels),
+        }
+    }
+}
+
 /// Writes the six figures into `dir` and returns their paths.
 pub fn write_figures(dir: &Path, rows: &[TraceRow]) -> Result<Vec<PathBuf>, String> {
     if rows.is_empty() {
@@ -125,52 +155,31 @@ pub fn write_figures(dir: &Path, rows: &[TraceRow]) -> Result<Vec<PathBuf>, Stri
     let surface = one_series(|axis| format!("s_{}", AXES[axis].0), |r| r.sliding_surface);
     let velocity = one_series(|axis| VELOCITY[axis].0.to_string(), |r| r.nu);
     let effort = one_series(|axis| WRENCH[axis].0.to_string(), |r| r.tau);
-    let column = (1000, 1000);
     // Each figure's panels are built only when it is drawn: a long trace's points are held
     // for one figure at a time.
-    type Build<'a> = Box<dyn Fn() -> Vec<LinePanel> + 'a>;
-    let figures: [(&str, (u32, u32), (usize, usize), Build); 6] = [
-        (
-            "fig3_path.png",
-            (800, 800),
-            (1, 1),
-            Box::new(|| vec![path_panel(rows)]),
-        ),
-        (
-            "fig4_errors.png",
-            (1400, 1000),
-            (3, 2),
-            Box::new(|| error_panels(rows)),
-        ),
-        (
-            "fig5_sliding_surfaces.png",
-            column,
-            (3, 1),
-            Box::new(|| per_axis("sliding surface", rows, &SURFACE, &surface)),
-        ),
-        (
-            "fig6_velocities.png",
-            column,
-            (3, 1),
-            Box::new(|| per_axis("velocity", rows, &VELOCITY, &velocity)),
-        ),
-        (
-            "fig7_gains.png",
-            column,
-            (3, 1),
-            Box::new(|| gain_panels(rows)),
-        ),
-        (
-            "fig8_control.png",
-            column,
-            (3, 1),
-            Box::new(|| per_axis("control effort", rows, &WRENCH, &effort)),
-        ),
+    let figures = [
+        Figure::square("fig3_path.png", || vec![path_panel(rows)]),
+        Figure {
+            name: "fig4_errors.png",
+            size_px: (1400, 1000),
+            grid: (3, 2),
+            panels: Box::new(|| error_panels(rows)),
+        },
+        Figure::column("fig5_sliding_surfaces.png", || {
+            per_axis("sliding surface", rows, &SURFACE, &surface)
+        }),
+        Figure::column("fig6_velocities.png", || {
+            per_axis("velocity", rows, &VELOCITY, &velocity)
+        }),
+        Figure::column("fig7_gains.png", || gain_panels(rows)),
+        Figure::column("fig8_control.png", || {
+            per_axis("control effort", rows, &WRENCH, &effort)
+        }),
     ];
     let mut written = Vec::new();
-    for (name, size, grid, build) in figures {
-        let path = dir.join(name);
-        draw_line_panels(&path, size, grid, &build())?;
+    for figure in figures {
+        let path = dir.join(figure.name);
+        draw_line_panels(&path, figure.size_px, figure.grid, &(figure.panels)())?;
         written.push(path);
     }
     Ok(written)
