@@ -13,7 +13,7 @@ use auvpilot_core::control::ControllerConfig;
 use auvpilot_core::guidance::{GuidanceConfig, MissionItem, Trajectory};
 use auvpilot_core::nav::NavConfig;
 use auvpilot_core::pilot::Pilot;
-use auvpilot_core::validation;
+use auvpilot_core::validation::{self, ValidationError};
 use auvpilot_sim::environment::NoiseConfig;
 use auvpilot_sim::sensors::SensorsConfig;
 use auvpilot_sim::{EnvironmentConfig, VehicleError, VehicleSpec};
@@ -249,74 +249,69 @@ impl Scenario {
         validation::positive("run.dt_s", run.dt_s)?;
         if let Some(rate) = run.control_rate_hz {
             let steps = (1.0 / rate) / run.dt_s;
-            if !(rate.is_finite() && rate > 0.0)
-                || steps < 1.0 - 1e-9
-                || (steps - steps.round()).abs() > 1e-6
-            {
-                return Err(format!(
-                    "run.control_rate_hz = {rate}: the control period must be a whole number \
-                     (>= 1) of plant steps of run.dt_s = {}",
+            validation::check(
+                "run.control_rate_hz",
+                rate,
+                rate > 0.0 && steps >= 1.0 - 1e-9 && (steps - steps.round()).abs() <= 1e-6,
+                &format!(
+                    "the control period must be a whole number (>= 1) of plant steps of \
+                     run.dt_s = {}",
                     run.dt_s
-                ));
-            }
+                ),
+            )?;
         }
         if let Some(capture) = run.capture_s {
-            if !(capture.is_finite() && capture >= 0.0 && capture < run.duration_s) {
-                return Err(format!(
-                    "run.capture_s = {capture}: must be in [0, run.duration_s = {})",
-                    run.duration_s
-                ));
-            }
+            validation::check(
+                "run.capture_s",
+                capture,
+                (0.0..run.duration_s).contains(&capture),
+                &format!("must be in [0, run.duration_s = {})", run.duration_s),
+            )?;
         }
         self.sensors.validate()?;
         self.navigation.validate("navigation")?;
         let whole_us = (run.dt_s * 1e6).round();
-        if whole_us < 1.0 || (run.dt_s * 1e6 - whole_us).abs() > 1e-6 {
-            return Err(format!(
-                "run.dt_s = {}: must be a whole number of microseconds (state time travels in us)",
-                run.dt_s
-            ));
-        }
+        validation::check(
+            "run.dt_s",
+            run.dt_s,
+            whole_us >= 1.0 && (run.dt_s * 1e6 - whole_us).abs() <= 1e-6,
+            "must be a whole number of microseconds (state time travels in us)",
+        )?;
         validation::positive("run.duration_s", run.duration_s)?;
-        if !(run.metric_start_s.is_finite()
-            && run.metric_start_s >= 0.0
-            && run.metric_start_s < run.duration_s)
-        {
-            return Err(format!(
-                "run.metric_start_s = {}: must be in [0, run.duration_s = {})",
-                run.metric_start_s, run.duration_s
-            ));
-        }
+        validation::check(
+            "run.metric_start_s",
+            run.metric_start_s,
+            (0.0..run.duration_s).contains(&run.metric_start_s),
+            &format!("must be in [0, run.duration_s = {})", run.duration_s),
+        )?;
         if run.trace_every == 0 {
-            return Err("run.trace_every = 0: must be >= 1".to_string());
+            return Err(ValidationError::new("run.trace_every", 0, "must be >= 1").into());
         }
         let [quiet_start, quiet_end] = run.quiet_window_s;
         if !(quiet_start.is_finite() && quiet_end.is_finite() && quiet_start < quiet_end) {
-            return Err(format!(
-                "run.quiet_window_s = [{quiet_start}, {quiet_end}]: start must be below end"
-            ));
+            return Err(ValidationError::new(
+                "run.quiet_window_s",
+                format!("[{quiet_start}, {quiet_end}]"),
+                "start must be below end",
+            )
+            .into());
         }
-        for (axis, value) in self
-            .initial
-            .eta
-            .iter()
-            .chain(self.initial.nu.iter())
-            .enumerate()
-        {
-            if !value.is_finite() {
-                let (key, index) = if axis < 3 {
-                    ("eta", axis)
-                } else {
-                    ("nu", axis - 3)
-                };
-                return Err(format!("initial.{key}[{index}] = {value}: must be finite"));
-            }
+        for (index, value) in self.initial.eta.iter().enumerate() {
+            validation::finite(&format!("initial.eta[{index}]"), *value)?;
+        }
+        for (index, value) in self.initial.nu.iter().enumerate() {
+            validation::finite(&format!("initial.nu[{index}]"), *value)?;
         }
         self.environment.validate()?;
         self.controller.validate()?;
         self.guidance.validate("guidance")?;
         if self.mission.items.is_empty() {
-            return Err("mission.items = []: a scenario needs at least one item".to_string());
+            return Err(ValidationError::new(
+                "mission.items",
+                "[]",
+                "a scenario needs at least one item",
+            )
+            .into());
         }
         for (index, item) in self.mission.items.iter().enumerate() {
             item.validate(&format!("mission.items[{index}]"))?;

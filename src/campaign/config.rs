@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 use super::CampaignError;
 use crate::config::{apply_override, deserialize_table, LoadedScenario, Scenario};
 use auvpilot_core::control::ControllerKind;
+use auvpilot_core::validation::{self, ValidationError};
 use auvpilot_sim::VehicleSpec;
 
 /// `CAMPAIGN.toml` as written.
@@ -309,69 +310,54 @@ impl CampaignFile {
             ("noise.velocity_m_s", p.velocity_m_s),
             ("noise.yaw_rate_rad_s", p.yaw_rate_rad_s),
         ] {
-            if !(value.is_finite() && value >= 0.0) {
-                return Err(format!("{key} = {value}: must be >= 0"));
-            }
+            validation::non_negative(key, value)?;
         }
         let v = &self.variations;
         if let Some(names) = &v.controller {
             non_empty("controller", names)?;
             for (index, name) in names.iter().enumerate() {
                 if ControllerKind::from_name(name).is_none() {
-                    return Err(format!(
-                        "variations.controller[{index}] = \"{name}\": unknown controller (known: {})",
-                        ControllerKind::names()
-                    ));
+                    return Err(ValidationError::new(
+                        format!("variations.controller[{index}]"),
+                        format!("\"{name}\""),
+                        format!("unknown controller (known: {})", ControllerKind::names()),
+                    )
+                    .into());
                 }
             }
             no_duplicates("controller", names.iter().map(|name| name.to_string()))?;
         }
-        let rule_positive = |value: f64| value.is_finite() && value > 0.0;
-        let rule_non_negative = |value: f64| value.is_finite() && value >= 0.0;
-        let rule_finite = |value: f64| value.is_finite();
-        let rule_loss = |value: f64| (0.0..1.0).contains(&value);
         let numeric: [NumericCheck; 6] = [
             (
                 "nominal_inertia_factor",
                 &v.nominal_inertia_factor,
-                &rule_positive,
-                "> 0",
+                validation::positive,
             ),
             (
                 "current_speed_m_s",
                 &v.current_speed_m_s,
-                &rule_non_negative,
-                ">= 0",
+                validation::non_negative,
             ),
             (
                 "current_direction_deg",
                 &v.current_direction_deg,
-                &rule_finite,
-                "finite",
+                validation::finite,
             ),
             (
                 "disturbance_amplitude",
                 &v.disturbance_amplitude,
-                &rule_non_negative,
-                ">= 0",
+                validation::non_negative,
             ),
-            ("noise_level", &v.noise_level, &rule_non_negative, ">= 0"),
-            (
-                "sample_loss_rate",
-                &v.sample_loss_rate,
-                &rule_loss,
-                "in [0, 1)",
-            ),
+            ("noise_level", &v.noise_level, validation::non_negative),
+            ("sample_loss_rate", &v.sample_loss_rate, |key, value| {
+                validation::check(key, value, (0.0..1.0).contains(&value), "must be in [0, 1)")
+            }),
         ];
-        for (key, values, rule, text) in numeric {
+        for (key, values, check) in numeric {
             let Some(values) = values else { continue };
             non_empty(key, values)?;
             for (index, value) in values.iter().enumerate() {
-                if !rule(*value) {
-                    return Err(format!(
-                        "variations.{key}[{index}] = {value}: must be {text}"
-                    ));
-                }
+                check(&format!("variations.{key}[{index}]"), *value)?;
             }
             no_duplicates(key, values.iter().map(|value| value.to_string()))?;
         }
@@ -383,12 +369,11 @@ impl CampaignFile {
     }
 }
 
-/// A numeric variation's key, its list, the rule each value must pass, and the rule in words.
+/// A numeric variation's key, its list, and the check each value must pass.
 type NumericCheck<'a> = (
     &'static str,
     &'a Option<Vec<f64>>,
-    &'a dyn Fn(f64) -> bool,
-    &'static str,
+    fn(&str, f64) -> Result<f64, ValidationError>,
 );
 
 fn non_empty<T>(key: &str, values: &[T]) -> Result<(), String> {

@@ -13,6 +13,7 @@ use auvpilot::ardusub::standin::{run_standin, StandInConfig, StandInCore};
 use auvpilot::ardusub::SubMode;
 use auvpilot::config::Scenario;
 use auvpilot::endpoint::{run_endpoint, EndpointConfig, Pacing, SimCore};
+use auvpilot_core::validation;
 use auvpilot_sim::{EnvironmentConfig, PlantState, Simulator, VehicleSpec};
 use tracing::Instrument;
 
@@ -148,20 +149,13 @@ fn plant_setup(path: &Path) -> anyhow::Result<PlantSetup> {
 pub fn run(args: SimArgs) -> anyhow::Result<()> {
     let setup = plant_setup(&args.vehicle)?;
     let dt_s = args.dt.unwrap_or(setup.dt_s);
-    if !(dt_s.is_finite() && dt_s > 0.0) {
-        anyhow::bail!("--dt {dt_s}: must be > 0");
-    }
-    if !(args.speedup.is_finite() && args.speedup > 0.0) {
-        anyhow::bail!("--speedup {}: must be > 0", args.speedup);
-    }
-    if !(args.peer_timeout.is_finite() && args.peer_timeout >= 0.0) {
-        anyhow::bail!("--peer-timeout {}: must be >= 0", args.peer_timeout);
-    }
+    validation::positive("--dt", dt_s)?;
+    validation::positive("--speedup", args.speedup)?;
+    validation::non_negative("--peer-timeout", args.peer_timeout)?;
     let max_steps = match args.duration {
-        Some(duration) if duration.is_finite() && duration > 0.0 => {
-            Some((duration / dt_s).round() as u64)
+        Some(duration) => {
+            Some((validation::positive("--duration", duration)? / dt_s).round() as u64)
         }
-        Some(duration) => anyhow::bail!("--duration {duration}: must be > 0"),
         None => None,
     };
     let seed = setup.environment.seed;
@@ -323,9 +317,7 @@ fn run_ardusub(
                 .with_context(|| format!("--refuse-mode {name}: not an ArduSub mode"))?,
         );
     }
-    if !(options.pilot_timeout.is_finite() && options.pilot_timeout > 0.0) {
-        anyhow::bail!("--pilot-timeout {}: must be > 0", options.pilot_timeout);
-    }
+    validation::positive("--pilot-timeout", options.pilot_timeout)?;
     let mode = SubMode::from_name(&options.mode)
         .with_context(|| format!("--mode {}: not an ArduSub mode", options.mode))?;
     let config = StandInConfig {

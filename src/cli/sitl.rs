@@ -14,6 +14,7 @@ use auvpilot::sitl::report::write_trace;
 use auvpilot::sitl::udp::{run_udp_with_links, UdpPacing};
 use auvpilot::sitl::{figures, run_inprocess, RunOptions, RunOutcome};
 use auvpilot_core::control::ControllerKind;
+use auvpilot_core::validation;
 
 #[derive(Debug, Args)]
 pub struct SitlArgs {
@@ -72,9 +73,7 @@ fn pacing(args: &SitlArgs) -> anyhow::Result<Option<UdpPacing>> {
             anyhow::bail!("--realtime runs over UDP: drop --transport inproc")
         }
         (_, true) => {
-            if !(args.speedup.is_finite() && args.speedup > 0.0) {
-                anyhow::bail!("--speedup {}: must be > 0", args.speedup);
-            }
+            validation::positive("--speedup", args.speedup)?;
             Ok(Some(UdpPacing::Realtime {
                 speedup: args.speedup,
             }))
