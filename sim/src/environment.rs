@@ -219,7 +219,8 @@ impl Environment {
 
     /// As `disturbance_at_stages`, with a grid kept by the caller from step to step: the phase
     /// moves by `omega dt` (1.3e-4 rad in the paper) per step, so a `sin_cos` is needed only
-    /// every few steps instead of every step (it was most of a plant step inside the window).
+    /// every few steps instead of every step (one per step would be most of a plant step's
+    /// time inside the disturbance window).
     #[inline]
     pub fn disturbance_at_stages_with(
         &self,
