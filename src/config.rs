@@ -38,38 +38,52 @@ pub enum ConfigError {
     Vehicle(#[from] VehicleError),
 }
 
-/// A SITL scenario (`missions/*.toml`).
+/// A SITL scenario (`missions/*.toml`), in the two parts the two ends of the vehicle link read:
+/// what the autopilot flies with ([`AutopilotScenario`]: `serve` needs nothing else) and what
+/// only the simulated plant knows ([`PlantScenario`]: the truth the autopilot never sees), with
+/// the run's own settings (duration, metrics, trace). The file keeps its flat tables
+/// ([`ScenarioFile`]); each key lands in exactly one part.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(from = "ScenarioFile", into = "ScenarioFile")]
 pub struct Scenario {
     pub name: String,
+    pub run: RunConfig,
+    pub autopilot: AutopilotScenario,
+    pub plant: PlantScenario,
+}
+
+/// What the autopilot needs: the vehicle description, the controller, the guidance and mission,
+/// the control rate and the navigation filter's model.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AutopilotScenario {
     /// Vehicle description, relative to the scenario file.
     pub vehicle: PathBuf,
-    #[serde(default)]
-    pub run: RunConfig,
-    #[serde(default)]
-    pub initial: InitialConfig,
-    #[serde(default)]
-    pub environment: EnvironmentConfig,
-    /// What the plant tells the autopilot, and when (the one place for measurement noise and
-    /// sample loss).
-    #[serde(default)]
-    pub sensors: SensorsConfig,
+    /// The autopilot's control rate (`run.control_rate_hz`; absent: one control step per plant
+    /// step, `1 / run.dt_s`). The control period must be a whole number of plant steps.
+    pub control_rate_hz: Option<f64>,
     /// The autopilot's navigation filter (its own model of the loop).
-    #[serde(default)]
     pub navigation: NavConfig,
-    #[serde(default)]
     pub controller: ControllerConfig,
-    #[serde(default)]
     pub guidance: GuidanceConfig,
     pub mission: MissionConfig,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct RunConfig {
-    /// Control and integration step (a whole number of microseconds: state time travels in us).
+/// What only the plant knows: its initial state, the environment (current, disturbance), the
+/// sensors' truth (what it tells the autopilot, and when) and its integration step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlantScenario {
+    /// Integration step (`run.dt_s`; a whole number of microseconds: state time travels in us).
     pub dt_s: f64,
+    pub initial: InitialConfig,
+    pub environment: EnvironmentConfig,
+    /// What the plant tells the autopilot, and when (the one place for measurement noise and
+    /// sample loss).
+    pub sensors: SensorsConfig,
+}
+
+/// The run's own settings (`[run]` but for `dt_s` and `control_rate_hz`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunConfig {
     pub duration_s: f64,
     /// Metrics count errors from this time on (Table 1: 30 s).
     pub metric_start_s: f64,
@@ -77,9 +91,6 @@ pub struct RunConfig {
     pub trace_every: u32,
     /// Window for the mean wrench and gains (quiet, before the disturbance).
     pub quiet_window_s: [f64; 2],
-    /// The autopilot's control rate (absent: one control step per plant step, `1 / dt_s`).
-    /// The control period must be a whole number of plant steps.
-    pub control_rate_hz: Option<f64>,
     /// Radial and heading errors on a circle count from this time on (absent: from
     /// `metric_start_s`).
     pub capture_s: Option<f64>,
@@ -90,7 +101,58 @@ pub struct RunConfig {
 
 impl Default for RunConfig {
     fn default() -> Self {
+        let file = RunFile::default();
         RunConfig {
+            duration_s: file.duration_s,
+            metric_start_s: file.metric_start_s,
+            trace_every: file.trace_every,
+            quiet_window_s: file.quiet_window_s,
+            capture_s: file.capture_s,
+            compare_with_paper: file.compare_with_paper,
+        }
+    }
+}
+
+/// A scenario file as written: flat tables, every key documented where it lands.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScenarioFile {
+    pub name: String,
+    pub vehicle: PathBuf,
+    #[serde(default)]
+    pub run: RunFile,
+    #[serde(default)]
+    pub initial: InitialConfig,
+    #[serde(default)]
+    pub environment: EnvironmentConfig,
+    #[serde(default)]
+    pub sensors: SensorsConfig,
+    #[serde(default)]
+    pub navigation: NavConfig,
+    #[serde(default)]
+    pub controller: ControllerConfig,
+    #[serde(default)]
+    pub guidance: GuidanceConfig,
+    pub mission: MissionConfig,
+}
+
+/// `[run]` as written: the run's settings, the plant's step and the autopilot's rate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunFile {
+    pub dt_s: f64,
+    pub duration_s: f64,
+    pub metric_start_s: f64,
+    pub trace_every: u32,
+    pub quiet_window_s: [f64; 2],
+    pub control_rate_hz: Option<f64>,
+    pub capture_s: Option<f64>,
+    pub compare_with_paper: bool,
+}
+
+impl Default for RunFile {
+    fn default() -> Self {
+        RunFile {
             dt_s: 0.001,
             duration_s: 600.0,
             metric_start_s: 30.0,
@@ -99,6 +161,69 @@ impl Default for RunConfig {
             control_rate_hz: None,
             capture_s: None,
             compare_with_paper: false,
+        }
+    }
+}
+
+impl From<ScenarioFile> for Scenario {
+    fn from(file: ScenarioFile) -> Self {
+        let run = file.run;
+        Scenario {
+            name: file.name,
+            run: RunConfig {
+                duration_s: run.duration_s,
+                metric_start_s: run.metric_start_s,
+                trace_every: run.trace_every,
+                quiet_window_s: run.quiet_window_s,
+                capture_s: run.capture_s,
+                compare_with_paper: run.compare_with_paper,
+            },
+            autopilot: AutopilotScenario {
+                vehicle: file.vehicle,
+                control_rate_hz: run.control_rate_hz,
+                navigation: file.navigation,
+                controller: file.controller,
+                guidance: file.guidance,
+                mission: file.mission,
+            },
+            plant: PlantScenario {
+                dt_s: run.dt_s,
+                initial: file.initial,
+                environment: file.environment,
+                sensors: file.sensors,
+            },
+        }
+    }
+}
+
+impl From<Scenario> for ScenarioFile {
+    fn from(scenario: Scenario) -> Self {
+        let Scenario {
+            name,
+            run,
+            autopilot,
+            plant,
+        } = scenario;
+        ScenarioFile {
+            name,
+            vehicle: autopilot.vehicle,
+            run: RunFile {
+                dt_s: plant.dt_s,
+                duration_s: run.duration_s,
+                metric_start_s: run.metric_start_s,
+                trace_every: run.trace_every,
+                quiet_window_s: run.quiet_window_s,
+                control_rate_hz: autopilot.control_rate_hz,
+                capture_s: run.capture_s,
+                compare_with_paper: run.compare_with_paper,
+            },
+            initial: plant.initial,
+            environment: plant.environment,
+            sensors: plant.sensors,
+            navigation: autopilot.navigation,
+            controller: autopilot.controller,
+            guidance: autopilot.guidance,
+            mission: autopilot.mission,
         }
     }
 }
@@ -131,25 +256,26 @@ impl LoadedScenario {
     /// trajectory (from the initial pose when `guidance.transit`). The SITL runner and the
     /// service both build it here, so a UDP run flies the very same pilot; no simulator needed.
     pub fn pilot(&self) -> Result<Pilot, VehicleError> {
-        let scenario = &self.scenario;
+        let autopilot = &self.scenario.autopilot;
         let allocation = Allocation::from_spec(&self.vehicle.actuator)
             .map_err(|error| VehicleError::Invalid(format!("vehicle.actuator: {error}")))?;
-        let transit_from = scenario
+        // The transit leg starts where the scenario says the vehicle starts.
+        let transit_from = autopilot
             .guidance
             .transit
-            .then_some(Vector3::from(scenario.initial.eta));
+            .then_some(Vector3::from(self.scenario.plant.initial.eta));
         let trajectory = Trajectory::build(
-            &scenario.mission.items,
-            &scenario.guidance,
+            &autopilot.mission.items,
+            &autopilot.guidance,
             0.0,
             transit_from,
         );
         Ok(Pilot::new(
-            &scenario.controller,
+            &autopilot.controller,
             allocation,
             self.vehicle.inertia_diag(),
             trajectory,
-            scenario.guidance.join_time_s,
+            autopilot.guidance.join_time_s,
         ))
     }
 }
@@ -210,14 +336,14 @@ impl Scenario {
     /// The vehicle description the scenario names, relative to the scenario file at `path`.
     pub fn load_vehicle(&self, path: &Path) -> Result<VehicleSpec, ConfigError> {
         let base = path.parent().unwrap_or_else(|| Path::new("."));
-        Ok(VehicleSpec::from_file(&base.join(&self.vehicle))?)
+        Ok(VehicleSpec::from_file(&base.join(&self.autopilot.vehicle))?)
     }
 
     /// `[environment.noise]` is the old spelling of `[sensors.state]`: the two land in one
     /// place (both given: refused). The simulator reads the environment's copy.
     fn merge_noise(&mut self) -> Result<(), String> {
-        let old = self.environment.noise.clone();
-        let new = self.sensors.state.clone();
+        let old = self.plant.environment.noise.clone();
+        let new = self.plant.sensors.state.clone();
         let default = NoiseConfig::default();
         if old != default && new != default && old != new {
             return Err(
@@ -226,37 +352,54 @@ impl Scenario {
             );
         }
         let merged = if new != default { new } else { old };
-        self.environment.noise = merged.clone();
-        self.sensors.state = merged;
+        self.plant.environment.noise = merged.clone();
+        self.plant.sensors.state = merged;
         Ok(())
+    }
+
+    /// A scenario of `mission` on the vehicle at `vehicle` with every other value its default
+    /// (what `serve` flies when its configuration names no scenario file).
+    pub fn for_autopilot(name: String, vehicle: PathBuf, mission: MissionConfig) -> Scenario {
+        Scenario::from(ScenarioFile {
+            name,
+            vehicle,
+            run: RunFile::default(),
+            initial: InitialConfig::default(),
+            environment: EnvironmentConfig::default(),
+            sensors: SensorsConfig::default(),
+            navigation: NavConfig::default(),
+            controller: ControllerConfig::default(),
+            guidance: GuidanceConfig::default(),
+            mission,
+        })
     }
 
     /// The control period as a whole number of plant steps.
     pub fn steps_per_control(&self) -> u64 {
-        match self.run.control_rate_hz {
+        match self.autopilot.control_rate_hz {
             None => 1,
-            Some(rate) => ((1.0 / rate) / self.run.dt_s).round().max(1.0) as u64,
+            Some(rate) => ((1.0 / rate) / self.plant.dt_s).round().max(1.0) as u64,
         }
     }
 
     /// Whether the run is the paper's ideal loop (one exact state per plant step).
     pub fn is_ideal_loop(&self) -> bool {
-        self.sensors.is_ideal() && self.steps_per_control() == 1
+        self.plant.sensors.is_ideal() && self.steps_per_control() == 1
     }
 
     pub fn validate(&self) -> Result<(), String> {
         let run = &self.run;
-        validation::positive("run.dt_s", run.dt_s)?;
-        if let Some(rate) = run.control_rate_hz {
-            let steps = (1.0 / rate) / run.dt_s;
+        let dt_s = self.plant.dt_s;
+        validation::positive("run.dt_s", dt_s)?;
+        if let Some(rate) = self.autopilot.control_rate_hz {
+            let steps = (1.0 / rate) / dt_s;
             validation::check(
                 "run.control_rate_hz",
                 rate,
                 rate > 0.0 && steps >= 1.0 - 1e-9 && (steps - steps.round()).abs() <= 1e-6,
                 &format!(
                     "the control period must be a whole number (>= 1) of plant steps of \
-                     run.dt_s = {}",
-                    run.dt_s
+                     run.dt_s = {dt_s}"
                 ),
             )?;
         }
@@ -268,13 +411,13 @@ impl Scenario {
                 &format!("must be in [0, run.duration_s = {})", run.duration_s),
             )?;
         }
-        self.sensors.validate()?;
-        self.navigation.validate("navigation")?;
-        let whole_us = (run.dt_s * 1e6).round();
+        self.plant.sensors.validate()?;
+        self.autopilot.navigation.validate("navigation")?;
+        let whole_us = (dt_s * 1e6).round();
         validation::check(
             "run.dt_s",
-            run.dt_s,
-            whole_us >= 1.0 && (run.dt_s * 1e6 - whole_us).abs() <= 1e-6,
+            dt_s,
+            whole_us >= 1.0 && (dt_s * 1e6 - whole_us).abs() <= 1e-6,
             "must be a whole number of microseconds (state time travels in us)",
         )?;
         validation::positive("run.duration_s", run.duration_s)?;
@@ -296,16 +439,16 @@ impl Scenario {
             )
             .into());
         }
-        for (index, value) in self.initial.eta.iter().enumerate() {
+        for (index, value) in self.plant.initial.eta.iter().enumerate() {
             validation::finite(&format!("initial.eta[{index}]"), *value)?;
         }
-        for (index, value) in self.initial.nu.iter().enumerate() {
+        for (index, value) in self.plant.initial.nu.iter().enumerate() {
             validation::finite(&format!("initial.nu[{index}]"), *value)?;
         }
-        self.environment.validate()?;
-        self.controller.validate()?;
-        self.guidance.validate("guidance")?;
-        if self.mission.items.is_empty() {
+        self.plant.environment.validate()?;
+        self.autopilot.controller.validate()?;
+        self.autopilot.guidance.validate("guidance")?;
+        if self.autopilot.mission.items.is_empty() {
             return Err(ValidationError::new(
                 "mission.items",
                 "[]",
@@ -313,7 +456,7 @@ impl Scenario {
             )
             .into());
         }
-        for (index, item) in self.mission.items.iter().enumerate() {
+        for (index, item) in self.autopilot.mission.items.iter().enumerate() {
             item.validate(&format!("mission.items[{index}]"))?;
         }
         Ok(())

@@ -454,7 +454,7 @@ pub fn vehicle_link(data: &[u8]) {
     let stranger = SocketAddr::from(([127, 0, 0, 1], 4561));
     let mut side = VehicleSide::new(
         setup.pilot,
-        loaded.scenario.controller.clone(),
+        loaded.scenario.autopilot.controller.clone(),
         &LinkSettings::for_plant(plant),
         true,
         Mode::Mission,

@@ -70,6 +70,7 @@ fn restart_while_flying_keeps_speed_and_track() {
     let guidance = Scenario::load(&common::root().join("missions/paper_circle.toml"), &[])
         .unwrap()
         .scenario
+        .autopilot
         .guidance;
     let joined = fly(|items, pose, t, velocity| {
         Trajectory::build_from_motion(items, &guidance, t, pose, velocity)

@@ -110,15 +110,15 @@ impl RunCase {
     /// quantity lands in the one field the scenario file would give it. The noise standard
     /// deviations are `noise_level` times `noise`'s, when the campaign varies the level.
     pub fn apply(&self, scenario: &mut Scenario, noise: &NoiseProfile) {
-        let controller = &mut scenario.controller;
+        let controller = &mut scenario.autopilot.controller;
         controller.kind = self.controller;
         controller.nominal_inertia_factor = self.nominal_inertia_factor;
-        let environment = &mut scenario.environment;
+        let environment = &mut scenario.plant.environment;
         environment.current.speed_m_s = self.current_speed_m_s;
         environment.current.direction_deg = self.current_direction_deg;
         environment.disturbance.amplitude = self.disturbance_amplitude;
         environment.seed = self.seed;
-        let state = &mut scenario.sensors.state;
+        let state = &mut scenario.plant.sensors.state;
         state.sample_loss_rate = self.sample_loss_rate;
         if let Some(level) = self.noise_level {
             state.position_m = level * noise.position_m;
@@ -227,7 +227,7 @@ impl CampaignPlan {
             source: scenario_path.clone(),
         };
         if file.variations.nominal_inertia_factor.is_some()
-            && base.scenario.controller.nominal_inertia.is_some()
+            && base.scenario.autopilot.controller.nominal_inertia.is_some()
         {
             return Err(invalid(format!(
                 "variations.nominal_inertia_factor: the scenario {} sets controller.nominal_inertia, which takes precedence over the factor; remove it to vary the factor",
@@ -408,29 +408,35 @@ fn expand(file: &CampaignFile, base: &LoadedScenario) -> Result<Vec<RunSpec>, St
             .iter()
             .filter_map(|name| ControllerKind::from_name(name))
             .collect(),
-        None => vec![s.controller.kind],
+        None => vec![s.autopilot.controller.kind],
     };
     let pick =
         |list: &Option<Vec<f64>>, base_value: f64| list.clone().unwrap_or_else(|| vec![base_value]);
     let inertia = pick(
         &v.nominal_inertia_factor,
-        s.controller.nominal_inertia_factor,
+        s.autopilot.controller.nominal_inertia_factor,
     );
-    let speeds = pick(&v.current_speed_m_s, s.environment.current.speed_m_s);
+    let speeds = pick(&v.current_speed_m_s, s.plant.environment.current.speed_m_s);
     let directions = pick(
         &v.current_direction_deg,
-        s.environment.current.direction_deg,
+        s.plant.environment.current.direction_deg,
     );
     let amplitudes: Vec<[f64; 3]> = match &v.disturbance_amplitude {
         Some(list) => list.iter().map(|a| [*a; 3]).collect(),
-        None => vec![s.environment.disturbance.amplitude],
+        None => vec![s.plant.environment.disturbance.amplitude],
     };
     let noise_levels: Vec<Option<f64>> = match &v.noise_level {
         Some(list) => list.iter().copied().map(Some).collect(),
         None => vec![None],
     };
-    let losses = pick(&v.sample_loss_rate, s.environment.noise.sample_loss_rate);
-    let seeds = v.seed.clone().unwrap_or_else(|| vec![s.environment.seed]);
+    let losses = pick(
+        &v.sample_loss_rate,
+        s.plant.environment.noise.sample_loss_rate,
+    );
+    let seeds = v
+        .seed
+        .clone()
+        .unwrap_or_else(|| vec![s.plant.environment.seed]);
 
     let total = [
         controllers.len(),
@@ -589,8 +595,8 @@ mod tests {
         assert_eq!(plan.runs[2].case.noise_level, Some(2.0));
         assert_eq!(plan.runs[4].case.controller, ControllerKind::CiDlasmc);
         let loaded = plan.load_run(&plan.runs[7]).unwrap();
-        assert_eq!(loaded.scenario.environment.seed, 2);
-        assert_eq!(loaded.scenario.environment.noise.position_m, 0.02);
+        assert_eq!(loaded.scenario.plant.environment.seed, 2);
+        assert_eq!(loaded.scenario.plant.environment.noise.position_m, 0.02);
         assert_eq!(loaded.scenario.run.duration_s, 1.0);
         // Not varied: the base scenario's own values.
         assert_eq!(plan.runs[0].case.disturbance_amplitude, [150.0; 3]);

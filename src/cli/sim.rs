@@ -136,13 +136,13 @@ fn plant_setup(path: &Path) -> anyhow::Result<PlantSetup> {
         scenario: Some(loaded.clone()),
         name: scenario.name.clone(),
         vehicle: loaded.vehicle,
-        environment: scenario.environment.clone(),
+        environment: scenario.plant.environment.clone(),
         initial: PlantState {
-            eta_ned: Vector3::from(scenario.initial.eta),
-            nu_body: Vector3::from(scenario.initial.nu),
+            eta_ned: Vector3::from(scenario.plant.initial.eta),
+            nu_body: Vector3::from(scenario.plant.initial.nu),
         },
-        dt_s: scenario.run.dt_s,
-        sensors: scenario.sensors.clone(),
+        dt_s: scenario.plant.dt_s,
+        sensors: scenario.plant.sensors.clone(),
     })
 }
 
@@ -187,10 +187,12 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         .scenario
         .as_ref()
         .map(|loaded| &loaded.scenario)
-        .filter(|scenario| !scenario.sensors.is_ideal())
+        .filter(|scenario| !scenario.plant.sensors.is_ideal())
     {
-        let streams =
-            auvpilot_sim::sensors::SensorStreams::new(&scenario.sensors, scenario.environment.seed);
+        let streams = auvpilot_sim::sensors::SensorStreams::new(
+            &scenario.plant.sensors,
+            scenario.plant.environment.seed,
+        );
         core = core.with_streams(streams)?;
     }
     let mut truth = setup.scenario.as_ref().map(TruthFigures::new);
@@ -260,18 +262,18 @@ struct TruthFigures {
 impl TruthFigures {
     fn new(loaded: &auvpilot::config::LoadedScenario) -> Self {
         let scenario = &loaded.scenario;
-        let initial = Vector3::from(scenario.initial.eta);
+        let initial = Vector3::from(scenario.plant.initial.eta);
         let trajectory = auvpilot_core::guidance::Trajectory::build(
-            &scenario.mission.items,
-            &scenario.guidance,
+            &scenario.autopilot.mission.items,
+            &scenario.autopilot.guidance,
             0.0,
-            scenario.guidance.transit.then_some(initial),
+            scenario.autopilot.guidance.transit.then_some(initial),
         );
         TruthFigures {
             recorder: auvpilot::sitl::realistic::LoopRecorder::new(loaded, 0),
             trajectory,
             // Every 20 ms of plant time.
-            every: ((0.02 / scenario.run.dt_s).round() as u64).max(1),
+            every: ((0.02 / scenario.plant.dt_s).round() as u64).max(1),
         }
     }
 

@@ -113,7 +113,7 @@ fn run_with_progress(
         bar.set_message(format!(
             "{} / {}",
             loaded.scenario.name,
-            loaded.scenario.controller.kind.name()
+            loaded.scenario.autopilot.controller.kind.name()
         ));
         Some(bar)
     } else {

@@ -253,7 +253,9 @@ impl ServiceConfig {
             gcs.resolve_paths(base);
         }
         let scenario = config.scenario_for(base, &shown)?;
-        if config.start.mode == Mode::Mission && scenario.scenario.mission.items.is_empty() {
+        if config.start.mode == Mode::Mission
+            && scenario.scenario.autopilot.mission.items.is_empty()
+        {
             return Err(invalid(
                 "start.mode = \"mission\": no mission to fly".to_string(),
             ));
@@ -306,18 +308,7 @@ impl ServiceConfig {
                     .map(|stem| stem.to_string_lossy().into_owned())
                     .unwrap_or_else(|| "serve".to_string());
                 LoadedScenario {
-                    scenario: Scenario {
-                        name,
-                        vehicle: vehicle_path,
-                        run: Default::default(),
-                        initial: Default::default(),
-                        environment: Default::default(),
-                        sensors: Default::default(),
-                        navigation: Default::default(),
-                        controller: Default::default(),
-                        guidance: Default::default(),
-                        mission,
-                    },
+                    scenario: Scenario::for_autopilot(name, vehicle_path, mission),
                     vehicle,
                     source: PathBuf::from(shown),
                 }
@@ -326,20 +317,20 @@ impl ServiceConfig {
         if let Some(vehicle_path) = &self.vehicle {
             let vehicle_path = base.join(vehicle_path);
             loaded.vehicle = VehicleSpec::from_file(&vehicle_path)?;
-            loaded.scenario.vehicle = vehicle_path;
+            loaded.scenario.autopilot.vehicle = vehicle_path;
         }
         if let Some(navigation) = &self.navigation {
             navigation.validate("navigation").map_err(invalid)?;
-            loaded.scenario.navigation = *navigation;
+            loaded.scenario.autopilot.navigation = *navigation;
         }
         if let Some(controller) = &self.controller {
-            loaded.scenario.controller = controller.clone();
+            loaded.scenario.autopilot.controller = controller.clone();
         }
         if let Some(guidance) = &self.guidance {
-            loaded.scenario.guidance = guidance.clone();
+            loaded.scenario.autopilot.guidance = guidance.clone();
         }
         if let Some(mission) = &self.mission {
-            loaded.scenario.mission = mission.clone();
+            loaded.scenario.autopilot.mission = mission.clone();
         }
         loaded.scenario.validate().map_err(invalid)?;
         Ok(loaded)
@@ -428,7 +419,10 @@ mod tests {
              [vehicle_link]\nplant = \"localhost:15000\"\nstate_timeout_s = 2.0\n",
         )
         .unwrap();
-        assert_eq!(loaded.scenario.scenario.controller.kind.name(), "pid");
+        assert_eq!(
+            loaded.scenario.scenario.autopilot.controller.kind.name(),
+            "pid"
+        );
         assert_eq!(loaded.link.plant.port(), 15000);
         assert_eq!(loaded.link.state_timeout, Duration::from_secs(2));
     }
@@ -448,7 +442,7 @@ mod tests {
         .unwrap();
         assert_eq!(loaded.scenario.scenario.name, "test");
         assert_eq!(loaded.scenario.vehicle.name, "paper_auv");
-        assert_eq!(loaded.scenario.scenario.mission.items.len(), 1);
+        assert_eq!(loaded.scenario.scenario.autopilot.mission.items.len(), 1);
     }
 
     #[test]

@@ -284,8 +284,8 @@ impl GcsEdge {
         };
         Self::bind(
             config,
-            &scenario.controller,
-            &scenario.guidance,
+            &scenario.autopilot.controller,
+            &scenario.autopilot.guidance,
             failsafe,
             now,
         )

@@ -85,7 +85,7 @@ pub fn vehicle_side_for(
     let nav = auvpilot_core::nav::nav_loop::NavLoop::new(navigator, loaded.link.control_rate_hz);
     let mut side = VehicleSide::new(
         pilot,
-        loaded.scenario.scenario.controller.clone(),
+        loaded.scenario.scenario.autopilot.controller.clone(),
         &loaded.link,
         loaded.config.start.armed,
         loaded.config.start.mode,
@@ -537,7 +537,7 @@ pub fn serve_with_gcs(
         };
         tracing::info!(
             scenario = %loaded.scenario.scenario.name,
-            controller = loaded.scenario.scenario.controller.kind.name(),
+            controller = loaded.scenario.scenario.autopilot.controller.kind.name(),
             armed = loaded.config.start.armed,
             mode = loaded.config.start.mode.name(),
             "serving"

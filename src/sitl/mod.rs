@@ -50,17 +50,17 @@ impl RunSetup {
     pub fn new(loaded: &LoadedScenario) -> Result<Self, SitlError> {
         let scenario = &loaded.scenario;
         let initial = PlantState {
-            eta_ned: Vector3::from(scenario.initial.eta),
-            nu_body: Vector3::from(scenario.initial.nu),
+            eta_ned: Vector3::from(scenario.plant.initial.eta),
+            nu_body: Vector3::from(scenario.plant.initial.nu),
         };
         let simulator = Simulator::new(
             &loaded.vehicle,
-            scenario.environment.clone(),
+            scenario.plant.environment.clone(),
             initial,
-            scenario.run.dt_s,
+            scenario.plant.dt_s,
         )?;
         let pilot = loaded.pilot()?;
-        let steps = (scenario.run.duration_s / scenario.run.dt_s).round() as u64;
+        let steps = (scenario.run.duration_s / scenario.plant.dt_s).round() as u64;
         Ok(RunSetup {
             simulator,
             pilot,
@@ -82,10 +82,14 @@ impl RunRecorder {
         let run = &loaded.scenario.run;
         let trace_every = u64::from(run.trace_every);
         RunRecorder {
-            metrics: MetricsAccumulator::new(run.dt_s, run.metric_start_s, run.quiet_window_s),
+            metrics: MetricsAccumulator::new(
+                loaded.scenario.plant.dt_s,
+                run.metric_start_s,
+                run.quiet_window_s,
+            ),
             trace: Vec::with_capacity((steps / trace_every + 2) as usize),
             trace_every,
-            lambda: loaded.scenario.controller.lambda,
+            lambda: loaded.scenario.autopilot.controller.lambda,
         }
     }
 
@@ -221,10 +225,10 @@ pub fn run_inprocess(
     let scenario = &loaded.scenario;
     let header = ReportHeader {
         scenario: &scenario.name,
-        controller: scenario.controller.kind.name(),
+        controller: scenario.autopilot.controller.kind.name(),
         vehicle: &loaded.vehicle.name,
         transport: "inproc",
-        dt_s: scenario.run.dt_s,
+        dt_s: scenario.plant.dt_s,
         duration_s: scenario.run.duration_s,
         metric_start_s: scenario.run.metric_start_s,
         quiet_window_s: scenario.run.quiet_window_s,

@@ -130,12 +130,17 @@ pub struct LoopRecorder {
 impl LoopRecorder {
     pub fn new(loaded: &LoadedScenario, channels: usize) -> Self {
         let scenario = &loaded.scenario;
-        let circle = scenario.mission.items.iter().find_map(|item| match item {
-            MissionItem::Circle {
-                center_m, radius_m, ..
-            } => Some((*center_m, *radius_m)),
-            _ => None,
-        });
+        let circle = scenario
+            .autopilot
+            .mission
+            .items
+            .iter()
+            .find_map(|item| match item {
+                MissionItem::Circle {
+                    center_m, radius_m, ..
+                } => Some((*center_m, *radius_m)),
+                _ => None,
+            });
         LoopRecorder {
             circle,
             capture_s: scenario
@@ -235,7 +240,7 @@ impl LoopRecorder {
 /// The autopilot's navigator for a scenario: the vehicle's model, the allocation, and the
 /// scenario's `[navigation]`.
 pub fn navigator_for(loaded: &LoadedScenario, allocation: Allocation) -> Navigator {
-    let config = loaded.scenario.navigation;
+    let config = loaded.scenario.autopilot.navigation;
     Navigator::new(
         config,
         NavModel::from_spec(&loaded.vehicle),
@@ -306,13 +311,13 @@ pub fn run_realistic(
     let channels = simulator.allocation.channels;
     let mut loop_recorder = LoopRecorder::new(loaded, channels);
     let mut navigator = navigator_for(loaded, simulator.allocation.clone());
-    let mut streams = SensorStreams::new(&scenario.sensors, scenario.environment.seed);
-    let ideal_sensors = scenario.sensors.is_ideal();
+    let mut streams = SensorStreams::new(&scenario.plant.sensors, scenario.plant.environment.seed);
+    let ideal_sensors = scenario.plant.sensors.is_ideal();
     let steps_per_control = scenario.steps_per_control();
-    let control_rate_hz = 1.0 / (steps_per_control as f64 * scenario.run.dt_s);
+    let control_rate_hz = 1.0 / (steps_per_control as f64 * scenario.plant.dt_s);
     let progress_every = (steps / 100).max(1);
     let mut held: Option<StepOutput> = None;
-    let mut last_reference = Reference::hold(Vector3::from(scenario.initial.eta));
+    let mut last_reference = Reference::hold(Vector3::from(scenario.plant.initial.eta));
     let started = Instant::now();
     for index in 0..steps {
         let time_s = simulator.time_s();
@@ -377,10 +382,10 @@ pub fn run_realistic(
     }
     let header = ReportHeader {
         scenario: &scenario.name,
-        controller: scenario.controller.kind.name(),
+        controller: scenario.autopilot.controller.kind.name(),
         vehicle: &loaded.vehicle.name,
         transport: "inproc",
-        dt_s: scenario.run.dt_s,
+        dt_s: scenario.plant.dt_s,
         duration_s: scenario.run.duration_s,
         metric_start_s: scenario.run.metric_start_s,
         quiet_window_s: scenario.run.quiet_window_s,

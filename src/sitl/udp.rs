@@ -306,7 +306,7 @@ pub fn run_udp_with_links(
         };
         let mut side = VehicleSide::new(
             pilot,
-            loaded.scenario.controller.clone(),
+            loaded.scenario.autopilot.controller.clone(),
             &link,
             armed,
             mode,
@@ -402,13 +402,13 @@ pub fn run_udp_with_links(
     let scenario = &loaded.scenario;
     let header = ReportHeader {
         scenario: &scenario.name,
-        controller: scenario.controller.kind.name(),
+        controller: scenario.autopilot.controller.kind.name(),
         vehicle: &loaded.vehicle.name,
         transport: match pacing {
             UdpPacing::Lockstep => "udp",
             UdpPacing::Realtime { .. } => "udp-realtime",
         },
-        dt_s: scenario.run.dt_s,
+        dt_s: scenario.plant.dt_s,
         duration_s: scenario.run.duration_s,
         metric_start_s: scenario.run.metric_start_s,
         quiet_window_s: scenario.run.quiet_window_s,
