@@ -306,7 +306,7 @@ pub fn run_udp_with_links(
         };
         let mut side = VehicleSide::new(
             pilot,
-            loaded.scenario.controller.clone(),
+            loaded.scenario.autopilot.controller.clone(),
             &link,
             armed,
             mode,
