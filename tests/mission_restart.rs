@@ -7,8 +7,8 @@ use nalgebra::Vector3;
 
 use auvpilot::config::Scenario;
 use auvpilot::endpoint::state_sample;
-use auvpilot::guidance::{Direction, MissionItem, Trajectory};
 use auvpilot::sitl::RunSetup;
+use auvpilot_core::guidance::{Direction, MissionItem, Trajectory};
 
 struct Flight {
     speed_at_restart_m_s: f64,
@@ -70,6 +70,7 @@ fn restart_while_flying_keeps_speed_and_track() {
     let guidance = Scenario::load(&common::root().join("missions/paper_circle.toml"), &[])
         .unwrap()
         .scenario
+        .autopilot
         .guidance;
     let joined = fly(|items, pose, t, velocity| {
         Trajectory::build_from_motion(items, &guidance, t, pose, velocity)

@@ -10,14 +10,15 @@ use std::time::Instant;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-use super::report::{Report, ReportHeader};
+use super::report::{Report, ReportHeader, RunTransport};
 use super::{RunOptions, RunOutcome, RunRecorder, RunSetup, SitlError};
 use crate::config::LoadedScenario;
-use crate::guidance::{MissionItem, Reference};
-use crate::nav::{Health, NavCounters, NavModel, Navigator, ThrustModel};
-use crate::pilot::{Setpoint, StateSample, StepOutput, CONTROL_CHANNELS};
+use crate::output::table::{Align, TextTable};
 use auvpilot_core::allocation::Allocation;
+use auvpilot_core::guidance::{MissionItem, Reference};
 use auvpilot_core::maths::wrap_angle_rad;
+use auvpilot_core::nav::{Health, NavCounters, NavModel, Navigator, ThrustModel};
+use auvpilot_core::pilot::{Setpoint, StateSample, StepOutput, CONTROL_CHANNELS};
 use auvpilot_sim::sensors::SensorStreams;
 use auvpilot_sim::PlantState;
 
@@ -52,35 +53,66 @@ pub struct LoopFigures {
 
 impl LoopFigures {
     pub fn render(&self) -> String {
+        let mut out = format!(
+            "Loop at {:.0} Hz, after {} s (truth against the circle; the filter's estimate against the truth):\n",
+            self.control_rate_hz, self.capture_s
+        );
+        let mut table = TextTable::new(&[
+            ("error", Align::Left),
+            ("rms", Align::Right),
+            ("max", Align::Right),
+        ]);
+        let cells = |name: &str, rms: f64, max: Option<f64>| {
+            [
+                name.to_string(),
+                format!("{rms:.4}"),
+                max.map_or_else(String::new, |max| format!("{max:.4}")),
+            ]
+        };
+        table
+            .row(cells(
+                "radial (m)",
+                self.radial_error_rms_m,
+                Some(self.radial_error_max_m),
+            ))
+            .row(cells(
+                "heading (rad)",
+                self.heading_error_rms_rad,
+                Some(self.heading_error_max_rad),
+            ))
+            .row(cells(
+                "filter position (m)",
+                self.filter_position_error_rms_m,
+                Some(self.filter_position_error_max_m),
+            ))
+            .row(cells(
+                "filter velocity (m/s)",
+                self.filter_velocity_error_rms_m_s,
+                None,
+            ))
+            .row(cells(
+                "filter heading (rad)",
+                self.filter_heading_error_rms_rad,
+                Some(self.filter_heading_error_max_rad),
+            ));
+        out.push_str(&table.render("  "));
         let tv: Vec<String> = self
             .thruster_tv_per_s
             .iter()
             .map(|v| format!("{v:.3}"))
             .collect();
-        format!(
-            "Loop at {:.0} Hz, after {} s: radial error rms {:.4} m, max {:.4} m; heading error rms {:.4} rad, max {:.4} rad\n\
-             Thruster command TV [{}] /s; failsafe {} and dead-reckoning {} control steps\n\
-             Filter vs truth: position rms {:.4} m, max {:.4} m; velocity rms {:.4} m/s; heading rms {:.4} rad, max {:.4} rad\n\
+        out.push_str(&format!(
+            "Thruster command TV [{}] /s; failsafe {} and dead-reckoning {} control steps\n\
              Filter: {} fused, {} out of sequence, {} outliers, {} refused\n",
-            self.control_rate_hz,
-            self.capture_s,
-            self.radial_error_rms_m,
-            self.radial_error_max_m,
-            self.heading_error_rms_rad,
-            self.heading_error_max_rad,
             tv.join(", "),
             self.failsafe_steps,
             self.dead_reckoning_steps,
-            self.filter_position_error_rms_m,
-            self.filter_position_error_max_m,
-            self.filter_velocity_error_rms_m_s,
-            self.filter_heading_error_rms_rad,
-            self.filter_heading_error_max_rad,
             self.messages_fused,
             self.out_of_sequence,
             self.outliers,
             self.rejected,
-        )
+        ));
+        out
     }
 }
 
@@ -130,12 +162,17 @@ pub struct LoopRecorder {
 impl LoopRecorder {
     pub fn new(loaded: &LoadedScenario, channels: usize) -> Self {
         let scenario = &loaded.scenario;
-        let circle = scenario.mission.items.iter().find_map(|item| match item {
-            MissionItem::Circle {
-                center_m, radius_m, ..
-            } => Some((*center_m, *radius_m)),
-            _ => None,
-        });
+        let circle = scenario
+            .autopilot
+            .mission
+            .items
+            .iter()
+            .find_map(|item| match item {
+                MissionItem::Circle {
+                    center_m, radius_m, ..
+                } => Some((*center_m, *radius_m)),
+                _ => None,
+            });
         LoopRecorder {
             circle,
             capture_s: scenario
@@ -235,7 +272,7 @@ impl LoopRecorder {
 /// The autopilot's navigator for a scenario: the vehicle's model, the allocation, and the
 /// scenario's `[navigation]`.
 pub fn navigator_for(loaded: &LoadedScenario, allocation: Allocation) -> Navigator {
-    let config = loaded.scenario.navigation;
+    let config = loaded.scenario.autopilot.navigation;
     Navigator::new(
         config,
         NavModel::from_spec(&loaded.vehicle),
@@ -261,7 +298,7 @@ pub struct ControlStep {
 /// or the controller refuses).
 pub fn control_at(
     navigator: &mut Navigator,
-    pilot: &mut crate::pilot::Pilot,
+    pilot: &mut auvpilot_core::pilot::Pilot,
     time_s: f64,
     last_reference: &Reference,
 ) -> Result<ControlStep, SitlError> {
@@ -276,7 +313,7 @@ pub fn control_at(
         Some((_, ahead)) => pilot.step(ahead)?,
         None => StepOutput {
             setpoint: Setpoint::zero(time_usec),
-            guidance: crate::guidance::GuidanceSample {
+            guidance: auvpilot_core::guidance::GuidanceSample {
                 reference: *last_reference,
                 mission_index: None,
                 finished: false,
@@ -306,13 +343,13 @@ pub fn run_realistic(
     let channels = simulator.allocation.channels;
     let mut loop_recorder = LoopRecorder::new(loaded, channels);
     let mut navigator = navigator_for(loaded, simulator.allocation.clone());
-    let mut streams = SensorStreams::new(&scenario.sensors, scenario.environment.seed);
-    let ideal_sensors = scenario.sensors.is_ideal();
+    let mut streams = SensorStreams::new(&scenario.plant.sensors, scenario.plant.environment.seed);
+    let ideal_sensors = scenario.plant.sensors.is_ideal();
     let steps_per_control = scenario.steps_per_control();
-    let control_rate_hz = 1.0 / (steps_per_control as f64 * scenario.run.dt_s);
+    let control_rate_hz = 1.0 / (steps_per_control as f64 * scenario.plant.dt_s);
     let progress_every = (steps / 100).max(1);
     let mut held: Option<StepOutput> = None;
-    let mut last_reference = Reference::hold(Vector3::from(scenario.initial.eta));
+    let mut last_reference = Reference::hold(Vector3::from(scenario.plant.initial.eta));
     let started = Instant::now();
     for index in 0..steps {
         let time_s = simulator.time_s();
@@ -375,17 +412,7 @@ pub fn run_realistic(
     if let Some(progress) = options.progress.as_mut() {
         progress(steps, steps);
     }
-    let header = ReportHeader {
-        scenario: &scenario.name,
-        controller: scenario.controller.kind.name(),
-        vehicle: &loaded.vehicle.name,
-        transport: "inproc",
-        dt_s: scenario.run.dt_s,
-        duration_s: scenario.run.duration_s,
-        metric_start_s: scenario.run.metric_start_s,
-        quiet_window_s: scenario.run.quiet_window_s,
-        compare_with_paper: scenario.run.compare_with_paper,
-    };
+    let header = ReportHeader::of(loaded, RunTransport::Inproc);
     let mut report = Report::new(&header, &recorder.metrics.summary(), steps, wall_time_s);
     report.realistic_loop = Some(loop_recorder.figures(control_rate_hz, &navigator.counters()));
     Ok(RunOutcome {

@@ -1,10 +1,11 @@
 //! The run report (`report.json`, stable schema) and the trace (`trace.csv`).
 
-use std::io::Write;
-
 use serde::{Deserialize, Serialize};
 
 use super::metrics::{Metrics, Summary};
+use crate::config::LoadedScenario;
+use crate::output::csv::{shortest3, write_rows, Shortest};
+use crate::output::table::{Align, TextTable};
 
 /// `report.json`. Fields listed in the README are stable; tools read them.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -68,17 +69,47 @@ pub const PAPER_TABLE_1: [(f64, f64, f64); 3] = [
 /// Paper Table 1, combined error: (norm, mean).
 pub const PAPER_COMBINED: (f64, f64) = (52.4064, 0.0387);
 
+/// How a run's simulator and autopilot talked (the report's `transport`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, strum::IntoStaticStr)]
+#[strum(serialize_all = "kebab-case")]
+pub enum RunTransport {
+    /// In-process structs.
+    Inproc,
+    /// MAVLink over loopback UDP, in lockstep.
+    Udp,
+    /// MAVLink over loopback UDP, the plant on the wall clock.
+    UdpRealtime,
+}
+
 /// The header fields of a report, known before the run.
 pub struct ReportHeader<'a> {
     pub scenario: &'a str,
     pub controller: &'a str,
     pub vehicle: &'a str,
-    pub transport: &'a str,
+    pub transport: RunTransport,
     pub dt_s: f64,
     pub duration_s: f64,
     pub metric_start_s: f64,
     pub quiet_window_s: [f64; 2],
     pub compare_with_paper: bool,
+}
+
+impl<'a> ReportHeader<'a> {
+    /// The header of a run of `loaded` over `transport`.
+    pub fn of(loaded: &'a LoadedScenario, transport: RunTransport) -> Self {
+        let scenario = &loaded.scenario;
+        ReportHeader {
+            scenario: &scenario.name,
+            controller: scenario.autopilot.controller.kind.name(),
+            vehicle: &loaded.vehicle.name,
+            transport,
+            dt_s: scenario.plant.dt_s,
+            duration_s: scenario.run.duration_s,
+            metric_start_s: scenario.run.metric_start_s,
+            quiet_window_s: scenario.run.quiet_window_s,
+            compare_with_paper: scenario.run.compare_with_paper,
+        }
+    }
 }
 
 impl Report {
@@ -87,7 +118,7 @@ impl Report {
             scenario: header.scenario.to_string(),
             controller: header.controller.to_string(),
             vehicle: header.vehicle.to_string(),
-            transport: header.transport.to_string(),
+            transport: <&str>::from(header.transport).to_string(),
             dt_s: header.dt_s,
             duration_s: header.duration_s,
             metric_start_s: header.metric_start_s,
@@ -202,7 +233,6 @@ impl Report {
 impl Report {
     /// Table 1: ours, with the paper's in brackets when the scenario is the paper's.
     fn render_table(&self, out: &mut String) {
-        let m = &self.metrics;
         let paper = self.compare_with_paper;
         out.push_str(&format!(
             "Tracking errors after {} s (Table 1 semantics{})\n",
@@ -215,37 +245,39 @@ impl Report {
         ));
         let cell = |ours: f64, theirs: f64| {
             if paper {
-                format!("{ours:>10.4} [{theirs:>7.4}]")
+                format!("{ours:.4} [{theirs:.4}]")
             } else {
-                format!("{ours:>10.4}          ")
+                format!("{ours:.4}")
             }
         };
-        out.push_str(&format!(
-            "  {:<8} {:>20} {:>20} {:>20}\n",
-            "axis", "norm", "mean |e|", "max |e|"
-        ));
-        for (name, axis, table) in [
+        let mut table = TextTable::new(&[
+            ("axis", Align::Left),
+            ("norm", Align::Right),
+            ("mean |e|", Align::Right),
+            ("max |e|", Align::Right),
+            ("sigma_max", Align::Right),
+        ]);
+        let m = &self.metrics;
+        for (name, axis, (norm, mean, max)) in [
             ("x (m)", &m.x, PAPER_TABLE_1[0]),
             ("y (m)", &m.y, PAPER_TABLE_1[1]),
             ("psi (rad)", &m.psi, PAPER_TABLE_1[2]),
         ] {
-            let row = format!(
-                "  {:<8} {} {} {}",
-                name,
-                cell(axis.norm, table.0),
-                cell(axis.mean, table.1),
-                cell(axis.max, table.2)
-            );
-            out.push_str(row.trim_end());
-            out.push('\n');
+            table.row([
+                name.to_string(),
+                cell(axis.norm, norm),
+                cell(axis.mean, mean),
+                cell(axis.max, max),
+            ]);
         }
-        out.push_str(&format!(
-            "  {:<8} {} {}   sigma_max {:.4}\n",
-            "combined",
+        table.row([
+            "combined".to_string(),
             cell(m.combined.norm, PAPER_COMBINED.0),
             cell(m.combined.mean, PAPER_COMBINED.1),
-            m.combined.sigma_max
-        ));
+            String::new(),
+            format!("{:.4}", m.combined.sigma_max),
+        ]);
+        out.push_str(&table.render("  "));
     }
 }
 
@@ -265,28 +297,97 @@ pub struct TraceRow {
     pub saturated: bool,
 }
 
-pub const TRACE_HEADER: &str = "t_s,x_m,y_m,psi_rad,x_d_m,y_d_m,psi_d_rad,e_x_m,e_y_m,e_psi_rad,u_m_s,v_m_s,r_rad_s,tau_x_n,tau_y_n,tau_n_nm,s_x,s_y,s_psi,k_x,k_y,k_psi,d_x,d_y,d_psi,saturated";
+/// One line of `trace.csv`: the field names are the header.
+#[derive(Serialize, Default)]
+struct TraceCsvRow {
+    t_s: Shortest,
+    x_m: Shortest,
+    y_m: Shortest,
+    psi_rad: Shortest,
+    x_d_m: Shortest,
+    y_d_m: Shortest,
+    psi_d_rad: Shortest,
+    e_x_m: Shortest,
+    e_y_m: Shortest,
+    e_psi_rad: Shortest,
+    u_m_s: Shortest,
+    v_m_s: Shortest,
+    r_rad_s: Shortest,
+    tau_x_n: Shortest,
+    tau_y_n: Shortest,
+    tau_n_nm: Shortest,
+    s_x: Shortest,
+    s_y: Shortest,
+    s_psi: Shortest,
+    k_x: Shortest,
+    k_y: Shortest,
+    k_psi: Shortest,
+    d_x: Shortest,
+    d_y: Shortest,
+    d_psi: Shortest,
+    /// 1 when the thrusters saturated, else 0.
+    saturated: u8,
+}
 
-pub fn write_trace(path: &std::path::Path, rows: &[TraceRow]) -> std::io::Result<()> {
-    let mut file = std::io::BufWriter::new(std::fs::File::create(path)?);
-    writeln!(file, "{TRACE_HEADER}")?;
-    for row in rows {
-        write!(file, "{}", row.time_s)?;
-        for group in [
-            &row.eta,
-            &row.eta_reference,
-            &row.error,
-            &row.nu,
-            &row.tau,
-            &row.sliding_surface,
-            &row.gain,
-            &row.lumped_disturbance,
-        ] {
-            for value in group {
-                write!(file, ",{value}")?;
-            }
+impl From<&TraceRow> for TraceCsvRow {
+    fn from(row: &TraceRow) -> Self {
+        let [x_m, y_m, psi_rad] = shortest3(row.eta);
+        let [x_d_m, y_d_m, psi_d_rad] = shortest3(row.eta_reference);
+        let [e_x_m, e_y_m, e_psi_rad] = shortest3(row.error);
+        let [u_m_s, v_m_s, r_rad_s] = shortest3(row.nu);
+        let [tau_x_n, tau_y_n, tau_n_nm] = shortest3(row.tau);
+        let [s_x, s_y, s_psi] = shortest3(row.sliding_surface);
+        let [k_x, k_y, k_psi] = shortest3(row.gain);
+        let [d_x, d_y, d_psi] = shortest3(row.lumped_disturbance);
+        TraceCsvRow {
+            t_s: Shortest(row.time_s),
+            x_m,
+            y_m,
+            psi_rad,
+            x_d_m,
+            y_d_m,
+            psi_d_rad,
+            e_x_m,
+            e_y_m,
+            e_psi_rad,
+            u_m_s,
+            v_m_s,
+            r_rad_s,
+            tau_x_n,
+            tau_y_n,
+            tau_n_nm,
+            s_x,
+            s_y,
+            s_psi,
+            k_x,
+            k_y,
+            k_psi,
+            d_x,
+            d_y,
+            d_psi,
+            saturated: u8::from(row.saturated),
         }
-        writeln!(file, ",{}", u8::from(row.saturated))?;
     }
-    file.flush()
+}
+
+/// Writes `trace.csv`.
+pub fn write_trace(path: &std::path::Path, rows: &[TraceRow]) -> std::io::Result<()> {
+    let file = std::io::BufWriter::new(std::fs::File::create(path)?);
+    write_rows(file, rows.iter().map(TraceCsvRow::from))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::RunTransport;
+
+    #[test]
+    fn transports_keep_their_report_names() {
+        let names = [
+            RunTransport::Inproc,
+            RunTransport::Udp,
+            RunTransport::UdpRealtime,
+        ]
+        .map(<&str>::from);
+        assert_eq!(names, ["inproc", "udp", "udp-realtime"]);
+    }
 }

@@ -24,22 +24,22 @@ use tokio::net::UdpSocket;
 use tokio::sync::watch;
 use tracing::Instrument;
 
-use super::report::{Report, ReportHeader};
+use super::report::{Report, ReportHeader, RunTransport};
 use super::{RunOptions, RunOutcome, RunRecorder, RunSetup, SitlError};
-use crate::clock::{Clock, SystemClock};
 use crate::config::LoadedScenario;
 use crate::endpoint::{
     run_endpoint, EndpointConfig, EndpointCounters, Pacing, SimCore, StepInfo, StepObserver,
 };
-use crate::guidance::Trajectory;
-use crate::pilot::{Setpoint, StepOutput};
 use crate::service::config::LinkSettings;
 use crate::service::vehicle_side::Mode;
 use crate::service::{
     run_service, LinkReport, RuntimeOptions, StepObserver as ServiceStepObserver, StepRecord,
     VehicleSide,
 };
-use crate::vehicle_link::time_usec_from_s;
+use auvpilot_core::clock::{Clock, SystemClock};
+use auvpilot_core::guidance::Trajectory;
+use auvpilot_core::pilot::{Setpoint, StepOutput};
+use auvpilot_core::vehicle_link::time_usec_from_s;
 use auvpilot_sim::Simulator;
 
 /// How the plant advances in a UDP run.
@@ -228,7 +228,7 @@ pub fn run_udp_with_gcs(
     loaded: &LoadedScenario,
     pacing: UdpPacing,
     options: RunOptions,
-    gcs: Option<crate::gcs::GcsConfig>,
+    gcs: Option<auvpilot_core::gcs::GcsConfig>,
     state: Option<crate::state::StateDir>,
 ) -> Result<UdpRunOutcome, SitlError> {
     run_udp_with_links(loaded, pacing, options, gcs, None, state)
@@ -240,7 +240,7 @@ pub fn run_udp_with_links(
     loaded: &LoadedScenario,
     pacing: UdpPacing,
     mut options: RunOptions,
-    gcs: Option<crate::gcs::GcsConfig>,
+    gcs: Option<auvpilot_core::gcs::GcsConfig>,
     vehicle_signing: Option<auvpilot_dialect::signing::SecretKey>,
     state: Option<crate::state::StateDir>,
 ) -> Result<UdpRunOutcome, SitlError> {
@@ -309,7 +309,7 @@ pub fn run_udp_with_links(
         };
         let mut side = VehicleSide::new(
             pilot,
-            loaded.scenario.controller.clone(),
+            loaded.scenario.autopilot.controller.clone(),
             &link,
             armed,
             mode,
@@ -324,7 +324,7 @@ pub fn run_udp_with_links(
                     config,
                     &loaded.scenario,
                     &link,
-                    &crate::gcs::failsafe::GcsLinkFailsafe::default(),
+                    &auvpilot_core::gcs::failsafe::GcsLinkFailsafe::default(),
                     clock.now(),
                 )
                 .await
@@ -402,21 +402,11 @@ pub fn run_udp_with_links(
     if let Some(error) = pairing.error {
         return Err(SitlError::Transport(error));
     }
-    let scenario = &loaded.scenario;
-    let header = ReportHeader {
-        scenario: &scenario.name,
-        controller: scenario.controller.kind.name(),
-        vehicle: &loaded.vehicle.name,
-        transport: match pacing {
-            UdpPacing::Lockstep => "udp",
-            UdpPacing::Realtime { .. } => "udp-realtime",
-        },
-        dt_s: scenario.run.dt_s,
-        duration_s: scenario.run.duration_s,
-        metric_start_s: scenario.run.metric_start_s,
-        quiet_window_s: scenario.run.quiet_window_s,
-        compare_with_paper: scenario.run.compare_with_paper,
+    let transport = match pacing {
+        UdpPacing::Lockstep => RunTransport::Udp,
+        UdpPacing::Realtime { .. } => RunTransport::UdpRealtime,
     };
+    let header = ReportHeader::of(loaded, transport);
     let recorder = pairing.recorder;
     let summary = recorder.metrics.summary();
     let mut report = Report::new(&header, &summary, steps, wall_time_s);
