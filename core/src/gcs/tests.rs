@@ -8,6 +8,7 @@ use crate::clock::MonoTime;
 
 use auvpilot_dialect::auvpilot::*;
 use auvpilot_dialect::codec::{Encoder, MavMessage};
+use mavlink_core::MessageData;
 
 use super::mission::GeoOrigin;
 use super::modes::FlightMode;
@@ -356,7 +357,15 @@ fn request_message_answers() {
     let mut rig = Rig::new();
     let (result, replies) = rig.command(
         MavCmd::MAV_CMD_REQUEST_MESSAGE,
-        [148.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        [
+            AUTOPILOT_VERSION_DATA::ID as f32,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+        ],
     );
     assert_eq!(result, MavResult::MAV_RESULT_ACCEPTED);
     let version = replies
@@ -371,7 +380,7 @@ fn request_message_answers() {
     assert_eq!(caps, 4 | 8192 | 8 | 131_072, "capabilities {caps}");
     let (result, replies) = rig.command(
         MavCmd::MAV_CMD_REQUEST_MESSAGE,
-        [242.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        [HOME_POSITION_DATA::ID as f32, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
     );
     assert_eq!(result, MavResult::MAV_RESULT_ACCEPTED);
     assert!(replies.iter().any(|m| matches!(m,
@@ -1161,7 +1170,15 @@ fn px4_mode_numbers_reach_heartbeat_current_mode_and_available_modes() {
     );
     let (result, replies) = rig.command(
         MavCmd::MAV_CMD_REQUEST_MESSAGE,
-        [435.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        [
+            AVAILABLE_MODES_DATA::ID as f32,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+        ],
     );
     assert_eq!(result, MavResult::MAV_RESULT_ACCEPTED);
     let modes: Vec<(u32, String)> = replies
