@@ -42,7 +42,11 @@ fn position(ms: u32) -> MavMessage {
 fn nav_control_step(c: &mut Criterion) {
     let loaded = bluerov2();
     let mut pilot = loaded.pilot().expect("pilot");
-    let mut navigator = navigator_for(&loaded, pilot.allocation.clone());
+    let mut navigator = navigator_for(
+        loaded.scenario.autopilot.navigation,
+        &loaded.vehicle,
+        pilot.allocation.clone(),
+    );
     let lead_s = navigator.config().lead_s();
     // Five seconds of streams first, so that the history and the commands are in steady state.
     let mut ms = 0u32;

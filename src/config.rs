@@ -251,32 +251,113 @@ pub struct LoadedScenario {
     pub source: PathBuf,
 }
 
-impl LoadedScenario {
-    /// The pilot this scenario flies: the vehicle's allocation and inertia, and the mission's
-    /// trajectory (from the initial pose when `guidance.transit`). The SITL runner and the
-    /// service both build it here, so a UDP run flies the very same pilot; no simulator needed.
+/// What the autopilot flies, loaded: the scenario's autopilot part with its vehicle. `serve`
+/// holds this alone (it has no plant); a SITL run takes it from its [`LoadedScenario`].
+#[derive(Debug, Clone)]
+pub struct LoadedAutopilot {
+    pub name: String,
+    pub autopilot: AutopilotScenario,
+    pub vehicle: VehicleSpec,
+    /// Where the transit leg starts when `guidance.transit`: the pose the scenario says the
+    /// vehicle starts at (`initial.eta`; the origin when no scenario file says).
+    pub start_eta: [f64; 3],
+    pub source: PathBuf,
+}
+
+impl LoadedAutopilot {
+    /// The pilot: the vehicle's allocation and inertia, and the mission's trajectory (from
+    /// `start_eta` when `guidance.transit`). The SITL runner and the service both build it
+    /// here, so a UDP run flies the very same pilot; no simulator needed.
     pub fn pilot(&self) -> Result<Pilot, VehicleError> {
-        let autopilot = &self.scenario.autopilot;
-        let allocation = Allocation::from_spec(&self.vehicle.actuator)
-            .map_err(|error| VehicleError::Invalid(format!("vehicle.actuator: {error}")))?;
-        // The transit leg starts where the scenario says the vehicle starts.
-        let transit_from = autopilot
-            .guidance
-            .transit
-            .then_some(Vector3::from(self.scenario.plant.initial.eta));
-        let trajectory = Trajectory::build(
-            &autopilot.mission.items,
-            &autopilot.guidance,
-            0.0,
-            transit_from,
-        );
-        Ok(Pilot::new(
-            &autopilot.controller,
-            allocation,
-            self.vehicle.inertia_diag(),
-            trajectory,
-            autopilot.guidance.join_time_s,
-        ))
+        build_pilot(&self.autopilot, &self.vehicle, self.start_eta)
+    }
+}
+
+impl LoadedScenario {
+    /// The pilot this scenario flies (as [`LoadedAutopilot::pilot`], from the initial pose).
+    pub fn pilot(&self) -> Result<Pilot, VehicleError> {
+        build_pilot(
+            &self.scenario.autopilot,
+            &self.vehicle,
+            self.scenario.plant.initial.eta,
+        )
+    }
+
+    /// The autopilot's part alone, with the vehicle.
+    pub fn into_autopilot(self) -> LoadedAutopilot {
+        LoadedAutopilot {
+            name: self.scenario.name,
+            autopilot: self.scenario.autopilot,
+            vehicle: self.vehicle,
+            start_eta: self.scenario.plant.initial.eta,
+            source: self.source,
+        }
+    }
+}
+
+fn build_pilot(
+    autopilot: &AutopilotScenario,
+    vehicle: &VehicleSpec,
+    start_eta: [f64; 3],
+) -> Result<Pilot, VehicleError> {
+    let allocation = Allocation::from_spec(&vehicle.actuator)
+        .map_err(|error| VehicleError::Invalid(format!("vehicle.actuator: {error}")))?;
+    let transit_from = autopilot
+        .guidance
+        .transit
+        .then_some(Vector3::from(start_eta));
+    let trajectory = Trajectory::build(
+        &autopilot.mission.items,
+        &autopilot.guidance,
+        0.0,
+        transit_from,
+    );
+    Ok(Pilot::new(
+        &autopilot.controller,
+        allocation,
+        vehicle.inertia_diag(),
+        trajectory,
+        autopilot.guidance.join_time_s,
+    ))
+}
+
+impl AutopilotScenario {
+    /// The autopilot's part on the vehicle at `vehicle` flying `mission`, every other value its
+    /// default (what `serve` flies when its configuration names no scenario file).
+    pub fn with_defaults(vehicle: PathBuf, mission: MissionConfig) -> Self {
+        AutopilotScenario {
+            vehicle,
+            control_rate_hz: RunFile::default().control_rate_hz,
+            navigation: NavConfig::default(),
+            controller: ControllerConfig::default(),
+            guidance: GuidanceConfig::default(),
+            mission,
+        }
+    }
+
+    /// The checks of the autopilot's values (the control rate is checked against the plant's
+    /// step by [`Scenario::validate`]).
+    pub fn validate(&self) -> Result<(), String> {
+        self.navigation.validate("navigation")?;
+        self.validate_flight()
+    }
+
+    /// Controller, guidance and mission.
+    fn validate_flight(&self) -> Result<(), String> {
+        self.controller.validate()?;
+        self.guidance.validate("guidance")?;
+        if self.mission.items.is_empty() {
+            return Err(ValidationError::new(
+                "mission.items",
+                "[]",
+                "a scenario needs at least one item",
+            )
+            .into());
+        }
+        for (index, item) in self.mission.items.iter().enumerate() {
+            item.validate(&format!("mission.items[{index}]"))?;
+        }
+        Ok(())
     }
 }
 
@@ -357,23 +438,6 @@ impl Scenario {
         Ok(())
     }
 
-    /// A scenario of `mission` on the vehicle at `vehicle` with every other value its default
-    /// (what `serve` flies when its configuration names no scenario file).
-    pub fn for_autopilot(name: String, vehicle: PathBuf, mission: MissionConfig) -> Scenario {
-        Scenario::from(ScenarioFile {
-            name,
-            vehicle,
-            run: RunFile::default(),
-            initial: InitialConfig::default(),
-            environment: EnvironmentConfig::default(),
-            sensors: SensorsConfig::default(),
-            navigation: NavConfig::default(),
-            controller: ControllerConfig::default(),
-            guidance: GuidanceConfig::default(),
-            mission,
-        })
-    }
-
     /// The control period as a whole number of plant steps.
     pub fn steps_per_control(&self) -> u64 {
         match self.autopilot.control_rate_hz {
@@ -446,19 +510,7 @@ impl Scenario {
             validation::finite(&format!("initial.nu[{index}]"), *value)?;
         }
         self.plant.environment.validate()?;
-        self.autopilot.controller.validate()?;
-        self.autopilot.guidance.validate("guidance")?;
-        if self.autopilot.mission.items.is_empty() {
-            return Err(ValidationError::new(
-                "mission.items",
-                "[]",
-                "a scenario needs at least one item",
-            )
-            .into());
-        }
-        for (index, item) in self.autopilot.mission.items.iter().enumerate() {
-            item.validate(&format!("mission.items[{index}]"))?;
-        }
+        self.autopilot.validate_flight()?;
         Ok(())
     }
 }

@@ -77,7 +77,10 @@ use std::time::Duration;
 use serde::{Deserialize, Serialize};
 
 use crate::ardusub::{ArduSubConfig, Protocol};
-use crate::config::{deserialize_table, ConfigError, LoadedScenario, MissionConfig, Scenario};
+use crate::config::{
+    deserialize_table, AutopilotScenario, ConfigError, InitialConfig, LoadedAutopilot,
+    MissionConfig, Scenario,
+};
 use auvpilot_core::control::ControllerConfig;
 use auvpilot_core::gcs::modes::FlightMode as Mode;
 use auvpilot_core::guidance::GuidanceConfig;
@@ -180,8 +183,9 @@ impl Default for StartConfig {
 #[derive(Debug, Clone)]
 pub struct LoadedServiceConfig {
     pub config: ServiceConfig,
-    /// The vehicle, controller, guidance and mission, as a scenario (as the SITL runner takes).
-    pub scenario: LoadedScenario,
+    /// The vehicle, controller, guidance and mission: a scenario's autopilot part (the service
+    /// has no plant).
+    pub scenario: LoadedAutopilot,
     pub link: LinkSettings,
     pub source: PathBuf,
 }
@@ -253,9 +257,7 @@ impl ServiceConfig {
             gcs.resolve_paths(base);
         }
         let scenario = config.scenario_for(base, &shown)?;
-        if config.start.mode == Mode::Mission
-            && scenario.scenario.autopilot.mission.items.is_empty()
-        {
+        if config.start.mode == Mode::Mission && scenario.autopilot.mission.items.is_empty() {
             return Err(invalid(
                 "start.mode = \"mission\": no mission to fly".to_string(),
             ));
@@ -270,7 +272,7 @@ impl ServiceConfig {
 
     /// The scenario the service flies: the referenced one with this file's tables over it, or
     /// one made of this file's tables alone.
-    fn scenario_for(&self, base: &Path, shown: &str) -> Result<LoadedScenario, ConfigError> {
+    fn scenario_for(&self, base: &Path, shown: &str) -> Result<LoadedAutopilot, ConfigError> {
         let invalid = |message: String| ConfigError::Invalid {
             path: shown.to_string(),
             message,
@@ -287,6 +289,7 @@ impl ServiceConfig {
                     )),
                     other => other,
                 })?
+                .into_autopilot()
             }
             None => {
                 let vehicle_path = self.vehicle.as_ref().ok_or_else(|| {
@@ -307,9 +310,11 @@ impl ServiceConfig {
                     .file_stem()
                     .map(|stem| stem.to_string_lossy().into_owned())
                     .unwrap_or_else(|| "serve".to_string());
-                LoadedScenario {
-                    scenario: Scenario::for_autopilot(name, vehicle_path, mission),
+                LoadedAutopilot {
+                    name,
+                    autopilot: AutopilotScenario::with_defaults(vehicle_path, mission),
                     vehicle,
+                    start_eta: InitialConfig::default().eta,
                     source: PathBuf::from(shown),
                 }
             }
@@ -317,22 +322,22 @@ impl ServiceConfig {
         if let Some(vehicle_path) = &self.vehicle {
             let vehicle_path = base.join(vehicle_path);
             loaded.vehicle = VehicleSpec::from_file(&vehicle_path)?;
-            loaded.scenario.autopilot.vehicle = vehicle_path;
+            loaded.autopilot.vehicle = vehicle_path;
         }
         if let Some(navigation) = &self.navigation {
             navigation.validate("navigation").map_err(invalid)?;
-            loaded.scenario.autopilot.navigation = *navigation;
+            loaded.autopilot.navigation = *navigation;
         }
         if let Some(controller) = &self.controller {
-            loaded.scenario.autopilot.controller = controller.clone();
+            loaded.autopilot.controller = controller.clone();
         }
         if let Some(guidance) = &self.guidance {
-            loaded.scenario.autopilot.guidance = guidance.clone();
+            loaded.autopilot.guidance = guidance.clone();
         }
         if let Some(mission) = &self.mission {
-            loaded.scenario.autopilot.mission = mission.clone();
+            loaded.autopilot.mission = mission.clone();
         }
-        loaded.scenario.validate().map_err(invalid)?;
+        loaded.autopilot.validate().map_err(invalid)?;
         Ok(loaded)
     }
 }
@@ -405,7 +410,7 @@ mod tests {
     #[test]
     fn example_config_loads() {
         let loaded = ServiceConfig::load(&root().join("config/serve.toml")).unwrap();
-        assert_eq!(loaded.scenario.scenario.name, "paper_circle");
+        assert_eq!(loaded.scenario.name, "paper_circle");
         assert_eq!(loaded.link.plant, "127.0.0.1:4560".parse().unwrap());
         assert_eq!(loaded.link.state_timeout, Duration::from_millis(500));
         assert!(loaded.config.start.armed);
@@ -419,10 +424,7 @@ mod tests {
              [vehicle_link]\nplant = \"localhost:15000\"\nstate_timeout_s = 2.0\n",
         )
         .unwrap();
-        assert_eq!(
-            loaded.scenario.scenario.autopilot.controller.kind.name(),
-            "pid"
-        );
+        assert_eq!(loaded.scenario.autopilot.controller.kind.name(), "pid");
         assert_eq!(loaded.link.plant.port(), 15000);
         assert_eq!(loaded.link.state_timeout, Duration::from_secs(2));
     }
@@ -440,9 +442,9 @@ mod tests {
              [[mission.items]]\nkind = \"waypoint\"\nnorth_m = 10.0\neast_m = 0.0\n",
         )
         .unwrap();
-        assert_eq!(loaded.scenario.scenario.name, "test");
+        assert_eq!(loaded.scenario.name, "test");
         assert_eq!(loaded.scenario.vehicle.name, "paper_auv");
-        assert_eq!(loaded.scenario.scenario.autopilot.mission.items.len(), 1);
+        assert_eq!(loaded.scenario.autopilot.mission.items.len(), 1);
     }
 
     #[test]

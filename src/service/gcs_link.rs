@@ -273,7 +273,7 @@ impl GcsEdge {
     /// the real-time SITL both do).
     pub async fn bind_for_run(
         config: GcsConfig,
-        scenario: &crate::config::Scenario,
+        autopilot: &crate::config::AutopilotScenario,
         link: &crate::service::config::LinkSettings,
         gcs_failsafe: &auvpilot_core::gcs::failsafe::GcsLinkFailsafe,
         now: MonoTime,
@@ -284,8 +284,8 @@ impl GcsEdge {
         };
         Self::bind(
             config,
-            &scenario.autopilot.controller,
-            &scenario.autopilot.guidance,
+            &autopilot.controller,
+            &autopilot.guidance,
             failsafe,
             now,
         )

@@ -80,12 +80,15 @@ pub fn vehicle_side_for(
     // The same construction as the SITL runner's, so that a UDP run flies the very same pilot.
     let pilot =
         (loaded.scenario.pilot()).map_err(|error| ServiceError::Setup(error.to_string()))?;
-    let navigator =
-        crate::sitl::realistic::navigator_for(&loaded.scenario, pilot.allocation.clone());
+    let navigator = crate::sitl::realistic::navigator_for(
+        loaded.scenario.autopilot.navigation,
+        &loaded.scenario.vehicle,
+        pilot.allocation.clone(),
+    );
     let nav = auvpilot_core::nav::nav_loop::NavLoop::new(navigator, loaded.link.control_rate_hz);
     let mut side = VehicleSide::new(
         pilot,
-        loaded.scenario.scenario.autopilot.controller.clone(),
+        loaded.scenario.autopilot.controller.clone(),
         &loaded.link,
         loaded.config.start.armed,
         loaded.config.start.mode,
@@ -517,7 +520,7 @@ pub fn serve_with_gcs(
             Some(config) => {
                 let edge = gcs_link::GcsEdge::bind_for_run(
                     config,
-                    &loaded.scenario.scenario,
+                    &loaded.scenario.autopilot,
                     &loaded.link,
                     &loaded.config.failsafe,
                     clock.now(),
@@ -536,8 +539,8 @@ pub fn serve_with_gcs(
             None => None,
         };
         tracing::info!(
-            scenario = %loaded.scenario.scenario.name,
-            controller = loaded.scenario.scenario.autopilot.controller.kind.name(),
+            scenario = %loaded.scenario.name,
+            controller = loaded.scenario.autopilot.controller.kind.name(),
             armed = loaded.config.start.armed,
             mode = loaded.config.start.mode.name(),
             "serving"

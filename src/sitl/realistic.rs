@@ -16,10 +16,10 @@ use crate::config::LoadedScenario;
 use auvpilot_core::allocation::Allocation;
 use auvpilot_core::guidance::{MissionItem, Reference};
 use auvpilot_core::maths::wrap_angle_rad;
-use auvpilot_core::nav::{Health, NavCounters, NavModel, Navigator, ThrustModel};
+use auvpilot_core::nav::{Health, NavConfig, NavCounters, NavModel, Navigator, ThrustModel};
 use auvpilot_core::pilot::{Setpoint, StateSample, StepOutput, CONTROL_CHANNELS};
 use auvpilot_sim::sensors::SensorStreams;
-use auvpilot_sim::PlantState;
+use auvpilot_sim::{PlantState, VehicleSpec};
 
 /// The realistic loop's own figures in the report.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -237,13 +237,16 @@ impl LoopRecorder {
     }
 }
 
-/// The autopilot's navigator for a scenario: the vehicle's model, the allocation, and the
-/// scenario's `[navigation]`.
-pub fn navigator_for(loaded: &LoadedScenario, allocation: Allocation) -> Navigator {
-    let config = loaded.scenario.autopilot.navigation;
+/// The autopilot's navigator: the vehicle's model, the allocation, and the scenario's
+/// `[navigation]`.
+pub fn navigator_for(
+    config: NavConfig,
+    vehicle: &VehicleSpec,
+    allocation: Allocation,
+) -> Navigator {
     Navigator::new(
         config,
-        NavModel::from_spec(&loaded.vehicle),
+        NavModel::from_spec(vehicle),
         ThrustModel {
             allocation,
             time_constant_s: config.thruster_time_constant_s,
@@ -310,7 +313,11 @@ pub fn run_realistic(
     let mut recorder = RunRecorder::new(loaded, steps);
     let channels = simulator.allocation.channels;
     let mut loop_recorder = LoopRecorder::new(loaded, channels);
-    let mut navigator = navigator_for(loaded, simulator.allocation.clone());
+    let mut navigator = navigator_for(
+        loaded.scenario.autopilot.navigation,
+        &loaded.vehicle,
+        simulator.allocation.clone(),
+    );
     let mut streams = SensorStreams::new(&scenario.plant.sensors, scenario.plant.environment.seed);
     let ideal_sensors = scenario.plant.sensors.is_ideal();
     let steps_per_control = scenario.steps_per_control();

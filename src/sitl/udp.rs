@@ -319,7 +319,7 @@ pub fn run_udp_with_links(
             Some(config) => {
                 let edge = crate::service::gcs_link::GcsEdge::bind_for_run(
                     config,
-                    &loaded.scenario,
+                    &loaded.scenario.autopilot,
                     &link,
                     &auvpilot_core::gcs::failsafe::GcsLinkFailsafe::default(),
                     clock.now(),
