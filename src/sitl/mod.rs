@@ -20,7 +20,7 @@ use auvpilot_core::maths::rotation;
 use auvpilot_core::pilot::{Pilot, StepOutput};
 use auvpilot_sim::{PlantState, Simulator, VehicleError};
 use metrics::MetricsAccumulator;
-use report::{Report, ReportHeader, TraceRow};
+use report::{Report, ReportHeader, RunTransport, TraceRow};
 
 #[derive(Debug, thiserror::Error)]
 pub enum SitlError {
@@ -222,18 +222,7 @@ pub fn run_inprocess(
     if let Some(progress) = options.progress.as_mut() {
         progress(steps, steps);
     }
-    let scenario = &loaded.scenario;
-    let header = ReportHeader {
-        scenario: &scenario.name,
-        controller: scenario.autopilot.controller.kind.name(),
-        vehicle: &loaded.vehicle.name,
-        transport: "inproc",
-        dt_s: scenario.plant.dt_s,
-        duration_s: scenario.run.duration_s,
-        metric_start_s: scenario.run.metric_start_s,
-        quiet_window_s: scenario.run.quiet_window_s,
-        compare_with_paper: scenario.run.compare_with_paper,
-    };
+    let header = ReportHeader::of(loaded, RunTransport::Inproc);
     let report = Report::new(&header, &recorder.metrics.summary(), steps, wall_time_s);
     Ok(RunOutcome {
         report,

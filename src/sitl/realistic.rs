@@ -10,9 +10,10 @@ use std::time::Instant;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-use super::report::{Report, ReportHeader};
+use super::report::{Report, ReportHeader, RunTransport};
 use super::{RunOptions, RunOutcome, RunRecorder, RunSetup, SitlError};
 use crate::config::LoadedScenario;
+use crate::output::table::{Align, TextTable};
 use auvpilot_core::allocation::Allocation;
 use auvpilot_core::guidance::{MissionItem, Reference};
 use auvpilot_core::maths::wrap_angle_rad;
@@ -52,35 +53,66 @@ pub struct LoopFigures {
 
 impl LoopFigures {
     pub fn render(&self) -> String {
+        let mut out = format!(
+            "Loop at {:.0} Hz, after {} s (truth against the circle; the filter's estimate against the truth):\n",
+            self.control_rate_hz, self.capture_s
+        );
+        let mut table = TextTable::new(&[
+            ("error", Align::Left),
+            ("rms", Align::Right),
+            ("max", Align::Right),
+        ]);
+        let cells = |name: &str, rms: f64, max: Option<f64>| {
+            [
+                name.to_string(),
+                format!("{rms:.4}"),
+                max.map_or_else(String::new, |max| format!("{max:.4}")),
+            ]
+        };
+        table
+            .row(cells(
+                "radial (m)",
+                self.radial_error_rms_m,
+                Some(self.radial_error_max_m),
+            ))
+            .row(cells(
+                "heading (rad)",
+                self.heading_error_rms_rad,
+                Some(self.heading_error_max_rad),
+            ))
+            .row(cells(
+                "filter position (m)",
+                self.filter_position_error_rms_m,
+                Some(self.filter_position_error_max_m),
+            ))
+            .row(cells(
+                "filter velocity (m/s)",
+                self.filter_velocity_error_rms_m_s,
+                None,
+            ))
+            .row(cells(
+                "filter heading (rad)",
+                self.filter_heading_error_rms_rad,
+                Some(self.filter_heading_error_max_rad),
+            ));
+        out.push_str(&table.render("  "));
         let tv: Vec<String> = self
             .thruster_tv_per_s
             .iter()
             .map(|v| format!("{v:.3}"))
             .collect();
-        format!(
-            "Loop at {:.0} Hz, after {} s: radial error rms {:.4} m, max {:.4} m; heading error rms {:.4} rad, max {:.4} rad\n\
-             Thruster command TV [{}] /s; failsafe {} and dead-reckoning {} control steps\n\
-             Filter vs truth: position rms {:.4} m, max {:.4} m; velocity rms {:.4} m/s; heading rms {:.4} rad, max {:.4} rad\n\
+        out.push_str(&format!(
+            "Thruster command TV [{}] /s; failsafe {} and dead-reckoning {} control steps\n\
              Filter: {} fused, {} out of sequence, {} outliers, {} refused\n",
-            self.control_rate_hz,
-            self.capture_s,
-            self.radial_error_rms_m,
-            self.radial_error_max_m,
-            self.heading_error_rms_rad,
-            self.heading_error_max_rad,
             tv.join(", "),
             self.failsafe_steps,
             self.dead_reckoning_steps,
-            self.filter_position_error_rms_m,
-            self.filter_position_error_max_m,
-            self.filter_velocity_error_rms_m_s,
-            self.filter_heading_error_rms_rad,
-            self.filter_heading_error_max_rad,
             self.messages_fused,
             self.out_of_sequence,
             self.outliers,
             self.rejected,
-        )
+        ));
+        out
     }
 }
 
@@ -387,17 +419,7 @@ pub fn run_realistic(
     if let Some(progress) = options.progress.as_mut() {
         progress(steps, steps);
     }
-    let header = ReportHeader {
-        scenario: &scenario.name,
-        controller: scenario.autopilot.controller.kind.name(),
-        vehicle: &loaded.vehicle.name,
-        transport: "inproc",
-        dt_s: scenario.plant.dt_s,
-        duration_s: scenario.run.duration_s,
-        metric_start_s: scenario.run.metric_start_s,
-        quiet_window_s: scenario.run.quiet_window_s,
-        compare_with_paper: scenario.run.compare_with_paper,
-    };
+    let header = ReportHeader::of(loaded, RunTransport::Inproc);
     let mut report = Report::new(&header, &recorder.metrics.summary(), steps, wall_time_s);
     report.realistic_loop = Some(loop_recorder.figures(control_rate_hz, &navigator.counters()));
     Ok(RunOutcome {
