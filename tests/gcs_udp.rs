@@ -36,27 +36,9 @@ fn item(seq: u16, command: MavCmd, frame: MavFrame, p: [f32; 4]) -> MISSION_ITEM
 }
 
 fn upload(client: &mut Client, items: &[MISSION_ITEM_INT_DATA]) -> MavMissionResult {
-    client.send(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
-        count: items.len() as u16,
-        target_system: 1,
-        target_component: 1,
-        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
-        opaque_id: 0,
-    }));
-    loop {
-        match client.wait(Duration::from_secs(3), |m| {
-            matches!(
-                m,
-                MavMessage::MISSION_REQUEST_INT(_) | MavMessage::MISSION_ACK(_)
-            )
-        }) {
-            Some(MavMessage::MISSION_REQUEST_INT(r)) => {
-                client.send(MavMessage::MISSION_ITEM_INT(items[r.seq as usize].clone()))
-            }
-            Some(MavMessage::MISSION_ACK(a)) => return a.mavtype,
-            _ => panic!("upload stalled"),
-        }
-    }
+    client
+        .upload(items, Duration::from_secs(3))
+        .expect("upload stalled")
 }
 
 #[test]

@@ -116,32 +116,7 @@ impl Client {
 
     /// Uploads `items`; `true` once MISSION_ACK ACCEPTED came back.
     fn upload(&mut self, items: &[MISSION_ITEM_INT_DATA], timeout: Duration) -> bool {
-        self.send(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
-            count: items.len() as u16,
-            target_system: 1,
-            target_component: 1,
-            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
-            opaque_id: 0,
-        }));
-        loop {
-            match self.wait(timeout, |m| {
-                matches!(
-                    m,
-                    MavMessage::MISSION_REQUEST_INT(_) | MavMessage::MISSION_ACK(_)
-                )
-            }) {
-                Some(MavMessage::MISSION_REQUEST_INT(r)) => {
-                    let Some(item) = items.get(usize::from(r.seq)) else {
-                        return false;
-                    };
-                    self.send(MavMessage::MISSION_ITEM_INT(item.clone()));
-                }
-                Some(MavMessage::MISSION_ACK(a)) => {
-                    return a.mavtype == MavMissionResult::MAV_MISSION_ACCEPTED
-                }
-                _ => return false,
-            }
-        }
+        self.0.upload(items, timeout) == Some(MavMissionResult::MAV_MISSION_ACCEPTED)
     }
 
     fn download(&mut self) -> Vec<MISSION_ITEM_INT_DATA> {

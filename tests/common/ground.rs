@@ -4,7 +4,10 @@
 use std::net::{SocketAddr, UdpSocket};
 use std::time::{Duration, Instant};
 
-use auvpilot_dialect::auvpilot::{MavModeFlag, MavType, HEARTBEAT_DATA};
+use auvpilot_dialect::auvpilot::{
+    MavMissionResult, MavMissionType, MavModeFlag, MavType, HEARTBEAT_DATA, MISSION_COUNT_DATA,
+    MISSION_ITEM_INT_DATA,
+};
 use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage};
 
 pub struct GroundLink {
@@ -81,5 +84,37 @@ impl GroundLink {
             }
         }
         panic!("no heartbeat from the autopilot");
+    }
+
+    /// Uploads `items` to the mission protocol, answering each MISSION_REQUEST_INT: the
+    /// MISSION_ACK's result, or `None` when an answer took longer than `timeout` or asked for
+    /// an item there is not.
+    pub fn upload(
+        &mut self,
+        items: &[MISSION_ITEM_INT_DATA],
+        timeout: Duration,
+    ) -> Option<MavMissionResult> {
+        self.send(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+            count: items.len() as u16,
+            target_system: 1,
+            target_component: 1,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+            opaque_id: 0,
+        }));
+        loop {
+            match self.wait(timeout, |m| {
+                matches!(
+                    m,
+                    MavMessage::MISSION_REQUEST_INT(_) | MavMessage::MISSION_ACK(_)
+                )
+            })? {
+                MavMessage::MISSION_REQUEST_INT(r) => {
+                    let item = items.get(usize::from(r.seq))?;
+                    self.send(MavMessage::MISSION_ITEM_INT(item.clone()));
+                }
+                MavMessage::MISSION_ACK(a) => return Some(a.mavtype),
+                _ => return None,
+            }
+        }
     }
 }
