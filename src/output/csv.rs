@@ -1,6 +1,7 @@
 //! CSV files from `#[derive(Serialize)]` row structs: the header is the struct's field names,
 //! so the columns cannot drift from the values.
 
+use std::fmt::Write as _;
 use std::io::Write;
 
 use serde::{Serialize, Serializer};
@@ -14,7 +15,47 @@ pub struct Shortest(pub f64);
 
 impl Serialize for Shortest {
     fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
-        serializer.collect_str(&self.0)
+        // Formatted on the stack: a trace has tens of thousands of rows of 25 floats, and
+        // `collect_str` would allocate a String for each.
+        let mut buffer = StackText::default();
+        if write!(buffer, "{}", self.0).is_ok() {
+            serializer.serialize_str(buffer.as_str())
+        } else {
+            // Longer than the buffer (`Display` writes 1e-300 in full): on the heap.
+            serializer.collect_str(&self.0)
+        }
+    }
+}
+
+/// A short text on the stack; writing more than it holds fails.
+struct StackText {
+    bytes: [u8; 48],
+    len: usize,
+}
+
+impl Default for StackText {
+    fn default() -> Self {
+        StackText {
+            bytes: [0; 48],
+            len: 0,
+        }
+    }
+}
+
+impl StackText {
+    fn as_str(&self) -> &str {
+        // Only whole `&str`s are ever copied in, so the bytes are UTF-8.
+        std::str::from_utf8(&self.bytes[..self.len]).unwrap_or_default()
+    }
+}
+
+impl std::fmt::Write for StackText {
+    fn write_str(&mut self, text: &str) -> std::fmt::Result {
+        let end = self.len + text.len();
+        let slot = self.bytes.get_mut(self.len..end).ok_or(std::fmt::Error)?;
+        slot.copy_from_slice(text.as_bytes());
+        self.len = end;
+        Ok(())
     }
 }
 
@@ -108,6 +149,20 @@ mod tests {
             String::from_utf8(out).unwrap(),
             "name,value,maybe,flag\nplain,0.00008131284199208721,,true\n\"a, \"\"quoted\"\"\",150,-0.5,false\n"
         );
+    }
+
+    #[test]
+    fn long_float_texts_are_written_whole() {
+        let mut out = Vec::new();
+        let row = Row {
+            value: Shortest(1e-300),
+            ..Row::default()
+        };
+        write_rows(&mut out, [row]).unwrap();
+        let text = String::from_utf8(out).unwrap();
+        let field = text.lines().nth(1).unwrap().split(',').nth(1).unwrap();
+        assert_eq!(field, 1e-300f64.to_string());
+        assert_eq!(field.parse::<f64>().unwrap(), 1e-300);
     }
 
     #[test]
