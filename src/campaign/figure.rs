@@ -151,6 +151,26 @@ impl<'a> Cases<'a> {
         self.keys.iter().position(|k| *k == key).unwrap_or(0)
     }
 
+    /// One controller's points on a panel (values below the scale at its bottom), and the
+    /// cases where it diverged.
+    fn points(&self, panel: &Panel, controller: &str, low: f64) -> (Vec<CasePoint>, Vec<CaseAt>) {
+        let mut points = Vec::new();
+        let mut diverged = Vec::new();
+        let of = self
+            .rows
+            .iter()
+            .filter(|row| row.case.controller.name() == controller);
+        for row in of {
+            let at = SegmentValue::CenterOf(self.case_of(row));
+            match &row.metrics {
+                Some(m) if panel.value(m).is_finite() => points.push((at, panel.value(m).max(low))),
+                Some(_) => {}
+                None => diverged.push(at),
+            }
+        }
+        (points, diverged)
+    }
+
     /// A panel's log scale: half the smallest positive value to twice the largest (a span of
     /// at least 8), or 1e-3..1 when no run finished.
     fn log_range(&self, panel: &Panel) -> (f64, f64) {
@@ -169,6 +189,11 @@ impl<'a> Cases<'a> {
         (low / 2.0, (high * 2.0).max(low * 4.0))
     }
 }
+
+/// A case on a panel's x axis.
+type CaseAt = SegmentValue<usize>;
+/// A value at a case.
+type CasePoint = (CaseAt, f64);
 
 /// The key's geometry below the panels: columns of case labels wide enough for the longest.
 struct KeyLayout {
@@ -265,20 +290,7 @@ fn draw_panel<DB: DrawingBackend>(
         .map_err(failed)?;
     for (which, controller) in cases.controllers.iter().enumerate() {
         let colour = colour(which);
-        let mut points: Vec<(SegmentValue<usize>, f64)> = Vec::new();
-        let mut diverged: Vec<SegmentValue<usize>> = Vec::new();
-        for row in cases
-            .rows
-            .iter()
-            .filter(|row| row.case.controller.name() == *controller)
-        {
-            let at = SegmentValue::CenterOf(cases.case_of(row));
-            match &row.metrics {
-                Some(m) if panel.value(m).is_finite() => points.push((at, panel.value(m).max(low))),
-                Some(_) => {}
-                None => diverged.push(at),
-            }
-        }
+        let (points, diverged) = cases.points(panel, controller, low);
         // A faint line to follow one controller across the cases; the markers carry the
         // values.
         chart
