@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 use super::CampaignError;
 use crate::config::{apply_override, deserialize_table, LoadedScenario, Scenario};
 use auvpilot_core::control::ControllerKind;
+use auvpilot_core::validation::{self, ValidationError};
 use auvpilot_sim::VehicleSpec;
 
 /// `CAMPAIGN.toml` as written.
@@ -109,15 +110,15 @@ impl RunCase {
     /// quantity lands in the one field the scenario file would give it. The noise standard
     /// deviations are `noise_level` times `noise`'s, when the campaign varies the level.
     pub fn apply(&self, scenario: &mut Scenario, noise: &NoiseProfile) {
-        let controller = &mut scenario.controller;
+        let controller = &mut scenario.autopilot.controller;
         controller.kind = self.controller;
         controller.nominal_inertia_factor = self.nominal_inertia_factor;
-        let environment = &mut scenario.environment;
+        let environment = &mut scenario.plant.environment;
         environment.current.speed_m_s = self.current_speed_m_s;
         environment.current.direction_deg = self.current_direction_deg;
         environment.disturbance.amplitude = self.disturbance_amplitude;
         environment.seed = self.seed;
-        let state = &mut scenario.sensors.state;
+        let state = &mut scenario.plant.sensors.state;
         state.sample_loss_rate = self.sample_loss_rate;
         if let Some(level) = self.noise_level {
             state.position_m = level * noise.position_m;
@@ -226,7 +227,7 @@ impl CampaignPlan {
             source: scenario_path.clone(),
         };
         if file.variations.nominal_inertia_factor.is_some()
-            && base.scenario.controller.nominal_inertia.is_some()
+            && base.scenario.autopilot.controller.nominal_inertia.is_some()
         {
             return Err(invalid(format!(
                 "variations.nominal_inertia_factor: the scenario {} sets controller.nominal_inertia, which takes precedence over the factor; remove it to vary the factor",
@@ -309,69 +310,54 @@ impl CampaignFile {
             ("noise.velocity_m_s", p.velocity_m_s),
             ("noise.yaw_rate_rad_s", p.yaw_rate_rad_s),
         ] {
-            if !(value.is_finite() && value >= 0.0) {
-                return Err(format!("{key} = {value}: must be >= 0"));
-            }
+            validation::non_negative(key, value)?;
         }
         let v = &self.variations;
         if let Some(names) = &v.controller {
             non_empty("controller", names)?;
             for (index, name) in names.iter().enumerate() {
                 if ControllerKind::from_name(name).is_none() {
-                    return Err(format!(
-                        "variations.controller[{index}] = \"{name}\": unknown controller (known: {})",
-                        ControllerKind::names()
-                    ));
+                    return Err(ValidationError::new(
+                        format!("variations.controller[{index}]"),
+                        format!("\"{name}\""),
+                        format!("unknown controller (known: {})", ControllerKind::names()),
+                    )
+                    .into());
                 }
             }
             no_duplicates("controller", names.iter().map(|name| name.to_string()))?;
         }
-        let rule_positive = |value: f64| value.is_finite() && value > 0.0;
-        let rule_non_negative = |value: f64| value.is_finite() && value >= 0.0;
-        let rule_finite = |value: f64| value.is_finite();
-        let rule_loss = |value: f64| (0.0..1.0).contains(&value);
         let numeric: [NumericCheck; 6] = [
             (
                 "nominal_inertia_factor",
                 &v.nominal_inertia_factor,
-                &rule_positive,
-                "> 0",
+                validation::positive,
             ),
             (
                 "current_speed_m_s",
                 &v.current_speed_m_s,
-                &rule_non_negative,
-                ">= 0",
+                validation::non_negative,
             ),
             (
                 "current_direction_deg",
                 &v.current_direction_deg,
-                &rule_finite,
-                "finite",
+                validation::finite,
             ),
             (
                 "disturbance_amplitude",
                 &v.disturbance_amplitude,
-                &rule_non_negative,
-                ">= 0",
+                validation::non_negative,
             ),
-            ("noise_level", &v.noise_level, &rule_non_negative, ">= 0"),
-            (
-                "sample_loss_rate",
-                &v.sample_loss_rate,
-                &rule_loss,
-                "in [0, 1)",
-            ),
+            ("noise_level", &v.noise_level, validation::non_negative),
+            ("sample_loss_rate", &v.sample_loss_rate, |key, value| {
+                validation::check(key, value, (0.0..1.0).contains(&value), "must be in [0, 1)")
+            }),
         ];
-        for (key, values, rule, text) in numeric {
+        for (key, values, check) in numeric {
             let Some(values) = values else { continue };
             non_empty(key, values)?;
             for (index, value) in values.iter().enumerate() {
-                if !rule(*value) {
-                    return Err(format!(
-                        "variations.{key}[{index}] = {value}: must be {text}"
-                    ));
-                }
+                check(&format!("variations.{key}[{index}]"), *value)?;
             }
             no_duplicates(key, values.iter().map(|value| value.to_string()))?;
         }
@@ -383,12 +369,11 @@ impl CampaignFile {
     }
 }
 
-/// A numeric variation's key, its list, the rule each value must pass, and the rule in words.
+/// A numeric variation's key, its list, and the check each value must pass.
 type NumericCheck<'a> = (
     &'static str,
     &'a Option<Vec<f64>>,
-    &'a dyn Fn(f64) -> bool,
-    &'static str,
+    fn(&str, f64) -> Result<f64, ValidationError>,
 );
 
 fn non_empty<T>(key: &str, values: &[T]) -> Result<(), String> {
@@ -423,29 +408,35 @@ fn expand(file: &CampaignFile, base: &LoadedScenario) -> Result<Vec<RunSpec>, St
             .iter()
             .filter_map(|name| ControllerKind::from_name(name))
             .collect(),
-        None => vec![s.controller.kind],
+        None => vec![s.autopilot.controller.kind],
     };
     let pick =
         |list: &Option<Vec<f64>>, base_value: f64| list.clone().unwrap_or_else(|| vec![base_value]);
     let inertia = pick(
         &v.nominal_inertia_factor,
-        s.controller.nominal_inertia_factor,
+        s.autopilot.controller.nominal_inertia_factor,
     );
-    let speeds = pick(&v.current_speed_m_s, s.environment.current.speed_m_s);
+    let speeds = pick(&v.current_speed_m_s, s.plant.environment.current.speed_m_s);
     let directions = pick(
         &v.current_direction_deg,
-        s.environment.current.direction_deg,
+        s.plant.environment.current.direction_deg,
     );
     let amplitudes: Vec<[f64; 3]> = match &v.disturbance_amplitude {
         Some(list) => list.iter().map(|a| [*a; 3]).collect(),
-        None => vec![s.environment.disturbance.amplitude],
+        None => vec![s.plant.environment.disturbance.amplitude],
     };
     let noise_levels: Vec<Option<f64>> = match &v.noise_level {
         Some(list) => list.iter().copied().map(Some).collect(),
         None => vec![None],
     };
-    let losses = pick(&v.sample_loss_rate, s.environment.noise.sample_loss_rate);
-    let seeds = v.seed.clone().unwrap_or_else(|| vec![s.environment.seed]);
+    let losses = pick(
+        &v.sample_loss_rate,
+        s.plant.environment.noise.sample_loss_rate,
+    );
+    let seeds = v
+        .seed
+        .clone()
+        .unwrap_or_else(|| vec![s.plant.environment.seed]);
 
     let total = [
         controllers.len(),
@@ -604,8 +595,8 @@ mod tests {
         assert_eq!(plan.runs[2].case.noise_level, Some(2.0));
         assert_eq!(plan.runs[4].case.controller, ControllerKind::CiDlasmc);
         let loaded = plan.load_run(&plan.runs[7]).unwrap();
-        assert_eq!(loaded.scenario.environment.seed, 2);
-        assert_eq!(loaded.scenario.environment.noise.position_m, 0.02);
+        assert_eq!(loaded.scenario.plant.environment.seed, 2);
+        assert_eq!(loaded.scenario.plant.environment.noise.position_m, 0.02);
         assert_eq!(loaded.scenario.run.duration_s, 1.0);
         // Not varied: the base scenario's own values.
         assert_eq!(plan.runs[0].case.disturbance_amplitude, [150.0; 3]);

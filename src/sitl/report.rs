@@ -100,10 +100,10 @@ impl<'a> ReportHeader<'a> {
         let scenario = &loaded.scenario;
         ReportHeader {
             scenario: &scenario.name,
-            controller: scenario.controller.kind.name(),
+            controller: scenario.autopilot.controller.kind.name(),
             vehicle: &loaded.vehicle.name,
             transport,
-            dt_s: scenario.run.dt_s,
+            dt_s: scenario.plant.dt_s,
             duration_s: scenario.run.duration_s,
             metric_start_s: scenario.run.metric_start_s,
             quiet_window_s: scenario.run.quiet_window_s,
