@@ -69,5 +69,9 @@
       <field type="float" name="yaw_moment_nm">Yaw moment, body frame: N*m.</field>
       <field type="uint8_t" name="saturated">1 if any thruster command was saturated (clipped to [-1, 1]) when allocating this wrench, else 0.</field>
     </message>
+    <message id="31003" name="AUV_LOCKSTEP_TICK">
+      <description>Lockstep SITL: the plant (our simulator) has advanced to a control instant of the autopilot and waits for its answer. Sent after the state messages due by that instant (in the same datagram), whether or not a sample is due. The autopilot fuses what arrived, runs one control step at time_usec and answers with HIL_ACTUATOR_CONTROLS stamped time_usec; the plant advances only then. A plant that runs on its own clock never sends it.</description>
+      <field type="uint64_t" name="time_usec" units="us">Plant time of the control instant (simulation time).</field>
+    </message>
   </messages>
 </mavlink>

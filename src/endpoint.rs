@@ -31,8 +31,8 @@ use std::ops::Range;
 use std::time::{Duration, Instant};
 
 use auvpilot_dialect::auvpilot::{
-    MavAutopilot, MavModeFlag, MavState, MavType, AUV_WRENCH_SETPOINT_DATA, HEARTBEAT_DATA,
-    HIL_ACTUATOR_CONTROLS_DATA,
+    MavAutopilot, MavModeFlag, MavState, MavType, AUV_LOCKSTEP_TICK_DATA, AUV_WRENCH_SETPOINT_DATA,
+    HEARTBEAT_DATA, HIL_ACTUATOR_CONTROLS_DATA,
 };
 use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage, Signing};
 use tokio::net::UdpSocket;
@@ -323,6 +323,8 @@ pub struct SimCore {
     last_wrench: Option<AUV_WRENCH_SETPOINT_DATA>,
     /// Message streams (`[sensors]`): sent instead of the full state, each message when due.
     streams: Option<SensorStreams>,
+    /// Lockstep with streams: a control instant (AUV_LOCKSTEP_TICK) every this many steps.
+    steps_per_control: u64,
 }
 
 impl SimCore {
@@ -374,21 +376,26 @@ impl SimCore {
             counters: EndpointCounters::default(),
             last_wrench: None,
             streams: None,
+            steps_per_control: 1,
         })
     }
 
     /// Sends `streams` (ATTITUDE, LOCAL_POSITION_NED on their own schedules, late, noisy)
-    /// instead of one full state per step. Real-time pacing only: in lockstep the autopilot
-    /// answers each state, which a stream of partial states does not allow.
-    pub fn with_streams(mut self, streams: SensorStreams) -> Result<Self, EndpointError> {
-        if self.config.pacing == Pacing::Lockstep {
+    /// instead of one full state per step. In lockstep the plant stops at every control instant
+    /// (every `steps_per_control` steps): it sends the messages due by then and an
+    /// AUV_LOCKSTEP_TICK, and advances when the setpoint stamped with the instant arrives.
+    pub fn with_streams(
+        mut self,
+        streams: SensorStreams,
+        steps_per_control: u64,
+    ) -> Result<Self, EndpointError> {
+        if steps_per_control == 0 {
             return Err(EndpointError::Config(
-                "[sensors] message streams need real-time pacing (--realtime [--speedup N]); \
-                 lockstep runs of such scenarios go through `auvpilot sitl`"
-                    .to_string(),
+                "steps_per_control = 0: must be >= 1".to_string(),
             ));
         }
         self.streams = Some(streams);
+        self.steps_per_control = steps_per_control;
         Ok(self)
     }
 
@@ -659,6 +666,10 @@ impl SimCore {
         observer: &mut impl StepObserver,
         out: &mut Outbox,
     ) {
+        if self.streams.is_some() {
+            self.next_lockstep_instant(now, observer, out);
+            return;
+        }
         while !self.finished {
             if self.measure() {
                 self.advance(observer);
@@ -668,6 +679,59 @@ impl SimCore {
             self.send_state(now, out);
             return;
         }
+    }
+
+    /// Lockstep with streams: steps on (sampling the streams at every step, as they fall due)
+    /// to the next control instant, then sends what has arrived by then and the tick.
+    fn next_lockstep_instant(
+        &mut self,
+        now: Instant,
+        observer: &mut impl StepObserver,
+        out: &mut Outbox,
+    ) {
+        while !self.finished {
+            self.sample_streams();
+            if self
+                .simulator
+                .step_index()
+                .is_multiple_of(self.steps_per_control)
+            {
+                self.encode_instant();
+                self.awaiting = true;
+                self.send_state(now, out);
+                return;
+            }
+            self.advance(observer);
+        }
+    }
+
+    /// Samples the streams due at the plant's time.
+    fn sample_streams(&mut self) {
+        let Some(streams) = self.streams.as_mut() else {
+            return;
+        };
+        let time_s = self.simulator.time_s();
+        if time_s + 1e-9 >= streams.next_sample_s() {
+            let truth = self.simulator.measure();
+            streams.sample(time_s, &truth);
+        }
+    }
+
+    /// The control instant's datagram: the messages arrived by now, then AUV_LOCKSTEP_TICK.
+    fn encode_instant(&mut self) {
+        let Some(streams) = self.streams.as_mut() else {
+            return;
+        };
+        let time_s = self.simulator.time_s();
+        let time_usec = time_usec_from_s(time_s);
+        self.state_time_usec = Some(time_usec);
+        self.state_datagram.clear();
+        let (encoder, datagram) = (&mut self.encoder, &mut self.state_datagram);
+        streams.deliver_due(time_s, |message| {
+            encoder.encode(&stream_message(message), datagram);
+        });
+        let tick = AUV_LOCKSTEP_TICK_DATA { time_usec };
+        encoder.encode(&MavMessage::AUV_LOCKSTEP_TICK(tick), datagram);
     }
 
     fn measure_and_send(&mut self, now: Instant, out: &mut Outbox) {

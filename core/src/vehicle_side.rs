@@ -89,6 +89,20 @@ pub struct StepRecord {
     pub telemetry: ControllerTelemetry,
 }
 
+/// One control instant of the navigation loop (fixed rate or lockstep tick), flown or not.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InstantRecord {
+    /// Plant time of the instant; the setpoint sent is stamped with it.
+    pub time_usec: u64,
+    pub health: Health,
+    /// The filter's estimate at the instant itself, when the state was flyable.
+    pub estimate: Option<StateSample>,
+    /// A control step ran ([`VehicleSide::latest_step`] is this instant's).
+    pub stepped: bool,
+    /// The controller's telemetry after the instant (its last step's, when none ran).
+    pub telemetry: ControllerTelemetry,
+}
+
 /// Something the GCS link should tell the operator about.
 #[derive(Debug, Clone, PartialEq)]
 pub enum VehicleEvent {
@@ -189,6 +203,8 @@ pub struct Handled {
     pub stepped: bool,
     /// A good new state was accepted.
     pub accepted: bool,
+    /// A lockstep tick was answered ([`VehicleSide::last_instant`] is new).
+    pub instant: bool,
 }
 
 /// The vehicle side: see the module documentation.
@@ -223,6 +239,8 @@ pub struct VehicleSide {
     lockstep_seen: bool,
     /// The navigation health stops control.
     nav_failsafe: bool,
+    /// The last control instant of the navigation loop.
+    last_instant: Option<InstantRecord>,
 }
 
 /// How often the service says hello while no state flows (so that a plant that has just
@@ -263,6 +281,7 @@ impl VehicleSide {
             nav: None,
             lockstep_seen: false,
             nav_failsafe: false,
+            last_instant: None,
         }
     }
 
@@ -342,6 +361,11 @@ impl VehicleSide {
     /// The last good state from the plant.
     pub fn latest_state(&self) -> Option<&StateSample> {
         self.latest_state.as_ref()
+    }
+
+    /// The last control instant of the navigation loop (fixed rate or lockstep tick).
+    pub fn last_instant(&self) -> Option<&InstantRecord> {
+        self.last_instant.as_ref()
     }
 
     /// The last control step.
@@ -484,6 +508,12 @@ impl VehicleSide {
             self.lockstep_seen = true;
             return None;
         }
+        if frames
+            .iter()
+            .any(|(_, msg)| matches!(msg, MavMessage::AUV_LOCKSTEP_TICK(_)))
+        {
+            return Some(self.handle_lockstep(frames, now));
+        }
         let streams = frames.iter().any(|(_, msg)| {
             matches!(
                 msg,
@@ -494,6 +524,15 @@ impl VehicleSide {
             return None;
         }
         let nav = self.nav.as_mut()?;
+        if nav.schedule() == crate::nav::nav_loop::Schedule::Lockstep {
+            // A lockstep plant's messages arrive beside their tick; alone they are late
+            // re-sends: fused, answered at the next tick.
+            let mut handled = Handled::default();
+            for (_, msg) in frames {
+                handled.accepted |= nav.on_lockstep_message(msg);
+            }
+            return Some(handled);
+        }
         let mut taken = false;
         for (_, msg) in frames {
             taken |= nav.on_message(msg, now);
@@ -509,6 +548,49 @@ impl VehicleSide {
             self.on_state_arrived(now, state_usec);
         }
         Some(handled)
+    }
+
+    /// A lockstep datagram: the messages due by the instant, fused in order, then the instant
+    /// flown and answered with a setpoint stamped with it.
+    fn handle_lockstep(
+        &mut self,
+        frames: &[(auvpilot_dialect::codec::MavHeader, MavMessage)],
+        now: MonoTime,
+    ) -> Handled {
+        let mut handled = Handled::default();
+        let tick = frames.iter().find_map(|(_, msg)| match msg {
+            MavMessage::AUV_LOCKSTEP_TICK(data) => Some(data.time_usec),
+            _ => None,
+        });
+        let answered = self.last_instant.map(|instant| instant.time_usec);
+        if let (Some(time_usec), Some(setpoint)) = (tick, self.last_setpoint) {
+            if answered == Some(time_usec) && setpoint.time_usec == time_usec {
+                // The plant re-sent the instant (our answer was lost or late): the same answer,
+                // nothing fused or flown twice.
+                self.encoder.setpoint(&setpoint, self.armed, &mut self.out);
+                handled.reply = true;
+                return handled;
+            }
+        }
+        let Some(nav) = self.nav.as_mut() else {
+            return handled;
+        };
+        for (_, msg) in frames {
+            if !matches!(msg, MavMessage::AUV_LOCKSTEP_TICK(_)) {
+                handled.accepted |= nav.on_lockstep_message(msg);
+            }
+        }
+        let Some(time_usec) = tick else {
+            return handled;
+        };
+        // The tick is the plant alive: the streams' own health says whether to fly.
+        let instant = nav.tick(time_usec);
+        self.on_state_arrived(now, time_usec);
+        self.out.clear();
+        handled.stepped = self.fly_instant(instant, time_usec);
+        handled.reply = true;
+        handled.instant = true;
+        handled
     }
 
     /// The watchdog hears of good state; after an outage the controller starts afresh.
@@ -533,6 +615,17 @@ impl VehicleSide {
             return false;
         };
         let time_usec = (instant.time_s * 1e6).round() as u64;
+        self.fly_instant(instant, time_usec);
+        true
+    }
+
+    /// Flies one control instant: health events, the estimate, the control step (when armed,
+    /// in a flying mode and the state is flyable), the setpoint stamped `time_usec` into the
+    /// reply. Returns whether a control step ran.
+    fn fly_instant(&mut self, instant: crate::nav::nav_loop::Instant, time_usec: u64) -> bool {
+        let Some(nav) = self.nav.as_mut() else {
+            return false;
+        };
         if let Some((previous, health)) = nav.health_changed(instant.health) {
             let recovered = previous.is_some_and(|p| p != Health::Good) && health.is_flyable();
             if health != Health::Good || recovered {
@@ -550,21 +643,36 @@ impl VehicleSide {
         let flyable = instant.health.is_flyable() && !self.watchdog.is_tripped();
         self.nav_failsafe = !instant.health.is_flyable();
         let lead_s = nav.navigator.config().lead_s();
-        let estimates = nav.navigator.estimates(instant.time_s, lead_s);
+        // Only a flyable state is predicted: the prediction is kept for the next instant.
+        let estimates = flyable
+            .then(|| nav.navigator.estimates(instant.time_s, lead_s))
+            .flatten();
         let mut setpoint = Setpoint::zero(time_usec);
-        if let (true, Some((now_state, ahead))) = (flyable, estimates) {
+        let mut stepped = false;
+        if let Some((now_state, ahead)) = estimates {
             self.latest_state = Some(now_state);
             if let Some(record) = self.control_step(&ahead) {
                 setpoint = record.output.setpoint;
                 setpoint.time_usec = time_usec;
+                if let Some(latest) = self.latest_step.as_mut() {
+                    latest.output.setpoint.time_usec = time_usec;
+                }
+                stepped = true;
             }
         }
         if let Some(nav) = self.nav.as_mut() {
             nav.navigator.on_command(instant.time_s, &setpoint.controls);
         }
+        self.last_instant = Some(InstantRecord {
+            time_usec,
+            health: instant.health,
+            estimate: estimates.map(|(now_state, _)| now_state),
+            stepped,
+            telemetry: self.pilot.controller.telemetry(),
+        });
         self.last_setpoint = Some(setpoint);
         self.encoder.setpoint(&setpoint, self.armed, &mut self.out);
-        true
+        stepped
     }
 
     fn on_good_state(&mut self, sample: &StateSample, now: MonoTime, handled: &mut Handled) {
@@ -805,7 +913,8 @@ mod tests {
             Handled {
                 reply: true,
                 stepped: true,
-                accepted: true
+                accepted: true,
+                instant: false,
             }
         );
         let first = setpoints(side.reply());

@@ -197,7 +197,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
     {
         let streams =
             auvpilot_sim::sensors::SensorStreams::new(&scenario.sensors, scenario.environment.seed);
-        core = core.with_streams(streams)?;
+        core = core.with_streams(streams, scenario.steps_per_control())?;
     }
     let mut truth = setup.scenario.as_ref().map(TruthFigures::new);
     if let Some(path) = &args.signing_key_file {

@@ -29,7 +29,7 @@ pub use auvpilot_core::vehicle_side;
 use auvpilot_dialect::auvpilot::MavSeverity;
 use config::{LinkSettings, LoadedServiceConfig};
 use latency::{LatencyHistogram, LatencySummary};
-pub use vehicle_side::{StepRecord, VehicleEvent, VehicleSide};
+pub use vehicle_side::{InstantRecord, StepRecord, VehicleEvent, VehicleSide};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ServiceError {
@@ -45,6 +45,10 @@ pub enum ServiceError {
 /// GCS link could feed telemetry from here). Called before the setpoint leaves.
 pub trait StepObserver {
     fn on_step(&mut self, record: &StepRecord);
+
+    /// A control instant of the navigation loop answered (a lockstep tick), flown or not:
+    /// `step` is its control step when one ran.
+    fn on_instant(&mut self, _instant: &InstantRecord, _step: Option<&StepRecord>) {}
 }
 
 impl StepObserver for () {
@@ -256,6 +260,9 @@ async fn service_loop<C: Clock, O: StepObserver>(
                         if let Some(record) = side.latest_step() {
                             observer.on_step(record);
                         }
+                    }
+                    if let (true, Some(instant)) = (handled.instant, side.last_instant()) {
+                        observer.on_instant(instant, handled.stepped.then(|| side.latest_step()).flatten());
                     }
                     if handled.reply && hil {
                         log_vehicle_link(&mut gcs, side.reply());

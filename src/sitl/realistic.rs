@@ -333,7 +333,10 @@ pub fn run_realistic(
                     navigator.on_message(&crate::endpoint::stream_message(message));
                 });
             }
-            let step = control_at(&mut navigator, &mut pilot, time_s, &last_reference)?;
+            // The autopilot's instant as the wire's AUV_LOCKSTEP_TICK carries it (whole us), so
+            // that the UDP lockstep gives the same bits.
+            let instant_s = crate::vehicle_link::time_usec_from_s(time_s) as f64 / 1e6;
+            let step = control_at(&mut navigator, &mut pilot, instant_s, &last_reference)?;
             // The filter's error is judged at the instant itself.
             let at_instant = step.estimate;
             match step.health {

@@ -24,6 +24,7 @@ use tokio::net::UdpSocket;
 use tokio::sync::watch;
 use tracing::Instrument;
 
+use super::realistic::{navigator_for, LoopRecorder};
 use super::report::{Report, ReportHeader};
 use super::{RunOptions, RunOutcome, RunRecorder, RunSetup, SitlError};
 use crate::clock::{Clock, SystemClock};
@@ -31,15 +32,18 @@ use crate::config::LoadedScenario;
 use crate::endpoint::{
     run_endpoint, EndpointConfig, EndpointCounters, Pacing, SimCore, StepInfo, StepObserver,
 };
-use crate::guidance::Trajectory;
-use crate::pilot::{Setpoint, StepOutput};
+use crate::guidance::{GuidanceSample, Reference, Trajectory};
+use crate::nav::nav_loop::NavLoop;
+use crate::nav::{Health, NavCounters};
+use crate::pilot::{Setpoint, StateSample, StepOutput};
 use crate::service::config::LinkSettings;
 use crate::service::vehicle_side::Mode;
 use crate::service::{
-    run_service, LinkReport, RuntimeOptions, StepObserver as ServiceStepObserver, StepRecord,
-    VehicleSide,
+    run_service, InstantRecord, LinkReport, RuntimeOptions, StepObserver as ServiceStepObserver,
+    StepRecord, VehicleSide,
 };
 use crate::vehicle_link::time_usec_from_s;
+use auvpilot_sim::sensors::SensorStreams;
 use auvpilot_sim::Simulator;
 
 /// How the plant advances in a UDP run.
@@ -74,6 +78,9 @@ struct Entry {
     output: StepOutput,
     gain: Vector3<f64>,
     sliding_surface: Vector3<f64>,
+    /// Streams: the filter's estimate at the instant and the streams' health.
+    estimate: Option<StateSample>,
+    health: Option<Health>,
 }
 
 /// Pairs the plant's steps with the service's.
@@ -85,6 +92,11 @@ struct Pairing {
     current: Option<Entry>,
     trajectory: Trajectory,
     error: Option<String>,
+    /// Streams in lockstep: the loop's figures, recorded at each control instant.
+    loop_recorder: Option<LoopRecorder>,
+    steps_per_control: u64,
+    /// The reference of the last instant (a control instant not flown keeps it, as in-process).
+    last_reference: Reference,
 }
 
 impl Pairing {
@@ -116,20 +128,84 @@ impl Pairing {
             },
             gain: Vector3::zeros(),
             sliding_surface: Vector3::zeros(),
+            estimate: None,
+            health: None,
         }
+    }
+
+    /// A control instant of the navigation loop, as the in-process runner records it: the
+    /// step's output, or zero thrust against the last reference when none ran.
+    fn on_instant(&mut self, instant: &InstantRecord, step: Option<&StepRecord>) {
+        let output = match step {
+            Some(step) => step.output,
+            None => StepOutput {
+                setpoint: Setpoint::zero(instant.time_usec),
+                guidance: GuidanceSample {
+                    reference: self.last_reference,
+                    mission_index: None,
+                    finished: false,
+                },
+            },
+        };
+        self.last_reference = output.guidance.reference;
+        self.pending.push_back(Entry {
+            time_usec: instant.time_usec,
+            output,
+            gain: instant.telemetry.adaptive_gain,
+            sliding_surface: instant.telemetry.sliding_surface,
+            estimate: instant.estimate,
+            health: Some(instant.health),
+        });
+    }
+
+    /// Streams: the control instant at plant step `index` into the loop's figures.
+    fn record_instant(&mut self, index: u64, simulator: &Simulator, entry: &Entry) {
+        if !index.is_multiple_of(self.steps_per_control) {
+            return;
+        }
+        let Some(recorder) = self.loop_recorder.as_mut() else {
+            return;
+        };
+        match entry.health {
+            Some(Health::Good) | None => {}
+            Some(Health::DeadReckoning { .. }) => recorder.dead_reckoning_steps += 1,
+            Some(_) => recorder.failsafe_steps += 1,
+        }
+        recorder.record(
+            simulator.time_s(),
+            simulator.state(),
+            &entry.output.guidance.reference,
+            entry.estimate.as_ref(),
+            &entry.output.setpoint.controls,
+        );
     }
 }
 
-struct ServiceSide(Rc<RefCell<Pairing>>);
+struct ServiceSide {
+    pairing: Rc<RefCell<Pairing>>,
+    /// The plant sends streams: record the control instants (ticks), not the state steps.
+    streams: bool,
+}
 
 impl ServiceStepObserver for ServiceSide {
     fn on_step(&mut self, record: &StepRecord) {
-        self.0.borrow_mut().pending.push_back(Entry {
+        if self.streams {
+            return;
+        }
+        self.pairing.borrow_mut().pending.push_back(Entry {
             time_usec: record.sample.time_usec,
             output: record.output,
             gain: record.telemetry.adaptive_gain,
             sliding_surface: record.telemetry.sliding_surface,
+            estimate: None,
+            health: None,
         });
+    }
+
+    fn on_instant(&mut self, instant: &InstantRecord, step: Option<&StepRecord>) {
+        if self.streams {
+            self.pairing.borrow_mut().on_instant(instant, step);
+        }
     }
 }
 
@@ -154,15 +230,18 @@ impl StepObserver for PlantSide<'_, '_> {
             }),
         };
         match entry {
-            Some(entry) => pairing.recorder.record(
-                info.index,
-                time_s,
-                simulator.state(),
-                &entry.output,
-                &entry.gain,
-                &entry.sliding_surface,
-                simulator,
-            ),
+            Some(entry) => {
+                pairing.recorder.record(
+                    info.index,
+                    time_s,
+                    simulator.state(),
+                    &entry.output,
+                    &entry.gain,
+                    &entry.sliding_surface,
+                    simulator,
+                );
+                pairing.record_instant(info.index, simulator, &entry);
+            }
             None => {
                 if pairing.error.is_none() {
                     pairing.error = Some(format!(
@@ -192,13 +271,13 @@ pub fn run_udp(
     pacing: UdpPacing,
     options: RunOptions,
 ) -> Result<UdpRunOutcome, SitlError> {
-    if !loaded.scenario.is_ideal_loop() {
-        return Err(SitlError::Transport(
-            "a scenario with [sensors] streams or its own control rate runs in-process \
-             (auvpilot sitl, lockstep); over UDP run the plant and the service apart: \
-             `auvpilot sim --vehicle SCENARIO --realtime --speedup N` and `auvpilot serve`"
-                .to_string(),
-        ));
+    let scenario = &loaded.scenario;
+    if scenario.sensors.is_ideal() && scenario.steps_per_control() != 1 {
+        return Err(SitlError::Transport(format!(
+            "run.control_rate_hz = {:?} with exact full states ([sensors] off) runs in-process \
+             only (auvpilot sitl); over UDP give it [sensors] streams, or drop the control rate",
+            scenario.run.control_rate_hz
+        )));
     }
     run_udp_with_gcs(loaded, pacing, options, None, None)
 }
@@ -250,13 +329,27 @@ pub fn run_udp_with_links(
         pilot,
         steps,
     } = RunSetup::new(loaded)?;
+    let scenario = &loaded.scenario;
+    let streams = !scenario.sensors.is_ideal();
+    let steps_per_control = scenario.steps_per_control();
+    let control_rate_hz = 1.0 / (steps_per_control as f64 * scenario.run.dt_s);
+    let channels = simulator.allocation.channels;
     let pairing = Rc::new(RefCell::new(Pairing {
         recorder: RunRecorder::new(loaded, steps),
         pending: VecDeque::with_capacity(64),
         current: None,
         trajectory: pilot.trajectory().clone(),
         error: None,
+        loop_recorder: streams.then(|| LoopRecorder::new(loaded, channels)),
+        steps_per_control,
+        last_reference: Reference::hold(Vector3::from(scenario.initial.eta)),
     }));
+    let navigation = streams.then(|| {
+        NavLoop::new(
+            navigator_for(loaded, pilot.allocation.clone()),
+            control_rate_hz,
+        )
+    });
     let endpoint_pacing = match pacing {
         UdpPacing::Lockstep => Pacing::Lockstep,
         UdpPacing::Realtime { speedup } => Pacing::Realtime { speedup },
@@ -271,6 +364,12 @@ pub fn run_udp_with_links(
         Instant::now(),
     )
     .map_err(|error| SitlError::Transport(error.to_string()))?;
+    if streams {
+        let sensor_streams = SensorStreams::new(&scenario.sensors, scenario.environment.seed);
+        core = core
+            .with_streams(sensor_streams, steps_per_control)
+            .map_err(|error| SitlError::Transport(error.to_string()))?;
+    }
     let signing_for = |key: &auvpilot_dialect::signing::SecretKey| {
         std::sync::Arc::new(auvpilot_dialect::codec::Signing::strict(key.clone()))
     };
@@ -312,6 +411,9 @@ pub fn run_udp_with_links(
             mode,
             clock.now(),
         );
+        if let Some(nav) = navigation {
+            side = side.with_navigation(nav);
+        }
         if let Some(key) = &vehicle_signing {
             side.set_signing(Some(signing_for(key)));
         }
@@ -359,7 +461,10 @@ pub fn run_udp_with_links(
             progress_every: (steps / 100).max(1),
             gcs_driven,
         };
-        let mut service_side = ServiceSide(Rc::clone(&pairing));
+        let mut service_side = ServiceSide {
+            pairing: Rc::clone(&pairing),
+            streams,
+        };
         let runtime_options = RuntimeOptions::default();
         let sim = async {
             let endpoint = run_endpoint(&sim_socket, &mut core, &mut plant_side, &mut sim_shutdown)
@@ -387,8 +492,10 @@ pub fn run_udp_with_links(
             None,
         );
         let ((), report) = tokio::join!(sim, service);
-        Ok::<LinkReport, SitlError>(report)
+        let nav = side.navigation().map(|nav| nav.navigator.counters());
+        Ok::<(LinkReport, Option<NavCounters>), SitlError>((report, nav))
     })?;
+    let (service, nav_counters) = service;
     let wall_time_s = started.elapsed().as_secs_f64();
     if let Some(progress) = options.progress.as_mut() {
         progress(steps, steps);
@@ -399,7 +506,6 @@ pub fn run_udp_with_links(
     if let Some(error) = pairing.error {
         return Err(SitlError::Transport(error));
     }
-    let scenario = &loaded.scenario;
     let header = ReportHeader {
         scenario: &scenario.name,
         controller: scenario.controller.kind.name(),
@@ -417,6 +523,9 @@ pub fn run_udp_with_links(
     let recorder = pairing.recorder;
     let summary = recorder.metrics.summary();
     let mut report = Report::new(&header, &summary, steps, wall_time_s);
+    if let (Some(loop_recorder), Some(nav)) = (&pairing.loop_recorder, &nav_counters) {
+        report.realistic_loop = Some(loop_recorder.figures(control_rate_hz, nav));
+    }
     if let Some(by) = stopped_by {
         tracing::warn!("run cut short by {by} at t = {:.1} s", summary.last_time_s);
         report = report.cut_short(by, summary.last_time_s);

@@ -6,6 +6,12 @@
 //!
 //! A plant that sends our AUV_STATE instead (the bundled simulator in lockstep) is answered state
 //! by state as before; this loop then stays idle.
+//!
+//! In lockstep with streams (the bundled simulator's `[sensors]` over UDP) the plant says when
+//! each control instant is: it sends the messages due by then and an AUV_LOCKSTEP_TICK carrying
+//! the instant's plant time. The loop then schedules nothing itself ([`Schedule::Lockstep`]):
+//! the messages go straight to the filter on their own stamps and [`NavLoop::tick`] hands out the
+//! instant, exactly as the in-process SITL runner steps its navigator.
 
 use std::time::Duration;
 
@@ -21,6 +27,17 @@ pub struct Instant {
     pub health: Health,
 }
 
+/// Who decides when the control instants are.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Schedule {
+    /// No standard state message seen yet.
+    Idle,
+    /// The loop, at its fixed rate on the plant's time base mapped onto the service's clock.
+    FixedRate,
+    /// The plant, one AUV_LOCKSTEP_TICK per instant.
+    Lockstep,
+}
+
 #[derive(Debug, Clone)]
 pub struct NavLoop {
     pub navigator: Navigator,
@@ -30,7 +47,7 @@ pub struct NavLoop {
     next_index: Option<u64>,
     /// Health at the last instant (for events on change).
     last_health: Option<Health>,
-    active: bool,
+    schedule: Schedule,
 }
 
 impl NavLoop {
@@ -42,13 +59,40 @@ impl NavLoop {
             period_s: 1.0 / control_rate_hz,
             next_index: None,
             last_health: None,
-            active: false,
+            schedule: Schedule::Idle,
         }
     }
 
     /// Whether standard state messages have been seen (the loop is in charge of control).
     pub fn is_active(&self) -> bool {
-        self.active
+        self.schedule != Schedule::Idle
+    }
+
+    pub fn schedule(&self) -> Schedule {
+        self.schedule
+    }
+
+    /// Lockstep: one message from the plant, fused on its own stamp (no time map: the plant's
+    /// clock is the schedule). Returns `true` when the filter took it.
+    pub fn on_lockstep_message(&mut self, message: &MavMessage) -> bool {
+        self.schedule = Schedule::Lockstep;
+        self.next_index = None;
+        matches!(
+            self.navigator.on_message(message),
+            Some(Fusion::Fused | Fusion::OutOfSequence | Fusion::Reset | Fusion::Started)
+        )
+    }
+
+    /// Lockstep: the plant is at the control instant `time_usec` (AUV_LOCKSTEP_TICK).
+    pub fn tick(&mut self, time_usec: u64) -> Instant {
+        self.schedule = Schedule::Lockstep;
+        self.next_index = None;
+        // The instant as the in-process runner sees it: whole microseconds, as the wire has it.
+        let time_s = time_usec as f64 / 1e6;
+        Instant {
+            time_s,
+            health: self.navigator.health(time_s),
+        }
     }
 
     pub fn time_map(&self) -> &TimeMap {
@@ -63,7 +107,9 @@ impl NavLoop {
             MavMessage::LOCAL_POSITION_NED(data) => data.time_boot_ms,
             _ => return false,
         };
-        self.active = true;
+        if self.schedule == Schedule::Idle {
+            self.schedule = Schedule::FixedRate;
+        }
         let fate = self.navigator.on_message(message);
         let taken = matches!(
             fate,
@@ -98,7 +144,7 @@ impl NavLoop {
 
     /// The control instant due at `now`, if any (late ones are skipped, never bunched).
     pub fn due(&mut self, now: MonoTime) -> Option<Instant> {
-        if !self.active || !self.navigator.ekf().is_started() {
+        if self.schedule != Schedule::FixedRate || !self.navigator.ekf().is_started() {
             return None;
         }
         let plant_now = self.plant_time(now)?;
