@@ -2,9 +2,11 @@
 //! - one navigation-and-control step: fuse one ATTITUDE sample (and every third a
 //!   LOCAL_POSITION_NED), predict to the control instant and one thruster time constant beyond
 //!   it, run the pilot (BlueROV2, ci-dlasmc, holding a pose);
-//! - the 600 s realistic BlueROV2 run (missions/bluerov2_realistic.toml) in-process in lockstep,
-//!   with its real-time factor printed (wall clock, and the process's CPU time, which a loaded
-//!   machine does not inflate).
+//! - the 600 s realistic BlueROV2 run (missions/bluerov2_realistic.toml) in lockstep, in-process
+//!   and over two loopback UDP sockets (one AUV_LOCKSTEP_TICK/setpoint round trip per 50 Hz
+//!   control instant), with their real-time factors printed (wall clock, and the process's CPU
+//!   time, which a loaded machine does not inflate; over UDP the CPU time includes the kernel's
+//!   share of the socket work).
 
 use std::path::Path;
 use std::time::Duration;
@@ -13,6 +15,7 @@ use criterion::{black_box, Criterion, SamplingMode};
 
 use auvpilot::config::{LoadedScenario, Scenario};
 use auvpilot::sitl::realistic::navigator_for;
+use auvpilot::sitl::udp::{run_udp, UdpPacing};
 use auvpilot::sitl::{run_inprocess, RunOptions};
 use auvpilot_dialect::auvpilot::{ATTITUDE_DATA, LOCAL_POSITION_NED_DATA};
 use auvpilot_dialect::codec::MavMessage;
@@ -105,12 +108,33 @@ fn realistic_run(c: &mut Criterion) {
             outcome.report.steps
         })
     });
+    let mut udp_factors = Vec::new();
+    group.bench_function("udp_lockstep", |b| {
+        b.iter(|| {
+            let cpu = cpu_seconds();
+            let outcome =
+                run_udp(&loaded, UdpPacing::Lockstep, RunOptions::default()).expect("runs");
+            udp_factors.push((
+                outcome.run.report.realtime_factor,
+                duration_s / (cpu_seconds() - cpu),
+            ));
+            outcome.run.report.steps
+        })
+    });
     group.finish();
-    factors.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let (wall, cpu) = factors[factors.len() / 2];
+    let median = |factors: &mut Vec<(f64, f64)>| {
+        factors.sort_by(|a, b| a.0.total_cmp(&b.0));
+        factors[factors.len() / 2]
+    };
+    let (wall, cpu) = median(&mut factors);
     println!(
         "600 s realistic BlueROV2 run in-process: median {wall:.0}x real time on the wall clock, \
          {cpu:.0}x on CPU time"
+    );
+    let (wall, cpu) = median(&mut udp_factors);
+    println!(
+        "600 s realistic BlueROV2 run over UDP lockstep (30,000 tick/setpoint round trips): \
+         median {wall:.0}x real time on the wall clock, {cpu:.0}x on CPU time"
     );
 }
 

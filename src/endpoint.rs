@@ -11,8 +11,13 @@
 //!   arrived. It re-sends the state of `t` when no setpoint came within a short wall-clock retry
 //!   interval, so a lost datagram or a restarted autopilot does not deadlock the pair. A setpoint
 //!   stamped with any other time is ignored (and counted).
+//! - lockstep with `[sensors]` streams ([`SimCore::with_streams`]): it samples the streams at
+//!   every step and stops at each control instant, where it sends the messages that have arrived
+//!   by then and AUV_LOCKSTEP_TICK (the instant, in us), in one datagram; it advances when the
+//!   setpoint stamped with the instant has arrived (re-sent as above).
 //! - real time: it advances on the wall clock (`speedup` times faster), from the moment its peer
-//!   is known, and holds the last setpoint; it sends the state of every step.
+//!   is known, and holds the last setpoint; it sends the state of every step (with streams: each
+//!   message when it arrives, no tick).
 //!
 //! The peer is the first address that sends a valid MAVLink frame (the autopilot's heartbeat or
 //! setpoint). Another address takes over only once the peer has been silent for

@@ -101,6 +101,61 @@ fn paper_auv_through_the_realistic_loop_meets_the_targets() {
     check_targets(&report, 0.10, 0.10);
 }
 
+/// Everything in the report but what depends on the transport and the wall clock.
+fn without_timing(mut report: serde_json::Value) -> serde_json::Value {
+    let object = report.as_object_mut().unwrap();
+    for key in ["transport", "wall_time_s", "realtime_factor"] {
+        object.remove(key);
+    }
+    report
+}
+
+/// The streams over two real loopback sockets in lockstep (the plant stops at each control
+/// instant, sends the messages due by then and AUV_LOCKSTEP_TICK, and waits for the setpoint)
+/// give the in-process run's report, loop figures and trace, bit for bit.
+fn udp_lockstep_is_bit_identical_to_inproc(scenario: &str) {
+    let dir = tempfile::tempdir().unwrap();
+    let inproc_dir = dir.path().join("inproc");
+    let udp_dir = dir.path().join("udp");
+    let inproc = sitl_json(
+        scenario,
+        &["--out", inproc_dir.to_str().unwrap(), "--no-figures"],
+    );
+    let udp = sitl_json(
+        scenario,
+        &[
+            "--transport",
+            "udp",
+            "--out",
+            udp_dir.to_str().unwrap(),
+            "--no-figures",
+        ],
+    );
+    assert_eq!(inproc["transport"], "inproc");
+    assert_eq!(udp["transport"], "udp");
+    assert_eq!(udp["steps"], 600_000);
+    // serde_json keeps every f64 bit (float_roundtrip): equal text is equal bits.
+    assert_eq!(
+        serde_json::to_string(&inproc["realistic_loop"]).unwrap(),
+        serde_json::to_string(&udp["realistic_loop"]).unwrap()
+    );
+    assert!(figure(&udp, "messages_fused") > 1000.0);
+    assert_eq!(without_timing(inproc), without_timing(udp));
+    let inproc_trace = std::fs::read(inproc_dir.join("trace.csv")).unwrap();
+    let udp_trace = std::fs::read(udp_dir.join("trace.csv")).unwrap();
+    assert!(inproc_trace == udp_trace, "trace.csv differs");
+}
+
+#[test]
+fn bluerov2_realistic_udp_lockstep_is_bit_identical_to_inproc() {
+    udp_lockstep_is_bit_identical_to_inproc("missions/bluerov2_realistic.toml");
+}
+
+#[test]
+fn paper_realistic_udp_lockstep_is_bit_identical_to_inproc() {
+    udp_lockstep_is_bit_identical_to_inproc("missions/paper_realistic.toml");
+}
+
 #[test]
 fn the_ideal_loop_reports_no_loop_figures() {
     let report = sitl_json("missions/paper_circle.toml", &[]);

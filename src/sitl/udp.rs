@@ -12,6 +12,12 @@
 //! so the two transports give bit-identical metrics: MAVLink carries the state in AUV_STATE's
 //! doubles and the commands as the same f32 values the in-process run applies. In real time it is
 //! whichever setpoint the plant holds.
+//!
+//! With `[sensors]` streams the plant stops at each control instant (AUV_LOCKSTEP_TICK, see
+//! `crate::endpoint`) and the service reports each instant it answered, flown or not
+//! ([`ServiceStepObserver::on_instant`]): the record and the loop's figures are then taken as
+//! the in-process runner takes them (zero thrust against the last reference where the state was
+//! not flyable), bit for bit.
 
 use std::cell::RefCell;
 use std::collections::VecDeque;
