@@ -79,6 +79,33 @@ pub fn stream_message(message: &StreamMessage) -> MavMessage {
             vy: east_velocity_m_s,
             ..Default::default()
         }),
+        StreamMessage::Odometry {
+            time_usec,
+            north_m,
+            east_m,
+            quaternion,
+            surge_m_s,
+            sway_m_s,
+            yaw_rate_rad_s,
+        } => {
+            // Covariances unknown: NaN in the first element, as common.xml asks.
+            let mut unknown = [0.0f32; 21];
+            unknown[0] = f32::NAN;
+            MavMessage::ODOMETRY(auvpilot_dialect::auvpilot::ODOMETRY_DATA {
+                time_usec,
+                x: north_m,
+                y: east_m,
+                q: quaternion,
+                vx: surge_m_s,
+                vy: sway_m_s,
+                yawspeed: yaw_rate_rad_s,
+                pose_covariance: unknown,
+                velocity_covariance: unknown,
+                frame_id: auvpilot_dialect::auvpilot::MavFrame::MAV_FRAME_LOCAL_NED,
+                child_frame_id: auvpilot_dialect::auvpilot::MavFrame::MAV_FRAME_BODY_FRD,
+                ..Default::default()
+            })
+        }
     }
 }
 

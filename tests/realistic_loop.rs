@@ -156,6 +156,20 @@ fn paper_realistic_udp_lockstep_is_bit_identical_to_inproc() {
     udp_lockstep_is_bit_identical_to_inproc("missions/paper_realistic.toml");
 }
 
+/// One ODOMETRY stream (10 Hz, 100 ms late, noisy) instead of the ATTITUDE / LOCAL_POSITION_NED
+/// pair: the filter fuses each message as heading and position on its microsecond stamp; the
+/// targets of ArduSub's default rates hold, and UDP lockstep gives the same bits.
+#[test]
+fn bluerov2_on_odometry_alone_meets_the_targets_over_both_transports() {
+    let report = sitl_json("missions/bluerov2_odometry.toml", &[]);
+    check_targets(&report, 0.10, 0.10);
+    // Heading and position from each message: two fusions per ODOMETRY at 10 Hz for 600 s.
+    let fused = figure(&report, "messages_fused");
+    assert!((11_900.0..=12_002.0).contains(&fused), "{fused}");
+    assert_eq!(figure(&report, "rejected"), 0.0);
+    udp_lockstep_is_bit_identical_to_inproc("missions/bluerov2_odometry.toml");
+}
+
 #[test]
 fn the_ideal_loop_reports_no_loop_figures() {
     let report = sitl_json("missions/paper_circle.toml", &[]);

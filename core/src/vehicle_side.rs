@@ -517,7 +517,9 @@ impl VehicleSide {
         let streams = frames.iter().any(|(_, msg)| {
             matches!(
                 msg,
-                MavMessage::ATTITUDE(_) | MavMessage::LOCAL_POSITION_NED(_)
+                MavMessage::ATTITUDE(_)
+                    | MavMessage::LOCAL_POSITION_NED(_)
+                    | MavMessage::ODOMETRY(_)
             )
         });
         if !streams {

@@ -4,8 +4,10 @@
 //!
 //! - the ideal loop (no `attitude` and no `local_position` stream): one full state per control
 //!   instant, exact but for the noise and sample loss of `[sensors.state]` (the paper's loop);
-//! - streams: ATTITUDE and LOCAL_POSITION_NED (common.xml, as ArduSub sends them), each on its
-//!   own schedule (`rate_hz`, `phase_s`), stamped with its own sampling time (`time_boot_ms`),
+//! - streams: ATTITUDE and LOCAL_POSITION_NED (common.xml, as ArduSub sends them), and ODOMETRY
+//!   (common.xml, as a visual or DVL odometry source sends it: MAV_FRAME_LOCAL_NED position, the
+//!   attitude quaternion, body-frame (MAV_FRAME_BODY_FRD) velocities and yaw rate, `time_usec`),
+//!   each on its own schedule (`rate_hz`, `phase_s`), stamped with its own sampling time,
 //!   delivered `latency_s` (plus a uniform `jitter_s`) later, with its own Gaussian noise and
 //!   sample loss. Jitter larger than the sampling period reorders the deliveries, as a real
 //!   link may.
@@ -35,6 +37,8 @@ pub struct SensorsConfig {
     pub attitude: Option<StreamConfig>,
     /// LOCAL_POSITION_NED: NED position and velocity.
     pub local_position: Option<StreamConfig>,
+    /// ODOMETRY: position, attitude, body velocities and yaw rate in one message.
+    pub odometry: Option<StreamConfig>,
 }
 
 /// One message stream.
@@ -78,6 +82,7 @@ impl Default for StreamConfig {
 pub enum StreamKind {
     Attitude,
     LocalPosition,
+    Odometry,
 }
 
 impl StreamKind {
@@ -85,6 +90,7 @@ impl StreamKind {
         match self {
             StreamKind::Attitude => "attitude",
             StreamKind::LocalPosition => "local_position",
+            StreamKind::Odometry => "odometry",
         }
     }
 }
@@ -120,6 +126,12 @@ impl StreamConfig {
         let carried: &[&str] = match kind {
             StreamKind::Attitude => &["heading_rad", "yaw_rate_rad_s"],
             StreamKind::LocalPosition => &["position_m", "velocity_m_s"],
+            StreamKind::Odometry => &[
+                "position_m",
+                "velocity_m_s",
+                "heading_rad",
+                "yaw_rate_rad_s",
+            ],
         };
         for (name, value) in [
             ("position_m", self.position_m),
@@ -140,7 +152,7 @@ impl StreamConfig {
 impl SensorsConfig {
     /// Whether the loop is the ideal one (no message streams).
     pub fn is_ideal(&self) -> bool {
-        self.attitude.is_none() && self.local_position.is_none()
+        self.attitude.is_none() && self.local_position.is_none() && self.odometry.is_none()
     }
 
     /// The configured streams, in a fixed order.
@@ -148,6 +160,7 @@ impl SensorsConfig {
         [
             (StreamKind::Attitude, self.attitude.as_ref()),
             (StreamKind::LocalPosition, self.local_position.as_ref()),
+            (StreamKind::Odometry, self.odometry.as_ref()),
         ]
         .into_iter()
         .filter_map(|(kind, config)| config.map(|config| (kind, config)))
@@ -166,7 +179,8 @@ impl SensorsConfig {
         }
         if self.attitude.is_some() != self.local_position.is_some() {
             return Err(
-                "sensors: give both the attitude and the local_position stream, or neither"
+                "sensors: give both the attitude and the local_position stream, or neither \
+                 (odometry alone carries heading and position)"
                     .to_string(),
             );
         }
@@ -190,6 +204,18 @@ pub enum StreamMessage {
         north_velocity_m_s: f32,
         east_velocity_m_s: f32,
     },
+    /// ODOMETRY: stamped in microseconds, as the message is.
+    Odometry {
+        time_usec: u64,
+        north_m: f32,
+        east_m: f32,
+        /// Attitude quaternion (w, x, y, z), heading only (the plant is planar).
+        quaternion: [f32; 4],
+        /// Body-frame (forward, right) velocity.
+        surge_m_s: f32,
+        sway_m_s: f32,
+        yaw_rate_rad_s: f32,
+    },
 }
 
 impl StreamMessage {
@@ -197,6 +223,7 @@ impl StreamMessage {
         match self {
             StreamMessage::Attitude { time_boot_ms, .. }
             | StreamMessage::LocalPosition { time_boot_ms, .. } => *time_boot_ms,
+            StreamMessage::Odometry { time_usec, .. } => (*time_usec / 1000) as u32,
         }
     }
 }
@@ -353,6 +380,29 @@ fn measure(stream: &mut Stream, time_s: f64, truth: &MeasuredState) -> StreamMes
                 east_velocity_m_s: east_velocity as f32,
             }
         }
+        StreamKind::Odometry => {
+            // The sampling time as ODOMETRY stamps it: whole microseconds.
+            let time_usec = (time_s * 1e6).round() as u64;
+            let north = truth.north_m + gaussian(rng, config.position_m);
+            let east = truth.east_m + gaussian(rng, config.position_m);
+            let yaw = wrap_angle_rad(truth.yaw_rad + gaussian(rng, config.heading_rad));
+            // NED velocity into the body frame of the true heading: u = R(psi)^T v_ned.
+            let (sin, cos) = truth.yaw_rad.sin_cos();
+            let (vn, ve) = (truth.north_velocity_m_s, truth.east_velocity_m_s);
+            let surge = cos * vn + sin * ve + gaussian(rng, config.velocity_m_s);
+            let sway = -sin * vn + cos * ve + gaussian(rng, config.velocity_m_s);
+            let yaw_rate = truth.yaw_rate_rad_s + gaussian(rng, config.yaw_rate_rad_s);
+            let (half_sin, half_cos) = (0.5 * yaw).sin_cos();
+            StreamMessage::Odometry {
+                time_usec,
+                north_m: north as f32,
+                east_m: east as f32,
+                quaternion: [half_cos as f32, 0.0, 0.0, half_sin as f32],
+                surge_m_s: surge as f32,
+                sway_m_s: sway as f32,
+                yaw_rate_rad_s: yaw_rate as f32,
+            }
+        }
     }
 }
 
@@ -413,6 +463,51 @@ mod tests {
         assert_eq!(attitude[..3], [(100, 0), (200, 100), (300, 200)]);
         assert_eq!(attitude.len(), 10);
         assert_eq!(position[..3], [(150, 50), (484, 384), (817, 717)]);
+    }
+
+    #[test]
+    fn odometry_alone_carries_the_pose_and_body_velocity_in_microseconds() {
+        let config = SensorsConfig {
+            odometry: Some(StreamConfig {
+                rate_hz: 20.0,
+                latency_s: 0.05,
+                ..Default::default()
+            }),
+            ..Default::default()
+        };
+        config.validate().unwrap();
+        assert!(!config.is_ideal());
+        let mut streams = SensorStreams::new(&config, 1);
+        let mut seen = Vec::new();
+        for step in 0..=200u32 {
+            let time_s = f64::from(step) * 0.001;
+            streams.sample(time_s, &truth(time_s));
+            streams.deliver_due(time_s, |message| seen.push((step, *message)));
+        }
+        assert_eq!(seen.len(), 4);
+        let (
+            step,
+            StreamMessage::Odometry {
+                time_usec,
+                north_m,
+                quaternion,
+                surge_m_s,
+                sway_m_s,
+                ..
+            },
+        ) = seen[1]
+        else {
+            panic!("{seen:?}")
+        };
+        assert_eq!((step, time_usec), (100, 50_000));
+        assert_eq!(north_m, 0.05);
+        // Heading 0.1 rad: q = (cos 0.05, 0, 0, sin 0.05); 1 m/s north seen from the body.
+        assert_eq!(
+            quaternion,
+            [0.05f64.cos() as f32, 0.0, 0.0, 0.05f64.sin() as f32]
+        );
+        assert!((f64::from(surge_m_s) - 0.1f64.cos()).abs() < 1e-6);
+        assert!((f64::from(sway_m_s) + 0.1f64.sin()).abs() < 1e-6);
     }
 
     #[test]

@@ -195,6 +195,10 @@ impl Stream {
                 local_position: Some(config),
                 ..Default::default()
             },
+            StreamKind::Odometry => SensorsConfig {
+                odometry: Some(config),
+                ..Default::default()
+            },
         };
         let fresh = SensorStreams::new(&one, self.seed.wrapping_add(self.generation));
         if let Some(old) = self.current.replace(fresh) {

@@ -1,5 +1,5 @@
-//! Navigation, sans-IO: the plant's state messages in (ATTITUDE, LOCAL_POSITION_NED, AUV_STATE,
-//! each on its own stamp), the commands sent, and the control instant; the state estimate at that
+//! Navigation, sans-IO: the plant's state messages in (ATTITUDE, LOCAL_POSITION_NED, ODOMETRY,
+//! AUV_STATE, each on its own stamp), the commands sent, and the control instant; the state estimate at that
 //! instant and the health of each stream out.
 //!
 //! The filter is an extended Kalman filter ([`ekf`]) on the vehicle's own 3-DOF model in
@@ -21,7 +21,7 @@ pub mod ekf;
 pub mod nav_loop;
 pub mod time_map;
 
-use auvpilot_dialect::auvpilot::MavSysStatusSensor;
+use auvpilot_dialect::auvpilot::{MavFrame, MavSysStatusSensor, ODOMETRY_DATA};
 use auvpilot_dialect::codec::MavMessage;
 
 pub use config::NavConfig;
@@ -35,7 +35,10 @@ use crate::pilot::StateSample;
 pub struct NavCounters {
     pub attitude: u64,
     pub local_position: u64,
+    pub odometry: u64,
     pub full_state: u64,
+    /// ODOMETRY in a frame we do not fly on, or with a quaternion far from unit length.
+    pub malformed: u64,
     pub nonfinite: u64,
     /// Stamps more than `max_time_jump_s` from the newest (a reboot once they persist).
     pub clock_jumps: u64,
@@ -47,6 +50,7 @@ impl NavCounters {
     /// Measurements refused for any reason.
     pub fn rejected(&self) -> u64 {
         self.nonfinite
+            + self.malformed
             + self.clock_jumps
             + self.filter.too_late
             + self.filter.duplicate
@@ -252,8 +256,68 @@ impl Navigator {
                 let sample = crate::vehicle_link::sample_from_auv_state(data);
                 self.on_full_state(&sample)
             }
+            MavMessage::ODOMETRY(data) => self.on_odometry(data),
             _ => None,
         }
+    }
+
+    /// ODOMETRY: position in MAV_FRAME_LOCAL_NED, heading from the attitude quaternion, the
+    /// velocity in the body frame (child MAV_FRAME_BODY_FRD, rotated into NED by that heading)
+    /// or in NED (child MAV_FRAME_LOCAL_NED), the yaw rate; fused as heading and position at
+    /// the message's own stamp (`time_usec`).
+    fn on_odometry(&mut self, data: &ODOMETRY_DATA) -> Option<Fusion> {
+        self.counters.odometry += 1;
+        let body_velocity = match (data.frame_id, data.child_frame_id) {
+            (MavFrame::MAV_FRAME_LOCAL_NED, MavFrame::MAV_FRAME_BODY_FRD) => true,
+            (MavFrame::MAV_FRAME_LOCAL_NED, MavFrame::MAV_FRAME_LOCAL_NED) => false,
+            _ => {
+                self.counters.malformed += 1;
+                return None;
+            }
+        };
+        let [w, x, y, z] = data.q.map(f64::from);
+        let norm_squared = w * w + x * x + y * y + z * z;
+        if norm_squared.is_finite() && (norm_squared - 1.0).abs() > 0.01 {
+            self.counters.malformed += 1;
+            return None;
+        }
+        // Heading of a unit quaternion (w, x, y, z), ZYX Euler angles.
+        let yaw_rad = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
+        let (u, v) = (f64::from(data.vx), f64::from(data.vy));
+        let (north_velocity_m_s, east_velocity_m_s) = if body_velocity {
+            let (sin, cos) = yaw_rad.sin_cos();
+            (cos * u - sin * v, sin * u + cos * v)
+        } else {
+            (u, v)
+        };
+        let time_s = data.time_usec as f64 / 1e6;
+        let attitude = Stamped {
+            time_s,
+            measurement: Measurement::Attitude {
+                yaw_rad,
+                yaw_rate_rad_s: f64::from(data.yawspeed),
+            },
+        };
+        let position = Stamped {
+            time_s,
+            measurement: Measurement::Position {
+                north_m: f64::from(data.x),
+                east_m: f64::from(data.y),
+                north_velocity_m_s,
+                east_velocity_m_s,
+            },
+        };
+        let finite =
+            |stamped: &Stamped| stamped.time_s.is_finite() && stamped.measurement.is_finite();
+        if !(finite(&attitude) && finite(&position)) {
+            self.counters.nonfinite += 1;
+            return None;
+        }
+        if !self.stamp_ok(time_s) {
+            return None;
+        }
+        self.fuse(attitude);
+        self.fuse(position)
     }
 
     /// An exact full state: kept for the pass-through, and fused as heading and position.

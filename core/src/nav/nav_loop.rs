@@ -1,5 +1,5 @@
 //! The service's navigation loop for a plant that sends standard state messages (ATTITUDE,
-//! LOCAL_POSITION_NED) on their own schedules: the messages feed the [`Navigator`] and the
+//! LOCAL_POSITION_NED, ODOMETRY) on their own schedules: the messages feed the [`Navigator`] and the
 //! [`TimeMap`]; the controller runs at a fixed rate on the plant's time base, each control instant
 //! scheduled on the service's clock through the map (so a plant run faster than real time gets
 //! the same control rate in its own time).
@@ -102,9 +102,10 @@ impl NavLoop {
     /// One decoded frame from the plant, received at `now`. Returns `true` when it was a state
     /// message that the filter took.
     pub fn on_message(&mut self, message: &MavMessage, now: MonoTime) -> bool {
-        let stamp_ms = match message {
-            MavMessage::ATTITUDE(data) => data.time_boot_ms,
-            MavMessage::LOCAL_POSITION_NED(data) => data.time_boot_ms,
+        let stamp_s = match message {
+            MavMessage::ATTITUDE(data) => f64::from(data.time_boot_ms) / 1000.0,
+            MavMessage::LOCAL_POSITION_NED(data) => f64::from(data.time_boot_ms) / 1000.0,
+            MavMessage::ODOMETRY(data) => data.time_usec as f64 / 1e6,
             _ => return false,
         };
         if self.schedule == Schedule::Idle {
@@ -116,9 +117,7 @@ impl NavLoop {
             Some(Fusion::Fused | Fusion::OutOfSequence | Fusion::Reset | Fusion::Started)
         );
         if taken || matches!(fate, Some(Fusion::Waiting)) {
-            let continuous = self
-                .time_map
-                .observe(f64::from(stamp_ms) / 1000.0, seconds(now));
+            let continuous = self.time_map.observe(stamp_s, seconds(now));
             if !continuous {
                 self.next_index = None;
             }

@@ -302,3 +302,96 @@ fn sys_status_bits_say_which_stream_is_healthy() {
     let stale = sys_status_sensors(Some(Health::HeadingStale { age_s: 0.6 }));
     assert_eq!(stale.healthy, S::MAV_SYS_STATUS_SENSOR_VISION_POSITION);
 }
+
+/// ODOMETRY of the trajectory at `t`: NED position, heading as a quaternion, the velocity in the
+/// body frame (MAV_FRAME_BODY_FRD), stamped in microseconds.
+fn odometry(t: f64, state: &[f64; 6]) -> MavMessage {
+    let (sin, cos) = state[2].sin_cos();
+    let (half_sin, half_cos) = (0.5 * state[2]).sin_cos();
+    MavMessage::ODOMETRY(auvpilot_dialect::auvpilot::ODOMETRY_DATA {
+        time_usec: (t * 1e6).round() as u64,
+        x: state[0] as f32,
+        y: state[1] as f32,
+        q: [half_cos as f32, 0.0, 0.0, half_sin as f32],
+        vx: (cos * state[3] + sin * state[4]) as f32,
+        vy: (-sin * state[3] + cos * state[4]) as f32,
+        yawspeed: state[5] as f32,
+        frame_id: auvpilot_dialect::auvpilot::MavFrame::MAV_FRAME_LOCAL_NED,
+        child_frame_id: auvpilot_dialect::auvpilot::MavFrame::MAV_FRAME_BODY_FRD,
+        ..Default::default()
+    })
+}
+
+#[test]
+fn odometry_alone_is_fused_on_its_own_stamp_through_a_steady_turn() {
+    let mut nav = navigator(NavConfig::default());
+    let (u, r) = (1.0, 0.05);
+    let commands = steady_commands(u, r);
+    // ODOMETRY at 20 Hz (stamps off the millisecond grid: 50 ms + 0.3 ms), 100 ms late.
+    let mut deliveries: Vec<(f64, MavMessage)> = (0..=1200u32)
+        .map(|n| {
+            let t = f64::from(n) * 0.05 + 0.0003;
+            (t + 0.1, odometry(t, &truth(u, r, t)))
+        })
+        .collect();
+    deliveries.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut next = 0;
+    let (mut position_error, mut heading_error, mut velocity_error) = (0.0f64, 0.0f64, 0.0f64);
+    for k in 0..=3000u32 {
+        let time_s = f64::from(k) * 0.02;
+        while next < deliveries.len() && deliveries[next].0 <= time_s {
+            nav.on_message(&deliveries[next].1);
+            next += 1;
+        }
+        nav.on_command(time_s, &commands);
+        if time_s < 1.0 {
+            continue;
+        }
+        let estimate = nav.estimate(time_s).expect("started");
+        let expected = truth(u, r, time_s);
+        position_error = position_error
+            .max((estimate.north_m - expected[0]).hypot(estimate.east_m - expected[1]));
+        heading_error =
+            heading_error.max(crate::maths::wrap_angle_rad(estimate.yaw_rad - expected[2]).abs());
+        velocity_error = velocity_error.max(
+            (estimate.north_velocity_m_s - expected[3])
+                .hypot(estimate.east_velocity_m_s - expected[4]),
+        );
+    }
+    let counters = nav.counters();
+    assert_eq!(counters.odometry, next as u64);
+    assert!(next > 1190, "{next}");
+    assert_eq!(counters.rejected(), 0, "{counters:?}");
+    assert_eq!(
+        nav.stream_health().heading_s,
+        nav.stream_health().position_s
+    );
+    assert!(position_error < 0.02, "position error {position_error} m");
+    assert!(heading_error < 2e-3, "heading error {heading_error} rad");
+    // The body velocities rotated into NED: a wrong rotation would be off by ~2 u sin(psi).
+    assert!(velocity_error < 0.02, "velocity error {velocity_error} m/s");
+    assert_eq!(nav.health(59.0), Health::Good);
+}
+
+#[test]
+fn odometry_in_a_foreign_frame_or_with_a_bad_quaternion_is_counted_and_not_fused() {
+    let mut nav = navigator(NavConfig::default());
+    let state = truth(1.0, 0.0, 1.0);
+    let MavMessage::ODOMETRY(good) = odometry(1.0, &state) else {
+        unreachable!()
+    };
+    let mut foreign = good.clone();
+    foreign.frame_id = auvpilot_dialect::auvpilot::MavFrame::MAV_FRAME_BODY_FRD;
+    let mut zero_q = good.clone();
+    zero_q.q = [0.0; 4];
+    let mut nan = good.clone();
+    nan.vx = f32::NAN;
+    for bad in [foreign, zero_q, nan] {
+        assert_eq!(nav.on_message(&MavMessage::ODOMETRY(bad)), None);
+    }
+    let counters = nav.counters();
+    assert_eq!((counters.malformed, counters.nonfinite), (2, 1));
+    assert_eq!(nav.stream_health().heading_s, None);
+    assert!(nav.on_message(&MavMessage::ODOMETRY(good)).is_some());
+    assert_eq!(nav.stream_health().position_s, Some(1.0));
+}
