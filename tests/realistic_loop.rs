@@ -4,8 +4,15 @@
 
 mod common;
 
+use std::collections::{BTreeMap, HashSet};
+use std::net::{SocketAddr, UdpSocket};
 use std::process::Output;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
+
+use auvpilot_dialect::codec::decode_datagram;
+use auvpilot_dialect::mavlink_core::Message;
 
 use common::child::Child;
 use common::{auvpilot, root};
@@ -176,11 +183,125 @@ fn the_ideal_loop_reports_no_loop_figures() {
     assert!(report.get("realistic_loop").is_none(), "{report}");
 }
 
+/// The message ids `dialects/common.xml` defines, with the files it includes
+/// (`standard.xml`, `minimal.xml`): what a plant that "speaks only common.xml" may send.
+fn common_xml_ids() -> HashSet<u32> {
+    let mut ids = HashSet::new();
+    for file in ["common.xml", "standard.xml", "minimal.xml"] {
+        let text = std::fs::read_to_string(root().join("dialects").join(file)).unwrap();
+        for chunk in text.split("<message id=\"").skip(1) {
+            let id: String = chunk.chars().take_while(char::is_ascii_digit).collect();
+            ids.insert(id.parse().unwrap());
+        }
+    }
+    assert!(ids.contains(&0) && ids.contains(&30) && !ids.contains(&31002));
+    ids
+}
+
+/// What crossed a [`Relay`] in one direction: message ids, and bytes that were no known frame.
+#[derive(Debug, Default)]
+struct Traffic {
+    ids: BTreeMap<u32, u64>,
+    garbled: u64,
+}
+
+/// A UDP relay between the service and the plant that records every message each way. The
+/// service is pointed at `for_service`; the plant hears from `for_plant`'s socket.
+struct Relay {
+    for_service: SocketAddr,
+    stop: Arc<AtomicBool>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+    from_plant: Arc<Mutex<Traffic>>,
+    from_service: Arc<Mutex<Traffic>>,
+}
+
+impl Relay {
+    fn new(plant: SocketAddr) -> Relay {
+        let service_side = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let plant_side = UdpSocket::bind("127.0.0.1:0").unwrap();
+        for socket in [&service_side, &plant_side] {
+            socket
+                .set_read_timeout(Some(Duration::from_millis(20)))
+                .unwrap();
+        }
+        let for_service = service_side.local_addr().unwrap();
+        let stop = Arc::new(AtomicBool::new(false));
+        let service_address: Arc<Mutex<Option<SocketAddr>>> = Arc::default();
+        let from_plant: Arc<Mutex<Traffic>> = Arc::default();
+        let from_service: Arc<Mutex<Traffic>> = Arc::default();
+        let record = |traffic: &Mutex<Traffic>, bytes: &[u8]| {
+            let outcome = decode_datagram(bytes, None);
+            let mut traffic = traffic.lock().unwrap();
+            traffic.garbled += (outcome.garbled + outcome.rejected.len()) as u64;
+            for (_, message) in &outcome.frames {
+                *traffic.ids.entry(message.message_id()).or_default() += 1;
+            }
+        };
+        let mut threads = Vec::new();
+        {
+            // Service -> plant.
+            let (inbound, outbound) = (
+                service_side.try_clone().unwrap(),
+                plant_side.try_clone().unwrap(),
+            );
+            let (stop, address, traffic) =
+                (stop.clone(), service_address.clone(), from_service.clone());
+            threads.push(std::thread::spawn(move || {
+                let mut buffer = [0u8; 65_536];
+                while !stop.load(Ordering::Relaxed) {
+                    if let Ok((len, source)) = inbound.recv_from(&mut buffer) {
+                        *address.lock().unwrap() = Some(source);
+                        record(&traffic, &buffer[..len]);
+                        let _ = outbound.send_to(&buffer[..len], plant);
+                    }
+                }
+            }));
+        }
+        {
+            // Plant -> service.
+            let (stop, address, traffic) = (stop.clone(), service_address, from_plant.clone());
+            threads.push(std::thread::spawn(move || {
+                let mut buffer = [0u8; 65_536];
+                while !stop.load(Ordering::Relaxed) {
+                    if let Ok((len, _)) = plant_side.recv_from(&mut buffer) {
+                        record(&traffic, &buffer[..len]);
+                        if let Some(to) = *address.lock().unwrap() {
+                            let _ = service_side.send_to(&buffer[..len], to);
+                        }
+                    }
+                }
+            }));
+        }
+        Relay {
+            for_service,
+            stop,
+            threads,
+            from_plant,
+            from_service,
+        }
+    }
+
+    /// Stops the relay; returns (plant -> service, service -> plant).
+    fn finish(mut self) -> (Traffic, Traffic) {
+        self.stop.store(true, Ordering::Relaxed);
+        for thread in self.threads.drain(..) {
+            thread.join().unwrap();
+        }
+        let take = |traffic: &Mutex<Traffic>| std::mem::take(&mut *traffic.lock().unwrap());
+        (take(&self.from_plant), take(&self.from_service))
+    }
+}
+
+/// The service flies the BlueROV2 circle within the targets against a plant process that sends
+/// only common.xml: HEARTBEAT, ATTITUDE at 10 Hz and LOCAL_POSITION_NED at 3 Hz on their own
+/// schedules and stamps, 100 ms late, noisy, and reads only HIL_ACTUATOR_CONTROLS, in real time
+/// sped up 10x. The plant is our `auvpilot sim` endpoint (thrusters with a 0.1 s lag and a 3 %
+/// dead band), so the test captures its outgoing traffic through a relay and asserts that every
+/// message id it sent is a common.xml one (no AUV_STATE, no AUV_LOCKSTEP_TICK, nothing of our
+/// dialect, nothing undecodable), and that the service sent it HIL_ACTUATOR_CONTROLS.
 #[test]
 fn serve_flies_the_bluerov2_circle_on_a_plant_that_sends_only_common_xml() {
-    // The plant: ATTITUDE at 10 Hz and LOCAL_POSITION_NED at 3 Hz on their own schedules,
-    // 100 ms late, noisy, thrusters with a 0.1 s lag and a 3 % dead band; 150 s of plant time at
-    // 10x real time. It prints the truth's errors when it finishes.
+    // 150 s of plant time at 10x real time. The plant prints the truth's errors when it finishes.
     let vehicle = root().join("missions/bluerov2_realistic.toml");
     let sim = Child::spawn(&[
         "sim",
@@ -194,7 +315,8 @@ fn serve_flies_the_bluerov2_circle_on_a_plant_that_sends_only_common_xml() {
         "--duration",
         "150",
     ]);
-    let plant = sim.bound_address().to_string();
+    let relay = Relay::new(sim.bound_address());
+    let plant = relay.for_service.to_string();
     let config = root().join("config/bluerov2.toml");
     let serve = Child::spawn(&[
         "serve",
@@ -222,6 +344,24 @@ fn serve_flies_the_bluerov2_circle_on_a_plant_that_sends_only_common_xml() {
     assert!(heading_max <= 0.10, "{truth}");
     assert!(radial_rms > 0.0, "{truth}");
     drop(sim);
+    let (from_plant, from_service) = relay.finish();
+    let common = common_xml_ids();
+    assert_eq!(from_plant.garbled, 0, "{from_plant:?}");
+    for id in from_plant.ids.keys() {
+        assert!(
+            common.contains(id),
+            "the plant sent message id {id}: {from_plant:?}"
+        );
+    }
+    // HEARTBEAT, ATTITUDE (10 Hz) and LOCAL_POSITION_NED (3 Hz) over 150 s of plant time.
+    let count = |id: u32| from_plant.ids.get(&id).copied().unwrap_or(0);
+    assert!(count(0) >= 10, "{from_plant:?}");
+    assert!((1400..=1510).contains(&count(30)), "{from_plant:?}");
+    assert!((420..=460).contains(&count(32)), "{from_plant:?}");
+    assert!(
+        from_service.ids.get(&93).copied().unwrap_or(0) > 5000,
+        "{from_service:?}"
+    );
 }
 
 /// The service's vehicle side (sans-IO, on a manual clock) fed standard state streams.
