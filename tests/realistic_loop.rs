@@ -11,7 +11,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use auvpilot_dialect::codec::decode_datagram;
+use auvpilot_dialect::auvpilot::MavState;
+use auvpilot_dialect::codec::{decode_datagram, MavMessage};
 use auvpilot_dialect::mavlink_core::Message;
 
 use common::child::Child;
@@ -362,6 +363,150 @@ fn serve_flies_the_bluerov2_circle_on_a_plant_that_sends_only_common_xml() {
         from_service.ids.get(&93).copied().unwrap_or(0) > 5000,
         "{from_service:?}"
     );
+}
+
+/// The paper's own law (`dlasmc`, the SITL scenario's) in `serve`, through the paper AUV's
+/// realistic loop (ATTITUDE and LOCAL_POSITION_NED at 20 Hz, 50 ms late, noisy, 0.1 s thrust
+/// lag), in real time sped up: the law diverges, and the service ends in the failsafe (zero
+/// thrust until disarmed, HEARTBEAT CRITICAL) with a STATUSTEXT that names the axis and the
+/// quantity, never a spinning vehicle: the true heading error stays far from pi. The service's
+/// link counters report what the navigation filter refused.
+#[test]
+fn the_paper_law_in_serve_over_a_realistic_loop_ends_in_the_failsafe_not_a_spin() {
+    let dir = tempfile::tempdir().unwrap();
+    // The plant: paper_realistic's loop for 40 s, the truth's errors counted from t = 0.
+    let absolute = |relative: &str| format!("{:?}", root().join(relative).display().to_string());
+    let scenario = std::fs::read_to_string(root().join("missions/paper_realistic.toml"))
+        .unwrap()
+        .replace(
+            "\"../sim/vehicles/paper_auv_lagged.toml\"",
+            &absolute("sim/vehicles/paper_auv_lagged.toml"),
+        )
+        .replace("capture_s = 100.0", "capture_s = 0.0");
+    let plant_file = dir.path().join("plant.toml");
+    std::fs::write(&plant_file, scenario).unwrap();
+    // The service: config/serve.toml's link and filter, with the paper scenario's own law.
+    let config = format!(
+        "scenario = {}\n\n[navigation]\nlatency_s = 0.05\nthruster_time_constant_s = 0.1\n\
+         acceleration_noise = [0.01, 0.01, 0.02]\ndisturbance_noise = [0.3, 0.3, 3.0]\n\
+         max_heading_error_rad = 0.5\nmax_yaw_rate_error_rad_s = 0.5\n\n\
+         [vehicle_link]\nbind = \"127.0.0.1:0\"\nstate_timeout_s = 0.5\ncontrol_rate_hz = 50.0\n\n\
+         [start]\narmed = true\nmode = \"mission\"\n",
+        absolute("missions/paper_circle.toml")
+    );
+    let config_file = dir.path().join("serve.toml");
+    std::fs::write(&config_file, config).unwrap();
+    let plant_port = common::free_port().to_string();
+    let plant_address = format!("127.0.0.1:{plant_port}");
+    let mut serve = Child::spawn(&[
+        "serve",
+        "--config",
+        config_file.to_str().unwrap(),
+        "--plant",
+        &plant_address,
+        "--gcs-listen",
+        "127.0.0.1:0",
+    ]);
+    let gcs: SocketAddr = serve
+        .wait_stdout(Duration::from_secs(20), |line| {
+            line.strip_prefix("gcs link listening on ")
+                .map(|address| address.trim().parse().unwrap())
+        })
+        .unwrap_or_else(|| panic!("no gcs address; stderr:\n{}", serve.stderr()));
+    let mut ground = common::ground::GroundLink::new(gcs, Duration::from_millis(50));
+    ground.connect(20, Duration::from_millis(500));
+    // The ground station is listening before the plant starts: it hears everything.
+    let sim = Child::spawn(&[
+        "sim",
+        "--vehicle",
+        plant_file.to_str().unwrap(),
+        "--listen",
+        &plant_address,
+        "--realtime",
+        "--speedup",
+        "10",
+        "--duration",
+        "40",
+    ]);
+    let mut texts = String::new();
+    let mut critical = false;
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    while !texts.contains("until disarmed") && std::time::Instant::now() < deadline {
+        ground.hello();
+        for message in ground.receive() {
+            match message {
+                MavMessage::STATUSTEXT(data) => {
+                    let end = data.text.iter().position(|b| *b == 0).unwrap_or(50);
+                    texts.push_str(&String::from_utf8_lossy(&data.text[..end]));
+                }
+                MavMessage::HEARTBEAT(data) if texts.contains("diverged") => {
+                    critical |= data.system_status == MavState::MAV_STATE_CRITICAL;
+                }
+                _ => {}
+            }
+        }
+    }
+    assert!(texts.contains("controller diverged"), "{texts}");
+    // The axis and the quantity, e.g. "on the y axis: tau = 1.2e7".
+    assert!(
+        ["x axis", "y axis", "psi axis"]
+            .iter()
+            .any(|axis| texts.contains(axis)),
+        "{texts}"
+    );
+    let quantity = texts
+        .split("axis: ")
+        .nth(1)
+        .and_then(|rest| rest.split(" = ").next())
+        .unwrap_or_else(|| panic!("no quantity in {texts}"));
+    assert!(!quantity.is_empty() && quantity.len() < 30, "{texts}");
+    // The failsafe holds: HEARTBEAT says CRITICAL from then on.
+    let deadline = std::time::Instant::now() + Duration::from_secs(5);
+    while !critical && std::time::Instant::now() < deadline {
+        if let Some(MavMessage::HEARTBEAT(data)) = ground.wait(Duration::from_millis(500), |m| {
+            matches!(m, MavMessage::HEARTBEAT(_))
+        }) {
+            critical = data.system_status == MavState::MAV_STATE_CRITICAL;
+        }
+    }
+    assert!(
+        critical,
+        "no CRITICAL heartbeat after the divergence; {texts}"
+    );
+    let truth = sim
+        .wait_stdout(Duration::from_secs(30), |line| {
+            line.starts_with("truth after").then(|| line.to_string())
+        })
+        .unwrap_or_else(|| panic!("the plant did not finish; stdout:\n{}", sim.stdout()));
+    let numbers: Vec<f64> = truth
+        .split(|c: char| c.is_whitespace() || c == ';')
+        .filter_map(|word| word.parse().ok())
+        .collect();
+    assert_eq!(numbers.len(), 5, "{truth:?}");
+    // From t = 0: the heading never ran away (a spinning vehicle reaches pi; the failsafe trips
+    // on the yaw-rate or heading error at about 0.5 and the vehicle coasts to a stop near
+    // 1.0-1.6 rad).
+    let heading_max = numbers[4];
+    assert!(heading_max < 2.5, "{truth} {texts}");
+    serve.terminate();
+    let stderr = serve.stderr();
+    let link = stderr
+        .lines()
+        .rev()
+        .find(|line| line.contains("vehicle link stats"))
+        .unwrap_or_else(|| panic!("no link stats in {stderr}"));
+    let counter = |name: &str| -> u64 {
+        link.split(&format!(" {name}="))
+            .nth(1)
+            .and_then(|rest| rest.split([' ', ';']).next())
+            .and_then(|value| value.parse().ok())
+            .unwrap_or_else(|| panic!("no {name} in {link}"))
+    };
+    // The filter's refusals are the link's, counted in the same line as the link's own (the
+    // spin-up before the failsafe may throw a few measurements outside the filter's gate).
+    assert!(counter("nav_outliers") <= counter("nav_rejected"), "{link}");
+    assert_eq!(counter("garbled"), 0, "{link}");
+    drop(sim);
 }
 
 /// The service's vehicle side (sans-IO, on a manual clock) fed standard state streams.

@@ -115,6 +115,9 @@ pub enum VehicleEvent {
     FailsafeCleared { outage: Duration, state_usec: u64 },
     /// The controller refused a step (its states are reset and the thrusters zeroed for it).
     ControlError { state_usec: u64, message: String },
+    /// The controller diverged (`message` names the axis and the quantity): failsafe, zero
+    /// thrust until the vehicle is disarmed (and armed again), never a spinning vehicle.
+    Diverged { state_usec: u64, message: String },
     /// The navigation streams' health changed (heading or position stale, dead reckoning,
     /// recovered); `failsafe` when it stops control.
     Navigation {
@@ -160,6 +163,9 @@ impl std::fmt::Display for VehicleEvent {
                 message,
                 ..
             } => write!(f, "t = {:.3} s: {message}", *state_usec as f64 / 1e6),
+            VehicleEvent::Diverged { message, .. } => {
+                write!(f, "failsafe: {message}; thrusters to zero until disarmed")
+            }
         }
     }
 }
@@ -241,6 +247,8 @@ pub struct VehicleSide {
     nav_failsafe: bool,
     /// The last control instant of the navigation loop.
     last_instant: Option<InstantRecord>,
+    /// The controller diverged: failsafe (zero thrust) until disarmed.
+    diverged: bool,
 }
 
 /// How often the service says hello while no state flows (so that a plant that has just
@@ -282,6 +290,7 @@ impl VehicleSide {
             lockstep_seen: false,
             nav_failsafe: false,
             last_instant: None,
+            diverged: false,
         }
     }
 
@@ -326,8 +335,15 @@ impl VehicleSide {
         &mut self.pilot
     }
 
-    pub fn counters(&self) -> &LinkCounters {
-        self.assembler.counters()
+    /// The link's counters, with what the navigation filter refused.
+    pub fn counters(&self) -> LinkCounters {
+        let mut counters = *self.assembler.counters();
+        if let Some(nav) = &self.nav {
+            let nav = nav.navigator.counters();
+            counters.nav_rejected = nav.rejected();
+            counters.nav_outliers = nav.filter.outliers;
+        }
+        counters
     }
 
     /// The last refusal (for the log).
@@ -339,9 +355,9 @@ impl VehicleSide {
         VehicleStatus {
             armed: self.armed,
             mode: self.mode,
-            failsafe: self.watchdog.is_tripped() || self.nav_failsafe,
+            failsafe: self.failsafe_active(),
             state_time_usec: self.assembler.last_time_usec(),
-            counters: *self.assembler.counters(),
+            counters: self.counters(),
             control_errors: self.control_errors,
         }
     }
@@ -355,7 +371,7 @@ impl VehicleSide {
     }
 
     pub fn failsafe_active(&self) -> bool {
-        self.watchdog.is_tripped() || self.nav_failsafe
+        self.watchdog.is_tripped() || self.nav_failsafe || self.diverged
     }
 
     /// The last good state from the plant.
@@ -390,9 +406,11 @@ impl VehicleSide {
         Ok(())
     }
 
-    /// Disarms: zero thrust from the next state on.
+    /// Disarms: zero thrust from the next state on (and the divergence failsafe is over: the
+    /// next arming starts a fresh controller).
     pub fn disarm(&mut self) {
         self.armed = false;
+        self.diverged = false;
     }
 
     /// Switches mode; HOLD keeps the pose of the next state (use [`VehicleSide::hold_here`] to
@@ -660,6 +678,9 @@ impl VehicleSide {
                     latest.output.setpoint.time_usec = time_usec;
                 }
                 stepped = true;
+                if self.heading_runaway(&record, time_usec) {
+                    setpoint = Setpoint::zero(time_usec);
+                }
             }
         }
         if let Some(nav) = self.nav.as_mut() {
@@ -675,6 +696,49 @@ impl VehicleSide {
         self.last_setpoint = Some(setpoint);
         self.encoder.setpoint(&setpoint, self.armed, &mut self.out);
         stepped
+    }
+
+    /// Whether the heading tracking error of `record` is beyond `navigation.max_heading_error_rad`:
+    /// the law is diverging, and the vehicle would spin. Enters the divergence failsafe.
+    fn heading_runaway(&mut self, record: &StepRecord, time_usec: u64) -> bool {
+        let Some(config) = self.nav.as_ref().map(|nav| *nav.navigator.config()) else {
+            return false;
+        };
+        let heading_rad = record.telemetry.tracking_error[2];
+        let yaw_rate_rad_s =
+            record.sample.yaw_rate_rad_s - record.output.guidance.reference.eta_dot[2];
+        let beyond = |value: f64, limit: Option<f64>| limit.filter(|limit| value.abs() > *limit);
+        let (quantity, value, unit, key, limit) =
+            if let Some(limit) = beyond(heading_rad, config.max_heading_error_rad) {
+                (
+                    "heading error",
+                    heading_rad,
+                    "rad",
+                    "max_heading_error_rad",
+                    limit,
+                )
+            } else if let Some(limit) = beyond(yaw_rate_rad_s, config.max_yaw_rate_error_rad_s) {
+                (
+                    "yaw rate error",
+                    yaw_rate_rad_s,
+                    "rad/s",
+                    "max_yaw_rate_error_rad_s",
+                    limit,
+                )
+            } else {
+                return false;
+            };
+        self.diverged = true;
+        self.control_errors += 1;
+        self.events.push(VehicleEvent::Diverged {
+            state_usec: time_usec,
+            message: format!(
+                "controller diverged at t = {:.3} s on the psi axis: {quantity} = {value:.3} \
+                 {unit} (beyond navigation.{key} = {limit})",
+                time_usec as f64 / 1e6
+            ),
+        });
+        true
     }
 
     fn on_good_state(&mut self, sample: &StateSample, now: MonoTime, handled: &mut Handled) {
@@ -707,7 +771,7 @@ impl VehicleSide {
 
     /// Runs guidance and the controller on `sample` when armed and in a flying mode.
     fn control_step(&mut self, sample: &StateSample) -> Option<StepRecord> {
-        if !self.armed {
+        if !self.armed || self.diverged {
             return None;
         }
         let result = match self.mode {
@@ -737,10 +801,24 @@ impl VehicleSide {
             }
             Err(error) => {
                 self.control_errors += 1;
-                self.events.push(VehicleEvent::ControlError {
-                    state_usec: sample.time_usec,
-                    message: error.to_string(),
-                });
+                let state_usec = sample.time_usec;
+                let message = error.to_string();
+                // On the navigation loop (standard streams, lag, latency) a diverged law would
+                // spin the vehicle: failsafe. A lockstep plant's exact states keep the old
+                // answer (fresh controller states, on again), which the SITL figures rely on.
+                let streams = self.nav.as_ref().is_some_and(NavLoop::is_active);
+                if streams && matches!(error, crate::control::ControlError::Diverged { .. }) {
+                    self.diverged = true;
+                    self.events.push(VehicleEvent::Diverged {
+                        state_usec,
+                        message,
+                    });
+                } else {
+                    self.events.push(VehicleEvent::ControlError {
+                        state_usec,
+                        message,
+                    });
+                }
                 self.reset_controller();
                 None
             }

@@ -333,7 +333,7 @@ async fn service_loop<C: Clock, O: StepObserver>(
     }
     forward_events(log.events(side), &mut gcs);
     let report = LinkReport {
-        counters: *side.counters(),
+        counters: side.counters(),
         latency: latency.summary(),
         control_steps,
         control_errors: side.status().control_errors,

@@ -44,6 +44,12 @@ pub struct NavConfig {
     /// Largest step of the plant's clock accepted as continuous; beyond it (either way) the
     /// plant is taken to have rebooted or jumped and the filter starts again.
     pub max_time_jump_s: f64,
+    /// A heading tracking error beyond this at a control instant means the law is diverging
+    /// (the vehicle is starting to spin): failsafe, zero thrust until disarmed. Off when absent.
+    pub max_heading_error_rad: Option<f64>,
+    /// Likewise for the yaw-rate error (estimated against the reference's): it grows first
+    /// when a law starts to spin the vehicle. Off when absent.
+    pub max_yaw_rate_error_rad_s: Option<f64>,
 }
 
 impl Default for NavConfig {
@@ -67,6 +73,8 @@ impl Default for NavConfig {
             position_timeout_s: 1.0,
             dead_reckon_s: 2.0,
             max_time_jump_s: 10.0,
+            max_heading_error_rad: None,
+            max_yaw_rate_error_rad_s: None,
         }
     }
 }
@@ -106,6 +114,14 @@ impl NavConfig {
             ("latency_s", self.latency_s),
         ] {
             check(key, value, value >= 0.0, ">= 0")?;
+        }
+        for (key, limit) in [
+            ("max_heading_error_rad", self.max_heading_error_rad),
+            ("max_yaw_rate_error_rad_s", self.max_yaw_rate_error_rad_s),
+        ] {
+            if let Some(limit) = limit {
+                check(key, limit, limit > 0.0, "> 0")?;
+            }
         }
         if let Some(lead) = self.control_lead_s {
             check("control_lead_s", lead, lead >= 0.0, ">= 0")?;

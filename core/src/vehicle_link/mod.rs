@@ -113,6 +113,10 @@ pub struct LinkCounters {
     /// Valid frames of messages the link does not use.
     pub ignored: u64,
     pub heartbeats: u64,
+    /// Measurements the navigation filter refused (standard state streams): every kind, the
+    /// gated outliers among them.
+    pub nav_rejected: u64,
+    pub nav_outliers: u64,
 }
 
 impl LinkCounters {
@@ -124,6 +128,7 @@ impl LinkCounters {
             + self.out_of_range
             + self.wrong_source
             + self.garbled
+            + self.nav_rejected
     }
 }
 
@@ -140,7 +145,7 @@ impl std::fmt::Display for LinkCounters {
         write!(
             f,
             "datagrams={} states={} duplicate={} out_of_order={} nonfinite={} out_of_range={} \
-             wrong_source={} garbled={} ignored={} heartbeats={}",
+             wrong_source={} garbled={} ignored={} heartbeats={} nav_rejected={} nav_outliers={}",
             self.datagrams,
             self.states,
             self.duplicate,
@@ -150,7 +155,9 @@ impl std::fmt::Display for LinkCounters {
             self.wrong_source,
             self.garbled,
             self.ignored,
-            self.heartbeats
+            self.heartbeats,
+            self.nav_rejected,
+            self.nav_outliers
         )
     }
 }
