@@ -13,6 +13,7 @@ use auvpilot::ardusub::standin::{run_standin, StandInConfig, StandInCore};
 use auvpilot::ardusub::SubMode;
 use auvpilot::config::Scenario;
 use auvpilot::endpoint::{run_endpoint, EndpointConfig, Pacing, SimCore};
+use auvpilot_core::validation;
 use auvpilot_sim::{EnvironmentConfig, PlantState, Simulator, VehicleSpec};
 use tracing::Instrument;
 
@@ -135,33 +136,26 @@ fn plant_setup(path: &Path) -> anyhow::Result<PlantSetup> {
         scenario: Some(loaded.clone()),
         name: scenario.name.clone(),
         vehicle: loaded.vehicle,
-        environment: scenario.environment.clone(),
+        environment: scenario.plant.environment.clone(),
         initial: PlantState {
-            eta_ned: Vector3::from(scenario.initial.eta),
-            nu_body: Vector3::from(scenario.initial.nu),
+            eta_ned: Vector3::from(scenario.plant.initial.eta),
+            nu_body: Vector3::from(scenario.plant.initial.nu),
         },
-        dt_s: scenario.run.dt_s,
-        sensors: scenario.sensors.clone(),
+        dt_s: scenario.plant.dt_s,
+        sensors: scenario.plant.sensors.clone(),
     })
 }
 
 pub fn run(args: SimArgs) -> anyhow::Result<()> {
     let setup = plant_setup(&args.vehicle)?;
     let dt_s = args.dt.unwrap_or(setup.dt_s);
-    if !(dt_s.is_finite() && dt_s > 0.0) {
-        anyhow::bail!("--dt {dt_s}: must be > 0");
-    }
-    if !(args.speedup.is_finite() && args.speedup > 0.0) {
-        anyhow::bail!("--speedup {}: must be > 0", args.speedup);
-    }
-    if !(args.peer_timeout.is_finite() && args.peer_timeout >= 0.0) {
-        anyhow::bail!("--peer-timeout {}: must be >= 0", args.peer_timeout);
-    }
+    validation::positive("--dt", dt_s)?;
+    validation::positive("--speedup", args.speedup)?;
+    validation::non_negative("--peer-timeout", args.peer_timeout)?;
     let max_steps = match args.duration {
-        Some(duration) if duration.is_finite() && duration > 0.0 => {
-            Some((duration / dt_s).round() as u64)
+        Some(duration) => {
+            Some((validation::positive("--duration", duration)? / dt_s).round() as u64)
         }
-        Some(duration) => anyhow::bail!("--duration {duration}: must be > 0"),
         None => None,
     };
     let seed = setup.environment.seed;
@@ -193,10 +187,12 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         .scenario
         .as_ref()
         .map(|loaded| &loaded.scenario)
-        .filter(|scenario| !scenario.sensors.is_ideal())
+        .filter(|scenario| !scenario.plant.sensors.is_ideal())
     {
-        let streams =
-            auvpilot_sim::sensors::SensorStreams::new(&scenario.sensors, scenario.environment.seed);
+        let streams = auvpilot_sim::sensors::SensorStreams::new(
+            &scenario.plant.sensors,
+            scenario.plant.environment.seed,
+        );
         core = core.with_streams(streams, scenario.steps_per_control())?;
     }
     let mut truth = setup.scenario.as_ref().map(TruthFigures::new);
@@ -259,32 +255,32 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
 /// the truth; the autopilot across the link does not), printed when the run ends.
 struct TruthFigures {
     recorder: auvpilot::sitl::realistic::LoopRecorder,
-    trajectory: auvpilot::guidance::Trajectory,
+    trajectory: auvpilot_core::guidance::Trajectory,
     every: u64,
 }
 
 impl TruthFigures {
     fn new(loaded: &auvpilot::config::LoadedScenario) -> Self {
         let scenario = &loaded.scenario;
-        let initial = Vector3::from(scenario.initial.eta);
-        let trajectory = auvpilot::guidance::Trajectory::build(
-            &scenario.mission.items,
-            &scenario.guidance,
+        let initial = Vector3::from(scenario.plant.initial.eta);
+        let trajectory = auvpilot_core::guidance::Trajectory::build(
+            &scenario.autopilot.mission.items,
+            &scenario.autopilot.guidance,
             0.0,
-            scenario.guidance.transit.then_some(initial),
+            scenario.autopilot.guidance.transit.then_some(initial),
         );
         TruthFigures {
             recorder: auvpilot::sitl::realistic::LoopRecorder::new(loaded, 0),
             trajectory,
             // Every 20 ms of plant time.
-            every: ((0.02 / scenario.run.dt_s).round() as u64).max(1),
+            every: ((0.02 / scenario.plant.dt_s).round() as u64).max(1),
         }
     }
 
     fn render(&self) -> String {
         let figures = self
             .recorder
-            .figures(0.0, &auvpilot::nav::NavCounters::default());
+            .figures(0.0, &auvpilot_core::nav::NavCounters::default());
         format!(
             "truth after {} s: radial error rms {:.4} m max {:.4} m; heading error rms {:.4} rad max {:.4} rad",
             figures.capture_s,
@@ -323,9 +319,7 @@ fn run_ardusub(
                 .with_context(|| format!("--refuse-mode {name}: not an ArduSub mode"))?,
         );
     }
-    if !(options.pilot_timeout.is_finite() && options.pilot_timeout > 0.0) {
-        anyhow::bail!("--pilot-timeout {}: must be > 0", options.pilot_timeout);
-    }
+    validation::positive("--pilot-timeout", options.pilot_timeout)?;
     let mode = SubMode::from_name(&options.mode)
         .with_context(|| format!("--mode {}: not an ArduSub mode", options.mode))?;
     let config = StandInConfig {

@@ -78,10 +78,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::ardusub::{ArduSubConfig, Protocol};
 use crate::config::{deserialize_table, ConfigError, LoadedScenario, MissionConfig, Scenario};
-use crate::control::ControllerConfig;
-use crate::gcs::modes::FlightMode as Mode;
-use crate::guidance::GuidanceConfig;
-use crate::vehicle_link::StateLimits;
+use auvpilot_core::control::ControllerConfig;
+use auvpilot_core::gcs::modes::FlightMode as Mode;
+use auvpilot_core::guidance::GuidanceConfig;
+use auvpilot_core::vehicle_link::StateLimits;
 pub use auvpilot_core::vehicle_side::LinkSettings;
 use auvpilot_sim::VehicleSpec;
 
@@ -102,20 +102,20 @@ pub struct ServiceConfig {
     pub mission: Option<MissionConfig>,
     /// The navigation filter's model of the loop (replaces the scenario's `[navigation]`).
     #[serde(default)]
-    pub navigation: Option<crate::nav::NavConfig>,
+    pub navigation: Option<auvpilot_core::nav::NavConfig>,
     #[serde(default)]
     pub vehicle_link: VehicleLinkConfig,
     #[serde(default)]
     pub start: StartConfig,
     /// The GCS link (`[gcs]`): on when the table is present (or `serve --gcs-listen/--gcs-target`).
     #[serde(default)]
-    pub gcs: Option<crate::gcs::GcsConfig>,
+    pub gcs: Option<auvpilot_core::gcs::GcsConfig>,
     /// The GCS link-loss failsafe (`[failsafe]`; also the FS_GCS_* parameters).
     #[serde(default)]
-    pub failsafe: crate::gcs::failsafe::GcsLinkFailsafe,
+    pub failsafe: auvpilot_core::gcs::failsafe::GcsLinkFailsafe,
     /// An optional horizontal geofence (`[fence]`), watched by the GCS link.
     #[serde(default)]
-    pub fence: Option<crate::gcs::fence::FenceConfig>,
+    pub fence: Option<auvpilot_core::gcs::fence::FenceConfig>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -235,7 +235,7 @@ impl ServiceConfig {
         if let Some(fence) = &config.fence {
             // Points in degrees are checked once the origin is known (it may come from
             // --gcs-origin); everything else now.
-            let origin = crate::gcs::mission::GeoOrigin {
+            let origin = auvpilot_core::gcs::mission::GeoOrigin {
                 latitude_deg: 0.0,
                 longitude_deg: 0.0,
             };
@@ -253,7 +253,9 @@ impl ServiceConfig {
             gcs.resolve_paths(base);
         }
         let scenario = config.scenario_for(base, &shown)?;
-        if config.start.mode == Mode::Mission && scenario.scenario.mission.items.is_empty() {
+        if config.start.mode == Mode::Mission
+            && scenario.scenario.autopilot.mission.items.is_empty()
+        {
             return Err(invalid(
                 "start.mode = \"mission\": no mission to fly".to_string(),
             ));
@@ -306,18 +308,7 @@ impl ServiceConfig {
                     .map(|stem| stem.to_string_lossy().into_owned())
                     .unwrap_or_else(|| "serve".to_string());
                 LoadedScenario {
-                    scenario: Scenario {
-                        name,
-                        vehicle: vehicle_path,
-                        run: Default::default(),
-                        initial: Default::default(),
-                        environment: Default::default(),
-                        sensors: Default::default(),
-                        navigation: Default::default(),
-                        controller: Default::default(),
-                        guidance: Default::default(),
-                        mission,
-                    },
+                    scenario: Scenario::for_autopilot(name, vehicle_path, mission),
                     vehicle,
                     source: PathBuf::from(shown),
                 }
@@ -326,20 +317,20 @@ impl ServiceConfig {
         if let Some(vehicle_path) = &self.vehicle {
             let vehicle_path = base.join(vehicle_path);
             loaded.vehicle = VehicleSpec::from_file(&vehicle_path)?;
-            loaded.scenario.vehicle = vehicle_path;
+            loaded.scenario.autopilot.vehicle = vehicle_path;
         }
         if let Some(navigation) = &self.navigation {
             navigation.validate("navigation").map_err(invalid)?;
-            loaded.scenario.navigation = *navigation;
+            loaded.scenario.autopilot.navigation = *navigation;
         }
         if let Some(controller) = &self.controller {
-            loaded.scenario.controller = controller.clone();
+            loaded.scenario.autopilot.controller = controller.clone();
         }
         if let Some(guidance) = &self.guidance {
-            loaded.scenario.guidance = guidance.clone();
+            loaded.scenario.autopilot.guidance = guidance.clone();
         }
         if let Some(mission) = &self.mission {
-            loaded.scenario.mission = mission.clone();
+            loaded.scenario.autopilot.mission = mission.clone();
         }
         loaded.scenario.validate().map_err(invalid)?;
         Ok(loaded)
@@ -428,7 +419,10 @@ mod tests {
              [vehicle_link]\nplant = \"localhost:15000\"\nstate_timeout_s = 2.0\n",
         )
         .unwrap();
-        assert_eq!(loaded.scenario.scenario.controller.kind.name(), "pid");
+        assert_eq!(
+            loaded.scenario.scenario.autopilot.controller.kind.name(),
+            "pid"
+        );
         assert_eq!(loaded.link.plant.port(), 15000);
         assert_eq!(loaded.link.state_timeout, Duration::from_secs(2));
     }
@@ -448,7 +442,7 @@ mod tests {
         .unwrap();
         assert_eq!(loaded.scenario.scenario.name, "test");
         assert_eq!(loaded.scenario.vehicle.name, "paper_auv");
-        assert_eq!(loaded.scenario.scenario.mission.items.len(), 1);
+        assert_eq!(loaded.scenario.scenario.autopilot.mission.items.len(), 1);
     }
 
     #[test]
@@ -462,7 +456,7 @@ mod tests {
         .unwrap();
         let failsafe = &loaded.config.failsafe;
         assert_eq!(failsafe.gcs_timeout_s, 3.0);
-        use crate::gcs::failsafe::LinkLossAction;
+        use auvpilot_core::gcs::failsafe::LinkLossAction;
         assert_eq!(failsafe.gcs_action_mission, LinkLossAction::Hold);
         assert_eq!(failsafe.gcs_action, LinkLossAction::Disarm);
         let fence = loaded.config.fence.as_ref().unwrap().resolve(None).unwrap();
@@ -471,7 +465,7 @@ mod tests {
         let loaded = load("scenario = \"../missions/paper_circle.toml\"\n").unwrap();
         assert_eq!(
             loaded.config.failsafe,
-            crate::gcs::failsafe::GcsLinkFailsafe::default()
+            auvpilot_core::gcs::failsafe::GcsLinkFailsafe::default()
         );
         assert!(loaded.config.fence.is_none());
     }

@@ -31,24 +31,24 @@ use tokio::sync::watch;
 use tracing::Instrument;
 
 use super::realistic::{navigator_for, LoopRecorder};
-use super::report::{Report, ReportHeader};
+use super::report::{Report, ReportHeader, RunTransport};
 use super::{RunOptions, RunOutcome, RunRecorder, RunSetup, SitlError};
-use crate::clock::{Clock, SystemClock};
 use crate::config::LoadedScenario;
 use crate::endpoint::{
     run_endpoint, EndpointConfig, EndpointCounters, Pacing, SimCore, StepInfo, StepObserver,
 };
-use crate::guidance::{GuidanceSample, Reference, Trajectory};
-use crate::nav::nav_loop::NavLoop;
-use crate::nav::{Health, NavCounters};
-use crate::pilot::{Setpoint, StateSample, StepOutput};
 use crate::service::config::LinkSettings;
 use crate::service::vehicle_side::Mode;
 use crate::service::{
     run_service, InstantRecord, LinkReport, RuntimeOptions, StepObserver as ServiceStepObserver,
     StepRecord, VehicleSide,
 };
-use crate::vehicle_link::time_usec_from_s;
+use auvpilot_core::clock::{Clock, SystemClock};
+use auvpilot_core::guidance::{GuidanceSample, Reference, Trajectory};
+use auvpilot_core::nav::nav_loop::NavLoop;
+use auvpilot_core::nav::{Health, NavCounters};
+use auvpilot_core::pilot::{Setpoint, StateSample, StepOutput};
+use auvpilot_core::vehicle_link::time_usec_from_s;
 use auvpilot_sim::sensors::SensorStreams;
 use auvpilot_sim::Simulator;
 
@@ -278,11 +278,11 @@ pub fn run_udp(
     options: RunOptions,
 ) -> Result<UdpRunOutcome, SitlError> {
     let scenario = &loaded.scenario;
-    if scenario.sensors.is_ideal() && scenario.steps_per_control() != 1 {
+    if scenario.plant.sensors.is_ideal() && scenario.steps_per_control() != 1 {
         return Err(SitlError::Transport(format!(
             "run.control_rate_hz = {:?} with exact full states ([sensors] off) runs in-process \
              only (auvpilot sitl); over UDP give it [sensors] streams, or drop the control rate",
-            scenario.run.control_rate_hz
+            scenario.autopilot.control_rate_hz
         )));
     }
     run_udp_with_gcs(loaded, pacing, options, None, None)
@@ -313,7 +313,7 @@ pub fn run_udp_with_gcs(
     loaded: &LoadedScenario,
     pacing: UdpPacing,
     options: RunOptions,
-    gcs: Option<crate::gcs::GcsConfig>,
+    gcs: Option<auvpilot_core::gcs::GcsConfig>,
     state: Option<crate::state::StateDir>,
 ) -> Result<UdpRunOutcome, SitlError> {
     run_udp_with_links(loaded, pacing, options, gcs, None, state)
@@ -325,7 +325,7 @@ pub fn run_udp_with_links(
     loaded: &LoadedScenario,
     pacing: UdpPacing,
     mut options: RunOptions,
-    gcs: Option<crate::gcs::GcsConfig>,
+    gcs: Option<auvpilot_core::gcs::GcsConfig>,
     vehicle_signing: Option<auvpilot_dialect::signing::SecretKey>,
     state: Option<crate::state::StateDir>,
 ) -> Result<UdpRunOutcome, SitlError> {
@@ -336,9 +336,9 @@ pub fn run_udp_with_links(
         steps,
     } = RunSetup::new(loaded)?;
     let scenario = &loaded.scenario;
-    let streams = !scenario.sensors.is_ideal();
+    let streams = !scenario.plant.sensors.is_ideal();
     let steps_per_control = scenario.steps_per_control();
-    let control_rate_hz = 1.0 / (steps_per_control as f64 * scenario.run.dt_s);
+    let control_rate_hz = 1.0 / (steps_per_control as f64 * scenario.plant.dt_s);
     let channels = simulator.allocation.channels;
     let pairing = Rc::new(RefCell::new(Pairing {
         recorder: RunRecorder::new(loaded, steps),
@@ -348,7 +348,7 @@ pub fn run_udp_with_links(
         error: None,
         loop_recorder: streams.then(|| LoopRecorder::new(loaded, channels)),
         steps_per_control,
-        last_reference: Reference::hold(Vector3::from(scenario.initial.eta)),
+        last_reference: Reference::hold(Vector3::from(scenario.plant.initial.eta)),
     }));
     let navigation = streams.then(|| {
         NavLoop::new(
@@ -371,7 +371,8 @@ pub fn run_udp_with_links(
     )
     .map_err(|error| SitlError::Transport(error.to_string()))?;
     if streams {
-        let sensor_streams = SensorStreams::new(&scenario.sensors, scenario.environment.seed);
+        let sensor_streams =
+            SensorStreams::new(&scenario.plant.sensors, scenario.plant.environment.seed);
         core = core
             .with_streams(sensor_streams, steps_per_control)
             .map_err(|error| SitlError::Transport(error.to_string()))?;
@@ -411,7 +412,7 @@ pub fn run_udp_with_links(
         };
         let mut side = VehicleSide::new(
             pilot,
-            loaded.scenario.controller.clone(),
+            loaded.scenario.autopilot.controller.clone(),
             &link,
             armed,
             mode,
@@ -429,7 +430,7 @@ pub fn run_udp_with_links(
                     config,
                     &loaded.scenario,
                     &link,
-                    &crate::gcs::failsafe::GcsLinkFailsafe::default(),
+                    &auvpilot_core::gcs::failsafe::GcsLinkFailsafe::default(),
                     clock.now(),
                 )
                 .await
@@ -512,20 +513,11 @@ pub fn run_udp_with_links(
     if let Some(error) = pairing.error {
         return Err(SitlError::Transport(error));
     }
-    let header = ReportHeader {
-        scenario: &scenario.name,
-        controller: scenario.controller.kind.name(),
-        vehicle: &loaded.vehicle.name,
-        transport: match pacing {
-            UdpPacing::Lockstep => "udp",
-            UdpPacing::Realtime { .. } => "udp-realtime",
-        },
-        dt_s: scenario.run.dt_s,
-        duration_s: scenario.run.duration_s,
-        metric_start_s: scenario.run.metric_start_s,
-        quiet_window_s: scenario.run.quiet_window_s,
-        compare_with_paper: scenario.run.compare_with_paper,
+    let transport = match pacing {
+        UdpPacing::Lockstep => RunTransport::Udp,
+        UdpPacing::Realtime { .. } => RunTransport::UdpRealtime,
     };
+    let header = ReportHeader::of(loaded, transport);
     let recorder = pairing.recorder;
     let summary = recorder.metrics.summary();
     let mut report = Report::new(&header, &summary, steps, wall_time_s);
