@@ -193,7 +193,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
             &scenario.plant.sensors,
             scenario.plant.environment.seed,
         );
-        core = core.with_streams(streams)?;
+        core = core.with_streams(streams, scenario.steps_per_control())?;
     }
     let mut truth = setup.scenario.as_ref().map(TruthFigures::new);
     if let Some(path) = &args.signing_key_file {

@@ -29,7 +29,7 @@ pub use auvpilot_core::vehicle_side;
 use auvpilot_dialect::auvpilot::MavSeverity;
 use config::{LinkSettings, LoadedServiceConfig};
 use latency::{LatencyHistogram, LatencySummary};
-pub use vehicle_side::{StepRecord, VehicleEvent, VehicleSide};
+pub use vehicle_side::{InstantRecord, StepRecord, VehicleEvent, VehicleSide};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ServiceError {
@@ -45,6 +45,10 @@ pub enum ServiceError {
 /// GCS link could feed telemetry from here). Called before the setpoint leaves.
 pub trait StepObserver {
     fn on_step(&mut self, record: &StepRecord);
+
+    /// A control instant of the navigation loop answered (a lockstep tick), flown or not:
+    /// `step` is its control step when one ran.
+    fn on_instant(&mut self, _instant: &InstantRecord, _step: Option<&StepRecord>) {}
 }
 
 impl StepObserver for () {
@@ -260,6 +264,9 @@ async fn service_loop<C: Clock, O: StepObserver>(
                             observer.on_step(record);
                         }
                     }
+                    if let (true, Some(instant)) = (handled.instant, side.last_instant()) {
+                        observer.on_instant(instant, handled.stepped.then(|| side.latest_step()).flatten());
+                    }
                     if handled.reply && hil {
                         log_vehicle_link(&mut gcs, side.reply());
                         send(socket, side.reply(), plant, &mut send_errors).await;
@@ -329,7 +336,7 @@ async fn service_loop<C: Clock, O: StepObserver>(
     }
     forward_events(log.events(side), &mut gcs);
     let report = LinkReport {
-        counters: *side.counters(),
+        counters: side.counters(),
         latency: latency.summary(),
         control_steps,
         control_errors: side.status().control_errors,
