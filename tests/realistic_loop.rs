@@ -4,8 +4,16 @@
 
 mod common;
 
+use std::collections::{BTreeMap, HashSet};
+use std::net::{SocketAddr, UdpSocket};
 use std::process::Output;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
+
+use auvpilot_dialect::auvpilot::MavState;
+use auvpilot_dialect::codec::{decode_datagram, MavMessage};
+use auvpilot_dialect::mavlink_core::Message;
 
 use common::child::Child;
 use common::{auvpilot, root};
@@ -101,17 +109,200 @@ fn paper_auv_through_the_realistic_loop_meets_the_targets() {
     check_targets(&report, 0.10, 0.10);
 }
 
+/// Everything in the report but what depends on the transport and the wall clock.
+fn without_timing(mut report: serde_json::Value) -> serde_json::Value {
+    let object = report.as_object_mut().unwrap();
+    for key in ["transport", "wall_time_s", "realtime_factor"] {
+        object.remove(key);
+    }
+    report
+}
+
+/// The streams over two real loopback sockets in lockstep (the plant stops at each control
+/// instant, sends the messages due by then and AUV_LOCKSTEP_TICK, and waits for the setpoint)
+/// give the in-process run's report, loop figures and trace, bit for bit.
+fn udp_lockstep_is_bit_identical_to_inproc(scenario: &str) {
+    let dir = tempfile::tempdir().unwrap();
+    let inproc_dir = dir.path().join("inproc");
+    let udp_dir = dir.path().join("udp");
+    let inproc = sitl_json(
+        scenario,
+        &["--out", inproc_dir.to_str().unwrap(), "--no-figures"],
+    );
+    let udp = sitl_json(
+        scenario,
+        &[
+            "--transport",
+            "udp",
+            "--out",
+            udp_dir.to_str().unwrap(),
+            "--no-figures",
+        ],
+    );
+    assert_eq!(inproc["transport"], "inproc");
+    assert_eq!(udp["transport"], "udp");
+    assert_eq!(udp["steps"], 600_000);
+    // serde_json keeps every f64 bit (float_roundtrip): equal text is equal bits.
+    assert_eq!(
+        serde_json::to_string(&inproc["realistic_loop"]).unwrap(),
+        serde_json::to_string(&udp["realistic_loop"]).unwrap()
+    );
+    assert!(figure(&udp, "messages_fused") > 1000.0);
+    assert_eq!(without_timing(inproc), without_timing(udp));
+    let inproc_trace = std::fs::read(inproc_dir.join("trace.csv")).unwrap();
+    let udp_trace = std::fs::read(udp_dir.join("trace.csv")).unwrap();
+    assert!(inproc_trace == udp_trace, "trace.csv differs");
+}
+
+#[test]
+fn bluerov2_realistic_udp_lockstep_is_bit_identical_to_inproc() {
+    udp_lockstep_is_bit_identical_to_inproc("missions/bluerov2_realistic.toml");
+}
+
+#[test]
+fn paper_realistic_udp_lockstep_is_bit_identical_to_inproc() {
+    udp_lockstep_is_bit_identical_to_inproc("missions/paper_realistic.toml");
+}
+
+/// One ODOMETRY stream (10 Hz, 100 ms late, noisy) instead of the ATTITUDE / LOCAL_POSITION_NED
+/// pair: the filter fuses each message as heading and position on its microsecond stamp; the
+/// targets of ArduSub's default rates hold, and UDP lockstep gives the same bits.
+#[test]
+fn bluerov2_on_odometry_alone_meets_the_targets_over_both_transports() {
+    let report = sitl_json("missions/bluerov2_odometry.toml", &[]);
+    check_targets(&report, 0.10, 0.10);
+    // Heading and position from each message: two fusions per ODOMETRY at 10 Hz for 600 s.
+    let fused = figure(&report, "messages_fused");
+    assert!((11_900.0..=12_002.0).contains(&fused), "{fused}");
+    assert_eq!(figure(&report, "rejected"), 0.0);
+    udp_lockstep_is_bit_identical_to_inproc("missions/bluerov2_odometry.toml");
+}
+
 #[test]
 fn the_ideal_loop_reports_no_loop_figures() {
     let report = sitl_json("missions/paper_circle.toml", &[]);
     assert!(report.get("realistic_loop").is_none(), "{report}");
 }
 
+/// The message ids `dialects/common.xml` defines, with the files it includes
+/// (`standard.xml`, `minimal.xml`): what a plant that "speaks only common.xml" may send.
+fn common_xml_ids() -> HashSet<u32> {
+    let mut ids = HashSet::new();
+    for file in ["common.xml", "standard.xml", "minimal.xml"] {
+        let text = std::fs::read_to_string(root().join("dialects").join(file)).unwrap();
+        for chunk in text.split("<message id=\"").skip(1) {
+            let id: String = chunk.chars().take_while(char::is_ascii_digit).collect();
+            ids.insert(id.parse().unwrap());
+        }
+    }
+    assert!(ids.contains(&0) && ids.contains(&30) && !ids.contains(&31002));
+    ids
+}
+
+/// What crossed a [`Relay`] in one direction: message ids, and bytes that were no known frame.
+#[derive(Debug, Default)]
+struct Traffic {
+    ids: BTreeMap<u32, u64>,
+    garbled: u64,
+}
+
+/// A UDP relay between the service and the plant that records every message each way. The
+/// service is pointed at `for_service`; the plant hears from `for_plant`'s socket.
+struct Relay {
+    for_service: SocketAddr,
+    stop: Arc<AtomicBool>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+    from_plant: Arc<Mutex<Traffic>>,
+    from_service: Arc<Mutex<Traffic>>,
+}
+
+impl Relay {
+    fn new(plant: SocketAddr) -> Relay {
+        let service_side = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let plant_side = UdpSocket::bind("127.0.0.1:0").unwrap();
+        for socket in [&service_side, &plant_side] {
+            socket
+                .set_read_timeout(Some(Duration::from_millis(20)))
+                .unwrap();
+        }
+        let for_service = service_side.local_addr().unwrap();
+        let stop = Arc::new(AtomicBool::new(false));
+        let service_address: Arc<Mutex<Option<SocketAddr>>> = Arc::default();
+        let from_plant: Arc<Mutex<Traffic>> = Arc::default();
+        let from_service: Arc<Mutex<Traffic>> = Arc::default();
+        let record = |traffic: &Mutex<Traffic>, bytes: &[u8]| {
+            let outcome = decode_datagram(bytes, None);
+            let mut traffic = traffic.lock().unwrap();
+            traffic.garbled += (outcome.garbled + outcome.rejected.len()) as u64;
+            for (_, message) in &outcome.frames {
+                *traffic.ids.entry(message.message_id()).or_default() += 1;
+            }
+        };
+        let mut threads = Vec::new();
+        {
+            // Service -> plant.
+            let (inbound, outbound) = (
+                service_side.try_clone().unwrap(),
+                plant_side.try_clone().unwrap(),
+            );
+            let (stop, address, traffic) =
+                (stop.clone(), service_address.clone(), from_service.clone());
+            threads.push(std::thread::spawn(move || {
+                let mut buffer = [0u8; 65_536];
+                while !stop.load(Ordering::Relaxed) {
+                    if let Ok((len, source)) = inbound.recv_from(&mut buffer) {
+                        *address.lock().unwrap() = Some(source);
+                        record(&traffic, &buffer[..len]);
+                        let _ = outbound.send_to(&buffer[..len], plant);
+                    }
+                }
+            }));
+        }
+        {
+            // Plant -> service.
+            let (stop, address, traffic) = (stop.clone(), service_address, from_plant.clone());
+            threads.push(std::thread::spawn(move || {
+                let mut buffer = [0u8; 65_536];
+                while !stop.load(Ordering::Relaxed) {
+                    if let Ok((len, _)) = plant_side.recv_from(&mut buffer) {
+                        record(&traffic, &buffer[..len]);
+                        if let Some(to) = *address.lock().unwrap() {
+                            let _ = service_side.send_to(&buffer[..len], to);
+                        }
+                    }
+                }
+            }));
+        }
+        Relay {
+            for_service,
+            stop,
+            threads,
+            from_plant,
+            from_service,
+        }
+    }
+
+    /// Stops the relay; returns (plant -> service, service -> plant).
+    fn finish(mut self) -> (Traffic, Traffic) {
+        self.stop.store(true, Ordering::Relaxed);
+        for thread in self.threads.drain(..) {
+            thread.join().unwrap();
+        }
+        let take = |traffic: &Mutex<Traffic>| std::mem::take(&mut *traffic.lock().unwrap());
+        (take(&self.from_plant), take(&self.from_service))
+    }
+}
+
+/// The service flies the BlueROV2 circle within the targets against a plant process that sends
+/// only common.xml: HEARTBEAT, ATTITUDE at 10 Hz and LOCAL_POSITION_NED at 3 Hz on their own
+/// schedules and stamps, 100 ms late, noisy, and reads only HIL_ACTUATOR_CONTROLS, in real time
+/// sped up 10x. The plant is our `auvpilot sim` endpoint (thrusters with a 0.1 s lag and a 3 %
+/// dead band), so the test captures its outgoing traffic through a relay and asserts that every
+/// message id it sent is a common.xml one (no AUV_STATE, no AUV_LOCKSTEP_TICK, nothing of our
+/// dialect, nothing undecodable), and that the service sent it HIL_ACTUATOR_CONTROLS.
 #[test]
 fn serve_flies_the_bluerov2_circle_on_a_plant_that_sends_only_common_xml() {
-    // The plant: ATTITUDE at 10 Hz and LOCAL_POSITION_NED at 3 Hz on their own schedules,
-    // 100 ms late, noisy, thrusters with a 0.1 s lag and a 3 % dead band; 150 s of plant time at
-    // 10x real time. It prints the truth's errors when it finishes.
+    // 150 s of plant time at 10x real time. The plant prints the truth's errors when it finishes.
     let vehicle = root().join("missions/bluerov2_realistic.toml");
     let sim = Child::spawn(&[
         "sim",
@@ -125,7 +316,8 @@ fn serve_flies_the_bluerov2_circle_on_a_plant_that_sends_only_common_xml() {
         "--duration",
         "150",
     ]);
-    let plant = sim.bound_address().to_string();
+    let relay = Relay::new(sim.bound_address());
+    let plant = relay.for_service.to_string();
     let config = root().join("config/bluerov2.toml");
     let serve = Child::spawn(&[
         "serve",
@@ -152,6 +344,168 @@ fn serve_flies_the_bluerov2_circle_on_a_plant_that_sends_only_common_xml() {
     assert!(radial_rms <= 0.10, "{truth}");
     assert!(heading_max <= 0.10, "{truth}");
     assert!(radial_rms > 0.0, "{truth}");
+    drop(sim);
+    let (from_plant, from_service) = relay.finish();
+    let common = common_xml_ids();
+    assert_eq!(from_plant.garbled, 0, "{from_plant:?}");
+    for id in from_plant.ids.keys() {
+        assert!(
+            common.contains(id),
+            "the plant sent message id {id}: {from_plant:?}"
+        );
+    }
+    // HEARTBEAT, ATTITUDE (10 Hz) and LOCAL_POSITION_NED (3 Hz) over 150 s of plant time.
+    let count = |id: u32| from_plant.ids.get(&id).copied().unwrap_or(0);
+    assert!(count(0) >= 10, "{from_plant:?}");
+    assert!((1400..=1510).contains(&count(30)), "{from_plant:?}");
+    assert!((420..=460).contains(&count(32)), "{from_plant:?}");
+    assert!(
+        from_service.ids.get(&93).copied().unwrap_or(0) > 5000,
+        "{from_service:?}"
+    );
+}
+
+/// The paper's own law (`dlasmc`, the SITL scenario's) in `serve`, through the paper AUV's
+/// realistic loop (ATTITUDE and LOCAL_POSITION_NED at 20 Hz, 50 ms late, noisy, 0.1 s thrust
+/// lag), in real time sped up: the law diverges, and the service ends in the failsafe (zero
+/// thrust until disarmed, HEARTBEAT CRITICAL) with a STATUSTEXT that names the axis and the
+/// quantity, never a spinning vehicle: the true heading error stays far from pi. The service's
+/// link counters report what the navigation filter refused.
+#[test]
+fn the_paper_law_in_serve_over_a_realistic_loop_ends_in_the_failsafe_not_a_spin() {
+    let dir = tempfile::tempdir().unwrap();
+    // The plant: paper_realistic's loop for 40 s, the truth's errors counted from t = 0.
+    let absolute = |relative: &str| format!("{:?}", root().join(relative).display().to_string());
+    let scenario = std::fs::read_to_string(root().join("missions/paper_realistic.toml"))
+        .unwrap()
+        .replace(
+            "\"../sim/vehicles/paper_auv_lagged.toml\"",
+            &absolute("sim/vehicles/paper_auv_lagged.toml"),
+        )
+        .replace("capture_s = 100.0", "capture_s = 0.0");
+    let plant_file = dir.path().join("plant.toml");
+    std::fs::write(&plant_file, scenario).unwrap();
+    // The service: config/serve.toml's link and filter, with the paper scenario's own law.
+    let config = format!(
+        "scenario = {}\n\n[navigation]\nlatency_s = 0.05\nthruster_time_constant_s = 0.1\n\
+         acceleration_noise = [0.01, 0.01, 0.02]\ndisturbance_noise = [0.3, 0.3, 3.0]\n\
+         max_heading_error_rad = 0.5\nmax_yaw_rate_error_rad_s = 0.5\n\n\
+         [vehicle_link]\nbind = \"127.0.0.1:0\"\nstate_timeout_s = 0.5\ncontrol_rate_hz = 50.0\n\n\
+         [start]\narmed = true\nmode = \"mission\"\n",
+        absolute("missions/paper_circle.toml")
+    );
+    let config_file = dir.path().join("serve.toml");
+    std::fs::write(&config_file, config).unwrap();
+    let plant_port = common::free_port().to_string();
+    let plant_address = format!("127.0.0.1:{plant_port}");
+    let mut serve = Child::spawn(&[
+        "serve",
+        "--config",
+        config_file.to_str().unwrap(),
+        "--plant",
+        &plant_address,
+        "--gcs-listen",
+        "127.0.0.1:0",
+    ]);
+    let gcs: SocketAddr = serve
+        .wait_stdout(Duration::from_secs(20), |line| {
+            line.strip_prefix("gcs link listening on ")
+                .map(|address| address.trim().parse().unwrap())
+        })
+        .unwrap_or_else(|| panic!("no gcs address; stderr:\n{}", serve.stderr()));
+    let mut ground = common::ground::GroundLink::new(gcs, Duration::from_millis(50));
+    ground.connect(20, Duration::from_millis(500));
+    // The ground station is listening before the plant starts: it hears everything.
+    let sim = Child::spawn(&[
+        "sim",
+        "--vehicle",
+        plant_file.to_str().unwrap(),
+        "--listen",
+        &plant_address,
+        "--realtime",
+        "--speedup",
+        "10",
+        "--duration",
+        "40",
+    ]);
+    let mut texts = String::new();
+    let mut critical = false;
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    while !texts.contains("until disarmed") && std::time::Instant::now() < deadline {
+        ground.hello();
+        for message in ground.receive() {
+            match message {
+                MavMessage::STATUSTEXT(data) => {
+                    let end = data.text.iter().position(|b| *b == 0).unwrap_or(50);
+                    texts.push_str(&String::from_utf8_lossy(&data.text[..end]));
+                }
+                MavMessage::HEARTBEAT(data) if texts.contains("diverged") => {
+                    critical |= data.system_status == MavState::MAV_STATE_CRITICAL;
+                }
+                _ => {}
+            }
+        }
+    }
+    assert!(texts.contains("controller diverged"), "{texts}");
+    // The axis and the quantity, e.g. "on the y axis: tau = 1.2e7".
+    assert!(
+        ["x axis", "y axis", "psi axis"]
+            .iter()
+            .any(|axis| texts.contains(axis)),
+        "{texts}"
+    );
+    let quantity = texts
+        .split("axis: ")
+        .nth(1)
+        .and_then(|rest| rest.split(" = ").next())
+        .unwrap_or_else(|| panic!("no quantity in {texts}"));
+    assert!(!quantity.is_empty() && quantity.len() < 30, "{texts}");
+    // The failsafe holds: HEARTBEAT says CRITICAL from then on.
+    let deadline = std::time::Instant::now() + Duration::from_secs(5);
+    while !critical && std::time::Instant::now() < deadline {
+        if let Some(MavMessage::HEARTBEAT(data)) = ground.wait(Duration::from_millis(500), |m| {
+            matches!(m, MavMessage::HEARTBEAT(_))
+        }) {
+            critical = data.system_status == MavState::MAV_STATE_CRITICAL;
+        }
+    }
+    assert!(
+        critical,
+        "no CRITICAL heartbeat after the divergence; {texts}"
+    );
+    let truth = sim
+        .wait_stdout(Duration::from_secs(30), |line| {
+            line.starts_with("truth after").then(|| line.to_string())
+        })
+        .unwrap_or_else(|| panic!("the plant did not finish; stdout:\n{}", sim.stdout()));
+    let numbers: Vec<f64> = truth
+        .split(|c: char| c.is_whitespace() || c == ';')
+        .filter_map(|word| word.parse().ok())
+        .collect();
+    assert_eq!(numbers.len(), 5, "{truth:?}");
+    // From t = 0: the heading never ran away (a spinning vehicle reaches pi; the failsafe trips
+    // on the yaw-rate or heading error at about 0.5 and the vehicle coasts to a stop near
+    // 1.0-1.6 rad).
+    let heading_max = numbers[4];
+    assert!(heading_max < 2.5, "{truth} {texts}");
+    serve.terminate();
+    let stderr = serve.stderr();
+    let link = stderr
+        .lines()
+        .rev()
+        .find(|line| line.contains("vehicle link stats"))
+        .unwrap_or_else(|| panic!("no link stats in {stderr}"));
+    let counter = |name: &str| -> u64 {
+        link.split(&format!(" {name}="))
+            .nth(1)
+            .and_then(|rest| rest.split([' ', ';']).next())
+            .and_then(|value| value.parse().ok())
+            .unwrap_or_else(|| panic!("no {name} in {link}"))
+    };
+    // The filter's refusals are the link's, counted in the same line as the link's own (the
+    // spin-up before the failsafe may throw a few measurements outside the filter's gate).
+    assert!(counter("nav_outliers") <= counter("nav_rejected"), "{link}");
+    assert_eq!(counter("garbled"), 0, "{link}");
     drop(sim);
 }
 

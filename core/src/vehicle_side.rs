@@ -89,6 +89,20 @@ pub struct StepRecord {
     pub telemetry: ControllerTelemetry,
 }
 
+/// One control instant of the navigation loop (fixed rate or lockstep tick), flown or not.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InstantRecord {
+    /// Plant time of the instant; the setpoint sent is stamped with it.
+    pub time_usec: u64,
+    pub health: Health,
+    /// The filter's estimate at the instant itself, when the state was flyable.
+    pub estimate: Option<StateSample>,
+    /// A control step ran ([`VehicleSide::latest_step`] is this instant's).
+    pub stepped: bool,
+    /// The controller's telemetry after the instant (its last step's, when none ran).
+    pub telemetry: ControllerTelemetry,
+}
+
 /// Something the GCS link should tell the operator about.
 #[derive(Debug, Clone, PartialEq)]
 pub enum VehicleEvent {
@@ -101,6 +115,9 @@ pub enum VehicleEvent {
     FailsafeCleared { outage: Duration, state_usec: u64 },
     /// The controller refused a step (its states are reset and the thrusters zeroed for it).
     ControlError { state_usec: u64, message: String },
+    /// The controller diverged (`message` names the axis and the quantity): failsafe, zero
+    /// thrust until the vehicle is disarmed (and armed again), never a spinning vehicle.
+    Diverged { state_usec: u64, message: String },
     /// The navigation streams' health changed (heading or position stale, dead reckoning,
     /// recovered); `failsafe` when it stops control.
     Navigation {
@@ -146,6 +163,9 @@ impl std::fmt::Display for VehicleEvent {
                 message,
                 ..
             } => write!(f, "t = {:.3} s: {message}", *state_usec as f64 / 1e6),
+            VehicleEvent::Diverged { message, .. } => {
+                write!(f, "failsafe: {message}; thrusters to zero until disarmed")
+            }
         }
     }
 }
@@ -189,6 +209,8 @@ pub struct Handled {
     pub stepped: bool,
     /// A good new state was accepted.
     pub accepted: bool,
+    /// A lockstep tick was answered ([`VehicleSide::last_instant`] is new).
+    pub instant: bool,
 }
 
 /// The vehicle side: see the module documentation.
@@ -223,6 +245,10 @@ pub struct VehicleSide {
     lockstep_seen: bool,
     /// The navigation health stops control.
     nav_failsafe: bool,
+    /// The last control instant of the navigation loop.
+    last_instant: Option<InstantRecord>,
+    /// The controller diverged: failsafe (zero thrust) until disarmed.
+    diverged: bool,
 }
 
 /// How often the service says hello while no state flows (so that a plant that has just
@@ -263,6 +289,8 @@ impl VehicleSide {
             nav: None,
             lockstep_seen: false,
             nav_failsafe: false,
+            last_instant: None,
+            diverged: false,
         }
     }
 
@@ -307,8 +335,15 @@ impl VehicleSide {
         &mut self.pilot
     }
 
-    pub fn counters(&self) -> &LinkCounters {
-        self.assembler.counters()
+    /// The link's counters, with what the navigation filter refused.
+    pub fn counters(&self) -> LinkCounters {
+        let mut counters = *self.assembler.counters();
+        if let Some(nav) = &self.nav {
+            let nav = nav.navigator.counters();
+            counters.nav_rejected = nav.rejected();
+            counters.nav_outliers = nav.filter.outliers;
+        }
+        counters
     }
 
     /// The last refusal (for the log).
@@ -320,9 +355,9 @@ impl VehicleSide {
         VehicleStatus {
             armed: self.armed,
             mode: self.mode,
-            failsafe: self.watchdog.is_tripped() || self.nav_failsafe,
+            failsafe: self.failsafe_active(),
             state_time_usec: self.assembler.last_time_usec(),
-            counters: *self.assembler.counters(),
+            counters: self.counters(),
             control_errors: self.control_errors,
         }
     }
@@ -336,12 +371,17 @@ impl VehicleSide {
     }
 
     pub fn failsafe_active(&self) -> bool {
-        self.watchdog.is_tripped() || self.nav_failsafe
+        self.watchdog.is_tripped() || self.nav_failsafe || self.diverged
     }
 
     /// The last good state from the plant.
     pub fn latest_state(&self) -> Option<&StateSample> {
         self.latest_state.as_ref()
+    }
+
+    /// The last control instant of the navigation loop (fixed rate or lockstep tick).
+    pub fn last_instant(&self) -> Option<&InstantRecord> {
+        self.last_instant.as_ref()
     }
 
     /// The last control step.
@@ -366,9 +406,11 @@ impl VehicleSide {
         Ok(())
     }
 
-    /// Disarms: zero thrust from the next state on.
+    /// Disarms: zero thrust from the next state on (and the divergence failsafe is over: the
+    /// next arming starts a fresh controller).
     pub fn disarm(&mut self) {
         self.armed = false;
+        self.diverged = false;
     }
 
     /// Switches mode; HOLD keeps the pose of the next state (use [`VehicleSide::hold_here`] to
@@ -484,16 +526,33 @@ impl VehicleSide {
             self.lockstep_seen = true;
             return None;
         }
+        if frames
+            .iter()
+            .any(|(_, msg)| matches!(msg, MavMessage::AUV_LOCKSTEP_TICK(_)))
+        {
+            return Some(self.handle_lockstep(frames, now));
+        }
         let streams = frames.iter().any(|(_, msg)| {
             matches!(
                 msg,
-                MavMessage::ATTITUDE(_) | MavMessage::LOCAL_POSITION_NED(_)
+                MavMessage::ATTITUDE(_)
+                    | MavMessage::LOCAL_POSITION_NED(_)
+                    | MavMessage::ODOMETRY(_)
             )
         });
         if !streams {
             return None;
         }
         let nav = self.nav.as_mut()?;
+        if nav.schedule() == crate::nav::nav_loop::Schedule::Lockstep {
+            // A lockstep plant's messages arrive beside their tick; alone they are late
+            // re-sends: fused, answered at the next tick.
+            let mut handled = Handled::default();
+            for (_, msg) in frames {
+                handled.accepted |= nav.on_lockstep_message(msg);
+            }
+            return Some(handled);
+        }
         let mut taken = false;
         for (_, msg) in frames {
             taken |= nav.on_message(msg, now);
@@ -509,6 +568,49 @@ impl VehicleSide {
             self.on_state_arrived(now, state_usec);
         }
         Some(handled)
+    }
+
+    /// A lockstep datagram: the messages due by the instant, fused in order, then the instant
+    /// flown and answered with a setpoint stamped with it.
+    fn handle_lockstep(
+        &mut self,
+        frames: &[(auvpilot_dialect::codec::MavHeader, MavMessage)],
+        now: MonoTime,
+    ) -> Handled {
+        let mut handled = Handled::default();
+        let tick = frames.iter().find_map(|(_, msg)| match msg {
+            MavMessage::AUV_LOCKSTEP_TICK(data) => Some(data.time_usec),
+            _ => None,
+        });
+        let answered = self.last_instant.map(|instant| instant.time_usec);
+        if let (Some(time_usec), Some(setpoint)) = (tick, self.last_setpoint) {
+            if answered == Some(time_usec) && setpoint.time_usec == time_usec {
+                // The plant re-sent the instant (our answer was lost or late): the same answer,
+                // nothing fused or flown twice.
+                self.encoder.setpoint(&setpoint, self.armed, &mut self.out);
+                handled.reply = true;
+                return handled;
+            }
+        }
+        let Some(nav) = self.nav.as_mut() else {
+            return handled;
+        };
+        for (_, msg) in frames {
+            if !matches!(msg, MavMessage::AUV_LOCKSTEP_TICK(_)) {
+                handled.accepted |= nav.on_lockstep_message(msg);
+            }
+        }
+        let Some(time_usec) = tick else {
+            return handled;
+        };
+        // The tick is the plant alive: the streams' own health says whether to fly.
+        let instant = nav.tick(time_usec);
+        self.on_state_arrived(now, time_usec);
+        self.out.clear();
+        handled.stepped = self.fly_instant(instant, time_usec);
+        handled.reply = true;
+        handled.instant = true;
+        handled
     }
 
     /// The watchdog hears of good state; after an outage the controller starts afresh.
@@ -533,6 +635,17 @@ impl VehicleSide {
             return false;
         };
         let time_usec = (instant.time_s * 1e6).round() as u64;
+        self.fly_instant(instant, time_usec);
+        true
+    }
+
+    /// Flies one control instant: health events, the estimate, the control step (when armed,
+    /// in a flying mode and the state is flyable), the setpoint stamped `time_usec` into the
+    /// reply. Returns whether a control step ran.
+    fn fly_instant(&mut self, instant: crate::nav::nav_loop::Instant, time_usec: u64) -> bool {
+        let Some(nav) = self.nav.as_mut() else {
+            return false;
+        };
         if let Some((previous, health)) = nav.health_changed(instant.health) {
             let recovered = previous.is_some_and(|p| p != Health::Good) && health.is_flyable();
             if health != Health::Good || recovered {
@@ -550,20 +663,81 @@ impl VehicleSide {
         let flyable = instant.health.is_flyable() && !self.watchdog.is_tripped();
         self.nav_failsafe = !instant.health.is_flyable();
         let lead_s = nav.navigator.config().lead_s();
-        let estimates = nav.navigator.estimates(instant.time_s, lead_s);
+        // Only a flyable state is predicted: the prediction is kept for the next instant.
+        let estimates = flyable
+            .then(|| nav.navigator.estimates(instant.time_s, lead_s))
+            .flatten();
         let mut setpoint = Setpoint::zero(time_usec);
-        if let (true, Some((now_state, ahead))) = (flyable, estimates) {
+        let mut stepped = false;
+        if let Some((now_state, ahead)) = estimates {
             self.latest_state = Some(now_state);
             if let Some(record) = self.control_step(&ahead) {
                 setpoint = record.output.setpoint;
                 setpoint.time_usec = time_usec;
+                if let Some(latest) = self.latest_step.as_mut() {
+                    latest.output.setpoint.time_usec = time_usec;
+                }
+                stepped = true;
+                if self.heading_runaway(&record, time_usec) {
+                    setpoint = Setpoint::zero(time_usec);
+                }
             }
         }
         if let Some(nav) = self.nav.as_mut() {
             nav.navigator.on_command(instant.time_s, &setpoint.controls);
         }
+        self.last_instant = Some(InstantRecord {
+            time_usec,
+            health: instant.health,
+            estimate: estimates.map(|(now_state, _)| now_state),
+            stepped,
+            telemetry: self.pilot.controller.telemetry(),
+        });
         self.last_setpoint = Some(setpoint);
         self.encoder.setpoint(&setpoint, self.armed, &mut self.out);
+        stepped
+    }
+
+    /// Whether the heading tracking error of `record` is beyond `navigation.max_heading_error_rad`:
+    /// the law is diverging, and the vehicle would spin. Enters the divergence failsafe.
+    fn heading_runaway(&mut self, record: &StepRecord, time_usec: u64) -> bool {
+        let Some(config) = self.nav.as_ref().map(|nav| *nav.navigator.config()) else {
+            return false;
+        };
+        let heading_rad = record.telemetry.tracking_error[2];
+        let yaw_rate_rad_s =
+            record.sample.yaw_rate_rad_s - record.output.guidance.reference.eta_dot[2];
+        let beyond = |value: f64, limit: Option<f64>| limit.filter(|limit| value.abs() > *limit);
+        let (quantity, value, unit, key, limit) =
+            if let Some(limit) = beyond(heading_rad, config.max_heading_error_rad) {
+                (
+                    "heading error",
+                    heading_rad,
+                    "rad",
+                    "max_heading_error_rad",
+                    limit,
+                )
+            } else if let Some(limit) = beyond(yaw_rate_rad_s, config.max_yaw_rate_error_rad_s) {
+                (
+                    "yaw rate error",
+                    yaw_rate_rad_s,
+                    "rad/s",
+                    "max_yaw_rate_error_rad_s",
+                    limit,
+                )
+            } else {
+                return false;
+            };
+        self.diverged = true;
+        self.control_errors += 1;
+        self.events.push(VehicleEvent::Diverged {
+            state_usec: time_usec,
+            message: format!(
+                "controller diverged at t = {:.3} s on the psi axis: {quantity} = {value:.3} \
+                 {unit} (beyond navigation.{key} = {limit})",
+                time_usec as f64 / 1e6
+            ),
+        });
         true
     }
 
@@ -597,7 +771,7 @@ impl VehicleSide {
 
     /// Runs guidance and the controller on `sample` when armed and in a flying mode.
     fn control_step(&mut self, sample: &StateSample) -> Option<StepRecord> {
-        if !self.armed {
+        if !self.armed || self.diverged {
             return None;
         }
         let result = match self.mode {
@@ -627,10 +801,24 @@ impl VehicleSide {
             }
             Err(error) => {
                 self.control_errors += 1;
-                self.events.push(VehicleEvent::ControlError {
-                    state_usec: sample.time_usec,
-                    message: error.to_string(),
-                });
+                let state_usec = sample.time_usec;
+                let message = error.to_string();
+                // On the navigation loop (standard streams, lag, latency) a diverged law would
+                // spin the vehicle: failsafe. A lockstep plant's exact states keep the old
+                // answer (fresh controller states, on again), which the SITL figures rely on.
+                let streams = self.nav.as_ref().is_some_and(NavLoop::is_active);
+                if streams && matches!(error, crate::control::ControlError::Diverged { .. }) {
+                    self.diverged = true;
+                    self.events.push(VehicleEvent::Diverged {
+                        state_usec,
+                        message,
+                    });
+                } else {
+                    self.events.push(VehicleEvent::ControlError {
+                        state_usec,
+                        message,
+                    });
+                }
                 self.reset_controller();
                 None
             }
@@ -805,7 +993,8 @@ mod tests {
             Handled {
                 reply: true,
                 stepped: true,
-                accepted: true
+                accepted: true,
+                instant: false,
             }
         );
         let first = setpoints(side.reply());

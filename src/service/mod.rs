@@ -29,7 +29,7 @@ pub use auvpilot_core::vehicle_side;
 use auvpilot_dialect::auvpilot::MavSeverity;
 use config::{LinkSettings, LoadedServiceConfig};
 use latency::{LatencyHistogram, LatencySummary};
-pub use vehicle_side::{StepRecord, VehicleEvent, VehicleSide};
+pub use vehicle_side::{InstantRecord, StepRecord, VehicleEvent, VehicleSide};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ServiceError {
@@ -45,6 +45,10 @@ pub enum ServiceError {
 /// GCS link could feed telemetry from here). Called before the setpoint leaves.
 pub trait StepObserver {
     fn on_step(&mut self, record: &StepRecord);
+
+    /// A control instant of the navigation loop answered (a lockstep tick), flown or not:
+    /// `step` is its control step when one ran.
+    fn on_instant(&mut self, _instant: &InstantRecord, _step: Option<&StepRecord>) {}
 }
 
 impl StepObserver for () {
@@ -80,12 +84,15 @@ pub fn vehicle_side_for(
     // The same construction as the SITL runner's, so that a UDP run flies the very same pilot.
     let pilot =
         (loaded.scenario.pilot()).map_err(|error| ServiceError::Setup(error.to_string()))?;
-    let navigator =
-        crate::sitl::realistic::navigator_for(&loaded.scenario, pilot.allocation.clone());
+    let navigator = crate::sitl::realistic::navigator_for(
+        loaded.scenario.autopilot.navigation,
+        &loaded.scenario.vehicle,
+        pilot.allocation.clone(),
+    );
     let nav = auvpilot_core::nav::nav_loop::NavLoop::new(navigator, loaded.link.control_rate_hz);
     let mut side = VehicleSide::new(
         pilot,
-        loaded.scenario.scenario.autopilot.controller.clone(),
+        loaded.scenario.autopilot.controller.clone(),
         &loaded.link,
         loaded.config.start.armed,
         loaded.config.start.mode,
@@ -257,6 +264,9 @@ async fn service_loop<C: Clock, O: StepObserver>(
                             observer.on_step(record);
                         }
                     }
+                    if let (true, Some(instant)) = (handled.instant, side.last_instant()) {
+                        observer.on_instant(instant, handled.stepped.then(|| side.latest_step()).flatten());
+                    }
                     if handled.reply && hil {
                         log_vehicle_link(&mut gcs, side.reply());
                         send(socket, side.reply(), plant, &mut send_errors).await;
@@ -326,7 +336,7 @@ async fn service_loop<C: Clock, O: StepObserver>(
     }
     forward_events(log.events(side), &mut gcs);
     let report = LinkReport {
-        counters: *side.counters(),
+        counters: side.counters(),
         latency: latency.summary(),
         control_steps,
         control_errors: side.status().control_errors,
@@ -517,7 +527,7 @@ pub fn serve_with_gcs(
             Some(config) => {
                 let edge = gcs_link::GcsEdge::bind_for_run(
                     config,
-                    &loaded.scenario.scenario,
+                    &loaded.scenario.autopilot,
                     &loaded.link,
                     &loaded.config.failsafe,
                     clock.now(),
@@ -536,8 +546,8 @@ pub fn serve_with_gcs(
             None => None,
         };
         tracing::info!(
-            scenario = %loaded.scenario.scenario.name,
-            controller = loaded.scenario.scenario.autopilot.controller.kind.name(),
+            scenario = %loaded.scenario.name,
+            controller = loaded.scenario.autopilot.controller.kind.name(),
             armed = loaded.config.start.armed,
             mode = loaded.config.start.mode.name(),
             "serving"

@@ -1,11 +1,17 @@
 //! The service's navigation loop for a plant that sends standard state messages (ATTITUDE,
-//! LOCAL_POSITION_NED) on their own schedules: the messages feed the [`Navigator`] and the
+//! LOCAL_POSITION_NED, ODOMETRY) on their own schedules: the messages feed the [`Navigator`] and the
 //! [`TimeMap`]; the controller runs at a fixed rate on the plant's time base, each control instant
 //! scheduled on the service's clock through the map (so a plant run faster than real time gets
 //! the same control rate in its own time).
 //!
 //! A plant that sends our AUV_STATE instead (the bundled simulator in lockstep) is answered state
 //! by state as before; this loop then stays idle.
+//!
+//! In lockstep with streams (the bundled simulator's `[sensors]` over UDP) the plant says when
+//! each control instant is: it sends the messages due by then and an AUV_LOCKSTEP_TICK carrying
+//! the instant's plant time. The loop then schedules nothing itself ([`Schedule::Lockstep`]):
+//! the messages go straight to the filter on their own stamps and [`NavLoop::tick`] hands out the
+//! instant, exactly as the in-process SITL runner steps its navigator.
 
 use std::time::Duration;
 
@@ -21,6 +27,17 @@ pub struct Instant {
     pub health: Health,
 }
 
+/// Who decides when the control instants are.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Schedule {
+    /// No standard state message seen yet.
+    Idle,
+    /// The loop, at its fixed rate on the plant's time base mapped onto the service's clock.
+    FixedRate,
+    /// The plant, one AUV_LOCKSTEP_TICK per instant.
+    Lockstep,
+}
+
 #[derive(Debug, Clone)]
 pub struct NavLoop {
     pub navigator: Navigator,
@@ -30,7 +47,7 @@ pub struct NavLoop {
     next_index: Option<u64>,
     /// Health at the last instant (for events on change).
     last_health: Option<Health>,
-    active: bool,
+    schedule: Schedule,
 }
 
 impl NavLoop {
@@ -42,13 +59,40 @@ impl NavLoop {
             period_s: 1.0 / control_rate_hz,
             next_index: None,
             last_health: None,
-            active: false,
+            schedule: Schedule::Idle,
         }
     }
 
     /// Whether standard state messages have been seen (the loop is in charge of control).
     pub fn is_active(&self) -> bool {
-        self.active
+        self.schedule != Schedule::Idle
+    }
+
+    pub fn schedule(&self) -> Schedule {
+        self.schedule
+    }
+
+    /// Lockstep: one message from the plant, fused on its own stamp (no time map: the plant's
+    /// clock is the schedule). Returns `true` when the filter took it.
+    pub fn on_lockstep_message(&mut self, message: &MavMessage) -> bool {
+        self.schedule = Schedule::Lockstep;
+        self.next_index = None;
+        matches!(
+            self.navigator.on_message(message),
+            Some(Fusion::Fused | Fusion::OutOfSequence | Fusion::Reset | Fusion::Started)
+        )
+    }
+
+    /// Lockstep: the plant is at the control instant `time_usec` (AUV_LOCKSTEP_TICK).
+    pub fn tick(&mut self, time_usec: u64) -> Instant {
+        self.schedule = Schedule::Lockstep;
+        self.next_index = None;
+        // The instant as the in-process runner sees it: whole microseconds, as the wire has it.
+        let time_s = time_usec as f64 / 1e6;
+        Instant {
+            time_s,
+            health: self.navigator.health(time_s),
+        }
     }
 
     pub fn time_map(&self) -> &TimeMap {
@@ -58,21 +102,22 @@ impl NavLoop {
     /// One decoded frame from the plant, received at `now`. Returns `true` when it was a state
     /// message that the filter took.
     pub fn on_message(&mut self, message: &MavMessage, now: MonoTime) -> bool {
-        let stamp_ms = match message {
-            MavMessage::ATTITUDE(data) => data.time_boot_ms,
-            MavMessage::LOCAL_POSITION_NED(data) => data.time_boot_ms,
+        let stamp_s = match message {
+            MavMessage::ATTITUDE(data) => f64::from(data.time_boot_ms) / 1000.0,
+            MavMessage::LOCAL_POSITION_NED(data) => f64::from(data.time_boot_ms) / 1000.0,
+            MavMessage::ODOMETRY(data) => data.time_usec as f64 / 1e6,
             _ => return false,
         };
-        self.active = true;
+        if self.schedule == Schedule::Idle {
+            self.schedule = Schedule::FixedRate;
+        }
         let fate = self.navigator.on_message(message);
         let taken = matches!(
             fate,
             Some(Fusion::Fused | Fusion::OutOfSequence | Fusion::Reset | Fusion::Started)
         );
         if taken || matches!(fate, Some(Fusion::Waiting)) {
-            let continuous = self
-                .time_map
-                .observe(f64::from(stamp_ms) / 1000.0, seconds(now));
+            let continuous = self.time_map.observe(stamp_s, seconds(now));
             if !continuous {
                 self.next_index = None;
             }
@@ -98,7 +143,7 @@ impl NavLoop {
 
     /// The control instant due at `now`, if any (late ones are skipped, never bunched).
     pub fn due(&mut self, now: MonoTime) -> Option<Instant> {
-        if !self.active || !self.navigator.ekf().is_started() {
+        if self.schedule != Schedule::FixedRate || !self.navigator.ekf().is_started() {
             return None;
         }
         let plant_now = self.plant_time(now)?;
