@@ -352,7 +352,11 @@ pub fn run_udp_with_links(
     }));
     let navigation = streams.then(|| {
         NavLoop::new(
-            navigator_for(loaded, pilot.allocation.clone()),
+            navigator_for(
+                loaded.scenario.autopilot.navigation,
+                &loaded.vehicle,
+                pilot.allocation.clone(),
+            ),
             control_rate_hz,
         )
     });
