@@ -700,7 +700,7 @@ impl SimCore {
             controls: data.controls,
         };
         match self.config.pacing {
-            Pacing::Lockstep => {
+            pacing @ (Pacing::Lockstep | Pacing::PacedLockstep { .. }) => {
                 if !self.awaiting || self.state_time_usec != Some(data.time_usec) {
                     self.counters.stale_setpoints += 1;
                     return;
@@ -709,18 +709,13 @@ impl SimCore {
                 self.counters.setpoints_applied += 1;
                 self.awaiting = false;
                 self.advance(observer);
-                self.next_lockstep_state(now, observer, out);
-            }
-            Pacing::PacedLockstep { speedup } => {
-                if !self.awaiting || self.state_time_usec != Some(data.time_usec) {
-                    self.counters.stale_setpoints += 1;
-                    return;
+                match pacing {
+                    // Paced: the next state waits for its wall-clock instant.
+                    Pacing::PacedLockstep { speedup } => {
+                        self.send_when_due(speedup, now, observer, out)
+                    }
+                    _ => self.next_lockstep_state(now, observer, out),
                 }
-                self.held = Some(setpoint);
-                self.counters.setpoints_applied += 1;
-                self.awaiting = false;
-                self.advance(observer);
-                self.send_when_due(speedup, now, observer, out);
             }
             Pacing::Realtime { .. } => {
                 let mut newest = self.state_time_usec.unwrap_or(0);
