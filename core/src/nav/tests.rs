@@ -87,7 +87,6 @@ fn fly(
     seconds: f64,
     latency: impl Fn(f64) -> f64,
 ) -> (f64, f64) {
-    let commands = steady_commands(u, r);
     let mut deliveries: Vec<(f64, MavMessage)> = Vec::new();
     for n in 0..=(seconds * 10.0) as u32 {
         let t = f64::from(n) * 0.1;
@@ -97,9 +96,37 @@ fn fly(
         let t = f64::from(n) / 3.0 + 0.05;
         deliveries.push((t + latency(t), position(t, &truth(u, r, t))));
     }
+    let errors = replay(nav, deliveries, u, r, seconds);
+    (errors.position_m, errors.heading_rad)
+}
+
+/// The largest estimate errors after the first second of a replay, and how many messages
+/// were delivered.
+struct ReplayErrors {
+    position_m: f64,
+    heading_rad: f64,
+    velocity_m_s: f64,
+    delivered: usize,
+}
+
+/// Delivers each message at its arrival time (sorted here) and asks the filter for the state
+/// at 50 Hz control instants for `seconds`, commanding the steady turn (u, r) throughout.
+fn replay(
+    nav: &mut Navigator,
+    mut deliveries: Vec<(f64, MavMessage)>,
+    u: f64,
+    r: f64,
+    seconds: f64,
+) -> ReplayErrors {
+    let commands = steady_commands(u, r);
     deliveries.sort_by(|a, b| a.0.total_cmp(&b.0));
     let mut next = 0;
-    let (mut position_error, mut heading_error) = (0.0f64, 0.0f64);
+    let mut errors = ReplayErrors {
+        position_m: 0.0,
+        heading_rad: 0.0,
+        velocity_m_s: 0.0,
+        delivered: 0,
+    };
     for k in 0..=(seconds * 50.0) as u32 {
         let time_s = f64::from(k) * 0.02;
         while next < deliveries.len() && deliveries[next].0 <= time_s {
@@ -112,12 +139,19 @@ fn fly(
         }
         let estimate = nav.estimate(time_s).expect("started");
         let expected = truth(u, r, time_s);
-        position_error = position_error
+        errors.position_m = errors
+            .position_m
             .max((estimate.north_m - expected[0]).hypot(estimate.east_m - expected[1]));
-        heading_error =
-            heading_error.max(crate::maths::wrap_angle_rad(estimate.yaw_rad - expected[2]).abs());
+        errors.heading_rad = errors
+            .heading_rad
+            .max(crate::maths::wrap_angle_rad(estimate.yaw_rad - expected[2]).abs());
+        errors.velocity_m_s = errors.velocity_m_s.max(
+            (estimate.north_velocity_m_s - expected[3])
+                .hypot(estimate.east_velocity_m_s - expected[4]),
+        );
     }
-    (position_error, heading_error)
+    errors.delivered = next;
+    errors
 }
 
 #[test]
@@ -326,38 +360,20 @@ fn odometry(t: f64, state: &[f64; 6]) -> MavMessage {
 fn odometry_alone_is_fused_on_its_own_stamp_through_a_steady_turn() {
     let mut nav = navigator(NavConfig::default());
     let (u, r) = (1.0, 0.05);
-    let commands = steady_commands(u, r);
     // ODOMETRY at 20 Hz (stamps off the millisecond grid: 50 ms + 0.3 ms), 100 ms late.
-    let mut deliveries: Vec<(f64, MavMessage)> = (0..=1200u32)
+    let deliveries: Vec<(f64, MavMessage)> = (0..=1200u32)
         .map(|n| {
             let t = f64::from(n) * 0.05 + 0.0003;
             (t + 0.1, odometry(t, &truth(u, r, t)))
         })
         .collect();
-    deliveries.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let mut next = 0;
-    let (mut position_error, mut heading_error, mut velocity_error) = (0.0f64, 0.0f64, 0.0f64);
-    for k in 0..=3000u32 {
-        let time_s = f64::from(k) * 0.02;
-        while next < deliveries.len() && deliveries[next].0 <= time_s {
-            nav.on_message(&deliveries[next].1);
-            next += 1;
-        }
-        nav.on_command(time_s, &commands);
-        if time_s < 1.0 {
-            continue;
-        }
-        let estimate = nav.estimate(time_s).expect("started");
-        let expected = truth(u, r, time_s);
-        position_error = position_error
-            .max((estimate.north_m - expected[0]).hypot(estimate.east_m - expected[1]));
-        heading_error =
-            heading_error.max(crate::maths::wrap_angle_rad(estimate.yaw_rad - expected[2]).abs());
-        velocity_error = velocity_error.max(
-            (estimate.north_velocity_m_s - expected[3])
-                .hypot(estimate.east_velocity_m_s - expected[4]),
-        );
-    }
+    let errors = replay(&mut nav, deliveries, u, r, 60.0);
+    let (position_error, heading_error, velocity_error, next) = (
+        errors.position_m,
+        errors.heading_rad,
+        errors.velocity_m_s,
+        errors.delivered,
+    );
     let counters = nav.counters();
     assert_eq!(counters.odometry, next as u64);
     assert!(next > 1190, "{next}");
