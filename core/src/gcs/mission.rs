@@ -146,80 +146,96 @@ fn is_global(frame: u8) -> bool {
     )
 }
 
-/// The local NED position (north, east, m) of an item with a position, from its frame (local
-/// NED, or global through `origin`); x and y (and z when `check_z`) must be finite. A legacy
-/// item's float x / y are scaled into `raw` as MISSION_ITEM_INT carries them.
-fn position(
-    received: &ReceivedItem,
-    raw: &mut RawMissionItem,
-    origin: Option<&GeoOrigin>,
-    check_z: bool,
-) -> Result<[f64; 2], ItemRefusal> {
-    use MavMissionResult::*;
-    let seq = raw.seq;
+/// The command of an item by its dialect name, when it is one of `supported`.
+fn command_of(raw: &RawMissionItem, supported: &[MavCmd]) -> Option<MavCmd> {
+    supported
+        .iter()
+        .copied()
+        .find(|command| *command as u16 == raw.command)
+}
+
+/// `value` when it is finite and `ok` holds; else the refusal `item N: name = value: rule`.
+fn checked(
+    seq: u16,
+    value: f64,
+    ok: bool,
+    (result, name, rule): (MavMissionResult, &str, &str),
+) -> Result<f64, ItemRefusal> {
+    if value.is_finite() && ok {
+        Ok(value)
+    } else {
+        Err(refuse(
+            result,
+            format!("item {seq}: {name} = {value}: {rule}"),
+        ))
+    }
+}
+
+/// Whether the item's frame is global (its x / y latitude and longitude); refused when the frame
+/// is neither local NED nor global.
+fn global_frame(raw: &RawMissionItem) -> Result<bool, ItemRefusal> {
     let global = is_global(raw.frame);
     if raw.frame != FRAME_LOCAL_NED && !global {
         return Err(refuse(
-            MAV_MISSION_UNSUPPORTED_FRAME,
+            MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME,
             format!(
-                "item {seq}: frame {} not supported (1 local NED, 0/3/5/6 global)",
-                raw.frame
+                "item {}: frame {} not supported (1 local NED, 0/3/5/6 global)",
+                raw.seq, raw.frame
             ),
         ));
     }
-    // Position in the frame's own units.
+    Ok(global)
+}
+
+/// The item's x / y in its frame's own units (m, or degrees in a global frame), both finite.
+fn frame_xy(received: &ReceivedItem, global: bool) -> Result<[f64; 2], ItemRefusal> {
+    use MavMissionResult::*;
+    let raw = &received.item;
     let (x, y) = match received.legacy_xy {
         Some([x, y]) => (f64::from(x), f64::from(y)),
         None if global => (f64::from(raw.x) * 1e-7, f64::from(raw.y) * 1e-7),
         None => (f64::from(raw.x) * 1e-4, f64::from(raw.y) * 1e-4),
     };
-    if !x.is_finite() {
+    let rule = "must be a number";
+    let x = checked(raw.seq, x, true, (MAV_MISSION_INVALID_PARAM5_X, "x", rule))?;
+    let y = checked(raw.seq, y, true, (MAV_MISSION_INVALID_PARAM6_Y, "y", rule))?;
+    Ok([x, y])
+}
+
+/// Local NED (north, east, m) of a latitude / longitude through the configured origin.
+fn global_to_local(
+    raw: &RawMissionItem,
+    [latitude, longitude]: [f64; 2],
+    origin: Option<&GeoOrigin>,
+) -> Result<[f64; 2], ItemRefusal> {
+    use MavMissionResult::*;
+    let seq = raw.seq;
+    let Some(origin) = origin else {
         return Err(refuse(
-            MAV_MISSION_INVALID_PARAM5_X,
-            format!("item {seq}: x = {x}: must be a number"),
-        ));
-    }
-    if !y.is_finite() {
-        return Err(refuse(
-            MAV_MISSION_INVALID_PARAM6_Y,
-            format!("item {seq}: y = {y}: must be a number"),
-        ));
-    }
-    if check_z && !raw.z.is_finite() {
-        return Err(refuse(
-            MAV_MISSION_INVALID_PARAM7,
+            MAV_MISSION_UNSUPPORTED_FRAME,
             format!(
-                "item {seq}: z = {}: must be a number (depth or altitude, m)",
-                raw.z
+                "item {seq}: global frame {} but no origin is configured ([gcs.origin])",
+                raw.frame
             ),
         ));
-    }
-    let north_east = if global {
-        let Some(origin) = origin else {
-            return Err(refuse(
-                MAV_MISSION_UNSUPPORTED_FRAME,
-                format!(
-                    "item {seq}: global frame {} but no origin is configured ([gcs.origin])",
-                    raw.frame
-                ),
-            ));
-        };
-        if x.abs() > 90.0 {
-            return Err(refuse(
-                MAV_MISSION_INVALID_PARAM5_X,
-                format!("item {seq}: latitude {x}: must be in [-90, 90]"),
-            ));
-        }
-        if y.abs() > 180.0 {
-            return Err(refuse(
-                MAV_MISSION_INVALID_PARAM6_Y,
-                format!("item {seq}: longitude {y}: must be in [-180, 180]"),
-            ));
-        }
-        origin.to_local(x, y)
-    } else {
-        [x, y]
     };
+    if latitude.abs() > 90.0 {
+        return Err(refuse(
+            MAV_MISSION_INVALID_PARAM5_X,
+            format!("item {seq}: latitude {latitude}: must be in [-90, 90]"),
+        ));
+    }
+    if longitude.abs() > 180.0 {
+        return Err(refuse(
+            MAV_MISSION_INVALID_PARAM6_Y,
+            format!("item {seq}: longitude {longitude}: must be in [-180, 180]"),
+        ));
+    }
+    Ok(origin.to_local(latitude, longitude))
+}
+
+/// A legacy item's float x / y scaled into `raw` as MISSION_ITEM_INT carries them.
+fn store_legacy_position(received: &ReceivedItem, raw: &mut RawMissionItem, global: bool) {
     if let Some([x, y]) = received.legacy_xy {
         let scale = if global { 1e7 } else { 1e4 };
         let to_int = |v: f32| {
@@ -230,7 +246,136 @@ fn position(
         raw.x = to_int(x);
         raw.y = to_int(y);
     }
+}
+
+/// The local NED position (north, east, m) of an item with a position, from its frame (local
+/// NED, or global through `origin`); x and y (and z when `check_z`) must be finite. A legacy
+/// item's float x / y are scaled into `raw` as MISSION_ITEM_INT carries them.
+fn position(
+    received: &ReceivedItem,
+    raw: &mut RawMissionItem,
+    origin: Option<&GeoOrigin>,
+    check_z: bool,
+) -> Result<[f64; 2], ItemRefusal> {
+    let global = global_frame(raw)?;
+    let xy = frame_xy(received, global)?;
+    if check_z && !raw.z.is_finite() {
+        return Err(refuse(
+            MavMissionResult::MAV_MISSION_INVALID_PARAM7,
+            format!(
+                "item {}: z = {}: must be a number (depth or altitude, m)",
+                raw.seq, raw.z
+            ),
+        ));
+    }
+    let north_east = if global {
+        global_to_local(raw, xy, origin)?
+    } else {
+        xy
+    };
+    store_legacy_position(received, raw, global);
     Ok(north_east)
+}
+
+/// The item as stored: its fields as checked, and its legacy floats if it came as MISSION_ITEM.
+fn stored(received: &ReceivedItem, raw: RawMissionItem) -> StoredItem {
+    StoredItem {
+        raw,
+        legacy_xy: received.legacy_xy,
+    }
+}
+
+/// The refusal of a command this vehicle does not take (`kind` "command" or "fence command").
+fn unsupported_command(raw: &RawMissionItem, kind: &str, supported: &str) -> ItemRefusal {
+    refuse(
+        MavMissionResult::MAV_MISSION_UNSUPPORTED,
+        format!(
+            "item {}: {kind} {} not supported ({supported})",
+            raw.seq, raw.command
+        ),
+    )
+}
+
+/// The commands a mission may hold.
+const MISSION_COMMANDS: [MavCmd; 3] = [
+    MavCmd::MAV_CMD_NAV_WAYPOINT,
+    MavCmd::MAV_CMD_NAV_LOITER_TURNS,
+    MavCmd::MAV_CMD_DO_CHANGE_SPEED,
+];
+
+/// NAV_WAYPOINT: x, y, z.
+fn waypoint(
+    received: &ReceivedItem,
+    raw: &mut RawMissionItem,
+    origin: Option<&GeoOrigin>,
+) -> Result<MissionItem, ItemRefusal> {
+    let [north_m, east_m] = position(received, raw, origin, true)?;
+    Ok(MissionItem::Waypoint { north_m, east_m })
+}
+
+/// NAV_LOITER_TURNS: x, y, z, p1 turns (> 0), p3 radius (m, > 0 clockwise).
+fn loiter_turns(
+    received: &ReceivedItem,
+    raw: &mut RawMissionItem,
+    origin: Option<&GeoOrigin>,
+) -> Result<MissionItem, ItemRefusal> {
+    use MavMissionResult::*;
+    let center_m = position(received, raw, origin, true)?;
+    let [p1, _, p3, _] = raw.params.map(f64::from);
+    let turns = checked(
+        raw.seq,
+        p1,
+        p1 > 0.0,
+        (
+            MAV_MISSION_INVALID_PARAM1,
+            "loiter turns",
+            "must be a number > 0",
+        ),
+    )?;
+    let radius = checked(
+        raw.seq,
+        p3,
+        p3 != 0.0,
+        (
+            MAV_MISSION_INVALID_PARAM3,
+            "loiter radius",
+            "must be a non-zero number (m, > 0 clockwise)",
+        ),
+    )?;
+    Ok(MissionItem::Circle {
+        center_m,
+        radius_m: radius.abs(),
+        direction: if radius > 0.0 {
+            Direction::Clockwise
+        } else {
+            Direction::CounterClockwise
+        },
+        start_phase_deg: None,
+        turns,
+    })
+}
+
+/// DO_CHANGE_SPEED: p2 speed (m/s, > 0); x / y are no position, their bits are kept.
+fn change_speed(
+    received: &ReceivedItem,
+    raw: &mut RawMissionItem,
+) -> Result<MissionItem, ItemRefusal> {
+    let p2 = f64::from(raw.params[1]);
+    let speed_m_s = checked(
+        raw.seq,
+        p2,
+        p2 > 0.0,
+        (
+            MavMissionResult::MAV_MISSION_INVALID_PARAM2,
+            "speed",
+            "must be a number > 0 (m/s)",
+        ),
+    )?;
+    if let Some([x, y]) = received.legacy_xy {
+        raw.x = x.to_bits() as i32;
+        raw.y = y.to_bits() as i32;
+    }
+    Ok(MissionItem::ChangeSpeed { speed_m_s })
 }
 
 /// Checks one received item and turns it into a stored item and a guidance item.
@@ -251,75 +396,23 @@ pub fn convert(
     received: &ReceivedItem,
     origin: Option<&GeoOrigin>,
 ) -> Result<(StoredItem, MissionItem), ItemRefusal> {
-    use MavMissionResult::*;
+    use MavCmd::*;
     let mut raw = received.item;
-    let seq = raw.seq;
-    let [p1, p2, p3, _p4] = raw.params;
-    let nav = matches!(raw.command, CMD_NAV_WAYPOINT | CMD_NAV_LOITER_TURNS);
-    if !nav && raw.command != CMD_DO_CHANGE_SPEED {
-        return Err(refuse(
-            MAV_MISSION_UNSUPPORTED,
-            format!(
-                "item {seq}: command {} not supported (16 waypoint, 18 loiter turns, 178 change speed)",
-                raw.command
-            ),
-        ));
-    }
-    let item = if nav {
-        let [north_m, east_m] = position(received, &mut raw, origin, true)?;
-        if raw.command == CMD_NAV_WAYPOINT {
-            MissionItem::Waypoint { north_m, east_m }
-        } else {
-            let turns = f64::from(p1);
-            if !(turns.is_finite() && turns > 0.0) {
-                return Err(refuse(
-                    MAV_MISSION_INVALID_PARAM1,
-                    format!("item {seq}: loiter turns = {turns}: must be a number > 0"),
-                ));
-            }
-            let radius = f64::from(p3);
-            if !(radius.is_finite() && radius != 0.0) {
-                return Err(refuse(
-                    MAV_MISSION_INVALID_PARAM3,
-                    format!("item {seq}: loiter radius = {radius}: must be a non-zero number (m, > 0 clockwise)"),
-                ));
-            }
-            MissionItem::Circle {
-                center_m: [north_m, east_m],
-                radius_m: radius.abs(),
-                direction: if radius > 0.0 {
-                    Direction::Clockwise
-                } else {
-                    Direction::CounterClockwise
-                },
-                start_phase_deg: None,
-                turns,
-            }
+    let item = match command_of(&raw, &MISSION_COMMANDS) {
+        Some(MAV_CMD_NAV_WAYPOINT) => waypoint(received, &mut raw, origin)?,
+        Some(MAV_CMD_NAV_LOITER_TURNS) => loiter_turns(received, &mut raw, origin)?,
+        Some(MAV_CMD_DO_CHANGE_SPEED) => change_speed(received, &mut raw)?,
+        _ => {
+            return Err(unsupported_command(
+                &raw,
+                "command",
+                "16 waypoint, 18 loiter turns, 178 change speed",
+            ))
         }
-    } else {
-        let speed = f64::from(p2);
-        if !(speed.is_finite() && speed > 0.0) {
-            return Err(refuse(
-                MAV_MISSION_INVALID_PARAM2,
-                format!("item {seq}: speed = {speed}: must be a number > 0 (m/s)"),
-            ));
-        }
-        if let Some([x, y]) = received.legacy_xy {
-            // Not a position: keep the bits as they are.
-            raw.x = x.to_bits() as i32;
-            raw.y = y.to_bits() as i32;
-        }
-        MissionItem::ChangeSpeed { speed_m_s: speed }
     };
-    item.validate(&format!("item {seq}"))
-        .map_err(|reason| refuse(MAV_MISSION_INVALID, reason))?;
-    Ok((
-        StoredItem {
-            raw,
-            legacy_xy: received.legacy_xy,
-        },
-        item,
-    ))
+    item.validate(&format!("item {}", raw.seq))
+        .map_err(|reason| refuse(MavMissionResult::MAV_MISSION_INVALID, reason))?;
+    Ok((stored(received, raw), item))
 }
 
 /// The depth (or altitude) of a navigation item that asks for one, which this horizontal-plane
@@ -348,6 +441,58 @@ pub enum FenceItem {
     },
 }
 
+/// The commands a fence may hold.
+const FENCE_COMMANDS: [MavCmd; 2] = [
+    MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+    MavCmd::MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
+];
+
+/// FENCE_POLYGON_VERTEX_INCLUSION: p1 the vertex count (whole, 3..=MAX_ITEMS), x / y.
+fn fence_vertex(
+    received: &ReceivedItem,
+    raw: &mut RawMissionItem,
+    origin: Option<&GeoOrigin>,
+) -> Result<FenceItem, ItemRefusal> {
+    let p1 = f64::from(raw.params[0]);
+    let whole_count = p1 >= 3.0 && p1 <= f64::from(MAX_ITEMS) && p1.fract() == 0.0;
+    let count = checked(
+        raw.seq,
+        p1,
+        whole_count,
+        (
+            MavMissionResult::MAV_MISSION_INVALID_PARAM1,
+            "vertex count",
+            "must be a whole number >= 3",
+        ),
+    )?;
+    let point = position(received, raw, origin, false)?;
+    Ok(FenceItem::Vertex {
+        count: count as u16,
+        point,
+    })
+}
+
+/// FENCE_CIRCLE_INCLUSION: p1 the radius (m, > 0), x / y the centre.
+fn fence_circle(
+    received: &ReceivedItem,
+    raw: &mut RawMissionItem,
+    origin: Option<&GeoOrigin>,
+) -> Result<FenceItem, ItemRefusal> {
+    let p1 = f64::from(raw.params[0]);
+    let radius_m = checked(
+        raw.seq,
+        p1,
+        p1 > 0.0,
+        (
+            MavMissionResult::MAV_MISSION_INVALID_PARAM1,
+            "fence radius",
+            "must be a number > 0 (m)",
+        ),
+    )?;
+    let center = position(received, raw, origin, false)?;
+    Ok(FenceItem::Circle { center, radius_m })
+}
+
 /// Checks one fence item: FENCE_POLYGON_VERTEX_INCLUSION (5001, p1 the vertex count) or
 /// FENCE_CIRCLE_INCLUSION (5003, p1 the radius, m), x / y in local NED or a global frame. z and
 /// the other params are not read.
@@ -355,54 +500,22 @@ pub fn convert_fence(
     received: &ReceivedItem,
     origin: Option<&GeoOrigin>,
 ) -> Result<(StoredItem, FenceItem), ItemRefusal> {
-    use MavMissionResult::*;
+    use MavCmd::*;
     let mut raw = received.item;
-    let seq = raw.seq;
-    let p1 = f64::from(raw.params[0]);
-    let item = match raw.command {
-        CMD_FENCE_POLYGON_VERTEX_INCLUSION => {
-            if !(p1.is_finite() && p1 >= 3.0 && p1 <= f64::from(MAX_ITEMS) && p1.fract() == 0.0)
-            {
-                return Err(refuse(
-                    MAV_MISSION_INVALID_PARAM1,
-                    format!("item {seq}: vertex count = {p1}: must be a whole number >= 3"),
-                ));
-            }
-            let point = position(received, &mut raw, origin, false)?;
-            FenceItem::Vertex {
-                count: p1 as u16,
-                point,
-            }
+    let item = match command_of(&raw, &FENCE_COMMANDS) {
+        Some(MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION) => {
+            fence_vertex(received, &mut raw, origin)?
         }
-        CMD_FENCE_CIRCLE_INCLUSION => {
-            if !(p1.is_finite() && p1 > 0.0) {
-                return Err(refuse(
-                    MAV_MISSION_INVALID_PARAM1,
-                    format!("item {seq}: fence radius = {p1}: must be a number > 0 (m)"),
-                ));
-            }
-            let center = position(received, &mut raw, origin, false)?;
-            FenceItem::Circle {
-                center,
-                radius_m: p1,
-            }
-        }
-        other => {
-            return Err(refuse(
-                MAV_MISSION_UNSUPPORTED,
-                format!(
-                    "item {seq}: fence command {other} not supported (5001 inclusion polygon vertex, 5003 inclusion circle)"
-                ),
+        Some(MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION) => fence_circle(received, &mut raw, origin)?,
+        _ => {
+            return Err(unsupported_command(
+                &raw,
+                "fence command",
+                "5001 inclusion polygon vertex, 5003 inclusion circle",
             ))
         }
     };
-    Ok((
-        StoredItem {
-            raw,
-            legacy_xy: received.legacy_xy,
-        },
-        item,
-    ))
+    Ok((stored(received, raw), item))
 }
 
 /// The fence a whole fence upload describes: one inclusion circle or one inclusion polygon
