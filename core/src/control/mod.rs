@@ -110,19 +110,37 @@ impl ControllerKind {
     }
 }
 
-/// The switching function `sigma` of eq. (25).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+/// The switching function `sigma` of eq. (25). The discriminant is the parameter value
+/// (CTL_SWITCHING), the name the scenario's `controller.switching`.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Serialize,
+    Deserialize,
+    strum::IntoStaticStr,
+    strum::VariantArray,
+)]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
+#[repr(u8)]
 pub enum Switching {
     /// The paper's literal, discontinuous law.
-    Sign,
+    Sign = 0,
     /// `sat(s / phi)`, a boundary layer of width `phi`.
-    Sat,
+    Sat = 1,
     /// `tanh(s / phi)`.
-    Tanh,
+    Tanh = 2,
 }
 
 impl Switching {
+    /// Index in parameters (CTL_SWITCHING).
+    pub fn index(self) -> u8 {
+        self as u8
+    }
+
     pub fn apply(self, surface: f64, boundary_layer: f64) -> f64 {
         match self {
             Switching::Sign => sign(surface),

@@ -16,53 +16,35 @@ use crate::clock::MonoTime;
 
 use super::modes::FlightMode;
 
-/// What the vehicle does when the GCS link is lost.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+/// What the vehicle does when the GCS link is lost. The discriminant is the parameter value
+/// (FS_GCS_ACT, FS_GCS_ACT_MIS), the name the configuration's.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Serialize,
+    Deserialize,
+    strum::IntoStaticStr,
+    strum::VariantArray,
+)]
 #[serde(rename_all = "lowercase")]
+#[strum(serialize_all = "lowercase")]
+#[repr(u8)]
 pub enum LinkLossAction {
     /// Carry on (a STATUSTEXT only).
-    Continue,
+    Continue = 0,
     /// HOLD where the vehicle is.
-    Hold,
+    Hold = 1,
     /// Zero thrust.
-    Disarm,
+    Disarm = 2,
 }
 
 impl LinkLossAction {
-    /// In parameter-index order (FS_GCS_ACT, FS_GCS_ACT_MIS).
-    pub const ALL: [LinkLossAction; 3] = [
-        LinkLossAction::Continue,
-        LinkLossAction::Hold,
-        LinkLossAction::Disarm,
-    ];
-
+    /// Index in parameters (FS_GCS_ACT, FS_GCS_ACT_MIS).
     pub fn index(self) -> u8 {
-        match self {
-            LinkLossAction::Continue => 0,
-            LinkLossAction::Hold => 1,
-            LinkLossAction::Disarm => 2,
-        }
-    }
-
-    pub fn from_index(index: u8) -> Option<Self> {
-        Self::ALL.get(usize::from(index)).copied()
-    }
-
-    pub fn name(self) -> &'static str {
-        match self {
-            LinkLossAction::Continue => "continue",
-            LinkLossAction::Hold => "hold",
-            LinkLossAction::Disarm => "disarm",
-        }
-    }
-
-    /// "0 (continue), 1 (hold), 2 (disarm)", for messages.
-    pub fn choices() -> String {
-        Self::ALL
-            .iter()
-            .map(|a| format!("{} ({})", a.index(), a.name()))
-            .collect::<Vec<_>>()
-            .join(", ")
+        self as u8
     }
 }
 

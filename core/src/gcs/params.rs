@@ -119,76 +119,39 @@ macro_rules! real {
     };
 }
 
-const SWITCHING: [(Switching, &str); 3] = [
-    (Switching::Sign, "sign"),
-    (Switching::Sat, "sat"),
-    (Switching::Tanh, "tanh"),
-];
-
-fn switching_index(switching: Switching) -> f64 {
-    SWITCHING
+/// An enum parameter's value: the variant whose index is `value` (which must be a whole number
+/// when `whole`), else `key = value: must be one of 0 (name), 1 (name), ...`.
+fn choice<T>(key: &str, value: f64, whole: bool, index: fn(T) -> u8) -> Result<T, String>
+where
+    T: Copy + strum::VariantArray + Into<&'static str>,
+{
+    let wanted = (!whole || value.fract() == 0.0).then_some(value as i64);
+    let found = T::VARIANTS
         .iter()
-        .position(|(s, _)| *s == switching)
-        .unwrap_or(0) as f64
+        .copied()
+        .find(|variant| Some(i64::from(index(*variant))) == wanted);
+    found.ok_or_else(|| {
+        let choices: Vec<String> = T::VARIANTS
+            .iter()
+            .map(|variant| format!("{} ({})", index(*variant), (*variant).into()))
+            .collect();
+        format!("{key} = {value}: must be one of {}", choices.join(", "))
+    })
 }
 
 fn set_switching(t: &mut Tunables, value: f64) -> Result<(), String> {
-    let choices = || {
-        SWITCHING
-            .iter()
-            .enumerate()
-            .map(|(i, (_, name))| format!("{i} ({name})"))
-            .collect::<Vec<_>>()
-            .join(", ")
-    };
-    let index = usize::try_from(value as i64).ok();
-    match index.and_then(|i| SWITCHING.get(i)) {
-        Some((switching, _)) => {
-            t.controller.switching = *switching;
-            Ok(())
-        }
-        None => Err(format!(
-            "controller.switching = {value}: must be one of {}",
-            choices()
-        )),
-    }
+    t.controller.switching = choice("controller.switching", value, false, Switching::index)?;
+    Ok(())
 }
 
 fn set_kind(t: &mut Tunables, value: f64) -> Result<(), String> {
-    let kind = u8::try_from(value as i64)
-        .ok()
-        .and_then(ControllerKind::from_index);
-    match kind {
-        Some(kind) => {
-            t.controller.kind = kind;
-            Ok(())
-        }
-        None => Err(format!(
-            "controller.kind = {value}: must be one of {}",
-            ControllerKind::ALL
-                .iter()
-                .map(|k| format!("{} ({})", k.index(), k.name()))
-                .collect::<Vec<_>>()
-                .join(", ")
-        )),
-    }
+    t.controller.kind = choice("controller.kind", value, false, ControllerKind::index)?;
+    Ok(())
 }
 
 fn set_link_action(key: &str, value: f64, field: &mut LinkLossAction) -> Result<(), String> {
-    let action = u8::try_from(value as i64)
-        .ok()
-        .filter(|_| value.fract() == 0.0)
-        .and_then(LinkLossAction::from_index);
-    match action {
-        Some(action) => {
-            *field = action;
-            Ok(())
-        }
-        None => Err(format!(
-            "{key} = {value}: must be one of {}",
-            LinkLossAction::choices()
-        )),
-    }
+    *field = choice(key, value, true, LinkLossAction::index)?;
+    Ok(())
 }
 
 /// Keys deliberately not exposed: a model description, not a gain.
@@ -207,7 +170,7 @@ pub static PARAMS: [ParamSpec; 30] = [
         name: "CTL_SWITCHING",
         key: "controller.switching",
         kind: ParamKind::Integer,
-        get: |t| switching_index(t.controller.switching),
+        get: |t| f64::from(t.controller.switching.index()),
         set: set_switching,
     },
     real!("CTL_BOUNDARY", controller.boundary_layer),
