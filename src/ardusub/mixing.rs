@@ -22,6 +22,7 @@
 //! configuration.
 
 use auvpilot_core::allocation::Allocation;
+use auvpilot_core::validation::{self, ValidationError};
 use auvpilot_core::vehicle::{ActuatorSpec, ThrusterSpec, VehicleSpec};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -166,16 +167,15 @@ impl FullScale {
         Ok(scale)
     }
 
-    pub fn validate(&self, prefix: &str) -> Result<(), String> {
-        for (key, values) in [
+    /// Every full-scale force and moment, [positive, negative] side, must be > 0.
+    pub fn validate(&self, prefix: &str) -> Result<(), ValidationError> {
+        for (name, pair) in [
             ("surge_n", self.surge_n),
             ("sway_n", self.sway_n),
             ("yaw_nm", self.yaw_nm),
         ] {
-            for value in values {
-                if !(value.is_finite() && value > 0.0) {
-                    return Err(format!("{prefix}.{key} = {values:?}: each must be > 0"));
-                }
+            for (side, value) in pair.into_iter().enumerate() {
+                validation::positive(&format!("{prefix}.{name}[{side}]"), value)?;
             }
         }
         Ok(())

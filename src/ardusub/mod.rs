@@ -20,6 +20,7 @@ pub mod mixing;
 pub mod session;
 pub mod standin;
 
+use auvpilot_core::validation::{self, ValidationError};
 use serde::{Deserialize, Serialize};
 
 pub use mixing::{FullScale, JoystickMap};
@@ -139,15 +140,18 @@ impl Default for ArduSubConfig {
 }
 
 impl ArduSubConfig {
-    /// Checks every key; the message names `prefix.key` and the value.
-    pub fn validate(&self, prefix: &str) -> Result<(), String> {
-        if self.system_id == 0 || self.gcs_system_id == 0 {
-            return Err(format!(
-                "{prefix}.system_id = {}, gcs_system_id = {}: must be in [1, 255]",
-                self.system_id, self.gcs_system_id
-            ));
+    /// Checks every key; the error names `prefix.key`, the value and the rule.
+    pub fn validate(&self, prefix: &str) -> Result<(), ValidationError> {
+        let key = |name: &str| format!("{prefix}.{name}");
+        for (name, id) in [
+            ("system_id", self.system_id),
+            ("gcs_system_id", self.gcs_system_id),
+        ] {
+            if id == 0 {
+                return Err(ValidationError::new(key(name), id, "must be in [1, 255]"));
+            }
         }
-        for (key, value) in [
+        for (name, value) in [
             ("manual_control_hz", self.manual_control_hz),
             ("attitude_hz", self.attitude_hz),
             ("local_position_hz", self.local_position_hz),
@@ -156,21 +160,24 @@ impl ArduSubConfig {
             ("heartbeat_timeout_s", self.heartbeat_timeout_s),
             ("command_timeout_s", self.command_timeout_s),
         ] {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(format!("{prefix}.{key} = {value}: must be > 0"));
-            }
+            validation::positive(&key(name), value)?;
         }
-        if !(0.1..=1.0).contains(&self.joystick_gain) {
-            return Err(format!(
-                "{prefix}.joystick_gain = {}: must be in [0.1, 1] (ArduSub's JS_GAIN range)",
-                self.joystick_gain
+        let gain = self.joystick_gain;
+        validation::check(
+            &key("joystick_gain"),
+            gain,
+            (0.1..=1.0).contains(&gain),
+            "must be in [0.1, 1] (ArduSub's JS_GAIN range)",
+        )?;
+        if self.command_tries == 0 {
+            return Err(ValidationError::new(
+                key("command_tries"),
+                0,
+                "must be >= 1",
             ));
         }
-        if self.command_tries == 0 {
-            return Err(format!("{prefix}.command_tries = 0: must be >= 1"));
-        }
         if let Some(scale) = &self.full_scale {
-            scale.validate(&format!("{prefix}.full_scale"))?;
+            scale.validate(&key("full_scale"))?;
         }
         Ok(())
     }
@@ -212,18 +219,28 @@ mod tests {
             joystick_gain: 2.0,
             ..Default::default()
         };
-        assert!(bad
-            .validate("vehicle_link.ardusub")
-            .unwrap_err()
-            .contains("vehicle_link.ardusub.joystick_gain = 2"));
+        assert_eq!(
+            bad.validate("vehicle_link.ardusub")
+                .unwrap_err()
+                .to_string(),
+            "vehicle_link.ardusub.joystick_gain = 2: must be in [0.1, 1] (ArduSub's JS_GAIN range)"
+        );
         let bad = ArduSubConfig {
             manual_control_hz: 0.0,
             ..Default::default()
         };
-        assert!(bad
-            .validate("v")
-            .unwrap_err()
-            .contains("v.manual_control_hz = 0"));
+        assert_eq!(
+            bad.validate("v").unwrap_err().to_string(),
+            "v.manual_control_hz = 0: must be > 0"
+        );
+        let bad = ArduSubConfig {
+            gcs_system_id: 0,
+            ..Default::default()
+        };
+        assert_eq!(
+            bad.validate("v").unwrap_err(),
+            ValidationError::new("v.gcs_system_id", 0, "must be in [1, 255]")
+        );
         ArduSubConfig::default().validate("v").unwrap();
     }
 

@@ -84,6 +84,7 @@ use crate::config::{
 use auvpilot_core::control::ControllerConfig;
 use auvpilot_core::gcs::modes::FlightMode as Mode;
 use auvpilot_core::guidance::GuidanceConfig;
+use auvpilot_core::validation::{self, ValidationError};
 use auvpilot_core::vehicle_link::StateLimits;
 pub use auvpilot_core::vehicle_side::LinkSettings;
 use auvpilot_sim::VehicleSpec;
@@ -346,8 +347,7 @@ impl VehicleLinkConfig {
     /// Checks the values and resolves the addresses; the message names the key and the value.
     pub fn resolve(&self) -> Result<LinkSettings, String> {
         let positive = |key: &str, value: f64| {
-            auvpilot_core::validation::positive(&format!("vehicle_link.{key}"), value)
-                .map(Duration::from_secs_f64)
+            validation::positive(&format!("vehicle_link.{key}"), value).map(Duration::from_secs_f64)
         };
         let state_timeout = positive("state_timeout_s", self.state_timeout_s)?;
         let heartbeat_interval = positive("heartbeat_interval_s", self.heartbeat_interval_s)?;
@@ -358,18 +358,15 @@ impl VehicleLinkConfig {
         };
         self.limits.validate("vehicle_link.limits")?;
         self.ardusub.validate("vehicle_link.ardusub")?;
-        if !(self.control_rate_hz.is_finite() && self.control_rate_hz > 0.0) {
-            return Err(format!(
-                "vehicle_link.control_rate_hz = {}: must be > 0",
-                self.control_rate_hz
-            ));
-        }
+        validation::positive("vehicle_link.control_rate_hz", self.control_rate_hz)?;
         let plant = resolve_address("vehicle_link.plant", &self.plant)?;
         if plant.ip().is_unspecified() || plant.port() == 0 {
-            return Err(format!(
-                "vehicle_link.plant = {:?}: needs a concrete address and port",
-                self.plant
-            ));
+            return Err(ValidationError::new(
+                "vehicle_link.plant",
+                format!("{:?}", self.plant),
+                "needs a concrete address and port",
+            )
+            .into());
         }
         let bind = resolve_address("vehicle_link.bind", &self.bind)?;
         Ok(LinkSettings {
@@ -385,14 +382,15 @@ impl VehicleLinkConfig {
     }
 }
 
-fn resolve_address(key: &str, text: &str) -> Result<SocketAddr, String> {
+fn resolve_address(key: &str, text: &str) -> Result<SocketAddr, ValidationError> {
     if let Ok(address) = text.parse::<SocketAddr>() {
         return Ok(address);
     }
+    let invalid = |rule: String| ValidationError::new(key, format!("{text:?}"), rule);
     text.to_socket_addrs()
-        .map_err(|error| format!("{key} = {text:?}: {error}"))?
+        .map_err(|error| invalid(error.to_string()))?
         .next()
-        .ok_or_else(|| format!("{key} = {text:?}: resolves to no address"))
+        .ok_or_else(|| invalid("resolves to no address".into()))
 }
 
 #[cfg(test)]

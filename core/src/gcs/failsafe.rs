@@ -13,6 +13,7 @@ use std::time::Duration;
 use serde::{Deserialize, Serialize};
 
 use crate::clock::MonoTime;
+use crate::validation::check;
 
 use super::modes::FlightMode;
 
@@ -73,11 +74,13 @@ impl Default for GcsLinkFailsafe {
 impl GcsLinkFailsafe {
     pub fn validate(&self, key: &str) -> Result<(), String> {
         let value = self.gcs_timeout_s;
-        if !(value.is_finite() && (0.5..=600.0).contains(&value)) {
-            return Err(format!(
-                "{key}.gcs_timeout_s = {value}: must be in [0.5, 600]"
-            ));
-        }
+        let ok = (0.5..=600.0).contains(&value);
+        check(
+            &format!("{key}.gcs_timeout_s"),
+            value,
+            ok,
+            "must be in [0.5, 600]",
+        )?;
         Ok(())
     }
 

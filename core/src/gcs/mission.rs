@@ -13,6 +13,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use crate::clock::MonoTime;
+use crate::validation::check;
 
 use auvpilot_dialect::auvpilot::{
     MavCmd, MavFrame, MavMissionResult, MavMissionType, MISSION_ACK_DATA, MISSION_COUNT_DATA,
@@ -63,18 +64,17 @@ pub struct GeoOrigin {
 
 impl GeoOrigin {
     pub fn validate(&self, key: &str) -> Result<(), String> {
-        if !(self.latitude_deg.is_finite() && self.latitude_deg.abs() < 89.0) {
-            return Err(format!(
-                "{key}.latitude_deg = {}: must be in (-89, 89)",
-                self.latitude_deg
-            ));
-        }
-        if !(self.longitude_deg.is_finite() && self.longitude_deg.abs() <= 180.0) {
-            return Err(format!(
-                "{key}.longitude_deg = {}: must be in [-180, 180]",
-                self.longitude_deg
-            ));
-        }
+        let [latitude, longitude] = [self.latitude_deg, self.longitude_deg];
+        let latitude_key = format!("{key}.latitude_deg");
+        check(
+            &latitude_key,
+            latitude,
+            latitude.abs() < 89.0,
+            "must be in (-89, 89)",
+        )?;
+        let longitude_key = format!("{key}.longitude_deg");
+        let ok = longitude.abs() <= 180.0;
+        check(&longitude_key, longitude, ok, "must be in [-180, 180]")?;
         Ok(())
     }
 

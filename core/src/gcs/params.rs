@@ -10,6 +10,7 @@ use auvpilot_dialect::auvpilot::{MavParamType, PARAM_VALUE_DATA};
 use serde::{Deserialize, Serialize};
 
 use crate::control::{ControllerConfig, ControllerKind, Switching};
+use crate::validation::check;
 
 use super::failsafe::{GcsLinkFailsafe, LinkLossAction};
 use super::telemetry::TelemetryRates;
@@ -38,11 +39,13 @@ impl Default for FailsafeSettings {
 impl FailsafeSettings {
     pub fn validate(&self, key: &str) -> Result<(), String> {
         let value = self.state_timeout_s;
-        if !(value.is_finite() && (0.01..=60.0).contains(&value)) {
-            return Err(format!(
-                "{key}.state_timeout_s = {value}: must be in [0.01, 60]"
-            ));
-        }
+        let ok = (0.01..=60.0).contains(&value);
+        check(
+            &format!("{key}.state_timeout_s"),
+            value,
+            ok,
+            "must be in [0.01, 60]",
+        )?;
         self.link.validate(key)
     }
 }
