@@ -166,66 +166,106 @@ pub struct RunOptions<'a> {
     pub progress: Option<&'a mut dyn FnMut(u64, u64)>,
 }
 
+/// What both in-process loops share: the plant, the pilot, the recorder, the setpoint the
+/// thrusters hold (a lost sample, or a plant step between control ticks, leaves it in place),
+/// the progress calls and the report.
+pub(crate) struct Lockstep<'a> {
+    pub simulator: Simulator,
+    pub pilot: Pilot,
+    pub steps: u64,
+    pub recorder: RunRecorder,
+    pub held: Option<StepOutput>,
+    channels: usize,
+    options: RunOptions<'a>,
+    progress_every: u64,
+    // Steps until the next progress call (a countdown, not a 64-bit division every step).
+    progress_in: u64,
+    started: Instant,
+}
+
+impl<'a> Lockstep<'a> {
+    pub fn new(loaded: &LoadedScenario, options: RunOptions<'a>) -> Result<Self, SitlError> {
+        let RunSetup {
+            simulator,
+            pilot,
+            steps,
+        } = RunSetup::new(loaded)?;
+        Ok(Lockstep {
+            recorder: RunRecorder::new(loaded, steps),
+            channels: simulator.allocation.channels,
+            simulator,
+            pilot,
+            steps,
+            held: None,
+            options,
+            progress_every: (steps / 100).max(1),
+            progress_in: 0,
+            started: Instant::now(),
+        })
+    }
+
+    /// The end of plant step `index` (at `time_s`): records it with the held setpoint, applies
+    /// that setpoint for the step, and reports progress every hundredth of the run.
+    #[inline]
+    pub fn apply_held(&mut self, index: u64, time_s: f64) {
+        let Some(output) = &self.held else {
+            unreachable!("a setpoint is held from the first step on")
+        };
+        let telemetry = self.pilot.controller.telemetry_ref();
+        self.recorder.record(
+            index,
+            time_s,
+            self.simulator.state(),
+            output,
+            &telemetry.adaptive_gain,
+            &telemetry.sliding_surface,
+            &self.simulator,
+        );
+        self.simulator
+            .step_with_commands(&output.setpoint.controls[..self.channels]);
+        if self.progress_in == 0 {
+            self.progress_in = self.progress_every;
+            if let Some(progress) = self.options.progress.as_mut() {
+                progress(index, self.steps);
+            }
+        }
+        self.progress_in -= 1;
+    }
+
+    /// The last progress call and the run's report (in-process transport).
+    pub fn finish(mut self, loaded: &LoadedScenario) -> RunOutcome {
+        let wall_time_s = self.started.elapsed().as_secs_f64();
+        if let Some(progress) = self.options.progress.as_mut() {
+            progress(self.steps, self.steps);
+        }
+        let header = ReportHeader::of(loaded, RunTransport::Inproc);
+        let summary = self.recorder.metrics.summary();
+        RunOutcome {
+            report: Report::new(&header, &summary, self.steps, wall_time_s),
+            trace: self.recorder.trace,
+        }
+    }
+}
+
 /// Runs `loaded` in-process, in lockstep, at full CPU speed.
 pub fn run_inprocess(
     loaded: &LoadedScenario,
-    mut options: RunOptions,
+    options: RunOptions,
 ) -> Result<RunOutcome, SitlError> {
     if !loaded.scenario.is_ideal_loop() {
         return realistic::run_realistic(loaded, options);
     }
-    let RunSetup {
-        mut simulator,
-        mut pilot,
-        steps,
-    } = RunSetup::new(loaded)?;
-    let mut recorder = RunRecorder::new(loaded, steps);
-    let channels = simulator.allocation.channels;
-    let progress_every = (steps / 100).max(1);
-    // Steps until the next progress call (a countdown, not a 64-bit division every step).
-    let mut progress_in = 0;
-    // The last setpoint the thrusters received; a lost sample leaves it in place.
-    let mut held: Option<StepOutput> = None;
-    let started = Instant::now();
-    for index in 0..steps {
-        let time_s = simulator.time_s();
-        let measured = simulator.measure();
-        let lost = simulator.environment.sample_lost();
+    let mut run = Lockstep::new(loaded, options)?;
+    for index in 0..run.steps {
+        let time_s = run.simulator.time_s();
+        let measured = run.simulator.measure();
+        let lost = run.simulator.environment.sample_lost();
         // A lost sample never reaches the controller: the thrusters hold the last setpoint.
         // (The pilot's output is written straight into `held`: no further copies per step.)
-        if !lost || held.is_none() {
-            held = Some(pilot.step(&state_sample(&measured))?);
+        if !lost || run.held.is_none() {
+            run.held = Some(run.pilot.step(&state_sample(&measured))?);
         }
-        let Some(output) = &held else {
-            unreachable!("a setpoint is held from the first step on")
-        };
-        let telemetry = pilot.controller.telemetry_ref();
-        recorder.record(
-            index,
-            time_s,
-            simulator.state(),
-            output,
-            &telemetry.adaptive_gain,
-            &telemetry.sliding_surface,
-            &simulator,
-        );
-        simulator.step_with_commands(&output.setpoint.controls[..channels]);
-        if progress_in == 0 {
-            progress_in = progress_every;
-            if let Some(progress) = options.progress.as_mut() {
-                progress(index, steps);
-            }
-        }
-        progress_in -= 1;
+        run.apply_held(index, time_s);
     }
-    let wall_time_s = started.elapsed().as_secs_f64();
-    if let Some(progress) = options.progress.as_mut() {
-        progress(steps, steps);
-    }
-    let header = ReportHeader::of(loaded, RunTransport::Inproc);
-    let report = Report::new(&header, &recorder.metrics.summary(), steps, wall_time_s);
-    Ok(RunOutcome {
-        report,
-        trace: recorder.trace,
-    })
+    Ok(run.finish(loaded))
 }

@@ -5,13 +5,10 @@
 //! through its thruster dynamics. Messages travel as the wire's types (f32 fields, ms stamps),
 //! so the UDP transport gives the same bits.
 
-use std::time::Instant;
-
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-use super::report::{Report, ReportHeader, RunTransport};
-use super::{RunOptions, RunOutcome, RunRecorder, RunSetup, SitlError};
+use super::{Lockstep, RunOptions, RunOutcome, SitlError};
 use crate::config::LoadedScenario;
 use crate::output::table::{Align, TextTable};
 use auvpilot_core::allocation::Allocation;
@@ -331,102 +328,116 @@ pub fn control_at(
     })
 }
 
+/// What the realistic loop adds to the shared [`Lockstep`]: the navigator between the plant and
+/// the pilot, the sensor streams that feed it, and the loop's own figures.
+struct RealisticLoop {
+    navigator: Navigator,
+    streams: SensorStreams,
+    ideal_sensors: bool,
+    steps_per_control: u64,
+    control_rate_hz: f64,
+    last_reference: Reference,
+    recorder: LoopRecorder,
+}
+
+impl RealisticLoop {
+    fn new(loaded: &LoadedScenario, run: &Lockstep) -> Self {
+        let scenario = &loaded.scenario;
+        let allocation = &run.simulator.allocation;
+        let steps_per_control = scenario.steps_per_control();
+        RealisticLoop {
+            navigator: navigator_for(
+                scenario.autopilot.navigation,
+                &loaded.vehicle,
+                allocation.clone(),
+            ),
+            streams: SensorStreams::new(&scenario.plant.sensors, scenario.plant.environment.seed),
+            ideal_sensors: scenario.plant.sensors.is_ideal(),
+            steps_per_control,
+            control_rate_hz: 1.0 / (steps_per_control as f64 * scenario.plant.dt_s),
+            last_reference: Reference::hold(Vector3::from(scenario.plant.initial.eta)),
+            recorder: LoopRecorder::new(loaded, allocation.channels),
+        }
+    }
+
+    /// The sensor streams sample the truth when a sample is due.
+    fn sample_sensors(&mut self, run: &mut Lockstep, time_s: f64) {
+        if !self.ideal_sensors && time_s + 1e-9 >= self.streams.next_sample_s() {
+            let truth = run.simulator.measure();
+            self.streams.sample(time_s, &truth);
+        }
+    }
+
+    /// What has arrived at the tick reaches the navigator: the full state (unless lost), or
+    /// the sensor messages due.
+    fn receive(&mut self, run: &mut Lockstep, time_s: f64) {
+        let navigator = &mut self.navigator;
+        if self.ideal_sensors {
+            let measured = run.simulator.measure();
+            let lost = run.simulator.environment.sample_lost();
+            if !lost || run.held.is_none() {
+                navigator.on_full_state(&super::state_sample(&measured));
+            }
+        } else {
+            self.streams.deliver_due(time_s, |message| {
+                navigator.on_message(&crate::endpoint::stream_message(message));
+            });
+        }
+    }
+
+    /// The control tick at `time_s`: what has arrived, then the control step at this instant,
+    /// whose setpoint the thrusters hold until the next tick.
+    fn tick(&mut self, run: &mut Lockstep, time_s: f64) -> Result<(), SitlError> {
+        self.receive(run, time_s);
+        // The autopilot's instant as the wire's AUV_LOCKSTEP_TICK carries it (whole us), so
+        // that the UDP lockstep gives the same bits.
+        let instant_s = auvpilot_core::vehicle_link::time_usec_from_s(time_s) as f64 / 1e6;
+        let step = control_at(
+            &mut self.navigator,
+            &mut run.pilot,
+            instant_s,
+            &self.last_reference,
+        )?;
+        match step.health {
+            Health::Good => {}
+            Health::DeadReckoning { .. } => self.recorder.dead_reckoning_steps += 1,
+            _ => self.recorder.failsafe_steps += 1,
+        }
+        self.last_reference = step.output.guidance.reference;
+        // The filter's error is judged at the instant itself.
+        self.recorder.record(
+            time_s,
+            run.simulator.state(),
+            &step.output.guidance.reference,
+            step.estimate.as_ref(),
+            &step.output.setpoint.controls,
+        );
+        run.held = Some(step.output);
+        Ok(())
+    }
+
+    fn figures(&self) -> LoopFigures {
+        let counters = self.navigator.counters();
+        self.recorder.figures(self.control_rate_hz, &counters)
+    }
+}
+
 /// Runs a realistic-loop scenario in-process.
 pub fn run_realistic(
     loaded: &LoadedScenario,
-    mut options: RunOptions,
+    options: RunOptions,
 ) -> Result<RunOutcome, SitlError> {
-    let RunSetup {
-        mut simulator,
-        mut pilot,
-        steps,
-    } = RunSetup::new(loaded)?;
-    let scenario = &loaded.scenario;
-    let mut recorder = RunRecorder::new(loaded, steps);
-    let channels = simulator.allocation.channels;
-    let mut loop_recorder = LoopRecorder::new(loaded, channels);
-    let mut navigator = navigator_for(
-        loaded.scenario.autopilot.navigation,
-        &loaded.vehicle,
-        simulator.allocation.clone(),
-    );
-    let mut streams = SensorStreams::new(&scenario.plant.sensors, scenario.plant.environment.seed);
-    let ideal_sensors = scenario.plant.sensors.is_ideal();
-    let steps_per_control = scenario.steps_per_control();
-    let control_rate_hz = 1.0 / (steps_per_control as f64 * scenario.plant.dt_s);
-    let progress_every = (steps / 100).max(1);
-    let mut held: Option<StepOutput> = None;
-    let mut last_reference = Reference::hold(Vector3::from(scenario.plant.initial.eta));
-    let started = Instant::now();
-    for index in 0..steps {
-        let time_s = simulator.time_s();
-        if !ideal_sensors && time_s + 1e-9 >= streams.next_sample_s() {
-            let truth = simulator.measure();
-            streams.sample(time_s, &truth);
+    let mut run = Lockstep::new(loaded, options)?;
+    let mut realistic = RealisticLoop::new(loaded, &run);
+    for index in 0..run.steps {
+        let time_s = run.simulator.time_s();
+        realistic.sample_sensors(&mut run, time_s);
+        if index.is_multiple_of(realistic.steps_per_control) {
+            realistic.tick(&mut run, time_s)?;
         }
-        if index.is_multiple_of(steps_per_control) {
-            // The tick: what has arrived, then the control step at this instant.
-            if ideal_sensors {
-                let measured = simulator.measure();
-                let lost = simulator.environment.sample_lost();
-                if !lost || held.is_none() {
-                    navigator.on_full_state(&super::state_sample(&measured));
-                }
-            } else {
-                streams.deliver_due(time_s, |message| {
-                    navigator.on_message(&crate::endpoint::stream_message(message));
-                });
-            }
-            // The autopilot's instant as the wire's AUV_LOCKSTEP_TICK carries it (whole us), so
-            // that the UDP lockstep gives the same bits.
-            let instant_s = auvpilot_core::vehicle_link::time_usec_from_s(time_s) as f64 / 1e6;
-            let step = control_at(&mut navigator, &mut pilot, instant_s, &last_reference)?;
-            // The filter's error is judged at the instant itself.
-            let at_instant = step.estimate;
-            match step.health {
-                Health::Good => {}
-                Health::DeadReckoning { .. } => loop_recorder.dead_reckoning_steps += 1,
-                _ => loop_recorder.failsafe_steps += 1,
-            }
-            last_reference = step.output.guidance.reference;
-            loop_recorder.record(
-                time_s,
-                simulator.state(),
-                &step.output.guidance.reference,
-                at_instant.as_ref(),
-                &step.output.setpoint.controls,
-            );
-            held = Some(step.output);
-        }
-        let Some(output) = &held else {
-            unreachable!("a setpoint is held from the first step on")
-        };
-        let telemetry = pilot.controller.telemetry_ref();
-        recorder.record(
-            index,
-            time_s,
-            simulator.state(),
-            output,
-            &telemetry.adaptive_gain,
-            &telemetry.sliding_surface,
-            &simulator,
-        );
-        simulator.step_with_commands(&output.setpoint.controls[..channels]);
-        if index.is_multiple_of(progress_every) {
-            if let Some(progress) = options.progress.as_mut() {
-                progress(index, steps);
-            }
-        }
+        run.apply_held(index, time_s);
     }
-    let wall_time_s = started.elapsed().as_secs_f64();
-    if let Some(progress) = options.progress.as_mut() {
-        progress(steps, steps);
-    }
-    let header = ReportHeader::of(loaded, RunTransport::Inproc);
-    let mut report = Report::new(&header, &recorder.metrics.summary(), steps, wall_time_s);
-    report.realistic_loop = Some(loop_recorder.figures(control_rate_hz, &navigator.counters()));
-    Ok(RunOutcome {
-        report,
-        trace: recorder.trace,
-    })
+    let mut outcome = run.finish(loaded);
+    outcome.report.realistic_loop = Some(realistic.figures());
+    Ok(outcome)
 }
