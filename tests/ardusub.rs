@@ -442,11 +442,7 @@ fn a_vehicle_that_is_no_ardusub_is_reported_and_never_commanded() {
     service.terminate();
     sim.terminate();
     // Nothing but our heartbeats reached it: no command, no pilot input.
-    let stats = sim.stderr();
-    let line = stats
-        .lines()
-        .rfind(|line| line.contains("sim stats:"))
-        .unwrap_or_else(|| panic!("{stats}"));
+    let line = &sim.last_line_with("sim stats:");
     assert_eq!(field(line, "ignored"), Some(0.0), "{line}");
     assert_eq!(field(line, "setpoints_applied"), Some(0.0), "{line}");
 }

@@ -2,26 +2,19 @@
 //! float text): tools that read them must not notice the writer changed. The reference files
 //! in tests/data/output were written by the hand-written writers these replaced.
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+mod common;
 
-const BINARY: &str = env!("CARGO_BIN_EXE_auvpilot");
+use std::path::Path;
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
+use common::root;
 
 fn run(args: &[&str]) {
-    let output = Command::new(BINARY)
+    let output = common::auvpilot()
         .args(args)
         .current_dir(root())
         .output()
         .expect("the binary runs");
-    assert!(
-        output.status.success(),
-        "{}",
-        String::from_utf8_lossy(&output.stderr)
-    );
+    common::assert_success(&output);
 }
 
 fn assert_same_bytes(written: &Path, reference: &str) {

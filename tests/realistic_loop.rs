@@ -26,11 +26,7 @@ fn sitl_json(scenario: &str, extra: &[&str]) -> serde_json::Value {
         .args(extra)
         .output()
         .unwrap();
-    assert!(
-        output.status.success(),
-        "{}",
-        String::from_utf8_lossy(&output.stderr)
-    );
+    common::assert_success(&output);
     serde_json::from_slice(&output.stdout).unwrap()
 }
 

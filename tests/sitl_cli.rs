@@ -48,11 +48,7 @@ fn out_writes_report_trace_and_figures() {
         .args(["--set", "run.trace_every=1000"])
         .output()
         .unwrap();
-    assert!(
-        output.status.success(),
-        "{}",
-        String::from_utf8_lossy(&output.stderr)
-    );
+    common::assert_success(&output);
     let stdout = String::from_utf8_lossy(&output.stdout);
     assert!(
         stdout.contains("[34.8379]") && stdout.contains("real time"),
@@ -131,11 +127,7 @@ fn controller_flag_and_set_override_the_scenario() {
         ])
         .output()
         .unwrap();
-    assert!(
-        output.status.success(),
-        "{}",
-        String::from_utf8_lossy(&output.stderr)
-    );
+    common::assert_success(&output);
     let report: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
     assert_eq!(report["controller"].as_str(), Some("fixed-smc"));
     assert_eq!(report["dt_s"].as_f64(), Some(0.002));
@@ -244,11 +236,7 @@ fn readme_scenario_example_is_valid() {
         .expect("README has a toml block");
     let text = common::with_absolute_vehicle(block);
     let (output, _dir) = sitl_on(&text, &["--set", "run.duration_s=40", "--json"]);
-    assert!(
-        output.status.success(),
-        "{}",
-        String::from_utf8_lossy(&output.stderr)
-    );
+    common::assert_success(&output);
     let report: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
     assert_eq!(report["controller"].as_str(), Some("ci-dlasmc"));
 }

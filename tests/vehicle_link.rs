@@ -480,12 +480,7 @@ fn sim_endpoint_survives_fuzz_and_junk_never_moves_the_plant() {
     assert_eq!(next, Some(1000));
 
     sim.stop_with("INT");
-    let stderr = sim.stderr();
-    assert!(!stderr.contains("panicked"), "{stderr}");
-    let stats = stderr
-        .lines()
-        .rfind(|line| line.contains("sim stats:"))
-        .unwrap_or_else(|| panic!("no stats line: {stderr}"));
+    let stats = &sim.last_line_with("sim stats:");
     assert_eq!(counter(stats, "steps"), 1, "{stats}");
     assert_eq!(counter(stats, "setpoints_applied"), 1, "{stats}");
     for name in [
@@ -634,12 +629,8 @@ fn service_survives_fuzz_and_junk_never_changes_its_state() {
         .filter_map(|(_, msg)| setpoint_of(&msg))
         .next_back();
     assert_eq!(last, Some((11_000, [0.0; 16])));
+    let stats = &serve.last_line_with("vehicle link stats:");
     let stderr = serve.stderr();
-    assert!(!stderr.contains("panicked"), "{stderr}");
-    let stats = stderr
-        .lines()
-        .rfind(|line| line.contains("vehicle link stats:"))
-        .unwrap_or_else(|| panic!("no stats line: {stderr}"));
     assert_eq!(counter(stats, "states"), 3, "{stats}");
     for name in [
         "duplicate",

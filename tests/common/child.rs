@@ -112,6 +112,16 @@ impl Child {
         joined(&self.stdout_lines)
     }
 
+    /// The last stderr line containing `text` (a stats line); the test fails if there is none
+    /// or if the child panicked.
+    pub fn last_line_with(&self, text: &str) -> String {
+        let stderr = self.stderr();
+        assert!(!stderr.contains("panicked"), "{stderr}");
+        let line = stderr.lines().rfind(|line| line.contains(text));
+        line.unwrap_or_else(|| panic!("no {text:?} line: {stderr}"))
+            .to_string()
+    }
+
     /// Waits up to `timeout` for a stderr line for which `test` gives a value.
     pub fn wait_for<T>(&self, timeout: Duration, test: impl Fn(&str) -> Option<T>) -> Option<T> {
         wait_in(&self.lines, timeout, |_, line| test(line))

@@ -106,3 +106,12 @@ pub fn realtime_sitl_with_gcs(speedup: &str) -> (child::Child, SocketAddr) {
     ]);
     (child, SocketAddr::from(([127, 0, 0, 1], port)))
 }
+
+/// The command succeeded; else the failure shows its stderr.
+pub fn assert_success(output: &std::process::Output) {
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+}

@@ -138,6 +138,12 @@ impl Rig {
         (ack.result, replies)
     }
 
+    /// MAV_CMD_REQUEST_MESSAGE for message `id`: the result and the replies.
+    fn request_message(&mut self, id: u32) -> (MavResult, Vec<MavMessage>) {
+        let params = [id as f32, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        self.command(MavCmd::MAV_CMD_REQUEST_MESSAGE, params)
+    }
+
     /// MISSION_COUNT: an upload of `count` items of `mission_type` begins.
     fn count(&mut self, count: u16, mission_type: MavMissionType) -> Vec<MavMessage> {
         self.send(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
@@ -355,18 +361,7 @@ fn telemetry_streams_at_their_rates() {
 #[test]
 fn request_message_answers() {
     let mut rig = Rig::new();
-    let (result, replies) = rig.command(
-        MavCmd::MAV_CMD_REQUEST_MESSAGE,
-        [
-            AUTOPILOT_VERSION_DATA::ID as f32,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-        ],
-    );
+    let (result, replies) = rig.request_message(AUTOPILOT_VERSION_DATA::ID);
     assert_eq!(result, MavResult::MAV_RESULT_ACCEPTED);
     let version = replies
         .iter()
@@ -378,17 +373,11 @@ fn request_message_answers() {
     let caps = version.capabilities.bits();
     // MISSION_INT, MAVLINK2, COMMAND_INT, PARAM_ENCODE_C_CAST; no FTP (32), no BYTEWISE (16).
     assert_eq!(caps, 4 | 8192 | 8 | 131_072, "capabilities {caps}");
-    let (result, replies) = rig.command(
-        MavCmd::MAV_CMD_REQUEST_MESSAGE,
-        [HOME_POSITION_DATA::ID as f32, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-    );
+    let (result, replies) = rig.request_message(HOME_POSITION_DATA::ID);
     assert_eq!(result, MavResult::MAV_RESULT_ACCEPTED);
     assert!(replies.iter().any(|m| matches!(m,
         MavMessage::HOME_POSITION(h) if h.latitude == 470_000_000)));
-    let (result, _) = rig.command(
-        MavCmd::MAV_CMD_REQUEST_MESSAGE,
-        [9999.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-    );
+    let (result, _) = rig.request_message(9999);
     assert_eq!(result, MavResult::MAV_RESULT_UNSUPPORTED);
 }
 
@@ -1168,18 +1157,7 @@ fn px4_mode_numbers_reach_heartbeat_current_mode_and_available_modes() {
         heartbeat(&rig.tick(Duration::from_millis(1))),
         Some(0x0001_0000)
     );
-    let (result, replies) = rig.command(
-        MavCmd::MAV_CMD_REQUEST_MESSAGE,
-        [
-            AVAILABLE_MODES_DATA::ID as f32,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-        ],
-    );
+    let (result, replies) = rig.request_message(AVAILABLE_MODES_DATA::ID);
     assert_eq!(result, MavResult::MAV_RESULT_ACCEPTED);
     let modes: Vec<(u32, String)> = replies
         .iter()

@@ -184,6 +184,16 @@ pub struct Stamped {
     pub measurement: Measurement,
 }
 
+impl Stamped {
+    /// Stamped with the plant's boot time as the state messages carry it (whole ms).
+    pub fn at_boot_ms(time_boot_ms: u32, measurement: Measurement) -> Self {
+        Stamped {
+            time_s: f64::from(time_boot_ms) / 1000.0,
+            measurement,
+        }
+    }
+}
+
 /// What became of a measurement.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Fusion {

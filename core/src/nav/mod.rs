@@ -230,27 +230,21 @@ impl Navigator {
         match message {
             MavMessage::ATTITUDE(data) => {
                 self.counters.attitude += 1;
-                let stamped = Stamped {
-                    time_s: f64::from(data.time_boot_ms) / 1000.0,
-                    measurement: Measurement::Attitude {
-                        yaw_rad: f64::from(data.yaw),
-                        yaw_rate_rad_s: f64::from(data.yawspeed),
-                    },
+                let measurement = Measurement::Attitude {
+                    yaw_rad: f64::from(data.yaw),
+                    yaw_rate_rad_s: f64::from(data.yawspeed),
                 };
-                self.on_measurement(stamped)
+                self.on_measurement(Stamped::at_boot_ms(data.time_boot_ms, measurement))
             }
             MavMessage::LOCAL_POSITION_NED(data) => {
                 self.counters.local_position += 1;
-                let stamped = Stamped {
-                    time_s: f64::from(data.time_boot_ms) / 1000.0,
-                    measurement: Measurement::Position {
-                        north_m: f64::from(data.x),
-                        east_m: f64::from(data.y),
-                        north_velocity_m_s: f64::from(data.vx),
-                        east_velocity_m_s: f64::from(data.vy),
-                    },
+                let measurement = Measurement::Position {
+                    north_m: f64::from(data.x),
+                    east_m: f64::from(data.y),
+                    north_velocity_m_s: f64::from(data.vx),
+                    east_velocity_m_s: f64::from(data.vy),
                 };
-                self.on_measurement(stamped)
+                self.on_measurement(Stamped::at_boot_ms(data.time_boot_ms, measurement))
             }
             MavMessage::AUV_STATE(data) => {
                 let sample = crate::vehicle_link::sample_from_auv_state(data);
