@@ -368,38 +368,7 @@ pub fn parameters(data: &[u8]) {
         ops += 1;
         let op = c.u8();
         let msg = match op % 4 {
-            0 | 1 => {
-                let index = usize::from(c.u8()) % (count + 1);
-                let mut name = [0u8; 16];
-                match params::PARAMS.get(index) {
-                    Some(spec) => {
-                        let n = spec.name.len().min(16);
-                        name[..n].copy_from_slice(&spec.name.as_bytes()[..n]);
-                    }
-                    None => {
-                        let raw = c.bytes(16);
-                        name[..raw.len()].copy_from_slice(raw);
-                    }
-                }
-                let value = match c.u8() % 4 {
-                    0 => c.f32(),
-                    1 => f32::from(c.u8()) / 16.0,
-                    2 => f32::from_bits(c.u32() as i32 as u32),
-                    _ => -f32::from(c.u8()),
-                };
-                let param_type = match c.u8() % 3 {
-                    0 => MavParamType::MAV_PARAM_TYPE_REAL32,
-                    1 => MavParamType::MAV_PARAM_TYPE_INT32,
-                    _ => MavParamType::MAV_PARAM_TYPE_UINT8,
-                };
-                MavMessage::PARAM_SET(PARAM_SET_DATA {
-                    target_system: 1,
-                    target_component: 1,
-                    param_id: name.into(),
-                    param_value: value,
-                    param_type,
-                })
-            }
+            0 | 1 => param_set(&mut c, count),
             2 => MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
                 param_index: c.u16() as i16,
                 target_system: 1,
@@ -413,24 +382,64 @@ pub fn parameters(data: &[u8]) {
         };
         let before = rig.gcs.tunables().clone();
         rig.send(op >> 4, &msg);
-        let after = rig.gcs.tunables();
-        if let Err(error) = after.validate() {
-            panic!("PARAM_SET left the tunables invalid: {error}");
+        check_tunables(&rig, &before, count);
+    }
+}
+
+/// A PARAM_SET of a known parameter (or, one index past the table, of a name from the input)
+/// with a value and a type from the input.
+fn param_set(c: &mut Cursor, count: usize) -> MavMessage {
+    let index = usize::from(c.u8()) % (count + 1);
+    let mut name = [0u8; 16];
+    match params::PARAMS.get(index) {
+        Some(spec) => {
+            let n = spec.name.len().min(16);
+            name[..n].copy_from_slice(&spec.name.as_bytes()[..n]);
         }
-        if *after != before {
-            assert_eq!(
-                rig.vehicle.tunables.as_ref(),
-                Some(after),
-                "a change was not applied to the vehicle"
-            );
+        None => {
+            let raw = c.bytes(16);
+            name[..raw.len()].copy_from_slice(raw);
         }
-        for index in 0..count {
-            let value = params::value(index, after).expect("every parameter reads");
-            assert!(
-                value.param_value.is_finite()
-                    || value.param_type == MavParamType::MAV_PARAM_TYPE_INT32
-            );
-        }
+    }
+    let value = match c.u8() % 4 {
+        0 => c.f32(),
+        1 => f32::from(c.u8()) / 16.0,
+        2 => f32::from_bits(c.u32() as i32 as u32),
+        _ => -f32::from(c.u8()),
+    };
+    let param_type = match c.u8() % 3 {
+        0 => MavParamType::MAV_PARAM_TYPE_REAL32,
+        1 => MavParamType::MAV_PARAM_TYPE_INT32,
+        _ => MavParamType::MAV_PARAM_TYPE_UINT8,
+    };
+    MavMessage::PARAM_SET(PARAM_SET_DATA {
+        target_system: 1,
+        target_component: 1,
+        param_id: name.into(),
+        param_value: value,
+        param_type,
+    })
+}
+
+/// After any parameter message: the tunables valid, a change applied to the vehicle, every
+/// parameter readable.
+fn check_tunables(rig: &GcsRig, before: &Tunables, count: usize) {
+    let after = rig.gcs.tunables();
+    if let Err(error) = after.validate() {
+        panic!("PARAM_SET left the tunables invalid: {error}");
+    }
+    if after != before {
+        assert_eq!(
+            rig.vehicle.tunables.as_ref(),
+            Some(after),
+            "a change was not applied to the vehicle"
+        );
+    }
+    for index in 0..count {
+        let value = params::value(index, after).expect("every parameter reads");
+        assert!(
+            value.param_value.is_finite() || value.param_type == MavParamType::MAV_PARAM_TYPE_INT32
+        );
     }
 }
 
@@ -541,10 +550,22 @@ fn check_setpoints(reply: &[u8]) {
     }
 }
 
+/// Seed inputs as (fuzz target, file name, bytes).
+pub type Seeds = Vec<(&'static str, String, Vec<u8>)>;
+
 /// The seed corpus (`fuzz/corpus/TARGET/NAME`): inputs that reach the interesting paths at once,
 /// for the fuzzer to mutate. `cargo run --release --example fuzz_seeds` writes them.
-pub fn seeds() -> Vec<(&'static str, String, Vec<u8>)> {
+pub fn seeds() -> Seeds {
     let mut seeds = Vec::new();
+    codec_seeds(&mut seeds);
+    mission_seeds(&mut seeds);
+    params_seeds(&mut seeds);
+    vehicle_link_seeds(&mut seeds);
+    seeds
+}
+
+/// Frames: plain, signed, a mission item, two in one datagram, a command, MAVLink 1.
+fn codec_seeds(seeds: &mut Seeds) {
     let mut encoder = Encoder::new(255, 190);
     let heartbeat = encoder.encode_to_vec(&MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()));
     let mut signed = heartbeat.clone();
@@ -577,7 +598,9 @@ pub fn seeds() -> Vec<(&'static str, String, Vec<u8>)> {
     ] {
         seeds.push(("codec", name.to_string(), bytes));
     }
+}
 
+fn mission_seeds(seeds: &mut Seeds) {
     // Upload two items (count, item 0, item 1), download them, start, tick.
     let upload = vec![
         0, 2, 0, // MISSION_COUNT 2
@@ -595,7 +618,9 @@ pub fn seeds() -> Vec<(&'static str, String, Vec<u8>)> {
         "clear_set_current".to_string(),
         vec![5, 0, 6, 1, 7, 200, 0, 3, 0, 7, 255],
     ));
+}
 
+fn params_seeds(seeds: &mut Seeds) {
     // Every parameter set to a plain value, then the list.
     let mut all = Vec::new();
     for index in 0..params::count() as u8 {
@@ -608,7 +633,9 @@ pub fn seeds() -> Vec<(&'static str, String, Vec<u8>)> {
         "read_by_index".to_string(),
         vec![2, 3, 0, 2, 0xff, 0xff],
     ));
+}
 
+fn vehicle_link_seeds(seeds: &mut Seeds) {
     // 200 ordinary states at 1 ms, a silence past the watchdog, then states again.
     let mut flight = Vec::new();
     for _ in 0..200 {
@@ -621,5 +648,4 @@ pub fn seeds() -> Vec<(&'static str, String, Vec<u8>)> {
         flight.extend_from_slice(&[0, 100, 0]);
     }
     seeds.push(("vehicle_link", "states_silence_states".to_string(), flight));
-    seeds
 }

@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 // The actuator part of the description is the allocation's input, defined next to it.
 pub use crate::allocation::{ActuatorSpec, ThrusterSpec};
 use crate::allocation::{Allocation, MAX_THRUSTERS};
+use crate::validation::{self, ValidationError};
 
 /// Errors reading or validating a vehicle description.
 #[derive(Debug, thiserror::Error)]
@@ -19,7 +20,78 @@ pub enum VehicleError {
     #[error("{0}")]
     Invalid(String),
     #[error(transparent)]
-    Value(#[from] crate::validation::ValidationError),
+    Value(#[from] ValidationError),
+}
+
+/// `vehicle.{name}` must be a positive number.
+fn positive(name: &str, value: f64) -> Result<(), ValidationError> {
+    let rule = "must be a positive number";
+    validation::check(&format!("vehicle.{name}"), value, value > 0.0, rule).map(|_| ())
+}
+
+/// Each thruster's limits must be positive and its position and angle finite; a wrench
+/// actuator's limits positive; 1 to [`MAX_THRUSTERS`] thrusters.
+fn validate_actuator(actuator: &ActuatorSpec) -> Result<(), VehicleError> {
+    match actuator {
+        ActuatorSpec::Wrench {
+            max_surge_force_n,
+            max_sway_force_n,
+            max_yaw_moment_nm,
+        } => {
+            positive("actuator.max_surge_force_n", *max_surge_force_n)?;
+            positive("actuator.max_sway_force_n", *max_sway_force_n)?;
+            positive("actuator.max_yaw_moment_nm", *max_yaw_moment_nm)?;
+        }
+        ActuatorSpec::Thrusters { thrusters } => {
+            if thrusters.is_empty() || thrusters.len() > MAX_THRUSTERS {
+                return Err(VehicleError::Invalid(format!(
+                    "vehicle.actuator.thrusters has {} entries: must be 1 to {}",
+                    thrusters.len(),
+                    MAX_THRUSTERS
+                )));
+            }
+            for (index, thruster) in thrusters.iter().enumerate() {
+                validate_thruster(index, thruster)?;
+            }
+        }
+    }
+    Ok(())
+}
+
+fn validate_thruster(index: usize, thruster: &ThrusterSpec) -> Result<(), ValidationError> {
+    let key = |name: &str| format!("actuator.thrusters[{index}].{name}");
+    positive(&key("max_forward_n"), thruster.max_forward_n)?;
+    positive(&key("max_reverse_n"), thruster.max_reverse_n)?;
+    for (name, value) in [
+        ("x_m", thruster.x_m),
+        ("y_m", thruster.y_m),
+        ("angle_deg", thruster.angle_deg),
+    ] {
+        validation::finite(&format!("vehicle.{}", key(name)), value)?;
+    }
+    Ok(())
+}
+
+impl Hydrodynamics {
+    /// Every derivative finite and <= 0 (added mass and damping oppose the motion).
+    pub fn validate(&self) -> Result<(), ValidationError> {
+        for (name, value) in [
+            ("x_udot", self.x_udot),
+            ("y_vdot", self.y_vdot),
+            ("n_rdot", self.n_rdot),
+            ("x_u", self.x_u),
+            ("y_v", self.y_v),
+            ("n_r", self.n_r),
+            ("x_uu", self.x_uu),
+            ("y_vv", self.y_vv),
+            ("n_rr", self.n_rr),
+        ] {
+            let key = format!("vehicle.hydrodynamics.{name}");
+            let rule = "must be finite and <= 0 (SNAME sign)";
+            validation::check(&key, value, value <= 0.0, rule)?;
+        }
+        Ok(())
+    }
 }
 
 /// A vehicle as described in `sim/vehicles/*.toml`.
@@ -66,77 +138,10 @@ impl VehicleSpec {
     }
 
     pub fn validate(&self) -> Result<(), VehicleError> {
-        let positive = |name: &str, value: f64| {
-            crate::validation::check(
-                &format!("vehicle.{name}"),
-                value,
-                value > 0.0,
-                "must be a positive number",
-            )
-            .map(|_| ())
-            .map_err(VehicleError::from)
-        };
         positive("mass_kg", self.mass_kg)?;
         positive("yaw_inertia_kg_m2", self.yaw_inertia_kg_m2)?;
-        let h = &self.hydrodynamics;
-        for (name, value) in [
-            ("x_udot", h.x_udot),
-            ("y_vdot", h.y_vdot),
-            ("n_rdot", h.n_rdot),
-            ("x_u", h.x_u),
-            ("y_v", h.y_v),
-            ("n_r", h.n_r),
-            ("x_uu", h.x_uu),
-            ("y_vv", h.y_vv),
-            ("n_rr", h.n_rr),
-        ] {
-            if !value.is_finite() || value > 0.0 {
-                return Err(VehicleError::Invalid(format!(
-                    "vehicle.hydrodynamics.{name} = {value}: must be finite and <= 0 (SNAME sign)"
-                )));
-            }
-        }
-        match &self.actuator {
-            ActuatorSpec::Wrench {
-                max_surge_force_n,
-                max_sway_force_n,
-                max_yaw_moment_nm,
-            } => {
-                positive("actuator.max_surge_force_n", *max_surge_force_n)?;
-                positive("actuator.max_sway_force_n", *max_sway_force_n)?;
-                positive("actuator.max_yaw_moment_nm", *max_yaw_moment_nm)?;
-            }
-            ActuatorSpec::Thrusters { thrusters } => {
-                if thrusters.is_empty() || thrusters.len() > MAX_THRUSTERS {
-                    return Err(VehicleError::Invalid(format!(
-                        "vehicle.actuator.thrusters has {} entries: must be 1 to {}",
-                        thrusters.len(),
-                        MAX_THRUSTERS
-                    )));
-                }
-                for (index, thruster) in thrusters.iter().enumerate() {
-                    positive(
-                        &format!("actuator.thrusters[{index}].max_forward_n"),
-                        thruster.max_forward_n,
-                    )?;
-                    positive(
-                        &format!("actuator.thrusters[{index}].max_reverse_n"),
-                        thruster.max_reverse_n,
-                    )?;
-                    for (name, value) in [
-                        ("x_m", thruster.x_m),
-                        ("y_m", thruster.y_m),
-                        ("angle_deg", thruster.angle_deg),
-                    ] {
-                        if !value.is_finite() {
-                            return Err(VehicleError::Invalid(format!(
-                                "vehicle.actuator.thrusters[{index}].{name} = {value}: must be finite"
-                            )));
-                        }
-                    }
-                }
-            }
-        }
+        self.hydrodynamics.validate()?;
+        validate_actuator(&self.actuator)?;
         if let Some(dynamics) = &self.thruster_dynamics {
             dynamics
                 .validate("vehicle.thruster_dynamics")

@@ -187,45 +187,14 @@ impl CampaignPlan {
         extra_overrides: &[String],
     ) -> Result<Self, CampaignError> {
         let shown = path.display().to_string();
-        let table: toml::Table =
-            text.parse()
-                .map_err(|error: toml::de::Error| CampaignError::Syntax {
-                    path: shown.clone(),
-                    message: error.to_string(),
-                })?;
-        let mut file: CampaignFile = deserialize_table(table, &shown)?;
-        file.set.extend(extra_overrides.iter().cloned());
         let invalid = |message: String| CampaignError::Invalid {
             path: shown.clone(),
             message,
         };
-        file.validate().map_err(invalid)?;
-
+        let file = parse_file(text, &shown, extra_overrides)?;
         let base_dir = path.parent().unwrap_or_else(|| Path::new("."));
         let scenario_path = base_dir.join(&file.scenario);
-        let scenario_text =
-            std::fs::read_to_string(&scenario_path).map_err(|error| CampaignError::Io {
-                path: scenario_path.display().to_string(),
-                error,
-            })?;
-        // Check the base overrides on their own first, so that a bad `set` entry is reported
-        // as such and not as a failure of the first run.
-        let scenario_error = |error| CampaignError::Scenario {
-            campaign: shown.clone(),
-            error,
-        };
-        let parsed =
-            Scenario::parse(&scenario_text, &scenario_path, &file.set).map_err(scenario_error)?;
-        let base = LoadedScenario {
-            scenario: parsed
-                .clone()
-                .checked(&scenario_path)
-                .map_err(scenario_error)?,
-            vehicle: parsed
-                .load_vehicle(&scenario_path)
-                .map_err(scenario_error)?,
-            source: scenario_path.clone(),
-        };
+        let (scenario_text, parsed, base) = load_base(&file, &shown, &scenario_path)?;
         if file.variations.nominal_inertia_factor.is_some()
             && base.scenario.autopilot.controller.nominal_inertia.is_some()
         {
@@ -243,14 +212,10 @@ impl CampaignPlan {
             .flat_map(|run| case_assignments(&file, &run.case))
             .collect();
         let fingerprint = fingerprint(&[&file.name, &scenario_text, &vehicle], &assignments);
-        let scenario_modified_unix_s = std::fs::metadata(&scenario_path)
-            .and_then(|metadata| metadata.modified())
-            .ok()
-            .and_then(|time| time.duration_since(std::time::UNIX_EPOCH).ok())
-            .map(|age| age.as_secs());
         Ok(CampaignPlan {
             name: file.name,
             source: path.to_path_buf(),
+            scenario_modified_unix_s: modified_unix_s(&scenario_path),
             scenario_path,
             base: parsed,
             noise: file.noise,
@@ -258,7 +223,6 @@ impl CampaignPlan {
             runs,
             fingerprint,
             scenario_fingerprint,
-            scenario_modified_unix_s,
         })
     }
 
@@ -282,21 +246,69 @@ impl CampaignPlan {
     }
 }
 
+/// The campaign file's text parsed and checked, `extra_overrides` appended to its `set`.
+fn parse_file(
+    text: &str,
+    shown: &str,
+    extra_overrides: &[String],
+) -> Result<CampaignFile, CampaignError> {
+    let table: toml::Table =
+        text.parse()
+            .map_err(|error: toml::de::Error| CampaignError::Syntax {
+                path: shown.to_string(),
+                message: error.to_string(),
+            })?;
+    let mut file: CampaignFile = deserialize_table(table, shown)?;
+    file.set.extend(extra_overrides.iter().cloned());
+    file.validate().map_err(|message| CampaignError::Invalid {
+        path: shown.to_string(),
+        message,
+    })?;
+    Ok(file)
+}
+
+/// The base scenario's text, the scenario with the base overrides, and it checked with its
+/// vehicle. The overrides are checked on their own first, so that a bad `set` entry is reported
+/// as such and not as a failure of the first run.
+fn load_base(
+    file: &CampaignFile,
+    shown: &str,
+    scenario_path: &Path,
+) -> Result<(String, Scenario, LoadedScenario), CampaignError> {
+    let scenario_text =
+        std::fs::read_to_string(scenario_path).map_err(|error| CampaignError::Io {
+            path: scenario_path.display().to_string(),
+            error,
+        })?;
+    let scenario_error = |error| CampaignError::Scenario {
+        campaign: shown.to_string(),
+        error,
+    };
+    let parsed =
+        Scenario::parse(&scenario_text, scenario_path, &file.set).map_err(scenario_error)?;
+    let base = LoadedScenario {
+        scenario: parsed
+            .clone()
+            .checked(scenario_path)
+            .map_err(scenario_error)?,
+        vehicle: parsed.load_vehicle(scenario_path).map_err(scenario_error)?,
+        source: scenario_path.to_path_buf(),
+    };
+    Ok((scenario_text, parsed, base))
+}
+
+/// When the file was last modified, in whole seconds since the Unix epoch.
+fn modified_unix_s(path: &Path) -> Option<u64> {
+    std::fs::metadata(path)
+        .and_then(|metadata| metadata.modified())
+        .ok()
+        .and_then(|time| time.duration_since(std::time::UNIX_EPOCH).ok())
+        .map(|age| age.as_secs())
+}
+
 impl CampaignFile {
     fn validate(&self) -> Result<(), String> {
-        // The name is also the default output directory's last component.
-        let name_ok = !self.name.is_empty()
-            && self
-                .name
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
-            && !self.name.starts_with('.');
-        if !name_ok {
-            return Err(format!(
-                "name = {:?}: use letters, digits, '-', '_' and '.' (not first)",
-                self.name
-            ));
-        }
+        self.validate_name()?;
         for assignment in &self.set {
             // The same parser the runs use, on a scratch table: reports `set` entries that are
             // not KEY=VALUE before anything else.
@@ -312,8 +324,35 @@ impl CampaignFile {
         ] {
             validation::non_negative(key, value)?;
         }
-        let v = &self.variations;
-        if let Some(names) = &v.controller {
+        self.validate_controllers()?;
+        self.validate_numeric()?;
+        if let Some(seeds) = &self.variations.seed {
+            non_empty("seed", seeds)?;
+            no_duplicates("seed", seeds.iter().map(|seed| seed.to_string()))?;
+        }
+        Ok(())
+    }
+
+    fn validate_name(&self) -> Result<(), String> {
+        // The name is also the default output directory's last component.
+        let name_ok = !self.name.is_empty()
+            && self
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
+            && !self.name.starts_with('.');
+        if !name_ok {
+            return Err(format!(
+                "name = {:?}: use letters, digits, '-', '_' and '.' (not first)",
+                self.name
+            ));
+        }
+        Ok(())
+    }
+
+    /// Each listed controller is known, and listed once.
+    fn validate_controllers(&self) -> Result<(), String> {
+        if let Some(names) = &self.variations.controller {
             non_empty("controller", names)?;
             for (index, name) in names.iter().enumerate() {
                 if ControllerKind::from_name(name).is_none() {
@@ -327,6 +366,12 @@ impl CampaignFile {
             }
             no_duplicates("controller", names.iter().map(|name| name.to_string()))?;
         }
+        Ok(())
+    }
+
+    /// Each numeric list is non-empty, its values keep their key's rule, none is listed twice.
+    fn validate_numeric(&self) -> Result<(), String> {
+        let v = &self.variations;
         let numeric: [NumericCheck; 6] = [
             (
                 "nominal_inertia_factor",
@@ -361,10 +406,6 @@ impl CampaignFile {
             }
             no_duplicates(key, values.iter().map(|value| value.to_string()))?;
         }
-        if let Some(seeds) = &v.seed {
-            non_empty("seed", seeds)?;
-            no_duplicates("seed", seeds.iter().map(|seed| seed.to_string()))?;
-        }
         Ok(())
     }
 }
@@ -397,94 +438,115 @@ fn no_duplicates(key: &str, values: impl Iterator<Item = String>) -> Result<(), 
     Ok(())
 }
 
+/// The values each varied key takes (the scenario's own where the campaign does not vary it).
+struct Axes {
+    controllers: Vec<ControllerKind>,
+    inertia: Vec<f64>,
+    speeds: Vec<f64>,
+    directions: Vec<f64>,
+    amplitudes: Vec<[f64; 3]>,
+    noise_levels: Vec<Option<f64>>,
+    losses: Vec<f64>,
+    seeds: Vec<u64>,
+}
+
+impl Axes {
+    fn of(file: &CampaignFile, base: &LoadedScenario) -> Self {
+        let s = &base.scenario;
+        let environment = &s.plant.environment;
+        let v = &file.variations;
+        let pick = |list: &Option<Vec<f64>>, base_value: f64| {
+            list.clone().unwrap_or_else(|| vec![base_value])
+        };
+        Axes {
+            controllers: match &v.controller {
+                // Every name was checked in `CampaignFile::validate`.
+                Some(names) => names
+                    .iter()
+                    .filter_map(|name| ControllerKind::from_name(name))
+                    .collect(),
+                None => vec![s.autopilot.controller.kind],
+            },
+            inertia: pick(
+                &v.nominal_inertia_factor,
+                s.autopilot.controller.nominal_inertia_factor,
+            ),
+            speeds: pick(&v.current_speed_m_s, environment.current.speed_m_s),
+            directions: pick(&v.current_direction_deg, environment.current.direction_deg),
+            amplitudes: match &v.disturbance_amplitude {
+                Some(list) => list.iter().map(|a| [*a; 3]).collect(),
+                None => vec![environment.disturbance.amplitude],
+            },
+            noise_levels: match &v.noise_level {
+                Some(list) => list.iter().copied().map(Some).collect(),
+                None => vec![None],
+            },
+            losses: pick(&v.sample_loss_rate, environment.noise.sample_loss_rate),
+            seeds: v.seed.clone().unwrap_or_else(|| vec![environment.seed]),
+        }
+    }
+
+    /// How many values each key takes, the controller first.
+    fn lens(&self) -> [usize; 8] {
+        [
+            self.controllers.len(),
+            self.inertia.len(),
+            self.speeds.len(),
+            self.directions.len(),
+            self.amplitudes.len(),
+            self.noise_levels.len(),
+            self.losses.len(),
+            self.seeds.len(),
+        ]
+    }
+
+    /// Combination `index`, counted as a mixed-radix number whose last digit (the seed's) is
+    /// the fastest-changing.
+    fn case(&self, index: usize) -> RunCase {
+        let lens = self.lens();
+        let mut rest = index;
+        let mut place = |axis: usize| {
+            let digit = rest % lens[axis];
+            rest /= lens[axis];
+            digit
+        };
+        let seed = self.seeds[place(7)];
+        let sample_loss_rate = self.losses[place(6)];
+        let noise_level = self.noise_levels[place(5)];
+        let disturbance_amplitude = self.amplitudes[place(4)];
+        let current_direction_deg = self.directions[place(3)];
+        let current_speed_m_s = self.speeds[place(2)];
+        let nominal_inertia_factor = self.inertia[place(1)];
+        RunCase {
+            controller: self.controllers[place(0)],
+            nominal_inertia_factor,
+            current_speed_m_s,
+            current_direction_deg,
+            disturbance_amplitude,
+            noise_level,
+            sample_loss_rate,
+            seed,
+        }
+    }
+}
+
 /// Every combination, the controller outermost and the seed innermost, so that the rows of one
 /// controller are contiguous and in the same case order for each controller.
 fn expand(file: &CampaignFile, base: &LoadedScenario) -> Result<Vec<RunSpec>, String> {
-    let s = &base.scenario;
-    let v = &file.variations;
-    let controllers: Vec<ControllerKind> = match &v.controller {
-        // Every name was checked in `CampaignFile::validate`.
-        Some(names) => names
-            .iter()
-            .filter_map(|name| ControllerKind::from_name(name))
-            .collect(),
-        None => vec![s.autopilot.controller.kind],
-    };
-    let pick =
-        |list: &Option<Vec<f64>>, base_value: f64| list.clone().unwrap_or_else(|| vec![base_value]);
-    let inertia = pick(
-        &v.nominal_inertia_factor,
-        s.autopilot.controller.nominal_inertia_factor,
-    );
-    let speeds = pick(&v.current_speed_m_s, s.plant.environment.current.speed_m_s);
-    let directions = pick(
-        &v.current_direction_deg,
-        s.plant.environment.current.direction_deg,
-    );
-    let amplitudes: Vec<[f64; 3]> = match &v.disturbance_amplitude {
-        Some(list) => list.iter().map(|a| [*a; 3]).collect(),
-        None => vec![s.plant.environment.disturbance.amplitude],
-    };
-    let noise_levels: Vec<Option<f64>> = match &v.noise_level {
-        Some(list) => list.iter().copied().map(Some).collect(),
-        None => vec![None],
-    };
-    let losses = pick(
-        &v.sample_loss_rate,
-        s.plant.environment.noise.sample_loss_rate,
-    );
-    let seeds = v
-        .seed
-        .clone()
-        .unwrap_or_else(|| vec![s.plant.environment.seed]);
-
-    let total = [
-        controllers.len(),
-        inertia.len(),
-        speeds.len(),
-        directions.len(),
-        amplitudes.len(),
-        noise_levels.len(),
-        losses.len(),
-        seeds.len(),
-    ]
-    .iter()
-    .try_fold(1usize, |product, n| product.checked_mul(*n));
+    let axes = Axes::of(file, base);
+    let total = axes
+        .lens()
+        .iter()
+        .try_fold(1usize, |product, n| product.checked_mul(*n));
     let Some(total) = total else {
         return Err("variations: the number of combinations overflows".to_string());
     };
-
-    let mut runs = Vec::with_capacity(total);
-    for &controller in &controllers {
-        for &factor in &inertia {
-            for &speed in &speeds {
-                for &direction in &directions {
-                    for amplitude in &amplitudes {
-                        for &level in &noise_levels {
-                            for &loss in &losses {
-                                for &seed in &seeds {
-                                    let case = RunCase {
-                                        controller,
-                                        nominal_inertia_factor: factor,
-                                        current_speed_m_s: speed,
-                                        current_direction_deg: direction,
-                                        disturbance_amplitude: *amplitude,
-                                        noise_level: level,
-                                        sample_loss_rate: loss,
-                                        seed,
-                                    };
-                                    runs.push(RunSpec {
-                                        index: runs.len(),
-                                        case,
-                                    });
-                                }
-                            }
-                        }
-                    }
-                }
-            }
-        }
-    }
+    let runs = (0..total)
+        .map(|index| RunSpec {
+            index,
+            case: axes.case(index),
+        })
+        .collect();
     Ok(runs)
 }
 

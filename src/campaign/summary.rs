@@ -87,34 +87,13 @@ pub fn merge_parts(parts: Vec<(PathBuf, CampaignPart)>) -> Result<CampaignPart, 
     let Some((first_path, first)) = parts.first() else {
         return Err(CampaignError::Merge("no parts given".to_string()));
     };
-    let (campaign, fingerprint, total_runs, count, source) = (
-        first.campaign.clone(),
-        first.fingerprint.clone(),
-        first.total_runs,
-        first.shard.count,
-        first.source.clone(),
-    );
     let mut shards_seen: BTreeMap<usize, &PathBuf> = BTreeMap::new();
     for (path, part) in &parts {
         let fail = |message: String| CampaignError::Part {
             path: path.display().to_string(),
             message,
         };
-        if part.fingerprint != fingerprint || part.campaign != campaign {
-            return Err(fail(super::parts::describe_mismatch(
-                part, first_path, first,
-            )));
-        }
-        if part.total_runs != total_runs || part.shard.count != count {
-            return Err(fail(format!(
-                "shard {} of a {}-run campaign does not fit shard {} of {} runs in {}",
-                part.shard,
-                part.total_runs,
-                first.shard,
-                total_runs,
-                first_path.display()
-            )));
-        }
+        fits(part, first_path, first).map_err(fail)?;
         if let Some(other) = shards_seen.insert(part.shard.index, path) {
             return Err(fail(format!(
                 "shard {} given twice (also {})",
@@ -129,16 +108,54 @@ pub fn merge_parts(parts: Vec<(PathBuf, CampaignPart)>) -> Result<CampaignPart, 
             )));
         }
     }
+    let count = first.shard.count;
     let missing_indices: Vec<usize> = (1..=count)
         .filter(|index| !shards_seen.contains_key(index))
         .collect();
     if !missing_indices.is_empty() {
         return Err(CampaignError::Merge(super::parts::missing_message(
-            &campaign,
+            &first.campaign,
             count,
             &missing_indices,
         )));
     }
+    let whole = CampaignPart {
+        format: PART_FORMAT.to_string(),
+        campaign: first.campaign.clone(),
+        fingerprint: first.fingerprint.clone(),
+        total_runs: first.total_runs,
+        shard: Shard::ALL,
+        source: first.source.clone(),
+        rows: Vec::new(),
+    };
+    let rows = all_rows(parts, whole.total_runs)?;
+    Ok(CampaignPart { rows, ..whole })
+}
+
+/// `part` belongs to the campaign of `first` (read from `first_path`) and splits it the same
+/// way.
+fn fits(part: &CampaignPart, first_path: &Path, first: &CampaignPart) -> Result<(), String> {
+    if part.fingerprint != first.fingerprint || part.campaign != first.campaign {
+        return Err(super::parts::describe_mismatch(part, first_path, first));
+    }
+    if part.total_runs != first.total_runs || part.shard.count != first.shard.count {
+        return Err(format!(
+            "shard {} of a {}-run campaign does not fit shard {} of {} runs in {}",
+            part.shard,
+            part.total_runs,
+            first.shard,
+            first.total_runs,
+            first_path.display()
+        ));
+    }
+    Ok(())
+}
+
+/// The rows of all parts in run order: each of the `total_runs` runs exactly once.
+fn all_rows(
+    parts: Vec<(PathBuf, CampaignPart)>,
+    total_runs: usize,
+) -> Result<Vec<RunRow>, CampaignError> {
     let mut rows: Vec<RunRow> = parts.into_iter().flat_map(|(_, part)| part.rows).collect();
     rows.sort_by_key(|row| row.index);
     let indices: BTreeSet<usize> = rows.iter().map(|row| row.index).collect();
@@ -152,15 +169,7 @@ pub fn merge_parts(parts: Vec<(PathBuf, CampaignPart)>) -> Result<CampaignPart, 
             indices.len()
         )));
     }
-    Ok(CampaignPart {
-        format: PART_FORMAT.to_string(),
-        campaign,
-        fingerprint,
-        total_runs,
-        shard: Shard::ALL,
-        source,
-        rows,
-    })
+    Ok(rows)
 }
 
 /// Four significant digits, fixed-point where that reads well, else scientific.

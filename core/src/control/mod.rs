@@ -284,97 +284,58 @@ impl Default for ControllerConfig {
     }
 }
 
+/// A rule one configuration value must keep: the value when it does, else the error naming
+/// key, value and rule.
+type Rule = fn(&str, f64) -> Result<f64, validation::ValidationError>;
+
+/// A value in the open interval (0, 1).
+fn open_unit(key: &str, value: f64) -> Result<f64, validation::ValidationError> {
+    validation::check(key, value, value > 0.0 && value < 1.0, "must be in (0, 1)")
+}
+
 impl ControllerConfig {
-    /// Checks every value; the message names the key and the value.
+    /// Checks every value; the message names the key, the value and the rule.
     pub fn validate(&self) -> Result<(), String> {
-        let check = |key: &str, value: f64, ok: bool, rule: &str| {
-            validation::check(
-                &format!("controller.{key}"),
-                value,
-                ok,
-                &format!("must be {rule}"),
-            )
-            .map(|_| ())
-        };
-        check(
-            "alpha",
-            self.alpha,
-            self.alpha > 0.0 && self.alpha < 1.0,
-            "in (0, 1)",
-        )?;
-        check("epsilon", self.epsilon, self.epsilon > 0.0, "> 0")?;
-        check("delta0", self.delta0, self.delta0 > 0.0, "> 0")?;
-        check(
-            "boundary_layer",
-            self.boundary_layer,
-            self.boundary_layer > 0.0,
-            "> 0",
-        )?;
-        check("lambda", self.lambda, self.lambda > 0.0, "> 0")?;
-        check("r0", self.r0, self.r0 >= 0.0, ">= 0")?;
-        check("gamma", self.gamma, self.gamma >= 0.0, ">= 0")?;
-        check(
-            "filter_time_constant_s",
-            self.filter_time_constant_s,
-            self.filter_time_constant_s > 0.0,
-            "> 0",
-        )?;
-        check("beta", self.beta, self.beta >= 0.0, ">= 0")?;
-        check(
-            "initial_gain",
-            self.initial_gain,
-            self.initial_gain >= 0.0,
-            ">= 0",
-        )?;
-        check(
-            "initial_rate",
-            self.initial_rate,
-            self.initial_rate >= 0.0,
-            ">= 0",
-        )?;
-        check(
-            "initial_equivalent_control",
-            self.initial_equivalent_control,
-            true,
-            "finite",
-        )?;
-        check(
-            "integrator_gain",
-            self.integrator_gain,
-            self.integrator_gain > 0.0,
-            "> 0",
-        )?;
-        check(
-            "fixed_gain",
-            self.fixed_gain,
-            self.fixed_gain >= 0.0,
-            ">= 0",
-        )?;
-        check("pid_kp", self.pid_kp, self.pid_kp >= 0.0, ">= 0")?;
-        check("pid_ki", self.pid_ki, self.pid_ki >= 0.0, ">= 0")?;
-        check("pid_kd", self.pid_kd, self.pid_kd >= 0.0, ">= 0")?;
-        check(
-            "nominal_inertia_factor",
-            self.nominal_inertia_factor,
-            self.nominal_inertia_factor > 0.0,
-            "> 0",
-        )?;
-        if let Some(inertia) = self.nominal_inertia {
-            for (axis, value) in inertia.iter().enumerate() {
-                check(
-                    &format!("nominal_inertia[{axis}]"),
-                    *value,
-                    *value > 0.0,
-                    "> 0",
-                )?;
-            }
+        use validation::{finite, non_negative, positive};
+        let rules: [(&str, f64, Rule); 18] = [
+            ("alpha", self.alpha, open_unit),
+            ("epsilon", self.epsilon, positive),
+            ("delta0", self.delta0, positive),
+            ("boundary_layer", self.boundary_layer, positive),
+            ("lambda", self.lambda, positive),
+            ("r0", self.r0, non_negative),
+            ("gamma", self.gamma, non_negative),
+            (
+                "filter_time_constant_s",
+                self.filter_time_constant_s,
+                positive,
+            ),
+            ("beta", self.beta, non_negative),
+            ("initial_gain", self.initial_gain, non_negative),
+            ("initial_rate", self.initial_rate, non_negative),
+            (
+                "initial_equivalent_control",
+                self.initial_equivalent_control,
+                finite,
+            ),
+            ("integrator_gain", self.integrator_gain, positive),
+            ("fixed_gain", self.fixed_gain, non_negative),
+            ("pid_kp", self.pid_kp, non_negative),
+            ("pid_ki", self.pid_ki, non_negative),
+            ("pid_kd", self.pid_kd, non_negative),
+            (
+                "nominal_inertia_factor",
+                self.nominal_inertia_factor,
+                positive,
+            ),
+        ];
+        for (key, value, rule) in rules {
+            rule(&format!("controller.{key}"), value)?;
         }
-        check(
-            "divergence_limit",
-            self.divergence_limit,
-            self.divergence_limit > 0.0,
-            "> 0",
-        )?;
+        for (axis, value) in self.nominal_inertia.iter().flatten().enumerate() {
+            positive(&format!("controller.nominal_inertia[{axis}]"), *value)?;
+        }
+        positive("controller.divergence_limit", self.divergence_limit)?;
         Ok(())
     }
 

@@ -443,29 +443,9 @@ impl Trajectory {
         transit_from: Option<Vector3<f64>>,
         start_rate: f64,
     ) -> Trajectory {
+        let mut builder =
+            Self::builder_at_start(items, config, start_time_s, transit_from, start_rate);
         let mut speed = config.speed_m_s;
-        let (position, heading) = match transit_from {
-            Some(pose) => ([pose[0], pose[1]], pose[2]),
-            None => Self::item_start(items, None).unwrap_or(([0.0, 0.0], 0.0)),
-        };
-        let mut builder = Builder {
-            config,
-            segments: Vec::new(),
-            time_s: start_time_s,
-            position,
-            heading_rad: heading,
-            rate: 0.0,
-        };
-        if transit_from.is_some() && start_rate > 0.0 {
-            builder.rate = start_rate;
-        } else if transit_from.is_some() {
-            if let Some((start, start_heading)) = Self::item_start(items, Some(position)) {
-                builder.line_to(start, speed, 0.0, None);
-                builder.turn_to(start_heading, None);
-            }
-        } else if config.start_at_speed {
-            builder.rate = speed;
-        }
         for (index, item) in items.iter().enumerate() {
             match item {
                 MissionItem::ChangeSpeed { speed_m_s } => speed = *speed_m_s,
@@ -518,6 +498,42 @@ impl Trajectory {
             start_time_s,
             final_pose,
         }
+    }
+
+    /// The builder where the mission starts: at the transit pose, entering the first item at
+    /// `start_rate` when that is > 0 and else transiting to it from rest; without a transit
+    /// pose, at the first item (at cruise speed when `config.start_at_speed`).
+    fn builder_at_start<'a>(
+        items: &[MissionItem],
+        config: &'a GuidanceConfig,
+        start_time_s: f64,
+        transit_from: Option<Vector3<f64>>,
+        start_rate: f64,
+    ) -> Builder<'a> {
+        let speed = config.speed_m_s;
+        let (position, heading) = match transit_from {
+            Some(pose) => ([pose[0], pose[1]], pose[2]),
+            None => Self::item_start(items, None).unwrap_or(([0.0, 0.0], 0.0)),
+        };
+        let mut builder = Builder {
+            config,
+            segments: Vec::new(),
+            time_s: start_time_s,
+            position,
+            heading_rad: heading,
+            rate: 0.0,
+        };
+        if transit_from.is_some() && start_rate > 0.0 {
+            builder.rate = start_rate;
+        } else if transit_from.is_some() {
+            if let Some((start, start_heading)) = Self::item_start(items, Some(position)) {
+                builder.line_to(start, speed, 0.0, None);
+                builder.turn_to(start_heading, None);
+            }
+        } else if config.start_at_speed {
+            builder.rate = speed;
+        }
+        builder
     }
 
     /// A trajectory that only holds a pose.
