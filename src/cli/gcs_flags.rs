@@ -32,9 +32,9 @@ pub struct GcsFlags {
     /// With --tlog: log the vehicle link's frames too.
     #[arg(long, requires = "tlog")]
     pub tlog_vehicle_link: bool,
-    /// How HEARTBEAT's custom_mode numbers the modes: ardusub (default: MAVProxy, pymavlink,
-    /// QGroundControl name them) or px4 (MAVSDK's flight_mode() telemetry reads them).
-    /// Turns the GCS link on.
+    /// How custom_mode numbers the modes: per_peer (default: PX4's layout for the ground
+    /// stations whose system id is in `[gcs] px4_mode_system_ids`, MAVSDK's 245, ArduSub's for
+    /// the others), or ardusub / px4 for every ground station. Turns the GCS link on.
     #[arg(long, value_name = "NUMBERS", value_parser = parse_mode_numbers)]
     pub gcs_mode_numbers: Option<ModeNumbers>,
 }
@@ -102,5 +102,39 @@ impl GcsFlags {
             config.mode_numbers = numbers;
         }
         Some(config)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mode_numbers_flag_and_table_take_the_three_keys() {
+        assert_eq!(parse_mode_numbers("per_peer"), Ok(ModeNumbers::PerPeer));
+        assert_eq!(parse_mode_numbers("ardusub"), Ok(ModeNumbers::Ardusub));
+        assert_eq!(parse_mode_numbers("px4"), Ok(ModeNumbers::Px4));
+        assert_eq!(
+            parse_mode_numbers("mavsdk"),
+            Err("\"mavsdk\": expected one of per_peer, ardusub, px4".to_string())
+        );
+        let table: GcsConfig =
+            toml::from_str("mode_numbers = \"px4\"\npx4_mode_system_ids = [245, 200]").unwrap();
+        assert_eq!(table.mode_numbers, ModeNumbers::Px4);
+        assert_eq!(table.px4_mode_system_ids, vec![245, 200]);
+        let defaults: GcsConfig = toml::from_str("").unwrap();
+        assert_eq!(defaults.mode_numbers, ModeNumbers::PerPeer);
+        assert_eq!(defaults.px4_mode_system_ids, vec![245]);
+        let error = toml::from_str::<GcsConfig>("mode_numbers = \"mavsdk\"").unwrap_err();
+        assert!(error.to_string().contains("mode_numbers"), "{error}");
+        let error = toml::from_str::<GcsConfig>("px4_mode_system_ids = [300]").unwrap_err();
+        assert!(error.to_string().contains("px4_mode_system_ids"), "{error}");
+        // The flag forces over the table.
+        let flags = GcsFlags {
+            gcs_mode_numbers: Some(ModeNumbers::Ardusub),
+            ..GcsFlags::default()
+        };
+        let config = flags.apply(Some(table)).expect("the link is on");
+        assert_eq!(config.mode_numbers, ModeNumbers::Ardusub);
     }
 }

@@ -2,7 +2,8 @@
 
 MAVSDK listens on its own port (`udpin://`) and the stack pushes to it (`--gcs-target`), or
 MAVSDK sends first (`udpout://`). A pymavlink ground station watches alongside, which is also
-two ground stations served at once.
+two ground stations served at once, each in its own mode numbering by default (MAVSDK, system
+245, PX4's layout; pymavlink, system 255, ArduSub's numbers).
 """
 
 import importlib.metadata
@@ -65,9 +66,86 @@ def wait_flight_mode(telemetry, mode, timeout=5.0):
 
 # Our modes in PX4's custom_mode layout (main mode in byte 2, sub mode in byte 3).
 PX4_MANUAL, PX4_HOLD, PX4_MISSION = 0x0001_0000, 0x0304_0000, 0x0404_0000
+# And in ArduSub's numbering (MANUAL, POSHOLD, AUTO).
+ARDUSUB_MANUAL, ARDUSUB_POSHOLD, ARDUSUB_AUTO = 19, 16, 3
+
+
+def test_mavsdk_names_each_mode_by_default(stack_factory, mavsdk_factory, ground_factory):
+    """The default numbering is per ground station: MAVSDK (system 245) gets PX4's layout and
+    its telemetry names every mode, while the pymavlink watcher (system 255) on the same
+    service gets ArduSub's numbers and sets modes in them."""
+    stack, url = mavsdk_stack(stack_factory)
+    system = mavsdk_factory(url)
+    telemetry = Telemetry(system)
+    watcher = ground_factory(f"udpout:127.0.0.1:{stack.gcs_port}")
+    assert watcher.connect().custom_mode == ARDUSUB_MANUAL
+    wait_flight_mode(telemetry, FlightMode.MANUAL)
+    MissionRaw(system).upload_mission(raw_circle(turns=0.3))
+    action = Action(system)
+    action.arm()
+    # Set by MAVSDK.
+    action.hold()
+    wait_flight_mode(telemetry, FlightMode.HOLD)
+    MissionRaw(system).start_mission()
+    wait_flight_mode(telemetry, FlightMode.MISSION)
+    # Set by the other ground station in its own numbers: DO_SET_MODE and SET_MODE.
+    assert watcher.command(176, 1.0, ARDUSUB_MANUAL, 0.0).result == 0
+    wait_flight_mode(telemetry, FlightMode.MANUAL)
+    assert watcher.command(176, 1.0, ARDUSUB_POSHOLD, 0.0).result == 0
+    wait_flight_mode(telemetry, FlightMode.HOLD)
+    watcher.mav.set_mode_send(1, 1, ARDUSUB_AUTO)
+    assert watcher.recv("COMMAND_ACK", 3.0, lambda m: m.command == 176).result == 0
+    wait_flight_mode(telemetry, FlightMode.MISSION)
+    assert watcher.recv("HEARTBEAT", 3.0, lambda m: m.get_srcSystem() == 1).custom_mode == ARDUSUB_AUTO
+    # PX4's values mean nothing in the watcher's numbering: refused with a reason, mode kept.
+    watcher.mav.set_mode_send(1, 1, PX4_MANUAL)
+    assert watcher.recv("COMMAND_ACK", 3.0, lambda m: m.command == 176).result == 2  # DENIED
+    watcher.recv("STATUSTEXT", 3.0, lambda m: "not a mode of ours" in m.text)
+    assert telemetry.flight_mode() == FlightMode.MISSION
+    action.disarm()
+
+
+def wait_both(telemetry, watcher, mavsdk_mode, pymavlink_name, timeout=5.0):
+    """MAVSDK's telemetry and pymavlink's `flightmode` (from the HEARTBEATs each receives) name
+    the vehicle's mode."""
+    wait_flight_mode(telemetry, mavsdk_mode, timeout)
+    watcher.recv("HEARTBEAT", timeout,
+                 lambda m: m.get_srcSystem() == 1 and watcher.link.flightmode == pymavlink_name)
+
+
+def test_mavsdk_and_pymavlink_name_the_mode_side_by_side(stack_factory, mavsdk_factory, ground_factory):
+    """Both ground stations send first (udpout), to one service at once; each names every mode
+    whoever set it: MAVSDK's Hold is pymavlink's POSHOLD, Mission its AUTO."""
+    stack = stack_factory()
+    system = mavsdk_factory(f"udpout://127.0.0.1:{stack.gcs_port}")
+    telemetry = Telemetry(system)
+    watcher = ground_factory(f"udpout:127.0.0.1:{stack.gcs_port}")
+    watcher.connect()
+    wait_both(telemetry, watcher, FlightMode.MANUAL, "MANUAL")
+    raw = MissionRaw(system)
+    raw.upload_mission(raw_circle(turns=0.3))
+    action = Action(system)
+    action.arm()
+    action.hold()
+    wait_both(telemetry, watcher, FlightMode.HOLD, "POSHOLD")
+    watcher.link.set_mode("AUTO")  # pymavlink by name: DO_SET_MODE(1, 3, 0)
+    wait_both(telemetry, watcher, FlightMode.MISSION, "AUTO")
+    watcher.link.set_mode("MANUAL")
+    wait_both(telemetry, watcher, FlightMode.MANUAL, "MANUAL")
+    raw.start_mission()
+    wait_both(telemetry, watcher, FlightMode.MISSION, "AUTO")
+    raw.pause_mission()
+    wait_both(telemetry, watcher, FlightMode.HOLD, "POSHOLD")
+    watcher.link.set_mode("POSHOLD")  # already there: accepted, nothing changes
+    ack = watcher.recv("COMMAND_ACK", 3.0, lambda m: m.command == 176)
+    assert ack.result == 0
+    assert telemetry.flight_mode() == FlightMode.HOLD
+    action.disarm()
 
 
 def test_mavsdk_reports_each_mode_with_px4_mode_numbers(stack_factory, mavsdk_factory, ground_factory):
+    """Forced PX4 numbering: every ground station, the pymavlink watcher included, gets PX4's
+    layout and is read in it."""
     stack, url = mavsdk_stack(stack_factory, extra=["--gcs-mode-numbers", "px4"])
     system = mavsdk_factory(url)
     telemetry = Telemetry(system)
@@ -99,18 +177,18 @@ def test_mavsdk_reports_each_mode_with_px4_mode_numbers(stack_factory, mavsdk_fa
     action.disarm()
 
 
-def test_mavsdk_sets_but_cannot_name_ardusub_numbers(stack_factory, mavsdk_factory, ground_factory):
-    """The default numbering (ArduSub's, for MAVProxy and pymavlink): MAVSDK decodes a generic
+def test_mavsdk_sets_but_cannot_name_forced_ardusub_numbers(stack_factory, mavsdk_factory, ground_factory):
+    """Forced ArduSub numbering (`--gcs-mode-numbers ardusub`): MAVSDK decodes a generic
     autopilot's custom_mode as PX4's, so its telemetry names none of our modes; its hold and
     mission commands (PX4 pairs) still work, as HEARTBEAT shows."""
-    stack, url = mavsdk_stack(stack_factory)
+    stack, url = mavsdk_stack(stack_factory, extra=["--gcs-mode-numbers", "ardusub"])
     system = mavsdk_factory(url)
     telemetry = Telemetry(system)
     watcher = ground_factory(f"udpout:127.0.0.1:{stack.gcs_port}")
-    assert watcher.connect().custom_mode == 19  # MANUAL
+    assert watcher.connect().custom_mode == ARDUSUB_MANUAL
     Action(system).arm()
     Action(system).hold()
-    watcher.recv("HEARTBEAT", 3.0, lambda m: m.custom_mode == 16)  # POSHOLD
+    watcher.recv("HEARTBEAT", 3.0, lambda m: m.custom_mode == ARDUSUB_POSHOLD)
     assert telemetry.flight_mode() == FlightMode.UNKNOWN
     Action(system).disarm()
 

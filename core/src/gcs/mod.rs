@@ -1,8 +1,9 @@
 //! The GCS link as a sans-IO state machine: datagrams and wall-clock instants in, datagrams
 //! (each with its destination) out, and calls into the vehicle side through [`VehicleControl`].
 //!
-//! - [`peers`]: who we talk to (every source address, plus configured push targets).
-//! - [`modes`]: flight modes and the HEARTBEAT encoding (PX4 custom modes).
+//! - [`peers`]: who we talk to (every source address, plus configured push targets), each
+//!   with its own stream schedule and mode numbering.
+//! - [`modes`]: flight modes, their numberings (ArduSub's, PX4's) and the HEARTBEAT.
 //! - [`commands`]: COMMAND_LONG / COMMAND_INT, each answered by a COMMAND_ACK.
 //! - [`failsafe`]: the GCS link-loss failsafe; [`fence`]: the horizontal geofence.
 //! - [`mission`]: the mission protocol, validation and conversion.
@@ -28,6 +29,7 @@ pub mod params;
 pub mod peers;
 pub mod sensors;
 pub mod signing;
+mod streams;
 pub mod telemetry;
 pub mod wire;
 
@@ -40,21 +42,18 @@ use crate::validation::positive;
 
 use auvpilot_dialect::auvpilot::MavProtocolCapability as Cap;
 use auvpilot_dialect::auvpilot::{
-    AuvControllerKind, MavResult, MavSeverity, MavSysStatusSensorExtended, MavType, MissionState,
-    ATTITUDE_DATA, AUTOPILOT_VERSION_DATA, AUV_CONTROLLER_STATE_DATA, CURRENT_MODE_DATA,
-    GLOBAL_POSITION_INT_DATA, HOME_POSITION_DATA, LOCAL_POSITION_NED_DATA, MISSION_CURRENT_DATA,
-    MISSION_ITEM_REACHED_DATA, PARAM_VALUE_DATA, STATUSTEXT_DATA, SYS_STATUS_DATA,
+    MavResult, MavSeverity, MavType, MissionState, AUTOPILOT_VERSION_DATA, HOME_POSITION_DATA,
+    MISSION_CURRENT_DATA, MISSION_ITEM_REACHED_DATA, PARAM_VALUE_DATA, STATUSTEXT_DATA,
 };
 use auvpilot_dialect::codec::{MavHeader, MavMessage, Message};
 use serde::{Deserialize, Serialize};
 
-use crate::control::ControllerKind;
 use crate::guidance::MissionItem;
 
 use failsafe::{LinkLossAction, LinkLossEvent, LinkLossMonitor};
 use fence::{FenceAction, FenceEvent, FenceMonitor};
 use mission::{GeoOrigin, MissionEvent, MissionProtocol, RetryPolicy};
-use modes::FlightMode;
+use modes::{FlightMode, Numbering};
 use params::Tunables;
 use peers::Peers;
 use telemetry::{Stream, TelemetryRates, VehicleSnapshot};
@@ -91,9 +90,12 @@ pub struct GcsConfig {
     pub tlog: Option<std::path::PathBuf>,
     /// With `tlog`: the vehicle link's frames too.
     pub tlog_vehicle_link: bool,
-    /// How `custom_mode` numbers the modes (`"ardusub"`, the default, or `"px4"` for MAVSDK's
-    /// telemetry): see [`modes`].
+    /// How `custom_mode` numbers the modes: `"per_peer"` (the default: PX4's layout for the
+    /// system ids in `px4_mode_system_ids`, ArduSub's for the others), or `"ardusub"` /
+    /// `"px4"` for every ground station. See [`modes`].
     pub mode_numbers: modes::ModeNumbers,
+    /// With `per_peer`: the ground stations' system ids that get PX4's layout (MAVSDK's 245).
+    pub px4_mode_system_ids: Vec<u8>,
 }
 
 impl Default for GcsConfig {
@@ -112,6 +114,7 @@ impl Default for GcsConfig {
             tlog: None,
             tlog_vehicle_link: false,
             mode_numbers: modes::ModeNumbers::default(),
+            px4_mode_system_ids: vec![modes::MAVSDK_SYSTEM_ID],
         }
     }
 }
@@ -145,7 +148,30 @@ impl GcsConfig {
         if let Some(signing) = &self.signing {
             signing.validate("gcs.signing")?;
         }
+        self.validate_px4_mode_system_ids()?;
         self.telemetry.validate("gcs.telemetry")
+    }
+
+    /// Ground stations' system ids: 1..=255, and not ours (our own frames are never a peer).
+    fn validate_px4_mode_system_ids(&self) -> Result<(), String> {
+        let ids = &self.px4_mode_system_ids;
+        match ids.iter().find(|&&id| id == 0 || id == self.system_id) {
+            Some(0) => Err(format!(
+                "gcs.px4_mode_system_ids = {ids:?}: 0 is no system id (1..=255)"
+            )),
+            Some(id) => Err(format!(
+                "gcs.px4_mode_system_ids = {ids:?}: {id} is our own gcs.system_id"
+            )),
+            None => Ok(()),
+        }
+    }
+
+    /// Which numbering each peer gets.
+    pub fn numbering_rule(&self) -> modes::NumberingRule {
+        modes::NumberingRule {
+            numbers: self.mode_numbers,
+            px4_system_ids: self.px4_mode_system_ids.clone(),
+        }
     }
 }
 
@@ -312,6 +338,7 @@ impl Gcs {
             &config.targets,
             Duration::from_secs_f64(config.peer_timeout_s.max(0.001)),
             config.max_peers,
+            config.numbering_rule(),
             now,
         );
         let mission = MissionProtocol::new(
@@ -786,13 +813,12 @@ impl Gcs {
         }
     }
 
-    /// Every ground station hears of a mode change at once (HEARTBEAT and CURRENT_MODE), not
-    /// at the next second.
+    /// Every ground station hears of a mode change at once (HEARTBEAT and CURRENT_MODE, each in
+    /// its own numbering), not at the next second.
     fn mode_changed(&mut self, datagrams: &mut Datagrams) {
+        let to = self.peers.numbered();
         for stream in [Stream::Heartbeat, Stream::CurrentMode] {
-            if let Some(msg) = self.stream_message(stream) {
-                self.broadcast(&msg, datagrams);
-            }
+            self.send_numbered(&to, stream, datagrams);
         }
     }
 
@@ -880,28 +906,53 @@ impl Gcs {
         self.report_progress(&mut datagrams);
         self.poll_failsafes(now, vehicle, &mut datagrams);
         for stream in Stream::ALL {
-            let rates = &self.tunables.telemetry;
-            let due: Vec<SocketAddr> = self
-                .peers
-                .iter_mut()
-                .filter_map(|peer| {
-                    peer.schedule
-                        .take_due(stream, rates, now)
-                        .then_some(peer.addr)
-                })
-                .collect();
-            if due.is_empty() {
-                continue;
-            }
-            if let Some(msg) = self.stream_message(stream) {
-                let mut out = Outbox {
-                    wire: &mut self.wire,
-                    datagrams: &mut datagrams,
-                };
-                out.send_all(due, &msg);
+            let due = self.take_due(stream, now);
+            if !due.is_empty() {
+                self.send_numbered(&due, stream, &mut datagrams);
             }
         }
         datagrams
+    }
+
+    /// The peers `stream` is due to, each with the numbering its message is built in: its own
+    /// for a stream that carries the mode, one for all otherwise (so it is encoded once).
+    fn take_due(&mut self, stream: Stream, now: MonoTime) -> Vec<(SocketAddr, Numbering)> {
+        let rates = &self.tunables.telemetry;
+        self.peers
+            .iter_mut()
+            .filter_map(|peer| {
+                let numbering = if stream.carries_mode() {
+                    peer.numbering
+                } else {
+                    Numbering::default()
+                };
+                let due = peer.schedule.take_due(stream, rates, now);
+                due.then_some((peer.addr, numbering))
+            })
+            .collect()
+    }
+
+    /// `stream`'s message to each of `to` in the numbering beside it: built and encoded once
+    /// per numbering in use, not once per peer.
+    fn send_numbered(
+        &mut self,
+        to: &[(SocketAddr, Numbering)],
+        stream: Stream,
+        datagrams: &mut Datagrams,
+    ) {
+        for &numbering in Numbering::ALL {
+            let group: Vec<SocketAddr> = to
+                .iter()
+                .filter(|(_, n)| *n == numbering)
+                .map(|(addr, _)| *addr)
+                .collect();
+            if group.is_empty() {
+                continue;
+            }
+            if let Some(msg) = self.stream_message_in(stream, numbering) {
+                self.outbox(datagrams).send_all(group, &msg);
+            }
+        }
     }
 
     /// Earliest instant at which `on_tick` has something to do (streams, retries, expiry).
@@ -995,112 +1046,6 @@ impl Gcs {
         })
     }
 
-    /// The message of a stream, built from the latest snapshot (`None`: nothing to say yet).
-    pub fn stream_message(&self, stream: Stream) -> Option<MavMessage> {
-        let s = &self.snapshot;
-        let time_boot_ms = s.state.map_or(0, |st| (st.time_usec / 1000) as u32);
-        Some(match stream {
-            Stream::Heartbeat => {
-                // CRITICAL while any failsafe is active, the vehicle side's or ours.
-                let failsafe = s.failsafe || self.failsafe_active();
-                MavMessage::HEARTBEAT(modes::heartbeat_numbered(
-                    self.config.mode_numbers,
-                    s.armed,
-                    s.mode,
-                    failsafe,
-                ))
-            }
-            Stream::LocalPositionNed => {
-                let st = s.state?;
-                MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
-                    time_boot_ms,
-                    x: st.north_m as f32,
-                    y: st.east_m as f32,
-                    z: 0.0,
-                    vx: st.north_velocity_m_s as f32,
-                    vy: st.east_velocity_m_s as f32,
-                    vz: 0.0,
-                })
-            }
-            Stream::Attitude => {
-                let st = s.state?;
-                MavMessage::ATTITUDE(ATTITUDE_DATA {
-                    time_boot_ms,
-                    roll: 0.0,
-                    pitch: 0.0,
-                    yaw: st.yaw_rad as f32,
-                    rollspeed: 0.0,
-                    pitchspeed: 0.0,
-                    yawspeed: st.yaw_rate_rad_s as f32,
-                })
-            }
-            Stream::MissionCurrent => self.mission_current(None),
-            Stream::SysStatus => {
-                let bits = sensors::sensor_bits(s);
-                // The navigation streams' own health (a stream plant) overrides the part's.
-                let nav = crate::nav::sys_status_sensors(s.navigation);
-                MavMessage::SYS_STATUS(SYS_STATUS_DATA {
-                    onboard_control_sensors_present: bits.present | nav.present,
-                    onboard_control_sensors_enabled: bits.enabled | nav.enabled,
-                    onboard_control_sensors_health: (bits.health & !nav.present) | nav.healthy,
-                    load: 0,
-                    voltage_battery: u16::MAX,
-                    current_battery: -1,
-                    drop_rate_comm: 0,
-                    errors_comm: 0,
-                    errors_count1: 0,
-                    errors_count2: 0,
-                    errors_count3: 0,
-                    errors_count4: 0,
-                    battery_remaining: -1,
-                    onboard_control_sensors_present_extended: MavSysStatusSensorExtended::empty(),
-                    onboard_control_sensors_enabled_extended: MavSysStatusSensorExtended::empty(),
-                    onboard_control_sensors_health_extended: MavSysStatusSensorExtended::empty(),
-                })
-            }
-            Stream::GlobalPositionInt => {
-                let st = s.state?;
-                let origin = self.mission.origin()?;
-                let [lat, lon] = origin.to_global(st.north_m, st.east_m);
-                let cm_s = |v: f64| (v * 100.0).round().clamp(-32767.0, 32767.0) as i16;
-                let heading_cdeg = st.yaw_rad.to_degrees().rem_euclid(360.0) * 100.0;
-                MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
-                    time_boot_ms,
-                    lat: (lat * 1e7).round() as i32,
-                    lon: (lon * 1e7).round() as i32,
-                    // A 3-DOF horizontal model: at the surface, depth not modelled.
-                    alt: 0,
-                    relative_alt: 0,
-                    vx: cm_s(st.north_velocity_m_s),
-                    vy: cm_s(st.east_velocity_m_s),
-                    vz: 0,
-                    // 0..35999 (36000 would read as unknown's neighbour).
-                    hdg: (heading_cdeg.round() as u16) % 36000,
-                })
-            }
-            Stream::HomePosition => self.home_position(),
-            Stream::CurrentMode => MavMessage::CURRENT_MODE(CURRENT_MODE_DATA {
-                standard_mode: s.mode.standard_mode(),
-                custom_mode: self.config.mode_numbers.custom_mode(s.mode),
-                intended_custom_mode: self.config.mode_numbers.custom_mode(s.mode),
-            }),
-            Stream::ControllerState => {
-                let c = &s.controller;
-                let v = |v: &nalgebra::Vector3<f64>| [v[0] as f32, v[1] as f32, v[2] as f32];
-                MavMessage::AUV_CONTROLLER_STATE(AUV_CONTROLLER_STATE_DATA {
-                    time_boot_ms,
-                    sliding_surface: v(&c.sliding_surface),
-                    adaptive_gain: v(&c.adaptive_gain),
-                    adaptation_rate: v(&c.adaptation_rate),
-                    equivalent_control: v(&c.equivalent_control),
-                    wrench: v(&c.wrench),
-                    tracking_error: v(&c.tracking_error),
-                    controller: controller_kind(s.controller_kind),
-                })
-            }
-        })
-    }
-
     pub(super) fn autopilot_version(&self) -> MavMessage {
         let version = |s: &str| s.parse::<u32>().unwrap_or(0);
         let mut parts = env!("CARGO_PKG_VERSION").split('.');
@@ -1159,16 +1104,6 @@ impl Gcs {
     /// A PARAM_VALUE of `index` (for tools that poll one by index).
     pub fn param_value(&self, index: usize) -> Option<PARAM_VALUE_DATA> {
         params::value(index, &self.tunables)
-    }
-}
-
-fn controller_kind(kind: ControllerKind) -> AuvControllerKind {
-    match kind {
-        ControllerKind::Dlasmc => AuvControllerKind::AUV_CONTROLLER_KIND_DLASMC,
-        ControllerKind::FixedSmc => AuvControllerKind::AUV_CONTROLLER_KIND_FIXED_SMC,
-        ControllerKind::Pid => AuvControllerKind::AUV_CONTROLLER_KIND_PID,
-        ControllerKind::DlasmcPlus => AuvControllerKind::AUV_CONTROLLER_KIND_DLASMC_PLUS,
-        ControllerKind::CiDlasmc => AuvControllerKind::AUV_CONTROLLER_KIND_CI_DLASMC,
     }
 }
 

@@ -67,6 +67,11 @@ impl Stream {
         }
     }
 
+    /// The message carries `custom_mode`, so each peer gets it in its own numbering.
+    pub fn carries_mode(self) -> bool {
+        matches!(self, Stream::Heartbeat | Stream::CurrentMode)
+    }
+
     pub fn from_message_id(id: u32) -> Option<Stream> {
         Self::ALL.into_iter().find(|s| s.message_id() == id)
     }

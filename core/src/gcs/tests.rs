@@ -1250,3 +1250,276 @@ fn texts_of(replies: &[MavMessage]) -> Vec<String> {
         })
         .collect()
 }
+
+use super::modes::ModeNumbers;
+
+/// Where the rig's MAVSDK (system 245, component 190) sends from.
+const MAVSDK_PORT: u16 = 41000;
+
+/// A frame from `system_id` at `port` (the rig's own client is 255, as QGC and MAVProxy).
+fn send_as(rig: &mut Rig, system_id: u8, port: u16, msg: MavMessage) -> Datagrams {
+    let bytes = Encoder::new(system_id, 190).encode_to_vec(&msg);
+    rig.gcs
+        .on_datagram(&bytes, addr(port), rig.now, &mut rig.vehicle)
+}
+
+fn long_command(command: MavCmd, p: [f32; 3]) -> MavMessage {
+    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1: p[0],
+        param2: p[1],
+        param3: p[2],
+        command,
+        target_system: 1,
+        target_component: 1,
+        ..Default::default()
+    })
+}
+
+fn set_mode_message(custom_mode: u32) -> MavMessage {
+    MavMessage::SET_MODE(SET_MODE_DATA {
+        custom_mode,
+        target_system: 1,
+        base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+    })
+}
+
+/// The COMMAND_ACK result in `out`, and the STATUSTEXTs (to anyone).
+fn ack_and_texts(out: Datagrams) -> (Option<MavResult>, String) {
+    let out = decode_all(out);
+    let ack = out.iter().find_map(|(_, m)| match m {
+        MavMessage::COMMAND_ACK(a) => Some(a.result),
+        _ => None,
+    });
+    let text = out
+        .iter()
+        .filter_map(|(_, m)| match m {
+            MavMessage::STATUSTEXT(t) => Some(t.text.to_str().unwrap_or("").to_string()),
+            _ => None,
+        })
+        .collect();
+    (ack, text)
+}
+
+/// Each destination's HEARTBEAT and CURRENT_MODE `custom_mode` in `out`.
+fn mode_numbers_to(out: &[(SocketAddr, MavMessage)], port: u16) -> (Option<u32>, Option<u32>) {
+    let of = |want_heartbeat: bool| {
+        out.iter().find_map(|(to, m)| match m {
+            MavMessage::HEARTBEAT(hb) if *to == addr(port) && want_heartbeat => {
+                Some(hb.custom_mode)
+            }
+            MavMessage::CURRENT_MODE(c) if *to == addr(port) && !want_heartbeat => {
+                assert_eq!(c.custom_mode, c.intended_custom_mode);
+                Some(c.custom_mode)
+            }
+            _ => None,
+        })
+    };
+    (of(true), of(false))
+}
+
+fn available_modes_of(out: Datagrams) -> Vec<(u32, String)> {
+    decode_all(out)
+        .iter()
+        .filter_map(|(_, m)| match m {
+            MavMessage::AVAILABLE_MODES(a) => Some((
+                a.custom_mode,
+                a.mode_name.to_str().unwrap_or("").to_string(),
+            )),
+            _ => None,
+        })
+        .collect()
+}
+
+fn named(modes: &[(u32, &str)]) -> Vec<(u32, String)> {
+    modes.iter().map(|(c, n)| (*c, n.to_string())).collect()
+}
+
+#[test]
+fn per_peer_numbering_numbers_each_ground_station_its_own_way() {
+    // Default config: per_peer. A push target (not heard from), MAVSDK (245) and QGC (255).
+    let mut rig = Rig::new();
+    assert_eq!(rig.gcs.config().mode_numbers, ModeNumbers::PerPeer);
+    let hello = heartbeat_of(MavType::MAV_TYPE_GCS);
+    send_as(&mut rig, 245, MAVSDK_PORT, hello.clone());
+    send_as(&mut rig, 255, 40000, hello);
+    let out = rig.tick(Duration::from_secs(2));
+    assert_eq!(
+        mode_numbers_to(&out, MAVSDK_PORT),
+        (Some(0x0001_0000), Some(0x0001_0000))
+    );
+    assert_eq!(mode_numbers_to(&out, 40000), (Some(19), Some(19)));
+    assert_eq!(mode_numbers_to(&out, 14550), (Some(19), Some(19)));
+
+    // AVAILABLE_MODES in the requester's numbering, names included.
+    let request = long_command(
+        MavCmd::MAV_CMD_REQUEST_MESSAGE,
+        [AVAILABLE_MODES_DATA::ID as f32, 0.0, 0.0],
+    );
+    let px4 = send_as(&mut rig, 245, MAVSDK_PORT, request.clone());
+    assert_eq!(
+        available_modes_of(px4),
+        named(&[
+            (0x0001_0000, "MANUAL"),
+            (0x0304_0000, "HOLD"),
+            (0x0404_0000, "MISSION")
+        ])
+    );
+    let ardusub = send_as(&mut rig, 255, 40000, request);
+    assert_eq!(
+        available_modes_of(ardusub),
+        named(&[(19, "MANUAL"), (16, "POSHOLD"), (3, "AUTO")])
+    );
+    // A HEARTBEAT asked for is in the requester's numbering too.
+    let request = long_command(
+        MavCmd::MAV_CMD_REQUEST_MESSAGE,
+        [HEARTBEAT_DATA::ID as f32, 0.0, 0.0],
+    );
+    let out = decode_all(send_as(&mut rig, 245, MAVSDK_PORT, request));
+    assert_eq!(mode_numbers_to(&out, MAVSDK_PORT).0, Some(0x0001_0000));
+
+    // MAVSDK's hold (a PX4 pair): every peer hears of it at once, each in its own numbers,
+    // encoded once per numbering (the two ArduSub peers get the very same frame).
+    rig.command(
+        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    let raw = send_as(
+        &mut rig,
+        245,
+        MAVSDK_PORT,
+        long_command(MavCmd::MAV_CMD_DO_SET_MODE, [129.0, 4.0, 3.0]),
+    );
+    let heartbeat_frames: Vec<&(SocketAddr, Vec<u8>)> = raw
+        .iter()
+        .filter(|(_, bytes)| matches!(parse_frame(bytes), Some(MavMessage::HEARTBEAT(_))))
+        .collect();
+    assert_eq!(heartbeat_frames.len(), 3);
+    let frame_to = |port| {
+        let found = heartbeat_frames.iter().find(|(to, _)| *to == addr(port));
+        found.map(|(_, bytes)| bytes.clone())
+    };
+    assert_eq!(frame_to(40000), frame_to(14550));
+    assert_ne!(frame_to(40000), frame_to(MAVSDK_PORT));
+    let out = decode_all(raw);
+    assert_eq!(rig.vehicle.mode, FlightMode::Hold);
+    assert_eq!(
+        mode_numbers_to(&out, MAVSDK_PORT),
+        (Some(0x0304_0000), Some(0x0304_0000))
+    );
+    assert_eq!(mode_numbers_to(&out, 40000), (Some(16), Some(16)));
+    assert_eq!(mode_numbers_to(&out, 14550), (Some(16), Some(16)));
+}
+
+#[test]
+fn per_peer_numbering_reads_each_request_in_its_senders_numbers() {
+    let mut rig = Rig::new();
+    rig.command(
+        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    let do_set_mode = |p: [f32; 3]| long_command(MavCmd::MAV_CMD_DO_SET_MODE, p);
+    // The same SET_MODE number means HOLD from 255 and nothing from 245 (and the other way
+    // round): refused with the numbering named, the mode kept.
+    let (ack, _) = ack_and_texts(send_as(&mut rig, 255, 40000, set_mode_message(16)));
+    assert_eq!(ack, Some(MavResult::MAV_RESULT_ACCEPTED));
+    assert_eq!(rig.vehicle.mode, FlightMode::Hold);
+    let (ack, text) = ack_and_texts(send_as(&mut rig, 245, MAVSDK_PORT, set_mode_message(19)));
+    assert_eq!(ack, Some(MavResult::MAV_RESULT_DENIED));
+    assert!(
+        text.contains("SET_MODE 1 19: not a mode of ours (PX4 numbering"),
+        "{text}"
+    );
+    assert_eq!(rig.vehicle.mode, FlightMode::Hold);
+    let (ack, text) = ack_and_texts(send_as(&mut rig, 255, 40000, set_mode_message(0x0001_0000)));
+    assert_eq!(ack, Some(MavResult::MAV_RESULT_DENIED));
+    assert!(text.contains("(ArduSub numbering"), "{text}");
+    assert_eq!(rig.vehicle.mode, FlightMode::Hold);
+    let (ack, _) = ack_and_texts(send_as(
+        &mut rig,
+        245,
+        MAVSDK_PORT,
+        set_mode_message(0x0001_0000),
+    ));
+    assert_eq!(ack, Some(MavResult::MAV_RESULT_ACCEPTED));
+    assert_eq!(rig.vehicle.mode, FlightMode::Manual);
+    // DO_SET_MODE (1, 0): PX4's MANUAL from 245, ArduSub's ACRO (not ours) from 255.
+    let (ack, _) = ack_and_texts(send_as(
+        &mut rig,
+        245,
+        MAVSDK_PORT,
+        do_set_mode([1.0, 4.0, 3.0]),
+    ));
+    assert_eq!(ack, Some(MavResult::MAV_RESULT_ACCEPTED));
+    let (ack, text) = ack_and_texts(send_as(&mut rig, 255, 40000, do_set_mode([1.0, 1.0, 0.0])));
+    assert_eq!(ack, Some(MavResult::MAV_RESULT_DENIED));
+    assert!(text.contains("(ArduSub numbering"), "{text}");
+    assert_eq!(rig.vehicle.mode, FlightMode::Hold);
+    let (ack, _) = ack_and_texts(send_as(
+        &mut rig,
+        245,
+        MAVSDK_PORT,
+        do_set_mode([1.0, 1.0, 0.0]),
+    ));
+    assert_eq!(ack, Some(MavResult::MAV_RESULT_ACCEPTED));
+    assert_eq!(rig.vehicle.mode, FlightMode::Manual);
+    // The PX4 AUTO pairs (MAVSDK's hold) are read from anyone, and leave the sender's
+    // numbering as it was.
+    let (ack, _) = ack_and_texts(send_as(&mut rig, 255, 40000, do_set_mode([1.0, 4.0, 3.0])));
+    assert_eq!(ack, Some(MavResult::MAV_RESULT_ACCEPTED));
+    assert_eq!(rig.vehicle.mode, FlightMode::Hold);
+    let out = rig.tick(Duration::from_secs(2));
+    assert_eq!(mode_numbers_to(&out, 40000), (Some(16), Some(16)));
+    assert_eq!(
+        mode_numbers_to(&out, MAVSDK_PORT),
+        (Some(0x0304_0000), Some(0x0304_0000))
+    );
+}
+
+#[test]
+fn forced_numberings_force_every_peer_and_the_system_ids_are_configurable() {
+    for (numbers, expected) in [(ModeNumbers::Ardusub, 19), (ModeNumbers::Px4, 0x0001_0000)] {
+        let mut rig = Rig::with_config(GcsConfig {
+            targets: vec![addr(14550)],
+            mode_numbers: numbers,
+            ..GcsConfig::default()
+        });
+        let hello = heartbeat_of(MavType::MAV_TYPE_GCS);
+        send_as(&mut rig, 245, MAVSDK_PORT, hello.clone());
+        send_as(&mut rig, 255, 40000, hello);
+        let out = rig.tick(Duration::from_secs(2));
+        for port in [14550, 40000, MAVSDK_PORT] {
+            let both = (Some(expected), Some(expected));
+            assert_eq!(mode_numbers_to(&out, port), both, "{numbers:?} {port}");
+        }
+    }
+    // A MAVSDK configured with another system id is named in px4_mode_system_ids.
+    let mut rig = Rig::with_config(GcsConfig {
+        px4_mode_system_ids: vec![200],
+        ..GcsConfig::default()
+    });
+    let hello = heartbeat_of(MavType::MAV_TYPE_GCS);
+    send_as(&mut rig, 200, 40200, hello.clone());
+    send_as(&mut rig, 245, MAVSDK_PORT, hello);
+    let out = rig.tick(Duration::from_secs(2));
+    assert_eq!(mode_numbers_to(&out, 40200).0, Some(0x0001_0000));
+    assert_eq!(mode_numbers_to(&out, MAVSDK_PORT).0, Some(19));
+}
+
+#[test]
+fn px4_mode_system_ids_are_validated() {
+    assert_eq!(GcsConfig::default().px4_mode_system_ids, vec![245]);
+    assert_eq!(GcsConfig::default().validate(), Ok(()));
+    let with = |ids: Vec<u8>| GcsConfig {
+        px4_mode_system_ids: ids,
+        ..GcsConfig::default()
+    };
+    assert_eq!(
+        with(vec![245, 0]).validate(),
+        Err("gcs.px4_mode_system_ids = [245, 0]: 0 is no system id (1..=255)".to_string())
+    );
+    assert_eq!(
+        with(vec![1]).validate(),
+        Err("gcs.px4_mode_system_ids = [1]: 1 is our own gcs.system_id".to_string())
+    );
+    assert_eq!(with(Vec::new()).validate(), Ok(()));
+}

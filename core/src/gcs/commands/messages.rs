@@ -12,16 +12,22 @@ use mavlink_core::MessageData;
 
 use super::{unsupported, Outcome};
 use crate::clock::MonoTime;
-use crate::gcs::modes::{FlightMode, ModeNumbers};
+use crate::gcs::modes::{FlightMode, Numbering};
 use crate::gcs::telemetry::{IntervalSetting, Stream, MAX_RATE_HZ};
 use crate::gcs::{params, Gcs, Refusal};
 
 impl Gcs {
-    /// REQUEST_MESSAGE(`message_id`, `param2`): the message after the ACK, UNSUPPORTED for what
-    /// we do not have.
-    pub(super) fn request_message(&self, message_id: f32, param2: f32) -> Outcome {
+    /// REQUEST_MESSAGE(`message_id`, `param2`): the message after the ACK (in the requester's
+    /// mode numbering), UNSUPPORTED for what we do not have.
+    pub(super) fn request_message(
+        &self,
+        message_id: f32,
+        param2: f32,
+        from: SocketAddr,
+    ) -> Outcome {
+        let numbering = self.peers.numbering(from);
         let messages = if message_id.is_finite() && message_id >= 0.0 {
-            self.requested_messages(message_id as u32, param2)
+            self.requested_messages(message_id as u32, param2, numbering)
         } else {
             Vec::new()
         };
@@ -32,7 +38,12 @@ impl Gcs {
         }
     }
 
-    fn requested_messages(&self, message_id: u32, param2: f32) -> Vec<MavMessage> {
+    fn requested_messages(
+        &self,
+        message_id: u32,
+        param2: f32,
+        numbering: Numbering,
+    ) -> Vec<MavMessage> {
         match message_id {
             AUTOPILOT_VERSION_DATA::ID => vec![self.autopilot_version()],
             HOME_POSITION_DATA::ID => vec![self.home_position()],
@@ -48,9 +59,9 @@ impl Gcs {
                     .into_iter()
                     .collect()
             }
-            AVAILABLE_MODES_DATA::ID => available_modes(self.config.mode_numbers, param2),
+            AVAILABLE_MODES_DATA::ID => available_modes(numbering, param2),
             id => Stream::from_message_id(id)
-                .and_then(|s| self.stream_message(s))
+                .and_then(|s| self.stream_message_in(s, numbering))
                 .into_iter()
                 .collect(),
         }
@@ -122,11 +133,13 @@ fn interval_setting(interval_us: f32) -> Result<IntervalSetting, Refusal> {
     }
 }
 
-/// AVAILABLE_MODES: all of them (`index` 0), or the one with that 1-based index.
-fn available_modes(numbers: ModeNumbers, index: f32) -> Vec<MavMessage> {
+/// AVAILABLE_MODES: all of them (`index` 0), or the one with that 1-based index; numbers and
+/// names in `numbers`.
+fn available_modes(numbers: Numbering, index: f32) -> Vec<MavMessage> {
     let all = index == 0.0 || !index.is_finite();
     FlightMode::ALL
-        .into_iter()
+        .iter()
+        .copied()
         .filter(|mode| all || f32::from(mode.index()) == index)
         .map(|mode| {
             let mut name = [0u8; 35];

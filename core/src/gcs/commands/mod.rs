@@ -72,14 +72,14 @@ impl Gcs {
         } = request;
         let outcome = match command.command {
             ARM_DISARM => self.arm_disarm(p[0], vehicle),
-            DO_SET_MODE => self.do_set_mode(p, vehicle, datagrams),
+            DO_SET_MODE => self.do_set_mode(p, from, vehicle, datagrams),
             DO_SET_STANDARD_MODE => self.do_set_standard_mode(p[0], vehicle, datagrams),
             MISSION_START => self.mission_start(p[0], vehicle, datagrams),
             DO_SET_MISSION_CURRENT => self.set_mission_current(p[0], vehicle, datagrams),
             GET_HOME_POSITION => Ok(vec![self.home_position()]),
             SET_MESSAGE_INTERVAL => self.set_message_interval(p[0], p[1], from, now),
             GET_MESSAGE_INTERVAL => self.get_message_interval(p[0], from),
-            REQUEST_MESSAGE => self.request_message(p[0], p[1]),
+            REQUEST_MESSAGE => self.request_message(p[0], p[1], from),
             REQUEST_AUTOPILOT_CAPABILITIES => Ok(vec![self.autopilot_version()]),
             _ => Err(unsupported()),
         };

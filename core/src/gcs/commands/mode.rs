@@ -1,8 +1,9 @@
 //! DO_SET_MODE, DO_SET_STANDARD_MODE and the SET_MODE message.
 //!
 //! DO_SET_MODE never arms or disarms: MAVSDK's param1 carries its stale idea of the armed bit.
-//! How a mode request is read is in [`crate::gcs::modes`]; a request that names no mode of ours
-//! is DENIED with a STATUSTEXT that names the request and our modes.
+//! How a mode request is read is in [`crate::gcs::modes`], in the numbering of the peer that
+//! sent it; a request that names no mode of ours is DENIED with a STATUSTEXT that names the
+//! request, the numbering and our modes.
 
 use std::net::SocketAddr;
 
@@ -16,11 +17,13 @@ impl Gcs {
     pub(super) fn do_set_mode(
         &mut self,
         p: &[f32; 7],
+        from: SocketAddr,
         vehicle: &mut dyn VehicleControl,
         datagrams: &mut Datagrams,
     ) -> Outcome {
-        let numbers = self.config.mode_numbers;
-        let mode = numbers
+        let mode = self
+            .peers
+            .numbering(from)
             .from_do_set_mode(p[0], p[1], p[2])
             .map_err(Refusal::denied)?;
         self.switch_mode(mode, vehicle, datagrams)
@@ -54,15 +57,15 @@ impl Gcs {
         datagrams: &mut Datagrams,
     ) {
         let request = format!("SET_MODE {} {}", d.base_mode.bits(), d.custom_mode);
-        let numbers = self.config.mode_numbers;
+        let numbering = self.peers.numbering(from);
         let outcome = if d.base_mode.bits() & CUSTOM_MODE_ENABLED == 0 {
             Err(Refusal::denied(format!(
                 "{request}: base_mode must carry MAV_MODE_FLAG_CUSTOM_MODE_ENABLED (1)"
             )))
         } else {
-            match numbers.from_custom_mode(d.custom_mode) {
+            match numbering.from_custom_mode(d.custom_mode) {
                 Some(mode) => self.switch_mode(mode, vehicle, datagrams),
-                None => Err(Refusal::denied(numbers.not_ours(&request))),
+                None => Err(Refusal::denied(numbering.not_ours(&request))),
             }
         };
         self.acknowledge(DO_SET_MODE, outcome, from, target, datagrams);
