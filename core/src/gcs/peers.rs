@@ -120,7 +120,12 @@ impl Peers {
         self.peers
             .iter()
             .find(|peer| peer.addr == addr)
-            .map_or_else(|| self.numbering.for_peer(None), |peer| peer.numbering)
+            .map_or_else(|| self.unheard_numbering(), |peer| peer.numbering)
+    }
+
+    /// The numbering of a peer not heard from yet (ArduSub's, unless PX4's is forced).
+    pub fn unheard_numbering(&self) -> Numbering {
+        self.numbering.for_peer(None)
     }
 
     /// Every peer's address and numbering.

@@ -34,8 +34,7 @@ impl Gcs {
     /// The message of a stream for a peer not heard from yet (ArduSub numbering, unless PX4's
     /// is forced).
     pub fn stream_message(&self, stream: Stream) -> Option<MavMessage> {
-        let numbering = self.config.numbering_rule().for_peer(None);
-        self.stream_message_in(stream, numbering)
+        self.stream_message_in(stream, self.peers.unheard_numbering())
     }
 
     fn time_boot_ms(&self) -> u32 {
