@@ -41,6 +41,11 @@ pub fn check(key: &str, value: f64, ok: bool, rule: &str) -> Result<f64, Validat
     }
 }
 
+/// A rule one value must keep, as [`positive`], [`non_negative`] and [`finite`] are: the value
+/// when it keeps the rule, else the error naming key, value and rule. Lists of checks are
+/// tables of (key, value, rule).
+pub type Rule = fn(&str, f64) -> Result<f64, ValidationError>;
+
 /// A finite value > 0 (`must be > 0`).
 pub fn positive(key: &str, value: f64) -> Result<f64, ValidationError> {
     check(key, value, value > 0.0, "must be > 0")

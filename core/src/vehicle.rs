@@ -23,77 +23,6 @@ pub enum VehicleError {
     Value(#[from] ValidationError),
 }
 
-/// `vehicle.{name}` must be a positive number.
-fn positive(name: &str, value: f64) -> Result<(), ValidationError> {
-    let rule = "must be a positive number";
-    validation::check(&format!("vehicle.{name}"), value, value > 0.0, rule).map(|_| ())
-}
-
-/// Each thruster's limits must be positive and its position and angle finite; a wrench
-/// actuator's limits positive; 1 to [`MAX_THRUSTERS`] thrusters.
-fn validate_actuator(actuator: &ActuatorSpec) -> Result<(), VehicleError> {
-    match actuator {
-        ActuatorSpec::Wrench {
-            max_surge_force_n,
-            max_sway_force_n,
-            max_yaw_moment_nm,
-        } => {
-            positive("actuator.max_surge_force_n", *max_surge_force_n)?;
-            positive("actuator.max_sway_force_n", *max_sway_force_n)?;
-            positive("actuator.max_yaw_moment_nm", *max_yaw_moment_nm)?;
-        }
-        ActuatorSpec::Thrusters { thrusters } => {
-            if thrusters.is_empty() || thrusters.len() > MAX_THRUSTERS {
-                return Err(VehicleError::Invalid(format!(
-                    "vehicle.actuator.thrusters has {} entries: must be 1 to {}",
-                    thrusters.len(),
-                    MAX_THRUSTERS
-                )));
-            }
-            for (index, thruster) in thrusters.iter().enumerate() {
-                validate_thruster(index, thruster)?;
-            }
-        }
-    }
-    Ok(())
-}
-
-fn validate_thruster(index: usize, thruster: &ThrusterSpec) -> Result<(), ValidationError> {
-    let key = |name: &str| format!("actuator.thrusters[{index}].{name}");
-    positive(&key("max_forward_n"), thruster.max_forward_n)?;
-    positive(&key("max_reverse_n"), thruster.max_reverse_n)?;
-    for (name, value) in [
-        ("x_m", thruster.x_m),
-        ("y_m", thruster.y_m),
-        ("angle_deg", thruster.angle_deg),
-    ] {
-        validation::finite(&format!("vehicle.{}", key(name)), value)?;
-    }
-    Ok(())
-}
-
-impl Hydrodynamics {
-    /// Every derivative finite and <= 0 (added mass and damping oppose the motion).
-    pub fn validate(&self) -> Result<(), ValidationError> {
-        for (name, value) in [
-            ("x_udot", self.x_udot),
-            ("y_vdot", self.y_vdot),
-            ("n_rdot", self.n_rdot),
-            ("x_u", self.x_u),
-            ("y_v", self.y_v),
-            ("n_r", self.n_r),
-            ("x_uu", self.x_uu),
-            ("y_vv", self.y_vv),
-            ("n_rr", self.n_rr),
-        ] {
-            let key = format!("vehicle.hydrodynamics.{name}");
-            let rule = "must be finite and <= 0 (SNAME sign)";
-            validation::check(&key, value, value <= 0.0, rule)?;
-        }
-        Ok(())
-    }
-}
-
 /// A vehicle as described in `sim/vehicles/*.toml`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -169,5 +98,76 @@ impl VehicleSpec {
             ActuatorSpec::Wrench { .. } => 3,
             ActuatorSpec::Thrusters { thrusters } => thrusters.len(),
         }
+    }
+}
+
+/// `vehicle.{name}` must be a positive number.
+fn positive(name: &str, value: f64) -> Result<(), ValidationError> {
+    let rule = "must be a positive number";
+    validation::check(&format!("vehicle.{name}"), value, value > 0.0, rule).map(|_| ())
+}
+
+/// Each thruster's limits must be positive and its position and angle finite; a wrench
+/// actuator's limits positive; 1 to [`MAX_THRUSTERS`] thrusters.
+fn validate_actuator(actuator: &ActuatorSpec) -> Result<(), VehicleError> {
+    match actuator {
+        ActuatorSpec::Wrench {
+            max_surge_force_n,
+            max_sway_force_n,
+            max_yaw_moment_nm,
+        } => {
+            positive("actuator.max_surge_force_n", *max_surge_force_n)?;
+            positive("actuator.max_sway_force_n", *max_sway_force_n)?;
+            positive("actuator.max_yaw_moment_nm", *max_yaw_moment_nm)?;
+        }
+        ActuatorSpec::Thrusters { thrusters } => {
+            if thrusters.is_empty() || thrusters.len() > MAX_THRUSTERS {
+                return Err(VehicleError::Invalid(format!(
+                    "vehicle.actuator.thrusters has {} entries: must be 1 to {}",
+                    thrusters.len(),
+                    MAX_THRUSTERS
+                )));
+            }
+            for (index, thruster) in thrusters.iter().enumerate() {
+                validate_thruster(index, thruster)?;
+            }
+        }
+    }
+    Ok(())
+}
+
+fn validate_thruster(index: usize, thruster: &ThrusterSpec) -> Result<(), ValidationError> {
+    let key = |name: &str| format!("actuator.thrusters[{index}].{name}");
+    positive(&key("max_forward_n"), thruster.max_forward_n)?;
+    positive(&key("max_reverse_n"), thruster.max_reverse_n)?;
+    for (name, value) in [
+        ("x_m", thruster.x_m),
+        ("y_m", thruster.y_m),
+        ("angle_deg", thruster.angle_deg),
+    ] {
+        validation::finite(&format!("vehicle.{}", key(name)), value)?;
+    }
+    Ok(())
+}
+
+impl Hydrodynamics {
+    /// Every derivative finite and <= 0 (added mass and damping oppose the motion).
+    pub fn validate(&self) -> Result<(), ValidationError> {
+        for (name, value) in [
+            ("x_udot", self.x_udot),
+            ("y_vdot", self.y_vdot),
+            ("n_rdot", self.n_rdot),
+            ("x_u", self.x_u),
+            ("y_v", self.y_v),
+            ("n_r", self.n_r),
+            ("x_uu", self.x_uu),
+            ("y_vv", self.y_vv),
+            ("n_rr", self.n_rr),
+        ] {
+            let key = format!("vehicle.hydrodynamics.{name}");
+            let rule = "must be finite and <= 0 (SNAME sign)";
+            validation::check(&key, value, value <= 0.0, rule)?;
+        }
+        Ok(())
     }
 }

@@ -284,10 +284,6 @@ impl Default for ControllerConfig {
     }
 }
 
-/// A rule one configuration value must keep: the value when it does, else the error naming
-/// key, value and rule.
-type Rule = fn(&str, f64) -> Result<f64, validation::ValidationError>;
-
 /// A value in the open interval (0, 1).
 fn open_unit(key: &str, value: f64) -> Result<f64, validation::ValidationError> {
     validation::check(key, value, value > 0.0 && value < 1.0, "must be in (0, 1)")
@@ -296,7 +292,7 @@ fn open_unit(key: &str, value: f64) -> Result<f64, validation::ValidationError> 
 impl ControllerConfig {
     /// Checks every value; the message names the key, the value and the rule.
     pub fn validate(&self) -> Result<(), String> {
-        use validation::{finite, non_negative, positive};
+        use validation::{finite, non_negative, positive, Rule};
         let rules: [(&str, f64, Rule); 18] = [
             ("alpha", self.alpha, open_unit),
             ("epsilon", self.epsilon, positive),

@@ -3,6 +3,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::validation;
+
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct NavConfig {
@@ -85,68 +87,67 @@ impl NavConfig {
         self.control_lead_s.unwrap_or(self.thruster_time_constant_s)
     }
 
-    /// Checks every value; the message names the key and the value.
+    /// Checks every value; the message names the key, the value and the rule.
     pub fn validate(&self, prefix: &str) -> Result<(), String> {
-        let check = |key: &str, value: f64, ok: bool, rule: &str| {
-            if value.is_finite() && ok {
-                Ok(())
-            } else {
-                Err(format!("{prefix}.{key} = {value}: must be {rule}"))
+        use validation::{non_negative, positive, Rule};
+        let key = |name: &str| format!("{prefix}.{name}");
+        let rules: [(&str, f64, Rule); 13] = [
+            ("position_m", self.position_m, positive),
+            ("velocity_m_s", self.velocity_m_s, positive),
+            ("heading_rad", self.heading_rad, positive),
+            ("yaw_rate_rad_s", self.yaw_rate_rad_s, positive),
+            ("history_s", self.history_s, positive),
+            ("heading_timeout_s", self.heading_timeout_s, positive),
+            ("position_timeout_s", self.position_timeout_s, positive),
+            ("max_time_jump_s", self.max_time_jump_s, positive),
+            (
+                "thruster_time_constant_s",
+                self.thruster_time_constant_s,
+                non_negative,
+            ),
+            (
+                "thruster_rate_limit_per_s",
+                self.thruster_rate_limit_per_s,
+                non_negative,
+            ),
+            ("gate_sigma", self.gate_sigma, non_negative),
+            ("dead_reckon_s", self.dead_reckon_s, non_negative),
+            ("latency_s", self.latency_s, non_negative),
+        ];
+        for (name, value, rule) in rules {
+            rule(&key(name), value)?;
+        }
+        let optional: [(&str, Option<f64>, Rule); 3] = [
+            (
+                "max_heading_error_rad",
+                self.max_heading_error_rad,
+                positive,
+            ),
+            (
+                "max_yaw_rate_error_rad_s",
+                self.max_yaw_rate_error_rad_s,
+                positive,
+            ),
+            ("control_lead_s", self.control_lead_s, non_negative),
+        ];
+        for (name, value, rule) in optional {
+            if let Some(value) = value {
+                rule(&key(name), value)?;
             }
-        };
-        for (key, value) in [
-            ("position_m", self.position_m),
-            ("velocity_m_s", self.velocity_m_s),
-            ("heading_rad", self.heading_rad),
-            ("yaw_rate_rad_s", self.yaw_rate_rad_s),
-            ("history_s", self.history_s),
-            ("heading_timeout_s", self.heading_timeout_s),
-            ("position_timeout_s", self.position_timeout_s),
-            ("max_time_jump_s", self.max_time_jump_s),
-        ] {
-            check(key, value, value > 0.0, "> 0")?;
         }
-        for (key, value) in [
-            ("thruster_time_constant_s", self.thruster_time_constant_s),
-            ("thruster_rate_limit_per_s", self.thruster_rate_limit_per_s),
-            ("gate_sigma", self.gate_sigma),
-            ("dead_reckon_s", self.dead_reckon_s),
-            ("latency_s", self.latency_s),
-        ] {
-            check(key, value, value >= 0.0, ">= 0")?;
-        }
-        for (key, limit) in [
-            ("max_heading_error_rad", self.max_heading_error_rad),
-            ("max_yaw_rate_error_rad_s", self.max_yaw_rate_error_rad_s),
-        ] {
-            if let Some(limit) = limit {
-                check(key, limit, limit > 0.0, "> 0")?;
-            }
-        }
-        if let Some(lead) = self.control_lead_s {
-            check("control_lead_s", lead, lead >= 0.0, ">= 0")?;
-        }
-        check(
-            "thruster_dead_band",
-            self.thruster_dead_band,
-            (0.0..1.0).contains(&self.thruster_dead_band),
-            "in [0, 1)",
+        let dead_band = self.thruster_dead_band;
+        let ok = (0.0..1.0).contains(&dead_band);
+        validation::check(
+            &key("thruster_dead_band"),
+            dead_band,
+            ok,
+            "must be in [0, 1)",
         )?;
         for (axis, value) in self.acceleration_noise.iter().enumerate() {
-            check(
-                &format!("acceleration_noise[{axis}]"),
-                *value,
-                *value > 0.0,
-                "> 0",
-            )?;
+            positive(&key(&format!("acceleration_noise[{axis}]")), *value)?;
         }
         for (axis, value) in self.disturbance_noise.iter().enumerate() {
-            check(
-                &format!("disturbance_noise[{axis}]"),
-                *value,
-                *value >= 0.0,
-                ">= 0",
-            )?;
+            non_negative(&key(&format!("disturbance_noise[{axis}]")), *value)?;
         }
         Ok(())
     }
