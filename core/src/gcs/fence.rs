@@ -16,6 +16,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::mission::GeoOrigin;
+use crate::validation::{self, ValidationError};
 
 /// What a breach does.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -86,10 +87,8 @@ fn resolve_point(
             if p.north_m.is_finite() && p.east_m.is_finite() {
                 Ok([p.north_m, p.east_m])
             } else {
-                Err(format!(
-                    "{key} = ({}, {}): must be numbers",
-                    p.north_m, p.east_m
-                ))
+                let value = format!("({}, {})", p.north_m, p.east_m);
+                Err(ValidationError::new(key, value, "must be numbers").into())
             }
         }
         FencePoint::Global(g) => {
@@ -108,10 +107,7 @@ impl FenceConfig {
         let shape = match (&self.circle, &self.polygon) {
             (Some(circle), None) => {
                 let center = resolve_point("fence.circle.center", &circle.center, origin)?;
-                let radius_m = circle.radius_m;
-                if !(radius_m.is_finite() && radius_m > 0.0) {
-                    return Err(format!("fence.circle.radius_m = {radius_m}: must be > 0"));
-                }
+                let radius_m = validation::positive("fence.circle.radius_m", circle.radius_m)?;
                 Shape::Circle { center, radius_m }
             }
             (None, Some(points)) => {
