@@ -810,9 +810,20 @@ impl MissionProtocol {
             upload.depths += 1;
         }
         upload.items.push(item);
-        let Some(done) = self.accept_item(stored, now, out) else {
-            return Vec::new();
-        };
+        match self.accept_item(stored, now, out) {
+            Some(done) => self.replace_mission(done, from, target, out),
+            None => Vec::new(),
+        }
+    }
+
+    /// A whole mission upload arrived and validated: it becomes the stored mission.
+    fn replace_mission(
+        &mut self,
+        done: Upload,
+        from: SocketAddr,
+        target: (u8, u8),
+        out: &mut Outbox,
+    ) -> Vec<MissionEvent> {
         self.mission = Mission {
             raw: done.received,
             items: done.items.into(),
