@@ -419,6 +419,17 @@ impl VehicleSide {
         if mode == Mode::Hold && self.mode != Mode::Hold {
             self.hold_pose = None;
         }
+        self.enter(mode);
+    }
+
+    /// The one way into a mode from a command. Leaving MANUAL starts a fresh controller, as
+    /// arming does: MANUAL does not step the law, so its states are as old as the mode, and
+    /// the first step after it would integrate eqs. (40)-(42) over the whole stay (seconds of
+    /// `dt`: the second-layer rate `r_c` jumps and the gain swings until the law diverges).
+    fn enter(&mut self, mode: Mode) {
+        if self.mode == Mode::Manual && mode != Mode::Manual {
+            self.reset_controller();
+        }
         self.mode = mode;
         self.mission_completed = false;
     }
@@ -430,8 +441,7 @@ impl VehicleSide {
 
     /// HOLD at the pose of the last good state (or of the next one, if none yet).
     pub fn hold_here(&mut self) {
-        self.mission_completed = false;
-        self.mode = Mode::Hold;
+        self.enter(Mode::Hold);
         self.hold_pose = self
             .latest_state
             .map(|state| Vector3::new(state.north_m, state.east_m, state.yaw_rad));
@@ -446,8 +456,7 @@ impl VehicleSide {
     /// guidance has a join time), in mission mode.
     pub fn set_trajectory(&mut self, trajectory: Trajectory) {
         self.pilot.set_trajectory(trajectory);
-        self.mode = Mode::Mission;
-        self.mission_completed = false;
+        self.enter(Mode::Mission);
     }
 
     /// New controller settings from the next step on (a change of kind starts a fresh
@@ -1092,6 +1101,44 @@ mod tests {
         side.set_mode(Mode::Manual);
         side.handle_datagram(&state(2000), plant(), clock.now());
         assert_eq!(setpoints(side.reply()), vec![(2000, [0.0; 16])]);
+    }
+
+    #[test]
+    fn leaving_manual_starts_a_fresh_controller() {
+        let second = |s: u64| s * 1_000_000;
+        let clock = ManualClock::new();
+        let mut side = side(&clock);
+        // Two seconds of the mission at 100 Hz, its reference running away from the still
+        // vehicle: the law adapts.
+        for step in 0..200 {
+            side.handle_datagram(&state(step * 10_000), plant(), clock.now());
+        }
+        assert_eq!(side.status().control_errors, 0);
+        let adapted = side.latest_step().unwrap().telemetry;
+        // Twenty seconds of MANUAL (armed, no control), then HOLD.
+        side.set_mode(Mode::Manual);
+        for s in 2..25 {
+            side.handle_datagram(&state(second(s)), plant(), clock.now());
+        }
+        side.take_events();
+        let control_errors = side.status().control_errors;
+        side.set_mode(Mode::Hold);
+        side.handle_datagram(&state(second(25)), plant(), clock.now());
+        // Integrated over the 23 s since its last step, the gain would jump by about 1e5 here,
+        // and the law go on to diverge (a ground-station session saw r_c reach 1e7).
+        let events = side.take_events();
+        assert!(events.is_empty(), "{events:?}");
+        assert_eq!(side.status().control_errors, control_errors);
+        let resumed = side.latest_step().unwrap().telemetry;
+        // Exactly what a controller that never flew gives at that state.
+        let mut fresh = super::tests::side(&clock);
+        fresh.set_mode(Mode::Hold);
+        fresh.handle_datagram(&state(second(25)), plant(), clock.now());
+        let first = fresh.latest_step().unwrap().telemetry;
+        assert_eq!(resumed.adaptive_gain, first.adaptive_gain);
+        assert_eq!(resumed.adaptation_rate, first.adaptation_rate);
+        assert_eq!(resumed.wrench, first.wrench);
+        assert_ne!(adapted.adaptive_gain, first.adaptive_gain);
     }
 
     #[test]
