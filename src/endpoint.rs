@@ -32,7 +32,6 @@
 //! out); [`run_endpoint`] drives it over a tokio `UdpSocket`.
 
 use std::net::SocketAddr;
-use std::ops::Range;
 use std::time::{Duration, Instant};
 
 use auvpilot_dialect::auvpilot::{
@@ -43,10 +42,14 @@ use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage, Signing};
 use tokio::net::UdpSocket;
 use tokio::sync::watch;
 
+use auvpilot_core::clock::{MonoTime, SystemClock};
 use auvpilot_core::pilot::StateSample;
+use auvpilot_core::validation::{self, ValidationError};
 use auvpilot_core::vehicle_link::{state_messages, time_usec_from_s, CONTROL_CHANNELS};
 use auvpilot_sim::sensors::{SensorStreams, StreamMessage};
 use auvpilot_sim::{MeasuredState, Simulator};
+
+use crate::udp_loop::{self, Driver, LoopSocket, Outbox};
 
 /// The plant's MAVLink identity (component MAV_COMP_ID_IMU: where the vehicle state comes from).
 pub const PLANT_SYSTEM_ID: u8 = 1;
@@ -174,7 +177,7 @@ impl Default for EndpointConfig {
 #[derive(Debug, thiserror::Error)]
 pub enum EndpointError {
     #[error("endpoint: {0}")]
-    Config(String),
+    Invalid(#[from] ValidationError),
     #[error("socket: {0}")]
     Io(#[from] std::io::Error),
 }
@@ -284,41 +287,6 @@ impl StepObserver for () {
     fn before_step(&mut self, _simulator: &Simulator, _info: &StepInfo) {}
 }
 
-/// Datagrams to send, in order, in one reused buffer.
-#[derive(Debug, Default)]
-pub struct Outbox {
-    bytes: Vec<u8>,
-    datagrams: Vec<(SocketAddr, Range<usize>)>,
-}
-
-impl Outbox {
-    /// Appends one datagram to `to`, written by `write`.
-    pub fn push_with(&mut self, to: SocketAddr, write: impl FnOnce(&mut Vec<u8>)) {
-        let start = self.bytes.len();
-        write(&mut self.bytes);
-        self.datagrams.push((to, start..self.bytes.len()));
-    }
-
-    pub fn iter(&self) -> impl Iterator<Item = (SocketAddr, &[u8])> {
-        self.datagrams
-            .iter()
-            .map(|(to, range)| (*to, &self.bytes[range.clone()]))
-    }
-
-    pub fn len(&self) -> usize {
-        self.datagrams.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.datagrams.is_empty()
-    }
-
-    pub fn clear(&mut self) {
-        self.bytes.clear();
-        self.datagrams.clear();
-    }
-}
-
 /// The state sample the vehicle link carries for one measurement: the time in whole
 /// microseconds, rounded as the link's [`time_usec_from_s`] does. The in-process SITL passes
 /// this very struct, so a socket is the only difference between the transports.
@@ -397,18 +365,9 @@ impl SimCore {
         now: Instant,
     ) -> Result<Self, EndpointError> {
         if let Some(speedup) = config.pacing.speedup() {
-            if !(speedup.is_finite() && speedup > 0.0) {
-                return Err(EndpointError::Config(format!(
-                    "speedup = {speedup}: must be > 0"
-                )));
-            }
+            validation::positive("speedup", speedup)?;
         }
-        if !(simulator.dt_s().is_finite() && simulator.dt_s() > 0.0) {
-            return Err(EndpointError::Config(format!(
-                "dt_s = {}: must be > 0",
-                simulator.dt_s()
-            )));
-        }
+        validation::positive("dt_s", simulator.dt_s())?;
         let channels = simulator.allocation.channels.min(CONTROL_CHANNELS);
         let finished = config.max_steps == Some(simulator.step_index());
         Ok(SimCore {
@@ -447,9 +406,7 @@ impl SimCore {
         steps_per_control: u64,
     ) -> Result<Self, EndpointError> {
         if steps_per_control == 0 {
-            return Err(EndpointError::Config(
-                "steps_per_control = 0: must be >= 1".to_string(),
-            ));
+            return Err(ValidationError::new("steps_per_control", 0, "must be >= 1").into());
         }
         self.streams = Some(streams);
         self.steps_per_control = steps_per_control;
@@ -929,62 +886,72 @@ impl SimCore {
     }
 }
 
-/// Drives `core` over `socket` until it finishes (`max_steps`) or `shutdown` turns true (or its
-/// sender is dropped). Never fails on what it receives; socket errors on receive are logged and
-/// skipped, and failed sends are counted.
+/// Drives `core` over `socket` (on [`udp_loop::run`], in the span `sim`) until it finishes
+/// (`max_steps`) or `shutdown` turns true (or its sender is dropped); then the plant stops
+/// ([`SimCore::stop`]). Never fails on what it receives; failed sends are counted.
 pub async fn run_endpoint<O: StepObserver>(
     socket: &UdpSocket,
     core: &mut SimCore,
     observer: &mut O,
     shutdown: &mut watch::Receiver<bool>,
 ) {
-    let mut buffer = vec![0u8; 65_536];
-    let mut out = Outbox::default();
-    let mut armed_deadline = core.next_deadline();
-    let sleep = tokio::time::sleep_until(armed_deadline.into());
-    tokio::pin!(sleep);
-    let mut stats = StatsLog::new(Instant::now());
-    loop {
-        for (to, bytes) in out.iter() {
-            if let Err(error) = socket.send_to(bytes, to).await {
-                tracing::debug!(%to, %error, "send failed");
-                core.count_send_error();
-            }
-        }
-        out.clear();
-        if core.finished() || *shutdown.borrow() {
-            break;
-        }
-        let mut fired = false;
-        tokio::select! {
-            biased;
-            changed = shutdown.changed() => {
-                if changed.is_err() || *shutdown.borrow() {
-                    break;
-                }
-            }
-            () = &mut sleep => {
-                fired = true;
-                let now = Instant::now();
-                core.on_timer(now, observer, &mut out);
-                stats.maybe_log(now, core.counters());
-            }
-            received = socket.recv_from(&mut buffer) => match received {
-                Ok((len, source)) => {
-                    core.on_datagram(&buffer[..len], source, Instant::now(), observer, &mut out);
-                }
-                Err(error) => tracing::debug!(%error, "receive failed"),
-            },
-        }
-        // Re-arm the timer when it fired, or when new work is due earlier than it is set for;
-        // not on every step (a deadline that moved later just fires once for nothing).
-        let next = core.next_deadline();
-        if fired || next < armed_deadline {
-            armed_deadline = next;
-            sleep.as_mut().reset(next.into());
-        }
+    let span = match socket.local_addr() {
+        Ok(local) => tracing::info_span!("sim", %local),
+        Err(_) => tracing::info_span!("sim"),
+    };
+    let clock = SystemClock::new();
+    let mut driver = EndpointDriver {
+        core,
+        observer,
+        clock,
+        stats: StatsLog::new(Instant::now()),
+    };
+    let sockets = [LoopSocket::waiting(socket)];
+    udp_loop::run(span, &sockets, &mut driver, &clock, shutdown).await;
+}
+
+/// [`SimCore`] as a loop driver: the loop's clock read as `Instant`s, the refusals logged.
+struct EndpointDriver<'a, O> {
+    core: &'a mut SimCore,
+    observer: &'a mut O,
+    clock: SystemClock,
+    stats: StatsLog,
+}
+
+impl<O: StepObserver> Driver for EndpointDriver<'_, O> {
+    fn on_datagram(
+        &mut self,
+        _socket: usize,
+        bytes: &[u8],
+        from: SocketAddr,
+        now: MonoTime,
+        out: &mut Outbox,
+    ) {
+        let now = self.clock.instant(now);
+        self.core.on_datagram(bytes, from, now, self.observer, out);
     }
-    core.stop();
+
+    fn on_timer(&mut self, now: MonoTime, out: &mut Outbox) {
+        let now = self.clock.instant(now);
+        self.core.on_timer(now, self.observer, out);
+        self.stats.maybe_log(now, self.core.counters());
+    }
+
+    fn next_deadline(&self) -> MonoTime {
+        self.clock.time_of(self.core.next_deadline())
+    }
+
+    fn finished(&self) -> bool {
+        self.core.finished()
+    }
+
+    fn on_shutdown(&mut self, _now: MonoTime, _out: &mut Outbox) {
+        self.core.stop();
+    }
+
+    fn on_send_error(&mut self, _socket: usize, _to: SocketAddr, _error: &std::io::Error) {
+        self.core.count_send_error();
+    }
 }
 
 /// Logs the counters when anything was refused since the last line, at most once a second.
@@ -1055,7 +1022,7 @@ mod tests {
 
     fn sent_states(out: &Outbox) -> Vec<(SocketAddr, u64)> {
         out.iter()
-            .flat_map(|(to, bytes)| {
+            .flat_map(|(_, to, bytes)| {
                 decode_datagram(bytes, None).frames.into_iter().filter_map(
                     move |(_, msg)| match msg {
                         MavMessage::AUV_STATE(state) => Some((to, state.time_usec)),

@@ -20,3 +20,4 @@ pub mod signing;
 pub mod sitl;
 pub mod state;
 pub mod tlog;
+pub mod udp_loop;

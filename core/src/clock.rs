@@ -69,6 +69,11 @@ impl SystemClock {
     pub fn instant(&self, time: MonoTime) -> Instant {
         self.origin + time.since_origin()
     }
+
+    /// The point on this clock of an `Instant` (the origin, for one before it).
+    pub fn time_of(&self, instant: Instant) -> MonoTime {
+        MonoTime(instant.saturating_duration_since(self.origin))
+    }
 }
 
 impl Default for SystemClock {
@@ -143,6 +148,7 @@ mod tests {
         let b = clock.now();
         assert!(b >= a);
         assert_eq!(b.saturating_since(a) + a.since_origin(), b.since_origin());
+        assert_eq!(clock.time_of(clock.instant(b)), b);
         assert_eq!(
             a.saturating_since(b.saturating_add(Duration::from_secs(1))),
             Duration::ZERO

@@ -31,6 +31,9 @@ use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 
 use crate::endpoint::{stream_message, StepInfo, StepObserver};
+use crate::udp_loop::{self, Driver, LoopSocket, Outbox};
+use auvpilot_core::clock::{MonoTime, SystemClock};
+use auvpilot_core::validation;
 use auvpilot_dialect::auvpilot::{
     MavAutopilot, MavCmd, MavDataStream, MavModeFlag, MavResult, MavSeverity, MavState, MavType,
     COMMAND_ACK_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA, MANUAL_CONTROL_DATA, STATUSTEXT_DATA,
@@ -250,9 +253,7 @@ impl StandInCore {
         seed: u64,
         config: StandInConfig,
     ) -> Result<Self, String> {
-        if !(config.speedup.is_finite() && config.speedup > 0.0) {
-            return Err(format!("speedup = {}: must be > 0", config.speedup));
-        }
+        validation::positive("speedup", config.speedup)?;
         if !(0.1..=1.0).contains(&config.joystick_gain) {
             return Err(format!(
                 "joystick gain = {}: must be in [0.1, 1]",
@@ -342,15 +343,12 @@ impl StandInCore {
         self.simulator.dt_s() / self.config.speedup
     }
 
-    /// When [`StandInCore::on_timer`] has a step to run.
-    pub fn next_deadline(&self, now: Instant) -> Instant {
-        match self.epoch {
-            Some((epoch, epoch_step)) => {
-                let next = self.simulator.step_index() + 1 - epoch_step;
-                epoch + Duration::from_secs_f64(next as f64 * self.dt_wall_s())
-            }
-            None => now + Duration::from_secs(3600),
-        }
+    /// When [`StandInCore::on_timer`] has a step to run (`None`: not before the first
+    /// datagram).
+    pub fn next_deadline(&self) -> Option<Instant> {
+        let (epoch, epoch_step) = self.epoch?;
+        let next = self.simulator.step_index() + 1 - epoch_step;
+        Some(epoch + Duration::from_secs_f64(next as f64 * self.dt_wall_s()))
     }
 
     fn time_s(&self) -> f64 {
@@ -713,50 +711,79 @@ impl StandInCore {
     }
 }
 
-/// Drives `core` over `socket` until `shutdown` turns true (or its sender is dropped). Never
-/// fails on what it receives; failed sends are logged and skipped.
+/// Drives `core` over `socket` (on [`udp_loop::run`], in the span `ardusub`) until `shutdown`
+/// turns true (or its sender is dropped). Never fails on what it receives; failed sends are
+/// logged and skipped.
 pub async fn run_standin(
     socket: &tokio::net::UdpSocket,
     core: &mut StandInCore,
     observer: &mut impl StepObserver,
     shutdown: &mut tokio::sync::watch::Receiver<bool>,
 ) {
-    let mut buffer = vec![0u8; 65_536];
-    let sleep = tokio::time::sleep(Duration::from_secs(3600));
-    tokio::pin!(sleep);
-    let mut next_status = Instant::now() + Duration::from_secs(1);
-    loop {
-        if let Some((to, bytes)) = core.take_output() {
-            if let Err(error) = socket.send_to(&bytes, to).await {
-                tracing::debug!(%to, %error, "send failed");
-            }
+    let clock = SystemClock::new();
+    let mut driver = StandInDriver {
+        core,
+        observer,
+        clock,
+        next_status: Instant::now() + STATUS_INTERVAL,
+    };
+    let sockets = [LoopSocket::waiting(socket)];
+    let span = tracing::info_span!("ardusub");
+    udp_loop::run(span, &sockets, &mut driver, &clock, shutdown).await;
+}
+
+/// How often the stand-in logs its summary.
+const STATUS_INTERVAL: Duration = Duration::from_secs(1);
+
+/// [`StandInCore`] as a loop driver: the loop's clock read as `Instant`s, a status line now
+/// and then.
+struct StandInDriver<'a, O> {
+    core: &'a mut StandInCore,
+    observer: &'a mut O,
+    clock: SystemClock,
+    next_status: Instant,
+}
+
+impl<O> StandInDriver<'_, O> {
+    fn take_output(&mut self, out: &mut Outbox) {
+        if let Some((to, bytes)) = self.core.take_output() {
+            out.push(0, to, &bytes);
         }
-        if *shutdown.borrow() {
-            break;
-        }
-        tokio::select! {
-            biased;
-            changed = shutdown.changed() => {
-                if changed.is_err() || *shutdown.borrow() {
-                    break;
-                }
-            }
-            () = &mut sleep => {
-                let now = Instant::now();
-                core.on_timer(now, observer);
-                if now >= next_status {
-                    next_status = now + Duration::from_secs(1);
-                    tracing::info!("ardusub status: {}", core.summary());
-                }
-            }
-            received = socket.recv_from(&mut buffer) => match received {
-                Ok((len, source)) => core.on_datagram(&buffer[..len], source, Instant::now()),
-                Err(error) => tracing::debug!(%error, "receive failed"),
-            },
-        }
-        let next = core.next_deadline(Instant::now());
-        sleep.as_mut().reset(next.into());
     }
+}
+
+impl<O: StepObserver> Driver for StandInDriver<'_, O> {
+    fn on_datagram(
+        &mut self,
+        _socket: usize,
+        bytes: &[u8],
+        from: SocketAddr,
+        now: MonoTime,
+        out: &mut Outbox,
+    ) {
+        self.core.on_datagram(bytes, from, self.clock.instant(now));
+        self.take_output(out);
+    }
+
+    fn on_timer(&mut self, now: MonoTime, out: &mut Outbox) {
+        let now = self.clock.instant(now);
+        self.core.on_timer(now, self.observer);
+        if now >= self.next_status {
+            self.next_status = now + STATUS_INTERVAL;
+            tracing::info!("ardusub status: {}", self.core.summary());
+        }
+        self.take_output(out);
+    }
+
+    fn next_deadline(&self) -> MonoTime {
+        self.core
+            .next_deadline()
+            .map_or(MonoTime::from_duration(Duration::MAX), |deadline| {
+                self.clock.time_of(deadline)
+            })
+    }
+
+    fn on_send_error(&mut self, _socket: usize, _to: SocketAddr, _error: &std::io::Error) {}
 }
 
 #[cfg(test)]
