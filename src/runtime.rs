@@ -12,17 +12,19 @@ pub fn current_thread() -> std::io::Result<tokio::runtime::Runtime> {
 }
 
 /// Registers for SIGINT and SIGTERM at once (so that a signal that comes before the first
-/// await is not lost) and returns a future that resolves on the first of them. Needs a tokio
-/// runtime.
-pub fn shutdown_signal() -> std::io::Result<impl std::future::Future<Output = ()>> {
+/// await is not lost) and returns a future that resolves on the first of them, to its name.
+/// Needs a tokio runtime.
+pub fn shutdown_signal() -> std::io::Result<impl std::future::Future<Output = &'static str>> {
     use tokio::signal::unix::{signal, SignalKind};
     let mut interrupt = signal(SignalKind::interrupt())?;
     let mut terminate = signal(SignalKind::terminate())?;
     Ok(async move {
-        tokio::select! {
-            _ = interrupt.recv() => tracing::info!("SIGINT: shutting down"),
-            _ = terminate.recv() => tracing::info!("SIGTERM: shutting down"),
-        }
+        let name = tokio::select! {
+            _ = interrupt.recv() => "SIGINT",
+            _ = terminate.recv() => "SIGTERM",
+        };
+        tracing::info!("{name}: shutting down");
+        name
     })
 }
 

@@ -1,9 +1,10 @@
-//! The GCS link's edge in the service: its socket, the [`VehicleControl`] adapter over the
+//! The GCS link's edge in the service: binding its socket, the [`VehicleControl`] adapter over the
 //! [`VehicleSide`], and the mission runner (which item of the stored mission is being flown).
 //!
-//! It runs in the service's task as branches of the same `select!` as the vehicle link. The
-//! control path never encodes telemetry: the GCS branch reads the vehicle side's latest state
-//! and step when its own timer fires, and encodes there.
+//! It is one part of the service's driver on the one event loop (`crate::udp_loop`), which
+//! owns its socket (the second, after the vehicle link's) and sends what it queues. The control
+//! path never encodes telemetry: the GCS part reads the vehicle side's latest state and step
+//! when its own deadline comes, and encodes there.
 //!
 //! Two wire-level layers sit here, between the socket and the state machine: MAVLink 2
 //! signing ([`crate::signing`]: refused frames never reach the state machine, everything sent
@@ -152,10 +153,10 @@ impl VehicleControl for Control<'_> {
 
 /// The GCS link of a running service.
 pub struct GcsEdge {
-    socket: UdpSocket,
     gcs: Gcs,
     runner: MissionRunner,
-    buffer: Vec<u8>,
+    /// Signed and logged, for the loop to send ([`GcsEdge::take_outgoing`]).
+    outgoing: Datagrams,
     pub send_errors: u64,
     signing: Option<LinkSigning>,
     tlog: Option<Tlog>,
@@ -169,14 +170,15 @@ pub struct GcsEdge {
 }
 
 impl GcsEdge {
-    /// Binds `config.listen`; `tunables` start from the service's configuration.
+    /// Binds `config.listen` (the socket is the event loop's); `tunables` start from the
+    /// service's configuration.
     pub async fn bind(
         config: GcsConfig,
         controller: &auvpilot_core::control::ControllerConfig,
         guidance: &GuidanceConfig,
         failsafe: FailsafeSettings,
         now: MonoTime,
-    ) -> std::io::Result<GcsEdge> {
+    ) -> std::io::Result<(GcsEdge, UdpSocket)> {
         let signing = match &config.signing {
             Some(settings) => Some(
                 LinkSigning::open(
@@ -197,11 +199,10 @@ impl GcsEdge {
             telemetry: config.telemetry.clone(),
             failsafe,
         };
-        Ok(GcsEdge {
-            socket,
+        let edge = GcsEdge {
             gcs: Gcs::new(config, tunables, now),
             runner: MissionRunner::new(guidance.clone()),
-            buffer: vec![0u8; 65_536],
+            outgoing: Datagrams::new(),
             send_errors: 0,
             signing,
             tlog,
@@ -210,7 +211,8 @@ impl GcsEdge {
             next_tlog_flush: now,
             persistence: None,
             state_announced: false,
-        })
+        };
+        Ok((edge, socket))
     }
 
     /// Keeps parameters and the mission in `dir` from now on, and starts from what it holds:
@@ -277,7 +279,7 @@ impl GcsEdge {
         link: &crate::service::config::LinkSettings,
         gcs_failsafe: &auvpilot_core::gcs::failsafe::GcsLinkFailsafe,
         now: MonoTime,
-    ) -> std::io::Result<GcsEdge> {
+    ) -> std::io::Result<(GcsEdge, UdpSocket)> {
         let failsafe = FailsafeSettings {
             state_timeout_s: link.state_timeout.as_secs_f64(),
             link: gcs_failsafe.clone(),
@@ -304,10 +306,6 @@ impl GcsEdge {
         }
     }
 
-    pub fn local_addr(&self) -> std::io::Result<SocketAddr> {
-        self.socket.local_addr()
-    }
-
     pub fn gcs(&self) -> &Gcs {
         &self.gcs
     }
@@ -315,11 +313,6 @@ impl GcsEdge {
     /// Watch a geofence from now on.
     pub fn set_fence(&mut self, fence: Option<auvpilot_core::gcs::fence::Fence>) {
         self.gcs.set_fence(fence);
-    }
-
-    /// Waits for one datagram (its length and source).
-    pub async fn recv(&mut self) -> std::io::Result<(usize, SocketAddr)> {
-        self.socket.recv_from(&mut self.buffer).await
     }
 
     fn refresh(&mut self, side: &VehicleSide) {
@@ -351,10 +344,10 @@ impl GcsEdge {
         self.gcs.on_vehicle_step(&snapshot);
     }
 
-    /// The datagram of `len` bytes just received from `from`.
+    /// The datagram just received from `from`.
     pub fn on_datagram(
         &mut self,
-        len: usize,
+        received: &[u8],
         from: SocketAddr,
         side: &mut VehicleSide,
         now: MonoTime,
@@ -364,7 +357,6 @@ impl GcsEdge {
             side,
             runner: &mut self.runner,
         };
-        let received = &self.buffer[..len.min(self.buffer.len())];
         let inbound = self.signing.as_mut().map(|signing| {
             signing.inbound(received, wall_clock_timestamp(), control.side.is_armed())
         });
@@ -449,6 +441,8 @@ impl GcsEdge {
         self.gcs.next_deadline(now)
     }
 
+    /// Signs and logs `datagrams`, and queues them for the loop (which never waits on a
+    /// ground station: a full socket buffer drops the frame, counted in `send_errors`).
     fn send(&mut self, datagrams: Datagrams) {
         let (timestamp, unix_usec) = (wall_clock_timestamp(), unix_time_usec());
         for (to, mut bytes) in datagrams {
@@ -458,12 +452,13 @@ impl GcsEdge {
             if let Some(tlog) = &mut self.tlog {
                 tlog.record(unix_usec, &bytes);
             }
-            // Never wait on a ground station: a full socket buffer drops the frame.
-            if let Err(error) = self.socket.try_send_to(&bytes, to) {
-                self.send_errors += 1;
-                tracing::debug!(%to, %error, "gcs send failed");
-            }
+            self.outgoing.push((to, bytes));
         }
+    }
+
+    /// What to send since the last call, emptied by the call.
+    pub fn take_outgoing(&mut self) -> Datagrams {
+        std::mem::take(&mut self.outgoing)
     }
 }
 

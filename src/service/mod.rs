@@ -1,13 +1,14 @@
 //! The service (`auvpilot serve`): the vehicle side wired to its socket.
 //!
 //! Sans-IO at the core, sockets at the edge: [`VehicleSide`] is a plain state machine; this
-//! module owns the tokio runtime (current-thread: the round trip stays on one core), the
-//! vehicle-link UDP socket, the timer that drives the watchdog and the heartbeat, the log, and the
-//! graceful shutdown (a `watch` channel set by SIGINT/SIGTERM: thrusters to zero, then return).
+//! module binds the vehicle-link UDP socket on the shared runtime ([`crate::runtime`]:
+//! current-thread, so the round trip stays on one core), drives the watchdog and the heartbeat
+//! on the side's deadline, logs, and shuts down gracefully (a `watch` channel set by
+//! SIGINT/SIGTERM: thrusters to zero, then return).
 //!
-//! The GCS link joins as one more branch of the `select!` in [`run_vehicle_link`]'s
-//! loop (its own socket, same task, same `&mut VehicleSide`), through the methods documented in
-//! [`vehicle_side`].
+//! [`run_service`] runs the vehicle side, the GCS link (its own socket) and the ArduSub
+//! session as one driver on the one event loop ([`crate::udp_loop`]): same task, same
+//! `&mut VehicleSide`, through the methods documented in [`vehicle_side`].
 
 pub mod config;
 pub mod gcs_link;
@@ -19,9 +20,9 @@ use std::time::Duration;
 
 use tokio::net::UdpSocket;
 use tokio::sync::watch;
-use tracing::Instrument;
 
 use crate::ardusub::ArduSubSession;
+use crate::udp_loop::{self, Driver, LoopSocket, Outbox};
 use auvpilot_core::clock::{Clock, MonoTime, SystemClock};
 use auvpilot_core::vehicle_link::LinkCounters;
 /// The vehicle side is the core's sans-IO state machine; this module runs it on sockets.
@@ -59,7 +60,7 @@ impl StepObserver for () {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LinkReport {
     pub counters: LinkCounters,
-    /// Receive-to-send time of each control step, on the service's monotonic clock.
+    /// Receive-to-setpoint time of each control step, on the service's monotonic clock.
     pub latency: LatencySummary,
     pub control_steps: u64,
     pub control_errors: u64,
@@ -147,7 +148,7 @@ pub fn ardusub_session_for(
     )))
 }
 
-/// Runtime knobs of [`run_vehicle_link`].
+/// Runtime knobs of [`run_service`].
 #[derive(Debug, Clone, Default)]
 pub struct RuntimeOptions {
     /// A status line in the log this often.
@@ -162,26 +163,66 @@ impl RuntimeOptions {
     }
 }
 
+/// The service's sockets on the event loop, in its priority order: a vehicle-link datagram is
+/// handled before a ground station's when both are ready.
+const VEHICLE_SOCKET: usize = 0;
+const GCS_SOCKET: usize = 1;
+
+/// The GCS link of a running service: its edge and its socket.
+pub struct GcsLink {
+    pub edge: gcs_link::GcsEdge,
+    pub socket: UdpSocket,
+}
+
+/// What a run's GCS link starts from.
+pub struct GcsStart<'a> {
+    pub autopilot: &'a crate::config::AutopilotScenario,
+    pub link: &'a LinkSettings,
+    pub failsafe: &'a auvpilot_core::gcs::failsafe::GcsLinkFailsafe,
+    /// The configuration's geofence (a persisted one wins).
+    pub fence: Option<auvpilot_core::gcs::fence::Fence>,
+    /// Where parameters and the mission persist (`None`: nowhere).
+    pub state: Option<crate::state::StateDir>,
+}
+
+impl GcsLink {
+    /// Binds `config.listen` and starts from `start` (then from what its state directory
+    /// keeps), as `serve` and the real-time SITL both do.
+    pub async fn open(
+        config: auvpilot_core::gcs::GcsConfig,
+        start: GcsStart<'_>,
+        side: &mut VehicleSide,
+        now: MonoTime,
+    ) -> Result<GcsLink, ServiceError> {
+        let (mut edge, socket) = gcs_link::GcsEdge::bind_for_run(
+            config,
+            start.autopilot,
+            start.link,
+            start.failsafe,
+            now,
+        )
+        .await?;
+        edge.set_fence(start.fence);
+        if let Some(dir) = start.state {
+            edge.restore_state(dir, side)?;
+        }
+        Ok(GcsLink { edge, socket })
+    }
+
+    pub fn local_addr(&self) -> std::io::Result<std::net::SocketAddr> {
+        self.socket.local_addr()
+    }
+}
+
 /// Runs the vehicle link on `socket` until `shutdown` turns true (or its sender is dropped):
 /// one control step per good state, answered at once; the watchdog and the heartbeat on
 /// `clock`. On shutdown it sends zero thrust to the plant, then returns what it did.
-pub async fn run_vehicle_link<C: Clock, O: StepObserver>(
-    socket: &UdpSocket,
-    side: &mut VehicleSide,
-    clock: &C,
-    observer: &mut O,
-    shutdown: &mut watch::Receiver<bool>,
-    options: &RuntimeOptions,
-) -> LinkReport {
-    run_service(socket, side, clock, observer, shutdown, options, None, None).await
-}
-
-/// [`run_vehicle_link`] with the GCS link on its own socket, in the same task: its datagrams
-/// and its timer are branches of the same `select!`, after the vehicle link's (which wins
-/// when both are ready), and telemetry is encoded only when the GCS timer fires.
+///
+/// With `gcs`, the GCS link shares the loop (its socket after the vehicle link's, which wins
+/// when both are ready), and telemetry is encoded only when the GCS link's deadline comes.
 /// With `ardusub`, the vehicle link speaks to ArduSub ([`crate::ardusub`]): the vehicle side's
 /// HIL frames stay unsent and the session's own frames (heartbeat, commands, MANUAL_CONTROL) go
-/// out on its timer.
+/// out on its deadlines.
 #[allow(clippy::too_many_arguments)]
 pub async fn run_service<C: Clock, O: StepObserver>(
     socket: &UdpSocket,
@@ -190,185 +231,232 @@ pub async fn run_service<C: Clock, O: StepObserver>(
     observer: &mut O,
     shutdown: &mut watch::Receiver<bool>,
     options: &RuntimeOptions,
-    gcs: Option<&mut gcs_link::GcsEdge>,
+    gcs: Option<&mut GcsLink>,
     ardusub: Option<&mut ArduSubSession>,
 ) -> LinkReport {
-    // Instrumented, not entered: the span covers this future's polls only, so that what runs
-    // beside it in the same task (the simulator in the UDP SITL) logs under its own name.
     let span = tracing::info_span!("vehicle_link", plant = %side.plant());
-    service_loop(
-        socket, side, clock, observer, shutdown, options, gcs, ardusub,
-    )
-    .instrument(span)
-    .await
-}
-
-/// The loop of [`run_service`], inside its span.
-#[allow(clippy::too_many_arguments)]
-async fn service_loop<C: Clock, O: StepObserver>(
-    socket: &UdpSocket,
-    side: &mut VehicleSide,
-    clock: &C,
-    observer: &mut O,
-    shutdown: &mut watch::Receiver<bool>,
-    options: &RuntimeOptions,
-    mut gcs: Option<&mut gcs_link::GcsEdge>,
-    mut ardusub: Option<&mut ArduSubSession>,
-) -> LinkReport {
-    let plant = side.plant();
-    let mut buffer = vec![0u8; 65_536];
-    let mut latency = LatencyHistogram::new();
-    let mut send_errors = 0u64;
-    let mut control_steps = 0u64;
-    let mut log = RuntimeLog::new(clock.now(), options);
-    // The first poll sends the first heartbeat, which tells the plant where we are.
-    let mut armed_deadline = clock.now();
-    let sleep = tokio::time::sleep(Duration::ZERO);
-    tokio::pin!(sleep);
-    let gcs_sleep = tokio::time::sleep(Duration::ZERO);
-    tokio::pin!(gcs_sleep);
-    let ardusub_sleep = tokio::time::sleep(Duration::ZERO);
-    tokio::pin!(ardusub_sleep);
-    let hil = ardusub.is_none();
-    loop {
-        if *shutdown.borrow() {
-            break;
-        }
-        let mut fired = false;
-        tokio::select! {
-            biased;
-            changed = shutdown.changed() => {
-                if changed.is_err() || *shutdown.borrow() {
-                    break;
-                }
-            }
-            () = &mut sleep => {
-                fired = true;
-                let now = clock.now();
-                if side.poll(now) && hil {
-                    log_vehicle_link(&mut gcs, side.reply());
-                    send(socket, side.reply(), plant, &mut send_errors).await;
-                }
-                forward_events(log.events(side), &mut gcs);
-                log.periodic(now, side);
-            }
-            received = socket.recv_from(&mut buffer) => match received {
-                Ok((len, source)) => {
-                    let received_at = clock.now();
-                    if let Some(edge) = gcs.as_deref_mut() {
-                        edge.log_vehicle_link(&buffer[..len]);
-                    }
-                    let handled = side.handle_datagram(&buffer[..len], source, received_at);
-                    if handled.stepped {
-                        if let Some(record) = side.latest_step() {
-                            observer.on_step(record);
-                        }
-                    }
-                    if let (true, Some(instant)) = (handled.instant, side.last_instant()) {
-                        observer.on_instant(instant, handled.stepped.then(|| side.latest_step()).flatten());
-                    }
-                    if handled.reply && hil {
-                        log_vehicle_link(&mut gcs, side.reply());
-                        send(socket, side.reply(), plant, &mut send_errors).await;
-                    }
-                    if let Some(session) = ardusub.as_deref_mut() {
-                        session.on_datagram(&buffer[..len], source, received_at, side);
-                        flush_ardusub(socket, session, &mut send_errors, &mut gcs).await;
-                        let wait = session.next_deadline().saturating_since(clock.now());
-                        ardusub_sleep.as_mut().reset(tokio::time::Instant::now() + wait);
-                    }
-                    if handled.stepped {
-                        control_steps += 1;
-                        latency.record(clock.now().saturating_since(received_at));
-                    }
-                    if handled.accepted {
-                        forward_events(log.events(side), &mut gcs);
-                    }
-                }
-                // Errors on receive (an ICMP error reported late, a signal) are never fatal.
-                Err(error) => tracing::debug!(%error, "receive failed"),
-            },
-            received = gcs_recv(&mut gcs) => match received {
-                Ok((len, source)) => {
-                    if let Some(edge) = gcs.as_deref_mut() {
-                        edge.on_datagram(len, source, side, clock.now());
-                    }
-                }
-                Err(error) => tracing::debug!(%error, "gcs receive failed"),
-            },
-            () = &mut gcs_sleep, if gcs.is_some() => {
-                let now = clock.now();
-                if let Some(edge) = gcs.as_deref_mut() {
-                    edge.on_tick(side, now);
-                    let wait = edge.next_deadline(now).saturating_since(clock.now());
-                    gcs_sleep.as_mut().reset(tokio::time::Instant::now() + wait);
-                }
-            }
-            () = &mut ardusub_sleep, if !hil => {
-                if let Some(session) = ardusub.as_deref_mut() {
-                    session.on_tick(clock.now(), side);
-                    flush_ardusub(socket, session, &mut send_errors, &mut gcs).await;
-                    let wait = session.next_deadline().saturating_since(clock.now());
-                    ardusub_sleep.as_mut().reset(tokio::time::Instant::now() + wait);
-                }
-            }
-        }
-        // Re-arm the timer when it fired or when its work moved earlier; the watchdog deadline
-        // moves later with every state, which costs one spurious wake-up per timeout at most.
-        let next = side.next_deadline().min(log.next_deadline());
-        if fired || next < armed_deadline {
-            armed_deadline = next;
-            let wait = next.saturating_since(clock.now());
-            sleep.as_mut().reset(tokio::time::Instant::now() + wait);
-        }
-    }
-    // Thrusters to zero before anything else.
-    let zero = side.shutdown().to_vec();
-    match ardusub {
-        None => {
-            log_vehicle_link(&mut gcs, &zero);
-            send(socket, &zero, plant, &mut send_errors).await;
-        }
-        Some(session) => {
-            session.shutdown(side);
-            flush_ardusub(socket, session, &mut send_errors, &mut gcs).await;
-        }
-    }
-    forward_events(log.events(side), &mut gcs);
-    let report = LinkReport {
-        counters: side.counters(),
-        latency: latency.summary(),
-        control_steps,
-        control_errors: side.status().control_errors,
-        send_errors,
+    let now = clock.now();
+    let mut sockets = vec![LoopSocket::waiting(socket)];
+    let gcs = gcs.map(|GcsLink { edge, socket }| {
+        sockets.push(LoopSocket::dropping(socket));
+        Timed::due_at(edge, now)
+    });
+    let mut driver = ServiceDriver {
+        side,
+        clock,
+        observer,
+        gcs,
+        ardusub: ardusub.map(|session| Timed::due_at(session, now)),
+        log: RuntimeLog::new(now, options),
+        latency: LatencyHistogram::new(),
+        control_steps: 0,
+        send_errors: 0,
     };
-    tracing::info!("vehicle link stats: {report}");
+    udp_loop::run(span.clone(), &sockets, &mut driver, clock, shutdown).await;
+    let report = driver.report();
+    span.in_scope(|| tracing::info!("vehicle link stats: {report}"));
     report
 }
 
-fn forward_events(events: Vec<VehicleEvent>, gcs: &mut Option<&mut gcs_link::GcsEdge>) {
-    if let (false, Some(edge)) = (events.is_empty(), gcs.as_deref_mut()) {
+/// A part of the service with its own deadline.
+struct Timed<T> {
+    part: T,
+    due: MonoTime,
+}
+
+impl<T> Timed<T> {
+    /// Its first timer at once (the first heartbeat, the first telemetry).
+    fn due_at(part: T, now: MonoTime) -> Self {
+        Timed { part, due: now }
+    }
+}
+
+/// The service as one driver of the event loop: the vehicle side, with the GCS link and the
+/// ArduSub session when on.
+struct ServiceDriver<'a, C, O> {
+    side: &'a mut VehicleSide,
+    clock: &'a C,
+    observer: &'a mut O,
+    gcs: Option<Timed<&'a mut gcs_link::GcsEdge>>,
+    ardusub: Option<Timed<&'a mut ArduSubSession>>,
+    log: RuntimeLog,
+    latency: LatencyHistogram,
+    control_steps: u64,
+    /// Vehicle-link datagrams not sent (the GCS link counts its own).
+    send_errors: u64,
+}
+
+impl<C: Clock, O: StepObserver> ServiceDriver<'_, C, O> {
+    fn on_vehicle_datagram(
+        &mut self,
+        bytes: &[u8],
+        from: std::net::SocketAddr,
+        received_at: MonoTime,
+        out: &mut Outbox,
+    ) {
+        let side = &mut *self.side;
+        let mut gcs = self.gcs.as_mut().map(|gcs| &mut *gcs.part);
+        if let Some(edge) = gcs.as_deref_mut() {
+            edge.log_vehicle_link(bytes);
+        }
+        let handled = side.handle_datagram(bytes, from, received_at);
+        let step = handled.stepped.then(|| side.latest_step()).flatten();
+        if let Some(record) = step {
+            self.observer.on_step(record);
+        }
+        if let (true, Some(instant)) = (handled.instant, side.last_instant()) {
+            self.observer.on_instant(instant, step);
+        }
+        match self.ardusub.as_mut() {
+            None if handled.reply => to_plant(side.reply(), side.plant(), gcs.as_deref_mut(), out),
+            None => {}
+            Some(ardusub) => {
+                ardusub.part.on_datagram(bytes, from, received_at, side);
+                flush_ardusub(ardusub.part, gcs.as_deref_mut(), out);
+                ardusub.due = ardusub.part.next_deadline();
+            }
+        }
+        if handled.stepped {
+            self.control_steps += 1;
+            // Receive to setpoint ready (the loop sends it next).
+            self.latency
+                .record(self.clock.now().saturating_since(received_at));
+        }
+        if handled.accepted {
+            forward_events(self.log.events(side), gcs);
+        }
+    }
+
+    /// Hands what the GCS link queued to the loop.
+    fn drain_gcs(&mut self, out: &mut Outbox) {
+        if let Some(gcs) = self.gcs.as_mut() {
+            for (to, bytes) in gcs.part.take_outgoing() {
+                out.push(GCS_SOCKET, to, &bytes);
+            }
+        }
+    }
+
+    fn report(&self) -> LinkReport {
+        LinkReport {
+            counters: self.side.counters(),
+            latency: self.latency.summary(),
+            control_steps: self.control_steps,
+            control_errors: self.side.status().control_errors,
+            send_errors: self.send_errors,
+        }
+    }
+}
+
+impl<C: Clock, O: StepObserver> Driver for ServiceDriver<'_, C, O> {
+    fn on_datagram(
+        &mut self,
+        socket: usize,
+        bytes: &[u8],
+        from: std::net::SocketAddr,
+        now: MonoTime,
+        out: &mut Outbox,
+    ) {
+        match (socket, self.gcs.as_mut()) {
+            (VEHICLE_SOCKET, _) => self.on_vehicle_datagram(bytes, from, now, out),
+            (_, Some(gcs)) => gcs.part.on_datagram(bytes, from, self.side, now),
+            (_, None) => {}
+        }
+        self.drain_gcs(out);
+    }
+
+    fn on_timer(&mut self, now: MonoTime, out: &mut Outbox) {
+        let side = &mut *self.side;
+        let mut gcs = self.gcs.as_mut();
+        let hil = self.ardusub.is_none();
+        if side.poll(now) && hil {
+            to_plant(
+                side.reply(),
+                side.plant(),
+                gcs.as_mut().map(|gcs| &mut *gcs.part),
+                out,
+            );
+        }
+        forward_events(
+            self.log.events(side),
+            gcs.as_mut().map(|gcs| &mut *gcs.part),
+        );
+        self.log.periodic(now, side);
+        if let Some(gcs) = gcs.as_mut().filter(|gcs| now >= gcs.due) {
+            gcs.part.on_tick(side, now);
+            gcs.due = gcs.part.next_deadline(now);
+        }
+        if let Some(ardusub) = self.ardusub.as_mut().filter(|ardusub| now >= ardusub.due) {
+            ardusub.part.on_tick(now, side);
+            flush_ardusub(ardusub.part, gcs.map(|gcs| &mut *gcs.part), out);
+            ardusub.due = ardusub.part.next_deadline();
+        }
+        self.drain_gcs(out);
+    }
+
+    fn next_deadline(&self) -> MonoTime {
+        let mut deadline = self.side.next_deadline().min(self.log.next_deadline());
+        if let Some(gcs) = &self.gcs {
+            deadline = deadline.min(gcs.due);
+        }
+        if let Some(ardusub) = &self.ardusub {
+            deadline = deadline.min(ardusub.due);
+        }
+        deadline
+    }
+
+    /// Thrusters to zero before anything else.
+    fn on_shutdown(&mut self, _now: MonoTime, out: &mut Outbox) {
+        let side = &mut *self.side;
+        let mut gcs = self.gcs.as_mut().map(|gcs| &mut *gcs.part);
+        let plant = side.plant();
+        match self.ardusub.as_mut() {
+            None => to_plant(side.shutdown(), plant, gcs.as_deref_mut(), out),
+            Some(ardusub) => {
+                ardusub.part.shutdown(side);
+                flush_ardusub(ardusub.part, gcs.as_deref_mut(), out);
+            }
+        }
+        forward_events(self.log.events(side), gcs);
+        self.drain_gcs(out);
+    }
+
+    fn on_send_error(&mut self, socket: usize, _to: std::net::SocketAddr, _error: &std::io::Error) {
+        match (socket, self.gcs.as_mut()) {
+            (GCS_SOCKET, Some(gcs)) => gcs.part.send_errors += 1,
+            _ => self.send_errors += 1,
+        }
+    }
+}
+
+fn forward_events(events: Vec<VehicleEvent>, gcs: Option<&mut gcs_link::GcsEdge>) {
+    if let (false, Some(edge)) = (events.is_empty(), gcs) {
         edge.on_events(&events);
     }
 }
 
-/// A vehicle-link datagram for the GCS link's flight log (when it logs the vehicle link).
-fn log_vehicle_link(gcs: &mut Option<&mut gcs_link::GcsEdge>, bytes: &[u8]) {
-    if let Some(edge) = gcs.as_deref_mut() {
+/// A vehicle-link datagram for the plant, also into the GCS link's flight log (when it logs
+/// the vehicle link).
+fn to_plant(
+    bytes: &[u8],
+    plant: std::net::SocketAddr,
+    gcs: Option<&mut gcs_link::GcsEdge>,
+    out: &mut Outbox,
+) {
+    if let Some(edge) = gcs {
         edge.log_vehicle_link(bytes);
     }
+    out.push(VEHICLE_SOCKET, plant, bytes);
 }
 
-/// Sends the ArduSub session's frames and hands its events to the log and the GCS link.
-async fn flush_ardusub(
-    socket: &UdpSocket,
+/// Queues the ArduSub session's frames and hands its events to the log and the GCS link.
+fn flush_ardusub(
     session: &mut ArduSubSession,
-    errors: &mut u64,
-    gcs: &mut Option<&mut gcs_link::GcsEdge>,
+    mut gcs: Option<&mut gcs_link::GcsEdge>,
+    out: &mut Outbox,
 ) {
     let bytes = session.take_output();
     if !bytes.is_empty() {
-        send(socket, &bytes, session.vehicle(), errors).await;
+        out.push(VEHICLE_SOCKET, session.vehicle(), &bytes);
     }
     for event in session.take_events() {
         if event.severity as u32 <= MavSeverity::MAV_SEVERITY_WARNING as u32 {
@@ -379,23 +467,6 @@ async fn flush_ardusub(
         if let Some(edge) = gcs.as_deref_mut() {
             edge.statustext(event.severity, &event.text);
         }
-    }
-}
-
-/// The GCS socket's next datagram; never, without a GCS link.
-async fn gcs_recv(
-    gcs: &mut Option<&mut gcs_link::GcsEdge>,
-) -> std::io::Result<(usize, std::net::SocketAddr)> {
-    match gcs.as_deref_mut() {
-        Some(edge) => edge.recv().await,
-        None => std::future::pending().await,
-    }
-}
-
-async fn send(socket: &UdpSocket, bytes: &[u8], to: std::net::SocketAddr, errors: &mut u64) {
-    if let Err(error) = socket.send_to(bytes, to).await {
-        *errors += 1;
-        tracing::debug!(%to, %error, "send failed");
     }
 }
 
@@ -523,25 +594,20 @@ pub fn serve_with_gcs(
             )?;
             stdout.flush()?;
         }
-        let mut gcs_edge = match gcs {
+        let mut gcs_link = match gcs {
             Some(config) => {
-                let edge = gcs_link::GcsEdge::bind_for_run(
-                    config,
-                    &loaded.scenario.autopilot,
-                    &loaded.link,
-                    &loaded.config.failsafe,
-                    clock.now(),
-                )
-                .await?;
-                let mut edge = edge;
-                edge.set_fence(fence.clone());
-                if let Some(dir) = state {
-                    edge.restore_state(dir, &mut side)?;
-                }
+                let start = GcsStart {
+                    autopilot: &loaded.scenario.autopilot,
+                    link: &loaded.link,
+                    failsafe: &loaded.config.failsafe,
+                    fence,
+                    state,
+                };
+                let link = GcsLink::open(config, start, &mut side, clock.now()).await?;
                 let mut stdout = std::io::stdout().lock();
-                writeln!(stdout, "gcs link listening on {}", edge.local_addr()?)?;
+                writeln!(stdout, "gcs link listening on {}", link.local_addr()?)?;
                 stdout.flush()?;
-                Some(edge)
+                Some(link)
             }
             None => None,
         };
@@ -561,7 +627,7 @@ pub fn serve_with_gcs(
             &mut (),
             &mut shutdown,
             &options,
-            gcs_edge.as_mut(),
+            gcs_link.as_mut(),
             session.as_mut(),
         )
         .await)

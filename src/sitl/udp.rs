@@ -23,12 +23,13 @@ use std::cell::RefCell;
 use std::collections::VecDeque;
 use std::net::SocketAddr;
 use std::rc::Rc;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use auvpilot_dialect::codec::Signing;
 use nalgebra::Vector3;
 use tokio::net::UdpSocket;
 use tokio::sync::watch;
-use tracing::Instrument;
 
 use super::realistic::{navigator_for, LoopRecorder};
 use super::report::{Report, ReportHeader, RunTransport};
@@ -40,14 +41,14 @@ use crate::endpoint::{
 use crate::service::config::LinkSettings;
 use crate::service::vehicle_side::Mode;
 use crate::service::{
-    run_service, InstantRecord, LinkReport, RuntimeOptions, StepObserver as ServiceStepObserver,
-    StepRecord, VehicleSide,
+    run_service, GcsLink, GcsStart, InstantRecord, LinkReport, RuntimeOptions,
+    StepObserver as ServiceStepObserver, StepRecord, VehicleSide,
 };
-use auvpilot_core::clock::{Clock, SystemClock};
+use auvpilot_core::clock::{Clock, MonoTime, SystemClock};
 use auvpilot_core::guidance::{GuidanceSample, Reference, Trajectory};
 use auvpilot_core::nav::nav_loop::NavLoop;
 use auvpilot_core::nav::{Health, NavCounters};
-use auvpilot_core::pilot::{Setpoint, StateSample, StepOutput};
+use auvpilot_core::pilot::{Pilot, Setpoint, StateSample, StepOutput};
 use auvpilot_core::vehicle_link::time_usec_from_s;
 use auvpilot_sim::sensors::SensorStreams;
 use auvpilot_sim::Simulator;
@@ -106,6 +107,51 @@ struct Pairing {
 }
 
 impl Pairing {
+    fn new(loaded: &LoadedScenario, pilot: &Pilot, plan: &UdpPlan, channels: usize) -> Self {
+        let initial = Vector3::from(loaded.scenario.plant.initial.eta);
+        Pairing {
+            recorder: RunRecorder::new(loaded, plan.steps),
+            pending: VecDeque::with_capacity(64),
+            current: None,
+            trajectory: pilot.trajectory().clone(),
+            error: None,
+            loop_recorder: plan.streams.then(|| LoopRecorder::new(loaded, channels)),
+            steps_per_control: plan.steps_per_control,
+            last_reference: Reference::hold(initial),
+        }
+    }
+
+    /// The run's report and trace, as the in-process runner makes them.
+    fn outcome(
+        self,
+        loaded: &LoadedScenario,
+        plan: &UdpPlan,
+        ran: &Ran,
+        wall_time_s: f64,
+    ) -> Result<RunOutcome, SitlError> {
+        if let Some(error) = self.error {
+            return Err(SitlError::Transport(error));
+        }
+        let transport = match plan.pacing {
+            UdpPacing::Lockstep => RunTransport::Udp,
+            UdpPacing::Realtime { .. } => RunTransport::UdpRealtime,
+        };
+        let header = ReportHeader::of(loaded, transport);
+        let summary = self.recorder.metrics.summary();
+        let mut report = Report::new(&header, &summary, plan.steps, wall_time_s);
+        if let (Some(loop_recorder), Some(nav)) = (&self.loop_recorder, &ran.nav) {
+            report.realistic_loop = Some(loop_recorder.figures(plan.control_rate_hz, nav));
+        }
+        if let Some(by) = ran.stopped_by {
+            tracing::warn!("run cut short by {by} at t = {:.1} s", summary.last_time_s);
+            report = report.cut_short(by, summary.last_time_s);
+        }
+        Ok(RunOutcome {
+            report,
+            trace: self.recorder.trace,
+        })
+    }
+
     fn entry_for(&mut self, time_usec: u64) -> Option<Entry> {
         if let Some(current) = self.current.filter(|entry| entry.time_usec == time_usec) {
             return Some(current);
@@ -271,6 +317,10 @@ fn transport(context: &str) -> impl Fn(std::io::Error) -> SitlError + '_ {
     move |error| SitlError::Transport(format!("{context}: {error}"))
 }
 
+fn setup_error(error: impl std::fmt::Display) -> SitlError {
+    SitlError::Transport(error.to_string())
+}
+
 /// Runs `loaded` with the plant and the service on two loopback UDP sockets.
 pub fn run_udp(
     loaded: &LoadedScenario,
@@ -288,24 +338,6 @@ pub fn run_udp(
     run_udp_with_gcs(loaded, pacing, options, None, None)
 }
 
-/// Resolves on SIGTERM or Ctrl-C (never, where the handlers cannot be installed).
-async fn termination() -> &'static str {
-    #[cfg(unix)]
-    {
-        use tokio::signal::unix::{signal, SignalKind};
-        if let Ok(mut term) = signal(SignalKind::terminate()) {
-            return tokio::select! {
-                _ = term.recv() => "SIGTERM",
-                _ = tokio::signal::ctrl_c() => "SIGINT",
-            };
-        }
-    }
-    match tokio::signal::ctrl_c().await {
-        Ok(()) => "SIGINT",
-        Err(_) => std::future::pending().await,
-    }
-}
-
 /// [`run_udp`] with the service's GCS link on (`sitl --realtime --gcs-listen ...`): the vehicle
 /// then starts disarmed in MANUAL with no mission stored (or the one `state` kept), and waits
 /// for a ground station.
@@ -319,6 +351,101 @@ pub fn run_udp_with_gcs(
     run_udp_with_links(loaded, pacing, options, gcs, None, state)
 }
 
+/// How a UDP run is laid out.
+#[derive(Debug, Clone, Copy)]
+struct UdpPlan {
+    pacing: UdpPacing,
+    /// The plant sends `[sensors]` streams (and the service runs its navigation loop).
+    streams: bool,
+    steps_per_control: u64,
+    control_rate_hz: f64,
+    steps: u64,
+}
+
+impl UdpPlan {
+    fn new(loaded: &LoadedScenario, pacing: UdpPacing, steps: u64) -> Self {
+        let scenario = &loaded.scenario;
+        let steps_per_control = scenario.steps_per_control();
+        UdpPlan {
+            pacing,
+            streams: !scenario.plant.sensors.is_ideal(),
+            steps_per_control,
+            control_rate_hz: 1.0 / (steps_per_control as f64 * scenario.plant.dt_s),
+            steps,
+        }
+    }
+
+    fn endpoint_pacing(&self) -> Pacing {
+        match self.pacing {
+            UdpPacing::Lockstep => Pacing::Lockstep,
+            // Sensor streams model a real vehicle's timing (latency, arrival jitter): the plant
+            // runs on the wall clock and holds the last setpoint, as a real one does.
+            UdpPacing::Realtime { speedup } if self.streams => Pacing::Realtime { speedup },
+            // The ideal loop: plant and service share this process and its event loop; a step
+            // waits for its setpoint, so a busy machine slows the run down instead of
+            // stretching the control period (see `Pacing::PacedLockstep`).
+            UdpPacing::Realtime { speedup } => Pacing::PacedLockstep { speedup },
+        }
+    }
+}
+
+/// The plant end: the simulator endpoint for `plan`, signed with `signing`.
+fn sim_core(
+    loaded: &LoadedScenario,
+    simulator: Simulator,
+    plan: &UdpPlan,
+    signing: Option<Arc<Signing>>,
+) -> Result<SimCore, SitlError> {
+    let config = EndpointConfig {
+        pacing: plan.endpoint_pacing(),
+        max_steps: Some(plan.steps),
+        ..EndpointConfig::default()
+    };
+    let mut core = SimCore::new(simulator, config, Instant::now()).map_err(setup_error)?;
+    if plan.streams {
+        let plant = &loaded.scenario.plant;
+        let streams = SensorStreams::new(&plant.sensors, plant.environment.seed);
+        core = core
+            .with_streams(streams, plan.steps_per_control)
+            .map_err(setup_error)?;
+    }
+    core.set_signing(signing);
+    Ok(core)
+}
+
+/// The service end: the pilot on the vehicle side (with its navigation loop for streams),
+/// armed in MISSION, or disarmed in MANUAL waiting for a ground station.
+fn vehicle_side(
+    loaded: &LoadedScenario,
+    pilot: Pilot,
+    plan: &UdpPlan,
+    link: &LinkSettings,
+    gcs_driven: bool,
+    signing: Option<Arc<Signing>>,
+    now: MonoTime,
+) -> VehicleSide {
+    let navigation = plan.streams.then(|| {
+        let navigator = navigator_for(
+            loaded.scenario.autopilot.navigation,
+            &loaded.vehicle,
+            pilot.allocation.clone(),
+        );
+        NavLoop::new(navigator, plan.control_rate_hz)
+    });
+    let (armed, mode) = if gcs_driven {
+        (false, Mode::Manual)
+    } else {
+        (true, Mode::Mission)
+    };
+    let controller = loaded.scenario.autopilot.controller.clone();
+    let mut side = VehicleSide::new(pilot, controller, link, armed, mode, now);
+    if let Some(nav) = navigation {
+        side = side.with_navigation(nav);
+    }
+    side.set_signing(signing);
+    side
+}
+
 /// [`run_udp_with_gcs`] with the vehicle link signed (both ends share `vehicle_signing`'s key,
 /// each with its own state, as two programs would).
 pub fn run_udp_with_links(
@@ -329,75 +456,83 @@ pub fn run_udp_with_links(
     vehicle_signing: Option<auvpilot_dialect::signing::SecretKey>,
     state: Option<crate::state::StateDir>,
 ) -> Result<UdpRunOutcome, SitlError> {
-    let gcs_driven = gcs.is_some();
     let RunSetup {
         simulator,
         pilot,
         steps,
     } = RunSetup::new(loaded)?;
-    let scenario = &loaded.scenario;
-    let streams = !scenario.plant.sensors.is_ideal();
-    let steps_per_control = scenario.steps_per_control();
-    let control_rate_hz = 1.0 / (steps_per_control as f64 * scenario.plant.dt_s);
+    let plan = UdpPlan::new(loaded, pacing, steps);
     let channels = simulator.allocation.channels;
-    let pairing = Rc::new(RefCell::new(Pairing {
-        recorder: RunRecorder::new(loaded, steps),
-        pending: VecDeque::with_capacity(64),
-        current: None,
-        trajectory: pilot.trajectory().clone(),
-        error: None,
-        loop_recorder: streams.then(|| LoopRecorder::new(loaded, channels)),
-        steps_per_control,
-        last_reference: Reference::hold(Vector3::from(scenario.plant.initial.eta)),
-    }));
-    let navigation = streams.then(|| {
-        NavLoop::new(
-            navigator_for(
-                loaded.scenario.autopilot.navigation,
-                &loaded.vehicle,
-                pilot.allocation.clone(),
-            ),
-            control_rate_hz,
-        )
-    });
-    let endpoint_pacing = match pacing {
-        UdpPacing::Lockstep => Pacing::Lockstep,
-        // Sensor streams model a real vehicle's timing (latency, arrival jitter): the plant
-        // runs on the wall clock and holds the last setpoint, as a real one does.
-        UdpPacing::Realtime { speedup } if streams => Pacing::Realtime { speedup },
-        // The ideal loop: plant and service share this process and its event loop; a step
-        // waits for its setpoint, so a busy machine slows the run down instead of stretching
-        // the control period (see `Pacing::PacedLockstep`).
-        UdpPacing::Realtime { speedup } => Pacing::PacedLockstep { speedup },
+    let pairing = Rc::new(RefCell::new(Pairing::new(loaded, &pilot, &plan, channels)));
+    let signing = || {
+        let key = vehicle_signing.as_ref()?;
+        Some(Arc::new(Signing::strict(key.clone())))
     };
-    let mut core = SimCore::new(
-        simulator,
-        EndpointConfig {
-            pacing: endpoint_pacing,
-            max_steps: Some(steps),
-            ..EndpointConfig::default()
+    let mut core = sim_core(loaded, simulator, &plan, signing())?;
+    let ends = Ends {
+        loaded,
+        plan,
+        plant_side: PlantSide {
+            pairing: Rc::clone(&pairing),
+            progress: &mut options.progress,
+            steps,
+            progress_every: (steps / 100).max(1),
+            gcs_driven: gcs.is_some(),
         },
-        Instant::now(),
-    )
-    .map_err(|error| SitlError::Transport(error.to_string()))?;
-    if streams {
-        let sensor_streams =
-            SensorStreams::new(&scenario.plant.sensors, scenario.plant.environment.seed);
-        core = core
-            .with_streams(sensor_streams, steps_per_control)
-            .map_err(|error| SitlError::Transport(error.to_string()))?;
-    }
-    let signing_for = |key: &auvpilot_dialect::signing::SecretKey| {
-        std::sync::Arc::new(auvpilot_dialect::codec::Signing::strict(key.clone()))
+        service_side: ServiceSide {
+            pairing: Rc::clone(&pairing),
+            streams: plan.streams,
+        },
+        core: &mut core,
+        pilot,
+        signing: signing(),
+        gcs,
+        state,
     };
-    if let Some(key) = &vehicle_signing {
-        core.set_signing(Some(signing_for(key)));
-    }
-
     let runtime = crate::runtime::current_thread().map_err(transport("tokio runtime"))?;
     let started = Instant::now();
-    let mut stopped_by: Option<&'static str> = None;
-    let service = runtime.block_on(async {
+    let ran = runtime.block_on(ends.run())?;
+    let wall_time_s = started.elapsed().as_secs_f64();
+    if let Some(progress) = options.progress.as_mut() {
+        progress(steps, steps);
+    }
+    let pairing = Rc::try_unwrap(pairing)
+        .map_err(|_| setup_error("recorder still shared"))?
+        .into_inner();
+    let run = pairing.outcome(loaded, &plan, &ran, wall_time_s)?;
+    Ok(UdpRunOutcome {
+        run,
+        service: ran.service,
+        sim: *core.counters(),
+    })
+}
+
+/// Both ends of a UDP run, ready for its task.
+struct Ends<'a, 'p, 'o> {
+    loaded: &'a LoadedScenario,
+    plan: UdpPlan,
+    core: &'a mut SimCore,
+    plant_side: PlantSide<'p, 'o>,
+    service_side: ServiceSide,
+    pilot: Pilot,
+    signing: Option<Arc<Signing>>,
+    gcs: Option<auvpilot_core::gcs::GcsConfig>,
+    state: Option<crate::state::StateDir>,
+}
+
+/// What the run's task returns.
+struct Ran {
+    service: LinkReport,
+    nav: Option<NavCounters>,
+    /// The signal that cut a real-time run short.
+    stopped_by: Option<&'static str>,
+}
+
+impl Ends<'_, '_, '_> {
+    /// Binds both sockets and runs both ends on the event loop, side by side in this task: the
+    /// plant until its last step (or, in real time, a signal), then the service, which sends
+    /// zero thrust and stops.
+    async fn run(mut self) -> Result<Ran, SitlError> {
         let localhost = SocketAddr::from(([127, 0, 0, 1], 0));
         let sim_socket = UdpSocket::bind(localhost)
             .await
@@ -409,141 +544,93 @@ pub fn run_udp_with_links(
             .local_addr()
             .map_err(transport("simulator socket"))?;
         let mut link = LinkSettings::for_plant(plant);
-        if pacing == UdpPacing::Lockstep {
+        if self.plan.pacing == UdpPacing::Lockstep {
             // In lockstep state time stops while either side waits; only a real stall of the
             // process should trip the failsafe (and so perturb the run).
             link.state_timeout = Duration::from_secs(5);
         }
         let clock = SystemClock::new();
-        let (armed, mode) = if gcs_driven {
-            (false, Mode::Manual)
-        } else {
-            (true, Mode::Mission)
-        };
-        let mut side = VehicleSide::new(
-            pilot,
-            loaded.scenario.autopilot.controller.clone(),
+        let gcs_driven = self.gcs.is_some();
+        let mut side = vehicle_side(
+            self.loaded,
+            self.pilot,
+            &self.plan,
             &link,
-            armed,
-            mode,
+            gcs_driven,
+            self.signing,
             clock.now(),
         );
-        if let Some(nav) = navigation {
-            side = side.with_navigation(nav);
-        }
-        if let Some(key) = &vehicle_signing {
-            side.set_signing(Some(signing_for(key)));
-        }
-        let mut gcs_edge = match gcs {
+        let mut gcs = match self.gcs {
             Some(config) => {
-                let edge = crate::service::gcs_link::GcsEdge::bind_for_run(
-                    config,
-                    &loaded.scenario.autopilot,
-                    &link,
-                    &auvpilot_core::gcs::failsafe::GcsLinkFailsafe::default(),
-                    clock.now(),
-                )
-                .await
-                .map_err(transport("gcs socket"))?;
-                let mut edge = edge;
-                if let Some(dir) = state {
-                    edge.restore_state(dir, &mut side)
-                        .map_err(|error| SitlError::Transport(error.to_string()))?;
-                }
-                let local = edge.local_addr().map_err(transport("gcs socket"))?;
+                let start = GcsStart {
+                    autopilot: &self.loaded.scenario.autopilot,
+                    link: &link,
+                    failsafe: &auvpilot_core::gcs::failsafe::GcsLinkFailsafe::default(),
+                    fence: None,
+                    state: self.state,
+                };
+                let gcs = GcsLink::open(config, start, &mut side, clock.now())
+                    .await
+                    .map_err(setup_error)?;
+                let local = gcs.local_addr().map_err(transport("gcs socket"))?;
                 eprintln!("gcs link listening on {local}");
-                Some(edge)
+                Some(gcs)
             }
             None => None,
         };
+        // A real-time run may be stopped (SIGTERM, Ctrl-C): the plant stops there, which stops
+        // the service the usual way (thrusters to zero, the GCS link's counters logged, its
+        // signing timestamp stored, its flight log flushed), and the report covers the flight
+        // so far. A lockstep run is a batch job: a signal ends the process.
+        let signals = match self.plan.pacing {
+            UdpPacing::Lockstep => None,
+            UdpPacing::Realtime { .. } => {
+                Some(crate::runtime::shutdown_signal().map_err(transport("signals"))?)
+            }
+        };
         let (stop_service, mut service_shutdown) = watch::channel(false);
         let (stop_sim, mut sim_shutdown) = watch::channel(false);
-        let _keep_sim_running = if gcs_driven {
-            // A ground-station-driven run lasts until it is stopped: SIGINT/SIGTERM stop the
-            // plant, which stops the service the usual way (thrusters to zero, the GCS link's
-            // counters logged, its signing timestamp stored, its flight log flushed).
-            let signals = crate::runtime::shutdown_signal().map_err(transport("signals"))?;
-            tokio::spawn(async move {
-                signals.await;
-                let _ = stop_sim.send(true);
-            });
-            None
-        } else {
-            Some(stop_sim)
-        };
-        let mut plant_side = PlantSide {
-            pairing: Rc::clone(&pairing),
-            progress: &mut options.progress,
-            steps,
-            progress_every: (steps / 100).max(1),
-            gcs_driven,
-        };
-        let mut service_side = ServiceSide {
-            pairing: Rc::clone(&pairing),
-            streams,
-        };
-        let runtime_options = RuntimeOptions::default();
+        let mut stopped_by = None;
         let sim = async {
-            let endpoint = run_endpoint(&sim_socket, &mut core, &mut plant_side, &mut sim_shutdown)
-                .instrument(tracing::info_span!("sim", local = %plant));
-            if pacing == UdpPacing::Lockstep {
-                endpoint.await;
-            } else {
-                // A real-time run may be stopped (SIGTERM, Ctrl-C): the plant stops there and
-                // the report covers the flight so far.
-                tokio::select! {
-                    () = endpoint => {}
-                    by = termination() => stopped_by = Some(by),
+            let endpoint = run_endpoint(
+                &sim_socket,
+                self.core,
+                &mut self.plant_side,
+                &mut sim_shutdown,
+            );
+            tokio::pin!(endpoint);
+            let signal = async {
+                match signals {
+                    Some(signals) => signals.await,
+                    None => std::future::pending().await,
+                }
+            };
+            tokio::select! {
+                () = &mut endpoint => {}
+                by = signal => {
+                    stopped_by = Some(by);
+                    let _ = stop_sim.send(true);
+                    endpoint.await;
                 }
             }
             let _ = stop_service.send(true);
         };
+        let options = RuntimeOptions::default();
         let service = run_service(
             &service_socket,
             &mut side,
             &clock,
-            &mut service_side,
+            &mut self.service_side,
             &mut service_shutdown,
-            &runtime_options,
-            gcs_edge.as_mut(),
+            &options,
+            gcs.as_mut(),
             None,
         );
-        let ((), report) = tokio::join!(sim, service);
-        let nav = side.navigation().map(|nav| nav.navigator.counters());
-        Ok::<(LinkReport, Option<NavCounters>), SitlError>((report, nav))
-    })?;
-    let (service, nav_counters) = service;
-    let wall_time_s = started.elapsed().as_secs_f64();
-    if let Some(progress) = options.progress.as_mut() {
-        progress(steps, steps);
+        let ((), service) = tokio::join!(sim, service);
+        Ok(Ran {
+            service,
+            nav: side.navigation().map(|nav| nav.navigator.counters()),
+            stopped_by,
+        })
     }
-    let pairing = Rc::try_unwrap(pairing)
-        .map_err(|_| SitlError::Transport("recorder still shared".to_string()))?
-        .into_inner();
-    if let Some(error) = pairing.error {
-        return Err(SitlError::Transport(error));
-    }
-    let transport = match pacing {
-        UdpPacing::Lockstep => RunTransport::Udp,
-        UdpPacing::Realtime { .. } => RunTransport::UdpRealtime,
-    };
-    let header = ReportHeader::of(loaded, transport);
-    let recorder = pairing.recorder;
-    let summary = recorder.metrics.summary();
-    let mut report = Report::new(&header, &summary, steps, wall_time_s);
-    if let (Some(loop_recorder), Some(nav)) = (&pairing.loop_recorder, &nav_counters) {
-        report.realistic_loop = Some(loop_recorder.figures(control_rate_hz, nav));
-    }
-    if let Some(by) = stopped_by {
-        tracing::warn!("run cut short by {by} at t = {:.1} s", summary.last_time_s);
-        report = report.cut_short(by, summary.last_time_s);
-    }
-    Ok(UdpRunOutcome {
-        run: RunOutcome {
-            report,
-            trace: recorder.trace,
-        },
-        service,
-        sim: *core.counters(),
-    })
 }
