@@ -287,6 +287,15 @@ impl StepObserver for () {
     fn before_step(&mut self, _simulator: &Simulator, _info: &StepInfo) {}
 }
 
+/// An observer that may be absent.
+impl<T: StepObserver> StepObserver for Option<T> {
+    fn before_step(&mut self, simulator: &Simulator, info: &StepInfo) {
+        if let Some(observer) = self {
+            observer.before_step(simulator, info);
+        }
+    }
+}
+
 /// The state sample the vehicle link carries for one measurement: the time in whole
 /// microseconds, rounded as the link's [`time_usec_from_s`] does. The in-process SITL passes
 /// this very struct, so a socket is the only difference between the transports.

@@ -39,3 +39,12 @@ pub fn shutdown_on_signals() -> std::io::Result<watch::Receiver<bool>> {
     });
     Ok(shutdown)
 }
+
+/// One line on stdout, flushed at once: where a command listens (scripts and tests wait for
+/// these lines to learn the ports taken).
+pub fn announce(line: impl std::fmt::Display) -> std::io::Result<()> {
+    use std::io::Write;
+    let mut stdout = std::io::stdout().lock();
+    writeln!(stdout, "{line}")?;
+    stdout.flush()
+}

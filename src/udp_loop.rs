@@ -353,6 +353,16 @@ mod tests {
         }
     }
 
+    /// Runs `driver` on `sockets` on the runtime's clock, without a span.
+    async fn run_echo(
+        sockets: &[LoopSocket<'_>],
+        driver: &mut Echo,
+        shutdown: &mut watch::Receiver<bool>,
+    ) {
+        let clock = RuntimeClock::new();
+        run(tracing::Span::none(), sockets, driver, &clock, shutdown).await;
+    }
+
     async fn bind() -> UdpSocket {
         UdpSocket::bind("127.0.0.1:0").await.unwrap()
     }
@@ -416,15 +426,7 @@ mod tests {
             ..Echo::default()
         };
         let sockets = [LoopSocket::waiting(&first), LoopSocket::waiting(&second)];
-        let clock = RuntimeClock::new();
-        run(
-            tracing::Span::none(),
-            &sockets,
-            &mut driver,
-            &clock,
-            &mut shutdown,
-        )
-        .await;
+        run_echo(&sockets, &mut driver, &mut shutdown).await;
         let order: Vec<(usize, Vec<u8>)> = driver
             .received
             .iter()
@@ -437,7 +439,6 @@ mod tests {
     #[tokio::test(start_paused = true)]
     async fn the_timer_fires_at_the_deadline() {
         let socket = bind().await;
-        let clock = RuntimeClock::new();
         let deadline = MonoTime::from_duration(Duration::from_secs(5));
         let mut driver = Echo {
             deadline: Some(deadline),
@@ -449,16 +450,7 @@ mod tests {
             stop.send(true).unwrap();
         };
         let sockets = [LoopSocket::waiting(&socket)];
-        tokio::join!(
-            run(
-                tracing::Span::none(),
-                &sockets,
-                &mut driver,
-                &clock,
-                &mut shutdown
-            ),
-            stopper
-        );
+        tokio::join!(run_echo(&sockets, &mut driver, &mut shutdown), stopper);
         // Paused time jumps from timer to timer: the deadline's, then (re-armed to the far
         // future, capped) none before the stop at 60 s.
         assert_eq!(driver.timers.len(), 1, "{:?}", driver.timers);
@@ -480,7 +472,6 @@ mod tests {
         };
         let (_stop, mut shutdown) = watch::channel(false);
         let sockets = [LoopSocket::waiting(&socket)];
-        let clock = RuntimeClock::new();
         let test = async {
             peer.send_to(b"a", address).await.unwrap();
             assert_eq!(recv(&peer).await, b"\x00a");
@@ -488,16 +479,7 @@ mod tests {
             assert_eq!(recv(&peer).await, b"\x00b");
             assert_eq!(recv(&peer).await, b"bye");
         };
-        tokio::join!(
-            run(
-                tracing::Span::none(),
-                &sockets,
-                &mut driver,
-                &clock,
-                &mut shutdown
-            ),
-            test
-        );
+        tokio::join!(run_echo(&sockets, &mut driver, &mut shutdown), test);
         assert_eq!(
             driver.send_errors,
             vec![(0, unreachable), (7, peer.local_addr().unwrap())]

@@ -1,6 +1,5 @@
 //! `auvpilot sim --vehicle FILE --listen ADDR`: the simulator endpoint.
 
-use std::io::Write;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -15,7 +14,7 @@ use auvpilot::config::Scenario;
 use auvpilot::endpoint::{run_endpoint, EndpointConfig, Pacing, SimCore};
 use auvpilot_core::validation;
 use auvpilot_sim::{EnvironmentConfig, PlantState, Simulator, VehicleSpec};
-use tracing::Instrument;
+use tokio::sync::watch;
 
 #[derive(Debug, Args)]
 pub struct SimArgs {
@@ -168,6 +167,41 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
     if args.personality == "ardusub" {
         return run_ardusub(&args, &setup, simulator, seed);
     }
+    let mut core = sim_core(&args, &setup, simulator, max_steps)?;
+    let mut truth = setup.scenario.as_ref().map(TruthFigures::new);
+    auvpilot::runtime::current_thread()?.block_on(async {
+        let (socket, mut shutdown) = bind_announced(args.listen).await?;
+        let span = tracing::info_span!("sim", local = %socket.local_addr()?);
+        span.in_scope(|| {
+            tracing::info!(
+                plant = %setup.name,
+                vehicle = %setup.vehicle.name,
+                pacing = ?core.config().pacing,
+                dt_s,
+                "simulator endpoint ready"
+            )
+        });
+        run_endpoint(&socket, &mut core, &mut truth, &mut shutdown).await;
+        print_truth(truth.as_ref())?;
+        span.in_scope(|| {
+            tracing::info!(
+                time_s = core.simulator().time_s(),
+                "sim stats: {}",
+                core.counters()
+            )
+        });
+        anyhow::Ok(())
+    })
+}
+
+/// The HIL endpoint the flags and the plant ask for (with the scenario's `[sensors]` streams,
+/// when it has them).
+fn sim_core(
+    args: &SimArgs,
+    setup: &PlantSetup,
+    simulator: Simulator,
+    max_steps: Option<u64>,
+) -> anyhow::Result<SimCore> {
     let pacing = if args.realtime {
         Pacing::Realtime {
             speedup: args.speedup,
@@ -195,60 +229,33 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         );
         core = core.with_streams(streams, scenario.steps_per_control())?;
     }
-    let mut truth = setup.scenario.as_ref().map(TruthFigures::new);
     if let Some(path) = &args.signing_key_file {
         let signing = auvpilot_dialect::codec::Signing::strict_from_key_file(path)
             .map_err(|message| anyhow::anyhow!(message))?;
         core.set_signing(Some(std::sync::Arc::new(signing)));
     }
+    Ok(core)
+}
 
-    auvpilot::runtime::current_thread()?.block_on(async {
-        let socket = tokio::net::UdpSocket::bind(args.listen)
-            .await
-            .with_context(|| format!("binding {}", args.listen))?;
-        let local = socket.local_addr()?;
-        let mut shutdown = auvpilot::runtime::shutdown_on_signals()?;
-        {
-            let mut stdout = std::io::stdout().lock();
-            writeln!(stdout, "listening on {local}")?;
-            stdout.flush()?;
-        }
-        let span = tracing::info_span!("sim", %local);
-        span.in_scope(|| {
-            tracing::info!(
-                plant = %setup.name,
-                vehicle = %setup.vehicle.name,
-                pacing = ?pacing,
-                dt_s,
-                "simulator endpoint ready"
-            )
-        });
-        match truth.as_mut() {
-            Some(truth) => {
-                run_endpoint(&socket, &mut core, truth, &mut shutdown)
-                    .instrument(span.clone())
-                    .await
-            }
-            None => {
-                run_endpoint(&socket, &mut core, &mut (), &mut shutdown)
-                    .instrument(span.clone())
-                    .await
-            }
-        }
-        if let Some(truth) = &truth {
-            let mut stdout = std::io::stdout().lock();
-            writeln!(stdout, "{}", truth.render())?;
-            stdout.flush()?;
-        }
-        span.in_scope(|| {
-            tracing::info!(
-                time_s = core.simulator().time_s(),
-                "sim stats: {}",
-                core.counters()
-            )
-        });
-        anyhow::Ok(())
-    })
+/// Binds the plant's socket, prints where on stdout (scripts and tests read it), and turns
+/// SIGINT/SIGTERM into the shutdown channel.
+async fn bind_announced(
+    listen: SocketAddr,
+) -> anyhow::Result<(tokio::net::UdpSocket, watch::Receiver<bool>)> {
+    let socket = tokio::net::UdpSocket::bind(listen)
+        .await
+        .with_context(|| format!("binding {listen}"))?;
+    let shutdown = auvpilot::runtime::shutdown_on_signals()?;
+    auvpilot::runtime::announce(format_args!("listening on {}", socket.local_addr()?))?;
+    Ok((socket, shutdown))
+}
+
+/// The truth's figures on stdout, when the plant came from a scenario.
+fn print_truth(truth: Option<&TruthFigures>) -> std::io::Result<()> {
+    match truth {
+        Some(truth) => auvpilot::runtime::announce(truth.render()),
+        None => Ok(()),
+    }
 }
 
 /// The truth's radial and heading errors on the scenario's circle after capture (the plant knows
@@ -340,31 +347,15 @@ fn run_ardusub(
         .map_err(|error| anyhow::anyhow!(error))?;
     let mut truth = setup.scenario.as_ref().map(TruthFigures::new);
     auvpilot::runtime::current_thread()?.block_on(async {
-        let socket = tokio::net::UdpSocket::bind(args.listen)
-            .await
-            .with_context(|| format!("binding {}", args.listen))?;
-        let local = socket.local_addr()?;
-        let mut shutdown = auvpilot::runtime::shutdown_on_signals()?;
-        {
-            let mut stdout = std::io::stdout().lock();
-            writeln!(stdout, "listening on {local}")?;
-            stdout.flush()?;
-        }
+        let (socket, mut shutdown) = bind_announced(args.listen).await?;
         tracing::info!(
             plant = %setup.name,
             vehicle = %setup.vehicle.name,
             speedup = args.speedup,
             "ardusub stand-in ready"
         );
-        match truth.as_mut() {
-            Some(truth) => run_standin(&socket, &mut core, truth, &mut shutdown).await,
-            None => run_standin(&socket, &mut core, &mut (), &mut shutdown).await,
-        }
-        if let Some(truth) = &truth {
-            let mut stdout = std::io::stdout().lock();
-            writeln!(stdout, "{}", truth.render())?;
-            stdout.flush()?;
-        }
+        run_standin(&socket, &mut core, &mut truth, &mut shutdown).await;
+        print_truth(truth.as_ref())?;
         anyhow::Ok(())
     })?;
     tracing::info!("ardusub stats: {}", core.summary());

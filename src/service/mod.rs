@@ -15,7 +15,6 @@ pub mod gcs_link;
 pub mod latency;
 pub mod persist;
 
-use std::io::Write;
 use std::time::Duration;
 
 use tokio::net::UdpSocket;
@@ -553,6 +552,24 @@ fn log_status(side: &VehicleSide) {
     }
 }
 
+/// The configuration's geofence, resolved against the GCS link's origin (a fence needs the
+/// GCS link).
+fn fence_for(
+    loaded: &LoadedServiceConfig,
+    gcs: Option<&auvpilot_core::gcs::GcsConfig>,
+) -> Result<Option<auvpilot_core::gcs::fence::Fence>, ServiceError> {
+    match (&loaded.config.fence, gcs) {
+        (None, _) => Ok(None),
+        (Some(_), None) => Err(ServiceError::Setup(
+            "[fence] needs the GCS link ([gcs] or --gcs-listen)".to_string(),
+        )),
+        (Some(fence), Some(gcs)) => fence
+            .resolve(gcs.origin.as_ref())
+            .map(Some)
+            .map_err(ServiceError::Setup),
+    }
+}
+
 /// `auvpilot serve`: binds the vehicle-link socket, prints its address on stdout, and runs
 /// until SIGINT/SIGTERM.
 pub fn serve(loaded: &LoadedServiceConfig) -> Result<LinkReport, ServiceError> {
@@ -566,34 +583,17 @@ pub fn serve_with_gcs(
     gcs: Option<auvpilot_core::gcs::GcsConfig>,
     state: Option<crate::state::StateDir>,
 ) -> Result<LinkReport, ServiceError> {
-    let fence = match (&loaded.config.fence, &gcs) {
-        (None, _) => None,
-        (Some(_), None) => {
-            return Err(ServiceError::Setup(
-                "[fence] needs the GCS link ([gcs] or --gcs-listen)".to_string(),
-            ))
-        }
-        (Some(fence), Some(gcs)) => Some(
-            fence
-                .resolve(gcs.origin.as_ref())
-                .map_err(ServiceError::Setup)?,
-        ),
-    };
+    let fence = fence_for(loaded, gcs.as_ref())?;
     crate::runtime::current_thread()?.block_on(async {
         let socket = UdpSocket::bind(loaded.link.bind).await?;
-        let local = socket.local_addr()?;
         let clock = SystemClock::new();
         let mut side = vehicle_side_for(loaded, clock.now())?;
         let mut shutdown = crate::runtime::shutdown_on_signals()?;
-        {
-            let mut stdout = std::io::stdout().lock();
-            writeln!(
-                stdout,
-                "vehicle link listening on {local}, plant {}",
-                loaded.link.plant
-            )?;
-            stdout.flush()?;
-        }
+        crate::runtime::announce(format_args!(
+            "vehicle link listening on {}, plant {}",
+            socket.local_addr()?,
+            loaded.link.plant
+        ))?;
         let mut gcs_link = match gcs {
             Some(config) => {
                 let start = GcsStart {
@@ -604,9 +604,10 @@ pub fn serve_with_gcs(
                     state,
                 };
                 let link = GcsLink::open(config, start, &mut side, clock.now()).await?;
-                let mut stdout = std::io::stdout().lock();
-                writeln!(stdout, "gcs link listening on {}", link.local_addr()?)?;
-                stdout.flush()?;
+                crate::runtime::announce(format_args!(
+                    "gcs link listening on {}",
+                    link.local_addr()?
+                ))?;
                 Some(link)
             }
             None => None,

@@ -375,6 +375,17 @@ impl UdpPlan {
         }
     }
 
+    /// The service's vehicle link to `plant`.
+    fn link_settings(&self, plant: SocketAddr) -> LinkSettings {
+        let mut link = LinkSettings::for_plant(plant);
+        if self.pacing == UdpPacing::Lockstep {
+            // In lockstep state time stops while either side waits; only a real stall of the
+            // process should trip the failsafe (and so perturb the run).
+            link.state_timeout = Duration::from_secs(5);
+        }
+        link
+    }
+
     fn endpoint_pacing(&self) -> Pacing {
         match self.pacing {
             UdpPacing::Lockstep => Pacing::Lockstep,
@@ -543,78 +554,40 @@ impl Ends<'_, '_, '_> {
         let plant = sim_socket
             .local_addr()
             .map_err(transport("simulator socket"))?;
-        let mut link = LinkSettings::for_plant(plant);
-        if self.plan.pacing == UdpPacing::Lockstep {
-            // In lockstep state time stops while either side waits; only a real stall of the
-            // process should trip the failsafe (and so perturb the run).
-            link.state_timeout = Duration::from_secs(5);
-        }
+        let link = self.plan.link_settings(plant);
         let clock = SystemClock::new();
+        let (pilot, signing) = (self.pilot, self.signing);
         let gcs_driven = self.gcs.is_some();
         let mut side = vehicle_side(
             self.loaded,
-            self.pilot,
+            pilot,
             &self.plan,
             &link,
             gcs_driven,
-            self.signing,
+            signing,
             clock.now(),
         );
-        let mut gcs = match self.gcs {
+        let mut gcs = match self.gcs.take() {
             Some(config) => {
-                let start = GcsStart {
-                    autopilot: &self.loaded.scenario.autopilot,
-                    link: &link,
-                    failsafe: &auvpilot_core::gcs::failsafe::GcsLinkFailsafe::default(),
-                    fence: None,
-                    state: self.state,
-                };
-                let gcs = GcsLink::open(config, start, &mut side, clock.now())
-                    .await
-                    .map_err(setup_error)?;
-                let local = gcs.local_addr().map_err(transport("gcs socket"))?;
-                eprintln!("gcs link listening on {local}");
-                Some(gcs)
+                let state = self.state.take();
+                Some(open_gcs(self.loaded, config, &link, state, &mut side, clock.now()).await?)
             }
             None => None,
         };
-        // A real-time run may be stopped (SIGTERM, Ctrl-C): the plant stops there, which stops
-        // the service the usual way (thrusters to zero, the GCS link's counters logged, its
-        // signing timestamp stored, its flight log flushed), and the report covers the flight
-        // so far. A lockstep run is a batch job: a signal ends the process.
-        let signals = match self.plan.pacing {
-            UdpPacing::Lockstep => None,
-            UdpPacing::Realtime { .. } => {
-                Some(crate::runtime::shutdown_signal().map_err(transport("signals"))?)
-            }
-        };
+        // A real-time run may be stopped (SIGTERM, Ctrl-C); a lockstep run is a batch job: a
+        // signal ends the process.
+        let signals = (self.plan.pacing != UdpPacing::Lockstep)
+            .then(crate::runtime::shutdown_signal)
+            .transpose()
+            .map_err(transport("signals"))?;
         let (stop_service, mut service_shutdown) = watch::channel(false);
-        let (stop_sim, mut sim_shutdown) = watch::channel(false);
-        let mut stopped_by = None;
-        let sim = async {
-            let endpoint = run_endpoint(
-                &sim_socket,
-                self.core,
-                &mut self.plant_side,
-                &mut sim_shutdown,
-            );
-            tokio::pin!(endpoint);
-            let signal = async {
-                match signals {
-                    Some(signals) => signals.await,
-                    None => std::future::pending().await,
-                }
-            };
-            tokio::select! {
-                () = &mut endpoint => {}
-                by = signal => {
-                    stopped_by = Some(by);
-                    let _ = stop_sim.send(true);
-                    endpoint.await;
-                }
-            }
-            let _ = stop_service.send(true);
-        };
+        let sim = run_plant(
+            &sim_socket,
+            self.core,
+            &mut self.plant_side,
+            signals,
+            stop_service,
+        );
         let options = RuntimeOptions::default();
         let service = run_service(
             &service_socket,
@@ -626,11 +599,67 @@ impl Ends<'_, '_, '_> {
             gcs.as_mut(),
             None,
         );
-        let ((), service) = tokio::join!(sim, service);
+        let (stopped_by, service) = tokio::join!(sim, service);
         Ok(Ran {
             service,
             nav: side.navigation().map(|nav| nav.navigator.counters()),
             stopped_by,
         })
     }
+}
+
+/// The service's GCS link, its address on stderr.
+async fn open_gcs(
+    loaded: &LoadedScenario,
+    config: auvpilot_core::gcs::GcsConfig,
+    link: &LinkSettings,
+    state: Option<crate::state::StateDir>,
+    side: &mut VehicleSide,
+    now: MonoTime,
+) -> Result<GcsLink, SitlError> {
+    let start = GcsStart {
+        autopilot: &loaded.scenario.autopilot,
+        link,
+        failsafe: &auvpilot_core::gcs::failsafe::GcsLinkFailsafe::default(),
+        fence: None,
+        state,
+    };
+    let gcs = GcsLink::open(config, start, side, now)
+        .await
+        .map_err(setup_error)?;
+    let local = gcs.local_addr().map_err(transport("gcs socket"))?;
+    eprintln!("gcs link listening on {local}");
+    Ok(gcs)
+}
+
+/// The plant's loop until its last step; with `signals`, until the first of them, which stops
+/// the plant there (the report covers the flight so far, and is cut short by its name). Then it
+/// stops the service the usual way (thrusters to zero, the GCS link's counters logged, its
+/// signing timestamp stored, its flight log flushed).
+async fn run_plant(
+    socket: &UdpSocket,
+    core: &mut SimCore,
+    observer: &mut PlantSide<'_, '_>,
+    signals: Option<impl std::future::Future<Output = &'static str>>,
+    stop_service: watch::Sender<bool>,
+) -> Option<&'static str> {
+    let (stop_sim, mut sim_shutdown) = watch::channel(false);
+    let endpoint = run_endpoint(socket, core, observer, &mut sim_shutdown);
+    tokio::pin!(endpoint);
+    let signal = async {
+        match signals {
+            Some(signals) => signals.await,
+            None => std::future::pending().await,
+        }
+    };
+    let stopped_by = tokio::select! {
+        () = &mut endpoint => None,
+        by = signal => {
+            let _ = stop_sim.send(true);
+            endpoint.await;
+            Some(by)
+        }
+    };
+    let _ = stop_service.send(true);
+    stopped_by
 }
