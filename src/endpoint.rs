@@ -139,11 +139,6 @@ impl Pacing {
             Pacing::Realtime { speedup } | Pacing::PacedLockstep { speedup } => Some(speedup),
         }
     }
-
-    /// Each step waits for the setpoint of the state before it.
-    fn is_lockstep(self) -> bool {
-        matches!(self, Pacing::Lockstep | Pacing::PacedLockstep { .. })
-    }
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -324,6 +319,22 @@ fn plant_heartbeat() -> MavMessage {
     })
 }
 
+/// Where the plant is in its run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    /// No peer yet: nothing measured, nothing sent.
+    WaitingForPeer,
+    /// Stepping: on the wall clock (real time), or, in lockstep, between a setpoint and the
+    /// next state's send.
+    Running,
+    /// Lockstep: the current state is out and its setpoint has not arrived.
+    AwaitingSetpoint,
+    /// Paced lockstep: the next state is measured and waits for its wall-clock instant.
+    AwaitingWallClock,
+    /// `max_steps` reached, or stopped: no more steps.
+    Finished,
+}
+
 /// The plant side of the vehicle link as a sans-IO state machine.
 #[derive(Debug)]
 pub struct SimCore {
@@ -339,19 +350,14 @@ pub struct SimCore {
     state_datagram: Vec<u8>,
     /// Time of the newest measured state.
     state_time_usec: Option<u64>,
-    /// Lockstep: the current state is out and its setpoint has not arrived.
-    awaiting: bool,
-    /// Paced lockstep: the next state is measured and waits for its wall-clock instant.
-    waiting_for_wall: bool,
+    phase: Phase,
     sent_at: Instant,
     held: Option<HeldSetpoint>,
     /// The current step's sample was lost.
     current_lost: bool,
-    started: bool,
     /// Real time: the wall-clock instant of step `epoch_step`.
     epoch: Option<(Instant, u64)>,
     next_heartbeat: Instant,
-    finished: bool,
     counters: EndpointCounters,
     last_wrench: Option<AUV_WRENCH_SETPOINT_DATA>,
     /// Message streams (`[sensors]`): sent instead of the full state, each message when due.
@@ -378,7 +384,11 @@ impl SimCore {
         }
         validation::positive("dt_s", simulator.dt_s())?;
         let channels = simulator.allocation.channels.min(CONTROL_CHANNELS);
-        let finished = config.max_steps == Some(simulator.step_index());
+        let phase = if config.max_steps == Some(simulator.step_index()) {
+            Phase::Finished
+        } else {
+            Phase::WaitingForPeer
+        };
         Ok(SimCore {
             simulator,
             config,
@@ -389,15 +399,12 @@ impl SimCore {
             peer_heard: now,
             state_datagram: Vec::with_capacity(256),
             state_time_usec: None,
-            awaiting: false,
-            waiting_for_wall: false,
+            phase,
             sent_at: now,
             held: None,
             current_lost: false,
-            started: false,
             epoch: None,
             next_heartbeat: now,
-            finished,
             counters: EndpointCounters::default(),
             last_wrench: None,
             streams: None,
@@ -454,7 +461,7 @@ impl SimCore {
 
     /// `max_steps` reached (or [`SimCore::stop`]).
     pub fn finished(&self) -> bool {
-        self.finished
+        self.phase == Phase::Finished
     }
 
     /// Stops the plant: thrusters to zero, no more steps.
@@ -462,7 +469,7 @@ impl SimCore {
         if let Some(held) = &mut self.held {
             held.controls = [0.0; CONTROL_CHANNELS];
         }
-        self.finished = true;
+        self.phase = Phase::Finished;
     }
 
     /// Counts a datagram the socket failed to send.
@@ -475,7 +482,7 @@ impl SimCore {
         let mut deadline = self.next_heartbeat;
         match self.config.pacing {
             Pacing::Lockstep => {
-                if self.awaiting {
+                if self.phase == Phase::AwaitingSetpoint {
                     deadline = deadline.min(self.sent_at + self.config.retry_interval);
                 }
             }
@@ -484,16 +491,17 @@ impl SimCore {
                     deadline = deadline.min(due);
                 }
             }
-            Pacing::PacedLockstep { speedup } => {
-                if self.awaiting {
+            Pacing::PacedLockstep { speedup } => match self.phase {
+                Phase::AwaitingSetpoint => {
                     deadline = deadline.min(self.sent_at + self.config.retry_interval);
                 }
-                if self.waiting_for_wall {
+                Phase::AwaitingWallClock => {
                     if let Some(due) = self.wall_instant(self.simulator.step_index(), speedup) {
                         deadline = deadline.min(due);
                     }
                 }
-            }
+                _ => {}
+            },
         }
         deadline
     }
@@ -546,12 +554,12 @@ impl SimCore {
                 self.peer = Some(source);
                 self.peer_heard = now;
                 self.counters.peer_changes += 1;
-                if self.awaiting {
+                if self.phase == Phase::AwaitingSetpoint {
                     self.resend(now, out);
                 }
             }
         }
-        if !self.started {
+        if self.phase == Phase::WaitingForPeer {
             self.start(now, observer, out);
         }
         for (_, msg) in &outcome.frames {
@@ -574,13 +582,12 @@ impl SimCore {
         if let (Pacing::Realtime { speedup }, Some(_)) = (self.config.pacing, self.epoch) {
             self.run_due_steps(speedup, now, observer, out);
         }
-        if let (Pacing::PacedLockstep { speedup }, true) =
-            (self.config.pacing, self.waiting_for_wall)
+        if let (Pacing::PacedLockstep { speedup }, Phase::AwaitingWallClock) =
+            (self.config.pacing, self.phase)
         {
             self.send_when_due(speedup, now, observer, out);
         }
-        if self.config.pacing.is_lockstep()
-            && self.awaiting
+        if self.phase == Phase::AwaitingSetpoint
             && now.saturating_duration_since(self.sent_at) >= self.config.retry_interval
         {
             self.resend(now, out);
@@ -597,7 +604,7 @@ impl SimCore {
     }
 
     fn start(&mut self, now: Instant, observer: &mut impl StepObserver, out: &mut Outbox) {
-        self.started = true;
+        self.phase = Phase::Running;
         self.next_heartbeat = now;
         match self.config.pacing {
             Pacing::Lockstep => self.next_lockstep_state(now, observer, out),
@@ -625,11 +632,14 @@ impl SimCore {
         let Some(due) = self.wall_instant(step, speedup) else {
             return;
         };
-        if now < due {
-            self.waiting_for_wall = true;
+        if self.finished() {
             return;
         }
-        self.waiting_for_wall = false;
+        if now < due {
+            self.phase = Phase::AwaitingWallClock;
+            return;
+        }
+        self.phase = Phase::Running;
         let behind = now.saturating_duration_since(due);
         if behind > self.config.max_catch_up {
             self.counters.stalls += 1;
@@ -649,7 +659,7 @@ impl SimCore {
         observer: &mut impl StepObserver,
         out: &mut Outbox,
     ) {
-        if self.finished {
+        if self.finished() {
             return;
         }
         let commands = &data.controls[..self.channels];
@@ -667,13 +677,15 @@ impl SimCore {
         };
         match self.config.pacing {
             pacing @ (Pacing::Lockstep | Pacing::PacedLockstep { .. }) => {
-                if !self.awaiting || self.state_time_usec != Some(data.time_usec) {
+                if self.phase != Phase::AwaitingSetpoint
+                    || self.state_time_usec != Some(data.time_usec)
+                {
                     self.counters.stale_setpoints += 1;
                     return;
                 }
                 self.held = Some(setpoint);
                 self.counters.setpoints_applied += 1;
-                self.awaiting = false;
+                self.phase = Phase::Running;
                 self.advance(observer);
                 match pacing {
                     // Paced: the next state waits for its wall-clock instant.
@@ -718,7 +730,7 @@ impl SimCore {
             .step_with_commands(&controls[..self.channels]);
         self.counters.steps += 1;
         if self.config.max_steps == Some(self.simulator.step_index()) {
-            self.finished = true;
+            self.phase = Phase::Finished;
         }
     }
 
@@ -753,12 +765,12 @@ impl SimCore {
             self.next_lockstep_instant(now, observer, out);
             return;
         }
-        while !self.finished {
+        while !self.finished() {
             if self.measure() {
                 self.advance(observer);
                 continue;
             }
-            self.awaiting = true;
+            self.phase = Phase::AwaitingSetpoint;
             self.send_state(now, out);
             return;
         }
@@ -772,7 +784,7 @@ impl SimCore {
         observer: &mut impl StepObserver,
         out: &mut Outbox,
     ) {
-        while !self.finished {
+        while !self.finished() {
             self.sample_streams();
             if self
                 .simulator
@@ -780,7 +792,7 @@ impl SimCore {
                 .is_multiple_of(self.steps_per_control)
             {
                 self.encode_instant();
-                self.awaiting = true;
+                self.phase = Phase::AwaitingSetpoint;
                 self.send_state(now, out);
                 return;
             }
@@ -886,9 +898,9 @@ impl SimCore {
             self.epoch = Some((now, self.simulator.step_index()));
             due = self.simulator.step_index();
         }
-        while self.simulator.step_index() < due && !self.finished {
+        while self.simulator.step_index() < due && !self.finished() {
             self.advance(observer);
-            if !self.finished {
+            if !self.finished() {
                 self.measure_and_send(now, out);
             }
         }
