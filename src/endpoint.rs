@@ -32,7 +32,6 @@
 //! out); [`run_endpoint`] drives it over a tokio `UdpSocket`.
 
 use std::net::SocketAddr;
-use std::ops::Range;
 use std::time::{Duration, Instant};
 
 use auvpilot_dialect::auvpilot::{
@@ -43,10 +42,14 @@ use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage, Signing};
 use tokio::net::UdpSocket;
 use tokio::sync::watch;
 
+use auvpilot_core::clock::{MonoTime, SystemClock};
 use auvpilot_core::pilot::StateSample;
+use auvpilot_core::validation::{self, ValidationError};
 use auvpilot_core::vehicle_link::{state_messages, time_usec_from_s, CONTROL_CHANNELS};
 use auvpilot_sim::sensors::{SensorStreams, StreamMessage};
 use auvpilot_sim::{MeasuredState, Simulator};
+
+use crate::udp_loop::{self, Driver, LoopSocket, Outbox};
 
 /// The plant's MAVLink identity (component MAV_COMP_ID_IMU: where the vehicle state comes from).
 pub const PLANT_SYSTEM_ID: u8 = 1;
@@ -136,11 +139,6 @@ impl Pacing {
             Pacing::Realtime { speedup } | Pacing::PacedLockstep { speedup } => Some(speedup),
         }
     }
-
-    /// Each step waits for the setpoint of the state before it.
-    fn is_lockstep(self) -> bool {
-        matches!(self, Pacing::Lockstep | Pacing::PacedLockstep { .. })
-    }
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -174,7 +172,7 @@ impl Default for EndpointConfig {
 #[derive(Debug, thiserror::Error)]
 pub enum EndpointError {
     #[error("endpoint: {0}")]
-    Config(String),
+    Invalid(#[from] ValidationError),
     #[error("socket: {0}")]
     Io(#[from] std::io::Error),
 }
@@ -284,38 +282,12 @@ impl StepObserver for () {
     fn before_step(&mut self, _simulator: &Simulator, _info: &StepInfo) {}
 }
 
-/// Datagrams to send, in order, in one reused buffer.
-#[derive(Debug, Default)]
-pub struct Outbox {
-    bytes: Vec<u8>,
-    datagrams: Vec<(SocketAddr, Range<usize>)>,
-}
-
-impl Outbox {
-    /// Appends one datagram to `to`, written by `write`.
-    pub fn push_with(&mut self, to: SocketAddr, write: impl FnOnce(&mut Vec<u8>)) {
-        let start = self.bytes.len();
-        write(&mut self.bytes);
-        self.datagrams.push((to, start..self.bytes.len()));
-    }
-
-    pub fn iter(&self) -> impl Iterator<Item = (SocketAddr, &[u8])> {
-        self.datagrams
-            .iter()
-            .map(|(to, range)| (*to, &self.bytes[range.clone()]))
-    }
-
-    pub fn len(&self) -> usize {
-        self.datagrams.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.datagrams.is_empty()
-    }
-
-    pub fn clear(&mut self) {
-        self.bytes.clear();
-        self.datagrams.clear();
+/// An observer that may be absent.
+impl<T: StepObserver> StepObserver for Option<T> {
+    fn before_step(&mut self, simulator: &Simulator, info: &StepInfo) {
+        if let Some(observer) = self {
+            observer.before_step(simulator, info);
+        }
     }
 }
 
@@ -347,6 +319,22 @@ fn plant_heartbeat() -> MavMessage {
     })
 }
 
+/// Where the plant is in its run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    /// No peer yet: nothing measured, nothing sent.
+    WaitingForPeer,
+    /// Stepping: on the wall clock (real time), or, in lockstep, between a setpoint and the
+    /// next state's send.
+    Running,
+    /// Lockstep: the current state is out and its setpoint has not arrived.
+    AwaitingSetpoint,
+    /// Paced lockstep: the next state is measured and waits for its wall-clock instant.
+    AwaitingWallClock,
+    /// `max_steps` reached, or stopped: no more steps.
+    Finished,
+}
+
 /// The plant side of the vehicle link as a sans-IO state machine.
 #[derive(Debug)]
 pub struct SimCore {
@@ -362,19 +350,14 @@ pub struct SimCore {
     state_datagram: Vec<u8>,
     /// Time of the newest measured state.
     state_time_usec: Option<u64>,
-    /// Lockstep: the current state is out and its setpoint has not arrived.
-    awaiting: bool,
-    /// Paced lockstep: the next state is measured and waits for its wall-clock instant.
-    waiting_for_wall: bool,
+    phase: Phase,
     sent_at: Instant,
     held: Option<HeldSetpoint>,
     /// The current step's sample was lost.
     current_lost: bool,
-    started: bool,
     /// Real time: the wall-clock instant of step `epoch_step`.
     epoch: Option<(Instant, u64)>,
     next_heartbeat: Instant,
-    finished: bool,
     counters: EndpointCounters,
     last_wrench: Option<AUV_WRENCH_SETPOINT_DATA>,
     /// Message streams (`[sensors]`): sent instead of the full state, each message when due.
@@ -397,20 +380,15 @@ impl SimCore {
         now: Instant,
     ) -> Result<Self, EndpointError> {
         if let Some(speedup) = config.pacing.speedup() {
-            if !(speedup.is_finite() && speedup > 0.0) {
-                return Err(EndpointError::Config(format!(
-                    "speedup = {speedup}: must be > 0"
-                )));
-            }
+            validation::positive("speedup", speedup)?;
         }
-        if !(simulator.dt_s().is_finite() && simulator.dt_s() > 0.0) {
-            return Err(EndpointError::Config(format!(
-                "dt_s = {}: must be > 0",
-                simulator.dt_s()
-            )));
-        }
+        validation::positive("dt_s", simulator.dt_s())?;
         let channels = simulator.allocation.channels.min(CONTROL_CHANNELS);
-        let finished = config.max_steps == Some(simulator.step_index());
+        let phase = if config.max_steps == Some(simulator.step_index()) {
+            Phase::Finished
+        } else {
+            Phase::WaitingForPeer
+        };
         Ok(SimCore {
             simulator,
             config,
@@ -421,15 +399,12 @@ impl SimCore {
             peer_heard: now,
             state_datagram: Vec::with_capacity(256),
             state_time_usec: None,
-            awaiting: false,
-            waiting_for_wall: false,
+            phase,
             sent_at: now,
             held: None,
             current_lost: false,
-            started: false,
             epoch: None,
             next_heartbeat: now,
-            finished,
             counters: EndpointCounters::default(),
             last_wrench: None,
             streams: None,
@@ -447,9 +422,7 @@ impl SimCore {
         steps_per_control: u64,
     ) -> Result<Self, EndpointError> {
         if steps_per_control == 0 {
-            return Err(EndpointError::Config(
-                "steps_per_control = 0: must be >= 1".to_string(),
-            ));
+            return Err(ValidationError::new("steps_per_control", 0, "must be >= 1").into());
         }
         self.streams = Some(streams);
         self.steps_per_control = steps_per_control;
@@ -488,7 +461,7 @@ impl SimCore {
 
     /// `max_steps` reached (or [`SimCore::stop`]).
     pub fn finished(&self) -> bool {
-        self.finished
+        self.phase == Phase::Finished
     }
 
     /// Stops the plant: thrusters to zero, no more steps.
@@ -496,7 +469,7 @@ impl SimCore {
         if let Some(held) = &mut self.held {
             held.controls = [0.0; CONTROL_CHANNELS];
         }
-        self.finished = true;
+        self.phase = Phase::Finished;
     }
 
     /// Counts a datagram the socket failed to send.
@@ -509,7 +482,7 @@ impl SimCore {
         let mut deadline = self.next_heartbeat;
         match self.config.pacing {
             Pacing::Lockstep => {
-                if self.awaiting {
+                if self.phase == Phase::AwaitingSetpoint {
                     deadline = deadline.min(self.sent_at + self.config.retry_interval);
                 }
             }
@@ -518,16 +491,17 @@ impl SimCore {
                     deadline = deadline.min(due);
                 }
             }
-            Pacing::PacedLockstep { speedup } => {
-                if self.awaiting {
+            Pacing::PacedLockstep { speedup } => match self.phase {
+                Phase::AwaitingSetpoint => {
                     deadline = deadline.min(self.sent_at + self.config.retry_interval);
                 }
-                if self.waiting_for_wall {
+                Phase::AwaitingWallClock => {
                     if let Some(due) = self.wall_instant(self.simulator.step_index(), speedup) {
                         deadline = deadline.min(due);
                     }
                 }
-            }
+                _ => {}
+            },
         }
         deadline
     }
@@ -580,12 +554,12 @@ impl SimCore {
                 self.peer = Some(source);
                 self.peer_heard = now;
                 self.counters.peer_changes += 1;
-                if self.awaiting {
+                if self.phase == Phase::AwaitingSetpoint {
                     self.resend(now, out);
                 }
             }
         }
-        if !self.started {
+        if self.phase == Phase::WaitingForPeer {
             self.start(now, observer, out);
         }
         for (_, msg) in &outcome.frames {
@@ -608,13 +582,12 @@ impl SimCore {
         if let (Pacing::Realtime { speedup }, Some(_)) = (self.config.pacing, self.epoch) {
             self.run_due_steps(speedup, now, observer, out);
         }
-        if let (Pacing::PacedLockstep { speedup }, true) =
-            (self.config.pacing, self.waiting_for_wall)
+        if let (Pacing::PacedLockstep { speedup }, Phase::AwaitingWallClock) =
+            (self.config.pacing, self.phase)
         {
             self.send_when_due(speedup, now, observer, out);
         }
-        if self.config.pacing.is_lockstep()
-            && self.awaiting
+        if self.phase == Phase::AwaitingSetpoint
             && now.saturating_duration_since(self.sent_at) >= self.config.retry_interval
         {
             self.resend(now, out);
@@ -631,7 +604,7 @@ impl SimCore {
     }
 
     fn start(&mut self, now: Instant, observer: &mut impl StepObserver, out: &mut Outbox) {
-        self.started = true;
+        self.phase = Phase::Running;
         self.next_heartbeat = now;
         match self.config.pacing {
             Pacing::Lockstep => self.next_lockstep_state(now, observer, out),
@@ -659,11 +632,14 @@ impl SimCore {
         let Some(due) = self.wall_instant(step, speedup) else {
             return;
         };
-        if now < due {
-            self.waiting_for_wall = true;
+        if self.finished() {
             return;
         }
-        self.waiting_for_wall = false;
+        if now < due {
+            self.phase = Phase::AwaitingWallClock;
+            return;
+        }
+        self.phase = Phase::Running;
         let behind = now.saturating_duration_since(due);
         if behind > self.config.max_catch_up {
             self.counters.stalls += 1;
@@ -683,7 +659,7 @@ impl SimCore {
         observer: &mut impl StepObserver,
         out: &mut Outbox,
     ) {
-        if self.finished {
+        if self.finished() {
             return;
         }
         let commands = &data.controls[..self.channels];
@@ -701,13 +677,15 @@ impl SimCore {
         };
         match self.config.pacing {
             pacing @ (Pacing::Lockstep | Pacing::PacedLockstep { .. }) => {
-                if !self.awaiting || self.state_time_usec != Some(data.time_usec) {
+                if self.phase != Phase::AwaitingSetpoint
+                    || self.state_time_usec != Some(data.time_usec)
+                {
                     self.counters.stale_setpoints += 1;
                     return;
                 }
                 self.held = Some(setpoint);
                 self.counters.setpoints_applied += 1;
-                self.awaiting = false;
+                self.phase = Phase::Running;
                 self.advance(observer);
                 match pacing {
                     // Paced: the next state waits for its wall-clock instant.
@@ -752,7 +730,7 @@ impl SimCore {
             .step_with_commands(&controls[..self.channels]);
         self.counters.steps += 1;
         if self.config.max_steps == Some(self.simulator.step_index()) {
-            self.finished = true;
+            self.phase = Phase::Finished;
         }
     }
 
@@ -787,12 +765,12 @@ impl SimCore {
             self.next_lockstep_instant(now, observer, out);
             return;
         }
-        while !self.finished {
+        while !self.finished() {
             if self.measure() {
                 self.advance(observer);
                 continue;
             }
-            self.awaiting = true;
+            self.phase = Phase::AwaitingSetpoint;
             self.send_state(now, out);
             return;
         }
@@ -806,7 +784,7 @@ impl SimCore {
         observer: &mut impl StepObserver,
         out: &mut Outbox,
     ) {
-        while !self.finished {
+        while !self.finished() {
             self.sample_streams();
             if self
                 .simulator
@@ -814,7 +792,7 @@ impl SimCore {
                 .is_multiple_of(self.steps_per_control)
             {
                 self.encode_instant();
-                self.awaiting = true;
+                self.phase = Phase::AwaitingSetpoint;
                 self.send_state(now, out);
                 return;
             }
@@ -920,71 +898,81 @@ impl SimCore {
             self.epoch = Some((now, self.simulator.step_index()));
             due = self.simulator.step_index();
         }
-        while self.simulator.step_index() < due && !self.finished {
+        while self.simulator.step_index() < due && !self.finished() {
             self.advance(observer);
-            if !self.finished {
+            if !self.finished() {
                 self.measure_and_send(now, out);
             }
         }
     }
 }
 
-/// Drives `core` over `socket` until it finishes (`max_steps`) or `shutdown` turns true (or its
-/// sender is dropped). Never fails on what it receives; socket errors on receive are logged and
-/// skipped, and failed sends are counted.
+/// Drives `core` over `socket` (on [`udp_loop::run`], in the span `sim`) until it finishes
+/// (`max_steps`) or `shutdown` turns true (or its sender is dropped); then the plant stops
+/// ([`SimCore::stop`]). Never fails on what it receives; failed sends are counted.
 pub async fn run_endpoint<O: StepObserver>(
     socket: &UdpSocket,
     core: &mut SimCore,
     observer: &mut O,
     shutdown: &mut watch::Receiver<bool>,
 ) {
-    let mut buffer = vec![0u8; 65_536];
-    let mut out = Outbox::default();
-    let mut armed_deadline = core.next_deadline();
-    let sleep = tokio::time::sleep_until(armed_deadline.into());
-    tokio::pin!(sleep);
-    let mut stats = StatsLog::new(Instant::now());
-    loop {
-        for (to, bytes) in out.iter() {
-            if let Err(error) = socket.send_to(bytes, to).await {
-                tracing::debug!(%to, %error, "send failed");
-                core.count_send_error();
-            }
-        }
-        out.clear();
-        if core.finished() || *shutdown.borrow() {
-            break;
-        }
-        let mut fired = false;
-        tokio::select! {
-            biased;
-            changed = shutdown.changed() => {
-                if changed.is_err() || *shutdown.borrow() {
-                    break;
-                }
-            }
-            () = &mut sleep => {
-                fired = true;
-                let now = Instant::now();
-                core.on_timer(now, observer, &mut out);
-                stats.maybe_log(now, core.counters());
-            }
-            received = socket.recv_from(&mut buffer) => match received {
-                Ok((len, source)) => {
-                    core.on_datagram(&buffer[..len], source, Instant::now(), observer, &mut out);
-                }
-                Err(error) => tracing::debug!(%error, "receive failed"),
-            },
-        }
-        // Re-arm the timer when it fired, or when new work is due earlier than it is set for;
-        // not on every step (a deadline that moved later just fires once for nothing).
-        let next = core.next_deadline();
-        if fired || next < armed_deadline {
-            armed_deadline = next;
-            sleep.as_mut().reset(next.into());
-        }
+    let span = match socket.local_addr() {
+        Ok(local) => tracing::info_span!("sim", %local),
+        Err(_) => tracing::info_span!("sim"),
+    };
+    let clock = SystemClock::new();
+    let mut driver = EndpointDriver {
+        core,
+        observer,
+        clock,
+        stats: StatsLog::new(Instant::now()),
+    };
+    let sockets = [LoopSocket::waiting(socket)];
+    udp_loop::run(span, &sockets, &mut driver, &clock, shutdown).await;
+}
+
+/// [`SimCore`] as a loop driver: the loop's clock read as `Instant`s, the refusals logged.
+struct EndpointDriver<'a, O> {
+    core: &'a mut SimCore,
+    observer: &'a mut O,
+    clock: SystemClock,
+    stats: StatsLog,
+}
+
+impl<O: StepObserver> Driver for EndpointDriver<'_, O> {
+    fn on_datagram(
+        &mut self,
+        _socket: usize,
+        bytes: &[u8],
+        from: SocketAddr,
+        now: MonoTime,
+        out: &mut Outbox,
+    ) {
+        let now = self.clock.instant(now);
+        self.core.on_datagram(bytes, from, now, self.observer, out);
     }
-    core.stop();
+
+    fn on_timer(&mut self, now: MonoTime, out: &mut Outbox) {
+        let now = self.clock.instant(now);
+        self.core.on_timer(now, self.observer, out);
+        self.stats.maybe_log(now, self.core.counters());
+    }
+
+    fn next_deadline(&self) -> MonoTime {
+        self.clock.time_of(self.core.next_deadline())
+    }
+
+    fn finished(&self) -> bool {
+        self.core.finished()
+    }
+
+    fn on_shutdown(&mut self, _now: MonoTime, _out: &mut Outbox) {
+        self.core.stop();
+    }
+
+    fn on_send_error(&mut self, _socket: usize, _to: SocketAddr, _error: &std::io::Error) {
+        self.core.count_send_error();
+    }
 }
 
 /// Logs the counters when anything was refused since the last line, at most once a second.
@@ -1055,7 +1043,7 @@ mod tests {
 
     fn sent_states(out: &Outbox) -> Vec<(SocketAddr, u64)> {
         out.iter()
-            .flat_map(|(to, bytes)| {
+            .flat_map(|(_, to, bytes)| {
                 decode_datagram(bytes, None).frames.into_iter().filter_map(
                     move |(_, msg)| match msg {
                         MavMessage::AUV_STATE(state) => Some((to, state.time_usec)),
