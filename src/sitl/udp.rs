@@ -544,29 +544,13 @@ impl Ends<'_, '_, '_> {
     /// plant until its last step (or, in real time, a signal), then the service, which sends
     /// zero thrust and stops.
     async fn run(mut self) -> Result<Ran, SitlError> {
-        let localhost = SocketAddr::from(([127, 0, 0, 1], 0));
-        let sim_socket = UdpSocket::bind(localhost)
-            .await
-            .map_err(transport("simulator socket"))?;
-        let service_socket = UdpSocket::bind(localhost)
-            .await
-            .map_err(transport("service socket"))?;
-        let plant = sim_socket
-            .local_addr()
-            .map_err(transport("simulator socket"))?;
+        let (sim_socket, plant) = bind_loopback("simulator socket").await?;
+        let (service_socket, _) = bind_loopback("service socket").await?;
         let link = self.plan.link_settings(plant);
         let clock = SystemClock::new();
-        let (pilot, signing) = (self.pilot, self.signing);
-        let gcs_driven = self.gcs.is_some();
-        let mut side = vehicle_side(
-            self.loaded,
-            pilot,
-            &self.plan,
-            &link,
-            gcs_driven,
-            signing,
-            clock.now(),
-        );
+        let (loaded, plan, gcs_driven) = (self.loaded, &self.plan, self.gcs.is_some());
+        let (pilot, signing, now) = (self.pilot, self.signing, clock.now());
+        let mut side = vehicle_side(loaded, pilot, plan, &link, gcs_driven, signing, now);
         let mut gcs = match self.gcs.take() {
             Some(config) => {
                 let state = self.state.take();
@@ -606,6 +590,15 @@ impl Ends<'_, '_, '_> {
             stopped_by,
         })
     }
+}
+
+/// A socket on an ephemeral loopback port, and its address.
+async fn bind_loopback(what: &str) -> Result<(UdpSocket, SocketAddr), SitlError> {
+    let socket = UdpSocket::bind(SocketAddr::from(([127, 0, 0, 1], 0)))
+        .await
+        .map_err(transport(what))?;
+    let local = socket.local_addr().map_err(transport(what))?;
+    Ok((socket, local))
 }
 
 /// The service's GCS link, its address on stderr.
