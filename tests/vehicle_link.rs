@@ -471,12 +471,20 @@ fn sim_endpoint_survives_fuzz_and_junk_never_moves_the_plant() {
     assert!(drain(&stranger)
         .iter()
         .all(|(_, msg)| !matches!(msg, MavMessage::AUV_STATE(_))));
-    // Still alive, still at t = 0: the real setpoint moves it one step.
-    peer.send_to(&valid, plant).unwrap();
-    let next = expect(&peer, Duration::from_secs(5), |_, msg| match msg {
-        MavMessage::AUV_STATE(state) if state.time_usec > 0 => Some(state.time_usec),
-        _ => None,
-    });
+    // Still alive, still at t = 0: the real setpoint moves it one step. Sent again until the
+    // step shows: behind the flood the plant's receive buffer may still be full, and the
+    // kernel drops what does not fit (a copy that arrives after the step is stale, not a step).
+    let mut next = None;
+    for _ in 0..25 {
+        peer.send_to(&valid, plant).unwrap();
+        next = expect(&peer, Duration::from_millis(200), |_, msg| match msg {
+            MavMessage::AUV_STATE(state) if state.time_usec > 0 => Some(state.time_usec),
+            _ => None,
+        });
+        if next.is_some() {
+            break;
+        }
+    }
     assert_eq!(next, Some(1000));
 
     sim.stop_with("INT");
