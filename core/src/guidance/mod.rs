@@ -228,19 +228,7 @@ impl Primitive {
                 start,
                 direction,
                 heading_rad,
-            } => Reference {
-                eta: Vector3::new(
-                    start[0] + direction[0] * p.position,
-                    start[1] + direction[1] * p.position,
-                    heading_rad,
-                ),
-                eta_dot: Vector3::new(direction[0] * p.rate, direction[1] * p.rate, 0.0),
-                eta_ddot: Vector3::new(
-                    direction[0] * p.acceleration,
-                    direction[1] * p.acceleration,
-                    0.0,
-                ),
-            },
+            } => line_reference(start, direction, heading_rad, p),
             Primitive::Arc {
                 center,
                 radius_m,
@@ -253,38 +241,108 @@ impl Primitive {
                 let theta_dot = direction_sign * p.rate / radius_m;
                 let theta_ddot = direction_sign * p.acceleration / radius_m;
                 let (sin, cos) = phase_sin_cos.sin_cos(theta);
-                Reference {
-                    eta: Vector3::new(
-                        center[0] + radius_m * cos,
-                        center[1] + radius_m * sin,
-                        theta + heading_offset_rad,
-                    ),
-                    eta_dot: Vector3::new(
-                        -radius_m * theta_dot * sin,
-                        radius_m * theta_dot * cos,
-                        theta_dot,
-                    ),
-                    eta_ddot: Vector3::new(
-                        -radius_m * (theta_ddot * sin + theta_dot * theta_dot * cos),
-                        radius_m * (theta_ddot * cos - theta_dot * theta_dot * sin),
-                        theta_ddot,
-                    ),
-                }
+                let phase = ArcPhase {
+                    theta,
+                    theta_dot,
+                    theta_ddot,
+                    sin,
+                    cos,
+                };
+                arc_reference(center, radius_m, heading_offset_rad, &phase)
             }
             Primitive::Turn {
                 position,
                 start_heading_rad,
                 turn_sign,
-            } => Reference {
-                eta: Vector3::new(
-                    position[0],
-                    position[1],
-                    start_heading_rad + turn_sign * p.position,
-                ),
-                eta_dot: Vector3::new(0.0, 0.0, turn_sign * p.rate),
-                eta_ddot: Vector3::new(0.0, 0.0, turn_sign * p.acceleration),
-            },
+            } => turn_reference(position, start_heading_rad, turn_sign, p),
         }
+    }
+}
+
+/// Along a line from `start` in the unit `direction`, heading fixed.
+#[inline(always)]
+fn line_reference(
+    start: [f64; 2],
+    direction: [f64; 2],
+    heading_rad: f64,
+    p: &Progress,
+) -> Reference {
+    Reference {
+        eta: Vector3::new(
+            start[0] + direction[0] * p.position,
+            start[1] + direction[1] * p.position,
+            heading_rad,
+        ),
+        eta_dot: Vector3::new(direction[0] * p.rate, direction[1] * p.rate, 0.0),
+        eta_ddot: Vector3::new(
+            direction[0] * p.acceleration,
+            direction[1] * p.acceleration,
+            0.0,
+        ),
+    }
+}
+
+/// The phase angle of a point on an arc with its two time derivatives, and its `(sin, cos)`.
+#[derive(Clone, Copy)]
+struct ArcPhase {
+    theta: f64,
+    theta_dot: f64,
+    theta_ddot: f64,
+    sin: f64,
+    cos: f64,
+}
+
+/// On the circle of `radius_m` around `center` at `phase`, heading the phase plus
+/// `heading_offset_rad` (the derivatives of `center + r (cos theta, sin theta)`).
+#[inline(always)]
+fn arc_reference(
+    center: [f64; 2],
+    radius_m: f64,
+    heading_offset_rad: f64,
+    phase: &ArcPhase,
+) -> Reference {
+    let ArcPhase {
+        theta,
+        theta_dot,
+        theta_ddot,
+        sin,
+        cos,
+    } = *phase;
+    Reference {
+        eta: Vector3::new(
+            center[0] + radius_m * cos,
+            center[1] + radius_m * sin,
+            theta + heading_offset_rad,
+        ),
+        eta_dot: Vector3::new(
+            -radius_m * theta_dot * sin,
+            radius_m * theta_dot * cos,
+            theta_dot,
+        ),
+        eta_ddot: Vector3::new(
+            -radius_m * (theta_ddot * sin + theta_dot * theta_dot * cos),
+            radius_m * (theta_ddot * cos - theta_dot * theta_dot * sin),
+            theta_ddot,
+        ),
+    }
+}
+
+/// Turning in place at `position` from `start_heading_rad` in the sense `turn_sign`.
+#[inline(always)]
+fn turn_reference(
+    position: [f64; 2],
+    start_heading_rad: f64,
+    turn_sign: f64,
+    p: &Progress,
+) -> Reference {
+    Reference {
+        eta: Vector3::new(
+            position[0],
+            position[1],
+            start_heading_rad + turn_sign * p.position,
+        ),
+        eta_dot: Vector3::new(0.0, 0.0, turn_sign * p.rate),
+        eta_ddot: Vector3::new(0.0, 0.0, turn_sign * p.acceleration),
     }
 }
 
@@ -322,6 +380,8 @@ struct Builder<'a> {
     heading_rad: f64,
     /// Speed at the end of the last segment (non-zero only when starting at speed).
     rate: f64,
+    /// Cruise speed of the next segments (the configured one until a speed change item).
+    speed_m_s: f64,
 }
 
 impl Builder<'_> {
@@ -354,6 +414,60 @@ impl Builder<'_> {
             turn_sign: change.signum(),
         };
         self.push(primitive, profile, index);
+    }
+
+    /// Appends the segments of mission item `index`; a speed change applies to the items after.
+    fn fly_item(&mut self, item: &MissionItem, index: usize) {
+        match item {
+            MissionItem::ChangeSpeed { speed_m_s } => self.speed_m_s = *speed_m_s,
+            MissionItem::Waypoint { north_m, east_m } => {
+                self.line_to([*north_m, *east_m], self.speed_m_s, 0.0, Some(index));
+            }
+            MissionItem::Circle {
+                center_m,
+                radius_m,
+                direction,
+                start_phase_deg,
+                turns,
+            } => {
+                let phase = Trajectory::circle_phase(center_m, start_phase_deg, self.position);
+                let start = Trajectory::circle_point(center_m, *radius_m, phase);
+                let offset = direction.sign() * FRAC_PI_2;
+                if self.rate == 0.0 {
+                    // Come to the start point (a no-op when already there) and face along
+                    // the circle.
+                    self.line_to(start, self.speed_m_s, 0.0, Some(index));
+                    self.turn_to(phase + offset, Some(index));
+                }
+                let heading0 = unwrap_near(phase + offset, self.heading_rad);
+                let length = turns * TAU * radius_m;
+                let profile = TrapezoidProfile::new(
+                    length,
+                    self.speed_m_s,
+                    self.config.acceleration_m_s2,
+                    self.rate,
+                    0.0,
+                );
+                let primitive = Primitive::Arc {
+                    center: *center_m,
+                    radius_m: *radius_m,
+                    start_phase_rad: heading0 - offset,
+                    direction_sign: direction.sign(),
+                    heading_offset_rad: offset,
+                };
+                self.push(primitive, profile, Some(index));
+            }
+        }
+    }
+
+    /// The trajectory built so far, holding the last pose after its end.
+    fn into_trajectory(self, start_time_s: f64) -> Trajectory {
+        let final_pose = Vector3::new(self.position[0], self.position[1], self.heading_rad);
+        Trajectory {
+            segments: self.segments,
+            start_time_s,
+            final_pose,
+        }
     }
 
     /// Straight line to `target`, turning to face it first when stopped.
@@ -445,59 +559,10 @@ impl Trajectory {
     ) -> Trajectory {
         let mut builder =
             Self::builder_at_start(items, config, start_time_s, transit_from, start_rate);
-        let mut speed = config.speed_m_s;
         for (index, item) in items.iter().enumerate() {
-            match item {
-                MissionItem::ChangeSpeed { speed_m_s } => speed = *speed_m_s,
-                MissionItem::Waypoint { north_m, east_m } => {
-                    builder.line_to([*north_m, *east_m], speed, 0.0, Some(index));
-                }
-                MissionItem::Circle {
-                    center_m,
-                    radius_m,
-                    direction,
-                    start_phase_deg,
-                    turns,
-                } => {
-                    let phase = Self::circle_phase(center_m, start_phase_deg, builder.position);
-                    let start = Self::circle_point(center_m, *radius_m, phase);
-                    let offset = direction.sign() * FRAC_PI_2;
-                    if builder.rate == 0.0 {
-                        // Come to the start point (a no-op when already there) and face along
-                        // the circle.
-                        builder.line_to(start, speed, 0.0, Some(index));
-                        builder.turn_to(phase + offset, Some(index));
-                    }
-                    let heading0 = unwrap_near(phase + offset, builder.heading_rad);
-                    let length = turns * TAU * radius_m;
-                    let profile = TrapezoidProfile::new(
-                        length,
-                        speed,
-                        config.acceleration_m_s2,
-                        builder.rate,
-                        0.0,
-                    );
-                    let primitive = Primitive::Arc {
-                        center: *center_m,
-                        radius_m: *radius_m,
-                        start_phase_rad: heading0 - offset,
-                        direction_sign: direction.sign(),
-                        heading_offset_rad: offset,
-                    };
-                    builder.push(primitive, profile, Some(index));
-                }
-            }
+            builder.fly_item(item, index);
         }
-        let final_pose = Vector3::new(
-            builder.position[0],
-            builder.position[1],
-            builder.heading_rad,
-        );
-        Trajectory {
-            segments: builder.segments,
-            start_time_s,
-            final_pose,
-        }
+        builder.into_trajectory(start_time_s)
     }
 
     /// The builder where the mission starts: at the transit pose, entering the first item at
@@ -522,6 +587,7 @@ impl Trajectory {
             position,
             heading_rad: heading,
             rate: 0.0,
+            speed_m_s: config.speed_m_s,
         };
         if transit_from.is_some() && start_rate > 0.0 {
             builder.rate = start_rate;
