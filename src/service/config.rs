@@ -220,10 +220,7 @@ impl ServiceConfig {
         scenario: Option<&Path>,
     ) -> Result<LoadedServiceConfig, ConfigError> {
         let shown = path.display().to_string();
-        let invalid = |message: String| ConfigError::Invalid {
-            path: shown.clone(),
-            message,
-        };
+        let invalid = |message: String| invalid_in(&shown, message);
         let table: toml::Table =
             text.parse()
                 .map_err(|error: toml::de::Error| ConfigError::Syntax {
@@ -274,52 +271,52 @@ impl ServiceConfig {
     /// The scenario the service flies: the referenced one with this file's tables over it, or
     /// one made of this file's tables alone.
     fn scenario_for(&self, base: &Path, shown: &str) -> Result<LoadedAutopilot, ConfigError> {
-        let invalid = |message: String| ConfigError::Invalid {
-            path: shown.to_string(),
-            message,
-        };
         let mut loaded = match &self.scenario {
-            Some(scenario_path) => {
-                // Relative to this file's directory; named as resolved, with the cause once.
-                let joined = base.join(scenario_path);
-                let resolved = std::path::absolute(&joined).unwrap_or(joined);
-                Scenario::load(&resolved, &[]).map_err(|error| match error {
-                    ConfigError::Io { path, error } => invalid(format!(
-                        "scenario = {:?} (relative to this file's directory): cannot read {path}: {error}",
-                        scenario_path.display().to_string()
-                    )),
-                    other => other,
-                })?
-                .into_autopilot()
-            }
-            None => {
-                let vehicle_path = self.vehicle.as_ref().ok_or_else(|| {
-                    invalid(
-                        "vehicle: missing (set `scenario = \"...\"` or `vehicle = \"...\"`)"
-                            .to_string(),
-                    )
-                })?;
-                let mission = self.mission.clone().ok_or_else(|| {
-                    invalid(
-                        "mission: missing (set `scenario = \"...\"` or [[mission.items]])"
-                            .to_string(),
-                    )
-                })?;
-                let vehicle_path = base.join(vehicle_path);
-                let vehicle = VehicleSpec::from_file(&vehicle_path)?;
-                let name = Path::new(shown)
-                    .file_stem()
-                    .map(|stem| stem.to_string_lossy().into_owned())
-                    .unwrap_or_else(|| "serve".to_string());
-                LoadedAutopilot {
-                    name,
-                    autopilot: AutopilotScenario::with_defaults(vehicle_path, mission),
-                    vehicle,
-                    start_eta: InitialConfig::default().eta,
-                    source: PathBuf::from(shown),
-                }
-            }
+            Some(scenario_path) => referenced_scenario(base, scenario_path, shown)?,
+            None => self.inline_scenario(base, shown)?,
         };
+        self.apply_tables(&mut loaded, base, shown)?;
+        Ok(loaded)
+    }
+
+    /// The scenario of this file's `vehicle` and mission alone (no `scenario = ...`).
+    fn inline_scenario(&self, base: &Path, shown: &str) -> Result<LoadedAutopilot, ConfigError> {
+        let vehicle_path = self.vehicle.as_ref().ok_or_else(|| {
+            invalid_in(
+                shown,
+                "vehicle: missing (set `scenario = \"...\"` or `vehicle = \"...\"`)".to_string(),
+            )
+        })?;
+        let mission = self.mission.clone().ok_or_else(|| {
+            invalid_in(
+                shown,
+                "mission: missing (set `scenario = \"...\"` or [[mission.items]])".to_string(),
+            )
+        })?;
+        let vehicle_path = base.join(vehicle_path);
+        let vehicle = VehicleSpec::from_file(&vehicle_path)?;
+        let name = Path::new(shown)
+            .file_stem()
+            .map(|stem| stem.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "serve".to_string());
+        Ok(LoadedAutopilot {
+            name,
+            autopilot: AutopilotScenario::with_defaults(vehicle_path, mission),
+            vehicle,
+            start_eta: InitialConfig::default().eta,
+            source: PathBuf::from(shown),
+        })
+    }
+
+    /// Puts this file's vehicle, navigation, controller, guidance and mission tables over
+    /// `loaded` and checks the result.
+    fn apply_tables(
+        &self,
+        loaded: &mut LoadedAutopilot,
+        base: &Path,
+        shown: &str,
+    ) -> Result<(), ConfigError> {
+        let invalid = |message: String| invalid_in(shown, message);
         if let Some(vehicle_path) = &self.vehicle {
             let vehicle_path = base.join(vehicle_path);
             loaded.vehicle = VehicleSpec::from_file(&vehicle_path)?;
@@ -338,8 +335,37 @@ impl ServiceConfig {
         if let Some(mission) = &self.mission {
             loaded.autopilot.mission = mission.clone();
         }
-        loaded.autopilot.validate().map_err(invalid)?;
-        Ok(loaded)
+        loaded.autopilot.validate().map_err(invalid)
+    }
+}
+
+/// The scenario file `scenario_path` (relative to this file's directory `base`); a file that
+/// cannot be read is named as resolved, with the cause once.
+fn referenced_scenario(
+    base: &Path,
+    scenario_path: &Path,
+    shown: &str,
+) -> Result<LoadedAutopilot, ConfigError> {
+    let joined = base.join(scenario_path);
+    let resolved = std::path::absolute(&joined).unwrap_or(joined);
+    let scenario = Scenario::load(&resolved, &[]).map_err(|error| match error {
+        ConfigError::Io { path, error } => invalid_in(
+            shown,
+            format!(
+                "scenario = {:?} (relative to this file's directory): cannot read {path}: {error}",
+                scenario_path.display().to_string()
+            ),
+        ),
+        other => other,
+    })?;
+    Ok(scenario.into_autopilot())
+}
+
+/// `message` as an error of the service file shown as `shown`.
+fn invalid_in(shown: &str, message: String) -> ConfigError {
+    ConfigError::Invalid {
+        path: shown.to_string(),
+        message,
     }
 }
 
