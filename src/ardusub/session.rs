@@ -516,14 +516,7 @@ impl ArduSubSession {
     /// Reacts to what is known now: timeouts, ArduSub's state against the service's wish.
     fn step(&mut self, now: MonoTime, side: &mut VehicleSide) {
         let armed = side.is_armed();
-        if armed && !self.service_armed {
-            // Arming the service again starts afresh after a halt.
-            self.halted = None;
-        }
-        if !armed {
-            self.engaged = false;
-        }
-        self.service_armed = armed;
+        self.follow_service_arming(armed);
         if !self.check_link(now, side) {
             return;
         }
@@ -531,19 +524,7 @@ impl ArduSubSession {
             return;
         };
         if self.engaged && !(heard.armed && heard.in_manual()) {
-            let what = if heard.armed {
-                format!("left MANUAL for {}", mode_name(heard.custom_mode))
-            } else {
-                "disarmed".to_string()
-            };
-            let reason = self.reason(now);
-            self.halt(
-                side,
-                format!(
-                    "ArduSub {what} by itself{reason}: the service stops commanding and disarms; \
-                     arm again from the ground station"
-                ),
-            );
+            self.halt_left_by_itself(now, side, heard);
             return;
         }
         if self.halted.is_some() {
@@ -551,21 +532,62 @@ impl ArduSubSession {
         }
         self.request_streams(now);
         if armed {
-            if heard.armed && heard.in_manual() {
-                if !self.engaged {
-                    self.engaged = true;
-                    self.pending = None;
-                    self.event(
-                        MavSeverity::MAV_SEVERITY_INFO,
-                        "ArduSub armed in MANUAL: the service is flying it".to_string(),
-                    );
-                }
-            } else if !heard.in_manual() {
-                self.change(Change::Manual, now, side);
-            } else {
-                self.change(Change::Arm, now, side);
+            self.pursue_armed_manual(now, side, heard);
+        } else {
+            self.pursue_disarmed(now, side, heard);
+        }
+    }
+
+    /// Tracks the service's own arming: arming it again starts afresh after a halt, disarming
+    /// it stops flying ArduSub.
+    fn follow_service_arming(&mut self, armed: bool) {
+        if armed && !self.service_armed {
+            self.halted = None;
+        }
+        if !armed {
+            self.engaged = false;
+        }
+        self.service_armed = armed;
+    }
+
+    /// ArduSub, while flown, disarmed or left MANUAL (`heard`) on its own: halts.
+    fn halt_left_by_itself(&mut self, now: MonoTime, side: &mut VehicleSide, heard: Heard) {
+        let what = if heard.armed {
+            format!("left MANUAL for {}", mode_name(heard.custom_mode))
+        } else {
+            "disarmed".to_string()
+        };
+        let reason = self.reason(now);
+        self.halt(
+            side,
+            format!(
+                "ArduSub {what} by itself{reason}: the service stops commanding and disarms; \
+                 arm again from the ground station"
+            ),
+        );
+    }
+
+    /// The service is armed: ArduSub is flown once armed in MANUAL, else commanded there.
+    fn pursue_armed_manual(&mut self, now: MonoTime, side: &mut VehicleSide, heard: Heard) {
+        if heard.armed && heard.in_manual() {
+            if !self.engaged {
+                self.engaged = true;
+                self.pending = None;
+                self.event(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    "ArduSub armed in MANUAL: the service is flying it".to_string(),
+                );
             }
-        } else if heard.armed && self.we_armed {
+        } else if !heard.in_manual() {
+            self.change(Change::Manual, now, side);
+        } else {
+            self.change(Change::Arm, now, side);
+        }
+    }
+
+    /// The service is disarmed: ArduSub is disarmed when the service armed it.
+    fn pursue_disarmed(&mut self, now: MonoTime, side: &mut VehicleSide, heard: Heard) {
+        if heard.armed && self.we_armed {
             self.change(Change::Disarm, now, side);
         } else if !heard.armed {
             if self.we_armed && self.pending.is_some_and(|p| p.change == Change::Disarm) {
@@ -583,66 +605,66 @@ impl ArduSubSession {
     fn check_link(&mut self, now: MonoTime, side: &mut VehicleSide) -> bool {
         match self.link {
             LinkState::Waiting { reported } => {
-                let silent = now.saturating_since(self.started_at);
-                if !reported && silent >= self.vehicle_duration(self.config.connect_timeout_s) {
-                    self.link = LinkState::Waiting { reported: true };
-                    side.disarm();
-                    self.service_armed = false;
-                    self.event(
-                        MavSeverity::MAV_SEVERITY_CRITICAL,
-                        format!(
-                            "no HEARTBEAT from ArduSub (system {}) at {} for {:.1} s: not \
-                             flying, thrust demands stop",
-                            self.config.system_id, self.vehicle, self.config.connect_timeout_s
-                        ),
-                    );
-                }
-                if reported && side.is_armed() {
-                    side.disarm();
-                    self.service_armed = false;
-                    self.event(
-                        MavSeverity::MAV_SEVERITY_CRITICAL,
-                        format!("cannot arm: no HEARTBEAT from ArduSub at {}", self.vehicle),
-                    );
-                }
+                self.check_first_heartbeat(now, side, reported);
                 false
             }
             LinkState::Incompatible | LinkState::Lost => {
                 if side.is_armed() {
-                    side.disarm();
-                    self.service_armed = false;
-                    self.event(
-                        MavSeverity::MAV_SEVERITY_CRITICAL,
-                        format!("cannot arm: no ArduSub to fly at {}", self.vehicle),
-                    );
+                    let text = format!("cannot arm: no ArduSub to fly at {}", self.vehicle);
+                    self.disarm_service(side, text);
                 }
                 false
             }
-            LinkState::Connected => {
-                let silent = self
-                    .heard
-                    .map_or(Duration::ZERO, |heard| now.saturating_since(heard.at));
-                if silent >= self.vehicle_duration(self.config.heartbeat_timeout_s) {
-                    self.link = LinkState::Lost;
-                    self.engaged = false;
-                    self.pending = None;
-                    self.we_armed = false;
-                    let was_armed = side.is_armed();
-                    side.disarm();
-                    self.service_armed = false;
-                    self.event(
-                        MavSeverity::MAV_SEVERITY_CRITICAL,
-                        format!(
-                            "ArduSub HEARTBEAT lost for {:.1} s: thrust demands stop{}",
-                            self.config.heartbeat_timeout_s,
-                            if was_armed { ", service disarmed" } else { "" }
-                        ),
-                    );
-                    return false;
-                }
-                true
-            }
+            LinkState::Connected => self.check_heartbeat_kept(now, side),
         }
+    }
+
+    /// Before ArduSub's first HEARTBEAT: reports the silence once after the connect timeout
+    /// (`reported` when it was), and from then refuses arming.
+    fn check_first_heartbeat(&mut self, now: MonoTime, side: &mut VehicleSide, reported: bool) {
+        let silent = now.saturating_since(self.started_at);
+        if !reported && silent >= self.vehicle_duration(self.config.connect_timeout_s) {
+            self.link = LinkState::Waiting { reported: true };
+            let text = format!(
+                "no HEARTBEAT from ArduSub (system {}) at {} for {:.1} s: not \
+                 flying, thrust demands stop",
+                self.config.system_id, self.vehicle, self.config.connect_timeout_s
+            );
+            self.disarm_service(side, text);
+        }
+        if reported && side.is_armed() {
+            let text = format!("cannot arm: no HEARTBEAT from ArduSub at {}", self.vehicle);
+            self.disarm_service(side, text);
+        }
+    }
+
+    /// While connected: `false`, and the link lost, after the heartbeat timeout of silence.
+    fn check_heartbeat_kept(&mut self, now: MonoTime, side: &mut VehicleSide) -> bool {
+        let silent = self
+            .heard
+            .map_or(Duration::ZERO, |heard| now.saturating_since(heard.at));
+        if silent < self.vehicle_duration(self.config.heartbeat_timeout_s) {
+            return true;
+        }
+        self.link = LinkState::Lost;
+        self.engaged = false;
+        self.pending = None;
+        self.we_armed = false;
+        let was_armed = side.is_armed();
+        let text = format!(
+            "ArduSub HEARTBEAT lost for {:.1} s: thrust demands stop{}",
+            self.config.heartbeat_timeout_s,
+            if was_armed { ", service disarmed" } else { "" }
+        );
+        self.disarm_service(side, text);
+        false
+    }
+
+    /// Disarms the service (its thrust demands stop) and tells the operator why.
+    fn disarm_service(&mut self, side: &mut VehicleSide, text: String) {
+        side.disarm();
+        self.service_armed = false;
+        self.event(MavSeverity::MAV_SEVERITY_CRITICAL, text);
     }
 
     /// Sends the command for `change` (again, when unconfirmed for too long).
