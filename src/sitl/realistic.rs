@@ -54,6 +54,13 @@ impl LoopFigures {
             "Loop at {:.0} Hz, after {} s (truth against the circle; the filter's estimate against the truth):\n",
             self.control_rate_hz, self.capture_s
         );
+        out.push_str(&self.error_table());
+        out.push_str(&self.counts());
+        out
+    }
+
+    /// The rms and max of each error, one row each.
+    fn error_table(&self) -> String {
         let mut table = TextTable::new(&[
             ("error", Align::Left),
             ("rms", Align::Right),
@@ -92,13 +99,17 @@ impl LoopFigures {
                 self.filter_heading_error_rms_rad,
                 Some(self.filter_heading_error_max_rad),
             ));
-        out.push_str(&table.render("  "));
+        table.render("  ")
+    }
+
+    /// The thruster command variation and the failsafe and filter counts.
+    fn counts(&self) -> String {
         let tv: Vec<String> = self
             .thruster_tv_per_s
             .iter()
             .map(|v| format!("{v:.3}"))
             .collect();
-        out.push_str(&format!(
+        format!(
             "Thruster command TV [{}] /s; failsafe {} and dead-reckoning {} control steps\n\
              Filter: {} fused, {} out of sequence, {} outliers, {} refused\n",
             tv.join(", "),
@@ -108,8 +119,7 @@ impl LoopFigures {
             self.out_of_sequence,
             self.outliers,
             self.rejected,
-        ));
-        out
+        )
     }
 }
 
