@@ -7,7 +7,9 @@
 
 use std::path::Path;
 
-use plotters::coord::ranged1d::SegmentValue;
+use plotters::coord::combinators::LogCoord;
+use plotters::coord::ranged1d::{SegmentValue, SegmentedCoord};
+use plotters::coord::types::RangedCoordusize;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
@@ -262,7 +264,6 @@ fn draw_panel<DB: DrawingBackend>(
     cases: &Cases,
 ) -> Result<(), String> {
     let count = cases.count();
-    let every = count.div_ceil(32).max(1);
     let (low, high) = cases.log_range(panel);
     let mut chart = panel_frame(area, &panel.title, 75)
         .build_cartesian_2d(
@@ -272,6 +273,24 @@ fn draw_panel<DB: DrawingBackend>(
             (low..high).log_scale(),
         )
         .map_err(failed)?;
+    draw_mesh(&mut chart, panel, count)?;
+    for (which, controller) in cases.controllers.iter().enumerate() {
+        let (points, diverged) = cases.points(panel, controller, low);
+        draw_controller(&mut chart, which, &points, &diverged, high / 1.25)?;
+    }
+    Ok(())
+}
+
+/// A panel's axes: the cases along x, the values on a log scale along y.
+type PanelCoord = Cartesian2d<SegmentedCoord<RangedCoordusize>, LogCoord<f64>>;
+
+/// The panel's grid and axis labels.
+fn draw_mesh<DB: DrawingBackend>(
+    chart: &mut ChartContext<'_, DB, PanelCoord>,
+    panel: &Panel,
+    count: usize,
+) -> Result<(), String> {
+    let every = count.div_ceil(32).max(1);
     let label_text = |value: &SegmentValue<usize>| match value {
         SegmentValue::CenterOf(index) if *index < count && index % every == 0 => index.to_string(),
         _ => String::new(),
@@ -287,34 +306,40 @@ fn draw_panel<DB: DrawingBackend>(
         .y_label_formatter(&|value| compact(*value))
         .y_desc(panel.unit)
         .draw()
+        .map_err(failed)
+}
+
+/// Controller `which`'s markers at `points`, and its diverged cases as crosses at `top`.
+fn draw_controller<DB: DrawingBackend>(
+    chart: &mut ChartContext<'_, DB, PanelCoord>,
+    which: usize,
+    points: &[CasePoint],
+    diverged: &[CaseAt],
+    top: f64,
+) -> Result<(), String> {
+    let colour = colour(which);
+    // A faint line to follow one controller across the cases; the markers carry the
+    // values.
+    chart
+        .draw_series(LineSeries::new(
+            points.iter().cloned(),
+            colour.mix(0.35).stroke_width(1),
+        ))
         .map_err(failed)?;
-    for (which, controller) in cases.controllers.iter().enumerate() {
-        let colour = colour(which);
-        let (points, diverged) = cases.points(panel, controller, low);
-        // A faint line to follow one controller across the cases; the markers carry the
-        // values.
-        chart
-            .draw_series(LineSeries::new(
-                points.iter().cloned(),
-                colour.mix(0.35).stroke_width(1),
-            ))
-            .map_err(failed)?;
-        chart
-            .draw_series(
-                points
-                    .iter()
-                    .map(|point| EmptyElement::at(point.clone()) + marker(which, colour)),
-            )
-            .map_err(failed)?;
-        let top = high / 1.25;
-        chart
-            .draw_series(
-                diverged
-                    .iter()
-                    .map(|at| Cross::new((at.clone(), top), 7, colour.stroke_width(3))),
-            )
-            .map_err(failed)?;
-    }
+    chart
+        .draw_series(
+            points
+                .iter()
+                .map(|point| EmptyElement::at(point.clone()) + marker(which, colour)),
+        )
+        .map_err(failed)?;
+    chart
+        .draw_series(
+            diverged
+                .iter()
+                .map(|at| Cross::new((at.clone(), top), 7, colour.stroke_width(3))),
+        )
+        .map_err(failed)?;
     Ok(())
 }
 
