@@ -905,7 +905,7 @@ impl Gcs {
         }
         self.report_progress(&mut datagrams);
         self.poll_failsafes(now, vehicle, &mut datagrams);
-        for stream in Stream::ALL {
+        for &stream in Stream::ALL {
             let due = self.take_due(stream, now);
             if !due.is_empty() {
                 self.send_numbered(&due, stream, &mut datagrams);

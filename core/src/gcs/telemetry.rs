@@ -16,6 +16,7 @@ use auvpilot_dialect::auvpilot::{
 };
 use mavlink_core::MessageData;
 use serde::{Deserialize, Serialize};
+use strum::EnumCount;
 
 use crate::control::{ControllerKind, ControllerTelemetry};
 use crate::guidance::GuidanceSample;
@@ -23,8 +24,8 @@ use crate::pilot::StateSample;
 
 use super::modes::FlightMode;
 
-/// The periodic streams.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// The periodic streams (declared in the order they are sent in when due together).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, strum::EnumCount, strum::VariantArray)]
 pub enum Stream {
     Heartbeat,
     LocalPositionNed,
@@ -41,17 +42,7 @@ pub enum Stream {
 }
 
 impl Stream {
-    pub const ALL: [Stream; 9] = [
-        Stream::Heartbeat,
-        Stream::LocalPositionNed,
-        Stream::Attitude,
-        Stream::MissionCurrent,
-        Stream::SysStatus,
-        Stream::ControllerState,
-        Stream::GlobalPositionInt,
-        Stream::HomePosition,
-        Stream::CurrentMode,
-    ];
+    pub const ALL: &'static [Stream] = <Self as strum::VariantArray>::VARIANTS;
 
     pub fn message_id(self) -> u32 {
         match self {
@@ -73,11 +64,12 @@ impl Stream {
     }
 
     pub fn from_message_id(id: u32) -> Option<Stream> {
-        Self::ALL.into_iter().find(|s| s.message_id() == id)
+        Self::ALL.iter().copied().find(|s| s.message_id() == id)
     }
 
+    /// Position in [`Stream::ALL`] (the declaration order).
     fn index(self) -> usize {
-        Self::ALL.iter().position(|s| *s == self).unwrap_or(0)
+        self as usize
     }
 }
 
@@ -151,15 +143,15 @@ pub enum IntervalSetting {
 /// One peer's stream schedule.
 #[derive(Debug, Clone)]
 pub struct Schedule {
-    settings: [IntervalSetting; Stream::ALL.len()],
-    next_due: [MonoTime; Stream::ALL.len()],
+    settings: [IntervalSetting; Stream::COUNT],
+    next_due: [MonoTime; Stream::COUNT],
 }
 
 impl Schedule {
     pub fn new(now: MonoTime) -> Self {
         Schedule {
-            settings: [IntervalSetting::Default; Stream::ALL.len()],
-            next_due: [now; Stream::ALL.len()],
+            settings: [IntervalSetting::Default; Stream::COUNT],
+            next_due: [now; Stream::COUNT],
         }
     }
 
