@@ -41,6 +41,8 @@
 //! peer_timeout_s = 10.0
 //! mission_retry_s = 1.5
 //! mission_tries = 5
+//! mode_numbers = "per_peer"      # custom_mode per ground station: PX4's layout for MAVSDK,
+//! px4_mode_system_ids = [245]    # ArduSub's for the rest ("ardusub" / "px4" force one)
 //! [gcs.origin]                   # local NED (0, 0), for mission items in global frames
 //! latitude_deg = 47.0
 //! longitude_deg = 8.0
