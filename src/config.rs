@@ -399,7 +399,16 @@ impl Scenario {
         for assignment in overrides {
             apply_override(&mut table, assignment)?;
         }
-        deserialize_table(table, &shown)
+        deserialize_table(table, &shown).map_err(|error| match error {
+            ConfigError::Field { key, message, .. } if !overrides.is_empty() => {
+                blame_override(overrides, &key, &message).unwrap_or(ConfigError::Field {
+                    path: shown,
+                    key,
+                    message,
+                })
+            }
+            other => other,
+        })
     }
 
     /// The parsed scenario with its two spellings of the state noise merged, checked; errors
@@ -535,7 +544,8 @@ pub fn deserialize_table<T: serde::de::DeserializeOwned>(
 }
 
 /// Sets `KEY=VALUE` in `table`; the value is read as TOML (`2`, `"sign"`, `[1, 2]`), or as a
-/// bare string when it is not valid TOML (`sign`).
+/// bare string when it is not valid TOML (`sign`). The key is a dotted path whose steps may
+/// index arrays: `mission.items[0].radius_m` or `mission.items.0.radius_m` (an existing item).
 pub fn apply_override(table: &mut toml::Table, assignment: &str) -> Result<(), ConfigError> {
     let fail = |message: String| ConfigError::Override {
         assignment: assignment.to_string(),
@@ -544,34 +554,165 @@ pub fn apply_override(table: &mut toml::Table, assignment: &str) -> Result<(), C
     let (key, raw_value) = assignment
         .split_once('=')
         .ok_or_else(|| fail("expected KEY=VALUE".to_string()))?;
-    let key = key.trim();
-    if key.is_empty() || key.split('.').any(str::is_empty) {
-        return Err(fail(format!("bad key `{key}`")));
-    }
+    let steps = parse_key(key.trim()).map_err(fail)?;
     let raw_value = raw_value.trim();
     let value = format!("value = {raw_value}")
         .parse::<toml::Table>()
         .ok()
         .and_then(|mut parsed| parsed.remove("value"))
         .unwrap_or_else(|| toml::Value::String(raw_value.to_string()));
-    let mut parts: Vec<&str> = key.split('.').collect();
-    let last = parts.pop().unwrap_or(key);
-    let mut current = table;
-    let mut walked = String::new();
-    for part in parts {
-        if !walked.is_empty() {
-            walked.push('.');
-        }
-        walked.push_str(part);
-        let entry = current
-            .entry(part.to_string())
-            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
-        current = entry
-            .as_table_mut()
-            .ok_or_else(|| fail(format!("`{walked}` is not a table")))?;
+    let mut root = toml::Value::Table(std::mem::take(table));
+    let placed = place(&mut root, &steps, value);
+    if let toml::Value::Table(back) = root {
+        *table = back;
     }
-    current.insert(last.to_string(), value);
+    placed.map_err(fail)
+}
+
+/// One step of an override's key: a table key or an array index.
+#[derive(Debug, Clone, PartialEq, Eq)]
+enum KeyStep {
+    Key(String),
+    Index(usize),
+}
+
+/// `a.b[0].c` and `a.b.0.c` into their steps; the message names a bad key.
+fn parse_key(key: &str) -> Result<Vec<KeyStep>, String> {
+    let bad = || format!("bad key `{key}`");
+    let mut steps = Vec::new();
+    for part in key.split('.') {
+        let (name, mut indices) = part.find('[').map_or((part, ""), |at| part.split_at(at));
+        if name.is_empty() {
+            return Err(bad());
+        }
+        steps.push(match name.parse::<usize>() {
+            Ok(index) => KeyStep::Index(index),
+            Err(_) => KeyStep::Key(name.to_string()),
+        });
+        while !indices.is_empty() {
+            let (index, rest) = indices
+                .strip_prefix('[')
+                .and_then(|inner| inner.split_once(']'))
+                .ok_or_else(bad)?;
+            steps.push(KeyStep::Index(index.parse().map_err(|_| bad())?));
+            indices = rest;
+        }
+    }
+    Ok(steps)
+}
+
+/// The key as the deserialiser's error paths spell it (`mission.items[0].radius_m`).
+fn key_path(steps: &[KeyStep]) -> String {
+    let mut path = String::new();
+    for step in steps {
+        match step {
+            KeyStep::Key(name) if path.is_empty() => path.push_str(name),
+            KeyStep::Key(name) => {
+                path.push('.');
+                path.push_str(name);
+            }
+            KeyStep::Index(index) => path.push_str(&format!("[{index}]")),
+        }
+    }
+    path
+}
+
+/// Puts `value` at `steps` below `root`, creating missing tables on the way; an array index
+/// must name an existing element.
+fn place(root: &mut toml::Value, steps: &[KeyStep], value: toml::Value) -> Result<(), String> {
+    let Some((last, parents)) = steps.split_last() else {
+        return Err("empty key".to_string());
+    };
+    let mut current = root;
+    for (depth, step) in parents.iter().enumerate() {
+        let walked = key_path(&steps[..=depth]);
+        current = match step {
+            KeyStep::Key(name) => table_of(current, &key_path(&steps[..depth]))?
+                .entry(name.clone())
+                .or_insert_with(|| toml::Value::Table(toml::Table::new())),
+            KeyStep::Index(index) => element_of(current, *index, &walked)?,
+        };
+    }
+    let parent = key_path(parents);
+    match last {
+        KeyStep::Key(name) => {
+            table_of(current, &parent)?.insert(name.clone(), value);
+        }
+        KeyStep::Index(index) => *element_of(current, *index, &key_path(steps))? = value,
+    }
     Ok(())
+}
+
+fn table_of<'a>(value: &'a mut toml::Value, walked: &str) -> Result<&'a mut toml::Table, String> {
+    value
+        .as_table_mut()
+        .ok_or_else(|| format!("`{walked}` is not a table"))
+}
+
+/// Element `index` of the array `value`; `walked` is the key up to and with the index.
+fn element_of<'a>(
+    value: &'a mut toml::Value,
+    index: usize,
+    walked: &str,
+) -> Result<&'a mut toml::Value, String> {
+    let array_key = walked
+        .rsplit_once(['[', '.'])
+        .map_or(walked, |(key, _)| key);
+    let array = value
+        .as_array_mut()
+        .ok_or_else(|| format!("`{array_key}` is not an array"))?;
+    let len = array.len();
+    array.get_mut(index).ok_or_else(|| match len {
+        0 => format!("no `{walked}`: `{array_key}` is empty"),
+        _ => format!(
+            "no `{walked}`: `{array_key}` has {len} element(s), indices 0 to {}",
+            len - 1
+        ),
+    })
+}
+
+/// A deserialisation error at `key` that an override caused (it set `key`, or a table that
+/// holds it, or a value inside `key`), as that override's error: an unknown key with the
+/// closest known name when one is obvious. `None`: no override touched `key`.
+fn blame_override(overrides: &[String], key: &str, message: &str) -> Option<ConfigError> {
+    let within = |outer: &str, inner: &str| {
+        inner == outer
+            || inner
+                .strip_prefix(outer)
+                .is_some_and(|rest| rest.starts_with(['.', '[']))
+    };
+    let assignment = overrides.iter().rev().find(|assignment| {
+        let key_part = assignment.split_once('=').map_or("", |(key, _)| key.trim());
+        parse_key(key_part)
+            .map(|steps| key_path(&steps))
+            .is_ok_and(|set| within(key, &set) || within(&set, key))
+    })?;
+    Some(ConfigError::Override {
+        assignment: assignment.clone(),
+        message: unknown_key_message(key, message).unwrap_or_else(|| format!("{key}: {message}")),
+    })
+}
+
+/// serde's "unknown field `x`, expected one of `a`, `b`" as "unknown key `KEY`", with "did you
+/// mean" when a known name is within two edits (else the list).
+fn unknown_key_message(key: &str, message: &str) -> Option<String> {
+    let rest = message.strip_prefix("unknown field `")?;
+    let (field, expected) = rest.split_once('`')?;
+    let known: Vec<&str> = expected.split('`').skip(1).step_by(2).collect();
+    let closest = known
+        .iter()
+        .map(|name| (strsim::levenshtein(field, name), *name))
+        .min()
+        .filter(|(distance, _)| *distance <= 2);
+    let shown = if key.ends_with(field) {
+        key.to_string()
+    } else {
+        format!("{key}.{field}")
+    };
+    Some(match closest {
+        Some((_, name)) => format!("unknown key `{shown}` (did you mean `{name}`?)"),
+        None => format!("unknown key `{shown}`{}", expected.trim_end()),
+    })
 }
 
 #[cfg(test)]

@@ -282,6 +282,21 @@ impl StepObserver for () {
     fn before_step(&mut self, _simulator: &Simulator, _info: &StepInfo) {}
 }
 
+/// Two observers, each seeing every step.
+impl<A: StepObserver, B: StepObserver> StepObserver for (A, B) {
+    fn before_step(&mut self, simulator: &Simulator, info: &StepInfo) {
+        self.0.before_step(simulator, info);
+        self.1.before_step(simulator, info);
+    }
+}
+
+/// A borrowed observer.
+impl<T: StepObserver> StepObserver for &mut T {
+    fn before_step(&mut self, simulator: &Simulator, info: &StepInfo) {
+        (**self).before_step(simulator, info);
+    }
+}
+
 /// An observer that may be absent.
 impl<T: StepObserver> StepObserver for Option<T> {
     fn before_step(&mut self, simulator: &Simulator, info: &StepInfo) {

@@ -11,7 +11,8 @@ fn main() -> std::process::ExitCode {
     match cli::run(args) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(error) => {
-            eprintln!("error: {error:#}");
+            // Not eprintln!: a closed stderr must not turn a clean error into a panic.
+            auvpilot::runtime::say(format_args!("error: {error:#}"));
             std::process::ExitCode::FAILURE
         }
     }

@@ -41,10 +41,21 @@ pub fn shutdown_on_signals() -> std::io::Result<watch::Receiver<bool>> {
 }
 
 /// One line on stdout, flushed at once: where a command listens (scripts and tests wait for
-/// these lines to learn the ports taken).
+/// these lines to learn the ports taken). A closed stdout (`serve | head -1`, a reader gone)
+/// is no reason to stop: nobody is waiting for the line, so a broken pipe is not an error.
 pub fn announce(line: impl std::fmt::Display) -> std::io::Result<()> {
     use std::io::Write;
     let mut stdout = std::io::stdout().lock();
-    writeln!(stdout, "{line}")?;
-    stdout.flush()
+    let written = writeln!(stdout, "{line}").and_then(|()| stdout.flush());
+    match written {
+        Err(error) if error.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        other => other,
+    }
+}
+
+/// One line on stderr for a person (not a log event), never failing: a closed stderr drops
+/// it (`eprintln!` would panic there).
+pub fn say(line: impl std::fmt::Display) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr(), "{line}");
 }

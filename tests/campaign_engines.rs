@@ -104,6 +104,72 @@ fn s(path: &Path) -> &str {
     path.to_str().expect("UTF-8 paths")
 }
 
+/// The merge Job's init container run as its pod would (bash, its command and env), against a
+/// stand-in `kubectl` that answers `get job` with the Job's true `conditions`: its stdout, once
+/// it exited 0 (it must: the merge runs after it whatever the Job did).
+fn play_wait(init: &Value, conditions: &str, limit_s: &str) -> String {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let kubectl = dir.path().join("kubectl");
+    std::fs::write(
+        &kubectl,
+        "#!/bin/sh\necho \"$@\" >> \"$KUBECTL_CALLS\"\nprintf '%s' \"$CONDITIONS\"\n",
+    )
+    .expect("the stand-in kubectl");
+    std::fs::set_permissions(
+        &kubectl,
+        std::os::unix::fs::PermissionsExt::from_mode(0o755),
+    )
+    .expect("chmod");
+    let calls = dir.path().join("calls");
+    let mut argv = strings(&init["command"]);
+    argv.extend(strings(&init["args"]));
+    let mut command = std::process::Command::new(&argv[0]);
+    command.args(&argv[1..]);
+    for var in init["env"].as_array().expect("env") {
+        let (name, value) = (var["name"].as_str(), var["value"].as_str());
+        command.env(name.expect("a name"), value.expect("a value"));
+    }
+    let path = format!(
+        "{}:{}",
+        dir.path().display(),
+        std::env::var("PATH").unwrap_or_default()
+    );
+    let output = ok(command
+        .env("PATH", path)
+        .env("WAIT_LIMIT_S", limit_s)
+        .env("POLL_S", "1")
+        .env("CONDITIONS", conditions)
+        .env("KUBECTL_CALLS", &calls)
+        .output()
+        .expect("run the wait"));
+    let asked = std::fs::read_to_string(&calls).expect("kubectl was called");
+    assert!(asked.starts_with("get job "), "{asked}");
+    String::from_utf8_lossy(&output.stdout).into_owned()
+}
+
+/// The wait asks for `job_name` and ends when it is complete, at once when it failed for good
+/// (so that the merge names the missing shards), and after its limit otherwise.
+fn the_wait_ends_on_complete_failed_or_the_limit(init: &Value, job_name: &str) {
+    let env = init["env"].as_array().expect("env");
+    let value_of = |name: &str| {
+        env.iter()
+            .find(|var| var["name"] == name)
+            .unwrap_or_else(|| panic!("{name} in {env:?}"))["value"]
+            .as_str()
+            .expect("a string value")
+            .to_string()
+    };
+    assert_eq!(value_of("CAMPAIGN_JOB"), job_name);
+    let limit_s: u64 = value_of("WAIT_LIMIT_S").parse().expect("seconds");
+    assert!((3600..=48 * 3600).contains(&limit_s), "{limit_s}");
+    let done = play_wait(init, "Complete ", "100000");
+    assert!(done.contains("complete: merging"), "{done}");
+    let failed = play_wait(init, "FailureTarget Failed ", "100000");
+    assert!(failed.contains("failed: merging what finished"), "{failed}");
+    let running = play_wait(init, "", "1");
+    assert!(running.contains("not finished after 1 s"), "{running}");
+}
+
 #[test]
 fn the_kubernetes_manifests_run_each_index_and_merge_into_the_unsharded_table() {
     let campaign_docs = manifests("campaign-job.yaml");
@@ -159,16 +225,8 @@ fn the_kubernetes_manifests_run_each_index_and_merge_into_the_unsharded_table() 
     // The merge waits for the Indexed Job, on the same volume, with the rights to watch it.
     let merge = of_kind(&merge_docs, "Job")[0];
     let merge_pod = &merge["spec"]["template"]["spec"];
-    let wait = strings(&merge_pod["initContainers"][0]["args"]);
     let job_name = job["metadata"]["name"].as_str().expect("the Job's name");
-    assert_eq!(wait[0], "wait", "{wait:?}");
-    for needed in ["--for=condition=complete", &format!("job/{job_name}")] {
-        assert!(wait.iter().any(|arg| arg == needed), "{needed} in {wait:?}");
-    }
-    assert!(
-        wait.iter().any(|arg| arg.starts_with("--timeout=")),
-        "{wait:?}"
-    );
+    the_wait_ends_on_complete_failed_or_the_limit(&merge_pod["initContainers"][0], job_name);
     assert_eq!(results_volume(merge_pod), (mount.clone(), claim.clone()));
     let account = merge_pod["serviceAccountName"]
         .as_str()

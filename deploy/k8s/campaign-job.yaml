@@ -9,13 +9,18 @@
 #   kubectl apply -f deploy/k8s/campaign-job.yaml -f deploy/k8s/merge-job.yaml
 #
 # The results volume must be ReadWriteMany (NFS, CephFS, a cloud file store) when the pods land
-# on several nodes.
+# on several nodes. Without storageClassName the claim asks the cluster's default class, which on
+# most clusters is block storage (ReadWriteOnce only): the claim then stays Pending and no pod
+# starts (`kubectl describe pvc auvpilot-campaign-results` says so). Set storageClassName to a
+# class that provides ReadWriteMany (`kubectl get storageclass`: e.g. nfs-client, cephfs,
+# azurefile, efs-sc, filestore), or bind the claim to a ReadWriteMany volume made by hand.
 apiVersion: v1
 kind: PersistentVolumeClaim
 metadata:
   name: auvpilot-campaign-results
 spec:
   accessModes: [ReadWriteMany]
+  # storageClassName: nfs-client
   resources:
     requests:
       storage: 1Gi

@@ -27,7 +27,9 @@ use crate::config::{ConfigError, LoadedScenario};
 use crate::sitl::{run_inprocess, RunOptions, SitlError};
 pub use config::{CampaignFile, CampaignPlan, NoiseProfile, RunCase, RunSpec, Variations};
 pub use parts::{find_parts, merge_paths, write_atomic};
-pub use summary::{merge_parts, read_part, render_table, write_csv, CampaignPart, PartSource};
+pub use summary::{
+    merge_parts, read_part, render_table, write_csv, CampaignPart, Interrupted, PartSource,
+};
 
 /// Why a campaign could not run or be merged. Every message is complete on its own (the
 /// underlying error is part of it, not a separate `source`), so it prints once.
@@ -208,6 +210,18 @@ pub fn run_campaign(
     pool: &rayon::ThreadPool,
     on_done: &(dyn Fn(&RunRow) + Sync),
 ) -> Result<Vec<RunRow>, CampaignError> {
+    run_campaign_until(plan, shard, pool, on_done, &|| false)
+}
+
+/// [`run_campaign`] that starts no more runs once `stop` says so (the runs in progress
+/// finish): the rows are then those of the runs that finished, in run order.
+pub fn run_campaign_until(
+    plan: &CampaignPlan,
+    shard: Shard,
+    pool: &rayon::ThreadPool,
+    on_done: &(dyn Fn(&RunRow) + Sync),
+    stop: &(dyn Fn() -> bool + Sync),
+) -> Result<Vec<RunRow>, CampaignError> {
     let mut selected: Vec<(&RunSpec, LoadedScenario)> = Vec::new();
     for run in &plan.runs {
         let loaded = plan.load_run(run)?;
@@ -215,20 +229,23 @@ pub fn run_campaign(
             selected.push((run, loaded));
         }
     }
-    let rows = pool.install(|| {
+    let rows: Vec<Option<RunRow>> = pool.install(|| {
         selected
             .par_iter()
             // One run per task: runs take 0.1-1 s, so splitting finer buys nothing and coarser
             // batches would leave a core idle at the end.
             .with_max_len(1)
             .map(|(run, loaded)| {
+                if stop() {
+                    return None;
+                }
                 let row = run_one(run, loaded);
                 on_done(&row);
-                row
+                Some(row)
             })
             .collect()
     });
-    Ok(rows)
+    Ok(rows.into_iter().flatten().collect())
 }
 
 /// A rayon pool of `threads` workers (0 = one per core, or `RAYON_NUM_THREADS`).
@@ -272,8 +289,23 @@ pub fn write_part(path: &Path, part: &CampaignPart) -> Result<(), CampaignError>
     write_file(path, text.as_bytes())
 }
 
+/// `--out DIR` before a campaign runs: created if missing, refused if it is a file, so that a
+/// long campaign does not end in an error about where to write.
+pub fn prepare_out_dir(dir: &Path) -> Result<(), CampaignError> {
+    if dir.exists() && !dir.is_dir() {
+        return Err(CampaignError::Write {
+            path: dir.display().to_string(),
+            error: std::io::Error::new(
+                std::io::ErrorKind::AlreadyExists,
+                "exists and is not a directory (--out names the output directory)",
+            ),
+        });
+    }
+    create_dir(dir)
+}
+
 /// Writes the table, the CSV, all rows as JSON and (optionally) the figure into `dir`; returns
-/// the paths written.
+/// the paths written. The table starts with the part's `interrupted` line, when it has one.
 pub fn write_results(
     dir: &Path,
     part: &CampaignPart,
@@ -282,7 +314,12 @@ pub fn write_results(
     create_dir(dir)?;
     let mut written = Vec::new();
     let table = dir.join(TABLE_FILE);
-    write_file(&table, render_table(&part.campaign, &part.rows).as_bytes())?;
+    let note = part
+        .interrupted
+        .as_ref()
+        .map_or(String::new(), |stop| format!("{stop}\n"));
+    let text = note + &render_table(&part.campaign, &part.rows);
+    write_file(&table, text.as_bytes())?;
     written.push(table);
     let csv = dir.join(CSV_FILE);
     let mut text = Vec::new();

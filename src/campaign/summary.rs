@@ -30,6 +30,29 @@ pub struct CampaignPart {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub source: Option<PartSource>,
     pub rows: Vec<RunRow>,
+    /// The campaign was stopped by a signal: `rows` are the runs that finished (absent when
+    /// every run of the part ran).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub interrupted: Option<Interrupted>,
+}
+
+/// A campaign stopped by a signal before every run ran.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Interrupted {
+    /// `SIGINT` or `SIGTERM`.
+    pub by: String,
+    pub finished_runs: usize,
+    pub selected_runs: usize,
+}
+
+impl std::fmt::Display for Interrupted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "INTERRUPTED by {}: {} of {} runs finished; the others did not run",
+            self.by, self.finished_runs, self.selected_runs
+        )
+    }
 }
 
 /// The scenario a part was run from, so that `merge` can say that a part is stale (run before
@@ -57,6 +80,7 @@ impl CampaignPart {
                 scenario_modified_unix_s: plan.scenario_modified_unix_s,
             }),
             rows,
+            interrupted: None,
         }
     }
 }
@@ -127,6 +151,7 @@ pub fn merge_parts(parts: Vec<(PathBuf, CampaignPart)>) -> Result<CampaignPart, 
         shard: Shard::ALL,
         source: first.source.clone(),
         rows: Vec::new(),
+        interrupted: None,
     };
     let rows = all_rows(parts, whole.total_runs)?;
     Ok(CampaignPart { rows, ..whole })

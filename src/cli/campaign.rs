@@ -3,6 +3,7 @@
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, OnceLock};
 
 use anyhow::Context;
 use clap::{Args, Subcommand};
@@ -10,7 +11,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use auvpilot::campaign::engine::{self, CpuFacts, EngineEnv};
 use auvpilot::campaign::{
-    self, merge_paths, part_file_name, render_table, CampaignPart, CampaignPlan, RunRow, Shard,
+    self, merge_paths, part_file_name, render_table, CampaignPart, CampaignPlan, Interrupted,
+    RunRow, Shard,
 };
 
 #[derive(Debug, Args)]
@@ -130,6 +132,8 @@ fn run_campaign(args: CampaignArgs) -> anyhow::Result<()> {
         },
         pool.current_num_threads()
     );
+    campaign::prepare_out_dir(&out)?;
+    let stopped_by = stop_on_signals()?;
     let bar = progress_bar(selected, &plan.name);
     let on_done = |_row: &RunRow| {
         if let Some(bar) = &bar {
@@ -137,28 +141,77 @@ fn run_campaign(args: CampaignArgs) -> anyhow::Result<()> {
         }
     };
     let started = std::time::Instant::now();
-    let rows = campaign::run_campaign(&plan, shard, &pool, &on_done);
+    let stop = || stopped_by.get().is_some();
+    let rows = campaign::run_campaign_until(&plan, shard, &pool, &on_done, &stop);
     if let Some(bar) = &bar {
         bar.finish_and_clear();
     }
     let rows = rows?;
     let wall_time_s = started.elapsed().as_secs_f64();
     let run_time_s: f64 = rows.iter().map(|row| row.wall_time_s).sum();
-    let part = CampaignPart::new(&plan, shard, rows);
+    let mut part = CampaignPart::new(&plan, shard, rows);
+    part.interrupted = stopped_by.get().map(|by| Interrupted {
+        by: by.to_string(),
+        finished_runs: part.rows.len(),
+        selected_runs: selected,
+    });
     print!("{}", render_table(&part.campaign, &part.rows));
     eprintln!(
         "{} runs in {wall_time_s:.2} s wall time ({run_time_s:.2} s of run time)",
         part.rows.len()
     );
-    if shard == Shard::ALL {
-        report_written(&campaign::write_results(&out, &part, !args.no_figure)?);
-    } else {
-        campaign::create_dir(&out)?;
-        let part_path = out.join(part_file_name(shard));
-        campaign::write_part(&part_path, &part)?;
-        report_written(&[part_path]);
+    report_written(&write_part_or_results(&out, &part, !args.no_figure)?);
+    match &part.interrupted {
+        Some(stop) => anyhow::bail!("{stop}: wrote the finished runs to {}", out.display()),
+        None => Ok(()),
     }
-    Ok(())
+}
+
+/// The whole campaign's results, or a shard's part. A shard stopped early writes its rows as
+/// `interrupted-part-I-of-N.json`, which `merge` does not take: the shard must run again.
+fn write_part_or_results(
+    out: &Path,
+    part: &CampaignPart,
+    with_figure: bool,
+) -> anyhow::Result<Vec<PathBuf>> {
+    if part.shard == Shard::ALL {
+        return Ok(campaign::write_results(out, part, with_figure)?);
+    }
+    let name = part_file_name(part.shard);
+    let part_path = match part.interrupted {
+        Some(_) => out.join(format!("interrupted-{name}")),
+        None => out.join(name),
+    };
+    campaign::write_part(&part_path, part)?;
+    Ok(vec![part_path])
+}
+
+/// The first SIGINT or SIGTERM is kept (by name) for the campaign to see: the runs in progress
+/// finish, no other starts, and what finished is written. A second one ends the process at
+/// once (exit 130).
+fn stop_on_signals() -> anyhow::Result<Arc<OnceLock<&'static str>>> {
+    let stopped_by = Arc::new(OnceLock::new());
+    let runtime = auvpilot::runtime::current_thread()?;
+    // Registered now, before the first run, so that an early signal is not lost.
+    let first = {
+        let _context = runtime.enter();
+        auvpilot::runtime::shutdown_signal()?
+    };
+    let seen = Arc::clone(&stopped_by);
+    std::thread::spawn(move || {
+        runtime.block_on(async move {
+            let name = first.await;
+            let _ = seen.set(name);
+            auvpilot::runtime::say(format_args!(
+                "{name}: finishing the runs in progress, then writing what finished (again to stop at once)"
+            ));
+            if let Ok(second) = auvpilot::runtime::shutdown_signal() {
+                second.await;
+                std::process::exit(130);
+            }
+        })
+    });
+    Ok(stopped_by)
 }
 
 /// `--jobs`, else the CPUs the engine granted; with where the number came from.

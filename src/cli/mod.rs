@@ -39,10 +39,14 @@ pub fn init_logging() {
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
     // Colour codes only for a terminal: a log file or a pipe gets plain text.
     let terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    // A log line that cannot be written (stderr closed: `serve 2>&1 | head -3`) is dropped:
+    // the subscriber's default reports it with `eprintln!`, which panics on a closed stderr
+    // and would take the service down before its zero-thrust shutdown.
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
         .with_ansi(terminal)
+        .log_internal_errors(false)
         .try_init();
 }
 

@@ -71,7 +71,7 @@ impl StateFlags {
         let dir = StateDir::open(path)?;
         if self.reset_state {
             for moved in dir.reset(&auvpilot::state::FROM_CONFIG)? {
-                eprintln!("--reset-state: moved {}", moved.display());
+                auvpilot::runtime::say(format_args!("--reset-state: moved {}", moved.display()));
             }
         }
         Ok(Some(dir))

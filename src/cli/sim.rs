@@ -54,6 +54,10 @@ pub struct SimArgs {
     /// `ardusub` (a stand-in for ArduSub on a BlueROV2: pilot input, real time).
     #[arg(long, default_value = "hil", value_parser = ["hil", "ardusub"])]
     pub personality: String,
+    /// Write the true track (t, north, east, yaw at 10 Hz of plant time) as CSV here on exit,
+    /// with either personality.
+    #[arg(long, value_name = "FILE")]
+    pub trace: Option<PathBuf>,
     #[command(flatten)]
     pub ardusub: ArduSubArgs,
 }
@@ -91,9 +95,6 @@ pub struct ArduSubArgs {
     /// Stop ATTITUDE and LOCAL_POSITION_NED from this simulation time (s) on.
     #[arg(long, value_name = "SECONDS")]
     pub streams_stop_at: Option<f64>,
-    /// Write the true track (t, north, east, yaw at 10 Hz) as CSV here on exit.
-    #[arg(long, value_name = "FILE")]
-    pub trace: Option<PathBuf>,
 }
 
 struct PlantSetup {
@@ -169,6 +170,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
     }
     let mut core = sim_core(&args, &setup, simulator, max_steps)?;
     let mut truth = setup.scenario.as_ref().map(TruthFigures::new);
+    let mut track = args.trace.as_ref().map(|_| TrackTrace::default());
     auvpilot::runtime::current_thread()?.block_on(async {
         let (socket, mut shutdown) = bind_announced(args.listen).await?;
         let span = tracing::info_span!("sim", local = %socket.local_addr()?);
@@ -181,7 +183,8 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
                 "simulator endpoint ready"
             )
         });
-        run_endpoint(&socket, &mut core, &mut truth, &mut shutdown).await;
+        let mut observers = (&mut truth, &mut track);
+        run_endpoint(&socket, &mut core, &mut observers, &mut shutdown).await;
         print_truth(truth.as_ref())?;
         span.in_scope(|| {
             tracing::info!(
@@ -191,7 +194,38 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
             )
         });
         anyhow::Ok(())
-    })
+    })?;
+    match (&args.trace, &track) {
+        (Some(path), Some(track)) => write_track(path, &track.rows),
+        _ => Ok(()),
+    }
+}
+
+/// The true track at 10 Hz of plant time, as the ArduSub stand-in records it.
+#[derive(Default)]
+struct TrackTrace {
+    rows: Vec<[f64; 4]>,
+    next_s: f64,
+}
+
+impl auvpilot::endpoint::StepObserver for TrackTrace {
+    fn before_step(&mut self, simulator: &Simulator, _info: &auvpilot::endpoint::StepInfo) {
+        let time_s = simulator.time_s();
+        if time_s + 1e-9 >= self.next_s {
+            self.next_s += 0.1;
+            let eta = simulator.state().eta_ned;
+            self.rows.push([time_s, eta[0], eta[1], eta[2]]);
+        }
+    }
+}
+
+/// `--trace FILE`: `t_s,north_m,east_m,yaw_rad`, one row per recorded instant.
+fn write_track(path: &Path, rows: &[[f64; 4]]) -> anyhow::Result<()> {
+    let mut text = String::from("t_s,north_m,east_m,yaw_rad\n");
+    for [t, north, east, yaw] in rows {
+        text.push_str(&format!("{t:.3},{north:.6},{east:.6},{yaw:.6}\n"));
+    }
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
 }
 
 /// The HIL endpoint the flags and the plant ask for (with the scenario's `[sensors]` streams,
@@ -359,12 +393,8 @@ fn run_ardusub(
         anyhow::Ok(())
     })?;
     tracing::info!("ardusub stats: {}", core.summary());
-    if let Some(path) = &options.trace {
-        let mut text = String::from("t_s,north_m,east_m,yaw_rad\n");
-        for [t, north, east, yaw] in core.trace() {
-            text.push_str(&format!("{t:.3},{north:.6},{east:.6},{yaw:.6}\n"));
-        }
-        std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+    match &args.trace {
+        Some(path) => write_track(path, core.trace()),
+        None => Ok(()),
     }
-    Ok(())
 }

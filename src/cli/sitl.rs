@@ -2,7 +2,7 @@
 //! figures.
 
 use std::io::IsTerminal;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use clap::{Args, ValueEnum};
@@ -27,7 +27,8 @@ pub struct SitlArgs {
     /// Override the scenario's controller (dlasmc, dlasmc+, ci-dlasmc, fixed-smc, pid).
     #[arg(long)]
     pub controller: Option<String>,
-    /// Run every controller on the scenario and print one table.
+    /// Run every controller on the scenario and print one table (with --json: one report
+    /// per controller; with --out DIR: each controller's outputs in DIR/CONTROLLER/).
     #[arg(long)]
     pub compare: bool,
     /// Override a scenario value by its dotted TOML path (repeatable), e.g. controller.switching=sign.
@@ -196,7 +197,7 @@ pub fn run(args: SitlArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn write_outputs(dir: &PathBuf, outcome: &RunOutcome, with_figures: bool) -> anyhow::Result<()> {
+fn write_outputs(dir: &Path, outcome: &RunOutcome, with_figures: bool) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let report_path = dir.join("report.json");
     std::fs::write(&report_path, serde_json::to_string_pretty(&outcome.report)?)
@@ -236,22 +237,41 @@ const COMPARE_COLUMNS: [Column; 13] = [
     ("max|t3|", Align::Right),
 ];
 
-/// Every controller on the scenario, one table row each; the controllers whose run failed are
-/// listed under the table with the reason.
+/// Every controller on the scenario, one table row each (with --json one report each); the
+/// controllers whose run failed are listed under the table with the reason. With --out, each
+/// law's outputs go to `DIR/<controller>/`.
 fn compare(args: &SitlArgs) -> anyhow::Result<()> {
     let pacing = pacing(args)?;
     let mut table = TextTable::new(&COMPARE_COLUMNS);
-    let mut failures = String::new();
+    let mut reports = Vec::new();
+    let mut failures = Vec::new();
     for kind in ControllerKind::ALL {
         let loaded = load(args, Some(kind.name()))?;
         match run_with_progress(&loaded, pacing, None, None, None) {
             Ok(outcome) => {
+                if let Some(dir) = &args.out {
+                    write_outputs(&dir.join(kind.name()), &outcome, !args.no_figures)?;
+                }
                 table.row(compare_row(kind.name(), &outcome.report));
+                reports.push(outcome.report);
             }
-            Err(error) => failures.push_str(&format!("{} failed: {error:#}\n", kind.name())),
+            Err(error) => failures.push((kind.name(), format!("{error:#}"))),
         }
     }
-    print!("{}{failures}", table.render(""));
+    if args.json {
+        let failed: Vec<_> = failures
+            .iter()
+            .map(|(name, error)| serde_json::json!({"controller": name, "error": error}))
+            .collect();
+        let all = serde_json::json!({"reports": reports, "failed": failed});
+        println!("{}", serde_json::to_string_pretty(&all)?);
+    } else {
+        let listed: String = failures
+            .iter()
+            .map(|(name, error)| format!("{name} failed: {error}\n"))
+            .collect();
+        print!("{}{listed}", table.render(""));
+    }
     Ok(())
 }
 

@@ -193,7 +193,9 @@ impl GcsEdge {
         };
         let tlog = config.tlog.as_deref().map(Tlog::create).transpose()?;
         let tlog_vehicle_link = config.tlog_vehicle_link;
-        let socket = UdpSocket::bind(config.listen).await?;
+        let socket = UdpSocket::bind(config.listen)
+            .await
+            .map_err(super::bind_error("GCS link", config.listen))?;
         let tunables = Tunables {
             controller: controller.clone(),
             telemetry: config.telemetry.clone(),
@@ -320,10 +322,10 @@ impl GcsEdge {
             if let Some(state) = side.latest_state() {
                 // Until now MISSION_START is TEMPORARILY_REJECTED (no pose to start from):
                 // scripts and test rigs wait for this line (or for LOCAL_POSITION_NED).
-                eprintln!(
+                crate::runtime::say(format_args!(
                     "gcs link: first vehicle state at t = {:.3} s",
                     state.time_s()
-                );
+                ));
                 self.state_announced = true;
             }
         }

@@ -33,7 +33,9 @@ pub use vehicle_side::{InstantRecord, StepRecord, VehicleEvent, VehicleSide};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ServiceError {
-    #[error("vehicle link socket: {0}")]
+    /// The OS error as it is: where it happened is in the message of the I/O call that failed
+    /// (see [`bind_error`]); a prefix here would be wrong for the other calls.
+    #[error(transparent)]
     Io(#[from] std::io::Error),
     #[error("setting up the pilot: {0}")]
     Setup(String),
@@ -570,6 +572,15 @@ fn fence_for(
     }
 }
 
+/// A socket that could not be bound, named with its address and the OS error (once: the error
+/// carries no source, so an error chain does not print the OS message twice).
+pub fn bind_error(
+    socket: &'static str,
+    address: std::net::SocketAddr,
+) -> impl FnOnce(std::io::Error) -> std::io::Error {
+    move |error| std::io::Error::new(error.kind(), format!("{socket} socket {address}: {error}"))
+}
+
 /// `auvpilot serve`: binds the vehicle-link socket, prints its address on stdout, and runs
 /// until SIGINT/SIGTERM.
 pub fn serve(loaded: &LoadedServiceConfig) -> Result<LinkReport, ServiceError> {
@@ -585,7 +596,9 @@ pub fn serve_with_gcs(
 ) -> Result<LinkReport, ServiceError> {
     let fence = fence_for(loaded, gcs.as_ref())?;
     crate::runtime::current_thread()?.block_on(async {
-        let socket = UdpSocket::bind(loaded.link.bind).await?;
+        let socket = UdpSocket::bind(loaded.link.bind)
+            .await
+            .map_err(bind_error("vehicle link", loaded.link.bind))?;
         let clock = SystemClock::new();
         let mut side = vehicle_side_for(loaded, clock.now())?;
         let mut shutdown = crate::runtime::shutdown_on_signals()?;

@@ -43,20 +43,16 @@ pub fn write_atomic_private(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     written
 }
 
-/// Why a key file cannot be used; the message names the file.
+/// Why a key file cannot be used; the message names the file and says why, once (the cause is
+/// in the message, not a `source` too, so an error chain does not repeat it).
 #[derive(Debug, thiserror::Error)]
 pub enum KeyFileError {
-    #[error("signing key file {path}: {source}")]
-    Io {
-        path: String,
-        #[source]
-        source: std::io::Error,
-    },
-    #[error("signing key file {path}: {source}")]
+    #[error("signing key file {path}: {error}")]
+    Io { path: String, error: std::io::Error },
+    #[error("signing key file {path}: {error}")]
     Parse {
         path: String,
-        #[source]
-        source: auvpilot_dialect::signing::KeyError,
+        error: auvpilot_dialect::signing::KeyError,
     },
     #[error("signing key file {path} already exists: not overwritten")]
     Exists { path: String },
@@ -65,22 +61,19 @@ pub enum KeyFileError {
 /// Reads a key file (64 hex digits on one line).
 pub fn read_key(path: &Path) -> Result<SecretKey, KeyFileError> {
     let shown = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| KeyFileError::Io {
+    let text = std::fs::read_to_string(path).map_err(|error| KeyFileError::Io {
         path: shown.clone(),
-        source,
+        error,
     })?;
-    SecretKey::parse_hex(&text).map_err(|source| KeyFileError::Parse {
-        path: shown,
-        source,
-    })
+    SecretKey::parse_hex(&text).map_err(|error| KeyFileError::Parse { path: shown, error })
 }
 
 /// Writes `key` to `path` atomically (0600).
 pub fn write_key(path: &Path, key: &SecretKey) -> Result<(), KeyFileError> {
-    write_atomic_private(path, format!("{}\n", key.to_hex()).as_bytes()).map_err(|source| {
+    write_atomic_private(path, format!("{}\n", key.to_hex()).as_bytes()).map_err(|error| {
         KeyFileError::Io {
             path: path.display().to_string(),
-            source,
+            error,
         }
     })
 }

@@ -621,7 +621,7 @@ async fn open_gcs(
         .await
         .map_err(setup_error)?;
     let local = gcs.local_addr().map_err(transport("gcs socket"))?;
-    eprintln!("gcs link listening on {local}");
+    crate::runtime::say(format_args!("gcs link listening on {local}"));
     Ok(gcs)
 }
 
