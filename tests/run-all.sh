@@ -11,12 +11,14 @@ if ! cargo nextest --version >/dev/null 2>&1; then
     cargo install cargo-nextest --locked
 fi
 
+# Debian packages are installed as root, through sudo when not root (README: what is installed).
+sudo=""
+[ "$(id -u)" -eq 0 ] || sudo="sudo"
+
 # The Slurm test (tests/slurm.rs) starts a real one-node cluster: Debian's slurm-wlm and munge.
 if ! command -v slurmctld >/dev/null 2>&1 || ! command -v slurmd >/dev/null 2>&1 \
     || ! command -v munged >/dev/null 2>&1 || ! command -v sbatch >/dev/null 2>&1; then
     echo "Slurm or munge not found: installing slurm-wlm and munge" >&2
-    sudo=""
-    [ "$(id -u)" -eq 0 ] || sudo="sudo"
     $sudo apt-get update
     DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y --no-install-recommends slurm-wlm munge
 fi
@@ -48,6 +50,6 @@ cargo nextest run --release --no-fail-fast --test slurm
 # seeded pass of a fixed number of inputs per target. libFuzzer needs a C++ compiler.
 if ! command -v c++ >/dev/null 2>&1; then
     echo "no C++ compiler (needed to build libFuzzer): installing g++" >&2
-    apt-get update -qq && apt-get install -y -qq g++
+    $sudo apt-get update -qq && $sudo apt-get install -y -qq g++
 fi
 bash fuzz/run.sh ci

@@ -117,6 +117,9 @@ fn run_campaign(args: CampaignArgs) -> anyhow::Result<()> {
         .filter(|run| shard.contains(run.index))
         .count();
     let pool = campaign::thread_pool(jobs)?;
+    // Before anything runs: a bad --out fails now, and a signal from now on is seen.
+    campaign::prepare_out_dir(&out)?;
+    let stopped_by = stop_on_signals()?;
     eprintln!(
         "campaign {}: {} runs{} on {} threads ({jobs_origin})",
         plan.name,
@@ -132,8 +135,6 @@ fn run_campaign(args: CampaignArgs) -> anyhow::Result<()> {
         },
         pool.current_num_threads()
     );
-    campaign::prepare_out_dir(&out)?;
-    let stopped_by = stop_on_signals()?;
     let bar = progress_bar(selected, &plan.name);
     let on_done = |_row: &RunRow| {
         if let Some(bar) = &bar {

@@ -1,7 +1,8 @@
-//! What a newcomer sees when something is wrong: errors that name the right thing once, `--set`
-//! blamed for its own mistakes, and a service that outlives a closed terminal (`serve ... 2>&1 |
-//! head -3`). The real `auvpilot` binary, real loopback sockets; every process started here is
-//! stopped here.
+//! The command line as a newcomer meets it: errors that name the right thing once, `--set`
+//! blamed for its own mistakes, flags that do what they say (`sitl --compare --json / --out`,
+//! `sim --trace`, a campaign stopped by Ctrl-C), and a service that outlives a closed terminal
+//! (`serve ... 2>&1 | head -3`). The real `auvpilot` binary, real loopback sockets; every
+//! process started here is stopped here.
 
 use std::net::{SocketAddr, UdpSocket};
 use std::path::{Path, PathBuf};
@@ -312,4 +313,196 @@ fn serve_with_its_output_closed_keeps_flying_and_still_sends_zero_thrust_on_sigt
         Some((10_000, [0.0; 16])),
         "zero thrust on the way out"
     );
+}
+
+/// `sitl missions/paper_circle.toml --compare ARGS`, 40 s runs (metrics from 30 s).
+fn compare(args: &[&str]) -> Output {
+    let output = auvpilot()
+        .arg("sitl")
+        .arg(root().join("missions/paper_circle.toml"))
+        .arg("--compare")
+        .args([
+            "--set",
+            "run.duration_s=40",
+            "--set",
+            "run.metric_start_s=30",
+        ])
+        .args(args)
+        .output()
+        .unwrap();
+    common::assert_success(&output);
+    output
+}
+
+const LAWS: [&str; 5] = ["dlasmc", "dlasmc+", "ci-dlasmc", "fixed-smc", "pid"];
+
+#[test]
+fn compare_with_json_prints_one_report_per_law_and_with_out_writes_each() {
+    let output = compare(&["--json"]);
+    let all: serde_json::Value = serde_json::from_slice(&output.stdout)
+        .unwrap_or_else(|error| panic!("{error}: {}", String::from_utf8_lossy(&output.stdout)));
+    let reports = all["reports"].as_array().expect("reports");
+    let laws: Vec<&str> = reports
+        .iter()
+        .map(|report| report["controller"].as_str().unwrap())
+        .collect();
+    assert_eq!(laws, LAWS, "{all}");
+    for report in reports {
+        assert_eq!(report["steps"], 40_000, "{report}");
+        assert!(
+            report["metrics"]["x"]["max"].as_f64().unwrap() > 0.0,
+            "{report}"
+        );
+    }
+    assert_eq!(all["failed"], serde_json::json!([]));
+
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("compare");
+    compare(&["--out", out.to_str().unwrap(), "--no-figures"]);
+    for (law, printed) in LAWS.iter().zip(reports) {
+        let text = std::fs::read_to_string(out.join(law).join("report.json"))
+            .unwrap_or_else(|error| panic!("{law}: {error}"));
+        let mut written: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let mut printed = printed.clone();
+        for report in [&mut written, &mut printed] {
+            let object = report.as_object_mut().unwrap();
+            object.remove("wall_time_s");
+            object.remove("realtime_factor");
+        }
+        assert_eq!(written, printed, "{law}");
+        let trace = std::fs::read_to_string(out.join(law).join("trace.csv")).unwrap();
+        assert!(trace.lines().count() > 10, "{law}: {trace}");
+    }
+}
+
+#[test]
+fn sim_trace_is_written_by_the_hil_personality_too() {
+    let dir = tempfile::tempdir().unwrap();
+    let trace = dir.path().join("track.csv");
+    let scenario = root().join("missions/paper_circle.toml");
+    let mut sim = common::child::Child::spawn(&[
+        "sim",
+        "--vehicle",
+        scenario.to_str().unwrap(),
+        "--listen",
+        "127.0.0.1:0",
+        "--realtime",
+        "--speedup",
+        "20",
+        "--duration",
+        "2",
+        "--trace",
+        trace.to_str().unwrap(),
+    ]);
+    let plant = sim.bound_address();
+    // Any frame makes us its peer and starts the clock; no setpoint: the thrusters stay at zero.
+    let autopilot = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let mut encoder = Encoder::new(1, 1);
+    let mut hello = Vec::new();
+    encoder.encode(
+        &MavMessage::HEARTBEAT(auvpilot_dialect::auvpilot::HEARTBEAT_DATA::default()),
+        &mut hello,
+    );
+    autopilot.send_to(&hello, plant).unwrap();
+    let ended = sim.wait_for(Duration::from_secs(20), |line| {
+        line.contains("sim stats:").then_some(())
+    });
+    assert!(ended.is_some(), "{}", sim.stderr());
+    sim.terminate();
+    let text = std::fs::read_to_string(&trace).unwrap_or_else(|error| panic!("{error}"));
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some("t_s,north_m,east_m,yaw_rad"));
+    let rows: Vec<Vec<f64>> = lines
+        .map(|line| line.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    // 10 Hz of plant time over 2 s, from the scenario's initial pose (0, 110, 0), at rest.
+    assert!(
+        (19..=21).contains(&rows.len()),
+        "{} rows: {text}",
+        rows.len()
+    );
+    assert_eq!(rows[0], [0.0, 0.0, 110.0, 0.0], "{text}");
+    assert!((rows[10][0] - 1.0).abs() < 1e-6, "{text}");
+}
+
+/// A campaign of `runs` full-length paper runs (600 s each: a fraction of a second apiece).
+fn long_campaign(dir: &Path, runs: usize) -> PathBuf {
+    let seeds: Vec<String> = (1..=runs).map(|seed| seed.to_string()).collect();
+    let text = format!(
+        "name = \"stoppable\"\nscenario = {:?}\n\n[variations]\nseed = [{}]\n",
+        root()
+            .join("missions/paper_circle.toml")
+            .display()
+            .to_string(),
+        seeds.join(", ")
+    );
+    let path = dir.join("stoppable.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+#[test]
+fn a_campaign_stopped_by_sigint_writes_the_runs_that_finished_and_says_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let campaign = long_campaign(dir.path(), 64);
+    let out = dir.path().join("out");
+    let run = common::child::Child::spawn(&[
+        "campaign",
+        campaign.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--jobs",
+        "1",
+        "--no-figure",
+    ]);
+    let started = run.wait_for(Duration::from_secs(20), |line| {
+        line.contains("campaign stoppable: 64 runs").then_some(())
+    });
+    assert!(started.is_some(), "{}", run.stderr());
+    // 64 runs on one thread take several seconds: stop it well before the end.
+    std::thread::sleep(Duration::from_millis(1500));
+    run.signal("INT");
+    let said = run.wait_for(Duration::from_secs(30), |line| {
+        let rest = line.split("INTERRUPTED by SIGINT: ").nth(1)?;
+        rest.split(' ').next()?.parse::<usize>().ok()
+    });
+    let finished = said.unwrap_or_else(|| panic!("{}", run.stderr()));
+    assert!(finished < 64, "{}", run.stderr());
+    let summary = std::fs::read_to_string(out.join("summary.txt")).unwrap();
+    assert!(
+        summary.starts_with(&format!(
+            "INTERRUPTED by SIGINT: {finished} of 64 runs finished; the others did not run\n"
+        )),
+        "{summary}"
+    );
+    let csv = std::fs::read_to_string(out.join("summary.csv")).unwrap();
+    assert_eq!(csv.lines().count(), finished + 1, "{csv}");
+    let runs: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("runs.json")).unwrap()).unwrap();
+    assert_eq!(runs["interrupted"]["finished_runs"], finished);
+    assert_eq!(runs["rows"].as_array().unwrap().len(), finished);
+    let stderr = run.stderr();
+    assert!(
+        stderr.contains("error: INTERRUPTED by SIGINT")
+            && stderr.contains("wrote the finished runs"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn a_campaign_whose_out_is_a_file_is_refused_before_it_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let campaign = long_campaign(dir.path(), 64);
+    let out = dir.path().join("results.txt");
+    std::fs::write(&out, "keep me").unwrap();
+    let output = common::campaign_command()
+        .arg(&campaign)
+        .args(["--out", out.to_str().unwrap(), "--jobs", "1"])
+        .output()
+        .unwrap();
+    let stderr = fails_saying_once(&output, "exists and is not a directory");
+    assert!(stderr.contains(&out.display().to_string()), "{stderr}");
+    // Refused before the runs: not even the start line.
+    assert!(!stderr.contains("64 runs"), "{stderr}");
+    assert_eq!(std::fs::read_to_string(&out).unwrap(), "keep me");
 }
