@@ -134,14 +134,26 @@ fn play_wait(init: &Value, conditions: &str, limit_s: &str) -> String {
         dir.path().display(),
         std::env::var("PATH").unwrap_or_default()
     );
-    let output = ok(command
+    let mut child = command
         .env("PATH", path)
         .env("WAIT_LIMIT_S", limit_s)
         .env("POLL_S", "1")
         .env("CONDITIONS", conditions)
         .env("KUBECTL_CALLS", &calls)
-        .output()
-        .expect("run the wait"));
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("run the wait");
+    // A wait that does not end by itself is the failure this checks for: stop it.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    while child.try_wait().expect("wait").is_none() {
+        if std::time::Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("the wait for {conditions:?} did not end within 30 s");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let output = ok(child.wait_with_output().expect("its output"));
     let asked = std::fs::read_to_string(&calls).expect("kubectl was called");
     assert!(asked.starts_with("get job "), "{asked}");
     String::from_utf8_lossy(&output.stdout).into_owned()

@@ -120,19 +120,17 @@ fn run_campaign(args: CampaignArgs) -> anyhow::Result<()> {
     // Before anything runs: a bad --out fails now, and a signal from now on is seen.
     campaign::prepare_out_dir(&out)?;
     let stopped_by = stop_on_signals()?;
+    let sharded = match shard == Shard::ALL {
+        true => String::new(),
+        false => format!(
+            " (shard {shard} of {} runs, from {})",
+            plan.runs.len(),
+            choice.origin
+        ),
+    };
     eprintln!(
-        "campaign {}: {} runs{} on {} threads ({jobs_origin})",
+        "campaign {}: {selected} runs{sharded} on {} threads ({jobs_origin})",
         plan.name,
-        selected,
-        if shard == Shard::ALL {
-            String::new()
-        } else {
-            format!(
-                " (shard {shard} of {} runs, from {})",
-                plan.runs.len(),
-                choice.origin
-            )
-        },
         pool.current_num_threads()
     );
     let bar = progress_bar(selected, &plan.name);
@@ -147,25 +145,28 @@ fn run_campaign(args: CampaignArgs) -> anyhow::Result<()> {
     if let Some(bar) = &bar {
         bar.finish_and_clear();
     }
-    let rows = rows?;
-    let wall_time_s = started.elapsed().as_secs_f64();
-    let run_time_s: f64 = rows.iter().map(|row| row.wall_time_s).sum();
-    let mut part = CampaignPart::new(&plan, shard, rows);
+    let mut part = CampaignPart::new(&plan, shard, rows?);
     part.interrupted = stopped_by.get().map(|by| Interrupted {
         by: by.to_string(),
         finished_runs: part.rows.len(),
         selected_runs: selected,
     });
-    print!("{}", render_table(&part.campaign, &part.rows));
-    eprintln!(
-        "{} runs in {wall_time_s:.2} s wall time ({run_time_s:.2} s of run time)",
-        part.rows.len()
-    );
+    report_run(&part, started.elapsed().as_secs_f64());
     report_written(&write_part_or_results(&out, &part, !args.no_figure)?);
     match &part.interrupted {
         Some(stop) => anyhow::bail!("{stop}: wrote the finished runs to {}", out.display()),
         None => Ok(()),
     }
+}
+
+/// The table on stdout, the times on stderr.
+fn report_run(part: &CampaignPart, wall_time_s: f64) {
+    let run_time_s: f64 = part.rows.iter().map(|row| row.wall_time_s).sum();
+    print!("{}", render_table(&part.campaign, &part.rows));
+    eprintln!(
+        "{} runs in {wall_time_s:.2} s wall time ({run_time_s:.2} s of run time)",
+        part.rows.len()
+    );
 }
 
 /// The whole campaign's results, or a shard's part. A shard stopped early writes its rows as
