@@ -163,7 +163,6 @@ pub struct GcsEdge {
     tlog_vehicle_link: bool,
     /// Refusals already logged, and when the log may speak next.
     signing_logged: (u64, MonoTime),
-    next_tlog_flush: MonoTime,
     persistence: Option<Persistence>,
     /// Whether "first vehicle state" was said (commands that need a pose work from then on).
     state_announced: bool,
@@ -208,7 +207,6 @@ impl GcsEdge {
             tlog,
             tlog_vehicle_link,
             signing_logged: (0, now),
-            next_tlog_flush: now,
             persistence: None,
             state_announced: false,
         };
@@ -396,12 +394,14 @@ impl GcsEdge {
         self.persist(&mut out);
         self.send(out);
         self.log_signing(now);
-        if now >= self.next_tlog_flush {
-            self.next_tlog_flush = now + Duration::from_secs(1);
-            if let Some(tlog) = &mut self.tlog {
-                tlog.flush();
-            }
+        if let Some(tlog) = &mut self.tlog {
+            tlog.flush_if_due(now);
         }
+    }
+
+    /// When the flight log must be flushed next (`None`: no log, or nothing waits).
+    pub fn tlog_flush_due(&self) -> Option<MonoTime> {
+        self.tlog.as_ref().and_then(Tlog::flush_due)
     }
 
     /// The refusal counters, when they changed (at most once a second).
@@ -437,8 +437,10 @@ impl GcsEdge {
         self.send(out);
     }
 
+    /// The GCS timers' next deadline, or the flight log's flush when that comes first.
     pub fn next_deadline(&self, now: MonoTime) -> MonoTime {
-        self.gcs.next_deadline(now)
+        let timers = self.gcs.next_deadline(now);
+        self.tlog_flush_due().map_or(timers, |due| timers.min(due))
     }
 
     /// Signs and logs `datagrams`, and queues them for the loop (which never waits on a

@@ -360,6 +360,12 @@ impl<C: Clock, O: StepObserver> Driver for ServiceDriver<'_, C, O> {
             (_, Some(gcs)) => gcs.part.on_datagram(bytes, from, self.side, now),
             (_, None) => {}
         }
+        if let Some(gcs) = self.gcs.as_mut() {
+            // What was just logged is flushed within the flight log's interval.
+            if let Some(due) = gcs.part.tlog_flush_due() {
+                gcs.due = gcs.due.min(due);
+            }
+        }
         self.drain_gcs(out);
     }
 
