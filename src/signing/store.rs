@@ -1,46 +1,17 @@
 //! Files the signing keeps: the key (64 hex digits on one line) and our signing timestamp,
-//! each written atomically with mode 0600 (temp file in the same directory, fsync, rename,
+//! each written atomically with mode 0600 through the state directory's file-system seam
+//! ([`crate::state::fs::replace_atomically`]: temp file in the same directory, fsync, rename,
 //! fsync of the directory): a crash leaves the old file or the new one, never a mix.
 
-use std::fs::{File, OpenOptions};
-use std::io::Write;
-use std::os::unix::fs::OpenOptionsExt;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
+use crate::state::fs::{replace_atomically, OsFs, StateFs};
 use auvpilot_dialect::signing::SecretKey;
 
 /// Writes `bytes` to `path` atomically, the file readable by its owner only (0600).
 pub fn write_atomic_private(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let dir = match path.parent() {
-        Some(dir) if !dir.as_os_str().is_empty() => dir,
-        _ => Path::new("."),
-    };
-    let name = path.file_name().ok_or_else(|| {
-        std::io::Error::new(
-            std::io::ErrorKind::InvalidInput,
-            format!("{}: not a file name", path.display()),
-        )
-    })?;
-    let mut temp_name = std::ffi::OsString::from(".");
-    temp_name.push(name);
-    temp_name.push(format!(".tmp{}", std::process::id()));
-    let temp = dir.join(temp_name);
-    let written = (|| {
-        let mut file = OpenOptions::new()
-            .write(true)
-            .create(true)
-            .truncate(true)
-            .mode(0o600)
-            .open(&temp)?;
-        file.write_all(bytes)?;
-        file.sync_all()?;
-        std::fs::rename(&temp, path)?;
-        File::open(dir)?.sync_all()
-    })();
-    if written.is_err() {
-        let _ = std::fs::remove_file(&temp);
-    }
-    written
+    replace_atomically(&OsFs, path, bytes, 0o600)
 }
 
 /// Why a key file cannot be used; the message names the file.
@@ -116,6 +87,7 @@ pub trait TimestampStore {
 #[derive(Debug, Clone)]
 pub struct FileTimestampStore {
     path: PathBuf,
+    fs: Arc<dyn StateFs>,
 }
 
 const TIMESTAMP_MAGIC: &str = "auvpilot-signing-timestamp 1";
@@ -128,7 +100,15 @@ fn check_of(text: &str) -> String {
 
 impl FileTimestampStore {
     pub fn new(path: impl Into<PathBuf>) -> Self {
-        FileTimestampStore { path: path.into() }
+        Self::on(Arc::new(OsFs), path)
+    }
+
+    /// The store at `path` on file system `fs`.
+    pub fn on(fs: Arc<dyn StateFs>, path: impl Into<PathBuf>) -> Self {
+        FileTimestampStore {
+            path: path.into(),
+            fs,
+        }
     }
 
     pub fn path(&self) -> &Path {
@@ -160,16 +140,21 @@ impl FileTimestampStore {
 
 impl TimestampStore for FileTimestampStore {
     fn load(&mut self) -> Result<Option<u64>, String> {
-        match std::fs::read_to_string(&self.path) {
-            Ok(text) => Self::decode(&text).map(Some),
+        match self.fs.read(&self.path) {
+            Ok(bytes) => Self::decode(&String::from_utf8_lossy(&bytes)).map(Some),
             Err(error) if error.kind() == std::io::ErrorKind::NotFound => Ok(None),
             Err(error) => Err(error.to_string()),
         }
     }
 
     fn store(&mut self, timestamp: u64) -> Result<(), String> {
-        write_atomic_private(&self.path, Self::encode(timestamp).as_bytes())
-            .map_err(|error| error.to_string())
+        replace_atomically(
+            &*self.fs,
+            &self.path,
+            Self::encode(timestamp).as_bytes(),
+            0o600,
+        )
+        .map_err(|error| error.to_string())
     }
 
     fn describe(&self) -> String {

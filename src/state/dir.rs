@@ -1,17 +1,19 @@
 //! The state directory on disk: one file per record, each replaced atomically.
 //!
-//! A write goes to a temporary file in the same directory, is flushed to the disk (`fsync`),
-//! renamed over the record, and the directory itself is flushed, so that after a crash or a
-//! power cut at any instant the record is either the old complete version or the new complete
-//! one (rename is atomic on POSIX file systems; the directory flush makes the rename itself
-//! durable before the caller acknowledges anything). A record that does not decode (torn by
-//! a file system without those guarantees, edited by hand, or not ours) is moved aside under a
-//! name that says so, and the caller starts from its configuration.
+//! A write goes through [`super::fs::replace_atomically`]: a temporary file in the same
+//! directory, flushed to the disk (`fsync`), renamed over the record, and the directory itself
+//! flushed, so that after a crash or a power cut at any instant the record is either the old
+//! complete version or the new complete one (rename is atomic on POSIX file systems; the
+//! directory flush makes the rename itself durable before the caller acknowledges anything). A
+//! record that does not decode (torn by a file system without those guarantees, edited by
+//! hand, or not ours) is moved aside under a name that says so, and the caller starts from its
+//! configuration. Every operation goes through the [`StateFs`] seam, so that tests can crash a
+//! simulated disk between any two steps ([`super::simfs`]).
 
-use std::fs::{self, File, OpenOptions};
-use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
+use super::fs::{self, OsFs, StateFs};
 use super::record;
 
 #[derive(Debug, thiserror::Error)]
@@ -51,23 +53,34 @@ pub enum Loaded {
 #[derive(Debug, Clone)]
 pub struct StateDir {
     path: PathBuf,
+    fs: Arc<dyn StateFs>,
 }
 
+/// Record files are created as any file (0666 less the umask): nothing in them is secret.
+const RECORD_MODE: u32 = 0o666;
+
 impl StateDir {
-    /// Opens (creating it when needed) the directory at `path`, and removes temporary files a
-    /// crash left behind (they were never renamed, so they were never acknowledged).
+    /// Opens (creating it when needed) the directory at `path` on the real disk.
     pub fn open(path: impl Into<PathBuf>) -> Result<StateDir, StateError> {
+        Self::open_on(Arc::new(OsFs), path)
+    }
+
+    /// Opens the directory at `path` on `fs`, and removes temporary files a crash left behind
+    /// (they were never renamed, so they were never acknowledged).
+    pub fn open_on(fs: Arc<dyn StateFs>, path: impl Into<PathBuf>) -> Result<StateDir, StateError> {
         let path = path.into();
-        fs::create_dir_all(&path).map_err(io(&path))?;
-        for entry in fs::read_dir(&path).map_err(io(&path))? {
-            let entry = entry.map_err(io(&path))?;
-            let name = entry.file_name();
-            let name = name.to_string_lossy();
-            if name.starts_with('.') && name.ends_with(".tmp") {
-                let _ = fs::remove_file(entry.path());
+        fs.create_dir_all(&path).map_err(io(&path))?;
+        for name in fs.list(&path).map_err(io(&path))? {
+            if fs::is_temporary(&name) {
+                let _ = fs.remove(&path.join(name));
             }
         }
-        Ok(StateDir { path })
+        Ok(StateDir { path, fs })
+    }
+
+    /// The file system the directory is on.
+    pub fn fs(&self) -> &Arc<dyn StateFs> {
+        &self.fs
     }
 
     pub fn path(&self) -> &Path {
@@ -92,27 +105,8 @@ impl StateDir {
     pub fn write(&self, name: &str, payload: &[u8]) -> Result<(), StateError> {
         Self::check_name(name)?;
         let target = self.record_path(name);
-        let temporary = self
-            .path
-            .join(format!(".{name}.{}.tmp", std::process::id()));
         let bytes = record::encode(name, payload);
-        let result = (|| {
-            let mut file = OpenOptions::new()
-                .write(true)
-                .create(true)
-                .truncate(true)
-                .open(&temporary)?;
-            file.write_all(&bytes)?;
-            file.sync_all()?;
-            drop(file);
-            fs::rename(&temporary, &target)?;
-            // The rename is an entry of the directory: flush the directory too.
-            File::open(&self.path)?.sync_all()
-        })();
-        if result.is_err() {
-            let _ = fs::remove_file(&temporary);
-        }
-        result.map_err(io(&target))
+        fs::replace_atomically(&*self.fs, &target, &bytes, RECORD_MODE).map_err(io(&target))
     }
 
     /// Reads record `name`. A file that is not a valid record is moved aside (and said so in
@@ -120,7 +114,7 @@ impl StateDir {
     pub fn load(&self, name: &str) -> Result<Loaded, StateError> {
         Self::check_name(name)?;
         let path = self.record_path(name);
-        let bytes = match fs::read(&path) {
+        let bytes = match self.fs.read(&path) {
             Ok(bytes) => bytes,
             Err(error) if error.kind() == std::io::ErrorKind::NotFound => {
                 return Ok(Loaded::Missing)
@@ -156,7 +150,7 @@ impl StateDir {
         let mut moved = Vec::new();
         for name in names {
             Self::check_name(name)?;
-            if self.record_path(name).exists() {
+            if self.fs.exists(&self.record_path(name)) {
                 let to = self
                     .move_aside(name, "reset")
                     .map_err(io(&self.record_path(name)))?;
@@ -171,10 +165,10 @@ impl StateDir {
         let from = self.record_path(name);
         let to = (1..10_000)
             .map(|n| self.path.join(format!("{name}.{why}-{n}")))
-            .find(|candidate| !candidate.exists())
+            .find(|candidate| !self.fs.exists(candidate))
             .ok_or_else(|| std::io::Error::other("too many set-aside copies"))?;
-        fs::rename(&from, &to)?;
-        File::open(&self.path)?.sync_all()?;
+        self.fs.rename(&from, &to)?;
+        self.fs.sync_dir(&self.path)?;
         Ok(to)
     }
 }
@@ -182,6 +176,7 @@ impl StateDir {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::fs;
 
     #[test]
     fn writes_replace_and_survive_reopening() {

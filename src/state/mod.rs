@@ -7,13 +7,17 @@
 //!   foreign files moved aside.
 //! - [`records`]: what the parameter and mission records hold, and how they come back at start
 //!   (persisted values win over the configuration's).
+//! - [`fs`]: the file-system seam every write goes through, and [`simfs`], a simulated disk
+//!   that crashes between any two steps and keeps only what was synced (for the tests).
 //!
 //! Any part of the service that needs a record of its own opens the same [`StateDir`] and
 //! picks a name: `StateDir::write(name, bytes)`, `StateDir::load(name)`.
 
 pub mod dir;
+pub mod fs;
 pub mod record;
 pub mod records;
+pub mod simfs;
 
 pub use dir::{Loaded, StateDir, StateError};
 

@@ -1,0 +1,272 @@
+//! A file system in memory that crashes the way a disk does, for testing durability the way
+//! SQLite does (its `crash` VFS): every mutating operation is a numbered step; [`SimFs::crash_at`]
+//! makes step `n` and everything after it fail as if the power went; [`SimFs::after_crash`] is
+//! what a reboot finds.
+//!
+//! Files are inodes with their written and their synced contents; directories map names to
+//! inodes, with their current and their synced entries. After a crash, with
+//! [`Crash::DropUnsynced`] only what was synced is left (a file whose data was never synced is
+//! empty; an entry whose directory was never synced is gone, or back where it was); with
+//! [`Crash::TornUnsynced`] every directory change stays but a file's unsynced data is cut in
+//! half (a rename that reached the disk before the data it names, as ext4 without
+//! `auto_da_alloc` or XFS can leave it).
+
+use std::collections::BTreeMap;
+use std::io;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use super::fs::{parent_of, StateFs};
+
+/// What a crash leaves of what was not synced.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Crash {
+    DropUnsynced,
+    TornUnsynced,
+}
+
+#[derive(Debug, Clone, Default)]
+struct Inode {
+    data: Vec<u8>,
+    synced: Vec<u8>,
+}
+
+#[derive(Debug, Clone, Default)]
+struct Dir {
+    entries: BTreeMap<String, usize>,
+    synced: BTreeMap<String, usize>,
+}
+
+#[derive(Debug, Clone, Default)]
+struct Sim {
+    inodes: Vec<Inode>,
+    dirs: BTreeMap<PathBuf, Dir>,
+    steps: u64,
+    crash_at: Option<u64>,
+    crashed: bool,
+}
+
+/// The simulated file system (see the module's comment).
+#[derive(Debug, Default)]
+pub struct SimFs(Mutex<Sim>);
+
+fn crashed() -> io::Error {
+    io::Error::other("simulated crash")
+}
+
+fn not_found(path: &Path) -> io::Error {
+    io::Error::new(
+        io::ErrorKind::NotFound,
+        format!("{}: no such file", path.display()),
+    )
+}
+
+fn split(path: &Path) -> io::Result<(PathBuf, String)> {
+    let name = path.file_name().ok_or_else(|| not_found(path))?;
+    Ok((
+        parent_of(path).to_path_buf(),
+        name.to_string_lossy().into_owned(),
+    ))
+}
+
+impl Sim {
+    /// Counts one mutating step; `Err` from the crash step on.
+    fn step(&mut self) -> io::Result<()> {
+        self.steps += 1;
+        if self.crash_at.is_some_and(|at| self.steps >= at) {
+            self.crashed = true;
+        }
+        if self.crashed {
+            Err(crashed())
+        } else {
+            Ok(())
+        }
+    }
+
+    fn dir(&mut self, dir: &Path) -> io::Result<&mut Dir> {
+        self.dirs.get_mut(dir).ok_or_else(|| not_found(dir))
+    }
+
+    fn inode_of(&self, path: &Path) -> io::Result<usize> {
+        let (dir, name) = split(path)?;
+        self.dirs
+            .get(&dir)
+            .and_then(|d| d.entries.get(&name))
+            .copied()
+            .ok_or_else(|| not_found(path))
+    }
+}
+
+impl SimFs {
+    pub fn new() -> Self {
+        SimFs::default()
+    }
+
+    fn sim(&self) -> std::sync::MutexGuard<'_, Sim> {
+        self.0
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
+    /// Mutating steps so far.
+    pub fn steps(&self) -> u64 {
+        self.sim().steps
+    }
+
+    /// Step `step` (counted from 1, from now on as [`SimFs::steps`] counts) and every later one
+    /// fail: the power went before it.
+    pub fn crash_at(&self, step: u64) {
+        self.sim().crash_at = Some(step);
+    }
+
+    pub fn has_crashed(&self) -> bool {
+        self.sim().crashed
+    }
+
+    /// What a reboot finds (a file system of its own, that has not crashed).
+    pub fn after_crash(&self, crash: Crash) -> SimFs {
+        let sim = self.sim();
+        let mut inodes = sim.inodes.clone();
+        for inode in &mut inodes {
+            if crash == Crash::TornUnsynced && inode.data != inode.synced {
+                inode.synced = inode.data[..inode.data.len() / 2].to_vec();
+            }
+            inode.data = inode.synced.clone();
+        }
+        let dirs = sim
+            .dirs
+            .iter()
+            .map(|(path, dir)| {
+                let entries = match crash {
+                    Crash::DropUnsynced => dir.synced.clone(),
+                    Crash::TornUnsynced => dir.entries.clone(),
+                };
+                let dir = Dir {
+                    synced: entries.clone(),
+                    entries,
+                };
+                (path.clone(), dir)
+            })
+            .collect();
+        SimFs(Mutex::new(Sim {
+            inodes,
+            dirs,
+            ..Sim::default()
+        }))
+    }
+}
+
+impl StateFs for SimFs {
+    /// Directories are made durable at once (they are made once, at start).
+    fn create_dir_all(&self, dir: &Path) -> io::Result<()> {
+        let mut sim = self.sim();
+        if sim.crashed {
+            return Err(crashed());
+        }
+        sim.dirs.entry(dir.to_path_buf()).or_default();
+        Ok(())
+    }
+
+    fn list(&self, dir: &Path) -> io::Result<Vec<String>> {
+        let mut sim = self.sim();
+        Ok(sim.dir(dir)?.entries.keys().cloned().collect())
+    }
+
+    fn read(&self, path: &Path) -> io::Result<Vec<u8>> {
+        let sim = self.sim();
+        let inode = sim.inode_of(path)?;
+        Ok(sim.inodes[inode].data.clone())
+    }
+
+    fn exists(&self, path: &Path) -> bool {
+        self.sim().inode_of(path).is_ok()
+    }
+
+    fn write(&self, path: &Path, bytes: &[u8], _mode: u32) -> io::Result<()> {
+        let mut sim = self.sim();
+        sim.step()?;
+        if let Ok(inode) = sim.inode_of(path) {
+            sim.inodes[inode].data = bytes.to_vec();
+            return Ok(());
+        }
+        let (dir, name) = split(path)?;
+        let inode = sim.inodes.len();
+        sim.dir(&dir)?.entries.insert(name, inode);
+        sim.inodes.push(Inode {
+            data: bytes.to_vec(),
+            synced: Vec::new(),
+        });
+        Ok(())
+    }
+
+    fn sync_file(&self, path: &Path) -> io::Result<()> {
+        let mut sim = self.sim();
+        sim.step()?;
+        let inode = sim.inode_of(path)?;
+        let inode = &mut sim.inodes[inode];
+        inode.synced = inode.data.clone();
+        Ok(())
+    }
+
+    fn rename(&self, from: &Path, to: &Path) -> io::Result<()> {
+        let mut sim = self.sim();
+        sim.step()?;
+        let inode = sim.inode_of(from)?;
+        let ((from_dir, from_name), (to_dir, to_name)) = (split(from)?, split(to)?);
+        sim.dir(&to_dir)?;
+        sim.dir(&from_dir)?.entries.remove(&from_name);
+        sim.dir(&to_dir)?.entries.insert(to_name, inode);
+        Ok(())
+    }
+
+    fn sync_dir(&self, dir: &Path) -> io::Result<()> {
+        let mut sim = self.sim();
+        sim.step()?;
+        let dir = sim.dir(dir)?;
+        dir.synced = dir.entries.clone();
+        Ok(())
+    }
+
+    fn remove(&self, path: &Path) -> io::Result<()> {
+        let mut sim = self.sim();
+        sim.step()?;
+        let (dir, name) = split(path)?;
+        sim.dir(&dir)?
+            .entries
+            .remove(&name)
+            .map(drop)
+            .ok_or_else(|| not_found(path))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::state::fs::replace_atomically;
+
+    #[test]
+    fn a_crash_keeps_only_what_was_synced() {
+        let fs = SimFs::new();
+        let dir = Path::new("/state");
+        fs.create_dir_all(dir).unwrap();
+        let record = dir.join("params");
+        replace_atomically(&fs, &record, b"version one", 0o666).unwrap();
+        assert_eq!(fs.steps(), 4, "write, sync, rename, sync of the directory");
+        fs.write(&record, b"not synced", 0o666).unwrap();
+        fs.write(&dir.join("new"), b"never synced", 0o666).unwrap();
+        let dropped = fs.after_crash(Crash::DropUnsynced);
+        assert_eq!(dropped.read(&record).unwrap(), b"version one");
+        assert!(!dropped.exists(&dir.join("new")));
+        let torn = fs.after_crash(Crash::TornUnsynced);
+        assert_eq!(torn.read(&record).unwrap(), b"not s");
+        assert_eq!(torn.read(&dir.join("new")).unwrap(), b"never ");
+
+        fs.crash_at(fs.steps() + 2);
+        fs.write(&record, b"one more", 0o666).unwrap();
+        assert!(fs.sync_file(&record).is_err() && fs.has_crashed());
+        assert!(
+            fs.rename(&record, &dir.join("x")).is_err(),
+            "and everything after"
+        );
+    }
+}
