@@ -452,26 +452,58 @@ fn scenario() -> &'static LoadedScenario {
     })
 }
 
-/// The vehicle link's state path: states (well-formed or not, from the plant or not), silences
-/// that trip the watchdog, garbage; every setpoint sent is finite.
+/// The vehicle link's state path, as `serve` builds it (the navigation filter on): states
+/// (well-formed or not, from the plant or not, as AUV_STATE beside the standard pair or as the
+/// standard pair alone, signed or not), silences that trip the watchdog, garbage; every
+/// setpoint sent is finite. Each input runs twice: on an unsigned link, and on a link signed
+/// with a key, where nothing but frames signed with that key may reach the assembler or the
+/// filter, nor make thrust.
 pub fn vehicle_link(data: &[u8]) {
-    let loaded = scenario();
-    let Ok(setup) = RunSetup::new(loaded) else {
+    let Some(unsigned) = fuzzed_vehicle_side(None) else {
         return;
     };
-    let plant = SocketAddr::from(([127, 0, 0, 1], 4560));
-    let stranger = SocketAddr::from(([127, 0, 0, 1], 4561));
+    fly_vehicle_link(unsigned, None, data);
+    let key = SecretKey::from_bytes([7; 32]);
+    if let Some(signed) = fuzzed_vehicle_side(Some(&key)) {
+        fly_vehicle_link(signed, Some(&key), data);
+    }
+}
+
+/// The fuzzed link's plant and a stranger beside it.
+const FUZZ_PLANT: SocketAddr =
+    SocketAddr::new(std::net::IpAddr::V4(std::net::Ipv4Addr::LOCALHOST), 4560);
+const FUZZ_STRANGER: SocketAddr =
+    SocketAddr::new(std::net::IpAddr::V4(std::net::Ipv4Addr::LOCALHOST), 4561);
+
+/// The vehicle side of the paper scenario with the navigation filter, signed with `key`.
+fn fuzzed_vehicle_side(key: Option<&SecretKey>) -> Option<VehicleSide> {
+    let loaded = scenario();
+    let setup = RunSetup::new(loaded).ok()?;
+    let navigator = crate::sitl::realistic::navigator_for(
+        loaded.scenario.autopilot.navigation,
+        &loaded.vehicle,
+        setup.pilot.allocation.clone(),
+    );
     let mut side = VehicleSide::new(
         setup.pilot,
         loaded.scenario.autopilot.controller.clone(),
-        &LinkSettings::for_plant(plant),
+        &LinkSettings::for_plant(FUZZ_PLANT),
         true,
         Mode::Mission,
         MonoTime::ZERO,
-    );
+    )
+    .with_navigation(auvpilot_core::nav::nav_loop::NavLoop::new(navigator, 50.0));
+    side.set_signing(key.map(|key| Arc::new(Signing::strict(key.clone()))));
+    Some(side)
+}
+
+fn fly_vehicle_link(mut side: VehicleSide, key: Option<&SecretKey>, data: &[u8]) {
     let mut encoder = Encoder::new(1, 200);
+    let mut signer =
+        key.map(|key| Encoder::new(1, 200).with_signing(Arc::new(Signing::strict(key.clone()))));
     let mut now = MonoTime::ZERO;
     let mut time_usec = 0u64;
+    let mut signed_sent = false;
     let mut c = Cursor::new(data);
     let mut ops = 0;
     while !c.is_empty() && ops < 512 {
@@ -480,24 +512,19 @@ pub fn vehicle_link(data: &[u8]) {
         match op % 5 {
             0 | 1 => {
                 time_usec = time_usec.saturating_add(u64::from(c.u16()) * 10);
-                let sample = StateSample {
-                    time_usec: if op & 0x80 != 0 {
-                        u64::from(c.u32())
-                    } else {
-                        time_usec
-                    },
-                    north_m: small(&mut c),
-                    east_m: small(&mut c),
-                    yaw_rad: small(&mut c),
-                    north_velocity_m_s: small(&mut c),
-                    east_velocity_m_s: small(&mut c),
-                    yaw_rate_rad_s: small(&mut c),
+                let sample = fuzzed_sample(&mut c, op, time_usec);
+                let sign = op & 0x10 != 0 && signer.is_some();
+                let encoder = match signer.as_mut() {
+                    Some(signer) if sign => signer,
+                    _ => &mut encoder,
                 };
-                let mut bytes = Vec::new();
-                for msg in state_messages(&sample) {
-                    encoder.encode(&msg, &mut bytes);
-                }
-                let from = if op & 0x40 != 0 { stranger } else { plant };
+                signed_sent |= sign;
+                let bytes = state_datagram(encoder, &sample, op & 0x20 != 0);
+                let from = if op & 0x40 != 0 {
+                    FUZZ_STRANGER
+                } else {
+                    FUZZ_PLANT
+                };
                 side.handle_datagram(&bytes, from, now);
             }
             2 => {
@@ -507,19 +534,59 @@ pub fn vehicle_link(data: &[u8]) {
             3 => {
                 let n = usize::from(c.u8());
                 let bytes = c.bytes(n).to_vec();
-                side.handle_datagram(&bytes, plant, now);
+                side.handle_datagram(&bytes, FUZZ_PLANT, now);
             }
-            _ => match c.u8() % 4 {
-                0 => side.disarm(),
-                1 => {
-                    let _ = side.arm();
-                }
-                2 => side.hold_here(),
-                _ => side.set_mode(Mode::Manual),
-            },
+            _ => fuzzed_command(&mut side, c.u8()),
         }
-        check_setpoints(side.reply());
+        check_setpoints(side.reply(), key.is_some() && !signed_sent);
         let _ = side.take_events();
+    }
+    if key.is_some() && !signed_sent {
+        let counters = side.counters();
+        assert_eq!(
+            (counters.states, counters.nav_messages),
+            (0, 0),
+            "{counters}"
+        );
+    }
+}
+
+fn fuzzed_sample(c: &mut Cursor<'_>, op: u8, time_usec: u64) -> StateSample {
+    StateSample {
+        time_usec: if op & 0x80 != 0 {
+            u64::from(c.u32())
+        } else {
+            time_usec
+        },
+        north_m: small(c),
+        east_m: small(c),
+        yaw_rad: small(c),
+        north_velocity_m_s: small(c),
+        east_velocity_m_s: small(c),
+        yaw_rate_rad_s: small(c),
+    }
+}
+
+/// AUV_STATE with the standard pair, or the standard pair alone (`streams_only`: the path of
+/// a real vehicle, into the filter).
+fn state_datagram(encoder: &mut Encoder, sample: &StateSample, streams_only: bool) -> Vec<u8> {
+    let mut bytes = Vec::new();
+    let messages = state_messages(sample);
+    let skip = usize::from(streams_only);
+    for msg in &messages[skip..] {
+        encoder.encode(msg, &mut bytes);
+    }
+    bytes
+}
+
+fn fuzzed_command(side: &mut VehicleSide, selector: u8) {
+    match selector % 4 {
+        0 => side.disarm(),
+        1 => {
+            let _ = side.arm();
+        }
+        2 => side.hold_here(),
+        _ => side.set_mode(Mode::Manual),
     }
 }
 
@@ -533,11 +600,17 @@ fn small(c: &mut Cursor<'_>) -> f64 {
     }
 }
 
-fn check_setpoints(reply: &[u8]) {
+/// Every setpoint finite; all zero when `no_thrust` (nothing flyable has come in).
+fn check_setpoints(reply: &[u8], no_thrust: bool) {
     for (_, msg) in decode_datagram(reply, None).frames {
         match msg {
             MavMessage::HIL_ACTUATOR_CONTROLS(d) => {
-                assert!(d.controls.iter().all(|v| v.is_finite()), "{:?}", d.controls)
+                assert!(d.controls.iter().all(|v| v.is_finite()), "{:?}", d.controls);
+                assert!(
+                    !no_thrust || d.controls.iter().all(|v| *v == 0.0),
+                    "thrust {:?} from frames the link's signing refuses",
+                    d.controls
+                );
             }
             MavMessage::AUV_WRENCH_SETPOINT(d) => assert!(
                 [d.surge_force_n, d.sway_force_n, d.yaw_moment_nm]

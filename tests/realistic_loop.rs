@@ -565,7 +565,7 @@ mod streams_into_the_service {
             clock.set(auvpilot_core::clock::MonoTime::from_duration(
                 next.max(clock.now().since_origin() + Duration::from_micros(100)),
             ));
-            if side.poll(clock.now()) {
+            if side.poll(clock.now()).reply {
                 for (_, message) in decode_datagram(side.reply(), None).frames {
                     if let MavMessage::HIL_ACTUATOR_CONTROLS(data) = message {
                         commands.push(data.controls);

@@ -37,7 +37,7 @@ use crate::vehicle_link::{
     WatchdogEvent,
 };
 use auvpilot_dialect::auvpilot::{MavState, HEARTBEAT_DATA};
-use auvpilot_dialect::codec::{decode_datagram, MavMessage};
+use auvpilot_dialect::codec::{MavHeader, MavMessage};
 
 /// The flight mode, shared with the GCS link (one definition of the modes and their PX4
 /// custom-mode encoding).
@@ -340,6 +340,7 @@ impl VehicleSide {
         let mut counters = *self.assembler.counters();
         if let Some(nav) = &self.nav {
             let nav = nav.navigator.counters();
+            counters.nav_messages = nav.attitude + nav.local_position + nav.odometry;
             counters.nav_rejected = nav.rejected();
             counters.nav_outliers = nav.filter.outliers;
         }
@@ -486,18 +487,27 @@ impl VehicleSide {
         &self.out
     }
 
-    /// One datagram from `source`, received at `now`.
+    /// One datagram from `source`, received at `now`. It is decoded once, with the link's
+    /// signing ([`StateAssembler::decode`]); both the navigation streams and the state
+    /// assembler take its verified frames, so nothing refused there reaches either.
     pub fn handle_datagram(&mut self, bytes: &[u8], source: SocketAddr, now: MonoTime) -> Handled {
         self.out.clear();
-        if self.nav.is_some() && !self.lockstep_seen && source == self.plant() {
-            if let Some(handled) = self.handle_streams(bytes, now) {
+        let outcome = match self.assembler.decode(bytes, source) {
+            Ok(outcome) => outcome,
+            Err(reject) => {
+                self.note_reject(reject);
+                return Handled::default();
+            }
+        };
+        if self.nav.is_some() && !self.lockstep_seen {
+            if let Some(handled) = self.handle_streams(&outcome.frames, now) {
                 return handled;
             }
         }
         let mut candidates = std::mem::take(&mut self.candidates);
         candidates.clear();
         self.assembler
-            .on_datagram(bytes, source, |candidate| candidates.push(candidate));
+            .on_frames(&outcome.frames, |candidate| candidates.push(candidate));
         let mut handled = Handled::default();
         for candidate in &candidates {
             match *candidate {
@@ -513,21 +523,25 @@ impl VehicleSide {
                         handled.reply = true;
                     }
                 }
-                Candidate::Rejected(reject) => {
-                    tracing::debug!(%reject, "state refused");
-                    self.last_reject = Some(reject);
-                }
+                Candidate::Rejected(reject) => self.note_reject(reject),
             }
         }
         self.candidates = candidates;
         handled
     }
 
+    fn note_reject(&mut self, reject: Reject) {
+        tracing::debug!(%reject, "state refused");
+        self.last_reject = Some(reject);
+    }
+
     /// Standard state messages (no AUV_STATE) go to the navigation loop; `None` hands the
-    /// datagram to the state assembler (our lockstep simulator's AUV_STATE, or no state at all).
-    fn handle_streams(&mut self, bytes: &[u8], now: MonoTime) -> Option<Handled> {
-        let outcome = decode_datagram(bytes, None);
-        let frames = &outcome.frames;
+    /// frames to the state assembler (our lockstep simulator's AUV_STATE, or no state at all).
+    fn handle_streams(
+        &mut self,
+        frames: &[(MavHeader, MavMessage)],
+        now: MonoTime,
+    ) -> Option<Handled> {
         if frames
             .iter()
             .any(|(_, msg)| matches!(msg, MavMessage::AUV_STATE(_)))
@@ -581,11 +595,7 @@ impl VehicleSide {
 
     /// A lockstep datagram: the messages due by the instant, fused in order, then the instant
     /// flown and answered with a setpoint stamped with it.
-    fn handle_lockstep(
-        &mut self,
-        frames: &[(auvpilot_dialect::codec::MavHeader, MavMessage)],
-        now: MonoTime,
-    ) -> Handled {
+    fn handle_lockstep(&mut self, frames: &[(MavHeader, MavMessage)], now: MonoTime) -> Handled {
         let mut handled = Handled::default();
         let tick = frames.iter().find_map(|(_, msg)| match msg {
             MavMessage::AUV_LOCKSTEP_TICK(data) => Some(data.time_usec),
@@ -635,7 +645,8 @@ impl VehicleSide {
         }
     }
 
-    /// One control instant of the navigation loop: health, estimate, control, setpoint.
+    /// One control instant of the navigation loop, when one is due: health, estimate,
+    /// control, setpoint. Returns whether a control step ran.
     fn nav_control(&mut self, now: MonoTime) -> bool {
         let Some(nav) = self.nav.as_mut() else {
             return false;
@@ -644,8 +655,7 @@ impl VehicleSide {
             return false;
         };
         let time_usec = (instant.time_s * 1e6).round() as u64;
-        self.fly_instant(instant, time_usec);
-        true
+        self.fly_instant(instant, time_usec)
     }
 
     /// Flies one control instant: health events, the estimate, the control step (when armed,
@@ -848,9 +858,11 @@ impl VehicleSide {
         }
     }
 
-    /// Timers at `now`: the watchdog and the heartbeat. Returns `true` when
-    /// [`VehicleSide::reply`] holds a datagram for the plant.
-    pub fn poll(&mut self, now: MonoTime) -> bool {
+    /// Timers at `now`: the watchdog, the heartbeat and the navigation loop's control instant
+    /// (a plant that sends standard streams is flown on this timer). `reply` says
+    /// [`VehicleSide::reply`] holds a datagram for the plant, `stepped` that a control step ran
+    /// ([`VehicleSide::latest_step`] is new).
+    pub fn poll(&mut self, now: MonoTime) -> Handled {
         self.out.clear();
         let mut zero_sent = false;
         if let Some(WatchdogEvent::Tripped { silent_for }) = self.watchdog.poll(now) {
@@ -882,8 +894,12 @@ impl VehicleSide {
             };
             self.next_heartbeat = now + interval;
         }
-        self.nav_control(now);
-        !self.out.is_empty()
+        let stepped = self.nav_control(now);
+        Handled {
+            reply: !self.out.is_empty(),
+            stepped,
+            ..Handled::default()
+        }
     }
 
     /// When [`VehicleSide::poll`] has work next.
@@ -1044,7 +1060,7 @@ mod tests {
         let mut side = side(&clock);
         side.handle_datagram(&state(0), plant(), clock.now());
         side.handle_datagram(&state(1000), plant(), clock.now());
-        assert!(side.poll(clock.now()), "first heartbeat");
+        assert!(side.poll(clock.now()).reply, "first heartbeat");
         clock.advance(Duration::from_millis(400));
         side.poll(clock.now());
         assert!(!side.failsafe_active());
@@ -1052,7 +1068,7 @@ mod tests {
             side.next_deadline()
                 .max(clock.now() + Duration::from_millis(101)),
         );
-        assert!(side.poll(clock.now()));
+        assert!(side.poll(clock.now()).reply);
         assert!(side.failsafe_active());
         assert_eq!(setpoints(side.reply()), vec![(1000, [0.0; 16])]);
         let events = side.take_events();

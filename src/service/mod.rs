@@ -257,6 +257,18 @@ pub async fn run_service<C: Clock, O: StepObserver>(
     report
 }
 
+/// One control step counted, with its latency from `started` (the datagram's arrival, or the
+/// timer's instant) to the setpoint ready.
+fn record_step(
+    control_steps: &mut u64,
+    latency: &mut LatencyHistogram,
+    clock: &impl Clock,
+    started: MonoTime,
+) {
+    *control_steps += 1;
+    latency.record(clock.now().saturating_since(started));
+}
+
 /// A part of the service with its own deadline.
 struct Timed<T> {
     part: T,
@@ -316,10 +328,13 @@ impl<C: Clock, O: StepObserver> ServiceDriver<'_, C, O> {
             }
         }
         if handled.stepped {
-            self.control_steps += 1;
             // Receive to setpoint ready (the loop sends it next).
-            self.latency
-                .record(self.clock.now().saturating_since(received_at));
+            record_step(
+                &mut self.control_steps,
+                &mut self.latency,
+                self.clock,
+                received_at,
+            );
         }
         if handled.accepted {
             forward_events(self.log.events(side), gcs);
@@ -367,7 +382,13 @@ impl<C: Clock, O: StepObserver> Driver for ServiceDriver<'_, C, O> {
         let side = &mut *self.side;
         let mut gcs = self.gcs.as_mut();
         let hil = self.ardusub.is_none();
-        if side.poll(now) && hil {
+        let polled = side.poll(now);
+        if let (true, Some(record)) = (polled.stepped, side.latest_step()) {
+            // A control instant on the timer (standard streams): timer to setpoint ready.
+            self.observer.on_step(record);
+            record_step(&mut self.control_steps, &mut self.latency, self.clock, now);
+        }
+        if polled.reply && hil {
             to_plant(
                 side.reply(),
                 side.plant(),

@@ -24,7 +24,10 @@ use auvpilot_dialect::auvpilot::{
     HilActuatorControlsFlags, MavModeFlag, ATTITUDE_DATA, AUV_STATE_DATA, AUV_WRENCH_SETPOINT_DATA,
     HIL_ACTUATOR_CONTROLS_DATA, LOCAL_POSITION_NED_DATA,
 };
-use auvpilot_dialect::codec::{decode_datagram, Encoder, MavHeader, MavMessage, Signing};
+use auvpilot_dialect::codec::{
+    decode_datagram, DecodeOutcome, Encoder, MavHeader, MavMessage, Rejection, Signing,
+};
+use mavlink_core::error::ParserError;
 
 pub use watchdog::{Watchdog, WatchdogEvent};
 // The wire's units, defined next to the structs they fill: both ends of the link (the service
@@ -108,11 +111,23 @@ pub struct LinkCounters {
     pub out_of_range: u64,
     pub wrong_source: u64,
     /// Stretches of bytes that are no valid frame (noise, truncated or corrupted frames) plus
-    /// CRC-valid frames that do not decode.
+    /// CRC-valid frames of a known message whose payload does not decode.
     pub garbled: u64,
+    /// CRC-valid frames of a message id our dialect does not decode (another dialect's).
+    pub not_ours: u64,
+    /// Frames refused by the link's signing: unsigned (or MAVLink 1) while signing is on.
+    pub unsigned: u64,
+    /// Signed frames whose signature does not verify (wrong key, altered frame).
+    pub bad_signature: u64,
+    /// Signed with the key but replayed: not newer than their stream's last frame, or a new
+    /// stream too old.
+    pub replay: u64,
     /// Valid frames of messages the link does not use.
     pub ignored: u64,
     pub heartbeats: u64,
+    /// Standard state-stream messages (ATTITUDE, LOCAL_POSITION_NED, ODOMETRY) that reached
+    /// the navigation filter.
+    pub nav_messages: u64,
     /// Measurements the navigation filter refused (standard state streams): every kind, the
     /// gated outliers among them.
     pub nav_rejected: u64,
@@ -128,7 +143,27 @@ impl LinkCounters {
             + self.out_of_range
             + self.wrong_source
             + self.garbled
+            + self.unsigned
+            + self.bad_signature
+            + self.replay
             + self.nav_rejected
+    }
+
+    /// Counts what one decode refused, by cause.
+    pub fn count_decode(&mut self, outcome: &DecodeOutcome) {
+        self.garbled += outcome.garbled as u64;
+        for rejection in &outcome.rejected {
+            match rejection {
+                Rejection::Parse {
+                    error: ParserError::UnknownMessage { .. },
+                    ..
+                } => self.not_ours += 1,
+                Rejection::Parse { .. } => self.garbled += 1,
+                Rejection::Unsigned { .. } => self.unsigned += 1,
+                Rejection::BadSignature { .. } => self.bad_signature += 1,
+                Rejection::Replay { .. } | Rejection::StaleStream { .. } => self.replay += 1,
+            }
+        }
     }
 }
 
@@ -145,7 +180,8 @@ impl std::fmt::Display for LinkCounters {
         write!(
             f,
             "datagrams={} states={} duplicate={} out_of_order={} nonfinite={} out_of_range={} \
-             wrong_source={} garbled={} ignored={} heartbeats={} nav_rejected={} nav_outliers={}",
+             wrong_source={} garbled={} not_ours={} unsigned={} bad_signature={} replay={} \
+             ignored={} heartbeats={} nav_messages={} nav_rejected={} nav_outliers={}",
             self.datagrams,
             self.states,
             self.duplicate,
@@ -154,8 +190,13 @@ impl std::fmt::Display for LinkCounters {
             self.out_of_range,
             self.wrong_source,
             self.garbled,
+            self.not_ours,
+            self.unsigned,
+            self.bad_signature,
+            self.replay,
             self.ignored,
             self.heartbeats,
+            self.nav_messages,
             self.nav_rejected,
             self.nav_outliers
         )
@@ -200,7 +241,7 @@ impl StateAssembler {
         }
     }
 
-    /// Accept only frames signed with this signing's key (refused ones count as garbled).
+    /// Accept only frames signed with this signing's key (refused ones are counted by cause).
     pub fn set_signing(&mut self, signing: Option<std::sync::Arc<Signing>>) {
         self.signing = signing;
     }
@@ -237,15 +278,25 @@ impl StateAssembler {
         source: SocketAddr,
         mut on_candidate: impl FnMut(Candidate),
     ) {
+        match self.decode(bytes, source) {
+            Ok(outcome) => self.on_frames(&outcome.frames, on_candidate),
+            Err(reject) => on_candidate(Candidate::Rejected(reject)),
+        }
+    }
+
+    /// The one decode of a datagram on this link: from the plant only, every frame parsed and
+    /// verified against the link's signing once; what it refused is counted by cause. Every
+    /// path that takes the plant's messages (the state assembler, the navigation streams)
+    /// takes them from here.
+    pub fn decode(&mut self, bytes: &[u8], source: SocketAddr) -> Result<DecodeOutcome, Reject> {
         self.counters.datagrams += 1;
         if source != self.plant {
             self.counters.wrong_source += 1;
-            on_candidate(Candidate::Rejected(Reject::WrongSource(source)));
-            return;
+            return Err(Reject::WrongSource(source));
         }
         let outcome = decode_datagram(bytes, self.signing.as_deref());
-        self.counters.garbled += (outcome.garbled + outcome.rejected.len()) as u64;
-        self.on_frames(&outcome.frames, on_candidate);
+        self.counters.count_decode(&outcome);
+        Ok(outcome)
     }
 
     /// Frames already decoded from the plant's datagram.
@@ -559,11 +610,10 @@ mod tests {
         assert!(feed(&mut assembler, &unsigned, plant()).is_empty());
         let wrong = signed_datagram(2, &sample(2_000));
         assert!(feed(&mut assembler, &wrong, plant()).is_empty());
-        assert_eq!(
-            assembler.counters().garbled,
-            6,
-            "three frames each, all refused"
-        );
+        // Three frames each, all refused, each counted by its cause (none as garbled).
+        let counters = *assembler.counters();
+        assert_eq!((counters.unsigned, counters.bad_signature), (3, 3));
+        assert_eq!((counters.garbled, counters.replay), (0, 0));
         let good = signed_datagram(1, &sample(3_000));
         assert_eq!(
             feed(&mut assembler, &good, plant()),
@@ -571,6 +621,8 @@ mod tests {
         );
         // The same datagram again is a replay.
         assert!(feed(&mut assembler, &good, plant()).is_empty());
+        assert_eq!(assembler.counters().replay, 3);
+        assert_eq!(assembler.counters().rejected(), 9);
     }
 
     #[test]
