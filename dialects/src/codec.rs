@@ -297,10 +297,60 @@ impl DecodeOutcome {
     }
 }
 
+/// The frame scan's dialect: ours, and the CRC extras of the ArduPilot dialect's other messages
+/// ([`crate::foreign`]), so that their frames are found as frames (and then refused as not
+/// ours by [`parse_frame`]: `UnknownMessage`), not taken for garbage.
+struct ScanDialect;
+
+impl mavlink_core::Dialect for ScanDialect {
+    type Message = MavMessage;
+    type EncodeError = std::convert::Infallible;
+
+    fn message_id(&self, message: &MavMessage) -> u32 {
+        message.message_id()
+    }
+
+    fn extra_crc(&self, message_id: u32) -> Option<u8> {
+        Some(
+            foreign_message(message_id)
+                .map_or_else(|| MavMessage::extra_crc(message_id), |(crc, _)| crc),
+        )
+    }
+
+    fn decode(
+        &self,
+        version: MavlinkVersion,
+        message_id: u32,
+        payload: &[u8],
+    ) -> Result<MavMessage, ParserError> {
+        MavMessage::parse(version, message_id, payload)
+    }
+
+    fn encode(
+        &self,
+        version: MavlinkVersion,
+        message: &MavMessage,
+        payload: &mut [u8],
+    ) -> Result<usize, Self::EncodeError> {
+        Ok(message.ser(version, payload))
+    }
+}
+
+/// The CRC extra and the name of an ArduPilot message our dialect does not define.
+pub fn foreign_message(message_id: u32) -> Option<(u8, &'static str)> {
+    let table = crate::foreign::FOREIGN_MESSAGES;
+    let at = table
+        .binary_search_by_key(&message_id, |(id, _, _)| *id)
+        .ok()?;
+    let (_, crc, name) = table[at];
+    Some((crc, name))
+}
+
 /// The CRC-valid frames of one datagram, and what lies between them.
 #[derive(Debug, Default)]
 pub struct FrameScan<'a> {
-    /// CRC-valid frames (of message ids this dialect knows), in datagram order.
+    /// CRC-valid frames (of message ids this dialect knows, or of the ArduPilot dialect's other
+    /// ids: see [`foreign_message`]), in datagram order.
     pub frames: Vec<RawFrame<'a>>,
     /// Maximal stretches of bytes that belong to no CRC-valid frame.
     pub garbled: usize,
@@ -325,7 +375,7 @@ pub fn split_frames(bytes: &[u8]) -> FrameScan<'_> {
         let slice = &bytes[scan_from..];
         let mut reader = MavlinkReader::with_capacity(slice.len(), slice);
         // Raw reads never skip a CRC-valid frame, so we can locate and count ourselves.
-        while let Ok(raw) = reader.read_any_raw_message::<MavMessage>() {
+        while let Ok(raw) = reader.read_any_raw_message_with_dialect(&ScanDialect) {
             let frame = raw_frame_bytes(&raw);
             let Some(start) = find_frame(bytes, scan_from.max(cursor), frame) else {
                 // Cannot happen (the frame was read from `bytes`); stay safe regardless.

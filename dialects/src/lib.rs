@@ -8,6 +8,7 @@
 include!(concat!(env!("OUT_DIR"), "/mod.rs"));
 
 pub mod codec;
+pub mod foreign;
 
 pub use mavlink_core;
 pub mod signing;
