@@ -195,14 +195,7 @@ impl Pilot {
         let mut guidance = self.trajectory.sample_with(time_s, &mut self.phase_sin_cos);
         if self.join_pending {
             self.join_pending = false;
-            let state = self.vehicle_state(sample);
-            self.join = Some(Join::new(
-                time_s,
-                self.join_time_s,
-                &state.eta_ned,
-                &state.nu_body,
-                &guidance.reference,
-            ));
+            self.start_join(sample, &guidance.reference);
         }
         if let Some(join) = &self.join {
             if time_s < join.end_time_s() {
@@ -215,6 +208,25 @@ impl Pilot {
         // into `step_with_reference` first copied it while its stores were still in flight.
         let setpoint = self.track(sample, &guidance.reference)?;
         Ok(StepOutput { setpoint, guidance })
+    }
+
+    /// The configured join (`join_time_s`) from the vehicle at `sample` onto `reference`; none
+    /// when the trajectory is in its own join from the vehicle's motion already (a mission
+    /// started from the ground is not joined twice).
+    #[cold]
+    fn start_join(&mut self, sample: &StateSample, reference: &Reference) {
+        let time_s = sample.time_s();
+        if self.trajectory.joining_at(time_s) {
+            return;
+        }
+        let state = self.vehicle_state(sample);
+        self.join = Some(Join::new(
+            time_s,
+            self.join_time_s,
+            &state.eta_ned,
+            &state.nu_body,
+            reference,
+        ));
     }
 
     /// One control step tracking a given reference (HOLD, the join, ...).

@@ -27,7 +27,7 @@ use auvpilot_core::gcs::modes::FlightMode;
 use auvpilot_core::gcs::params::{FailsafeSettings, Tunables};
 use auvpilot_core::gcs::telemetry::{MissionProgress, VehicleSnapshot};
 use auvpilot_core::gcs::{Datagrams, Gcs, GcsConfig, Refusal, VehicleControl};
-use auvpilot_core::guidance::{GuidanceConfig, MissionItem, Trajectory};
+use auvpilot_core::guidance::{GuidanceConfig, MissionItem, Motion, Trajectory};
 use auvpilot_dialect::auvpilot::MavSeverity;
 use auvpilot_dialect::codec::wall_clock_timestamp;
 use std::time::Duration;
@@ -52,8 +52,9 @@ impl MissionRunner {
         }
     }
 
-    /// Flies the stored mission from item `seq`: from the vehicle's current pose, transit onto
-    /// the item, then the items; the trajectory holds the last pose at the end.
+    /// Flies the stored mission from item `seq`, joined from the vehicle's current pose and
+    /// velocity (the guidance's [`Trajectory::build_from_motion`]); the trajectory holds the
+    /// last pose at the end.
     fn start(&mut self, side: &mut VehicleSide, seq: u16) -> Result<(), Refusal> {
         let from = usize::from(seq);
         if from >= self.items.len() {
@@ -67,15 +68,21 @@ impl MissionRunner {
                 "mission start refused: no vehicle state yet",
             ));
         };
-        let pose = Vector3::new(state.north_m, state.east_m, state.yaw_rad);
-        // Restarted while moving (MISSION_START during the mission, arming in MISSION): enter
-        // the item at the current speed along it when the vehicle is already on it.
+        // From any state (at rest, moving, the wrong way): the guidance joins the mission
+        // from the vehicle's pose and velocity, within its acceleration and yaw limits.
+        let motion = Motion {
+            eta_ned: Vector3::new(state.north_m, state.east_m, state.yaw_rad),
+            eta_dot_ned: Vector3::new(
+                state.north_velocity_m_s,
+                state.east_velocity_m_s,
+                state.yaw_rate_rad_s,
+            ),
+        };
         let trajectory = Trajectory::build_from_motion(
             &self.items[from..],
             &self.guidance,
             state.time_s(),
-            pose,
-            [state.north_velocity_m_s, state.east_velocity_m_s],
+            &motion,
         );
         side.set_trajectory(trajectory);
         self.progress = MissionProgress {

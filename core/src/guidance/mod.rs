@@ -121,7 +121,9 @@ pub struct GuidanceConfig {
     pub start_at_speed: bool,
     /// Go from wherever the vehicle is onto the start of the first item.
     pub transit: bool,
-    /// Duration of the join onto a reference that starts or jumps (0 = off).
+    /// Duration of the join of the scenario's own start (0 = off, the paper's). A mission
+    /// started from the ground ([`Trajectory::build_from_motion`]) always joins, over at least
+    /// this and as long as the acceleration and yaw limits need.
     pub join_time_s: f64,
 }
 
@@ -352,6 +354,8 @@ pub struct Trajectory {
     segments: Vec<Segment>,
     start_time_s: f64,
     final_pose: Vector3<f64>,
+    /// The join from the vehicle's motion onto the path ([`Trajectory::build_from_motion`]).
+    join: Option<join::Join>,
 }
 
 /// Where the trajectory is at one instant: the reference, and which mission item it flies.
@@ -467,6 +471,7 @@ impl Builder<'_> {
             segments: self.segments,
             start_time_s,
             final_pose,
+            join: None,
         }
     }
 
@@ -499,12 +504,18 @@ impl Builder<'_> {
     }
 }
 
-/// How close to the first item's start a moving vehicle must be to enter it at speed.
-pub const MOTION_CAPTURE_M: f64 = 1.0;
-/// How well its heading must already match the item's (30 degrees).
-pub const MOTION_CAPTURE_RAD: f64 = std::f64::consts::FRAC_PI_6;
-/// Below this forward speed a restart is flown from rest.
+/// How close to the first item's start the vehicle must be to enter it directly, the join
+/// taking up the rest of the offset; from farther it transits (turn, line, turn) first.
+pub const JOIN_CAPTURE_M: f64 = 5.0;
+/// Below this speed along the path a start is flown from rest (turn in place first).
 pub const MOTION_MIN_SPEED_M_S: f64 = 0.05;
+
+/// The vehicle when a mission (re)starts: its NED pose `[x m, y m, psi rad]` and the rate of it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Motion {
+    pub eta_ned: Vector3<f64>,
+    pub eta_dot_ned: Vector3<f64>,
+}
 
 impl Trajectory {
     /// Builds the trajectory of `items`, starting at `start_time_s`. With `transit_from`, it
@@ -516,69 +527,112 @@ impl Trajectory {
         start_time_s: f64,
         transit_from: Option<Vector3<f64>>,
     ) -> Trajectory {
-        Self::build_at_rate(items, config, start_time_s, transit_from, 0.0)
-    }
-
-    /// As [`Trajectory::build`] from `pose`, for a vehicle already moving with
-    /// `velocity_ned_m_s` (north, east) (a mission restarted while it is being flown). When the
-    /// first item starts where the vehicle is (within [`MOTION_CAPTURE_M`], heading within
-    /// [`MOTION_CAPTURE_RAD`]), it is entered at the vehicle's speed along it (capped at the
-    /// item's), not from rest: no braking to a standstill and accelerating again. Otherwise
-    /// the transit is flown as usual (the join still starts from the vehicle's velocity).
-    pub fn build_from_motion(
-        items: &[MissionItem],
-        config: &GuidanceConfig,
-        start_time_s: f64,
-        pose: Vector3<f64>,
-        velocity_ned_m_s: [f64; 2],
-    ) -> Trajectory {
-        let here = [pose[0], pose[1]];
-        let along = Self::item_start(items, Some(here)).and_then(|(start, heading)| {
-            let distance = (start[0] - here[0]).hypot(start[1] - here[1]);
-            let turn = crate::maths::wrap_angle_rad(heading - pose[2]).abs();
-            let (sin, cos) = heading.sin_cos();
-            let speed_along = velocity_ned_m_s[0] * cos + velocity_ned_m_s[1] * sin;
-            (distance <= MOTION_CAPTURE_M && turn <= MOTION_CAPTURE_RAD).then_some(speed_along)
-        });
-        match along {
-            Some(speed) if speed > MOTION_MIN_SPEED_M_S => {
-                Self::build_at_rate(items, config, start_time_s, Some(pose), speed)
-            }
-            _ => Self::build(items, config, start_time_s, Some(pose)),
-        }
-    }
-
-    /// `build`, optionally (`start_rate > 0`, with `transit_from`) entering the first item at
-    /// that path rate from the transit pose, without the transit.
-    fn build_at_rate(
-        items: &[MissionItem],
-        config: &GuidanceConfig,
-        start_time_s: f64,
-        transit_from: Option<Vector3<f64>>,
-        start_rate: f64,
-    ) -> Trajectory {
-        let mut builder =
-            Self::builder_at_start(items, config, start_time_s, transit_from, start_rate);
+        let mut builder = Self::builder_at_start(items, config, start_time_s, transit_from);
         for (index, item) in items.iter().enumerate() {
             builder.fly_item(item, index);
         }
         builder.into_trajectory(start_time_s)
     }
 
-    /// The builder where the mission starts: at the transit pose, entering the first item at
-    /// `start_rate` when that is > 0 and else transiting to it from rest; without a transit
-    /// pose, at the first item (at cruise speed when `config.start_at_speed`).
+    /// The trajectory of `items` for a vehicle in `motion` at `start_time_s` (a mission started
+    /// or restarted from the ground), joined from that motion: the reference starts at the
+    /// vehicle's pose and velocity and blends onto the path (see [`join::Join`]) within the
+    /// acceleration and yaw limits of `config` (and over at least `config.join_time_s`).
+    ///
+    /// The path itself starts at the vehicle's speed along it (never backwards: a vehicle
+    /// moving the wrong way is turned round by the join, not by a reversed path). Within
+    /// [`JOIN_CAPTURE_M`] of the first item's start it is that item, entered there; from
+    /// farther, a transit line to it first. Below [`MOTION_MIN_SPEED_M_S`] the path starts
+    /// from rest at the vehicle's heading and turns in place where it must.
+    pub fn build_from_motion(
+        items: &[MissionItem],
+        config: &GuidanceConfig,
+        start_time_s: f64,
+        motion: &Motion,
+    ) -> Trajectory {
+        let mut builder = Self::builder_from_motion(items, config, start_time_s, motion);
+        for (index, item) in items.iter().enumerate() {
+            builder.fly_item(item, index);
+        }
+        let mut trajectory = builder.into_trajectory(start_time_s);
+        let target = trajectory.sample(start_time_s).reference;
+        let limits = join::JoinLimits {
+            acceleration_m_s2: config.acceleration_m_s2,
+            yaw_rate_rad_s: config.yaw_rate_rad_s,
+            yaw_acceleration_rad_s2: config.yaw_acceleration_rad_s2,
+        };
+        trajectory.join = Some(join::Join::within_limits(
+            start_time_s,
+            config.join_time_s,
+            &limits,
+            &motion.eta_ned,
+            &motion.eta_dot_ned,
+            &target,
+        ));
+        trajectory
+    }
+
+    /// Where the path of [`Trajectory::build_from_motion`] starts: at the first item's start
+    /// when it is near, else at the vehicle with a transit line to it; at the vehicle's speed
+    /// along the first leg.
+    fn builder_from_motion<'a>(
+        items: &[MissionItem],
+        config: &'a GuidanceConfig,
+        start_time_s: f64,
+        motion: &Motion,
+    ) -> Builder<'a> {
+        let pose = motion.eta_ned;
+        let here = [pose[0], pose[1]];
+        let mut builder = Builder {
+            config,
+            segments: Vec::new(),
+            time_s: start_time_s,
+            position: here,
+            heading_rad: pose[2],
+            rate: 0.0,
+            speed_m_s: config.speed_m_s,
+        };
+        let Some((start, heading)) = Self::item_start(items, Some(here)) else {
+            return builder;
+        };
+        let offset = [start[0] - here[0], start[1] - here[1]];
+        let distance = offset[0].hypot(offset[1]);
+        let leg_heading = if distance <= JOIN_CAPTURE_M {
+            builder.position = start;
+            heading.unwrap_or(pose[2])
+        } else {
+            offset[1].atan2(offset[0])
+        };
+        let (sin, cos) = leg_heading.sin_cos();
+        let along = motion.eta_dot_ned[0] * cos + motion.eta_dot_ned[1] * sin;
+        if along > MOTION_MIN_SPEED_M_S {
+            builder.rate = along;
+            builder.heading_rad = unwrap_near(leg_heading, pose[2]);
+        }
+        if distance > JOIN_CAPTURE_M {
+            builder.line_to(start, config.speed_m_s, 0.0, None);
+            if let Some(heading) = heading {
+                builder.turn_to(heading, None);
+            }
+        }
+        builder
+    }
+
+    /// The builder where the mission starts: at the transit pose, transiting to the first item
+    /// from rest; without a transit pose, at the first item (at cruise speed when
+    /// `config.start_at_speed`).
     fn builder_at_start<'a>(
         items: &[MissionItem],
         config: &'a GuidanceConfig,
         start_time_s: f64,
         transit_from: Option<Vector3<f64>>,
-        start_rate: f64,
     ) -> Builder<'a> {
         let speed = config.speed_m_s;
         let (position, heading) = match transit_from {
             Some(pose) => ([pose[0], pose[1]], pose[2]),
-            None => Self::item_start(items, None).unwrap_or(([0.0, 0.0], 0.0)),
+            None => Self::item_start(items, None)
+                .map(|(start, heading)| (start, heading.unwrap_or(0.0)))
+                .unwrap_or(([0.0, 0.0], 0.0)),
         };
         let mut builder = Builder {
             config,
@@ -589,12 +643,12 @@ impl Trajectory {
             rate: 0.0,
             speed_m_s: config.speed_m_s,
         };
-        if transit_from.is_some() && start_rate > 0.0 {
-            builder.rate = start_rate;
-        } else if transit_from.is_some() {
+        if transit_from.is_some() {
             if let Some((start, start_heading)) = Self::item_start(items, Some(position)) {
                 builder.line_to(start, speed, 0.0, None);
-                builder.turn_to(start_heading, None);
+                if let Some(start_heading) = start_heading {
+                    builder.turn_to(start_heading, None);
+                }
             }
         } else if config.start_at_speed {
             builder.rate = speed;
@@ -608,6 +662,7 @@ impl Trajectory {
             segments: Vec::new(),
             start_time_s,
             final_pose: pose,
+            join: None,
         }
     }
 
@@ -626,9 +681,13 @@ impl Trajectory {
         ]
     }
 
-    /// Start point and heading of the first item that moves.
+    /// Start point and heading of the first item that moves (no heading when the path's first
+    /// direction is not known yet: a lone waypoint, or one before a circle).
     /// With `from`, a circle without a start phase is entered at its point nearest to `from`.
-    fn item_start(items: &[MissionItem], from: Option<[f64; 2]>) -> Option<([f64; 2], f64)> {
+    fn item_start(
+        items: &[MissionItem],
+        from: Option<[f64; 2]>,
+    ) -> Option<([f64; 2], Option<f64>)> {
         let mut previous: Option<[f64; 2]> = None;
         for item in items {
             match item {
@@ -637,7 +696,7 @@ impl Trajectory {
                     None => previous = Some([*north_m, *east_m]),
                     Some(first) => {
                         let heading = (east_m - first[1]).atan2(north_m - first[0]);
-                        return Some((first, heading));
+                        return Some((first, Some(heading)));
                     }
                 },
                 MissionItem::Circle {
@@ -648,18 +707,18 @@ impl Trajectory {
                     ..
                 } => {
                     if let Some(first) = previous {
-                        return Some((first, 0.0));
+                        return Some((first, None));
                     }
                     let phase = match from {
                         Some(from) => Self::circle_phase(center_m, start_phase_deg, from),
                         None => start_phase_deg.map(f64::to_radians).unwrap_or(PI),
                     };
                     let start = Self::circle_point(center_m, *radius_m, phase);
-                    return Some((start, phase + direction.sign() * FRAC_PI_2));
+                    return Some((start, Some(phase + direction.sign() * FRAC_PI_2)));
                 }
             }
         }
-        previous.map(|first| (first, 0.0))
+        previous.map(|first| (first, None))
     }
 
     pub fn start_time_s(&self) -> f64 {
@@ -671,11 +730,32 @@ impl Trajectory {
         self.final_pose
     }
 
+    /// When the path and any join onto it are over.
     pub fn end_time_s(&self) -> f64 {
+        let path_end_s = self.path_end_time_s();
+        self.join
+            .as_ref()
+            .map_or(path_end_s, |join| path_end_s.max(join.end_time_s()))
+    }
+
+    #[inline]
+    fn path_end_time_s(&self) -> f64 {
         self.segments
             .last()
             .map(Segment::end_time_s)
             .unwrap_or(self.start_time_s)
+    }
+
+    /// The join from the vehicle's motion this trajectory starts with, if any.
+    pub fn join(&self) -> Option<&join::Join> {
+        self.join.as_ref()
+    }
+
+    /// Whether the trajectory's own join is on at `time_s` (a pilot need not join again).
+    pub fn joining_at(&self, time_s: f64) -> bool {
+        self.join
+            .as_ref()
+            .is_some_and(|join| join.start_time_s() <= time_s && time_s < join.end_time_s())
     }
 
     /// The reference at `time_s`: before the start it waits at the start, after the end it holds
@@ -689,7 +769,20 @@ impl Trajectory {
     /// fresh grid: the grid remembers, it does not accumulate).
     #[inline(always)]
     pub fn sample_with(&self, time_s: f64, phase_sin_cos: &mut SinCosGrid) -> GuidanceSample {
-        let finished = time_s >= self.end_time_s();
+        let mut sample = self.path_sample(time_s, phase_sin_cos);
+        if let Some(join) = &self.join {
+            if time_s < join.end_time_s() {
+                sample.reference = join.apply(time_s, &sample.reference);
+                sample.finished = false;
+            }
+        }
+        sample
+    }
+
+    /// The path alone at `time_s` (no join).
+    #[inline(always)]
+    fn path_sample(&self, time_s: f64, phase_sin_cos: &mut SinCosGrid) -> GuidanceSample {
+        let finished = time_s >= self.path_end_time_s();
         if self.segments.is_empty() || finished {
             return GuidanceSample {
                 reference: Reference::hold(self.final_pose),
@@ -751,12 +844,8 @@ mod tests {
         }
     }
 
-    /// MISSION_START while flying the circle: the restart enters the circle at the vehicle's
-    /// speed (no stop), with smooth derivatives; from off the circle, or at rest, it transits
-    /// from rest as before.
-    #[test]
-    fn restart_on_the_item_keeps_the_speed() {
-        let items = [
+    fn half_circle() -> [MissionItem; 2] {
+        [
             MissionItem::ChangeSpeed { speed_m_s: 1.0 },
             MissionItem::Circle {
                 center_m: [0.0, 0.0],
@@ -765,34 +854,123 @@ mod tests {
                 start_phase_deg: None,
                 turns: 0.5,
             },
-        ];
-        let config = GuidanceConfig::default();
-        // On the circle at phase 30 deg, heading along it (counter-clockwise: phase - 90 deg).
+        ]
+    }
+
+    /// On the 100 m circle at phase 30 deg, heading along it (counter-clockwise: phase - 90
+    /// deg), moving at `speed_m_s` with its heading turned by `turn_rad` and its velocity by
+    /// `velocity_turn_rad`.
+    fn on_circle(speed_m_s: f64, turn_rad: f64, velocity_turn_rad: f64) -> Motion {
         let phase = 30f64.to_radians();
-        let pose = Vector3::new(
-            100.0 * phase.cos(),
-            100.0 * phase.sin(),
-            phase - std::f64::consts::FRAC_PI_2,
-        );
-        let along = [0.85 * pose[2].cos(), 0.85 * pose[2].sin()];
-        let moving = Trajectory::build_from_motion(&items, &config, 50.0, pose, along);
+        let along = phase - FRAC_PI_2;
+        let course = along + velocity_turn_rad;
+        Motion {
+            eta_ned: Vector3::new(100.0 * phase.cos(), 100.0 * phase.sin(), along + turn_rad),
+            eta_dot_ned: Vector3::new(speed_m_s * course.cos(), speed_m_s * course.sin(), 0.0),
+        }
+    }
+
+    /// Speed along the path tangent at the reference's phase, and the reference's heading
+    /// less the tangent's, over the first 120 s.
+    fn along_and_heading_error(trajectory: &Trajectory, from_s: f64) -> Vec<(f64, f64)> {
+        (0..1200)
+            .map(|step| {
+                let r = trajectory.sample(from_s + f64::from(step) * 0.1).reference;
+                let tangent = r.eta[1].atan2(r.eta[0]) - FRAC_PI_2;
+                let along = r.eta_dot[0] * tangent.cos() + r.eta_dot[1] * tangent.sin();
+                (along, crate::maths::wrap_angle_rad(r.eta[2] - tangent))
+            })
+            .collect()
+    }
+
+    /// MISSION_START from any state: the reference starts at the vehicle's pose and velocity,
+    /// never reverses along the path, turns the heading no further than the path needs, and
+    /// asks for bounded acceleration.
+    #[test]
+    fn start_from_motion_joins_smoothly_from_any_state() {
+        let config = GuidanceConfig::default();
+        let cases = [
+            ("at speed along", on_circle(0.85, 0.0, 0.0)),
+            ("at rest", on_circle(0.0, 0.0, 0.0)),
+            ("heading 90 deg off", on_circle(1.0, FRAC_PI_2, FRAC_PI_2)),
+            ("reversed", on_circle(1.0, PI, PI)),
+        ];
+        for (name, motion) in cases {
+            let trajectory = Trajectory::build_from_motion(&half_circle(), &config, 50.0, &motion);
+            let start = trajectory.sample(50.0).reference;
+            assert!((start.eta - motion.eta_ned).norm() < 1e-9, "{name}: pose");
+            assert!(
+                (start.eta_dot - motion.eta_dot_ned).norm() < 1e-9,
+                "{name}: rate"
+            );
+            check_derivatives(&trajectory);
+            let samples = along_and_heading_error(&trajectory, 50.0);
+            let initial_along = samples[0].0;
+            let mut peak_along = initial_along;
+            for (step, (along, _)) in samples.iter().enumerate() {
+                // Once it goes forward, it never goes back.
+                assert!(
+                    *along >= peak_along.min(0.0) - 1e-9,
+                    "{name}: reversal at {step}"
+                );
+                peak_along = peak_along.max(*along);
+            }
+            // (Plus what the path turns while the join takes up the vehicle's yaw rate, 0 here,
+            // against the circle's 0.01 rad/s, over the 20 s join: about 2 degrees.)
+            let initial_turn = samples[0].1.abs();
+            for (step, (_, heading_error)) in samples.iter().enumerate() {
+                assert!(
+                    heading_error.abs() <= initial_turn + 0.04,
+                    "{name}: heading error {heading_error} at {step}"
+                );
+            }
+            let (end_along, end_heading) = samples[samples.len() - 1];
+            assert!(
+                (end_along - 1.0).abs() < 1e-6 && end_heading.abs() < 1e-6,
+                "{name}"
+            );
+            let h = 1e-3;
+            let mut t = 50.0 + h;
+            while t < 170.0 {
+                let a = trajectory.sample(t).reference.eta_ddot;
+                // The path's own acceleration (0.1 m/s^2 and 0.01 m/s^2 centripetal) plus the
+                // join's, each within `acceleration_m_s2`.
+                assert!(
+                    a.xy().norm() <= 2.0 * config.acceleration_m_s2 + 0.02,
+                    "{name} at {t}: {a}"
+                );
+                assert!(
+                    a[2].abs() <= config.yaw_acceleration_rad_s2 + 1e-3,
+                    "{name} at {t}: {a}"
+                );
+                t += 0.0731;
+            }
+        }
+    }
+
+    /// Moving along the circle: entered at the vehicle's speed (no braking); 10 m off it, a
+    /// transit still starts from the vehicle's velocity.
+    #[test]
+    fn start_on_the_item_at_speed_keeps_the_speed() {
+        let config = GuidanceConfig::default();
+        let motion = on_circle(0.85, 0.0, 0.0);
+        let moving = Trajectory::build_from_motion(&half_circle(), &config, 50.0, &motion);
         let speed = |t: &Trajectory, at: f64| {
             let r = t.sample(at).reference;
             r.eta_dot[0].hypot(r.eta_dot[1])
         };
-        assert!((speed(&moving, 50.0) - 0.85).abs() < 1e-6);
         for step in 0..200 {
             let at = 50.0 + f64::from(step) * 0.1;
             assert!(speed(&moving, at) >= 0.85 - 1e-6, "slows at {at}");
         }
-        assert!((moving.sample(50.0).reference.eta - pose).norm() < 1e-6);
-        check_derivatives(&moving);
-        // At rest, or 10 m off the circle: the usual transit from rest.
-        let rest = Trajectory::build_from_motion(&items, &config, 50.0, pose, [0.0, 0.0]);
-        assert!(speed(&rest, 50.0) < 1e-9);
-        let off = Vector3::new(110.0 * phase.cos(), 110.0 * phase.sin(), pose[2]);
-        let transit = Trajectory::build_from_motion(&items, &config, 50.0, off, along);
-        assert!(speed(&transit, 50.0) < 1e-9);
+        let mut off = motion;
+        off.eta_ned[0] *= 1.1;
+        off.eta_ned[1] *= 1.1;
+        let transit = Trajectory::build_from_motion(&half_circle(), &config, 50.0, &off);
+        assert!((speed(&transit, 50.0) - 0.85).abs() < 1e-9);
+        check_derivatives(&transit);
+        let path = transit.sample(transit.end_time_s() - 1.0).reference.eta;
+        assert!((path[0].hypot(path[1]) - 100.0).abs() < 1e-6);
     }
 
     /// Velocities and accelerations are the derivatives of the pose, and heading never jumps.
