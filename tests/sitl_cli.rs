@@ -414,4 +414,8 @@ fn realtime_run_stopped_by_sigterm_reports_the_flight_so_far() {
     let flown = report["cut_short"]["flown_s"].as_f64().unwrap();
     assert!(flown > 30.0 && flown < 600.0, "{flown}");
     assert_eq!(report["cut_short"]["by"].as_str(), Some("SIGTERM"));
+    // The steps are those flown (1 ms each), not the 600000 planned; the text says the same.
+    let steps = report["steps"].as_u64().unwrap();
+    assert_eq!(steps, (flown / 0.001).round() as u64, "{report}");
+    assert!(stdout.contains(&format!(" for {steps} steps")), "{stdout}");
 }

@@ -106,7 +106,10 @@ fn run_with_progress(
     state: Option<auvpilot::state::StateDir>,
 ) -> anyhow::Result<RunOutcome> {
     let bar = if std::io::stderr().is_terminal() {
-        let bar = ProgressBar::new(0);
+        // The planned steps from the first frame on (a bar of length 0 draws as 100 %).
+        let scenario = &loaded.scenario;
+        let planned_steps = (scenario.run.duration_s / scenario.plant.dt_s).round() as u64;
+        let bar = ProgressBar::new(planned_steps.max(1));
         bar.set_style(
             ProgressStyle::with_template("{msg} [{bar:40}] {percent}% {elapsed_precise}")
                 .unwrap_or_else(|_| ProgressStyle::default_bar()),

@@ -40,6 +40,10 @@ pub struct Report {
     /// Present when the run was stopped before its end (e.g. `sitl --realtime` by SIGTERM).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub cut_short: Option<CutShort>,
+    /// A ground station started a mission during the run (`sitl --realtime --gcs-listen`):
+    /// the errors are against what was flown, the paper's values not beside them.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub mission_from_ground: bool,
 }
 
 /// A run stopped early: what stopped it, and how far it got (state time).
@@ -144,15 +148,29 @@ impl Report {
             realistic_loop: None,
             compare_with_paper: header.compare_with_paper,
             cut_short: None,
+            mission_from_ground: false,
             metric_samples: summary.metric_samples,
         }
     }
 
+    /// Marks the report as that of a run whose mission came from a ground station: the errors
+    /// are against the reference the vehicle flew (that mission, and HOLD where it held), so
+    /// the paper's values are not beside them.
+    pub fn flown_from_ground(mut self) -> Self {
+        self.compare_with_paper = false;
+        self.mission_from_ground = true;
+        self
+    }
+
     /// Marks the report as that of a run stopped by `by` after `flown_s` of state time (the
-    /// real-time factor then counts the time flown).
+    /// steps and the real-time factor then count what was flown, not what was planned).
     pub fn cut_short(mut self, by: &str, flown_s: f64) -> Self {
         if self.wall_time_s > 0.0 {
             self.realtime_factor = flown_s / self.wall_time_s;
+        }
+        if self.dt_s > 0.0 {
+            let flown_steps = (flown_s / self.dt_s).round() as u64;
+            self.steps = self.steps.min(flown_steps);
         }
         self.cut_short = Some(CutShort {
             by: by.to_string(),
@@ -174,6 +192,12 @@ impl Report {
             self.dt_s,
             self.duration_s
         ));
+        if self.mission_from_ground {
+            out.push_str(
+                "Mission from the ground: the errors are against the reference flown (the \
+                 uploaded mission, and HOLD where it held), not the scenario's\n",
+            );
+        }
         if let Some(cut) = &self.cut_short {
             out.push_str(&format!(
                 "CUT SHORT by {} after {:.1} s of {} s: the figures below are of the flight so far\n",
