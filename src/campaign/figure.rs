@@ -14,9 +14,8 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use super::config::amplitude_text;
-use super::summary::compact;
 use super::{RunMetrics, RunRow};
-use crate::output::plot::{colour, failed, panel_frame};
+use crate::output::plot::{colour, failed, log_tick, panel_frame};
 
 /// The case of a row without its controller: what the x axis shows.
 fn case_key(row: &RunRow) -> String {
@@ -303,7 +302,7 @@ fn draw_mesh<DB: DrawingBackend>(
         .x_label_formatter(&label_text)
         .x_desc("case (see the key below)")
         .y_labels(8)
-        .y_label_formatter(&|value| compact(*value))
+        .y_label_formatter(&|value| log_tick(*value))
         .y_desc(panel.unit)
         .draw()
         .map_err(failed)

@@ -183,6 +183,19 @@ pub fn tick(value: f64, span: f64) -> String {
     }
 }
 
+/// A tick label of a log-scale axis, one format for every tick of it: the mantissa's
+/// significant digits (at most three) and the power of ten, `1e5`, `2.5e3`, `1e-2` (mixing
+/// `1.000e5`, `10000` and `100.0` on one axis read as different quantities).
+pub fn log_tick(value: f64) -> String {
+    if value == 0.0 || !value.is_finite() {
+        return value.to_string();
+    }
+    let text = format!("{value:.2e}");
+    let (mantissa, exponent) = text.split_once('e').unwrap_or((&text, "0"));
+    let mantissa = mantissa.trim_end_matches('0').trim_end_matches('.');
+    format!("{mantissa}e{exponent}")
+}
+
 /// The corner of the panel (35 % of its width, 25 % of its height) that the fewest points
 /// fall in: where the legend hides the least of the data.
 fn emptiest_corner(panel: &LinePanel, (x0, x1): Range, (y0, y1): Range) -> SeriesLabelPosition {
@@ -218,6 +231,15 @@ mod tests {
         assert_eq!(tick(-0.25, 1.0), "-0.25");
         assert_eq!(tick(-3.0e-7, 200.0), "0");
         assert_eq!(tick(150.0, 200.0), "150");
+    }
+
+    #[test]
+    fn log_ticks_share_one_format() {
+        let ticks: Vec<String> = [1.0e5, 1.0e4, 100.0, 2.5e3, 0.01, 0.0123456]
+            .into_iter()
+            .map(log_tick)
+            .collect();
+        assert_eq!(ticks, ["1e5", "1e4", "1e2", "2.5e3", "1e-2", "1.23e-2"]);
     }
 
     fn panel(points: Vec<(f64, f64)>, y_from: Option<f64>) -> LinePanel {

@@ -33,7 +33,7 @@ fn per_axis(title: &str, rows: &[TraceRow], units: &Units, pick: Pick) -> Vec<Li
     (0..3)
         .map(|axis| {
             let names = pick(&rows[0], axis).into_iter().map(|(name, _)| name);
-            let series = names
+            let series: Vec<crate::output::plot::Series> = names
                 .enumerate()
                 .map(|(which, name)| {
                     let points = rows
@@ -43,7 +43,32 @@ fn per_axis(title: &str, rows: &[TraceRow], units: &Units, pick: Pick) -> Vec<Li
                     (name, points)
                 })
                 .collect();
-            LinePanel::over_time(format!("{title} {}", units[axis].0), units[axis].1, series)
+            // The y label names the quantity and its unit: "e_x (m)", "tau_2 sway (N)".
+            let quantities: Vec<&str> = series.iter().map(|(name, _)| name.as_str()).collect();
+            let y_label = format!("{} ({})", quantities.join(", "), units[axis].1);
+            LinePanel::over_time(format!("{title} {}", units[axis].0), &y_label, series)
+        })
+        .collect()
+}
+
+/// When the y scale of a whole-run panel starts: after the start-up transient (Table 1's
+/// 30 s, or the second half of a shorter run), which is clipped at the panel's edge.
+fn settled_s(rows: &[TraceRow]) -> f64 {
+    let end = rows.last().map_or(1.0, |r| r.time_s);
+    30.0f64.min(end / 2.0)
+}
+
+/// `panels` scaled to what follows the start-up (the sway panels of figs. 5 and 8 were
+/// scaled by the start's -7121 N and 20 m/s, which flattened the disturbance response), the
+/// title saying so.
+fn scaled_after_start(rows: &[TraceRow], panels: Vec<LinePanel>) -> Vec<LinePanel> {
+    let settled = settled_s(rows);
+    panels
+        .into_iter()
+        .map(|mut panel| {
+            panel.y_from = Some(settled);
+            panel.title = format!("{} (scale from t = {settled} s)", panel.title);
+            panel
         })
         .collect()
 }
@@ -63,14 +88,16 @@ fn path_panel(rows: &[TraceRow]) -> LinePanel {
         title: "Path (fig. 3)".to_string(),
         x_label: "y east (m)",
         y_label: "x north (m)".to_string(),
+        // The reference last, on top: drawn first, the vehicle's line (on it within
+        // centimetres) hid it.
         series: vec![
-            (
-                "reference".to_string(),
-                rows.iter().map(|r| north_east(&r.eta_reference)).collect(),
-            ),
             (
                 "vehicle".to_string(),
                 rows.iter().map(|r| north_east(&r.eta)).collect(),
+            ),
+            (
+                "reference".to_string(),
+                rows.iter().map(|r| north_east(&r.eta_reference)).collect(),
             ),
         ],
         x_range: None,
@@ -83,16 +110,7 @@ fn path_panel(rows: &[TraceRow]) -> LinePanel {
 fn error_panels(rows: &[TraceRow]) -> Vec<LinePanel> {
     let end = rows.last().map_or(1.0, |r| r.time_s);
     let error = one_series(|axis| format!("e_{}", AXES[axis].0), |row| row.error);
-    // The full-run panels scale to the error after the start-up (Table 1's 30 s, or the
-    // second half of a shorter run); the start-up offset is clipped at the edge.
-    let settled = 30.0f64.min(end / 2.0);
-    let title = format!("error (scale from t = {settled} s)");
-    let full = per_axis(&title, rows, &AXES, &error)
-        .into_iter()
-        .map(|mut p| {
-            p.y_from = Some(settled);
-            p
-        });
+    let full = scaled_after_start(rows, per_axis("error", rows, &AXES, &error)).into_iter();
     let window = (190.0f64.min(end), 410.0f64.min(end));
     let zoom = per_axis("error (disturbance window)", rows, &AXES, &error)
         .into_iter()
@@ -166,14 +184,14 @@ pub fn write_figures(dir: &Path, rows: &[TraceRow]) -> Result<Vec<PathBuf>, Stri
             panels: Box::new(|| error_panels(rows)),
         },
         Figure::column("fig5_sliding_surfaces.png", || {
-            per_axis("sliding surface", rows, &SURFACE, &surface)
+            scaled_after_start(rows, per_axis("sliding surface", rows, &SURFACE, &surface))
         }),
         Figure::column("fig6_velocities.png", || {
             per_axis("velocity", rows, &VELOCITY, &velocity)
         }),
         Figure::column("fig7_gains.png", || gain_panels(rows)),
         Figure::column("fig8_control.png", || {
-            per_axis("control effort", rows, &WRENCH, &effort)
+            scaled_after_start(rows, per_axis("control effort", rows, &WRENCH, &effort))
         }),
     ];
     let mut written = Vec::new();
