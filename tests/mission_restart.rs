@@ -522,3 +522,41 @@ fn restart_while_flying_keeps_speed_and_track() {
     // What a restart from rest does (the old behaviour): the vehicle brakes.
     assert!(from_rest.min_speed_m_s < 0.3, "{show}");
 }
+
+/// `sitl --realtime` with the GCS link: after a mission started from the ground, the report
+/// says its errors are against what was flown, and does not set the paper's values beside
+/// them (issue 21, item 8).
+#[test]
+fn a_report_after_a_ground_mission_does_not_compare_with_the_paper() {
+    let (mut stack, gcs) = common::realtime_sitl_with_gcs("20");
+    let mut ground = Ground::new(gcs);
+    ground.link.connect(100, Duration::from_millis(200));
+    let start = ground.now_s().time_s;
+    ground.record_until(start + 35.0);
+    let circle = Circle {
+        center: [0.0, 0.0],
+        radius_m: 100.0,
+        counter_clockwise: true,
+    };
+    ground.upload(&circle);
+    ground.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0]);
+    ground.command(MavCmd::MAV_CMD_MISSION_START, [0.0, 0.0]);
+    let started = ground.now_s().time_s;
+    ground.record_until(started + 5.0);
+    stack.terminate();
+    let stdout = stack.stdout();
+    assert!(stdout.contains("CUT SHORT by SIGTERM"), "{stdout}");
+    assert!(
+        stdout.contains("Mission from the ground: the errors are against the reference flown"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("Tracking errors after 30 s"), "{stdout}");
+    let x_row = stdout
+        .lines()
+        .find(|line| line.trim_start().starts_with("x (m)"))
+        .unwrap_or_else(|| panic!("no x row: {stdout}"));
+    assert!(
+        !x_row.contains('['),
+        "the paper's values in brackets: {stdout}"
+    );
+}

@@ -264,6 +264,9 @@ struct TruthFigures {
     recorder: auvpilot::sitl::realistic::LoopRecorder,
     trajectory: auvpilot_core::guidance::Trajectory,
     every: u64,
+    /// Samples recorded (none: the plant never stepped, and there are no figures to give).
+    samples: u64,
+    mission_of: String,
 }
 
 impl TruthFigures {
@@ -281,20 +284,29 @@ impl TruthFigures {
             trajectory,
             // Every 20 ms of plant time.
             every: ((0.02 / scenario.plant.dt_s).round() as u64).max(1),
+            samples: 0,
+            mission_of: scenario.name.clone(),
         }
     }
 
+    /// The figures, against the scenario's mission: the plant never hears of a mission
+    /// uploaded from the ground, so the line says which mission it measured against; a plant
+    /// that never stepped says so instead of printing zeros.
     fn render(&self) -> String {
+        if self.samples == 0 {
+            return "truth: no figures, the plant never stepped (no setpoint came)".to_string();
+        }
         let figures = self
             .recorder
             .figures(0.0, &auvpilot_core::nav::NavCounters::default());
         format!(
-            "truth after {} s: radial error rms {:.4} m max {:.4} m; heading error rms {:.4} rad max {:.4} rad",
+            "truth after {} s: radial error rms {:.4} m max {:.4} m; heading error rms {:.4} rad max {:.4} rad (against scenario {}'s mission, not one uploaded from the ground)",
             figures.capture_s,
             figures.radial_error_rms_m,
             figures.radial_error_max_m,
             figures.heading_error_rms_rad,
-            figures.heading_error_max_rad
+            figures.heading_error_max_rad,
+            self.mission_of,
         )
     }
 }
@@ -304,6 +316,7 @@ impl auvpilot::endpoint::StepObserver for TruthFigures {
         if !info.index.is_multiple_of(self.every) {
             return;
         }
+        self.samples += 1;
         let time_s = simulator.time_s();
         let reference = self.trajectory.sample(time_s).reference;
         self.recorder

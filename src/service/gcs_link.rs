@@ -95,6 +95,12 @@ impl MissionRunner {
         Ok(())
     }
 
+    /// Whether a mission was started from the ground (MISSION_START, AUTO, arming in
+    /// MISSION): from then on the vehicle flies the stored mission, not the scenario's.
+    pub fn started_from_ground(&self) -> bool {
+        self.progress.run > 0
+    }
+
     fn observe(&mut self, side: &VehicleSide) {
         let flying = side.mode() == Mode::Mission || side.mission_completed();
         if !flying || self.progress.run == 0 {
@@ -315,6 +321,11 @@ impl GcsEdge {
 
     pub fn gcs(&self) -> &Gcs {
         &self.gcs
+    }
+
+    /// The mission runner (which mission is flown, and since when).
+    pub fn runner(&self) -> &MissionRunner {
+        &self.runner
     }
 
     /// Watch a geofence from now on.

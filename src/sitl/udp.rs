@@ -142,6 +142,9 @@ impl Pairing {
         if let (Some(loop_recorder), Some(nav)) = (&self.loop_recorder, &ran.nav) {
             report.realistic_loop = Some(loop_recorder.figures(plan.control_rate_hz, nav));
         }
+        if ran.ground_mission {
+            report = report.flown_from_ground();
+        }
         if let Some(by) = ran.stopped_by {
             tracing::warn!("run cut short by {by} at t = {:.1} s", summary.last_time_s);
             report = report.cut_short(by, summary.last_time_s);
@@ -537,6 +540,8 @@ struct Ran {
     nav: Option<NavCounters>,
     /// The signal that cut a real-time run short.
     stopped_by: Option<&'static str>,
+    /// A ground station started a mission: the run flew its mission, not the scenario's.
+    ground_mission: bool,
 }
 
 impl Ends<'_, '_, '_> {
@@ -584,10 +589,14 @@ impl Ends<'_, '_, '_> {
             None,
         );
         let (stopped_by, service) = tokio::join!(sim, service);
+        let ground_mission = gcs
+            .as_ref()
+            .is_some_and(|gcs| gcs.edge.runner().started_from_ground());
         Ok(Ran {
             service,
             nav: side.navigation().map(|nav| nav.navigator.counters()),
             stopped_by,
+            ground_mission,
         })
     }
 }
