@@ -425,6 +425,30 @@ fn sim_trace_is_written_by_the_hil_personality_too() {
     assert!((rows[10][0] - 1.0).abs() < 1e-6, "{text}");
 }
 
+/// A plant that never stepped (no autopilot ever spoke to it) says so when stopped, instead of
+/// printing zero errors as if it had flown perfectly.
+#[test]
+fn a_sim_that_never_ran_says_so_instead_of_printing_zeros() {
+    let scenario = root().join("missions/bluerov2_realistic.toml");
+    let mut sim = common::child::Child::spawn(&[
+        "sim",
+        "--vehicle",
+        scenario.to_str().unwrap(),
+        "--listen",
+        "127.0.0.1:0",
+        "--realtime",
+    ]);
+    let _ = sim.bound_address();
+    std::thread::sleep(Duration::from_millis(300));
+    sim.terminate();
+    let stdout = sim.stdout();
+    assert!(
+        stdout.contains("truth: no figures, the plant never stepped"),
+        "{stdout}"
+    );
+    assert!(!stdout.contains("radial error rms 0.0000"), "{stdout}");
+}
+
 /// A campaign of `runs` full-length paper runs (600 s each: a fraction of a second apiece).
 fn long_campaign(dir: &Path, runs: usize) -> PathBuf {
     let seeds: Vec<String> = (1..=runs).map(|seed| seed.to_string()).collect();
