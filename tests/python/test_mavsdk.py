@@ -240,7 +240,9 @@ def test_mission_raw_circle_with_do_set_mode(stack_factory, mavsdk_factory, grou
     assert hb.base_mode & 128
     samples = fly_and_record(watcher, last_seq=1, timeout=60)
     rms, n = radial_rms_after_capture(samples, (0.0, 0.0), 100.0)
-    assert n > 50 and rms < 0.5, (n, rms)
+    print(f"circle: radial error rms {rms:.4f} m over {n} samples")
+    # Measured 0.014-0.015 m, as in test_pymavlink.py: a 3x regression fails.
+    assert n > 50 and rms < 0.045, (n, rms)
     Action(system).disarm()
 
 

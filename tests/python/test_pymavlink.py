@@ -166,7 +166,10 @@ def test_circle_mission_with_mission_start(stack, ground_factory):
     samples = fly_and_record(ground, last_seq=1, timeout=60)
     rms, n = radial_rms_after_capture(samples, (0.0, 0.0), 100.0)
     assert n > 50, n
-    assert rms < 0.5, f"radial error rms {rms:.3f} m"
+    print(f"circle: radial error rms {rms:.4f} m over {n} samples")
+    # Measured 0.014-0.015 m (pymavlink and MAVSDK, 3 runs each, on a loaded 2-core machine):
+    # a 3x regression fails.
+    assert rms < 0.045, f"radial error rms {rms:.3f} m"
     # At the end: HOLD (POSHOLD, 16) at the mission's last point.
     ground.recv("HEARTBEAT", 3.0, lambda m: m.custom_mode == 16)
     assert any("mission complete" in t for t in ground.statustexts), ground.statustexts

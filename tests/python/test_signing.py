@@ -12,6 +12,7 @@ import pytest
 
 from conftest import (
     BIN, CMD_ARM_DISARM, CMD_MISSION_START, MISSION_ACCEPTED, RESULT_ACCEPTED, circle_items,
+    free_udp_port,
 )
 
 EPOCH_2015 = 1420070400
@@ -222,21 +223,47 @@ def test_setup_signing_only_signed_and_disarmed(stack_factory, ground_factory, k
     assert counters["setup_refused_unsigned"] == 1, counters
 
 
-def test_timestamp_survives_a_restart(stack_factory, ground_factory, key_file):
+# Ahead of the wall clock by this much (10 µs units): the vehicle's timestamp is pushed there
+# by a ground station whose clock runs ahead, so that the wall clock after a restart cannot
+# cover for a lost timestamp file.
+AHEAD = 100_000 * 600
+
+
+@pytest.mark.parametrize("delete_file", [False, True], ids=["kept", "deleted"])
+def test_timestamp_survives_a_crash(stack_factory, ground_factory, key_file, delete_file):
+    """The first frame after a SIGKILL and a restart is newer than the last one before it,
+    even with our timestamp 10 minutes ahead of the wall clock: it comes from the lease the
+    service stored ahead of use (no graceful flush on SIGKILL). With the file deleted the same
+    check sees the first frame fall back to the wall clock, behind the last: the check can fail.
+    """
     extra = ["--signing-key-file", str(key_file)]
     stack = stack_factory(extra=extra)
-    ground = signed_ground(ground_factory, stack, key_of(key_file))
-    ground.connect()
-    ground.collect(0.5)
-    last = ground.mav.signing.stream_timestamps[(0, 1, 1)]
-    stack.stop()
+    ahead = signed_ground(ground_factory, stack, key_of(key_file),
+                          initial_timestamp=now_timestamp() + AHEAD)
+    ahead.connect()
+    ahead.collect(0.5)
+    last = ahead.mav.signing.stream_timestamps[(0, 1, 1)]
+    assert last > now_timestamp() + AHEAD // 2, "the vehicle's timestamp did not follow"
+    stack.proc.kill()
+    stack.proc.wait(5)
     stored_path = key_file.parent / (key_file.name + ".timestamp")
     stored = int(stored_path.read_text().split()[2])
-    assert stored > last, (stored, last)
+    # A lease renewed when the timestamp jumped: past the last use, by at most a lease (30 s).
+    assert last < stored <= last + 100_000 * 30, (stored, last)
     assert stored_path.stat().st_mode & 0o777 == 0o600
+    if delete_file:
+        stored_path.unlink()
 
-    again = stack_factory(extra=extra)
-    fresh = signed_ground(ground_factory, again, key_of(key_file))
-    fresh.connect()
-    first = fresh.mav.signing.stream_timestamps[(0, 1, 1)]
-    assert first > last
+    # The restarted service sends its HEARTBEAT to a listening ground before it hears any
+    # frame (which would move its timestamp): the first one shows where it started.
+    port = free_udp_port()
+    listener = ground_factory(f"udpin:127.0.0.1:{port}")
+    listener.link.setup_signing(key_of(key_file), sign_outgoing=False, link_id=0,
+                                initial_timestamp=now_timestamp())
+    stack_factory(targets=[f"127.0.0.1:{port}"], extra=extra)
+    listener.recv("HEARTBEAT", 5.0, lambda m: m.get_srcSystem() == 1)
+    first = listener.mav.signing.stream_timestamps[(0, 1, 1)]
+    if delete_file:
+        assert first < last, (first, last)
+    else:
+        assert first > last, (first, last)
