@@ -9,6 +9,7 @@
 //! path says which crate a thing lives in).
 
 pub mod ardusub;
+pub mod ardusub_standin;
 pub mod campaign;
 pub mod config;
 pub mod endpoint;

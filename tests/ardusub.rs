@@ -270,8 +270,62 @@ fn flies_the_bluerov2_circle_through_the_ardusub_stand_in_and_disarms_it() {
          {heading_max_rad:.4} rad ({samples} samples)"
     );
     assert!(samples > 350, "{samples}");
-    assert!(radial_rms_m <= 0.15, "radial rms {radial_rms_m}");
-    assert!(heading_max_rad <= 0.15, "heading max {heading_max_rad}");
+    // Measured 0.0075-0.0081 m and 0.032-0.054 rad (3 runs, loaded machine): a 3x regression
+    // fails. (The adaptive law absorbs a 20 % gain error in the mapping here, 0.0077-0.0098 m;
+    // the round trip below is what catches that.)
+    assert!(radial_rms_m <= 0.012, "radial rms {radial_rms_m}");
+    assert!(heading_max_rad <= 0.08, "heading max {heading_max_rad}");
+}
+
+/// The service's mapping (wrench to MANUAL_CONTROL, from config/bluerov2_ardusub.toml and the
+/// vehicle file) through the stand-in's own reading of ArduSub (joystick, MANUAL, Vectored
+/// mixing) and the plant's thrusters gives back the demanded force or moment, to the path's
+/// resolution (one microsecond of the RC range), at both pilot gains. The two sides share no
+/// code, so an error in either (a gain, a range, a factor, a direction) shows here.
+#[test]
+fn the_service_s_mapping_inverts_the_stand_in_s_ardusub() {
+    use auvpilot::ardusub::{FullScale, JoystickMap};
+    use auvpilot::ardusub_standin::pilot_path::PilotPath;
+    use auvpilot_core::allocation::Allocation;
+    use auvpilot_core::vehicle::VehicleSpec;
+    let vehicle = VehicleSpec::from_file(&root().join("sim/vehicles/bluerov2.toml")).unwrap();
+    let allocation = Allocation::from_spec(&vehicle.actuator).unwrap();
+    let full_scale = FullScale::for_vehicle(&vehicle).unwrap();
+    for gain in [0.5, 1.0] {
+        let map = JoystickMap { gain, full_scale };
+        let ardusub = PilotPath::new(&vehicle, gain).unwrap();
+        for (axis, demand) in [
+            (0, 30.0),
+            (0, -25.0),
+            (0, 6.5),
+            (1, 20.0),
+            (1, -40.0),
+            (2, -3.0),
+            (2, 4.0),
+        ] {
+            let mut wrench = nalgebra::Vector3::zeros();
+            wrench[axis] = demand;
+            let [x, y, r] = map.inputs(&wrench);
+            let commands = ardusub.plant_commands(x, y, r);
+            let applied = allocation.wrench_from_commands(&commands);
+            let scale = [full_scale.surge_n, full_scale.sway_n, full_scale.yaw_nm][axis];
+            // One microsecond of the 400 us half range, at this gain's stick resolution.
+            let resolution = scale[0].max(scale[1]) / 400.0 + 1e-9;
+            // On the demanded axis; the others see what ArduSub's mixing of asymmetric
+            // thrusters (40 N forward, 30 N reverse) leaves there, up to 15 % of the demand
+            // (a pure sway demand pushes some surge), which a per-axis inverse cannot cancel.
+            assert!(
+                (applied[axis] - demand).abs() <= resolution,
+                "gain {gain}, {demand} on axis {axis}: inputs {x} {y} {r}, applied {applied:?}"
+            );
+            for other in (0..3).filter(|other| *other != axis) {
+                assert!(
+                    applied[other].abs() <= 0.15 * demand.abs(),
+                    "gain {gain}, {demand} on axis {axis}: inputs {x} {y} {r}, applied {applied:?}"
+                );
+            }
+        }
+    }
 }
 
 #[test]

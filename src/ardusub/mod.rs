@@ -13,12 +13,12 @@
 //!   HOLD and MISSION are computed here) and disarmed when it disarms, every change confirmed
 //!   from ArduSub's HEARTBEAT, refusals and ArduSub's own failsafes reported, never fought.
 //!
-//! [`standin`] is a test vehicle: the bundled plant behind an ArduSub personality
-//! (`auvpilot sim --personality ardusub`).
+//! The test vehicle, the bundled plant behind an ArduSub personality (`auvpilot sim
+//! --personality ardusub`), is [`crate::ardusub_standin`]: a module of its own with its own
+//! reading of ArduSub's source, so that it can check this one.
 
 pub mod mixing;
 pub mod session;
-pub mod standin;
 
 use auvpilot_core::validation::{self, ValidationError};
 use serde::{Deserialize, Serialize};

@@ -8,8 +8,7 @@ use anyhow::Context;
 use clap::Args;
 use nalgebra::Vector3;
 
-use auvpilot::ardusub::standin::{run_standin, StandInConfig, StandInCore};
-use auvpilot::ardusub::SubMode;
+use auvpilot::ardusub_standin::{run_standin, FlightMode, StandInConfig, StandInCore};
 use auvpilot::config::Scenario;
 use auvpilot::endpoint::{run_endpoint, EndpointConfig, Pacing, SimCore};
 use auvpilot_core::validation;
@@ -322,12 +321,12 @@ fn run_ardusub(
     let mut refuse_modes = Vec::new();
     for name in &options.refuse_mode {
         refuse_modes.push(
-            SubMode::from_name(name)
+            FlightMode::from_name(name)
                 .with_context(|| format!("--refuse-mode {name}: not an ArduSub mode"))?,
         );
     }
     validation::positive("--pilot-timeout", options.pilot_timeout)?;
-    let mode = SubMode::from_name(&options.mode)
+    let mode = FlightMode::from_name(&options.mode)
         .with_context(|| format!("--mode {}: not an ArduSub mode", options.mode))?;
     let config = StandInConfig {
         mode,

@@ -1,6 +1,7 @@
 //! A stand-in for ArduSub on a BlueROV2, for tests: the bundled plant behind ArduSub's
-//! MAVLink personality (`auvpilot sim --personality ardusub`). It lives in the endpoint layer;
-//! the plant crate knows nothing of it.
+//! MAVLink personality (`auvpilot sim --personality ardusub`). It lives in the endpoint layer
+//! (the plant crate knows nothing of it), in a module of its own apart from the service's
+//! `ardusub` module: it is the independent oracle the service's ArduSub link is tested against.
 //!
 //! What it takes from ArduSub, file by file:
 //! - `GCS_MAVLink_Sub.cpp`: HEARTBEAT as MAV_TYPE_SUBMARINE / MAV_AUTOPILOT_ARDUPILOTMEGA,
@@ -9,8 +10,12 @@
 //!   failsafe, ACTIVE armed, STANDBY otherwise; MANUAL_CONTROL taken only from SYSID_MYGCS and
 //!   only when targeted at SYSID_THISMAV, and then it refreshes the pilot-input timer;
 //! - `joystick.cpp`, `mode_manual.cpp`, `AP_Motors6DOF.cpp`: the joystick gain, the RC
-//!   normalisation and the Vectored frame's mixing ([`super::mixing`]); thrust flows only armed
-//!   in MANUAL (the other modes would run ArduSub's own controllers on these inputs);
+//!   normalisation and the Vectored frame's mixing ([`pilot_path`], its own reading of the
+//!   source: it shares no code with the service's inverse in `src/ardusub/mixing.rs`, so an
+//!   error there flies wrong instead of cancelling out); thrust flows only armed in MANUAL. In
+//!   ALT_HOLD and the other modes ArduSub runs its own controllers on these inputs
+//!   (`mode_althold.cpp` passes forward and lateral through but takes yaw as a rate demand and
+//!   holds depth), which the 3-DOF stand-in does not model: it applies no thrust there;
 //! - `failsafe.cpp`, `failsafe_pilot_input_check`: no pilot input for FS_PILOT_TIMEOUT (3 s) ->
 //!   "Lost manual control", neutral controls, disarm; once per loss, whether armed or not;
 //! - `GCS_Common.cpp`: COMMAND_ACK for COMPONENT_ARM_DISARM, DO_SET_MODE (and SET_MODE),
@@ -42,8 +47,10 @@ use auvpilot_dialect::codec::{decode_datagram, Encoder, MavHeader, MavMessage};
 use auvpilot_sim::sensors::{SensorStreams, SensorsConfig, StreamConfig, StreamKind};
 use auvpilot_sim::Simulator;
 
-use super::mixing::{joystick_pwm_us, norm_input, vectored_motor_outputs, VectoredWiring};
-use super::{mode_name, SubMode};
+pub mod pilot_path;
+
+pub use pilot_path::FlightMode;
+use pilot_path::PilotPath;
 
 /// ArduSub's default stream rates (SR*_EXTRA1 and SR*_POSITION).
 pub const DEFAULT_ATTITUDE_HZ: f64 = 10.0;
@@ -57,7 +64,7 @@ pub struct StandInConfig {
     /// SYSID_MYGCS.
     pub gcs_system_id: u8,
     /// The mode at boot.
-    pub mode: SubMode,
+    pub mode: FlightMode,
     /// JS_GAIN_DEFAULT.
     pub joystick_gain: f64,
     /// FS_PILOT_TIMEOUT, seconds.
@@ -66,7 +73,7 @@ pub struct StandInConfig {
     /// Refuse to arm, with this PreArm reason.
     pub refuse_arm: Option<String>,
     /// Modes it refuses to enter.
-    pub refuse_modes: Vec<SubMode>,
+    pub refuse_modes: Vec<FlightMode>,
     /// Answer SET_MESSAGE_INTERVAL with UNSUPPORTED (REQUEST_DATA_STREAM still works).
     pub refuse_message_interval: bool,
     /// Drop all MANUAL_CONTROL from this simulation time on (a pilot link that fails).
@@ -83,7 +90,7 @@ impl Default for StandInConfig {
             system_id: 1,
             component_id: 1,
             gcs_system_id: 255,
-            mode: SubMode::Manual,
+            mode: FlightMode::Manual,
             joystick_gain: 0.5,
             pilot_timeout_s: 3.0,
             speedup: 1.0,
@@ -224,14 +231,14 @@ impl Stream {
 #[derive(Debug)]
 pub struct StandInCore {
     simulator: Simulator,
-    wiring: VectoredWiring,
+    pilot_path: PilotPath,
     config: StandInConfig,
     encoder: Encoder,
     peer: Option<SocketAddr>,
     /// The wall-clock instant of step `epoch.1`.
     epoch: Option<(Instant, u64)>,
     armed: bool,
-    mode: SubMode,
+    mode: FlightMode,
     commands: [f32; 4],
     last_input: Option<[i16; 4]>,
     last_pilot_input_s: f64,
@@ -260,7 +267,7 @@ impl StandInCore {
                 config.joystick_gain
             ));
         }
-        let wiring = VectoredWiring::for_vehicle(vehicle)?;
+        let pilot_path = PilotPath::new(vehicle, config.joystick_gain)?;
         let streams = [
             Stream::new(
                 StreamKind::Attitude,
@@ -277,7 +284,7 @@ impl StandInCore {
         ];
         Ok(StandInCore {
             simulator,
-            wiring,
+            pilot_path,
             encoder: Encoder::new(config.system_id, config.component_id),
             mode: config.mode,
             config,
@@ -309,7 +316,7 @@ impl StandInCore {
         self.armed
     }
 
-    pub fn mode(&self) -> SubMode {
+    pub fn mode(&self) -> FlightMode {
         self.mode
     }
 
@@ -455,12 +462,9 @@ impl StandInCore {
         }
         self.last_pilot_input_s = self.time_s();
         self.last_input = Some([data.x, data.y, data.z, data.r]);
-        if self.armed && self.mode == SubMode::Manual {
+        if self.armed && self.mode == FlightMode::Manual {
             self.counters.manual_control_applied += 1;
-            let gain = self.config.joystick_gain;
-            let norm = |axis: i16| norm_input(joystick_pwm_us(axis, gain));
-            let outputs = vectored_motor_outputs(norm(data.x), norm(data.y), norm(data.r));
-            self.commands = self.wiring.thruster_commands(&outputs);
+            self.commands = self.pilot_path.plant_commands(data.x, data.y, data.r);
         } else {
             self.commands = [0.0; 4];
         }
@@ -523,7 +527,7 @@ impl StandInCore {
     }
 
     fn set_mode(&mut self, custom_mode: u32) -> MavResult {
-        let Some(mode) = SubMode::from_custom_mode(custom_mode) else {
+        let Some(mode) = FlightMode::from_number(custom_mode) else {
             self.counters.mode_refusals += 1;
             return MavResult::MAV_RESULT_FAILED;
         };
@@ -587,10 +591,7 @@ impl StandInCore {
         let mut base_mode = MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED
             | MavModeFlag::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
             | MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
-        if matches!(
-            self.mode,
-            SubMode::Auto | SubMode::Guided | SubMode::Circle | SubMode::PosHold
-        ) {
+        if self.mode.is_guided() {
             base_mode |= MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED;
         }
         if self.armed {
@@ -703,7 +704,7 @@ impl StandInCore {
             "t={:.3} armed={} mode={} last_input {input} attitude_hz={} local_position_hz={}; {}",
             self.time_s(),
             self.armed,
-            mode_name(self.mode as u32),
+            self.mode.name(),
             self.streams[0].rate_hz,
             self.streams[1].rate_hz,
             self.counters
