@@ -649,7 +649,8 @@ impl ArduSubSession {
         self.link = LinkState::Lost;
         self.engaged = false;
         self.pending = None;
-        self.we_armed = false;
+        // `we_armed` stays: if ArduSub comes back still armed, the (now disarmed) service
+        // disarms it, as it would have on a disarm.
         let was_armed = side.is_armed();
         let text = format!(
             "ArduSub HEARTBEAT lost for {:.1} s: thrust demands stop{}",
@@ -801,5 +802,321 @@ impl ArduSubSession {
 
     fn send(&mut self, message: &MavMessage) {
         self.encoder.encode(message, &mut self.out);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use auvpilot_dialect::auvpilot::{ATTITUDE_DATA, COMMAND_ACK_DATA};
+
+    /// The session and vehicle side the service builds from config/bluerov2_ardusub.toml, at
+    /// vehicle time = service time (speedup 1), and the time now.
+    struct Flight {
+        session: ArduSubSession,
+        side: VehicleSide,
+        now: MonoTime,
+        /// What ArduSub (system 1, component 1) sends.
+        ardusub: Encoder,
+        /// Everything the session sent, decoded.
+        sent: Vec<MavMessage>,
+        events: Vec<SessionEvent>,
+    }
+
+    impl Flight {
+        fn new() -> Flight {
+            let path = concat!(env!("CARGO_MANIFEST_DIR"), "/config/bluerov2_ardusub.toml");
+            let loaded =
+                crate::service::config::ServiceConfig::load(std::path::Path::new(path)).unwrap();
+            let now = MonoTime::from_secs_f64(100.0);
+            let side = crate::service::vehicle_side_for(&loaded, now).unwrap();
+            let session = crate::service::ardusub_session_for(&loaded, now)
+                .unwrap()
+                .unwrap();
+            Flight {
+                session,
+                side,
+                now,
+                ardusub: Encoder::new(1, 1),
+                sent: Vec::new(),
+                events: Vec::new(),
+            }
+        }
+
+        fn collect(&mut self) {
+            let out = self.session.take_output();
+            self.sent.extend(
+                decode_datagram(&out, None)
+                    .frames
+                    .into_iter()
+                    .map(|(_, m)| m),
+            );
+            self.events.extend(self.session.take_events());
+        }
+
+        /// Ticks every 10 ms for `seconds`.
+        fn run(&mut self, seconds: f64) {
+            let end = self.now + Duration::from_secs_f64(seconds);
+            while self.now < end {
+                self.now = self.now + Duration::from_millis(10);
+                self.session.on_tick(self.now, &mut self.side);
+                self.collect();
+            }
+        }
+
+        /// `messages` from `system_id` (component 1) arriving from ArduSub's address.
+        fn receive_from(&mut self, system_id: u8, messages: &[MavMessage]) {
+            let mut encoder = Encoder::new(system_id, 1);
+            let encoder = if system_id == 1 {
+                &mut self.ardusub
+            } else {
+                &mut encoder
+            };
+            let mut bytes = Vec::new();
+            for message in messages {
+                encoder.encode(message, &mut bytes);
+            }
+            let vehicle = self.session.vehicle();
+            self.session
+                .on_datagram(&bytes, vehicle, self.now, &mut self.side);
+            self.collect();
+        }
+
+        fn receive(&mut self, messages: &[MavMessage]) {
+            self.receive_from(1, messages);
+        }
+
+        fn heartbeat(&mut self, armed: bool, mode: SubMode) {
+            self.receive(&[ardusub_heartbeat(armed, mode)]);
+        }
+
+        /// ArduSub's HEARTBEAT (1 Hz) and ATTITUDE (stamped `boot_s` on) for `seconds`,
+        /// ticking in between.
+        fn fly(&mut self, seconds: f64, armed: bool, mode: SubMode, boot_s: f64) {
+            let steps = (seconds * 10.0).round() as u32;
+            for step in 0..steps {
+                let boot_ms = ((boot_s + f64::from(step) * 0.1) * 1000.0) as u32;
+                let mut messages = vec![MavMessage::ATTITUDE(ATTITUDE_DATA {
+                    time_boot_ms: boot_ms,
+                    ..Default::default()
+                })];
+                if step % 10 == 0 {
+                    messages.push(ardusub_heartbeat(armed, mode));
+                }
+                self.receive(&messages);
+                self.run(0.1);
+            }
+        }
+
+        fn take_sent(&mut self) -> Vec<MavMessage> {
+            std::mem::take(&mut self.sent)
+        }
+
+        fn texts(&self) -> String {
+            let texts: Vec<&str> = self.events.iter().map(|e| e.text.as_str()).collect();
+            texts.join("\n")
+        }
+
+        /// Connected, armed by the service, ArduSub confirmed armed in MANUAL.
+        fn engaged() -> Flight {
+            let mut flight = Flight::new();
+            flight.heartbeat(false, SubMode::Manual);
+            flight.side.arm().unwrap();
+            flight.run(0.1);
+            assert_eq!(commands(&flight.take_sent()), [arm_command()]);
+            flight.receive(&[ack(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM)]);
+            flight.fly(2.0, true, SubMode::Manual, 10.0);
+            assert!(flight.session.engaged(), "{}", flight.texts());
+            assert!(flight.texts().contains("ArduSub armed in MANUAL"));
+            flight.take_sent();
+            flight
+        }
+    }
+
+    fn ardusub_heartbeat(armed: bool, mode: SubMode) -> MavMessage {
+        let mut base_mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+        if armed {
+            base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+        }
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: mode as u32,
+            mavtype: MavType::MAV_TYPE_SUBMARINE,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            base_mode,
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        })
+    }
+
+    fn ack(command: MavCmd) -> MavMessage {
+        MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command,
+            result: MavResult::MAV_RESULT_ACCEPTED,
+            target_system: 255,
+            ..Default::default()
+        })
+    }
+
+    /// (command, param1) of the COMMAND_LONGs other than stream requests.
+    fn commands(sent: &[MavMessage]) -> Vec<(MavCmd, f32)> {
+        sent.iter()
+            .filter_map(|message| match message {
+                MavMessage::COMMAND_LONG(data)
+                    if data.command != MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL =>
+                {
+                    Some((data.command, data.param1))
+                }
+                _ => None,
+            })
+            .collect()
+    }
+
+    fn arm_command() -> (MavCmd, f32) {
+        (MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    }
+
+    fn manual_controls(sent: &[MavMessage]) -> usize {
+        sent.iter()
+            .filter(|m| matches!(m, MavMessage::MANUAL_CONTROL(_)))
+            .count()
+    }
+
+    #[test]
+    fn heartbeat_lost_mid_flight_stops_the_input_and_disarms_ardusub_when_it_is_back() {
+        let mut flight = Flight::engaged();
+        // Streams and HEARTBEAT stop (the last one was 1 s ago): lost 3 s (heartbeat_timeout_s)
+        // after it.
+        flight.run(1.0);
+        assert!(flight.session.engaged());
+        assert!(manual_controls(&flight.take_sent()) >= 19);
+        flight.run(1.5);
+        assert_eq!(flight.session.link(), LinkState::Lost);
+        assert!(!flight.side.is_armed());
+        assert!(
+            flight.texts().contains(
+                "ArduSub HEARTBEAT lost for 3.0 s: thrust demands stop, service disarmed"
+            ),
+            "{}",
+            flight.texts()
+        );
+        flight.take_sent();
+        flight.run(2.0);
+        assert_eq!(
+            manual_controls(&flight.take_sent()),
+            0,
+            "no input while lost"
+        );
+        // ArduSub comes back still armed (its own link was fine): the service, disarmed, has
+        // it disarmed since it armed it, and does not fly it again by itself.
+        flight.fly(0.5, true, SubMode::Manual, 20.0);
+        assert!(flight
+            .texts()
+            .contains("ArduSub HEARTBEAT back; arm again to fly"));
+        let sent = flight.take_sent();
+        assert_eq!(
+            commands(&sent),
+            [(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0)],
+            "disarm ArduSub the service had armed"
+        );
+        assert_eq!(manual_controls(&sent), 0);
+        flight.fly(1.0, false, SubMode::Manual, 20.5);
+        assert!(
+            flight.texts().ends_with("ArduSub disarmed"),
+            "{}",
+            flight.texts()
+        );
+        assert_eq!(commands(&flight.take_sent()), []);
+        assert!(!flight.side.is_armed());
+    }
+
+    #[test]
+    fn ardusub_leaving_manual_by_itself_halts_without_fighting_it() {
+        let mut flight = Flight::engaged();
+        flight.fly(0.5, true, SubMode::AltHold, 12.0);
+        assert!(!flight.session.engaged());
+        assert!(!flight.side.is_armed());
+        assert!(
+            flight.texts().contains(
+                "ArduSub left MANUAL for ALT_HOLD by itself: the service stops commanding and \
+                 disarms; arm again from the ground station"
+            ),
+            "{}",
+            flight.texts()
+        );
+        flight.take_sent();
+        flight.fly(3.0, true, SubMode::AltHold, 12.5);
+        let sent = flight.take_sent();
+        // Never a mode change or disarm to undo ArduSub's choice, no more pilot input.
+        assert_eq!(commands(&sent), []);
+        assert_eq!(manual_controls(&sent), 0);
+        // Arming the service again starts afresh: back to MANUAL first.
+        flight.side.arm().unwrap();
+        flight.fly(0.2, true, SubMode::AltHold, 15.5);
+        assert_eq!(
+            commands(&flight.take_sent()),
+            [(MavCmd::MAV_CMD_DO_SET_MODE, 1.0)]
+        );
+    }
+
+    #[test]
+    fn ardusub_rebooting_halts_and_the_clock_restarts_cleanly() {
+        let mut flight = Flight::engaged();
+        flight.fly(20.0, true, SubMode::Manual, 12.0);
+        let resets = flight.session.time.resets();
+        // Rebooted: disarmed in MANUAL (its boot mode), time_boot_ms from 0.
+        flight.fly(1.0, false, SubMode::Manual, 0.0);
+        assert!(flight.texts().contains("ArduSub disarmed by itself"));
+        assert!(!flight.side.is_armed());
+        assert_eq!(flight.session.time.resets(), resets + 1);
+        flight.take_sent();
+        // Armed again from the ground station: armed afresh, and the input flows at 20 Hz of
+        // the restarted clock.
+        flight.side.arm().unwrap();
+        flight.fly(0.2, false, SubMode::Manual, 1.0);
+        assert_eq!(commands(&flight.take_sent()), [arm_command()]);
+        flight.fly(1.0, true, SubMode::Manual, 1.2);
+        flight.take_sent();
+        flight.fly(5.0, true, SubMode::Manual, 2.2);
+        assert!(flight.session.engaged());
+        let scale = flight.session.time.scale();
+        assert!((scale - 1.0).abs() < 0.01, "{scale}");
+        let manual = manual_controls(&flight.take_sent());
+        assert!((99..=101).contains(&manual), "{manual}");
+    }
+
+    #[test]
+    fn a_second_pilot_s_manual_control_on_the_link_changes_nothing() {
+        let mut flight = Flight::engaged();
+        let before = *flight.session.counters();
+        // A topside ground station (system 255 as well, or another one) whose joystick
+        // frames the router also forwards to the service.
+        let other_pilot = MavMessage::MANUAL_CONTROL(MANUAL_CONTROL_DATA {
+            x: 1000,
+            y: -1000,
+            z: 0,
+            r: 1000,
+            target: 1,
+            ..Default::default()
+        });
+        for system_id in [255, 254] {
+            flight.receive_from(system_id, std::slice::from_ref(&other_pilot));
+        }
+        flight.fly(2.0, true, SubMode::Manual, 12.0);
+        assert!(flight.session.engaged());
+        assert!(flight.side.is_armed());
+        let sent = flight.take_sent();
+        let ours: Vec<&MANUAL_CONTROL_DATA> = sent
+            .iter()
+            .filter_map(|m| match m {
+                MavMessage::MANUAL_CONTROL(data) => Some(data),
+                _ => None,
+            })
+            .collect();
+        // Ours go on at 20 Hz, neutral (no control step here), z at 500.
+        assert!((39..=41).contains(&ours.len()), "{}", ours.len());
+        assert!(ours.iter().all(|d| (d.x, d.y, d.z, d.r) == (0, 0, 500, 0)));
+        assert_eq!(commands(&sent), []);
+        assert_eq!(flight.session.counters().statustexts, before.statustexts);
+        assert!(!flight.texts().contains("refused"), "{}", flight.texts());
     }
 }
