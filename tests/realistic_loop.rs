@@ -315,10 +315,15 @@ fn serve_flies_the_bluerov2_circle_on_a_plant_that_sends_only_common_xml() {
     let relay = Relay::new(sim.bound_address());
     let plant = relay.for_service.to_string();
     let config = root().join("config/bluerov2.toml");
+    // Its own state directory: the default (config/state/) would read and write the
+    // repository's, and a leftover there would win over the configuration.
+    let state = tempfile::tempdir().unwrap();
     let serve = Child::spawn(&[
         "serve",
         "--config",
         config.to_str().unwrap(),
+        "--state-dir",
+        state.path().to_str().unwrap(),
         "--plant",
         &plant,
         "--gcs-listen",
@@ -456,6 +461,17 @@ fn the_paper_law_in_serve_over_a_realistic_loop_ends_in_the_failsafe_not_a_spin(
         .and_then(|rest| rest.split(" = ").next())
         .unwrap_or_else(|| panic!("no quantity in {texts}"));
     assert!(!quantity.is_empty() && quantity.len() < 30, "{texts}");
+    // "controller diverged at t = 0.840 s ...": the law trips after about 0.8 s
+    // (docs/navigation.md; measured 0.70-0.84 s on the vehicle's time, the low end on a loaded
+    // machine).
+    let tripped_s: f64 = texts
+        .split("diverged at t = ")
+        .nth(1)
+        .and_then(|rest| rest.split(" s").next())
+        .and_then(|value| value.parse().ok())
+        .unwrap_or_else(|| panic!("no trip time in {texts}"));
+    eprintln!("tripped at t = {tripped_s} s: {texts}");
+    assert!((0.5..=1.2).contains(&tripped_s), "{texts}");
     // The failsafe holds: HEARTBEAT says CRITICAL from then on.
     let deadline = std::time::Instant::now() + Duration::from_secs(5);
     while !critical && std::time::Instant::now() < deadline {
@@ -483,7 +499,8 @@ fn the_paper_law_in_serve_over_a_realistic_loop_ends_in_the_failsafe_not_a_spin(
     // on the yaw-rate or heading error at about 0.5 and the vehicle coasts to a stop near
     // 1.0-1.6 rad).
     let heading_max = numbers[4];
-    assert!(heading_max < 2.5, "{truth} {texts}");
+    eprintln!("{truth}");
+    assert!((0.9..=1.8).contains(&heading_max), "{truth} {texts}");
     serve.terminate();
     let stderr = serve.stderr();
     let link = stderr
@@ -498,9 +515,12 @@ fn the_paper_law_in_serve_over_a_realistic_loop_ends_in_the_failsafe_not_a_spin(
             .and_then(|value| value.parse().ok())
             .unwrap_or_else(|| panic!("no {name} in {link}"))
     };
-    // The filter's refusals are the link's, counted in the same line as the link's own (the
-    // spin-up before the failsafe may throw a few measurements outside the filter's gate).
-    assert!(counter("nav_outliers") <= counter("nav_rejected"), "{link}");
+    // The filter's refusals are the link's, counted in the same line as the link's own: on
+    // loopback every one is a gate outlier (none late, duplicate or malformed), and only a few
+    // (the spin-up before the failsafe throws some measurements outside the gate; measured 5).
+    eprintln!("{link}");
+    assert_eq!(counter("nav_rejected"), counter("nav_outliers"), "{link}");
+    assert!(counter("nav_outliers") <= 50, "{link}");
     assert_eq!(counter("garbled"), 0, "{link}");
     drop(sim);
 }

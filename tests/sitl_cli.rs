@@ -4,6 +4,7 @@ mod common;
 
 use std::process::Output;
 
+use auvpilot_dialect::auvpilot::MavModeFlag;
 use common::{auvpilot, paper_text, root};
 
 /// Writes `text` as a scenario in a fresh directory and runs `sitl` on it.
@@ -357,21 +358,37 @@ fn serve_scenario_flag_replaces_the_configs() {
     let config = dir.path().join("serve.toml");
     let original = std::fs::read_to_string(root().join("config/serve.toml")).unwrap();
     std::fs::write(&config, &original).unwrap();
-    let mut child = auvpilot()
-        .args(["serve", "--gcs-listen", "127.0.0.1:0", "--config"])
-        .arg(&config)
-        .arg("--scenario")
-        .arg(root().join("missions/paper_circle.toml"))
-        .stderr(std::process::Stdio::piped())
-        .stdout(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    // Loaded (the copied config alone fails at once): still running after a second.
-    std::thread::sleep(std::time::Duration::from_millis(1500));
-    let running = child.try_wait().unwrap().is_none();
-    let _ = child.kill();
-    let output = child.wait_with_output().unwrap();
-    assert!(running, "{}", String::from_utf8_lossy(&output.stderr));
+    let scenario = root().join("missions/paper_circle.toml");
+    let mut serve = common::child::Child::spawn(&[
+        "serve",
+        "--gcs-listen",
+        "127.0.0.1:0",
+        "--config",
+        config.to_str().unwrap(),
+        "--state-dir",
+        dir.path().join("state").to_str().unwrap(),
+        "--scenario",
+        scenario.to_str().unwrap(),
+    ]);
+    // Loaded (the copied config alone fails at once) and serving the given scenario: its GCS
+    // link answers with the configuration's start (armed, flying the mission).
+    let gcs: std::net::SocketAddr = serve
+        .wait_stdout(std::time::Duration::from_secs(20), |line| {
+            line.strip_prefix("gcs link listening on ")
+                .map(|address| address.trim().parse().unwrap())
+        })
+        .unwrap_or_else(|| panic!("no gcs address; stderr:\n{}", serve.stderr()));
+    let mut ground = common::ground::GroundLink::new(gcs, std::time::Duration::from_millis(200));
+    let heartbeat = ground.connect(20, std::time::Duration::from_millis(500));
+    serve.terminate();
+    let stderr = serve.stderr();
+    assert!(
+        heartbeat
+            .base_mode
+            .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
+        "{heartbeat:?}\n{stderr}"
+    );
+    assert!(stderr.contains("serving scenario=paper_circle"), "{stderr}");
 }
 
 #[test]
