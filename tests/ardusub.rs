@@ -312,15 +312,19 @@ fn the_service_s_mapping_inverts_the_stand_in_s_ardusub() {
             // One microsecond of the 400 us half range, at this gain's stick resolution.
             let resolution = scale[0].max(scale[1]) / 400.0 + 1e-9;
             // On the demanded axis; the others see what ArduSub's mixing of asymmetric
-            // thrusters (40 N forward, 30 N reverse) leaves there, up to 15 % of the demand
-            // (a pure sway demand pushes some surge), which a per-axis inverse cannot cancel.
+            // thrusters (40 N forward, 30 N reverse) leaves there (a pure sway or yaw demand
+            // pushes some surge), which a per-axis inverse cannot cancel: up to 15 % of the
+            // other axis' full scale per unit of motor input.
             assert!(
                 (applied[axis] - demand).abs() <= resolution,
                 "gain {gain}, {demand} on axis {axis}: inputs {x} {y} {r}, applied {applied:?}"
             );
+            let motor_input = demand.abs() / scale[0].min(scale[1]);
+            let scales = [full_scale.surge_n, full_scale.sway_n, full_scale.yaw_nm];
             for other in (0..3).filter(|other| *other != axis) {
+                let bound = 0.15 * motor_input * scales[other][0].max(scales[other][1]);
                 assert!(
-                    applied[other].abs() <= 0.15 * demand.abs(),
+                    applied[other].abs() <= bound,
                     "gain {gain}, {demand} on axis {axis}: inputs {x} {y} {r}, applied {applied:?}"
                 );
             }
