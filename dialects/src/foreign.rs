@@ -1,6 +1,6 @@
 //! Message ids of the ArduPilot dialect (`ardupilotmega.xml` and the dialects it includes)
 //! that ours does not define, with each one's CRC extra byte: enough to check a frame's CRC, and
-//! so to tell a valid frame of ArduSub's own messages (VFR_HUD, AHRS2, EKF_STATUS_REPORT, ...)
+//! so to tell a valid frame of ArduSub's own messages (SIMSTATE, AHRS2, EKF_STATUS_REPORT, ...)
 //! from noise. Such a frame is counted as another dialect's (`not_ours`), never as garbled
 //! bytes, and is not decoded.
 //!

@@ -15,7 +15,7 @@ REPO = pathlib.Path(__file__).resolve().parents[2]
 TABLE = REPO / "dialects" / "src" / "foreign.rs"
 HEADER = """//! Message ids of the ArduPilot dialect (`ardupilotmega.xml` and the dialects it includes)
 //! that ours does not define, with each one's CRC extra byte: enough to check a frame's CRC, and
-//! so to tell a valid frame of ArduSub's own messages (VFR_HUD, AHRS2, EKF_STATUS_REPORT, ...)
+//! so to tell a valid frame of ArduSub's own messages (SIMSTATE, AHRS2, EKF_STATUS_REPORT, ...)
 //! from noise. Such a frame is counted as another dialect's (`not_ours`), never as garbled
 //! bytes, and is not decoded.
 //!
@@ -61,7 +61,9 @@ def test_the_foreign_table_is_pymavlinks_ardupilotmega_less_ours():
     rows = foreign_rows()
     # ArduSub's own messages on its default link are among them.
     names = {name for _, _, name in rows}
-    assert {"VFR_HUD", "AHRS2", "SIMSTATE", "EKF_STATUS_REPORT", "MEMINFO"} <= names
+    assert {"AHRS", "AHRS2", "SIMSTATE", "EKF_STATUS_REPORT", "MEMINFO", "RANGEFINDER"} <= names
+    # ...and none of common.xml's, which ours decodes.
+    assert not {"VFR_HUD", "ATTITUDE", "HEARTBEAT"} & names
     assert committed_rows() == rows, "run: python tests/python/test_foreign_ids.py --write"
     assert TABLE.read_text() == render(rows)
 
