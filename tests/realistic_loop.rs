@@ -318,7 +318,7 @@ fn serve_flies_the_bluerov2_circle_on_a_plant_that_sends_only_common_xml() {
     // Its own state directory: the default (config/state/) would read and write the
     // repository's, and a leftover there would win over the configuration.
     let state = tempfile::tempdir().unwrap();
-    let serve = Child::spawn(&[
+    let mut serve = Child::spawn(&[
         "serve",
         "--config",
         config.to_str().unwrap(),
@@ -334,7 +334,28 @@ fn serve_flies_the_bluerov2_circle_on_a_plant_that_sends_only_common_xml() {
             line.starts_with("truth after").then(|| line.to_string())
         })
         .unwrap_or_else(|| panic!("the plant did not finish; stdout:\n{}", sim.stdout()));
-    drop(serve);
+    serve.terminate();
+    // Control at 50 Hz of the vehicle's time on the streams, over the plant's 150 s: every step
+    // counted, each with its latency (serve once printed "0 control steps" on this path).
+    let stderr = serve.stderr();
+    let stats = stderr
+        .lines()
+        .rev()
+        .find(|line| line.contains("vehicle link stats"))
+        .unwrap_or_else(|| panic!("no link stats in {stderr}"));
+    let steps: u64 = stats
+        .split(" control steps;")
+        .next()
+        .and_then(|head| head.rsplit(' ').next())
+        .and_then(|value| value.parse().ok())
+        .unwrap_or_else(|| panic!("no control steps in {stats}"));
+    eprintln!("{stats}");
+    // At most 150 s x 50 Hz, plus the dead reckoning (3 s) before the failsafe stops control.
+    assert!((6500..=7700).contains(&steps), "{stats}");
+    assert!(
+        stats.contains(&format!("latency over {steps} steps")),
+        "{stats}"
+    );
     let numbers: Vec<f64> = truth
         .split(|c: char| c.is_whitespace() || c == ';')
         .filter_map(|word| word.parse().ok())
