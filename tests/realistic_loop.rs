@@ -338,17 +338,8 @@ fn serve_flies_the_bluerov2_circle_on_a_plant_that_sends_only_common_xml() {
     // Control at 50 Hz of the vehicle's time on the streams, over the plant's 150 s: every step
     // counted, each with its latency (serve once printed "0 control steps" on this path).
     let stderr = serve.stderr();
-    let stats = stderr
-        .lines()
-        .rev()
-        .find(|line| line.contains("vehicle link stats"))
-        .unwrap_or_else(|| panic!("no link stats in {stderr}"));
-    let steps: u64 = stats
-        .split(" control steps;")
-        .next()
-        .and_then(|head| head.rsplit(' ').next())
-        .and_then(|value| value.parse().ok())
-        .unwrap_or_else(|| panic!("no control steps in {stats}"));
+    let stats = common::link_stats(&stderr);
+    let (steps, _) = common::link_control_steps(stats);
     eprintln!("{stats}");
     // At most 150 s x 50 Hz, plus the dead reckoning (3 s) before the failsafe stops control.
     assert!((6500..=7700).contains(&steps), "{stats}");

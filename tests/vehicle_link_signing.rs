@@ -16,7 +16,7 @@ use auvpilot_dialect::codec::{
 use auvpilot_dialect::signing::{SecretKey, SigningPolicy, SigningState};
 
 use common::child::Child;
-use common::{auvpilot, root};
+use common::{auvpilot, link_control_steps, link_counter, link_stats, root};
 
 /// State datagrams per second the plant sends (one ATTITUDE and one LOCAL_POSITION_NED each).
 const RATE_HZ: u64 = 20;
@@ -186,32 +186,6 @@ impl Plant {
     }
 }
 
-/// `name=VALUE` in the service's link stats line.
-fn counter(line: &str, name: &str) -> u64 {
-    line.split(&format!(" {name}="))
-        .nth(1)
-        .and_then(|rest| rest.split([' ', ';']).next())
-        .and_then(|value| value.parse().ok())
-        .unwrap_or_else(|| panic!("no {name} in {line}"))
-}
-
-/// "N control steps; state-to-setpoint latency over M steps: ..."
-fn control_steps(line: &str) -> (u64, u64) {
-    let steps = line
-        .split(" control steps;")
-        .next()
-        .and_then(|head| head.rsplit(' ').next())
-        .and_then(|value| value.parse().ok())
-        .unwrap_or_else(|| panic!("no control steps in {line}"));
-    let latency = line
-        .split("latency over ")
-        .nth(1)
-        .and_then(|rest| rest.split(' ').next())
-        .and_then(|value| value.parse().ok())
-        .unwrap_or_else(|| panic!("no latency count in {line}"));
-    (steps, latency)
-}
-
 #[test]
 fn signed_vehicle_link_refuses_unsigned_wrong_key_and_replayed_streams_on_the_filter_path() {
     let dir = tempfile::tempdir().unwrap();
@@ -275,39 +249,35 @@ fn signed_vehicle_link_refuses_unsigned_wrong_key_and_replayed_streams_on_the_fi
     );
 
     let stderr = serve.stderr();
-    let stats = stderr
-        .lines()
-        .rev()
-        .find(|line| line.contains("vehicle link stats"))
-        .unwrap_or_else(|| panic!("no link stats in {stderr}"));
+    let stats = link_stats(&stderr);
     eprintln!("{stats}");
     let frames = |datagrams: usize| 2 * datagrams as u64;
     assert_eq!(
-        counter(stats, "unsigned"),
+        link_counter(stats, "unsigned"),
         frames(REFUSED_DATAGRAMS),
         "{stats}"
     );
     assert_eq!(
-        counter(stats, "bad_signature"),
+        link_counter(stats, "bad_signature"),
         frames(REFUSED_DATAGRAMS),
         "{stats}"
     );
     // The old recording (a stale new stream) and the replays within the live stream.
     assert_eq!(
-        counter(stats, "replay"),
+        link_counter(stats, "replay"),
         frames(REFUSED_DATAGRAMS + REPLAYED_DATAGRAMS),
         "{stats}"
     );
-    assert_eq!(counter(stats, "garbled"), 0, "{stats}");
+    assert_eq!(link_counter(stats, "garbled"), 0, "{stats}");
     // Exactly the signed stream's messages reached the filter.
     assert_eq!(
-        counter(stats, "nav_messages"),
+        link_counter(stats, "nav_messages"),
         frames(SIGNED_DATAGRAMS),
         "{stats}"
     );
     // Control on the timer at 50 Hz from the signed phase on (3 s of it, then dead reckoning
     // until the service stops): every step counted, and its latency recorded.
-    let (steps, latency_steps) = control_steps(stats);
+    let (steps, latency_steps) = link_control_steps(stats);
     let most = (50.0 * signed_for_s).ceil() as u64 + 5;
     assert!((100..=most).contains(&steps), "at most {most}: {stats}");
     assert_eq!(steps, latency_steps, "{stats}");

@@ -115,3 +115,38 @@ pub fn assert_success(output: &std::process::Output) {
         String::from_utf8_lossy(&output.stderr)
     );
 }
+
+/// The last "vehicle link stats" line `serve` wrote to `stderr` (its figures at exit).
+pub fn link_stats(stderr: &str) -> &str {
+    stderr
+        .lines()
+        .rev()
+        .find(|line| line.contains("vehicle link stats"))
+        .unwrap_or_else(|| panic!("no link stats in {stderr}"))
+}
+
+/// The counter `name=N` in a link stats line.
+pub fn link_counter(line: &str, name: &str) -> u64 {
+    line.split(&format!(" {name}="))
+        .nth(1)
+        .and_then(|rest| rest.split([' ', ';']).next())
+        .and_then(|value| value.parse().ok())
+        .unwrap_or_else(|| panic!("no {name} in {line}"))
+}
+
+/// "N control steps; state-to-setpoint latency over M steps: ...": (N, M).
+pub fn link_control_steps(line: &str) -> (u64, u64) {
+    let steps = line
+        .split(" control steps;")
+        .next()
+        .and_then(|head| head.rsplit(' ').next())
+        .and_then(|value| value.parse().ok())
+        .unwrap_or_else(|| panic!("no control steps in {line}"));
+    let latency = line
+        .split("latency over ")
+        .nth(1)
+        .and_then(|rest| rest.split(' ').next())
+        .and_then(|value| value.parse().ok())
+        .unwrap_or_else(|| panic!("no latency count in {line}"));
+    (steps, latency)
+}
