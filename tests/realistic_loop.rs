@@ -507,12 +507,13 @@ fn the_paper_law_in_serve_over_a_realistic_loop_ends_in_the_failsafe_not_a_spin(
         .filter_map(|word| word.parse().ok())
         .collect();
     assert_eq!(numbers.len(), 5, "{truth:?}");
-    // From t = 0: the heading never ran away (a spinning vehicle reaches pi; the failsafe trips
-    // on the yaw-rate or heading error at about 0.5 and the vehicle coasts to a stop near
-    // 1.0-1.6 rad).
+    // From t = 0: the heading never ran away (a spinning vehicle reaches pi). The failsafe trips
+    // on the yaw-rate or the heading error, and where the vehicle coasts to depends on when the
+    // trip lands in the real-time run: 0.67 rad on a loaded machine (a yaw-rate trip at 0.94 s),
+    // 1.0-1.6 rad on a quiet one. Below 0.3 rad the law never moved the vehicle at all.
     let heading_max = numbers[4];
     eprintln!("{truth}");
-    assert!((0.9..=1.8).contains(&heading_max), "{truth} {texts}");
+    assert!((0.3..=1.8).contains(&heading_max), "{truth} {texts}");
     serve.terminate();
     let stderr = serve.stderr();
     let link = stderr
