@@ -186,6 +186,8 @@ pub struct EndpointCounters {
     pub state_resends: u64,
     pub setpoints_applied: u64,
     pub wrench_setpoints: u64,
+    /// POSITION_TARGET_LOCAL_NED: the reference the autopilot tracked.
+    pub targets: u64,
     pub heartbeats: u64,
     /// Stretches of bytes that are no valid frame, plus CRC-valid frames that do not decode.
     pub garbled: u64,
@@ -228,7 +230,7 @@ impl std::fmt::Display for EndpointCounters {
         write!(
             f,
             "datagrams={} steps={} states_sent={} state_resends={} setpoints_applied={} \
-             wrench_setpoints={} heartbeats={} garbled={} wrong_source={} stale_setpoints={} \
+             wrench_setpoints={} targets={} heartbeats={} garbled={} wrong_source={} stale_setpoints={} \
              nonfinite_setpoints={} out_of_range_setpoints={} ignored={} samples_lost={} \
              peer_changes={} send_errors={} stalls={}",
             self.datagrams,
@@ -237,6 +239,7 @@ impl std::fmt::Display for EndpointCounters {
             self.state_resends,
             self.setpoints_applied,
             self.wrench_setpoints,
+            self.targets,
             self.heartbeats,
             self.garbled,
             self.wrong_source,
@@ -270,6 +273,46 @@ pub struct StepInfo {
     pub setpoint_time_usec: Option<u64>,
     /// This step's sample was lost (not sent): the held setpoint is applied.
     pub sample_lost: bool,
+    /// The last reference the autopilot reported tracking (POSITION_TARGET_LOCAL_NED), if any.
+    pub target: Option<ReportedTarget>,
+}
+
+/// A reference as POSITION_TARGET_LOCAL_NED reports it: where the autopilot meant the vehicle
+/// to be at `time_s` (the state time it answered) and how that point moves.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReportedTarget {
+    pub time_s: f64,
+    pub north_m: f64,
+    pub east_m: f64,
+    pub yaw_rad: f64,
+    pub north_velocity_m_s: f64,
+    pub east_velocity_m_s: f64,
+    pub yaw_rate_rad_s: f64,
+}
+
+impl ReportedTarget {
+    fn from_message(data: &auvpilot_dialect::auvpilot::POSITION_TARGET_LOCAL_NED_DATA) -> Self {
+        ReportedTarget {
+            time_s: f64::from(data.time_boot_ms) / 1e3,
+            north_m: f64::from(data.x),
+            east_m: f64::from(data.y),
+            yaw_rad: f64::from(data.yaw),
+            north_velocity_m_s: f64::from(data.vx),
+            east_velocity_m_s: f64::from(data.vy),
+            yaw_rate_rad_s: f64::from(data.yaw_rate),
+        }
+    }
+
+    /// The target carried forward to `time_s` at its own rates (the plant steps between the
+    /// control instants the targets are stamped with): north, east, heading.
+    pub fn at(&self, time_s: f64) -> [f64; 3] {
+        let ahead_s = time_s - self.time_s;
+        [
+            self.north_m + self.north_velocity_m_s * ahead_s,
+            self.east_m + self.east_velocity_m_s * ahead_s,
+            self.yaw_rad + self.yaw_rate_rad_s * ahead_s,
+        ]
+    }
 }
 
 /// Watches the plant step by step (the SITL runner records its report from here).
@@ -375,6 +418,7 @@ pub struct SimCore {
     next_heartbeat: Instant,
     counters: EndpointCounters,
     last_wrench: Option<AUV_WRENCH_SETPOINT_DATA>,
+    last_target: Option<ReportedTarget>,
     /// Message streams (`[sensors]`): sent instead of the full state, each message when due.
     streams: Option<SensorStreams>,
     /// Lockstep with streams: a control instant (AUV_LOCKSTEP_TICK) every this many steps.
@@ -422,6 +466,7 @@ impl SimCore {
             next_heartbeat: now,
             counters: EndpointCounters::default(),
             last_wrench: None,
+            last_target: None,
             streams: None,
             steps_per_control: 1,
         })
@@ -586,6 +631,10 @@ impl SimCore {
                     self.counters.wrench_setpoints += 1;
                     self.last_wrench = Some(data.clone());
                 }
+                MavMessage::POSITION_TARGET_LOCAL_NED(data) => {
+                    self.counters.targets += 1;
+                    self.last_target = Some(ReportedTarget::from_message(data));
+                }
                 MavMessage::HEARTBEAT(_) => self.counters.heartbeats += 1,
                 _ => self.counters.ignored += 1,
             }
@@ -736,6 +785,7 @@ impl SimCore {
             index: self.simulator.step_index(),
             setpoint_time_usec: self.held.map(|held| held.time_usec),
             sample_lost: self.current_lost,
+            target: self.last_target,
         };
         observer.before_step(&self.simulator, &info);
         let controls = self

@@ -331,7 +331,7 @@ fn show(name: &str, entry: &Entry) -> String {
 #[test]
 fn entering_a_circle_from_rest_across_and_reversed_is_smooth_over_udp() {
     let dir = tempfile::tempdir().unwrap();
-    let (_sim, mut serve, gcs) = serve_and_sim(dir.path());
+    let (mut sim, mut serve, gcs) = serve_and_sim(dir.path());
     let mut ground = Ground::new(gcs);
     ground.link.connect(100, Duration::from_millis(200));
     for id in [30.0, 32.0] {
@@ -382,6 +382,8 @@ fn entering_a_circle_from_rest_across_and_reversed_is_smooth_over_udp() {
     };
     let reversed = ground.enter(&reversed_circle, mission_start, 90.0);
     serve.terminate();
+    sim.terminate();
+    let truth = truth_figures(&sim);
 
     let report = [
         show("from rest", &from_rest),
@@ -431,6 +433,54 @@ fn entering_a_circle_from_rest_across_and_reversed_is_smooth_over_udp() {
         // And it ends on the circle, going round at the mission's speed.
         assert!(entry.final_along_m_s > 0.95, "{name}: {report}");
         assert!(entry.final_radial_error_m < 0.05, "{name}: {report}");
+    }
+    // The plant's end-of-run figures: against the scenario's circle (never flown after the
+    // first restart) they are large; against the reference the autopilot reported on the link
+    // (POSITION_TARGET_LOCAL_NED), the missions actually flown, they are the tracking error.
+    eprintln!("{}\n{}", truth.scenario_line, truth.flown_line);
+    assert!(truth.scenario_radial_rms_m > 10.0, "{truth:?}");
+    assert!(truth.flown_position_rms_m < 0.05, "{truth:?}");
+    assert!(truth.flown_heading_rms_rad < 0.05, "{truth:?}");
+}
+
+/// The simulator's two truth lines, as it printed them when stopped.
+#[derive(Debug)]
+struct TruthLines {
+    scenario_line: String,
+    flown_line: String,
+    scenario_radial_rms_m: f64,
+    flown_position_rms_m: f64,
+    flown_heading_rms_rad: f64,
+}
+
+fn truth_figures(sim: &Child) -> TruthLines {
+    let line_starting = |prefix: &str| {
+        sim.wait_stdout(Duration::from_secs(20), |line| {
+            line.starts_with(prefix).then(|| line.to_string())
+        })
+        .unwrap_or_else(|| panic!("no {prefix:?} line; stdout:\n{}", sim.stdout()))
+    };
+    let scenario_line = line_starting("truth after");
+    let flown_line = line_starting("truth against the reference the autopilot reported");
+    // "... rms X m max Y m; heading error rms Z rad max W rad": the numbers after "): ".
+    let numbers = |line: &str| -> Vec<f64> {
+        line.rsplit("): ")
+            .next()
+            .unwrap_or(line)
+            .split(|c: char| c.is_whitespace() || c == ';')
+            .filter_map(|word| word.parse().ok())
+            .collect()
+    };
+    let scenario = numbers(scenario_line.split(" (against").next().unwrap());
+    let flown = numbers(&flown_line);
+    assert_eq!(scenario.len(), 5, "{scenario_line}");
+    assert_eq!(flown.len(), 4, "{flown_line}");
+    TruthLines {
+        scenario_radial_rms_m: scenario[1],
+        flown_position_rms_m: flown[0],
+        flown_heading_rms_rad: flown[2],
+        scenario_line,
+        flown_line,
     }
 }
 

@@ -341,8 +341,11 @@ fn serve_flies_the_bluerov2_circle_on_a_plant_that_sends_only_common_xml() {
     let stats = common::link_stats(&stderr);
     let (steps, _) = common::link_control_steps(stats);
     eprintln!("{stats}");
-    // At most 150 s x 50 Hz, plus the dead reckoning (3 s) before the failsafe stops control.
-    assert!((6500..=7700).contains(&steps), "{stats}");
+    // At most 150 s x 50 Hz, plus the dead reckoning (3 s) before the failsafe stops control:
+    // 7412 on a quiet machine. The steps between samples run on the service's timer, and a
+    // timer that fires late skips the instants it missed rather than bursting them, so a loaded
+    // machine counts fewer (the bound is about the "0 control steps" bug, not the load).
+    assert!((3000..=7700).contains(&steps), "{stats}");
     assert!(
         stats.contains(&format!("latency over {steps} steps")),
         "{stats}"

@@ -104,6 +104,10 @@ pub struct Setpoint {
     /// The wrench the controller asked for (before allocation limits).
     pub wrench: Wrench,
     pub saturated: bool,
+    /// The reference the controller tracked for this setpoint (none: no control step ran, the
+    /// thrusters are off). The link reports it as POSITION_TARGET_LOCAL_NED, so a plant can
+    /// measure the truth against what was flown rather than against a mission it never saw.
+    pub reference: Option<Reference>,
 }
 
 impl Setpoint {
@@ -114,6 +118,7 @@ impl Setpoint {
             controls: [0.0; CONTROL_CHANNELS],
             wrench: Wrench::zeros(),
             saturated: false,
+            reference: None,
         }
     }
 }
@@ -249,7 +254,10 @@ impl Pilot {
     ) -> Result<Setpoint, ControlError> {
         let state = self.vehicle_state(sample);
         let wrench = self.controller.step(sample.time_s(), &state, reference)?;
-        Ok(self.setpoint_for(sample.time_usec, &wrench))
+        Ok(Setpoint {
+            reference: Some(*reference),
+            ..self.setpoint_for(sample.time_usec, &wrench)
+        })
     }
 
     /// The sample's state, with `J(psi)` from the remembered grid.
@@ -271,6 +279,7 @@ impl Pilot {
             controls,
             wrench: *wrench,
             saturated: allocated.saturated,
+            reference: None,
         }
     }
 }

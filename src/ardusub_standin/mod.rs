@@ -634,6 +634,7 @@ impl StandInCore {
                 index: self.simulator.step_index(),
                 setpoint_time_usec: None,
                 sample_lost: false,
+                target: None,
             };
             observer.before_step(&self.simulator, &info);
             self.step();

@@ -285,8 +285,12 @@ async fn bind_announced(
 
 /// The truth's figures on stdout, when the plant came from a scenario.
 fn print_truth(truth: Option<&TruthFigures>) -> std::io::Result<()> {
-    match truth {
-        Some(truth) => auvpilot::runtime::announce(truth.render()),
+    let Some(truth) = truth else {
+        return Ok(());
+    };
+    auvpilot::runtime::announce(truth.render())?;
+    match truth.render_against_target() {
+        Some(line) => auvpilot::runtime::announce(line),
         None => Ok(()),
     }
 }
@@ -297,10 +301,21 @@ struct TruthFigures {
     recorder: auvpilot::sitl::realistic::LoopRecorder,
     trajectory: auvpilot_core::guidance::Trajectory,
     every: u64,
+    /// The plant's step, s.
+    sample_dt_s: f64,
     /// Samples recorded (none: the plant never stepped, and there are no figures to give).
     samples: u64,
     mission_of: String,
+    /// After capture, the truth against the reference the autopilot reported tracking: the
+    /// mission actually flown, whichever the ground uploaded.
+    capture_s: f64,
+    target_position: auvpilot::sitl::realistic::RmsMax,
+    target_heading: auvpilot::sitl::realistic::RmsMax,
 }
+
+/// A reported target older than this no longer stands for what is flown (the autopilot stopped
+/// stepping: disarmed, HOLD on zero thrust, a failsafe).
+const TARGET_FRESH_S: f64 = 0.5;
 
 impl TruthFigures {
     fn new(loaded: &auvpilot::config::LoadedScenario) -> Self {
@@ -317,9 +332,55 @@ impl TruthFigures {
             trajectory,
             // Every 20 ms of plant time.
             every: ((0.02 / scenario.plant.dt_s).round() as u64).max(1),
+            sample_dt_s: scenario.plant.dt_s,
             samples: 0,
             mission_of: scenario.name.clone(),
+            capture_s: scenario
+                .run
+                .capture_s
+                .unwrap_or(scenario.run.metric_start_s),
+            target_position: Default::default(),
+            target_heading: Default::default(),
         }
+    }
+
+    /// The truth against the reported target carried forward to the plant's time.
+    fn record_against_target(
+        &mut self,
+        simulator: &Simulator,
+        info: &auvpilot::endpoint::StepInfo,
+    ) {
+        let time_s = simulator.time_s();
+        let Some(target) = info.target else {
+            return;
+        };
+        if time_s < self.capture_s || time_s - target.time_s > TARGET_FRESH_S {
+            return;
+        }
+        let [north_m, east_m, yaw_rad] = target.at(time_s);
+        let eta = &simulator.state().eta_ned;
+        self.target_position
+            .add((eta[0] - north_m).hypot(eta[1] - east_m));
+        self.target_heading
+            .add(auvpilot_core::maths::wrap_angle_rad(eta[2] - yaw_rad));
+    }
+
+    /// The second line: against the reference flown, when the autopilot reported one.
+    fn render_against_target(&self) -> Option<String> {
+        let samples = self.target_position.count();
+        (samples > 0).then(|| {
+            format!(
+                "truth against the reference the autopilot reported (POSITION_TARGET_LOCAL_NED, \
+                 {:.1} s after {} s): position error rms {:.4} m max {:.4} m; heading error rms \
+                 {:.4} rad max {:.4} rad",
+                samples as f64 * self.every as f64 * self.sample_dt_s,
+                self.capture_s,
+                self.target_position.rms(),
+                self.target_position.max(),
+                self.target_heading.rms(),
+                self.target_heading.max(),
+            )
+        })
     }
 
     /// The figures, against the scenario's mission: the plant never hears of a mission
@@ -354,6 +415,7 @@ impl auvpilot::endpoint::StepObserver for TruthFigures {
         let reference = self.trajectory.sample(time_s).reference;
         self.recorder
             .record(time_s, simulator.state(), &reference, None, &[0.0; 16]);
+        self.record_against_target(simulator, info);
     }
 }
 

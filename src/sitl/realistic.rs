@@ -125,20 +125,30 @@ impl LoopFigures {
 
 /// rms and max of a stream of magnitudes.
 #[derive(Debug, Clone, Copy, Default)]
-struct RmsMax {
+pub struct RmsMax {
     sum_squares: f64,
     max: f64,
     count: u64,
 }
 
 impl RmsMax {
-    fn add(&mut self, value: f64) {
+    pub fn add(&mut self, value: f64) {
         self.sum_squares += value * value;
         self.max = self.max.max(value.abs());
         self.count += 1;
     }
 
-    fn rms(&self) -> f64 {
+    /// The largest magnitude added (0 when none was).
+    pub fn max(&self) -> f64 {
+        self.max
+    }
+
+    /// How many values were added.
+    pub fn count(&self) -> u64 {
+        self.count
+    }
+
+    pub fn rms(&self) -> f64 {
         if self.count == 0 {
             0.0
         } else {

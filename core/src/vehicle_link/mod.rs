@@ -19,10 +19,12 @@ use std::net::SocketAddr;
 
 use serde::{Deserialize, Serialize};
 
+use crate::guidance::Reference;
 use crate::pilot::{Setpoint, StateSample};
 use auvpilot_dialect::auvpilot::{
-    HilActuatorControlsFlags, MavModeFlag, ATTITUDE_DATA, AUV_STATE_DATA, AUV_WRENCH_SETPOINT_DATA,
-    HIL_ACTUATOR_CONTROLS_DATA, LOCAL_POSITION_NED_DATA,
+    HilActuatorControlsFlags, MavFrame, MavModeFlag, PositionTargetTypemask, ATTITUDE_DATA,
+    AUV_STATE_DATA, AUV_WRENCH_SETPOINT_DATA, HIL_ACTUATOR_CONTROLS_DATA, LOCAL_POSITION_NED_DATA,
+    POSITION_TARGET_LOCAL_NED_DATA,
 };
 use auvpilot_dialect::codec::{
     decode_datagram, DecodeOutcome, Encoder, MavHeader, MavMessage, Rejection, Signing,
@@ -518,6 +520,29 @@ pub fn setpoint_messages(setpoint: &Setpoint, armed: bool) -> [MavMessage; 2] {
     ]
 }
 
+/// The reference a control step tracked, as an autopilot reports its target: position,
+/// velocity and acceleration on the horizontal plane, heading and yaw rate, stamped with the
+/// state time answered (milliseconds, as the message carries it). Depth is not ours to set.
+pub fn target_message(time_usec: u64, reference: &Reference) -> MavMessage {
+    let unused = PositionTargetTypemask::POSITION_TARGET_TYPEMASK_Z_IGNORE
+        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VZ_IGNORE
+        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AZ_IGNORE;
+    MavMessage::POSITION_TARGET_LOCAL_NED(POSITION_TARGET_LOCAL_NED_DATA {
+        time_boot_ms: (time_usec / 1000) as u32,
+        coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+        type_mask: unused,
+        x: reference.eta[0] as f32,
+        y: reference.eta[1] as f32,
+        vx: reference.eta_dot[0] as f32,
+        vy: reference.eta_dot[1] as f32,
+        afx: reference.eta_ddot[0] as f32,
+        afy: reference.eta_ddot[1] as f32,
+        yaw: reference.eta[2] as f32,
+        yaw_rate: reference.eta_dot[2] as f32,
+        ..Default::default()
+    })
+}
+
 /// Encodes what the autopilot sends on the vehicle link.
 #[derive(Debug, Clone)]
 pub struct LinkEncoder {
@@ -542,8 +567,14 @@ impl LinkEncoder {
         self.encoder.set_signing(signing);
     }
 
-    /// Appends the setpoint's two frames to `out`.
+    /// Appends the setpoint's frames to `out`: the tracked reference first (when a control step
+    /// ran), so a plant that steps on HIL_ACTUATOR_CONTROLS already holds it, then the two of
+    /// [`setpoint_messages`].
     pub fn setpoint(&mut self, setpoint: &Setpoint, armed: bool, out: &mut Vec<u8>) {
+        if let Some(reference) = &setpoint.reference {
+            self.encoder
+                .encode(&target_message(setpoint.time_usec, reference), out);
+        }
         for msg in setpoint_messages(setpoint, armed) {
             self.encoder.encode(&msg, out);
         }
@@ -813,6 +844,37 @@ mod tests {
         assert!(feed(&mut assembler, &bytes, plant()).is_empty());
         assert_eq!(assembler.counters().heartbeats, 1);
         assert_eq!(assembler.counters().ignored, 1);
+    }
+
+    #[test]
+    fn a_setpoint_of_a_control_step_reports_its_reference_first() {
+        let mut setpoint = Setpoint::zero(42_123_000);
+        setpoint.reference = Some(crate::guidance::Reference {
+            eta: nalgebra::Vector3::new(100.0, -5.5, 1.25),
+            eta_dot: nalgebra::Vector3::new(0.5, -1.0, 0.01),
+            eta_ddot: nalgebra::Vector3::new(-0.0025, 0.0, 0.0),
+        });
+        let mut out = Vec::new();
+        LinkEncoder::new().setpoint(&setpoint, true, &mut out);
+        let outcome = decode_datagram(&out, None);
+        assert!(outcome.is_clean());
+        let [(_, MavMessage::POSITION_TARGET_LOCAL_NED(target)), (_, MavMessage::HIL_ACTUATOR_CONTROLS(_)), (_, MavMessage::AUV_WRENCH_SETPOINT(_))] =
+            &outcome.frames[..]
+        else {
+            panic!("unexpected frames {:?}", outcome.frames);
+        };
+        assert_eq!(target.time_boot_ms, 42_123);
+        assert_eq!((target.x, target.y, target.yaw), (100.0, -5.5, 1.25));
+        assert_eq!((target.vx, target.vy, target.yaw_rate), (0.5, -1.0, 0.01));
+        assert_eq!(target.afx, -0.0025);
+        assert_eq!(target.coordinate_frame, MavFrame::MAV_FRAME_LOCAL_NED);
+        assert!(target
+            .type_mask
+            .contains(PositionTargetTypemask::POSITION_TARGET_TYPEMASK_Z_IGNORE));
+        // Without a control step (zero thrust) there is no target to report.
+        let mut out = Vec::new();
+        LinkEncoder::new().setpoint(&Setpoint::zero(0), false, &mut out);
+        assert_eq!(decode_datagram(&out, None).frames.len(), 2);
     }
 
     #[test]
