@@ -436,3 +436,43 @@ fn realtime_run_stopped_by_sigterm_reports_the_flight_so_far() {
     assert_eq!(steps, (flown / 0.001).round() as u64, "{report}");
     assert!(stdout.contains(&format!(" for {steps} steps")), "{stdout}");
 }
+
+/// On a terminal the run shows a progress bar over the planned steps: its first frame reads 0 %
+/// (it once read 100 %, a bar of length 0 until the first update) and it only ever grows. The
+/// terminal is a pseudo-terminal from util-linux's `script`.
+#[test]
+fn the_progress_bar_starts_at_zero_and_only_grows() {
+    let binary = env!("CARGO_BIN_EXE_auvpilot");
+    let scenario = root().join("missions/paper_circle.toml");
+    let command = format!(
+        "{binary} sitl {} --set run.duration_s=60",
+        scenario.display()
+    );
+    let output = std::process::Command::new("script")
+        .args(["-qfec", &command, "/dev/null"])
+        .output()
+        .expect("`script` (util-linux) runs the test on a pseudo-terminal: install util-linux");
+    assert!(output.status.success(), "{output:?}");
+    let terminal = String::from_utf8_lossy(&output.stdout);
+    // Each frame: "paper_circle / dlasmc [#####    ] 12% 00:00:00".
+    // A frame's percentage is the one followed by the elapsed time ("% 00:00:00"); the
+    // report's own percentages are not.
+    let percents: Vec<u32> = terminal
+        .match_indices("% ")
+        .filter(|(at, _)| terminal.as_bytes().get(at + 4) == Some(&b':'))
+        .filter_map(|(at, _)| {
+            let digits = terminal[..at]
+                .rsplit(|c: char| !c.is_ascii_digit())
+                .next()?;
+            digits.parse().ok()
+        })
+        .collect();
+    assert!(percents.len() >= 2, "no progress frames in {terminal:?}");
+    assert_eq!(percents[0], 0, "{percents:?}");
+    assert!(
+        percents.windows(2).all(|pair| pair[0] <= pair[1]),
+        "{percents:?}"
+    );
+    // The report follows the cleared bar.
+    assert!(terminal.contains("Wall time"), "{terminal}");
+}

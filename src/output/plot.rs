@@ -76,7 +76,7 @@ impl LinePanel {
     }
 }
 
-type Range = (f64, f64);
+pub(crate) type Range = (f64, f64);
 
 /// The finite points' extent in the shown x span: (x, y), y only from `y_from` on.
 fn extent(panel: &LinePanel) -> Option<(Range, Range)> {
@@ -100,7 +100,7 @@ fn extent(panel: &LinePanel) -> Option<(Range, Range)> {
 }
 
 /// The panel's axes: its extent, padded 5 % in y, or a square about its centre.
-fn bounds(panel: &LinePanel) -> (Range, Range) {
+pub(crate) fn bounds(panel: &LinePanel) -> (Range, Range) {
     let Some(((x0, x1), (y0, y1))) = extent(panel) else {
         return ((0.0, 1.0), (0.0, 1.0));
     };

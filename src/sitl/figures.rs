@@ -202,3 +202,6 @@ pub fn write_figures(dir: &Path, rows: &[TraceRow]) -> Result<Vec<PathBuf>, Stri
     }
     Ok(written)
 }
+
+#[cfg(test)]
+mod tests;
