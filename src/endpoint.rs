@@ -171,10 +171,24 @@ impl Default for EndpointConfig {
 
 #[derive(Debug, thiserror::Error)]
 pub enum EndpointError {
+    // The cause is in the message and not also a `source`: `{error:#}` prints the chain, and
+    // would print the OS error twice.
     #[error("endpoint: {0}")]
-    Invalid(#[from] ValidationError),
+    Invalid(ValidationError),
     #[error("socket: {0}")]
-    Io(#[from] std::io::Error),
+    Io(std::io::Error),
+}
+
+impl From<ValidationError> for EndpointError {
+    fn from(error: ValidationError) -> Self {
+        EndpointError::Invalid(error)
+    }
+}
+
+impl From<std::io::Error> for EndpointError {
+    fn from(error: std::io::Error) -> Self {
+        EndpointError::Io(error)
+    }
 }
 
 /// What the endpoint did with what it received.

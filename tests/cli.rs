@@ -101,6 +101,28 @@ fn keygen_into_a_missing_folder_names_the_path_and_the_os_error_once() {
     assert!(!key.exists());
 }
 
+#[test]
+fn a_state_dir_that_cannot_be_made_names_the_path_and_the_os_error_once() {
+    let dir = tempfile::tempdir().unwrap();
+    // A file where the state directory's parent should be: the folder cannot be created.
+    let file = dir.path().join("a-file");
+    std::fs::write(&file, b"not a folder").unwrap();
+    let state = file.join("state");
+    let plant = SocketAddr::from(([127, 0, 0, 1], free_port()));
+    let config = serve_config(dir.path(), plant, "");
+    let output = auvpilot()
+        .args(["serve", "--config", config.to_str().unwrap()])
+        .args(["--gcs-listen", "127.0.0.1:0", "--state-dir"])
+        .arg(&state)
+        .output()
+        .unwrap();
+    let stderr = fails_saying_once(&output, "Not a directory (os error 20)");
+    assert!(
+        stderr.contains(&format!("state directory {}: ", state.display())),
+        "{stderr}"
+    );
+}
+
 /// `sitl missions/paper_circle.toml` with `sets` as `--set` flags, run for 1 s.
 fn sitl_with_sets(sets: &[&str]) -> Output {
     let mut command = auvpilot();

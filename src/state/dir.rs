@@ -18,19 +18,21 @@ use super::record;
 
 #[derive(Debug, thiserror::Error)]
 pub enum StateError {
-    #[error("state directory {path}: {source}")]
+    // `error`, not `source`: the OS error is in the message once (`{error:#}` prints a
+    // source's text again).
+    #[error("state directory {path}: {error}")]
     Io {
         path: String,
-        source: std::io::Error,
+        error: std::io::Error,
     },
     #[error("state record name {0:?}: use lowercase letters, digits and '_'")]
     Name(String),
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> StateError + '_ {
-    move |source| StateError::Io {
+    move |error| StateError::Io {
         path: path.display().to_string(),
-        source,
+        error,
     }
 }
 
