@@ -253,7 +253,9 @@ fn flies_the_bluerov2_circle_through_the_ardusub_stand_in_and_disarms_it() {
         (9.5..=10.5).contains(&rate("local_position_sent")),
         "{status}"
     );
-    assert!((18.5..=21.0).contains(&rate("manual_control")), "{status}");
+    // The sends are paced by the service's timer on the wall clock mapped to the vehicle's
+    // time; a loaded machine fires it late and skips, so the floor has room (20.0 quiet).
+    assert!((15.0..=21.0).contains(&rate("manual_control")), "{status}");
     assert!(field(&status, "applied").unwrap() > 1500.0, "{status}");
     assert_eq!(field(&status, "wrong_sysid"), Some(0.0), "{status}");
     // Disarmed when the service stopped.

@@ -400,7 +400,7 @@ fn realtime_run_stopped_by_sigterm_reports_the_flight_so_far() {
             "missions/paper_circle.toml",
             "--realtime",
             "--speedup",
-            "20",
+            "40",
         ])
         .args(["--no-figures", "--out"])
         .arg(dir.path())
@@ -409,8 +409,10 @@ fn realtime_run_stopped_by_sigterm_reports_the_flight_so_far() {
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    // 2 s at 20x: about 40 s flown, past the metric start, far from the 600 s end.
-    std::thread::sleep(std::time::Duration::from_secs(2));
+    // 3 s at 40x: about 120 s flown, less the start-up, which a loaded machine stretches to a
+    // second or more (at 20x and 2 s a loaded run once stopped short of the 30 s metric
+    // start); far from the 600 s end either way.
+    std::thread::sleep(std::time::Duration::from_secs(3));
     let killed = std::process::Command::new("kill")
         .args(["-TERM", &child.id().to_string()])
         .status()
