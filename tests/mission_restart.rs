@@ -264,8 +264,9 @@ impl Ground {
 }
 
 /// `config/serve.toml` as shipped, with its scenario path made absolute and its two ports
-/// free ones; `serve` with it (state in `dir`) and the simulator it flies.
-fn serve_and_sim(dir: &std::path::Path) -> (Child, Child, std::net::SocketAddr) {
+/// free ones (and `start.armed` as given); `serve` with it (state in `dir`, empty) and the
+/// simulator it flies.
+fn serve_and_sim(dir: &std::path::Path, armed: bool) -> (Child, Child, std::net::SocketAddr) {
     let shipped = std::fs::read_to_string(common::root().join("config/serve.toml")).unwrap();
     let scenario = common::root().join("missions/paper_circle.toml");
     let plant = format!("127.0.0.1:{}", common::free_port());
@@ -283,7 +284,8 @@ fn serve_and_sim(dir: &std::path::Path) -> (Child, Child, std::net::SocketAddr) 
         .replace(
             "listen = \"127.0.0.1:14560\"",
             &format!("listen = \"127.0.0.1:{gcs_port}\""),
-        );
+        )
+        .replace("armed = true", &format!("armed = {armed}"));
     assert!(text.contains(&plant) && text.contains(&gcs_port.to_string()));
     std::fs::write(&config, text).unwrap();
     let sim = Child::spawn(&[
@@ -331,7 +333,7 @@ fn show(name: &str, entry: &Entry) -> String {
 #[test]
 fn entering_a_circle_from_rest_across_and_reversed_is_smooth_over_udp() {
     let dir = tempfile::tempdir().unwrap();
-    let (mut sim, mut serve, gcs) = serve_and_sim(dir.path());
+    let (mut sim, mut serve, gcs) = serve_and_sim(dir.path(), true);
     let mut ground = Ground::new(gcs);
     ground.link.connect(100, Duration::from_millis(200));
     for id in [30.0, 32.0] {
@@ -482,6 +484,47 @@ fn truth_figures(sim: &Child) -> TruthLines {
         scenario_line,
         flown_line,
     }
+}
+
+/// `start.mode = "mission"`, disarmed, no mission stored: the configured mission is the stored
+/// one. ARM is accepted and resumes it, the ground lists it, MISSION_START restarts it (ARM was
+/// answered DENIED "item 0 of 0 does not exist" while the service armed and flew anyway).
+#[test]
+fn a_configured_mission_is_the_stored_one_armed_listed_and_restarted() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut sim, mut serve, gcs) = serve_and_sim(dir.path(), false);
+    let mut ground = Ground::new(gcs);
+    ground.link.connect(100, Duration::from_millis(200));
+    ground.now_s(); // a vehicle state is in: arming can resume the mission from it
+    ground.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0]);
+    let armed = ground.link.wait(Duration::from_secs(3), |m| {
+        matches!(m, MavMessage::HEARTBEAT(hb)
+            if hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED))
+    });
+    assert!(armed.is_some(), "no armed HEARTBEAT after an accepted ARM");
+    ground.link.send(MavMessage::MISSION_REQUEST_LIST(
+        MISSION_REQUEST_LIST_DATA {
+            target_system: 1,
+            target_component: 1,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        },
+    ));
+    let count = ground.link.wait(Duration::from_secs(3), |m| {
+        matches!(m, MavMessage::MISSION_COUNT(_))
+    });
+    let Some(MavMessage::MISSION_COUNT(count)) = count else {
+        panic!("no MISSION_COUNT");
+    };
+    // missions/paper_circle.toml: one circle.
+    assert_eq!(count.count, 1, "{count:?}");
+    ground.command(MavCmd::MAV_CMD_MISSION_START, [0.0, 0.0]);
+    serve.terminate();
+    sim.terminate();
+    assert!(
+        !serve.stderr().contains("does not exist"),
+        "{}",
+        serve.stderr()
+    );
 }
 
 struct Flight {

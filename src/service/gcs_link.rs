@@ -228,6 +228,17 @@ impl GcsEdge {
         Ok((edge, socket))
     }
 
+    /// The configuration's mission as the stored one, for a vehicle that starts flying it
+    /// (`start.mode = "mission"`): listed to the ground, resumed when armed, restarted by
+    /// MISSION_START like an uploaded mission (with none stored, ARM was refused "item 0 of 0
+    /// does not exist" while the vehicle armed and flew it). A persisted mission replaces it.
+    pub fn seed_mission(&mut self, items: &[MissionItem]) {
+        let mission = auvpilot_core::gcs::mission::Mission::from_items(items);
+        self.runner.items = mission.items.clone();
+        let tunables = self.gcs.tunables().clone();
+        self.gcs.restore(tunables, Some(mission));
+    }
+
     /// Keeps parameters and the mission in `dir` from now on, and starts from what it holds:
     /// persisted parameters over the configuration's, and a persisted mission instead of the
     /// configuration's (flown at once when the vehicle starts in MISSION; an empty one, cleared

@@ -119,12 +119,83 @@ pub struct Mission {
 }
 
 impl Mission {
+    /// A configuration's mission as the ground would have uploaded it (local NED, positions in
+    /// MISSION_ITEM_INT's 1e-4 m), so that it is listed, resumed and restarted like an uploaded
+    /// one. The guidance items are the configuration's own: a circle's start phase, which
+    /// NAV_LOITER_TURNS cannot carry, is kept for flying.
+    pub fn from_items(items: &[MissionItem]) -> Mission {
+        let raw = items
+            .iter()
+            .enumerate()
+            .map(|(seq, item)| StoredItem {
+                raw: raw_item(seq as u16, item),
+                legacy_xy: None,
+            })
+            .collect();
+        Mission {
+            raw,
+            items: Arc::from(items),
+        }
+    }
+
     pub fn len(&self) -> u16 {
         self.raw.len() as u16
     }
 
     pub fn is_empty(&self) -> bool {
         self.raw.is_empty()
+    }
+}
+
+/// The wire form of one guidance item, the inverse of [`convert`] in the local frame.
+fn raw_item(seq: u16, item: &MissionItem) -> RawMissionItem {
+    let local_xy = |[north_m, east_m]: [f64; 2]| {
+        (
+            (north_m * 1e4).round() as i32,
+            (east_m * 1e4).round() as i32,
+        )
+    };
+    let (command, params, (x, y)) = match *item {
+        MissionItem::Waypoint { north_m, east_m } => {
+            (CMD_NAV_WAYPOINT, [0.0; 4], local_xy([north_m, east_m]))
+        }
+        MissionItem::Circle {
+            center_m,
+            radius_m,
+            direction,
+            turns,
+            ..
+        } => {
+            let signed_radius_m = match direction {
+                Direction::Clockwise => radius_m,
+                Direction::CounterClockwise => -radius_m,
+            };
+            (
+                CMD_NAV_LOITER_TURNS,
+                [turns as f32, 0.0, signed_radius_m as f32, 0.0],
+                local_xy(center_m),
+            )
+        }
+        // p1 1: ground speed.
+        MissionItem::ChangeSpeed { speed_m_s } => (
+            CMD_DO_CHANGE_SPEED,
+            [1.0, speed_m_s as f32, 0.0, 0.0],
+            (0, 0),
+        ),
+    };
+    RawMissionItem {
+        params,
+        x,
+        y,
+        z: 0.0,
+        seq,
+        command,
+        target_system: 0,
+        target_component: 0,
+        frame: FRAME_LOCAL_NED,
+        current: u8::from(seq == 0),
+        autocontinue: 1,
+        mission_type: 0,
     }
 }
 
@@ -1089,6 +1160,64 @@ mod tests {
         match check(item, legacy_xy) {
             Ok(_) => MAV_MISSION_ACCEPTED,
             Err(refusal) => refusal.result,
+        }
+    }
+
+    #[test]
+    fn a_configured_mission_reads_back_as_the_items_it_came_from() {
+        let items = [
+            MissionItem::ChangeSpeed { speed_m_s: 0.5 },
+            MissionItem::Waypoint {
+                north_m: 12.3456,
+                east_m: -7.0,
+            },
+            MissionItem::Circle {
+                center_m: [100.0, -50.25],
+                radius_m: 10.0,
+                direction: Direction::CounterClockwise,
+                start_phase_deg: None,
+                turns: 2.5,
+            },
+        ];
+        let mission = Mission::from_items(&items);
+        assert_eq!(mission.len(), 3);
+        assert_eq!(&mission.items[..], &items[..]);
+        for (seq, (stored, item)) in mission.raw.iter().zip(&items).enumerate() {
+            assert_eq!(usize::from(stored.raw.seq), seq);
+            // The same item, to the wire's 1e-4 m.
+            let read_back = check(stored.raw, None).unwrap();
+            let near = |a: f64, b: f64| (a - b).abs() < 1e-9;
+            let same = match (&read_back, item) {
+                (
+                    MissionItem::Waypoint { north_m, east_m },
+                    MissionItem::Waypoint {
+                        north_m: n,
+                        east_m: e,
+                    },
+                ) => near(*north_m, *n) && near(*east_m, *e),
+                (
+                    MissionItem::Circle {
+                        center_m,
+                        radius_m,
+                        direction,
+                        turns,
+                        ..
+                    },
+                    MissionItem::Circle {
+                        center_m: c,
+                        radius_m: r,
+                        direction: d,
+                        turns: t,
+                        ..
+                    },
+                ) => {
+                    near(center_m[0], c[0])
+                        && near(center_m[1], c[1])
+                        && (radius_m, direction, turns) == (r, d, t)
+                }
+                _ => read_back == *item,
+            };
+            assert!(same, "{read_back:?} for {item:?}");
         }
     }
 
