@@ -37,6 +37,9 @@
       <entry value="4" name="AUV_CONTROLLER_KIND_CI_DLASMC">
         <description>Double-loop adaptive sliding mode controller with conditional integration.</description>
       </entry>
+      <entry value="5" name="AUV_CONTROLLER_KIND_FFTC">
+        <description>Adaptive nonsingular fast terminal sliding mode tracker (finite-time), the class of the paper's FFTC comparator.</description>
+      </entry>
     </enum>
   </enums>
   <messages>
@@ -44,10 +47,10 @@
       <description>Internal state of the AUV tracking controller for one control step, in the horizontal plane (surge x, sway y, yaw psi). Array element order is always (x, y, psi).</description>
       <field type="uint32_t" name="time_boot_ms" units="ms">Vehicle time of the state this control step answers (time since vehicle start, from the state messages, not the wall clock).</field>
       <field type="uint8_t" name="controller" enum="AUV_CONTROLLER_KIND">Controller that produced this state.</field>
-      <field type="float[3]" name="sliding_surface">Sliding surface values s (x, y, psi): m/s, m/s, rad/s.</field>
-      <field type="float[3]" name="adaptive_gain">Adaptive switching gains k (x, y, psi), in virtual-control units (earth-frame acceleration): m/s^2, m/s^2, rad/s^2. For the fixed-gain SMC: its gain K.</field>
-      <field type="float[3]" name="adaptation_rate">First-layer adaptation rates rho = r0 + r_c, the magnitude of dk/dt (x, y, psi): m/s^3, m/s^3, rad/s^3.</field>
-      <field type="float[3]" name="equivalent_control">Equivalent control estimate u_eq (x, y, psi), earth frame: m/s^2, m/s^2, rad/s^2.</field>
+      <field type="float[3]" name="sliding_surface">Sliding surface values s (x, y, psi): m/s, m/s, rad/s (FFTC's terminal surface: m, m, rad).</field>
+      <field type="float[3]" name="adaptive_gain">Adaptive switching gains k (x, y, psi), in virtual-control units (earth-frame acceleration): m/s^2, m/s^2, rad/s^2. For the fixed-gain SMC: its gain K. For FFTC: its switching bound k_hat + k0.</field>
+      <field type="float[3]" name="adaptation_rate">First-layer adaptation rates rho = r0 + r_c, the magnitude of dk/dt (x, y, psi): m/s^3, m/s^3, rad/s^3. For FFTC: the rate of its adaptive bound, dk_hat/dt.</field>
+      <field type="float[3]" name="equivalent_control">Equivalent control estimate u_eq (x, y, psi), earth frame: m/s^2, m/s^2, rad/s^2. For FFTC: the nominal-model part of its acceleration command.</field>
       <field type="float[3]" name="wrench">Commanded wrench tau (surge force, sway force, yaw moment), body frame: N, N, N*m.</field>
       <field type="float[3]" name="tracking_error">Tracking error (x, y, psi): m, m, rad.</field>
     </message>

@@ -28,7 +28,7 @@ fn arb_message() -> impl Strategy<Value = MavMessage> {
     prop_oneof![
         (
             any::<u32>(),
-            0u8..5,
+            0u8..6,
             f32s3(),
             f32s3(),
             f32s3(),
@@ -104,7 +104,8 @@ fn num_traits_from(c: u8) -> AuvControllerKind {
         1 => AuvControllerKind::AUV_CONTROLLER_KIND_FIXED_SMC,
         2 => AuvControllerKind::AUV_CONTROLLER_KIND_PID,
         3 => AuvControllerKind::AUV_CONTROLLER_KIND_DLASMC_PLUS,
-        _ => AuvControllerKind::AUV_CONTROLLER_KIND_CI_DLASMC,
+        4 => AuvControllerKind::AUV_CONTROLLER_KIND_CI_DLASMC,
+        _ => AuvControllerKind::AUV_CONTROLLER_KIND_FFTC,
     }
 }
 

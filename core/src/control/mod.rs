@@ -3,6 +3,7 @@
 //! eq. (14) and the wrench mapping `tau = M_hat J(psi)^T u_c` of eq. (24).
 
 mod dlasmc;
+mod fftc;
 mod pid;
 
 use nalgebra::{Matrix3, Vector3};
@@ -13,6 +14,7 @@ use crate::maths::{rotation, wrap_angle_rad, Wrench};
 use crate::validation;
 
 pub use dlasmc::AdaptiveSmc;
+pub use fftc::{sig, FiniteTimeTracker};
 pub use pid::PidTracker;
 
 /// The state the controller sees, with `J(psi)` computed once for everyone who needs it.
@@ -79,6 +81,11 @@ pub enum ControllerKind {
     #[serde(rename = "pid")]
     #[strum(serialize = "pid")]
     Pid = 2,
+    /// Adaptive nonsingular fast terminal SMC, the class of the paper's comparator "FFTC"
+    /// (its reference [25]); `fftc.rs`.
+    #[serde(rename = "fftc")]
+    #[strum(serialize = "fftc")]
+    Fftc = 5,
 }
 
 impl ControllerKind {
@@ -247,6 +254,25 @@ pub struct ControllerConfig {
     pub pid_kp: f64,
     pub pid_ki: f64,
     pub pid_kd: f64,
+    /// fftc (`fftc.rs`, docs/controller.md): `G1` of `s = e1 + G1 sig^g1(e1) + G2 sig^g2(e2)`
+    /// (m^(1-g1) on x/y; > 0).
+    pub fftc_error_gain: f64,
+    /// fftc: `g1`, the exponent on the pose error (> `fftc_rate_exponent`).
+    pub fftc_error_exponent: f64,
+    /// fftc: `G2`, the gain on `sig^g2(e_dot)` (m^(1-g2) s^g2 on x/y; > 0).
+    pub fftc_rate_gain: f64,
+    /// fftc: `g2`, the exponent on the error rate, in (1, 2).
+    pub fftc_rate_exponent: f64,
+    /// fftc: `k0`, the fixed part of the switching bound (earth-frame acceleration, m/s^2
+    /// on x/y, rad/s^2 on psi; > 0).
+    pub fftc_switching_gain: f64,
+    /// fftc: `c` of `k_hat_dot = c G2 g2 |e_dot|^(g2-1) |s|` (1/(m s^3) on x/y; > 0).
+    pub fftc_adaptation_gain: f64,
+    /// fftc: `k_hat(0)`, the adaptive part of the switching bound at the start (m/s^2; >= 0).
+    pub fftc_initial_bound: f64,
+    /// fftc: boundary-layer width `phi` of `sat(s / phi)` (m on x/y, rad on psi); 0 is the
+    /// discontinuous `sign(s)`. The bound adapts only while `|s| > phi`.
+    pub fftc_boundary_layer: f64,
     /// The controller's nominal inertia `M_hat` as a multiple of the plant's.
     pub nominal_inertia_factor: f64,
     /// Explicit nominal inertia diagonal (overrides the factor when set).
@@ -277,6 +303,14 @@ impl Default for ControllerConfig {
             pid_kp: 1.0,
             pid_ki: 0.05,
             pid_kd: 2.0,
+            fftc_error_gain: 0.2,
+            fftc_error_exponent: 2.0,
+            fftc_rate_gain: 1.0,
+            fftc_rate_exponent: 1.5,
+            fftc_switching_gain: 0.5,
+            fftc_adaptation_gain: 1.0,
+            fftc_initial_bound: 0.0,
+            fftc_boundary_layer: 0.05,
             nominal_inertia_factor: 1.0,
             nominal_inertia: None,
             divergence_limit: 1e7,
@@ -289,11 +323,16 @@ fn open_unit(key: &str, value: f64) -> Result<f64, validation::ValidationError> 
     validation::check(key, value, value > 0.0 && value < 1.0, "must be in (0, 1)")
 }
 
+/// A value in the open interval (1, 2): the exponent `g2` on the error rate.
+fn between_one_and_two(key: &str, value: f64) -> Result<f64, validation::ValidationError> {
+    validation::check(key, value, value > 1.0 && value < 2.0, "must be in (1, 2)")
+}
+
 impl ControllerConfig {
     /// Checks every value; the message names the key, the value and the rule.
     pub fn validate(&self) -> Result<(), String> {
         use validation::{finite, non_negative, positive, Rule};
-        let rules: [(&str, f64, Rule); 18] = [
+        let rules: [(&str, f64, Rule); 25] = [
             ("alpha", self.alpha, open_unit),
             ("epsilon", self.epsilon, positive),
             ("delta0", self.delta0, positive),
@@ -319,6 +358,13 @@ impl ControllerConfig {
             ("pid_kp", self.pid_kp, non_negative),
             ("pid_ki", self.pid_ki, non_negative),
             ("pid_kd", self.pid_kd, non_negative),
+            ("fftc_error_gain", self.fftc_error_gain, positive),
+            ("fftc_rate_gain", self.fftc_rate_gain, positive),
+            ("fftc_rate_exponent", self.fftc_rate_exponent, between_one_and_two),
+            ("fftc_switching_gain", self.fftc_switching_gain, positive),
+            ("fftc_adaptation_gain", self.fftc_adaptation_gain, positive),
+            ("fftc_initial_bound", self.fftc_initial_bound, non_negative),
+            ("fftc_boundary_layer", self.fftc_boundary_layer, non_negative),
             (
                 "nominal_inertia_factor",
                 self.nominal_inertia_factor,
@@ -328,6 +374,14 @@ impl ControllerConfig {
         for (key, value, rule) in rules {
             rule(&format!("controller.{key}"), value)?;
         }
+        // g1 > g2: the error term dominates far from the origin (the "fast" of the surface).
+        let rate_exponent = self.fftc_rate_exponent;
+        validation::check(
+            "controller.fftc_error_exponent",
+            self.fftc_error_exponent,
+            self.fftc_error_exponent > rate_exponent,
+            &format!("must be > controller.fftc_rate_exponent ({rate_exponent})"),
+        )?;
         for (axis, value) in self.nominal_inertia.iter().flatten().enumerate() {
             positive(&format!("controller.nominal_inertia[{axis}]"), *value)?;
         }
@@ -402,14 +456,24 @@ impl TrackingError {
 pub enum Controller {
     Adaptive(AdaptiveSmc),
     Pid(PidTracker),
+    FiniteTime(FiniteTimeTracker),
 }
 
 impl Controller {
     /// A controller of `config.kind` for a plant of inertia `plant_inertia_diag`.
     pub fn new(config: &ControllerConfig, plant_inertia_diag: Vector3<f64>) -> Self {
+        // Every kind named: a new kind does not compile until it says which law it is.
         match config.kind {
             ControllerKind::Pid => Controller::Pid(PidTracker::new(config, plant_inertia_diag)),
-            _ => Controller::Adaptive(AdaptiveSmc::new(config, plant_inertia_diag)),
+            ControllerKind::Fftc => {
+                Controller::FiniteTime(FiniteTimeTracker::new(config, plant_inertia_diag))
+            }
+            ControllerKind::Dlasmc
+            | ControllerKind::DlasmcPlus
+            | ControllerKind::CiDlasmc
+            | ControllerKind::FixedSmc => {
+                Controller::Adaptive(AdaptiveSmc::new(config, plant_inertia_diag))
+            }
         }
     }
 
@@ -449,6 +513,7 @@ impl Controller {
         match self {
             Controller::Adaptive(controller) => controller.step(time_s, state, reference),
             Controller::Pid(controller) => controller.step(time_s, state, reference),
+            Controller::FiniteTime(controller) => controller.step(time_s, state, reference),
         }
     }
 
@@ -463,6 +528,7 @@ impl Controller {
         match self {
             Controller::Adaptive(controller) => controller.telemetry_ref(),
             Controller::Pid(controller) => controller.telemetry_ref(),
+            Controller::FiniteTime(controller) => controller.telemetry_ref(),
         }
     }
 
@@ -470,6 +536,7 @@ impl Controller {
         match self {
             Controller::Adaptive(controller) => controller.kind(),
             Controller::Pid(_) => ControllerKind::Pid,
+            Controller::FiniteTime(_) => ControllerKind::Fftc,
         }
     }
 
@@ -483,6 +550,9 @@ impl Controller {
         match self {
             Controller::Adaptive(controller) => controller.reconfigure(config, plant_inertia_diag),
             Controller::Pid(controller) => controller.reconfigure(config, plant_inertia_diag),
+            Controller::FiniteTime(controller) => {
+                controller.reconfigure(config, plant_inertia_diag)
+            }
         }
     }
 
@@ -491,6 +561,7 @@ impl Controller {
         match self {
             Controller::Adaptive(controller) => controller.reset(),
             Controller::Pid(controller) => controller.reset(),
+            Controller::FiniteTime(controller) => controller.reset(),
         }
     }
 }
@@ -509,6 +580,7 @@ mod kind_tests {
             (ControllerKind::CiDlasmc, "ci-dlasmc", 4),
             (ControllerKind::FixedSmc, "fixed-smc", 1),
             (ControllerKind::Pid, "pid", 2),
+            (ControllerKind::Fftc, "fftc", 5),
         ];
         assert_eq!(
             ControllerKind::ALL,
@@ -528,10 +600,103 @@ mod kind_tests {
             assert_eq!(toml_name, name);
         }
         assert_eq!(ControllerKind::from_name("DLASMC"), None);
-        assert_eq!(ControllerKind::from_index(5), None);
+        assert_eq!(ControllerKind::from_index(6), None);
         assert_eq!(
             ControllerKind::names(),
-            "dlasmc, dlasmc+, ci-dlasmc, fixed-smc, pid"
+            "dlasmc, dlasmc+, ci-dlasmc, fixed-smc, pid, fftc"
         );
+    }
+}
+
+#[cfg(test)]
+mod fftc_config_tests {
+    use super::ControllerConfig;
+
+    /// What `validate` says of `config`.
+    fn refusal(config: ControllerConfig) -> String {
+        config.validate().expect_err("refused")
+    }
+
+    /// The fftc gains' rules: each refusal names the key, the value and the rule.
+    #[test]
+    fn bad_fftc_gains_are_refused_with_key_value_and_rule() {
+        let base = ControllerConfig::default();
+        assert_eq!(base.validate(), Ok(()));
+        let cases = [
+            (
+                ControllerConfig {
+                    fftc_rate_exponent: 2.0,
+                    ..base.clone()
+                },
+                "controller.fftc_rate_exponent = 2: must be in (1, 2)",
+            ),
+            (
+                ControllerConfig {
+                    fftc_rate_exponent: 1.0,
+                    ..base.clone()
+                },
+                "controller.fftc_rate_exponent = 1: must be in (1, 2)",
+            ),
+            (
+                ControllerConfig {
+                    fftc_error_exponent: 1.5,
+                    ..base.clone()
+                },
+                "controller.fftc_error_exponent = 1.5: must be > controller.fftc_rate_exponent (1.5)",
+            ),
+            (
+                ControllerConfig {
+                    fftc_error_gain: 0.0,
+                    ..base.clone()
+                },
+                "controller.fftc_error_gain = 0: must be > 0",
+            ),
+            (
+                ControllerConfig {
+                    fftc_rate_gain: -1.0,
+                    ..base.clone()
+                },
+                "controller.fftc_rate_gain = -1: must be > 0",
+            ),
+            (
+                ControllerConfig {
+                    fftc_switching_gain: 0.0,
+                    ..base.clone()
+                },
+                "controller.fftc_switching_gain = 0: must be > 0",
+            ),
+            (
+                ControllerConfig {
+                    fftc_adaptation_gain: -0.5,
+                    ..base.clone()
+                },
+                "controller.fftc_adaptation_gain = -0.5: must be > 0",
+            ),
+            (
+                ControllerConfig {
+                    fftc_initial_bound: -1.0,
+                    ..base.clone()
+                },
+                "controller.fftc_initial_bound = -1: must be >= 0",
+            ),
+            (
+                ControllerConfig {
+                    fftc_boundary_layer: f64::NAN,
+                    ..base.clone()
+                },
+                "controller.fftc_boundary_layer = NaN: must be >= 0",
+            ),
+        ];
+        for (config, expected) in cases {
+            assert_eq!(refusal(config), expected);
+        }
+        // The edges that are allowed: no boundary layer (sign), no initial bound.
+        let edges = ControllerConfig {
+            fftc_boundary_layer: 0.0,
+            fftc_initial_bound: 0.0,
+            fftc_error_exponent: 1.51,
+            ..base
+        };
+        assert_eq!(edges.validate(), Ok(()));
     }
 }

@@ -160,8 +160,9 @@ fn set_link_action(key: &str, value: f64, field: &mut LinkLossAction) -> Result<
 /// Keys deliberately not exposed: a model description, not a gain.
 pub const NOT_TUNABLE: [&str; 1] = ["controller.nominal_inertia"];
 
-/// The table. Order is the parameter index.
-pub static PARAMS: [ParamSpec; 30] = [
+/// The table. Order is the parameter index: new parameters go at the end, so that the
+/// indices a ground station has cached keep their meaning.
+pub static PARAMS: [ParamSpec; 38] = [
     ParamSpec {
         name: "CTL_KIND",
         key: "controller.kind",
@@ -231,6 +232,14 @@ pub static PARAMS: [ParamSpec; 30] = [
             )
         },
     },
+    real!("CTL_FT_ERR_GAIN", controller.fftc_error_gain),
+    real!("CTL_FT_ERR_EXP", controller.fftc_error_exponent),
+    real!("CTL_FT_RATE_GAIN", controller.fftc_rate_gain),
+    real!("CTL_FT_RATE_EXP", controller.fftc_rate_exponent),
+    real!("CTL_FT_K0", controller.fftc_switching_gain),
+    real!("CTL_FT_ADAPT", controller.fftc_adaptation_gain),
+    real!("CTL_FT_INIT_K", controller.fftc_initial_bound),
+    real!("CTL_FT_BOUNDARY", controller.fftc_boundary_layer),
 ];
 
 /// Why a PARAM_SET was refused.
@@ -407,6 +416,39 @@ mod tests {
         .unwrap();
         assert_eq!(tunables.controller.kind, ControllerKind::Pid);
         assert_eq!(value(kind, &tunables).unwrap().param_value, 2.0);
+        // The next free index is fftc's; one past it is refused with every choice listed.
+        set(
+            kind,
+            5.0,
+            MavParamType::MAV_PARAM_TYPE_REAL32,
+            &mut tunables,
+        )
+        .unwrap();
+        assert_eq!(tunables.controller.kind, ControllerKind::Fftc);
+        let past = set(
+            kind,
+            6.0,
+            MavParamType::MAV_PARAM_TYPE_REAL32,
+            &mut tunables,
+        )
+        .unwrap_err();
+        assert!(past.to_string().ends_with("2 (pid), 5 (fftc)"), "{past}");
+        // An fftc exponent out of its range is refused naming key, value and rule, and
+        // nothing changes.
+        let before = tunables.clone();
+        let exponent = find(b"CTL_FT_RATE_EXP").unwrap();
+        let refused = set(
+            exponent,
+            2.5,
+            MavParamType::MAV_PARAM_TYPE_REAL32,
+            &mut tunables,
+        )
+        .unwrap_err();
+        assert_eq!(
+            refused.to_string(),
+            "CTL_FT_RATE_EXP: controller.fftc_rate_exponent = 2.5: must be in (1, 2)"
+        );
+        assert_eq!(tunables, before);
         // REAL32 values are exact as f32.
         let gamma = find(b"CTL_GAMMA").unwrap();
         set(

@@ -157,5 +157,6 @@ fn controller_kind(kind: ControllerKind) -> AuvControllerKind {
         ControllerKind::Pid => AuvControllerKind::AUV_CONTROLLER_KIND_PID,
         ControllerKind::DlasmcPlus => AuvControllerKind::AUV_CONTROLLER_KIND_DLASMC_PLUS,
         ControllerKind::CiDlasmc => AuvControllerKind::AUV_CONTROLLER_KIND_CI_DLASMC,
+        ControllerKind::Fftc => AuvControllerKind::AUV_CONTROLLER_KIND_FFTC,
     }
 }
