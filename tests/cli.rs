@@ -334,7 +334,7 @@ fn compare(args: &[&str]) -> Output {
     output
 }
 
-const LAWS: [&str; 5] = ["dlasmc", "dlasmc+", "ci-dlasmc", "fixed-smc", "pid"];
+const LAWS: [&str; 6] = ["dlasmc", "dlasmc+", "ci-dlasmc", "fixed-smc", "pid", "fftc"];
 
 #[test]
 fn compare_with_json_prints_one_report_per_law_and_with_out_writes_each() {
@@ -355,6 +355,20 @@ fn compare_with_json_prints_one_report_per_law_and_with_out_writes_each() {
         );
     }
     assert_eq!(all["failed"], serde_json::json!([]));
+    // The paper's own figures ride along, labelled, beside the law of their class.
+    let paper = all["paper"].as_array().expect("paper");
+    let fftc = paper
+        .iter()
+        .find(|column| column["law"] == "FFTC")
+        .expect("the paper's FFTC column");
+    assert_eq!(fftc["beside"], "fftc");
+    assert!(fftc["source"].as_str().unwrap().contains("not a run of ours"));
+    assert_eq!(fftc["x"]["norm"], 507.87);
+    assert_eq!(fftc["x"]["mean"], 0.601);
+    assert_eq!(fftc["y"]["norm"], 559.41);
+    assert_eq!(fftc["psi"]["max"], 0.103);
+    assert_eq!(fftc["combined"]["norm"], 756.26);
+    assert_eq!(fftc["combined"]["mean"], 0.4372);
 
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("compare");
@@ -373,6 +387,80 @@ fn compare_with_json_prints_one_report_per_law_and_with_out_writes_each() {
         let trace = std::fs::read_to_string(out.join(law).join("trace.csv")).unwrap();
         assert!(trace.lines().count() > 10, "{law}: {trace}");
     }
+}
+
+/// The paper's figures 9-12 (path, errors, velocities, control efforts of its comparator) are
+/// drawn for every law: `--compare --out DIR` writes each law's six figures in `DIR/LAW/`.
+#[test]
+fn compare_with_out_draws_every_laws_figures() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("compare");
+    compare(&["--out", out.to_str().unwrap(), "--set", "run.trace_every=200"]);
+    for law in LAWS {
+        for figure in [
+            "fig3_path.png",
+            "fig4_errors.png",
+            "fig5_sliding_surfaces.png",
+            "fig6_velocities.png",
+            "fig7_gains.png",
+            "fig8_control.png",
+        ] {
+            let path = out.join(law).join(figure);
+            let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            assert!(
+                bytes.len() > 10_000 && bytes.starts_with(b"\x89PNG"),
+                "{}: {} bytes",
+                path.display(),
+                bytes.len()
+            );
+        }
+    }
+}
+
+/// On the paper's scenario the table of `--compare` is followed by Table 1 for every law,
+/// the paper's own figures for its DL-ASMC and its FFTC each in the row under ours, labelled.
+#[test]
+fn compare_shows_our_fftc_beside_the_papers_labelled_fftc() {
+    let output = compare(&[]);
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let lines: Vec<&str> = stdout.lines().collect();
+    let header = lines
+        .iter()
+        .position(|line| line.starts_with("Table 1 after 30 s"))
+        .unwrap_or_else(|| panic!("no Table 1: {stdout}"));
+    assert!(
+        lines[header].contains("the paper's figures for its own implementations, not runs of ours"),
+        "{stdout}"
+    );
+    let table = &lines[header..];
+    let ours = table
+        .iter()
+        .position(|line| line.trim_start().starts_with("fftc "))
+        .unwrap_or_else(|| panic!("no fftc row: {stdout}"));
+    assert_eq!(
+        table[ours + 1].split_whitespace().collect::<Vec<_>>(),
+        [
+            "[paper]", "FFTC", "507.87", "/", "0.601", "/", "1.039", "559.41", "/", "0.688", "/",
+            "1.000", "32.57", "/", "0.0230", "/", "0.103", "756.26", "/", "0.4372"
+        ],
+        "{stdout}"
+    );
+    // Our row carries our own numbers (the 40 s run's), not the paper's.
+    assert!(!table[ours].contains("507.87"), "{stdout}");
+    let dlasmc = table
+        .iter()
+        .position(|line| line.trim_start().starts_with("dlasmc "))
+        .unwrap();
+    assert!(
+        table[dlasmc + 1].contains("[paper] DL-ASMC")
+            && table[dlasmc + 1].contains("34.8379 / 0.0377 / 0.1198"),
+        "{stdout}"
+    );
+    // The first table has our fftc row too.
+    assert!(
+        lines[..header].iter().any(|line| line.starts_with("fftc ")),
+        "{stdout}"
+    );
 }
 
 #[test]

@@ -62,7 +62,7 @@ fn allocations_for(duration_s: f64, controller: &str) -> u64 {
 
 #[test]
 fn step_loop_does_not_allocate() {
-    for controller in ["dlasmc", "ci-dlasmc", "pid"] {
+    for controller in ["dlasmc", "ci-dlasmc", "pid", "fftc"] {
         let short = allocations_for(5.0, controller);
         let long = allocations_for(200.0, controller);
         // The counter sees the run's set-up (its buffers), so it is counting this thread.

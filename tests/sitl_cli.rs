@@ -145,11 +145,54 @@ fn compare_prints_every_controller() {
         .unwrap();
     assert!(output.status.success());
     let stdout = String::from_utf8_lossy(&output.stdout);
-    for name in ["dlasmc ", "dlasmc+", "ci-dlasmc", "fixed-smc", "pid"] {
+    for name in ["dlasmc ", "dlasmc+", "ci-dlasmc", "fixed-smc", "pid", "fftc"] {
         assert!(
             stdout.lines().any(|line| line.starts_with(name)),
             "{name} missing: {stdout}"
         );
+    }
+}
+
+/// `--controller fftc` on the paper's scenario: the brackets hold the paper's figures for its
+/// own FFTC, and say so.
+#[test]
+fn fftc_report_brackets_the_papers_fftc() {
+    let output = auvpilot()
+        .arg("sitl")
+        .arg(root().join("missions/paper_circle.toml"))
+        .args(["--controller", "fftc", "--set", "run.duration_s=40"])
+        .output()
+        .unwrap();
+    common::assert_success(&output);
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        stdout.contains("controller fftc")
+            && stdout.contains("in brackets the paper's figures for its own FFTC, not reproduced here")
+            && stdout.contains("[507.87]")
+            && stdout.contains("[0.0230]")
+            && stdout.contains("[0.4372]")
+            && !stdout.contains("[34.8379]"),
+        "{stdout}"
+    );
+}
+
+#[test]
+fn bad_fftc_gains_are_named_with_value_and_rule() {
+    for (set, needle) in [
+        (
+            "controller.fftc_rate_exponent=2.5",
+            "controller.fftc_rate_exponent = 2.5: must be in (1, 2)",
+        ),
+        (
+            "controller.fftc_error_exponent=1.2",
+            "controller.fftc_error_exponent = 1.2: must be > controller.fftc_rate_exponent (1.5)",
+        ),
+        (
+            "controller.fftc_adaptation_gain=0",
+            "controller.fftc_adaptation_gain = 0: must be > 0",
+        ),
+    ] {
+        assert_fails_naming(&paper_text(), &["--set", set], &[needle]);
     }
 }
 

@@ -665,6 +665,22 @@ mod tests {
         assert_eq!(plan.runs[0].case.nominal_inertia_factor, 1.0);
     }
 
+    /// Every law is a campaign variation, fftc (the paper's comparator class) included: the
+    /// run's scenario flies it.
+    #[test]
+    fn fftc_is_a_controller_variation() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = write_campaign(dir.path(), "controller = [\"pid\", \"fftc\"]");
+        let plan = CampaignPlan::load(&path, &[]).unwrap();
+        assert_eq!(plan.runs.len(), 2);
+        assert_eq!(plan.runs[1].case.controller, ControllerKind::Fftc);
+        let loaded = plan.load_run(&plan.runs[1]).unwrap();
+        assert_eq!(
+            loaded.scenario.autopilot.controller.kind,
+            ControllerKind::Fftc
+        );
+    }
+
     #[test]
     fn bad_values_are_named() {
         let dir = tempfile::tempdir().unwrap();

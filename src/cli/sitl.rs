@@ -11,6 +11,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use super::gcs_flags::GcsFlags;
 use auvpilot::config::{LoadedScenario, Scenario};
 use auvpilot::output::table::{Align, Column, TextTable};
+use auvpilot::sitl::paper::{render_beside_ours, PAPER_COLUMNS};
 use auvpilot::sitl::report::write_trace;
 use auvpilot::sitl::udp::{run_udp_with_links, UdpPacing};
 use auvpilot::sitl::{figures, run_inprocess, RunOptions, RunOutcome};
@@ -24,7 +25,7 @@ pub struct SitlArgs {
     /// Write report.json, trace.csv and the figures into this directory.
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Override the scenario's controller (dlasmc, dlasmc+, ci-dlasmc, fixed-smc, pid).
+    /// Override the scenario's controller (dlasmc, dlasmc+, ci-dlasmc, fixed-smc, pid, fftc).
     #[arg(long)]
     pub controller: Option<String>,
     /// Run every controller on the scenario and print one table (with --json: one report
@@ -214,7 +215,8 @@ fn write_outputs(dir: &Path, outcome: &RunOutcome, with_figures: bool) -> anyhow
         trace_path.display()
     );
     if with_figures {
-        let written = figures::write_figures(dir, &outcome.trace)
+        let controller = ControllerKind::from_name(&outcome.report.controller);
+        let written = figures::write_figures(dir, &outcome.trace, controller)
             .map_err(|message| anyhow::anyhow!("drawing figures: {message}"))?;
         for path in written {
             eprintln!("wrote {}", path.display());
@@ -242,7 +244,9 @@ const COMPARE_COLUMNS: [Column; 13] = [
 
 /// Every controller on the scenario, one table row each (with --json one report each); the
 /// controllers whose run failed are listed under the table with the reason. With --out, each
-/// law's outputs go to `DIR/<controller>/`.
+/// law's outputs (report, trace, figures) go to `DIR/<controller>/`. On the paper's scenario
+/// the paper's own Table 1 figures follow, each beside our law of its class, labelled as the
+/// paper's (in JSON under `paper`).
 fn compare(args: &SitlArgs) -> anyhow::Result<()> {
     let pacing = pacing(args)?;
     let mut table = TextTable::new(&COMPARE_COLUMNS);
@@ -261,12 +265,17 @@ fn compare(args: &SitlArgs) -> anyhow::Result<()> {
             Err(error) => failures.push((kind.name(), format!("{error:#}"))),
         }
     }
+    let paper = reports.iter().any(|report| report.compare_with_paper);
     if args.json {
         let failed: Vec<_> = failures
             .iter()
             .map(|(name, error)| serde_json::json!({"controller": name, "error": error}))
             .collect();
-        let all = serde_json::json!({"reports": reports, "failed": failed});
+        let paper: Vec<_> = match paper {
+            true => PAPER_COLUMNS.iter().map(|column| column.to_json()).collect(),
+            false => Vec::new(),
+        };
+        let all = serde_json::json!({"reports": reports, "failed": failed, "paper": paper});
         println!("{}", serde_json::to_string_pretty(&all)?);
     } else {
         let listed: String = failures
@@ -274,6 +283,9 @@ fn compare(args: &SitlArgs) -> anyhow::Result<()> {
             .map(|(name, error)| format!("{name} failed: {error}\n"))
             .collect();
         print!("{}{listed}", table.render(""));
+        if paper {
+            print!("{}", render_beside_ours(&reports));
+        }
     }
     Ok(())
 }

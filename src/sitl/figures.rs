@@ -3,6 +3,8 @@
 
 use std::path::{Path, PathBuf};
 
+use auvpilot_core::control::ControllerKind;
+
 use super::report::TraceRow;
 use crate::output::plot::{draw_line_panels, LinePanel};
 
@@ -17,6 +19,8 @@ const WRENCH: Units = [
 ];
 /// s = e_dot + lambda e: a velocity.
 const SURFACE: Units = [("x", "m/s"), ("y", "m/s"), ("psi", "rad/s")];
+/// fftc's s = e1 + G1 sig^g1(e1) + G2 sig^g2(e2): a pose error.
+const TERMINAL_SURFACE: Units = AXES;
 const VELOCITY: Units = [
     ("u surge", "m/s"),
     ("v sway", "m/s"),
@@ -165,11 +169,21 @@ impl<'a> Figure<'a> {
     }
 }
 
-/// Writes the six figures into `dir` and returns their paths.
-pub fn write_figures(dir: &Path, rows: &[TraceRow]) -> Result<Vec<PathBuf>, String> {
+/// Writes the six figures of a run of `controller` into `dir` and returns their paths (the
+/// same names for every law: figs. 3, 4, 6 and 8 are the panels of the paper's figs. 9-12
+/// for its comparator).
+pub fn write_figures(
+    dir: &Path,
+    rows: &[TraceRow],
+    controller: Option<ControllerKind>,
+) -> Result<Vec<PathBuf>, String> {
     if rows.is_empty() {
         return Err("no trace rows to draw".to_string());
     }
+    let surface_units = match controller {
+        Some(ControllerKind::Fftc) => &TERMINAL_SURFACE,
+        _ => &SURFACE,
+    };
     let surface = one_series(|axis| format!("s_{}", AXES[axis].0), |r| r.sliding_surface);
     let velocity = one_series(|axis| VELOCITY[axis].0.to_string(), |r| r.nu);
     let effort = one_series(|axis| WRENCH[axis].0.to_string(), |r| r.tau);
@@ -184,7 +198,7 @@ pub fn write_figures(dir: &Path, rows: &[TraceRow]) -> Result<Vec<PathBuf>, Stri
             panels: Box::new(|| error_panels(rows)),
         },
         Figure::column("fig5_sliding_surfaces.png", || {
-            scaled_after_start(rows, per_axis("sliding surface", rows, &SURFACE, &surface))
+            scaled_after_start(rows, per_axis("sliding surface", rows, surface_units, &surface))
         }),
         Figure::column("fig6_velocities.png", || {
             per_axis("velocity", rows, &VELOCITY, &velocity)

@@ -4,6 +4,7 @@
 
 pub mod figures;
 pub mod metrics;
+pub mod paper;
 pub mod realistic;
 pub mod report;
 pub mod udp;

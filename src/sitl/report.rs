@@ -2,7 +2,10 @@
 
 use serde::{Deserialize, Serialize};
 
+use auvpilot_core::control::ControllerKind;
+
 use super::metrics::{Metrics, Summary};
+use super::paper::PaperColumn;
 use crate::config::LoadedScenario;
 use crate::output::csv::{shortest3, write_rows, Shortest};
 use crate::output::table::{Align, TextTable};
@@ -63,15 +66,6 @@ pub struct QuietWindow {
     #[serde(default)]
     pub samples: u64,
 }
-
-/// Paper Table 1, proposed controller, after 30 s: (norm, mean, max) for x, y, psi.
-pub const PAPER_TABLE_1: [(f64, f64, f64); 3] = [
-    (34.8379, 0.0377, 0.1198),
-    (36.0943, 0.0447, 0.1101),
-    (47.2898, 0.0336, 0.1546),
-];
-/// Paper Table 1, combined error: (norm, mean).
-pub const PAPER_COMBINED: (f64, f64) = (52.4064, 0.0387);
 
 /// How a run's simulator and autopilot talked (the report's `transport`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, strum::IntoStaticStr)]
@@ -255,21 +249,25 @@ impl Report {
 }
 
 impl Report {
-    /// Table 1: ours, with the paper's in brackets when the scenario is the paper's.
+    /// Table 1: ours, with the paper's in brackets when the scenario is the paper's (its
+    /// FFTC's figures beside `fftc`, its proposed controller's beside every other law).
     fn render_table(&self, out: &mut String) {
         let paper = self.compare_with_paper;
+        let column = PaperColumn::beside(&self.controller);
+        let bracketed = if !paper {
+            String::new()
+        } else if column.ours == ControllerKind::Fftc {
+            "; in brackets the paper's figures for its own FFTC, not reproduced here".to_string()
+        } else {
+            "; paper's proposed controller in brackets".to_string()
+        };
         out.push_str(&format!(
-            "Tracking errors after {} s (Table 1 semantics{})\n",
+            "Tracking errors after {} s (Table 1 semantics{bracketed})\n",
             self.metric_start_s,
-            if paper {
-                "; paper's proposed controller in brackets"
-            } else {
-                ""
-            }
         ));
-        let cell = |ours: f64, theirs: f64| {
+        let cell = |ours: f64, theirs: &str| {
             if paper {
-                format!("{ours:.4} [{theirs:.4}]")
+                format!("{ours:.4} [{theirs}]")
             } else {
                 format!("{ours:.4}")
             }
@@ -282,10 +280,10 @@ impl Report {
             ("sigma_max", Align::Right),
         ]);
         let m = &self.metrics;
-        for (name, axis, (norm, mean, max)) in [
-            ("x (m)", &m.x, PAPER_TABLE_1[0]),
-            ("y (m)", &m.y, PAPER_TABLE_1[1]),
-            ("psi (rad)", &m.psi, PAPER_TABLE_1[2]),
+        for (name, axis, [norm, mean, max]) in [
+            ("x (m)", &m.x, column.axes[0]),
+            ("y (m)", &m.y, column.axes[1]),
+            ("psi (rad)", &m.psi, column.axes[2]),
         ] {
             table.row([
                 name.to_string(),
@@ -296,8 +294,8 @@ impl Report {
         }
         table.row([
             "combined".to_string(),
-            cell(m.combined.norm, PAPER_COMBINED.0),
-            cell(m.combined.mean, PAPER_COMBINED.1),
+            cell(m.combined.norm, column.combined[0]),
+            cell(m.combined.mean, column.combined[1]),
             String::new(),
             format!("{:.4}", m.combined.sigma_max),
         ]);

@@ -307,7 +307,7 @@ impl Default for ControllerConfig {
             fftc_error_exponent: 2.0,
             fftc_rate_gain: 1.0,
             fftc_rate_exponent: 1.5,
-            fftc_switching_gain: 0.5,
+            fftc_switching_gain: 2.0,
             fftc_adaptation_gain: 1.0,
             fftc_initial_bound: 0.0,
             fftc_boundary_layer: 0.05,
