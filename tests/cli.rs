@@ -362,7 +362,10 @@ fn compare_with_json_prints_one_report_per_law_and_with_out_writes_each() {
         .find(|column| column["law"] == "FFTC")
         .expect("the paper's FFTC column");
     assert_eq!(fftc["beside"], "fftc");
-    assert!(fftc["source"].as_str().unwrap().contains("not a run of ours"));
+    assert!(fftc["source"]
+        .as_str()
+        .unwrap()
+        .contains("not a run of ours"));
     assert_eq!(fftc["x"]["norm"], 507.87);
     assert_eq!(fftc["x"]["mean"], 0.601);
     assert_eq!(fftc["y"]["norm"], 559.41);
@@ -395,7 +398,12 @@ fn compare_with_json_prints_one_report_per_law_and_with_out_writes_each() {
 fn compare_with_out_draws_every_laws_figures() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("compare");
-    compare(&["--out", out.to_str().unwrap(), "--set", "run.trace_every=200"]);
+    compare(&[
+        "--out",
+        out.to_str().unwrap(),
+        "--set",
+        "run.trace_every=200",
+    ]);
     for law in LAWS {
         for figure in [
             "fig3_path.png",

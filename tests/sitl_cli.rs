@@ -145,7 +145,14 @@ fn compare_prints_every_controller() {
         .unwrap();
     assert!(output.status.success());
     let stdout = String::from_utf8_lossy(&output.stdout);
-    for name in ["dlasmc ", "dlasmc+", "ci-dlasmc", "fixed-smc", "pid", "fftc"] {
+    for name in [
+        "dlasmc ",
+        "dlasmc+",
+        "ci-dlasmc",
+        "fixed-smc",
+        "pid",
+        "fftc",
+    ] {
         assert!(
             stdout.lines().any(|line| line.starts_with(name)),
             "{name} missing: {stdout}"
@@ -167,7 +174,8 @@ fn fftc_report_brackets_the_papers_fftc() {
     let stdout = String::from_utf8_lossy(&output.stdout);
     assert!(
         stdout.contains("controller fftc")
-            && stdout.contains("in brackets the paper's figures for its own FFTC, not reproduced here")
+            && stdout
+                .contains("in brackets the paper's figures for its own FFTC, not reproduced here")
             && stdout.contains("[507.87]")
             && stdout.contains("[0.0230]")
             && stdout.contains("[0.4372]")

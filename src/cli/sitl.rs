@@ -272,7 +272,10 @@ fn compare(args: &SitlArgs) -> anyhow::Result<()> {
             .map(|(name, error)| serde_json::json!({"controller": name, "error": error}))
             .collect();
         let paper: Vec<_> = match paper {
-            true => PAPER_COLUMNS.iter().map(|column| column.to_json()).collect(),
+            true => PAPER_COLUMNS
+                .iter()
+                .map(|column| column.to_json())
+                .collect(),
             false => Vec::new(),
         };
         let all = serde_json::json!({"reports": reports, "failed": failed, "paper": paper});

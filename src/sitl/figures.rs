@@ -198,7 +198,10 @@ pub fn write_figures(
             panels: Box::new(|| error_panels(rows)),
         },
         Figure::column("fig5_sliding_surfaces.png", || {
-            scaled_after_start(rows, per_axis("sliding surface", rows, surface_units, &surface))
+            scaled_after_start(
+                rows,
+                per_axis("sliding surface", rows, surface_units, &surface),
+            )
         }),
         Figure::column("fig6_velocities.png", || {
             per_axis("velocity", rows, &VELOCITY, &velocity)

@@ -66,9 +66,7 @@ impl PaperColumn {
     /// `{"law", "beside", "source", "x": {"norm","mean","max"}, "y", "psi",
     /// "combined": {"norm","mean"}}`.
     pub fn to_json(&self) -> serde_json::Value {
-        let axis = |[norm, mean, max]: [&str; 3]| {
-            serde_json::json!({"norm": value(norm), "mean": value(mean), "max": value(max)})
-        };
+        let axis = |[norm, mean, max]: [&str; 3]| serde_json::json!({"norm": value(norm), "mean": value(mean), "max": value(max)});
         serde_json::json!({
             "law": self.law,
             "beside": self.ours.name(),

@@ -75,8 +75,8 @@ impl Gains {
     /// `-sig^(2-g2)(e2) (1 + G1 g1 |e1|^(g1-1)) / (G2 g2)`.
     #[inline]
     fn surface_cancellation(&self, e1: f64, e2: f64) -> f64 {
-        let error_slope = 1.0
-            + self.error_gain * self.error_exponent * e1.abs().powf(self.error_exponent - 1.0);
+        let error_slope =
+            1.0 + self.error_gain * self.error_exponent * e1.abs().powf(self.error_exponent - 1.0);
         -sig(e2, 2.0 - self.rate_exponent) * error_slope / (self.rate_gain * self.rate_exponent)
     }
 
@@ -295,7 +295,10 @@ mod tests {
         };
         let (fftc_cm, smc_cm) = (time_to(&terminal, 1e-2), time_to(&linear, 1e-2));
         let (fftc_fine, smc_fine) = (time_to(&terminal, 1e-4), time_to(&linear, 1e-4));
-        assert!(fftc_cm < smc_cm, "to 1 cm: fftc {fftc_cm} s, linear {smc_cm} s");
+        assert!(
+            fftc_cm < smc_cm,
+            "to 1 cm: fftc {fftc_cm} s, linear {smc_cm} s"
+        );
         assert!(smc_fine - smc_cm > 4.0, "linear {smc_cm} -> {smc_fine} s");
         assert!(fftc_fine - fftc_cm < 1.0, "fftc {fftc_cm} -> {fftc_fine} s");
     }
@@ -326,13 +329,22 @@ mod tests {
     #[test]
     fn finite_at_zero_error_with_nonzero_rate() {
         let g = Gains::of(&config());
-        for (e1, e2) in [(0.0, 0.7), (0.0, -1e-12), (0.4, 0.0), (0.0, 0.0), (-0.0, 3.0)] {
+        for (e1, e2) in [
+            (0.0, 0.7),
+            (0.0, -1e-12),
+            (0.4, 0.0),
+            (0.0, 0.0),
+            (-0.0, 3.0),
+        ] {
             let values = [
                 g.surface(e1, e2),
                 g.rate_factor(e2),
                 g.surface_cancellation(e1, e2),
             ];
-            assert!(values.iter().all(|v| v.is_finite()), "{e1}, {e2}: {values:?}");
+            assert!(
+                values.iter().all(|v| v.is_finite()),
+                "{e1}, {e2}: {values:?}"
+            );
         }
         assert_eq!(g.surface_cancellation(0.0, 0.0), 0.0);
         // At e1 = 0 the cancellation is -sig^(2-g2)(e2) / (G2 g2) exactly.
@@ -341,7 +353,10 @@ mod tests {
         let mut controller = fftc_controller(&config());
         let state = VehicleState::new(Vector3::zeros(), Vector3::new(0.5, -0.2, 0.1));
         let wrench = controller.step(0.0, &state, &origin()).unwrap();
-        assert!(wrench.iter().all(|v| v.is_finite()) && wrench.norm() > 0.0, "{wrench}");
+        assert!(
+            wrench.iter().all(|v| v.is_finite()) && wrench.norm() > 0.0,
+            "{wrench}"
+        );
     }
 
     #[test]

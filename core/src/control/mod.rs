@@ -360,11 +360,19 @@ impl ControllerConfig {
             ("pid_kd", self.pid_kd, non_negative),
             ("fftc_error_gain", self.fftc_error_gain, positive),
             ("fftc_rate_gain", self.fftc_rate_gain, positive),
-            ("fftc_rate_exponent", self.fftc_rate_exponent, between_one_and_two),
+            (
+                "fftc_rate_exponent",
+                self.fftc_rate_exponent,
+                between_one_and_two,
+            ),
             ("fftc_switching_gain", self.fftc_switching_gain, positive),
             ("fftc_adaptation_gain", self.fftc_adaptation_gain, positive),
             ("fftc_initial_bound", self.fftc_initial_bound, non_negative),
-            ("fftc_boundary_layer", self.fftc_boundary_layer, non_negative),
+            (
+                "fftc_boundary_layer",
+                self.fftc_boundary_layer,
+                non_negative,
+            ),
             (
                 "nominal_inertia_factor",
                 self.nominal_inertia_factor,
