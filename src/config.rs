@@ -79,6 +79,38 @@ pub struct PlantScenario {
     /// What the plant tells the autopilot, and when (the one place for measurement noise and
     /// sample loss).
     pub sensors: SensorsConfig,
+    /// The plant's own vehicle, when it is not the autopilot's (`[plant]`).
+    pub vehicle: PlantVehicle,
+}
+
+/// `[plant]`: the vehicle the simulator flies, apart from the one the autopilot is told about
+/// (the top-level `vehicle`), so that model error is a scenario. Both absent: the same vehicle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlantVehicle {
+    /// The plant's vehicle file, relative to the scenario file (absent: the top-level
+    /// `vehicle`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub vehicle: Option<PathBuf>,
+    /// The plant's inertia `M` (rigid body and added mass, every axis) as a multiple of its
+    /// file's: a vehicle heavier or lighter than its description.
+    pub inertia_factor: f64,
+}
+
+impl Default for PlantVehicle {
+    fn default() -> Self {
+        PlantVehicle {
+            vehicle: None,
+            inertia_factor: 1.0,
+        }
+    }
+}
+
+impl PlantVehicle {
+    /// Whether the plant is the autopilot's vehicle as its file says.
+    pub fn is_same(&self) -> bool {
+        *self == PlantVehicle::default()
+    }
 }
 
 /// The run's own settings (`[run]` but for `dt_s` and `control_rate_hz`).
@@ -127,6 +159,8 @@ pub struct ScenarioFile {
     pub environment: EnvironmentConfig,
     #[serde(default)]
     pub sensors: SensorsConfig,
+    #[serde(default, skip_serializing_if = "PlantVehicle::is_same")]
+    pub plant: PlantVehicle,
     #[serde(default)]
     pub navigation: NavConfig,
     #[serde(default)]
@@ -191,6 +225,7 @@ impl From<ScenarioFile> for Scenario {
                 initial: file.initial,
                 environment: file.environment,
                 sensors: file.sensors,
+                vehicle: file.plant,
             },
         }
     }
@@ -220,6 +255,7 @@ impl From<Scenario> for ScenarioFile {
             initial: plant.initial,
             environment: plant.environment,
             sensors: plant.sensors,
+            plant: plant.vehicle,
             navigation: autopilot.navigation,
             controller: autopilot.controller,
             guidance: autopilot.guidance,
@@ -243,11 +279,14 @@ pub struct MissionConfig {
     pub items: Vec<MissionItem>,
 }
 
-/// A scenario with its vehicle loaded, ready to run.
+/// A scenario with its vehicles loaded, ready to run.
 #[derive(Debug, Clone)]
 pub struct LoadedScenario {
     pub scenario: Scenario,
+    /// The autopilot's vehicle (the top-level `vehicle`): the pilot's and the filter's model.
     pub vehicle: VehicleSpec,
+    /// The vehicle the simulator flies (`[plant]`; the autopilot's when it says nothing).
+    pub plant_vehicle: VehicleSpec,
     pub source: PathBuf,
 }
 
@@ -281,6 +320,21 @@ impl LoadedScenario {
             &self.vehicle,
             self.scenario.plant.initial.eta,
         )
+    }
+
+    /// The plant's vehicle as the report names it, when it is not the autopilot's: its name,
+    /// with its inertia factor when that is not 1 (`bluerov2_t200 M x1.3`).
+    pub fn plant_label(&self) -> Option<String> {
+        let plant = &self.scenario.plant.vehicle;
+        if plant.is_same() {
+            return None;
+        }
+        let name = &self.plant_vehicle.name;
+        Some(if plant.inertia_factor == 1.0 {
+            name.clone()
+        } else {
+            format!("{name} M x{}", plant.inertia_factor)
+        })
     }
 
     /// The autopilot's part alone, with the vehicle.
@@ -379,9 +433,11 @@ impl Scenario {
     ) -> Result<LoadedScenario, ConfigError> {
         let scenario = Self::parse(text, path, overrides)?.checked(path)?;
         let vehicle = scenario.load_vehicle(path)?;
+        let plant_vehicle = scenario.load_plant_vehicle(path, &vehicle)?;
         Ok(LoadedScenario {
             scenario,
             vehicle,
+            plant_vehicle,
             source: path.to_path_buf(),
         })
     }
@@ -427,6 +483,38 @@ impl Scenario {
     pub fn load_vehicle(&self, path: &Path) -> Result<VehicleSpec, ConfigError> {
         let base = path.parent().unwrap_or_else(|| Path::new("."));
         Ok(VehicleSpec::from_file(&base.join(&self.autopilot.vehicle))?)
+    }
+
+    /// The vehicle the plant flies: `[plant] vehicle` (relative to the scenario file at `path`)
+    /// or else `autopilot` (the autopilot's, loaded), with its inertia scaled by
+    /// `plant.inertia_factor`. Errors name the key and the value.
+    pub fn load_plant_vehicle(
+        &self,
+        path: &Path,
+        autopilot: &VehicleSpec,
+    ) -> Result<VehicleSpec, ConfigError> {
+        let plant = &self.plant.vehicle;
+        let Some(file) = &plant.vehicle else {
+            return Ok(scaled_inertia(autopilot.clone(), plant.inertia_factor));
+        };
+        let field = |message: String| ConfigError::Field {
+            path: path.display().to_string(),
+            key: "plant.vehicle".to_string(),
+            message: format!("{:?}: {message}", file.display().to_string()),
+        };
+        let base = path.parent().unwrap_or_else(|| Path::new("."));
+        let spec = VehicleSpec::from_file(&base.join(file)).map_err(|e| field(e.to_string()))?;
+        if spec.actuator_count() != autopilot.actuator_count() {
+            return Err(field(format!(
+                "{} has {} actuator channels and the autopilot's vehicle {} has {}: the \
+                 commands would not map",
+                spec.name,
+                spec.actuator_count(),
+                autopilot.name,
+                autopilot.actuator_count()
+            )));
+        }
+        Ok(scaled_inertia(spec, plant.inertia_factor))
     }
 
     /// `[environment.noise]` is the old spelling of `[sensors.state]`: the two land in one
@@ -519,9 +607,23 @@ impl Scenario {
             validation::finite(&format!("initial.nu[{index}]"), *value)?;
         }
         self.plant.environment.validate()?;
+        validation::positive("plant.inertia_factor", self.plant.vehicle.inertia_factor)?;
         self.autopilot.validate_flight()?;
         Ok(())
     }
+}
+
+/// `spec` with its inertia `M` (eq. 3: mass, yaw inertia and added mass alike) times `factor`.
+fn scaled_inertia(mut spec: VehicleSpec, factor: f64) -> VehicleSpec {
+    if factor != 1.0 {
+        spec.mass_kg *= factor;
+        spec.yaw_inertia_kg_m2 *= factor;
+        let h = &mut spec.hydrodynamics;
+        h.x_udot *= factor;
+        h.y_vdot *= factor;
+        h.n_rdot *= factor;
+    }
+    spec
 }
 
 /// Typed deserialisation that reports the dotted path of the offending key.

@@ -70,6 +70,68 @@ pub struct Variations {
     /// Probability that a state sample is lost, in [0, 1).
     pub sample_loss_rate: Option<Vec<f64>>,
     pub seed: Option<Vec<u64>>,
+    /// Plant models: the vehicle the simulator flies (relative to the scenario file, as its
+    /// `[plant] vehicle`) and its inertia factor, each kept from the scenario when left out.
+    pub plant: Option<Vec<PlantVariation>>,
+    /// Sensor stream rates and latency (ATTITUDE and LOCAL_POSITION_NED).
+    pub streams: Option<Vec<StreamsCase>>,
+}
+
+/// One plant model of `variations.plant` as written.
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantVariation {
+    pub vehicle: Option<PathBuf>,
+    pub inertia_factor: Option<f64>,
+}
+
+/// The plant of one run: its vehicle file (`None`: the scenario's plant vehicle) and its
+/// inertia factor.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlantCase {
+    pub vehicle: Option<PathBuf>,
+    pub inertia_factor: f64,
+}
+
+impl PlantCase {
+    /// The vehicle file's stem (`base`: the scenario's), with the factor when not 1.
+    pub fn label(&self) -> String {
+        let file = self
+            .vehicle
+            .as_ref()
+            .and_then(|path| path.file_stem())
+            .map_or_else(
+                || "base".to_string(),
+                |stem| stem.to_string_lossy().into_owned(),
+            );
+        if self.inertia_factor == 1.0 {
+            file
+        } else {
+            format!("{file} M x{}", self.inertia_factor)
+        }
+    }
+}
+
+/// The sensor streams of one run: both streams' rates and their common latency.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StreamsCase {
+    pub attitude_hz: f64,
+    pub local_position_hz: f64,
+    /// From sampling to arrival, both streams.
+    pub latency_s: f64,
+}
+
+impl StreamsCase {
+    /// `10/3 Hz 100 ms`.
+    pub fn label(&self) -> String {
+        format!(
+            "{}/{} Hz {} ms",
+            self.attitude_hz,
+            self.local_position_hz,
+            (self.latency_s * 1e3 * 1e6).round() / 1e6
+        )
+    }
 }
 
 /// The variation values of one run (a row's left-hand columns).
@@ -85,11 +147,29 @@ pub struct RunCase {
     pub noise_level: Option<f64>,
     pub sample_loss_rate: f64,
     pub seed: u64,
+    /// `None`: the scenario's plant (no `plant` variation).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plant: Option<PlantCase>,
+    /// `None`: the scenario's streams (no `streams` variation).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub streams: Option<StreamsCase>,
 }
 
 impl RunCase {
-    /// A short human label, e.g. `ci-dlasmc M x1.3 current 0.5 m/s @ 0 deg ...`.
+    /// A short human label, e.g. `ci-dlasmc M x1.3 current 0.5 m/s @ 0 deg ...`, with the plant
+    /// and the streams when the campaign varies them.
     pub fn label(&self) -> String {
+        let mut label = self.base_label();
+        if let Some(plant) = &self.plant {
+            label.push_str(&format!(" plant {}", plant.label()));
+        }
+        if let Some(streams) = &self.streams {
+            label.push_str(&format!(" streams {}", streams.label()));
+        }
+        label
+    }
+
+    fn base_label(&self) -> String {
         format!(
             "{} M x{} current {} m/s @ {} deg disturbance {} noise {} loss {} seed {}",
             self.controller.name(),
@@ -125,6 +205,26 @@ impl RunCase {
             state.heading_rad = level * noise.heading_rad;
             state.velocity_m_s = level * noise.velocity_m_s;
             state.yaw_rate_rad_s = level * noise.yaw_rate_rad_s;
+        }
+        if let Some(plant) = &self.plant {
+            let vehicle = &mut scenario.plant.vehicle;
+            if plant.vehicle.is_some() {
+                vehicle.vehicle.clone_from(&plant.vehicle);
+            }
+            vehicle.inertia_factor = plant.inertia_factor;
+        }
+        if let Some(streams) = &self.streams {
+            // Both streams exist: `validate_streams` checked the base scenario.
+            let sensors = &mut scenario.plant.sensors;
+            for (stream, rate_hz) in [
+                (&mut sensors.attitude, streams.attitude_hz),
+                (&mut sensors.local_position, streams.local_position_hz),
+            ] {
+                if let Some(stream) = stream {
+                    stream.rate_hz = rate_hz;
+                    stream.latency_s = streams.latency_s;
+                }
+            }
         }
     }
 }
@@ -203,9 +303,14 @@ impl CampaignPlan {
                 scenario_path.display()
             )));
         }
+        validate_streams(&file, &base, &scenario_path).map_err(invalid)?;
         let runs = expand(&file, &base).map_err(invalid)?;
-        // The vehicle file is not in the scenario text; its parsed form stands for it.
-        let vehicle = format!("{:?}", base.vehicle);
+        // The vehicle file is not in the scenario text; its parsed form stands for it, and the
+        // plant's vehicles' (when the scenario or the campaign gives any) follow it.
+        let mut vehicle = format!("{:?}", base.vehicle);
+        for plant in plant_vehicles(&file, &shown, &base, &parsed, &scenario_path)? {
+            vehicle.push_str(&format!("{plant:?}"));
+        }
         let scenario_fingerprint = fingerprint(&[&scenario_text, &vehicle], &[]);
         let assignments: Vec<String> = runs
             .iter()
@@ -238,12 +343,67 @@ impl CampaignPlan {
                     case: run.case.label(),
                     error,
                 })?;
+        let plant_vehicle = scenario
+            .load_plant_vehicle(&self.scenario_path, &self.vehicle)
+            .map_err(|error| CampaignError::RunConfig {
+                index: run.index,
+                case: run.case.label(),
+                error,
+            })?;
         Ok(LoadedScenario {
             scenario,
             vehicle: self.vehicle.clone(),
+            plant_vehicle,
             source: self.scenario_path.clone(),
         })
     }
+}
+
+/// The plant vehicles other than the autopilot's: the scenario's `[plant]` one, then each of
+/// `variations.plant` (loaded, so that a bad file is named before anything runs).
+fn plant_vehicles(
+    file: &CampaignFile,
+    shown: &str,
+    base: &LoadedScenario,
+    parsed: &Scenario,
+    scenario_path: &Path,
+) -> Result<Vec<VehicleSpec>, CampaignError> {
+    let mut vehicles = Vec::new();
+    if !base.scenario.plant.vehicle.is_same() {
+        vehicles.push(base.plant_vehicle.clone());
+    }
+    for (index, plant) in file.variations.plant.iter().flatten().enumerate() {
+        let Some(path) = &plant.vehicle else { continue };
+        let mut scenario = parsed.clone();
+        scenario.plant.vehicle.vehicle = Some(path.clone());
+        let spec = scenario
+            .load_plant_vehicle(scenario_path, &base.vehicle)
+            .map_err(|error| CampaignError::Invalid {
+                path: shown.to_string(),
+                message: format!("variations.plant[{index}].vehicle: {error}"),
+            })?;
+        vehicles.push(spec);
+    }
+    Ok(vehicles)
+}
+
+/// `variations.streams` needs both streams in the base scenario.
+fn validate_streams(
+    file: &CampaignFile,
+    base: &LoadedScenario,
+    scenario_path: &Path,
+) -> Result<(), String> {
+    let sensors = &base.scenario.plant.sensors;
+    if file.variations.streams.is_some()
+        && (sensors.attitude.is_none() || sensors.local_position.is_none())
+    {
+        return Err(format!(
+            "variations.streams: the scenario {} has no [sensors.attitude] and \
+             [sensors.local_position] whose rates to vary",
+            scenario_path.display()
+        ));
+    }
+    Ok(())
 }
 
 /// The campaign file's text parsed and checked, `extra_overrides` appended to its `set`.
@@ -286,12 +446,18 @@ fn load_base(
     };
     let parsed =
         Scenario::parse(&scenario_text, scenario_path, &file.set).map_err(scenario_error)?;
+    let scenario = parsed
+        .clone()
+        .checked(scenario_path)
+        .map_err(scenario_error)?;
+    let vehicle = parsed.load_vehicle(scenario_path).map_err(scenario_error)?;
+    let plant_vehicle = scenario
+        .load_plant_vehicle(scenario_path, &vehicle)
+        .map_err(scenario_error)?;
     let base = LoadedScenario {
-        scenario: parsed
-            .clone()
-            .checked(scenario_path)
-            .map_err(scenario_error)?,
-        vehicle: parsed.load_vehicle(scenario_path).map_err(scenario_error)?,
+        scenario,
+        vehicle,
+        plant_vehicle,
         source: scenario_path.to_path_buf(),
     };
     Ok((scenario_text, parsed, base))
@@ -326,6 +492,7 @@ impl CampaignFile {
         }
         self.validate_controllers()?;
         self.validate_numeric()?;
+        self.validate_plant_and_streams()?;
         if let Some(seeds) = &self.variations.seed {
             non_empty("seed", seeds)?;
             no_duplicates("seed", seeds.iter().map(|seed| seed.to_string()))?;
@@ -410,6 +577,35 @@ impl CampaignFile {
     }
 }
 
+impl CampaignFile {
+    /// Each plant model's factor is positive and the streams' rates too; neither list is
+    /// empty nor lists an entry twice.
+    fn validate_plant_and_streams(&self) -> Result<(), String> {
+        let v = &self.variations;
+        if let Some(plants) = &v.plant {
+            non_empty("plant", plants)?;
+            for (index, plant) in plants.iter().enumerate() {
+                if let Some(factor) = plant.inertia_factor {
+                    let key = format!("variations.plant[{index}].inertia_factor");
+                    validation::positive(&key, factor)?;
+                }
+            }
+            no_duplicates("plant", plants.iter().map(|plant| format!("{plant:?}")))?;
+        }
+        if let Some(streams) = &v.streams {
+            non_empty("streams", streams)?;
+            for (index, case) in streams.iter().enumerate() {
+                let key = |name: &str| format!("variations.streams[{index}].{name}");
+                validation::positive(&key("attitude_hz"), case.attitude_hz)?;
+                validation::positive(&key("local_position_hz"), case.local_position_hz)?;
+                validation::non_negative(&key("latency_s"), case.latency_s)?;
+            }
+            no_duplicates("streams", streams.iter().map(|case| case.label()))?;
+        }
+        Ok(())
+    }
+}
+
 /// A numeric variation's key, its list, and the check each value must pass.
 type NumericCheck<'a> = (
     &'static str,
@@ -448,6 +644,8 @@ struct Axes {
     noise_levels: Vec<Option<f64>>,
     losses: Vec<f64>,
     seeds: Vec<u64>,
+    plants: Vec<Option<PlantCase>>,
+    streams: Vec<Option<StreamsCase>>,
 }
 
 impl Axes {
@@ -483,13 +681,34 @@ impl Axes {
             },
             losses: pick(&v.sample_loss_rate, environment.noise.sample_loss_rate),
             seeds: v.seed.clone().unwrap_or_else(|| vec![environment.seed]),
+            plants: match &v.plant {
+                Some(list) => list
+                    .iter()
+                    .map(|plant| {
+                        Some(PlantCase {
+                            vehicle: plant.vehicle.clone(),
+                            inertia_factor: plant
+                                .inertia_factor
+                                .unwrap_or(s.plant.vehicle.inertia_factor),
+                        })
+                    })
+                    .collect(),
+                None => vec![None],
+            },
+            streams: match &v.streams {
+                Some(list) => list.iter().copied().map(Some).collect(),
+                None => vec![None],
+            },
         }
     }
 
-    /// How many values each key takes, the controller first.
-    fn lens(&self) -> [usize; 8] {
+    /// How many values each key takes, the controller first (the plant and the streams
+    /// after it, so that a campaign without them keeps its run order).
+    fn lens(&self) -> [usize; 10] {
         [
             self.controllers.len(),
+            self.plants.len(),
+            self.streams.len(),
             self.inertia.len(),
             self.speeds.len(),
             self.directions.len(),
@@ -510,13 +729,15 @@ impl Axes {
             rest /= lens[axis];
             digit
         };
-        let seed = self.seeds[place(7)];
-        let sample_loss_rate = self.losses[place(6)];
-        let noise_level = self.noise_levels[place(5)];
-        let disturbance_amplitude = self.amplitudes[place(4)];
-        let current_direction_deg = self.directions[place(3)];
-        let current_speed_m_s = self.speeds[place(2)];
-        let nominal_inertia_factor = self.inertia[place(1)];
+        let seed = self.seeds[place(9)];
+        let sample_loss_rate = self.losses[place(8)];
+        let noise_level = self.noise_levels[place(7)];
+        let disturbance_amplitude = self.amplitudes[place(6)];
+        let current_direction_deg = self.directions[place(5)];
+        let current_speed_m_s = self.speeds[place(4)];
+        let nominal_inertia_factor = self.inertia[place(3)];
+        let streams = self.streams[place(2)];
+        let plant = self.plants[place(1)].clone();
         RunCase {
             controller: self.controllers[place(0)],
             nominal_inertia_factor,
@@ -526,6 +747,8 @@ impl Axes {
             noise_level,
             sample_loss_rate,
             seed,
+            plant,
+            streams,
         }
     }
 }
@@ -588,6 +811,30 @@ fn case_assignments(file: &CampaignFile, case: &RunCase) -> Vec<String> {
         ),
         format!("environment.seed={}", case.seed),
     ]);
+    if let Some(plant) = &case.plant {
+        if let Some(vehicle) = &plant.vehicle {
+            overrides.push(format!("plant.vehicle={:?}", vehicle.display().to_string()));
+        }
+        overrides.push(format!(
+            "plant.inertia_factor={}",
+            float(plant.inertia_factor)
+        ));
+    }
+    if let Some(streams) = &case.streams {
+        for stream in ["attitude", "local_position"] {
+            overrides.push(format!(
+                "sensors.{stream}.latency_s={}",
+                float(streams.latency_s)
+            ));
+        }
+        overrides.extend([
+            format!("sensors.attitude.rate_hz={}", float(streams.attitude_hz)),
+            format!(
+                "sensors.local_position.rate_hz={}",
+                float(streams.local_position_hz)
+            ),
+        ]);
+    }
     if let Some(level) = case.noise_level {
         let p = &file.noise;
         overrides.extend([

@@ -21,21 +21,23 @@ use crate::output::plot::{colour, failed, log_tick, panel_frame};
 fn case_key(row: &RunRow) -> String {
     let c = &row.case;
     format!(
-        "{}|{}|{}|{:?}|{:?}|{}|{}",
+        "{}|{}|{}|{:?}|{:?}|{}|{}|{:?}|{:?}",
         c.nominal_inertia_factor,
         c.current_speed_m_s,
         c.current_direction_deg,
         c.disturbance_amplitude,
         c.noise_level,
         c.sample_loss_rate,
-        c.seed
+        c.seed,
+        c.plant,
+        c.streams
     )
 }
 
 /// A short label naming only what varies across the rows (the rest is the same everywhere).
 fn case_labels(rows: &[RunRow], representatives: &[&RunRow]) -> Vec<String> {
     type Part = fn(&RunRow) -> String;
-    let parts: [Part; 7] = [
+    let parts: [Part; 9] = [
         |r| format!("M x{}", r.case.nominal_inertia_factor),
         |r| format!("Vc {}", r.case.current_speed_m_s),
         |r| format!("@{} deg", r.case.current_direction_deg),
@@ -46,6 +48,8 @@ fn case_labels(rows: &[RunRow], representatives: &[&RunRow]) -> Vec<String> {
         },
         |r| format!("loss {}", r.case.sample_loss_rate),
         |r| format!("seed {}", r.case.seed),
+        |r| r.case.plant.as_ref().map_or(String::new(), |p| p.label()),
+        |r| r.case.streams.map_or(String::new(), |s| s.label()),
     ];
     let varying: Vec<&Part> = parts
         .iter()

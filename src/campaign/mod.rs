@@ -138,6 +138,42 @@ pub struct RunMetrics {
     pub max_abs_tau: [f64; 3],
     /// Fraction of steps with a thruster clipped.
     pub saturated_fraction: f64,
+    /// The realistic loop's figures (absent for the ideal loop).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub realistic_loop: Option<LoopMetrics>,
+}
+
+/// What a campaign keeps of a realistic-loop run's figures (the report's `realistic_loop`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LoopMetrics {
+    /// True radial error on the circle after capture, rms (m).
+    pub radial_error_rms_m: f64,
+    /// True heading error against the circle's tangent after capture, max (rad).
+    pub heading_error_max_rad: f64,
+    /// Measurements the navigation filter refused, over those it fused or refused.
+    pub refused_fraction: f64,
+    /// The largest thruster's command total variation per second (normalised command).
+    pub thruster_tv_per_s: f64,
+}
+
+impl LoopMetrics {
+    pub fn of(figures: &crate::sitl::realistic::LoopFigures) -> Self {
+        let seen = figures.messages_fused + figures.rejected;
+        LoopMetrics {
+            radial_error_rms_m: figures.radial_error_rms_m,
+            heading_error_max_rad: figures.heading_error_max_rad,
+            refused_fraction: if seen == 0 {
+                0.0
+            } else {
+                figures.rejected as f64 / seen as f64
+            },
+            thruster_tv_per_s: figures
+                .thruster_tv_per_s
+                .iter()
+                .copied()
+                .fold(0.0, f64::max),
+        }
+    }
 }
 
 /// One row of the campaign table.
@@ -182,6 +218,7 @@ fn run_one(run: &RunSpec, loaded: &LoadedScenario) -> RunRow {
                 tv_tau_per_s: report.chattering_tv_per_s,
                 max_abs_tau: report.max_abs_tau,
                 saturated_fraction: report.saturated_fraction,
+                realistic_loop: report.realistic_loop.as_ref().map(LoopMetrics::of),
             };
             (false, None, Some(metrics))
         }

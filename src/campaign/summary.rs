@@ -265,15 +265,80 @@ const METRIC_GROUPS: [fn(&RunMetrics) -> [f64; 3]; 4] = [
     |m| m.max_abs_tau,
 ];
 
-/// The summary table: one row per run, then the worst case per controller, then why the runs
-/// that stopped early stopped.
+/// The realistic loop's columns, after `sat %` (only when a run has the figures).
+const LOOP_COLUMNS: [Column; 4] = [
+    ("radial rms", Align::Right),
+    ("heading max", Align::Right),
+    ("refused %", Align::Right),
+    ("thr TV/s", Align::Right),
+];
+
+/// The summary table: one row per run, then the worst case per controller, then the worst run
+/// of each headline figure with its case, then why the runs that stopped early stopped.
 pub fn render_table(campaign: &str, rows: &[RunRow]) -> String {
     let mut out = headline(campaign, rows);
     out.push_str(&runs_table(rows));
     out.push_str("\nworst case per controller over the runs that finished\n");
     out.push_str(&worst_case_table(rows));
+    out.push_str(&worst_runs(rows));
     out.push_str(&stopped_early(rows));
     out
+}
+
+/// A headline figure of a run: its name, its unit, and where it sits in the metrics (`None`:
+/// the run does not have it).
+type Figure = (&'static str, &'static str, fn(&RunMetrics) -> Option<f64>);
+
+/// The figures [`worst_runs`] names the worst run of.
+const HEADLINE_FIGURES: [Figure; 7] = [
+    ("max |e_x|", "m", |m| Some(m.max_error[0])),
+    ("max |e_y|", "m", |m| Some(m.max_error[1])),
+    ("max |e_psi|", "rad", |m| Some(m.max_error[2])),
+    ("radial error rms", "m", |m| {
+        m.realistic_loop.map(|l| l.radial_error_rms_m)
+    }),
+    ("heading error max", "rad", |m| {
+        m.realistic_loop.map(|l| l.heading_error_max_rad)
+    }),
+    ("refused", "%", |m| {
+        m.realistic_loop.map(|l| 100.0 * l.refused_fraction)
+    }),
+    ("thruster command TV", "/s", |m| {
+        m.realistic_loop.map(|l| l.thruster_tv_per_s)
+    }),
+];
+
+/// The run with the largest value of `pick` among those that finished (the first of equals).
+pub fn worst_run(rows: &[RunRow], pick: fn(&RunMetrics) -> Option<f64>) -> Option<(&RunRow, f64)> {
+    let mut worst: Option<(&RunRow, f64)> = None;
+    for row in rows {
+        let Some(value) = row.metrics.as_ref().and_then(pick) else {
+            continue;
+        };
+        if worst.is_none_or(|(_, largest)| value > largest) {
+            worst = Some((row, value));
+        }
+    }
+    worst
+}
+
+/// `  radial error rms 0.3300 m: run 57 (case)`, one line per headline figure the runs have.
+fn worst_runs(rows: &[RunRow]) -> String {
+    let mut lines = String::new();
+    for (name, unit, pick) in HEADLINE_FIGURES {
+        if let Some((row, value)) = worst_run(rows, pick) {
+            lines.push_str(&format!(
+                "  {name} {} {unit}: run {} ({})\n",
+                compact(value),
+                row.index,
+                row.case.label()
+            ));
+        }
+    }
+    if lines.is_empty() {
+        return lines;
+    }
+    format!("\nworst run per figure over the runs that finished\n{lines}")
 }
 
 /// `campaign NAME: N runs, D diverged, F failed (units)`.
@@ -289,36 +354,91 @@ fn headline(campaign: &str, rows: &[RunRow]) -> String {
     )
 }
 
+/// The per-run table's columns: the plant's and the streams' after the seed when the campaign
+/// varies them, the realistic loop's after `sat %` when a run has them.
+fn run_columns(with_plant: bool, with_streams: bool, with_loop: bool) -> Vec<Column<'static>> {
+    let (case, rest) = RUN_COLUMNS.split_at(9);
+    let (metrics, status) = rest.split_at(rest.len() - 1);
+    let mut columns = case.to_vec();
+    if with_plant {
+        columns.push(("plant", Align::Left));
+    }
+    if with_streams {
+        columns.push(("streams", Align::Left));
+    }
+    columns.extend_from_slice(metrics);
+    if with_loop {
+        columns.extend_from_slice(&LOOP_COLUMNS);
+    }
+    columns.extend_from_slice(status);
+    columns
+}
+
 /// One row per run: its case, its metrics (`-` for a run that stopped early), its status.
 fn runs_table(rows: &[RunRow]) -> String {
-    let mut table = TextTable::new(&RUN_COLUMNS);
+    let with_plant = rows.iter().any(|row| row.case.plant.is_some());
+    let with_streams = rows.iter().any(|row| row.case.streams.is_some());
+    let with_loop = rows.iter().any(|row| {
+        row.metrics
+            .as_ref()
+            .is_some_and(|m| m.realistic_loop.is_some())
+    });
+    let mut table = TextTable::new(&run_columns(with_plant, with_streams, with_loop));
     for row in rows {
-        let c = &row.case;
-        let mut cells = vec![
-            row.index.to_string(),
-            c.controller.name().to_string(),
-            c.nominal_inertia_factor.to_string(),
-            c.current_speed_m_s.to_string(),
-            c.current_direction_deg.to_string(),
-            amplitude_text(&c.disturbance_amplitude),
-            c.noise_level
-                .map_or_else(|| "base".to_string(), |level| level.to_string()),
-            c.sample_loss_rate.to_string(),
-            c.seed.to_string(),
-        ];
-        match &row.metrics {
-            Some(m) => {
-                for pick in METRIC_GROUPS {
-                    cells.extend(pick(m).iter().map(|value| compact(*value)));
-                }
-                cells.push(format!("{:.2}", 100.0 * m.saturated_fraction));
-            }
-            None => cells.extend(std::iter::repeat_n("-".to_string(), 13)),
+        let mut cells = case_cells(row);
+        if with_plant {
+            cells.push(row.case.plant.as_ref().map_or("-".into(), |p| p.label()));
         }
+        if with_streams {
+            cells.push(row.case.streams.map_or("-".into(), |s| s.label()));
+        }
+        cells.extend(metric_cells(row, with_loop));
         cells.push(row.status().to_string());
         table.row(cells);
     }
     table.render("")
+}
+
+/// The metrics' cells of a row (`-` for a run that stopped early, or that has no loop figures).
+fn metric_cells(row: &RunRow, with_loop: bool) -> Vec<String> {
+    let loop_cells = if with_loop { LOOP_COLUMNS.len() } else { 0 };
+    let Some(m) = &row.metrics else {
+        return vec!["-".to_string(); 13 + loop_cells];
+    };
+    let mut cells = Vec::new();
+    for pick in METRIC_GROUPS {
+        cells.extend(pick(m).iter().map(|value| compact(*value)));
+    }
+    cells.push(format!("{:.2}", 100.0 * m.saturated_fraction));
+    if with_loop {
+        match &m.realistic_loop {
+            Some(l) => cells.extend([
+                compact(l.radial_error_rms_m),
+                compact(l.heading_error_max_rad),
+                format!("{:.2}", 100.0 * l.refused_fraction),
+                compact(l.thruster_tv_per_s),
+            ]),
+            None => cells.extend(std::iter::repeat_n("-".to_string(), loop_cells)),
+        }
+    }
+    cells
+}
+
+/// The case's cells of a row, up to the seed.
+fn case_cells(row: &RunRow) -> Vec<String> {
+    let c = &row.case;
+    vec![
+        row.index.to_string(),
+        c.controller.name().to_string(),
+        c.nominal_inertia_factor.to_string(),
+        c.current_speed_m_s.to_string(),
+        c.current_direction_deg.to_string(),
+        amplitude_text(&c.disturbance_amplitude),
+        c.noise_level
+            .map_or_else(|| "base".to_string(), |level| level.to_string()),
+        c.sample_loss_rate.to_string(),
+        c.seed.to_string(),
+    ]
 }
 
 /// Per controller, in the order the controllers first appear: its runs, how many diverged,
@@ -413,6 +533,17 @@ struct SummaryCsvRow<'a> {
     max_abs_tau_n_nm: Option<Shortest>,
     saturated_fraction: Option<Shortest>,
     error: &'a str,
+    // Appended after `error`, so that readers of the older columns by position still read
+    // them: empty unless the campaign varies the plant or the streams, or the runs fly the
+    // realistic loop.
+    plant: Option<String>,
+    attitude_hz: Option<Shortest>,
+    local_position_hz: Option<Shortest>,
+    stream_latency_s: Option<Shortest>,
+    radial_error_rms_m: Option<Shortest>,
+    heading_error_max_rad: Option<Shortest>,
+    refused_fraction: Option<Shortest>,
+    thruster_tv_per_s: Option<Shortest>,
 }
 
 impl<'a> From<&'a RunRow> for SummaryCsvRow<'a> {
@@ -428,6 +559,9 @@ impl<'a> From<&'a RunRow> for SummaryCsvRow<'a> {
         let [max_abs_tau_x_n, max_abs_tau_y_n, max_abs_tau_n_nm] = metric(|m| m.max_abs_tau);
         let [disturbance_surge_n, disturbance_sway_n, disturbance_yaw_nm] =
             shortest3(c.disturbance_amplitude);
+        let realistic = row.metrics.as_ref().and_then(|m| m.realistic_loop);
+        let figure =
+            |pick: fn(&super::LoopMetrics) -> f64| realistic.as_ref().map(|l| Shortest(pick(l)));
         SummaryCsvRow {
             index: row.index,
             controller: c.controller.name(),
@@ -456,6 +590,14 @@ impl<'a> From<&'a RunRow> for SummaryCsvRow<'a> {
             max_abs_tau_n_nm,
             saturated_fraction: row.metrics.as_ref().map(|m| Shortest(m.saturated_fraction)),
             error: row.error.as_deref().unwrap_or_default(),
+            plant: c.plant.as_ref().map(|plant| plant.label()),
+            attitude_hz: c.streams.map(|s| Shortest(s.attitude_hz)),
+            local_position_hz: c.streams.map(|s| Shortest(s.local_position_hz)),
+            stream_latency_s: c.streams.map(|s| Shortest(s.latency_s)),
+            radial_error_rms_m: figure(|l| l.radial_error_rms_m),
+            heading_error_max_rad: figure(|l| l.heading_error_max_rad),
+            refused_fraction: figure(|l| l.refused_fraction),
+            thruster_tv_per_s: figure(|l| l.thruster_tv_per_s),
         }
     }
 }
@@ -482,6 +624,8 @@ mod tests {
                 noise_level: None,
                 sample_loss_rate: 0.0,
                 seed: 1,
+                plant: None,
+                streams: None,
             },
             diverged,
             error: diverged
@@ -492,6 +636,7 @@ mod tests {
                 tv_tau_per_s: [5.0; 3],
                 max_abs_tau: [300.0; 3],
                 saturated_fraction: 0.0,
+                realistic_loop: None,
             }),
             wall_time_s: 0.1,
         }
@@ -502,10 +647,12 @@ mod tests {
         let mut out = Vec::new();
         write_csv(&mut out, &[row(0, false), row(1, true)]).unwrap();
         let text = String::from_utf8(out).unwrap();
-        let columns = 27;
+        let columns = 35;
         let lines: Vec<&str> = text.lines().collect();
         assert_eq!(lines[1].split(',').count(), columns);
-        assert!(lines[2].ends_with("\"controller diverged at t = 5.690 s on the x axis, k\""));
+        assert!(
+            lines[2].ends_with("\"controller diverged at t = 5.690 s on the x axis, k\",,,,,,,,")
+        );
         // The quoted comma makes one more split.
         assert_eq!(lines[2].split(',').count(), columns + 1);
     }

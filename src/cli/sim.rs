@@ -134,7 +134,8 @@ fn plant_setup(path: &Path) -> anyhow::Result<PlantSetup> {
     Ok(PlantSetup {
         scenario: Some(loaded.clone()),
         name: scenario.name.clone(),
-        vehicle: loaded.vehicle,
+        // The plant's own vehicle (`[plant]`), not the autopilot's model of it.
+        vehicle: loaded.plant_vehicle,
         environment: scenario.plant.environment.clone(),
         initial: PlantState {
             eta_ned: Vector3::from(scenario.plant.initial.eta),

@@ -53,8 +53,9 @@ impl RunSetup {
             eta_ned: Vector3::from(scenario.plant.initial.eta),
             nu_body: Vector3::from(scenario.plant.initial.nu),
         };
+        // The plant flies its own vehicle; the pilot (below) the autopilot's model of it.
         let simulator = Simulator::new(
-            &loaded.vehicle,
+            &loaded.plant_vehicle,
             scenario.plant.environment.clone(),
             initial,
             scenario.plant.dt_s,

@@ -353,7 +353,9 @@ struct RealisticLoop {
 impl RealisticLoop {
     fn new(loaded: &LoadedScenario, run: &Lockstep) -> Self {
         let scenario = &loaded.scenario;
-        let allocation = &run.simulator.allocation;
+        // The filter models the thrust through the autopilot's allocation (its vehicle file),
+        // not the plant's: with a `[plant]` vehicle the two differ.
+        let allocation = &run.pilot.allocation;
         let steps_per_control = scenario.steps_per_control();
         RealisticLoop {
             navigator: navigator_for(

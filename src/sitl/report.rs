@@ -13,6 +13,9 @@ pub struct Report {
     pub scenario: String,
     pub controller: String,
     pub vehicle: String,
+    /// The vehicle the plant flew, when it was not `vehicle` (`[plant]` in the scenario).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plant_vehicle: Option<String>,
     pub transport: String,
     pub dt_s: f64,
     pub duration_s: f64,
@@ -90,6 +93,7 @@ pub struct ReportHeader<'a> {
     pub scenario: &'a str,
     pub controller: &'a str,
     pub vehicle: &'a str,
+    pub plant_vehicle: Option<String>,
     pub transport: RunTransport,
     pub dt_s: f64,
     pub duration_s: f64,
@@ -106,6 +110,7 @@ impl<'a> ReportHeader<'a> {
             scenario: &scenario.name,
             controller: scenario.autopilot.controller.kind.name(),
             vehicle: &loaded.vehicle.name,
+            plant_vehicle: loaded.plant_label(),
             transport,
             dt_s: scenario.plant.dt_s,
             duration_s: scenario.run.duration_s,
@@ -122,6 +127,7 @@ impl Report {
             scenario: header.scenario.to_string(),
             controller: header.controller.to_string(),
             vehicle: header.vehicle.to_string(),
+            plant_vehicle: header.plant_vehicle.clone(),
             transport: <&str>::from(header.transport).to_string(),
             dt_s: header.dt_s,
             duration_s: header.duration_s,
@@ -183,8 +189,13 @@ impl Report {
     /// chattering, quiet window, timing.
     pub fn render(&self) -> String {
         let mut out = String::new();
+        // The plant's vehicle only when it is another: every other report reads as before.
+        let plant = self
+            .plant_vehicle
+            .as_ref()
+            .map_or(String::new(), |plant| format!(" | plant {plant}"));
         out.push_str(&format!(
-            "scenario {} | controller {} | vehicle {} | transport {} | dt {} s | {} s\n",
+            "scenario {} | controller {} | vehicle {}{plant} | transport {} | dt {} s | {} s\n",
             self.scenario,
             self.controller,
             self.vehicle,
