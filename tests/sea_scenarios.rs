@@ -259,6 +259,16 @@ fn the_sea_campaign_checks_and_holds_every_axis() {
             < 1e-12
     );
     assert_eq!(loaded.vehicle, wu);
+    // The streams' rates and latency land in the plant's sensors.
+    let fast = plan
+        .runs
+        .iter()
+        .find(|run| run.case.streams.is_some_and(|s| s.attitude_hz == 20.0))
+        .unwrap();
+    let sensors = plan.load_run(fast).unwrap().scenario.plant.sensors;
+    let (attitude, position) = (sensors.attitude.unwrap(), sensors.local_position.unwrap());
+    assert_eq!((attitude.rate_hz, attitude.latency_s), (20.0, 0.05));
+    assert_eq!((position.rate_hz, position.latency_s), (20.0, 0.05));
 }
 
 /// A campaign on the short realistic BlueROV2 loop: 2 currents x 2 plants.
