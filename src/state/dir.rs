@@ -21,10 +21,7 @@ pub enum StateError {
     // `error`, not `source`: the OS error is in the message once (`{error:#}` prints a
     // source's text again).
     #[error("state directory {path}: {error}")]
-    Io {
-        path: String,
-        error: std::io::Error,
-    },
+    Io { path: String, error: std::io::Error },
     #[error("state record name {0:?}: use lowercase letters, digits and '_'")]
     Name(String),
 }
