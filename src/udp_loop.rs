@@ -9,6 +9,8 @@
 //! - the outbox, flushed after every event, each socket with its [`SendMode`];
 //! - one timer, re-armed only when it fired or when the driver's deadline moved earlier (a
 //!   deadline that moved later costs one empty wake-up, not a timer reset per datagram);
+//! - a driver's other thread (the service's state writer), whose notifications wake the loop
+//!   ([`Driver::waker`], [`Driver::on_wake`]) after the sockets' datagrams;
 //! - the shutdown channel, checked first (`biased`), and the driver's last words
 //!   ([`Driver::on_shutdown`]) when the loop ends, sent before it returns;
 //! - receive errors (an ICMP error reported late, a signal) logged and skipped, never fatal;
@@ -21,13 +23,14 @@
 use std::future::poll_fn;
 use std::net::SocketAddr;
 use std::ops::Range;
+use std::sync::Arc;
 use std::task::Poll;
 use std::time::Duration;
 
 use auvpilot_core::clock::{Clock, MonoTime};
 use tokio::io::ReadBuf;
 use tokio::net::UdpSocket;
-use tokio::sync::watch;
+use tokio::sync::{watch, Notify};
 use tracing::Instrument;
 
 /// The largest UDP payload.
@@ -66,6 +69,15 @@ pub trait Driver {
 
     /// A datagram pushed for socket `socket` was not sent.
     fn on_send_error(&mut self, socket: usize, to: SocketAddr, error: &std::io::Error);
+
+    /// Another thread hands the driver work through this (read once, when the loop starts):
+    /// each notification is a call of [`Driver::on_wake`]. `None`: no such thread.
+    fn waker(&self) -> Option<Arc<Notify>> {
+        None
+    }
+
+    /// The [`Driver::waker`] was notified.
+    fn on_wake(&mut self, _now: MonoTime, _out: &mut Outbox) {}
 }
 
 /// Datagrams to send, in order, in one reused buffer.
@@ -182,6 +194,7 @@ async fn drive<D: Driver + ?Sized, C: Clock>(
 ) {
     let mut buffer = vec![0u8; DATAGRAM_CAPACITY];
     let mut out = Outbox::default();
+    let waker = driver.waker();
     let mut armed_deadline = driver.next_deadline();
     let sleep = tokio::time::sleep_until(timer_instant(clock, armed_deadline));
     tokio::pin!(sleep);
@@ -208,6 +221,8 @@ async fn drive<D: Driver + ?Sized, C: Clock>(
                 }
                 Err(error) => tracing::debug!(socket, %error, "receive failed"),
             },
+            // Last: a datagram that is ready (a vehicle state) goes first.
+            () = notified(waker.as_deref()) => driver.on_wake(clock.now(), &mut out),
         }
         let next = driver.next_deadline();
         if fired || next < armed_deadline {
@@ -217,6 +232,14 @@ async fn drive<D: Driver + ?Sized, C: Clock>(
     }
     driver.on_shutdown(clock.now(), &mut out);
     flush(sockets, &mut out, driver).await;
+}
+
+/// The next notification of `waker` (never, without one).
+async fn notified(waker: Option<&Notify>) {
+    match waker {
+        Some(waker) => waker.notified().await,
+        None => std::future::pending().await,
+    }
 }
 
 /// The runtime instant of `deadline` on `clock` (at most [`MAX_SLEEP`] away).

@@ -17,7 +17,7 @@ use std::sync::Arc;
 use nalgebra::Vector3;
 use tokio::net::UdpSocket;
 
-use crate::service::persist::Persistence;
+use crate::service::persist::{Persistence, Settled};
 use crate::service::vehicle_side::{Mode, VehicleEvent, VehicleSide};
 use crate::signing::{LinkSigning, SetupOutcome};
 use crate::state::{StateDir, StateError};
@@ -164,6 +164,13 @@ impl VehicleControl for Control<'_> {
     }
 }
 
+/// Datagrams of one call, held (see [`GcsEdge::dispatch`]).
+struct Held {
+    /// The change they acknowledge, until it is durable (`None`: free to leave).
+    ticket: Option<u64>,
+    datagrams: Datagrams,
+}
+
 /// The GCS link of a running service.
 pub struct GcsEdge {
     gcs: Gcs,
@@ -177,6 +184,9 @@ pub struct GcsEdge {
     /// Refusals already logged, and when the log may speak next.
     signing_logged: (u64, MonoTime),
     persistence: Option<Persistence>,
+    /// Datagrams waiting for a change of theirs to be durable, or for ones before them (in the
+    /// order the state machine produced them).
+    held: std::collections::VecDeque<Held>,
     /// Whether "first vehicle state" was said (commands that need a pose work from then on).
     state_announced: bool,
 }
@@ -223,6 +233,7 @@ impl GcsEdge {
             tlog_vehicle_link,
             signing_logged: (0, now),
             persistence: None,
+            held: std::collections::VecDeque::new(),
             state_announced: false,
         };
         Ok((edge, socket))
@@ -264,23 +275,78 @@ impl GcsEdge {
         Ok(())
     }
 
-    /// Saves what the ground changed (before the caller sends this call's acknowledgements).
-    fn persist(&mut self, out: &mut Datagrams) {
+    /// What one call of the state machine produced: sent at once, unless it changed a record
+    /// (then held until the writer reports the record durable) or something before it is held
+    /// (then kept behind it, in order).
+    fn dispatch(&mut self, out: Datagrams) {
         let changes = self.gcs.take_changes();
+        let ticket = match self.persistence.as_mut() {
+            Some(persistence) if !changes.is_empty() => {
+                Some(persistence.submit(changes, &self.gcs))
+            }
+            _ => None,
+        };
+        if ticket.is_none() && self.held.is_empty() {
+            self.send(out);
+        } else {
+            self.held.push_back(Held {
+                ticket,
+                datagrams: out,
+            });
+        }
+    }
+
+    /// The writer's reports: the acknowledgements of durable changes leave; changes the disk
+    /// refused are undone (the vehicle side with them) and answered as refused.
+    pub fn on_persisted(&mut self, side: &mut VehicleSide) {
         let Some(persistence) = self.persistence.as_mut() else {
             return;
         };
-        if changes.is_empty() {
-            return;
+        for settled in persistence.settle() {
+            match settled {
+                Settled::Durable(ticket) => self.answer(ticket, None),
+                Settled::Refused {
+                    refused,
+                    kept,
+                    cause,
+                } => {
+                    let mut all = auvpilot_core::gcs::Changes::default();
+                    for (_, changes) in &refused {
+                        all.extend(changes);
+                    }
+                    let mut control = Control {
+                        side: &mut *side,
+                        runner: &mut self.runner,
+                    };
+                    self.gcs.restore_kept(&kept, &all, &mut control);
+                    for (ticket, changes) in refused {
+                        let answer = self.gcs.refuse(&changes, &cause);
+                        self.answer(ticket, Some(answer));
+                    }
+                }
+            }
         }
-        if let Err(error) = persistence.save(&changes, &self.gcs) {
-            tracing::error!("state not saved: {error}");
-            self.gcs.statustext(
-                MavSeverity::MAV_SEVERITY_CRITICAL,
-                &format!("state not saved: {error}"),
-                out,
-            );
+        while self.held.front().is_some_and(|held| held.ticket.is_none()) {
+            if let Some(held) = self.held.pop_front() {
+                self.send(held.datagrams);
+            }
         }
+    }
+
+    /// The held datagrams of `ticket` may leave (replaced by `instead` when refused).
+    fn answer(&mut self, ticket: u64, instead: Option<Datagrams>) {
+        if let Some(held) = self.held.iter_mut().find(|h| h.ticket == Some(ticket)) {
+            held.ticket = None;
+            if let Some(instead) = instead {
+                held.datagrams = instead;
+            }
+        }
+    }
+
+    /// Notified when the state writer has reports for [`GcsEdge::on_persisted`] (`None`:
+    /// nothing persists).
+    pub fn waker(&self) -> Option<Arc<tokio::sync::Notify>> {
+        self.persistence.as_ref().map(Persistence::waker)
     }
 
     /// Binds the GCS link of a run: the scenario's gains and guidance as the starting
@@ -399,8 +465,7 @@ impl GcsEdge {
             };
             self.gcs.statustext(severity, &text, &mut out);
         }
-        self.persist(&mut out);
-        self.send(out);
+        self.dispatch(out);
     }
 
     /// The GCS timers (streams, retries, peer expiry).
@@ -410,9 +475,8 @@ impl GcsEdge {
             side,
             runner: &mut self.runner,
         };
-        let mut out = self.gcs.on_tick(now, &mut control);
-        self.persist(&mut out);
-        self.send(out);
+        let out = self.gcs.on_tick(now, &mut control);
+        self.dispatch(out);
         self.log_signing(now);
         if let Some(tlog) = &mut self.tlog {
             tlog.flush_if_due(now);

@@ -14,6 +14,7 @@ pub mod config;
 pub mod gcs_link;
 pub mod latency;
 pub mod persist;
+pub mod writer;
 
 use std::time::Duration;
 
@@ -453,6 +454,19 @@ impl<C: Clock, O: StepObserver> Driver for ServiceDriver<'_, C, O> {
             (GCS_SOCKET, Some(gcs)) => gcs.part.send_errors += 1,
             _ => self.send_errors += 1,
         }
+    }
+
+    /// The state writer's thread (off this loop: the control steps never wait on the disk).
+    fn waker(&self) -> Option<std::sync::Arc<tokio::sync::Notify>> {
+        self.gcs.as_ref().and_then(|gcs| gcs.part.waker())
+    }
+
+    /// The state writer reported: acknowledgements of what is durable leave now.
+    fn on_wake(&mut self, _now: MonoTime, out: &mut Outbox) {
+        if let Some(gcs) = self.gcs.as_mut() {
+            gcs.part.on_persisted(self.side);
+        }
+        self.drain_gcs(out);
     }
 }
 

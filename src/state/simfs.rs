@@ -14,7 +14,7 @@
 use std::collections::BTreeMap;
 use std::io;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+use std::sync::{Condvar, Mutex};
 
 use super::fs::{parent_of, StateFs};
 
@@ -44,11 +44,18 @@ struct Sim {
     steps: u64,
     crash_at: Option<u64>,
     crashed: bool,
+    /// Every mutating step fails with this OS error (a full or read-only disk), not a crash.
+    failing: Option<i32>,
 }
 
 /// The simulated file system (see the module's comment).
 #[derive(Debug, Default)]
-pub struct SimFs(Mutex<Sim>);
+pub struct SimFs {
+    sim: Mutex<Sim>,
+    /// While `true`, every mutating step waits (a disk that takes its time: a stuck fsync).
+    gate: Mutex<bool>,
+    gate_opened: Condvar,
+}
 
 fn crashed() -> io::Error {
     io::Error::other("simulated crash")
@@ -77,9 +84,11 @@ impl Sim {
             self.crashed = true;
         }
         if self.crashed {
-            Err(crashed())
-        } else {
-            Ok(())
+            return Err(crashed());
+        }
+        match self.failing {
+            Some(code) => Err(io::Error::from_raw_os_error(code)),
+            None => Ok(()),
         }
     }
 
@@ -103,9 +112,42 @@ impl SimFs {
     }
 
     fn sim(&self) -> std::sync::MutexGuard<'_, Sim> {
-        self.0
+        self.sim
             .lock()
             .unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
+    /// The state of a mutating step, once the gate lets it through.
+    fn mutating(&self) -> std::sync::MutexGuard<'_, Sim> {
+        let mut held = self
+            .gate
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        while *held {
+            held = self
+                .gate_opened
+                .wait(held)
+                .unwrap_or_else(std::sync::PoisonError::into_inner);
+        }
+        drop(held);
+        self.sim()
+    }
+
+    /// From now on every mutating step waits until [`SimFs::release`] (reads go on).
+    pub fn hold(&self) {
+        *self.gate.lock().unwrap_or_else(std::sync::PoisonError::into_inner) = true;
+    }
+
+    /// Lets the waiting steps, and all later ones, through.
+    pub fn release(&self) {
+        *self.gate.lock().unwrap_or_else(std::sync::PoisonError::into_inner) = false;
+        self.gate_opened.notify_all();
+    }
+
+    /// From now on every mutating step fails with OS error `code` (28, ENOSPC: a full disk;
+    /// 30, EROFS: a read-only one), or succeeds again (`None`).
+    pub fn fail_with(&self, code: Option<i32>) {
+        self.sim().failing = code;
     }
 
     /// Mutating steps so far.
@@ -148,11 +190,14 @@ impl SimFs {
                 (path.clone(), dir)
             })
             .collect();
-        SimFs(Mutex::new(Sim {
-            inodes,
-            dirs,
-            ..Sim::default()
-        }))
+        SimFs {
+            sim: Mutex::new(Sim {
+                inodes,
+                dirs,
+                ..Sim::default()
+            }),
+            ..SimFs::default()
+        }
     }
 }
 
@@ -183,7 +228,7 @@ impl StateFs for SimFs {
     }
 
     fn write(&self, path: &Path, bytes: &[u8], _mode: u32) -> io::Result<()> {
-        let mut sim = self.sim();
+        let mut sim = self.mutating();
         sim.step()?;
         if let Ok(inode) = sim.inode_of(path) {
             sim.inodes[inode].data = bytes.to_vec();
@@ -200,7 +245,7 @@ impl StateFs for SimFs {
     }
 
     fn sync_file(&self, path: &Path) -> io::Result<()> {
-        let mut sim = self.sim();
+        let mut sim = self.mutating();
         sim.step()?;
         let inode = sim.inode_of(path)?;
         let inode = &mut sim.inodes[inode];
@@ -209,7 +254,7 @@ impl StateFs for SimFs {
     }
 
     fn rename(&self, from: &Path, to: &Path) -> io::Result<()> {
-        let mut sim = self.sim();
+        let mut sim = self.mutating();
         sim.step()?;
         let inode = sim.inode_of(from)?;
         let ((from_dir, from_name), (to_dir, to_name)) = (split(from)?, split(to)?);
@@ -220,7 +265,7 @@ impl StateFs for SimFs {
     }
 
     fn sync_dir(&self, dir: &Path) -> io::Result<()> {
-        let mut sim = self.sim();
+        let mut sim = self.mutating();
         sim.step()?;
         let dir = sim.dir(dir)?;
         dir.synced = dir.entries.clone();
@@ -228,7 +273,7 @@ impl StateFs for SimFs {
     }
 
     fn remove(&self, path: &Path) -> io::Result<()> {
-        let mut sim = self.sim();
+        let mut sim = self.mutating();
         sim.step()?;
         let (dir, name) = split(path)?;
         sim.dir(&dir)?
@@ -268,5 +313,41 @@ mod tests {
             fs.rename(&record, &dir.join("x")).is_err(),
             "and everything after"
         );
+    }
+
+    #[test]
+    fn a_full_disk_refuses_every_write_and_keeps_what_it_had() {
+        let fs = SimFs::new();
+        let dir = Path::new("/state");
+        fs.create_dir_all(dir).unwrap();
+        let record = dir.join("params");
+        replace_atomically(&fs, &record, b"kept", 0o666).unwrap();
+        fs.fail_with(Some(28));
+        let error = replace_atomically(&fs, &record, b"new", 0o666).unwrap_err();
+        assert_eq!(error.raw_os_error(), Some(28), "{error}");
+        assert!(!fs.has_crashed());
+        assert_eq!(fs.read(&record).unwrap(), b"kept");
+        assert_eq!(fs.list(dir).unwrap(), ["params"], "no temporary file left");
+        fs.fail_with(None);
+        replace_atomically(&fs, &record, b"new", 0o666).unwrap();
+        assert_eq!(fs.read(&record).unwrap(), b"new");
+    }
+
+    #[test]
+    fn a_held_disk_makes_writes_wait_until_released() {
+        let fs = std::sync::Arc::new(SimFs::new());
+        let dir = Path::new("/state");
+        fs.create_dir_all(dir).unwrap();
+        fs.hold();
+        let writer = {
+            let fs = fs.clone();
+            std::thread::spawn(move || replace_atomically(&*fs, &dir.join("params"), b"v", 0o666))
+        };
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        assert_eq!(fs.steps(), 0, "the write waits at the gate");
+        assert!(!writer.is_finished());
+        fs.release();
+        writer.join().unwrap().unwrap();
+        assert_eq!(fs.steps(), 4);
     }
 }

@@ -603,7 +603,8 @@ pub enum MissionEvent {
     FenceReplaced(Option<super::fence::Shape>),
 }
 
-fn mission_type_enum(value: u8) -> MavMissionType {
+/// The mission type of a raw `mission_type` field (an unknown one as MISSION).
+pub fn mission_type_enum(value: u8) -> MavMissionType {
     match value {
         TYPE_FENCE => MavMissionType::MAV_MISSION_TYPE_FENCE,
         TYPE_RALLY => MavMissionType::MAV_MISSION_TYPE_RALLY,
@@ -664,7 +665,7 @@ impl MissionProtocol {
         self.upload.is_some()
     }
 
-    fn ack(
+    pub(crate) fn ack(
         out: &mut Outbox,
         to: SocketAddr,
         target: (u8, u8),

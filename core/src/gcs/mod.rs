@@ -23,6 +23,7 @@ pub mod commands;
 pub mod failsafe;
 pub mod fence;
 pub mod ftp;
+pub mod kept;
 pub mod mission;
 pub mod modes;
 pub mod params;
@@ -324,11 +325,22 @@ pub struct Changes {
     pub mission: bool,
     /// The fence was replaced through the mission protocol (or cleared).
     pub fence: bool,
+    /// The MISSION_ACKs (accepted) sent for the mission and fence changes: to whom, so that a
+    /// change the state directory could not keep is refused to the same ground station.
+    pub mission_acks: Vec<kept::MissionAck>,
 }
 
 impl Changes {
     pub fn is_empty(&self) -> bool {
         self.params.is_empty() && !self.mission && !self.fence
+    }
+
+    /// `other`'s changes after these (both in the order they came).
+    pub fn extend(&mut self, other: &Changes) {
+        self.params.extend_from_slice(&other.params);
+        self.mission |= other.mission;
+        self.fence |= other.fence;
+        self.mission_acks.extend_from_slice(&other.mission_acks);
     }
 }
 
@@ -583,7 +595,7 @@ impl Gcs {
                     datagrams,
                 };
                 let events = self.mission.on_item(from, target, &item, now, &mut out);
-                self.on_mission_events(events, vehicle, datagrams);
+                self.on_mission_events(events, (from, target), vehicle, datagrams);
             }
             Incoming::Message(msg) => self.on_message(msg, from, target, now, vehicle, datagrams),
         }
@@ -617,7 +629,7 @@ impl Gcs {
             }
             msg => {
                 let events = self.on_mission_message(&msg, from, target, now, datagrams);
-                self.on_mission_events(events, vehicle, datagrams);
+                self.on_mission_events(events, (from, target), vehicle, datagrams);
             }
         }
     }
@@ -704,14 +716,36 @@ impl Gcs {
         }
     }
 
+    /// The events of one mission message from `peer` (its address, its system and component).
     fn on_mission_events(
         &mut self,
         events: Vec<MissionEvent>,
+        peer: (SocketAddr, (u8, u8)),
         vehicle: &mut dyn VehicleControl,
         datagrams: &mut Datagrams,
     ) {
+        let mission = events
+            .iter()
+            .any(|event| matches!(event, MissionEvent::Replaced(_)));
+        let fence = events
+            .iter()
+            .any(|event| matches!(event, MissionEvent::FenceReplaced(_)));
         for event in events {
             self.on_mission_event(event, vehicle, datagrams);
+        }
+        if mission || fence {
+            // The one MISSION_ACK the protocol sent for them (MISSION_CLEAR_ALL of every type
+            // clears both).
+            let mission_type = match (mission, fence) {
+                (true, true) => mission::TYPE_ALL,
+                (true, false) => mission::TYPE_MISSION,
+                _ => mission::TYPE_FENCE,
+            };
+            self.changes.mission_acks.push(kept::MissionAck {
+                to: peer.0,
+                target: peer.1,
+                mission_type,
+            });
         }
     }
 

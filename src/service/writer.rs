@@ -1,0 +1,158 @@
+//! The state directory's writer: a thread of its own that owns the directory's writes, so that
+//! the event loop (and the control steps on it) never waits on an `fsync`.
+//!
+//! The loop hands it jobs (the records one change rewrites, numbered by a ticket) and goes on;
+//! the thread writes each job's records in turn ([`StateDir::write`]: durable when it returns)
+//! and reports the ticket back, then wakes the loop ([`StateWriter::waker`]). Jobs are done in
+//! the order given. After a job fails, every later job fails without touching the disk until
+//! the loop says [`StateWriter::resume`]: the loop goes back to what the disk holds and refuses
+//! every change in between, and a later job (which carries the refused change in its records,
+//! each record being written whole) must not put it on the disk behind its back.
+
+use std::sync::mpsc;
+use std::sync::Arc;
+use std::thread::JoinHandle;
+
+use tokio::sync::Notify;
+
+use crate::state::{StateDir, StateError};
+
+/// One job: the records `(name, payload)` of one change.
+#[derive(Debug)]
+pub struct Job {
+    pub ticket: u64,
+    pub records: Vec<(&'static str, Vec<u8>)>,
+}
+
+/// What became of a job.
+#[derive(Debug)]
+pub struct Report {
+    pub ticket: u64,
+    /// `Err`: the records are as they were before the job (each write is atomic).
+    pub result: Result<(), WriteError>,
+}
+
+/// Why a job was not written.
+#[derive(Debug, thiserror::Error)]
+pub enum WriteError {
+    #[error(transparent)]
+    State(#[from] StateError),
+    #[error("not written: an earlier write failed")]
+    AfterFailure,
+}
+
+#[derive(Debug)]
+enum Message {
+    Write(Job),
+    Resume,
+}
+
+/// The loop's handle on the writer thread; dropping it lets the thread finish the jobs it was
+/// given and waits for it.
+#[derive(Debug)]
+pub struct StateWriter {
+    jobs: Option<mpsc::Sender<Message>>,
+    reports: mpsc::Receiver<Report>,
+    waker: Arc<Notify>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl StateWriter {
+    /// Starts the thread that writes to `dir`.
+    pub fn start(dir: StateDir) -> std::io::Result<StateWriter> {
+        let (jobs, inbox) = mpsc::channel();
+        let (outbox, reports) = mpsc::channel();
+        let waker = Arc::new(Notify::new());
+        let wake = waker.clone();
+        let thread = std::thread::Builder::new()
+            .name("state-writer".to_string())
+            .spawn(move || write_jobs(&dir, &inbox, &outbox, &wake))?;
+        Ok(StateWriter {
+            jobs: Some(jobs),
+            reports,
+            waker,
+            thread: Some(thread),
+        })
+    }
+
+    /// Hands `job` to the thread (it never blocks).
+    pub fn submit(&self, job: Job) {
+        self.send(Message::Write(job));
+    }
+
+    /// Jobs after this are written again (see the module's comment).
+    pub fn resume(&self) {
+        self.send(Message::Resume);
+    }
+
+    fn send(&self, message: Message) {
+        if let Some(jobs) = &self.jobs {
+            // The thread ends only when this handle drops (or it panicked: then no report
+            // comes and the acknowledgements stay held, which is the safe side).
+            if jobs.send(message).is_err() {
+                tracing::error!("state writer: its thread has gone; nothing more is saved");
+            }
+        }
+    }
+
+    /// The reports so far.
+    pub fn take_reports(&self) -> Vec<Report> {
+        self.reports.try_iter().collect()
+    }
+
+    /// Notified after each report.
+    pub fn waker(&self) -> Arc<Notify> {
+        self.waker.clone()
+    }
+}
+
+impl Drop for StateWriter {
+    fn drop(&mut self) {
+        self.jobs = None;
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+/// The thread: each job in turn, until the loop's handle drops.
+fn write_jobs(
+    dir: &StateDir,
+    inbox: &mpsc::Receiver<Message>,
+    outbox: &mpsc::Sender<Report>,
+    wake: &Notify,
+) {
+    let mut failed = false;
+    for message in inbox {
+        let job = match message {
+            Message::Write(job) => job,
+            Message::Resume => {
+                failed = false;
+                continue;
+            }
+        };
+        let result = if failed {
+            Err(WriteError::AfterFailure)
+        } else {
+            write_job(dir, &job).map_err(WriteError::from)
+        };
+        failed = result.is_err();
+        if outbox
+            .send(Report {
+                ticket: job.ticket,
+                result,
+            })
+            .is_err()
+        {
+            return;
+        }
+        wake.notify_one();
+    }
+}
+
+fn write_job(dir: &StateDir, job: &Job) -> Result<(), StateError> {
+    for (name, payload) in &job.records {
+        dir.write(name, payload)?;
+    }
+    Ok(())
+}
