@@ -605,3 +605,136 @@ fn without_set_message_interval_the_rates_are_asked_with_request_data_stream() {
         "{status}"
     );
 }
+
+/// Stands between the service and ArduSub (the stand-in), forwarding both ways, and keeps every
+/// message the service sent, in order.
+struct Relay {
+    address: SocketAddr,
+    from_service: Arc<Mutex<Vec<MavMessage>>>,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+}
+
+impl Relay {
+    fn to(ardusub: SocketAddr) -> Relay {
+        let service_side = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let ardusub_side = UdpSocket::bind("127.0.0.1:0").unwrap();
+        for socket in [&service_side, &ardusub_side] {
+            socket
+                .set_read_timeout(Some(Duration::from_millis(50)))
+                .unwrap();
+        }
+        let address = service_side.local_addr().unwrap();
+        let from_service = Arc::new(Mutex::new(Vec::new()));
+        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let service = Arc::new(Mutex::new(None::<SocketAddr>));
+        let upstream = {
+            let (socket, out) = (service_side.try_clone().unwrap(), ardusub_side.try_clone().unwrap());
+            let (sent, stop, service) = (from_service.clone(), stop.clone(), service.clone());
+            std::thread::spawn(move || {
+                let mut buffer = [0u8; 4096];
+                while !stop.load(std::sync::atomic::Ordering::SeqCst) {
+                    let Ok((len, from)) = socket.recv_from(&mut buffer) else {
+                        continue;
+                    };
+                    *service.lock().unwrap() = Some(from);
+                    let frames = decode_datagram(&buffer[..len], None).frames;
+                    sent.lock().unwrap().extend(frames.into_iter().map(|(_, m)| m));
+                    let _ = out.send_to(&buffer[..len], ardusub);
+                }
+            })
+        };
+        let downstream = {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                let mut buffer = [0u8; 4096];
+                while !stop.load(std::sync::atomic::Ordering::SeqCst) {
+                    let Ok(len) = ardusub_side.recv(&mut buffer) else {
+                        continue;
+                    };
+                    if let Some(to) = *service.lock().unwrap() {
+                        let _ = service_side.send_to(&buffer[..len], to);
+                    }
+                }
+            })
+        };
+        Relay {
+            address,
+            from_service,
+            stop,
+            threads: vec![upstream, downstream],
+        }
+    }
+
+    /// What the service sent so far.
+    fn sent(&self) -> Vec<MavMessage> {
+        self.from_service.lock().unwrap().clone()
+    }
+}
+
+impl Drop for Relay {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::SeqCst);
+        for thread in self.threads.drain(..) {
+            let _ = thread.join();
+        }
+    }
+}
+
+/// SIGTERM and SIGINT alike: the service's last words to ArduSub are neutral pilot input
+/// (MANUAL_CONTROL x = y = r = 0 and z = 500, ArduSub's mid-throttle: no heave) and then a
+/// disarm, and nothing after them moves the vehicle.
+#[test]
+fn sigterm_and_sigint_send_neutral_input_then_disarm_ardusub() {
+    use auvpilot_dialect::auvpilot::MavCmd;
+    for signal in ["TERM", "INT"] {
+        let dir = tempfile::tempdir().unwrap();
+        let mut sim = stand_in(&[]);
+        let relay = Relay::to(sim.bound_address());
+        let gcs = Gcs::new();
+        let config = serve_config(dir.path(), relay.address, gcs.addr(), &[]);
+        let mut service = serve(&config);
+        assert!(
+            gcs.wait_for(Duration::from_secs(10), "ArduSub armed in MANUAL")
+                .is_some(),
+            "{signal}: {}\n{}",
+            gcs.all(),
+            service.stderr()
+        );
+        // Flying: pilot input that is not neutral.
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while !relay.sent().iter().any(|m| {
+            matches!(m, MavMessage::MANUAL_CONTROL(c) if (c.x, c.y, c.r) != (0, 0, 0))
+        }) {
+            assert!(Instant::now() < deadline, "{signal}: never flew");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        service.stop_with(signal);
+        let sent = relay.sent();
+        sim.terminate();
+        let last_input = sent
+            .iter()
+            .rposition(|m| matches!(m, MavMessage::MANUAL_CONTROL(_)))
+            .unwrap();
+        let MavMessage::MANUAL_CONTROL(neutral) = &sent[last_input] else {
+            unreachable!()
+        };
+        assert_eq!(
+            (neutral.x, neutral.y, neutral.z, neutral.r),
+            (0, 0, 500, 0),
+            "{signal}: the last MANUAL_CONTROL"
+        );
+        let disarm = sent.iter().rposition(|m| {
+            matches!(m, MavMessage::COMMAND_LONG(c)
+                if c.command == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM && c.param1 == 0.0)
+        });
+        assert!(
+            disarm.is_some_and(|disarm| disarm > last_input),
+            "{signal}: neutral input, then a disarm: {:?}",
+            &sent[last_input..]
+        );
+        assert!(service
+            .stderr()
+            .contains("service stopping: ArduSub disarmed"));
+    }
+}

@@ -138,10 +138,10 @@ impl Service {
         self.steps.load(Ordering::SeqCst)
     }
 
-    /// Waits (at most 60 s) for `more` control steps after now; how many came.
+    /// Waits (at most 30 s) for `more` control steps after now; how many came.
     fn steps_go_on(&self, more: u64) -> u64 {
         let from = self.steps();
-        let deadline = Instant::now() + Duration::from_secs(60);
+        let deadline = Instant::now() + Duration::from_secs(30);
         while self.steps() < from + more && Instant::now() < deadline {
             std::thread::sleep(Duration::from_millis(10));
         }

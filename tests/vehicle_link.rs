@@ -680,3 +680,41 @@ fn serve_rejects_a_bad_config_naming_the_key() {
         "{stderr}"
     );
 }
+
+/// SIGINT as SIGTERM (the previous test): the service's last setpoint to the plant is zero
+/// thrust, stamped with the last good state, after it had been flying.
+#[test]
+fn sigint_sends_zero_thrust_to_the_plant_before_exiting() {
+    let dir = tempfile::tempdir().unwrap();
+    let scenario = paper_scenario(dir.path(), "paper.toml", &[]);
+    let plant = socket();
+    let config = dir.path().join("serve.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "scenario = {:?}\n[vehicle_link]\nplant = \"{}\"\nstate_timeout_s = 60.0\nstatus_interval_s = 0.0\n",
+            scenario.display().to_string(),
+            plant.local_addr().unwrap()
+        ),
+    )
+    .unwrap();
+    let mut serve = Child::spawn(&["serve", "--config", config.to_str().unwrap()]);
+    let service = serve.bound_address();
+    let mut encoder = Encoder::new(1, 200);
+    for time_usec in [0, 10_000, 20_000] {
+        plant
+            .send_to(&state_frame(&mut encoder, time_usec), service)
+            .unwrap();
+    }
+    let flying = expect(&plant, Duration::from_secs(5), |_, msg| {
+        setpoint_of(msg).filter(|(time, _)| *time == 20_000)
+    })
+    .unwrap();
+    assert!(flying.1.iter().any(|c| *c != 0.0), "{flying:?}");
+    serve.stop_with("INT");
+    let last = drain(&plant)
+        .into_iter()
+        .filter_map(|(_, msg)| setpoint_of(&msg))
+        .next_back();
+    assert_eq!(last, Some((20_000, [0.0; 16])));
+}

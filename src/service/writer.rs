@@ -156,3 +156,58 @@ fn write_job(dir: &StateDir, job: &Job) -> Result<(), StateError> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::state::simfs::SimFs;
+    use crate::state::{Loaded, PARAMS};
+    use std::time::{Duration, Instant};
+
+    const ENOSPC: i32 = 28;
+
+    fn job(ticket: u64, payload: &[u8]) -> Job {
+        Job {
+            ticket,
+            records: vec![(PARAMS, payload.to_vec())],
+        }
+    }
+
+    /// The next report (within 10 s).
+    fn next_report(writer: &StateWriter) -> Report {
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            if let Some(report) = writer.take_reports().pop() {
+                return report;
+            }
+            assert!(Instant::now() < deadline, "no report");
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    #[test]
+    fn after_a_failure_later_jobs_fail_untouched_until_resumed() {
+        let fs = Arc::new(SimFs::new());
+        let dir = StateDir::open_on(fs.clone(), "/state").unwrap();
+        let writer = StateWriter::start(dir.clone()).unwrap();
+        fs.fail_with(Some(ENOSPC));
+        writer.submit(job(0, b"refused"));
+        let report = next_report(&writer);
+        assert_eq!(report.ticket, 0);
+        let error = report.result.unwrap_err().to_string();
+        assert!(error.contains("No space left on device"), "{error}");
+        // Room again, but the loop has not taken the failure in yet: this job carries the
+        // refused change, and must not reach the disk.
+        fs.fail_with(None);
+        writer.submit(job(1, b"refused and more"));
+        let report = next_report(&writer);
+        assert_eq!(report.ticket, 1);
+        assert!(matches!(report.result, Err(WriteError::AfterFailure)));
+        assert_eq!(dir.load(PARAMS).unwrap(), Loaded::Missing);
+        writer.resume();
+        writer.submit(job(2, b"kept"));
+        let report = next_report(&writer);
+        assert!(report.ticket == 2 && report.result.is_ok());
+        assert_eq!(dir.load(PARAMS).unwrap(), Loaded::Found(b"kept".to_vec()));
+    }
+}

@@ -9,8 +9,10 @@
 //!   least-delayed messages), so jittery late messages do not drag it, and a shift of the
 //!   plant's clock is followed within a few messages.
 //!
-//! A stamp that goes backwards by more than `max_jump_s` or forwards by more (a reboot or a
-//! reset clock) starts the mapping afresh; a stream that stops leaves the mapping as it was.
+//! A stamp that goes forwards by more than `max_jump_s` (a reset clock), or backwards by more
+//! than [`RESTART_BACKWARDS_S`] (a reboot, however early in the run: the plant's clock never
+//! goes back, while the stamps of two streams may cross by a few milliseconds), starts the
+//! mapping afresh; a stream that stops leaves the mapping as it was.
 
 use std::collections::VecDeque;
 
@@ -21,6 +23,10 @@ const WINDOW: usize = 64;
 const OFFSET_WINDOW: usize = 16;
 /// Plant seconds spanned before the slope is trusted (before: `nominal_scale`).
 const MIN_SPAN_S: f64 = 2.0;
+/// A stamp this much older than the newest is a restart of the plant's clock (a few seconds
+/// into a run, a reboot goes back less than `max_jump_s`; mixed into the fit, the pairs of two
+/// time bases gave a mapping seconds off).
+pub const RESTART_BACKWARDS_S: f64 = 0.5;
 
 #[derive(Debug, Clone)]
 pub struct TimeMap {
@@ -66,7 +72,8 @@ impl TimeMap {
         }
         let mut continuous = true;
         if let Some(&(last_plant, _)) = self.pairs.back() {
-            if (plant_s - last_plant).abs() > self.max_jump_s {
+            let step_s = plant_s - last_plant;
+            if step_s > self.max_jump_s || -step_s > RESTART_BACKWARDS_S.min(self.max_jump_s) {
                 self.pairs.clear();
                 self.scale = self.nominal_scale;
                 self.offset = None;
@@ -150,5 +157,25 @@ mod tests {
         assert!(!map.observe(0.0, 200.0));
         assert_eq!(map.resets(), 1);
         assert!((map.to_service(1.0).unwrap() - 201.0).abs() < 1e-9);
+    }
+
+    /// A plant that restarts a few seconds into a run (its clock back at zero, a jump shorter
+    /// than `max_jump_s`) and then runs on: the mapping is on the new time base within a
+    /// second of the plant's messages, at 10 Hz.
+    #[test]
+    fn a_restart_early_in_a_run_re_locks_on_the_new_time_base() {
+        let mut map = TimeMap::new(1.0, 10.0);
+        for n in 0..50 {
+            let plant = n as f64 * 0.1;
+            map.observe(plant, 100.0 + plant + 0.02);
+        }
+        // 5 s in, the plant restarts 1 s later (service time 106.0) from zero.
+        for n in 0..10 {
+            let plant = n as f64 * 0.1;
+            map.observe(plant, 106.0 + plant + 0.02);
+        }
+        let at = map.to_service(1.0).unwrap();
+        assert!((at - 107.02).abs() < 0.01, "plant 1.0 s maps to {at}, not 107.02");
+        assert!((map.scale() - 1.0).abs() < 1e-6, "{}", map.scale());
     }
 }

@@ -1,0 +1,321 @@
+//! State-to-setpoint latency over a real 50 Hz link, without and with a storm of durable state
+//! writes beside it.
+//!
+//! The real `auvpilot serve` (the paper scenario, armed in HOLD, its state directory in a
+//! temporary directory on TMPDIR's file system), this bench playing the plant over UDP: an
+//! AUV_STATE every 20 ms, and the time until its HIL_ACTUATOR_CONTROLS comes back, measured at
+//! the plant (so that a state waiting in the socket while the service's loop is busy counts).
+//! The storm: 50 PARAM_SET/s from one ground station (each to the value the parameter has, so
+//! the flight is not disturbed; each is a durable record write before its PARAM_VALUE) and
+//! back-to-back 100-item mission uploads from another (each a durable write before its
+//! MISSION_ACK). Prints p50 / p99 / max for both runs and how many writes were acknowledged.
+//!
+//!     cargo bench --bench state_storm
+//!     STATE_STORM_SECONDS=60 AUVPILOT_BIN=/path/to/auvpilot cargo bench --bench state_storm
+
+use std::io::{BufRead, BufReader};
+use std::net::{SocketAddr, UdpSocket};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use auvpilot_dialect::auvpilot::*;
+use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage};
+
+/// The parameter of the storm: the sliding-mode law does not use the PID's gain.
+const STORM_PARAM: &str = "CTL_PID_KD";
+const PERIOD: Duration = Duration::from_millis(20);
+const WARM_UP: Duration = Duration::from_secs(2);
+
+fn binary() -> String {
+    std::env::var("AUVPILOT_BIN").unwrap_or_else(|_| env!("CARGO_BIN_EXE_auvpilot").to_string())
+}
+
+fn free_port() -> u16 {
+    UdpSocket::bind("127.0.0.1:0")
+        .and_then(|s| s.local_addr())
+        .map(|a| a.port())
+        .expect("a free port")
+}
+
+/// `serve` with its plant at `plant` and its GCS link on `gcs_port`; the vehicle link's address.
+fn serve(dir: &std::path::Path, plant: SocketAddr, gcs_port: u16) -> (Child, SocketAddr) {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let config = dir.join("serve.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "scenario = {:?}\n[vehicle_link]\nplant = \"{plant}\"\nbind = \"127.0.0.1:0\"\n\
+             state_timeout_s = 60.0\nstatus_interval_s = 0.0\n[start]\narmed = true\n\
+             mode = \"hold\"\n[gcs]\nlisten = \"127.0.0.1:{gcs_port}\"\n",
+            root.join("missions/paper_circle.toml").display().to_string()
+        ),
+    )
+    .expect("write the config");
+    let state = dir.join("state");
+    let mut child = Command::new(binary())
+        .args(["serve", "--config", config.to_str().unwrap()])
+        .args(["--state-dir", state.to_str().unwrap()])
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("auvpilot serve starts");
+    let stdout = BufReader::new(child.stdout.take().unwrap());
+    for line in stdout.lines() {
+        let line = line.expect("serve's stdout");
+        if let Some(rest) = line.strip_prefix("vehicle link listening on ") {
+            let address = rest.split(',').next().unwrap().parse().unwrap();
+            return (child, address);
+        }
+    }
+    panic!("serve said nowhere where it listens");
+}
+
+fn terminate(mut child: Child) {
+    let _ = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status();
+    let _ = child.wait();
+}
+
+/// The plant: one state per period for `duration`; the latencies (us) after the warm-up.
+fn plant(socket: &UdpSocket, service: SocketAddr, duration: Duration) -> Vec<f64> {
+    socket
+        .set_read_timeout(Some(Duration::from_millis(100)))
+        .unwrap();
+    let mut encoder = Encoder::new(1, 200);
+    let mut buffer = [0u8; 2048];
+    let mut latencies = Vec::new();
+    let started = Instant::now();
+    let mut next = started;
+    for k in 1u64.. {
+        let now = Instant::now();
+        if now.duration_since(started) > duration {
+            break;
+        }
+        if next > now {
+            std::thread::sleep(next - now);
+        }
+        next += PERIOD;
+        let time_usec = k * 20_000;
+        let state = MavMessage::AUV_STATE(AUV_STATE_DATA {
+            time_usec,
+            ..Default::default()
+        });
+        let sent = Instant::now();
+        socket
+            .send_to(&encoder.encode_to_vec(&state), service)
+            .unwrap();
+        while let Ok((len, _)) = socket.recv_from(&mut buffer) {
+            let answered = decode_datagram(&buffer[..len], None).frames.iter().any(
+                |(_, m)| matches!(m, MavMessage::HIL_ACTUATOR_CONTROLS(c) if c.time_usec == time_usec),
+            );
+            if answered {
+                if sent.duration_since(started) > WARM_UP {
+                    latencies.push(sent.elapsed().as_secs_f64() * 1e6);
+                }
+                break;
+            }
+        }
+    }
+    latencies
+}
+
+/// A ground station of the storm.
+struct Ground {
+    socket: UdpSocket,
+    encoder: Encoder,
+    to: SocketAddr,
+}
+
+impl Ground {
+    fn new(to: SocketAddr, system: u8) -> Ground {
+        let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
+        socket
+            .set_read_timeout(Some(Duration::from_millis(5)))
+            .unwrap();
+        let mut ground = Ground {
+            socket,
+            encoder: Encoder::new(system, 190),
+            to,
+        };
+        ground.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            mavtype: MavType::MAV_TYPE_GCS,
+            ..Default::default()
+        }));
+        ground
+    }
+
+    fn send(&mut self, msg: &MavMessage) {
+        let _ = self.socket.send_to(&self.encoder.encode_to_vec(msg), self.to);
+    }
+
+    fn receive(&self) -> Vec<MavMessage> {
+        let mut buffer = [0u8; 2048];
+        match self.socket.recv_from(&mut buffer) {
+            Ok((len, _)) => decode_datagram(&buffer[..len], None)
+                .frames
+                .into_iter()
+                .map(|(_, m)| m)
+                .collect(),
+            Err(_) => Vec::new(),
+        }
+    }
+}
+
+fn param_id() -> [u8; 16] {
+    let mut id = [0u8; 16];
+    id[..STORM_PARAM.len()].copy_from_slice(STORM_PARAM.as_bytes());
+    id
+}
+
+/// 50 PARAM_SET/s, each to the value the parameter has, until `stop`; counts PARAM_VALUEs.
+fn param_storm(gcs: SocketAddr, stop: &AtomicBool, acked: &AtomicU64) {
+    let mut ground = Ground::new(gcs, 201);
+    let mut value = None;
+    while value.is_none() && !stop.load(Ordering::SeqCst) {
+        ground.send(&MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+            param_index: -1,
+            target_system: 1,
+            target_component: 1,
+            param_id: param_id().into(),
+        }));
+        value = ground.receive().into_iter().find_map(|m| match m {
+            MavMessage::PARAM_VALUE(v) if <[u8; 16]>::from(v.param_id) == param_id() => {
+                Some(v.param_value)
+            }
+            _ => None,
+        });
+    }
+    let mut next = Instant::now();
+    while !stop.load(Ordering::SeqCst) {
+        ground.send(&MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: value.unwrap_or_default(),
+            target_system: 1,
+            target_component: 1,
+            param_id: param_id().into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        }));
+        next += PERIOD;
+        while Instant::now() < next {
+            let answers = ground.receive();
+            let values = answers
+                .iter()
+                .filter(|m| matches!(m, MavMessage::PARAM_VALUE(_)))
+                .count();
+            acked.fetch_add(values as u64, Ordering::SeqCst);
+        }
+    }
+}
+
+/// Item `seq` of a 100-item mission of version `version` (waypoints in the local frame).
+fn item(seq: u16, version: i32) -> MISSION_ITEM_INT_DATA {
+    MISSION_ITEM_INT_DATA {
+        param4: f32::NAN,
+        x: 10 * i32::from(seq),
+        y: version,
+        seq,
+        command: MavCmd::MAV_CMD_NAV_WAYPOINT,
+        target_system: 1,
+        target_component: 1,
+        frame: MavFrame::MAV_FRAME_LOCAL_NED,
+        autocontinue: 1,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        ..Default::default()
+    }
+}
+
+/// 100-item uploads back to back until `stop`; counts the accepted ones.
+fn upload_storm(gcs: SocketAddr, stop: &AtomicBool, acked: &AtomicU64) {
+    let mut ground = Ground::new(gcs, 202);
+    for version in 1.. {
+        if stop.load(Ordering::SeqCst) {
+            return;
+        }
+        ground.send(&MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+            count: 100,
+            target_system: 1,
+            target_component: 1,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+            opaque_id: 0,
+        }));
+        let deadline = Instant::now() + Duration::from_secs(2);
+        'upload: while Instant::now() < deadline && !stop.load(Ordering::SeqCst) {
+            for msg in ground.receive() {
+                match msg {
+                    MavMessage::MISSION_REQUEST_INT(r) => {
+                        ground.send(&MavMessage::MISSION_ITEM_INT(item(r.seq, version)))
+                    }
+                    MavMessage::MISSION_ACK(a) => {
+                        if a.mavtype == MavMissionResult::MAV_MISSION_ACCEPTED {
+                            acked.fetch_add(1, Ordering::SeqCst);
+                        }
+                        break 'upload;
+                    }
+                    _ => {}
+                }
+            }
+        }
+    }
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+/// One run; prints its line.
+fn run(storm: bool, duration: Duration) {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let gcs_port = free_port();
+    let (child, service) = serve(dir.path(), socket.local_addr().unwrap(), gcs_port);
+    let gcs: SocketAddr = format!("127.0.0.1:{gcs_port}").parse().unwrap();
+    let stop = Arc::new(AtomicBool::new(false));
+    let counts = Arc::new([AtomicU64::new(0), AtomicU64::new(0)]);
+    let mut storms = Vec::new();
+    if storm {
+        for which in 0..2 {
+            let (stop, counts) = (stop.clone(), counts.clone());
+            storms.push(std::thread::spawn(move || match which {
+                0 => param_storm(gcs, &stop, &counts[0]),
+                _ => upload_storm(gcs, &stop, &counts[1]),
+            }));
+        }
+    }
+    let mut latencies = plant(&socket, service, duration);
+    stop.store(true, Ordering::SeqCst);
+    for thread in storms {
+        thread.join().unwrap();
+    }
+    terminate(child);
+    latencies.sort_by(f64::total_cmp);
+    assert!(!latencies.is_empty(), "the service never answered");
+    println!(
+        "{}: {} states at 50 Hz, state-to-setpoint p50 {:.0} us, p99 {:.0} us, max {:.0} us \
+         ({} PARAM_VALUE answers to PARAM_SET, {} 100-item uploads acknowledged)",
+        if storm {
+            "with the storm   "
+        } else {
+            "without the storm"
+        },
+        latencies.len(),
+        percentile(&latencies, 0.5),
+        percentile(&latencies, 0.99),
+        latencies[latencies.len() - 1],
+        counts[0].load(Ordering::SeqCst),
+        counts[1].load(Ordering::SeqCst),
+    );
+}
+
+fn main() {
+    let seconds: f64 = std::env::var("STATE_STORM_SECONDS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(30.0);
+    let duration = Duration::from_secs_f64(seconds);
+    println!("{} for {seconds} s per run", binary());
+    run(false, duration);
+    run(true, duration);
+}
