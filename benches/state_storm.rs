@@ -8,7 +8,11 @@
 //! The storm: 50 PARAM_SET/s from one ground station (each to the value the parameter has, so
 //! the flight is not disturbed; each is a durable record write before its PARAM_VALUE) and
 //! back-to-back 100-item mission uploads from another (each a durable write before its
-//! MISSION_ACK). Prints p50 / p99 / max for both runs and how many writes were acknowledged.
+//! MISSION_ACK), in a process of its own at the lowest priority. Prints p50 / p99 / max for
+//! both runs and how many writes were acknowledged.
+//!
+//! It also prints the service's resident memory after the warm-up and its growth by the end:
+//! run long, it is the soak of the state path (a day: `STATE_STORM_SECONDS=86400`).
 //!
 //!     cargo bench --bench state_storm
 //!     STATE_STORM_SECONDS=60 AUVPILOT_BIN=/path/to/auvpilot cargo bench --bench state_storm
@@ -49,7 +53,9 @@ fn serve(dir: &std::path::Path, plant: SocketAddr, gcs_port: u16) -> (Child, Soc
             "scenario = {:?}\n[vehicle_link]\nplant = \"{plant}\"\nbind = \"127.0.0.1:0\"\n\
              state_timeout_s = 60.0\nstatus_interval_s = 0.0\n[start]\narmed = true\n\
              mode = \"hold\"\n[gcs]\nlisten = \"127.0.0.1:{gcs_port}\"\n",
-            root.join("missions/paper_circle.toml").display().to_string()
+            root.join("missions/paper_circle.toml")
+                .display()
+                .to_string()
         ),
     )
     .expect("write the config");
@@ -70,6 +76,8 @@ fn serve(dir: &std::path::Path, plant: SocketAddr, gcs_port: u16) -> (Child, Soc
             return (child, address);
         }
     }
+    let _ = child.kill();
+    let _ = child.wait();
     panic!("serve said nowhere where it listens");
 }
 
@@ -80,8 +88,20 @@ fn terminate(mut child: Child) {
     let _ = child.wait();
 }
 
-/// The plant: one state per period for `duration`; the latencies (us) after the warm-up.
-fn plant(socket: &UdpSocket, service: SocketAddr, duration: Duration) -> Vec<f64> {
+/// Resident memory of process `pid` (KiB), from /proc.
+fn rss_kib(pid: u32) -> u64 {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+    status
+        .lines()
+        .find_map(|line| line.strip_prefix("VmRSS:"))
+        .and_then(|rest| rest.split_whitespace().next()?.parse().ok())
+        .unwrap_or(0)
+}
+
+/// The plant: one state per period for `duration`; the latencies (us) after the warm-up, and
+/// the service's resident memory (KiB) at the end of the warm-up.
+fn plant(socket: &UdpSocket, service: SocketAddr, duration: Duration, pid: u32) -> (Vec<f64>, u64) {
+    let mut rss_after_warm_up = 0;
     socket
         .set_read_timeout(Some(Duration::from_millis(100)))
         .unwrap();
@@ -115,12 +135,15 @@ fn plant(socket: &UdpSocket, service: SocketAddr, duration: Duration) -> Vec<f64
             if answered {
                 if sent.duration_since(started) > WARM_UP {
                     latencies.push(sent.elapsed().as_secs_f64() * 1e6);
+                    if rss_after_warm_up == 0 {
+                        rss_after_warm_up = rss_kib(pid);
+                    }
                 }
                 break;
             }
         }
     }
-    latencies
+    (latencies, rss_after_warm_up)
 }
 
 /// A ground station of the storm.
@@ -149,7 +172,9 @@ impl Ground {
     }
 
     fn send(&mut self, msg: &MavMessage) {
-        let _ = self.socket.send_to(&self.encoder.encode_to_vec(msg), self.to);
+        let _ = self
+            .socket
+            .send_to(&self.encoder.encode_to_vec(msg), self.to);
     }
 
     fn receive(&self) -> Vec<MavMessage> {
@@ -272,29 +297,18 @@ fn run(storm: bool, duration: Duration) {
     let gcs_port = free_port();
     let (child, service) = serve(dir.path(), socket.local_addr().unwrap(), gcs_port);
     let gcs: SocketAddr = format!("127.0.0.1:{gcs_port}").parse().unwrap();
-    let stop = Arc::new(AtomicBool::new(false));
-    let counts = Arc::new([AtomicU64::new(0), AtomicU64::new(0)]);
-    let mut storms = Vec::new();
-    if storm {
-        for which in 0..2 {
-            let (stop, counts) = (stop.clone(), counts.clone());
-            storms.push(std::thread::spawn(move || match which {
-                0 => param_storm(gcs, &stop, &counts[0]),
-                _ => upload_storm(gcs, &stop, &counts[1]),
-            }));
-        }
-    }
-    let mut latencies = plant(&socket, service, duration);
-    stop.store(true, Ordering::SeqCst);
-    for thread in storms {
-        thread.join().unwrap();
-    }
+    let storm_child = storm.then(|| storm_process(gcs));
+    let pid = child.id();
+    let (mut latencies, rss_start_kib) = plant(&socket, service, duration, pid);
+    let rss_end_kib = rss_kib(pid);
+    let (params, uploads) = storm_child.map_or((0, 0), end_storm);
     terminate(child);
     latencies.sort_by(f64::total_cmp);
     assert!(!latencies.is_empty(), "the service never answered");
     println!(
         "{}: {} states at 50 Hz, state-to-setpoint p50 {:.0} us, p99 {:.0} us, max {:.0} us \
-         ({} PARAM_VALUE answers to PARAM_SET, {} 100-item uploads acknowledged)",
+         ({} PARAM_VALUE answers to PARAM_SET, {} 100-item uploads acknowledged); \
+         resident memory {} KiB after the warm-up, {:+} KiB at the end",
         if storm {
             "with the storm   "
         } else {
@@ -304,12 +318,69 @@ fn run(storm: bool, duration: Duration) {
         percentile(&latencies, 0.5),
         percentile(&latencies, 0.99),
         latencies[latencies.len() - 1],
+        params,
+        uploads,
+        rss_start_kib,
+        rss_end_kib as i64 - rss_start_kib as i64,
+    );
+}
+
+/// The storm in a process of its own at the lowest priority (`nice -n 19`): it stands in for
+/// ground stations, which run on other computers, and must load the GCS link and the disk
+/// without taking the CPU the service has to itself on a vehicle (as benches/gcs_latency.py).
+fn storm_process(gcs: SocketAddr) -> Child {
+    let me = std::env::current_exe().expect("the bench's own path");
+    Command::new("nice")
+        .args(["-n", "19"])
+        .arg(me)
+        .args(["--storm-only", &gcs.to_string()])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("nice starts the storm")
+}
+
+/// Ends the storm (its stdin closes) and reads what it counted.
+fn end_storm(mut child: Child) -> (u64, u64) {
+    drop(child.stdin.take());
+    let output = child.wait_with_output().expect("the storm ends");
+    let text = String::from_utf8_lossy(&output.stdout);
+    let mut counts = text.split_whitespace().map(|n| n.parse().unwrap_or(0));
+    (counts.next().unwrap_or(0), counts.next().unwrap_or(0))
+}
+
+/// `--storm-only ADDR`: the storm against the GCS link at ADDR until stdin closes; prints the
+/// PARAM_VALUE and upload acknowledgement counts.
+fn storm_only(gcs: SocketAddr) {
+    let stop = Arc::new(AtomicBool::new(false));
+    let counts = Arc::new([AtomicU64::new(0), AtomicU64::new(0)]);
+    let storms: Vec<_> = (0..2)
+        .map(|which| {
+            let (stop, counts) = (stop.clone(), counts.clone());
+            std::thread::spawn(move || match which {
+                0 => param_storm(gcs, &stop, &counts[0]),
+                _ => upload_storm(gcs, &stop, &counts[1]),
+            })
+        })
+        .collect();
+    let _ = std::io::Read::read_to_end(&mut std::io::stdin(), &mut Vec::new());
+    stop.store(true, Ordering::SeqCst);
+    for thread in storms {
+        thread.join().unwrap();
+    }
+    println!(
+        "{} {}",
         counts[0].load(Ordering::SeqCst),
-        counts[1].load(Ordering::SeqCst),
+        counts[1].load(Ordering::SeqCst)
     );
 }
 
 fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    if let Some(at) = args.iter().position(|a| a == "--storm-only") {
+        storm_only(args[at + 1].parse().expect("--storm-only ADDR"));
+        return;
+    }
     let seconds: f64 = std::env::var("STATE_STORM_SECONDS")
         .ok()
         .and_then(|s| s.parse().ok())

@@ -629,7 +629,10 @@ impl Relay {
         let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
         let service = Arc::new(Mutex::new(None::<SocketAddr>));
         let upstream = {
-            let (socket, out) = (service_side.try_clone().unwrap(), ardusub_side.try_clone().unwrap());
+            let (socket, out) = (
+                service_side.try_clone().unwrap(),
+                ardusub_side.try_clone().unwrap(),
+            );
             let (sent, stop, service) = (from_service.clone(), stop.clone(), service.clone());
             std::thread::spawn(move || {
                 let mut buffer = [0u8; 4096];
@@ -639,7 +642,9 @@ impl Relay {
                     };
                     *service.lock().unwrap() = Some(from);
                     let frames = decode_datagram(&buffer[..len], None).frames;
-                    sent.lock().unwrap().extend(frames.into_iter().map(|(_, m)| m));
+                    sent.lock()
+                        .unwrap()
+                        .extend(frames.into_iter().map(|(_, m)| m));
                     let _ = out.send_to(&buffer[..len], ardusub);
                 }
             })
@@ -703,9 +708,11 @@ fn sigterm_and_sigint_send_neutral_input_then_disarm_ardusub() {
         );
         // Flying: pilot input that is not neutral.
         let deadline = Instant::now() + Duration::from_secs(20);
-        while !relay.sent().iter().any(|m| {
-            matches!(m, MavMessage::MANUAL_CONTROL(c) if (c.x, c.y, c.r) != (0, 0, 0))
-        }) {
+        while !relay
+            .sent()
+            .iter()
+            .any(|m| matches!(m, MavMessage::MANUAL_CONTROL(c) if (c.x, c.y, c.r) != (0, 0, 0)))
+        {
             assert!(Instant::now() < deadline, "{signal}: never flew");
             std::thread::sleep(Duration::from_millis(50));
         }

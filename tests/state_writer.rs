@@ -244,9 +244,10 @@ fn param(ground: &mut GroundLink, name: &str) -> f32 {
 /// The next PARAM_VALUE of `name` within `timeout`.
 fn param_value_of(ground: &GroundLink, name: &str, timeout: Duration) -> Option<f32> {
     let id = param_id(name);
-    match ground.wait(timeout, |m| {
-        matches!(m, MavMessage::PARAM_VALUE(v) if <[u8; 16]>::from(v.param_id) == id)
-    }) {
+    match ground.wait(
+        timeout,
+        |m| matches!(m, MavMessage::PARAM_VALUE(v) if <[u8; 16]>::from(v.param_id) == id),
+    ) {
         Some(MavMessage::PARAM_VALUE(v)) => Some(v.param_value),
         _ => None,
     }
@@ -270,8 +271,7 @@ fn param_after_crash(fs: &SimFs, name: &str) -> Option<f32> {
     let Loaded::Found(payload) = dir.load(PARAMS).unwrap() else {
         return None;
     };
-    let record: std::collections::BTreeMap<String, f64> =
-        serde_json::from_slice(&payload).unwrap();
+    let record: std::collections::BTreeMap<String, f64> = serde_json::from_slice(&payload).unwrap();
     record.get(name).map(|value| *value as f32)
 }
 
@@ -296,11 +296,13 @@ fn mission(version: i32, n: u16) -> Vec<MISSION_ITEM_INT_DATA> {
 
 /// How many items MISSION_COUNT says the stored mission has.
 fn mission_count(ground: &mut GroundLink) -> u16 {
-    ground.send(MavMessage::MISSION_REQUEST_LIST(MISSION_REQUEST_LIST_DATA {
-        target_system: 1,
-        target_component: 1,
-        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
-    }));
+    ground.send(MavMessage::MISSION_REQUEST_LIST(
+        MISSION_REQUEST_LIST_DATA {
+            target_system: 1,
+            target_component: 1,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        },
+    ));
     match ground.wait(Duration::from_secs(5), |m| {
         matches!(m, MavMessage::MISSION_COUNT(_))
     }) {
@@ -416,7 +418,11 @@ fn a_full_or_read_only_disk_refuses_the_change_naming_the_cause_and_flight_goes_
         fs.fail_with(Some(code));
         param_set(&mut ground, "CTL_GAMMA", gamma + 1.0);
         let answer = param_value_of(&ground, "CTL_GAMMA", Duration::from_secs(5));
-        assert_eq!(answer, Some(gamma), "{cause}: the refusal carries the old value");
+        assert_eq!(
+            answer,
+            Some(gamma),
+            "{cause}: the refusal carries the old value"
+        );
         let text = statustexts(&ground, Duration::from_millis(500));
         assert!(
             text.contains(&format!("state dir: {cause}; CTL_GAMMA not saved")),
@@ -431,7 +437,11 @@ fn a_full_or_read_only_disk_refuses_the_change_naming_the_cause_and_flight_goes_
             text.contains(&format!("state dir: {cause}; mission not saved")),
             "{text}"
         );
-        assert_eq!(mission_count(&mut ground), 3, "{cause}: the old mission stays");
+        assert_eq!(
+            mission_count(&mut ground),
+            3,
+            "{cause}: the old mission stays"
+        );
         assert!(service.steps_go_on(50) >= 50, "{cause}: flight goes on");
         assert!(record_after_crash(&fs, MISSION).contains("\"x\":102"));
         assert_eq!(param_after_crash(&fs, "CTL_GAMMA"), None, "{cause}");

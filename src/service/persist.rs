@@ -51,7 +51,7 @@ pub enum Settled {
     /// `cause`: go back to `kept` and refuse them.
     Refused {
         refused: Vec<(u64, Changes)>,
-        kept: Kept,
+        kept: Box<Kept>,
         cause: String,
     },
 }
@@ -213,7 +213,7 @@ impl Persistence {
         self.writer.resume();
         Settled::Refused {
             refused,
-            kept: self.durable.0.clone(),
+            kept: Box::new(self.durable.0.clone()),
             cause: cause_of(error),
         }
     }

@@ -135,12 +135,18 @@ impl SimFs {
 
     /// From now on every mutating step waits until [`SimFs::release`] (reads go on).
     pub fn hold(&self) {
-        *self.gate.lock().unwrap_or_else(std::sync::PoisonError::into_inner) = true;
+        *self
+            .gate
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner) = true;
     }
 
     /// Lets the waiting steps, and all later ones, through.
     pub fn release(&self) {
-        *self.gate.lock().unwrap_or_else(std::sync::PoisonError::into_inner) = false;
+        *self
+            .gate
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner) = false;
         self.gate_opened.notify_all();
     }
 

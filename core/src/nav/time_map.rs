@@ -175,7 +175,10 @@ mod tests {
             map.observe(plant, 106.0 + plant + 0.02);
         }
         let at = map.to_service(1.0).unwrap();
-        assert!((at - 107.02).abs() < 0.01, "plant 1.0 s maps to {at}, not 107.02");
+        assert!(
+            (at - 107.02).abs() < 0.01,
+            "plant 1.0 s maps to {at}, not 107.02"
+        );
         assert!((map.scale() - 1.0).abs() < 1e-6, "{}", map.scale());
     }
 }
