@@ -115,7 +115,10 @@ impl Drop for StateWriter {
     }
 }
 
-/// The thread: each job in turn, until the loop's handle drops.
+/// The thread: the jobs in turn, until the loop's handle drops. The jobs waiting together are
+/// written as one (group commit): each record once, in its newest version, which holds the
+/// changes of the older ones (a record is written whole); so a disk slower than the changes
+/// come costs fewer fsyncs, not a growing queue of acknowledgements.
 fn write_jobs(
     dir: &StateDir,
     inbox: &mpsc::Receiver<Message>,
@@ -123,35 +126,57 @@ fn write_jobs(
     wake: &Notify,
 ) {
     let mut failed = false;
-    for message in inbox {
-        let job = match message {
-            Message::Write(job) => job,
-            Message::Resume => {
-                failed = false;
-                continue;
+    while let Ok(first) = inbox.recv() {
+        let mut group = Vec::new();
+        for message in std::iter::once(first).chain(inbox.try_iter()) {
+            match message {
+                Message::Write(job) => group.push(job),
+                Message::Resume => {
+                    write_group(dir, &group, failed, outbox);
+                    group.clear();
+                    failed = false;
+                }
             }
-        };
-        let result = if failed {
-            Err(WriteError::AfterFailure)
-        } else {
-            write_job(dir, &job).map_err(WriteError::from)
-        };
-        failed = result.is_err();
-        if outbox
-            .send(Report {
-                ticket: job.ticket,
-                result,
-            })
-            .is_err()
-        {
-            return;
         }
+        failed = write_group(dir, &group, failed, outbox);
         wake.notify_one();
     }
 }
 
-fn write_job(dir: &StateDir, job: &Job) -> Result<(), StateError> {
-    for (name, payload) in &job.records {
+/// Writes `group` (nothing after a failure) and reports each of its jobs; whether the writer
+/// has failed now.
+fn write_group(dir: &StateDir, group: &[Job], failed: bool, outbox: &mpsc::Sender<Report>) -> bool {
+    if group.is_empty() {
+        return failed;
+    }
+    let mut newest: Vec<(&'static str, &[u8])> = Vec::new();
+    for (name, payload) in group.iter().flat_map(|job| &job.records) {
+        match newest.iter_mut().find(|(kept, _)| kept == name) {
+            Some(entry) => entry.1 = payload,
+            None => newest.push((name, payload)),
+        }
+    }
+    let mut first_error = match failed {
+        true => None,
+        false => write_records(dir, &newest).err(),
+    };
+    let now_failed = failed || first_error.is_some();
+    for job in group {
+        let result = match (now_failed, first_error.take()) {
+            (false, _) => Ok(()),
+            (true, Some(error)) => Err(WriteError::State(error)),
+            (true, None) => Err(WriteError::AfterFailure),
+        };
+        let _ = outbox.send(Report {
+            ticket: job.ticket,
+            result,
+        });
+    }
+    now_failed
+}
+
+fn write_records(dir: &StateDir, records: &[(&'static str, &[u8])]) -> Result<(), StateError> {
+    for (name, payload) in records {
         dir.write(name, payload)?;
     }
     Ok(())
@@ -173,16 +198,20 @@ mod tests {
         }
     }
 
-    /// The next report (within 10 s).
-    fn next_report(writer: &StateWriter) -> Report {
+    /// The next `count` reports (within 10 s).
+    fn reports(writer: &StateWriter, count: usize) -> Vec<Report> {
         let deadline = Instant::now() + Duration::from_secs(10);
-        loop {
-            if let Some(report) = writer.take_reports().pop() {
-                return report;
-            }
+        let mut all = Vec::new();
+        while all.len() < count {
+            all.extend(writer.take_reports());
             assert!(Instant::now() < deadline, "no report");
             std::thread::sleep(Duration::from_millis(1));
         }
+        all
+    }
+
+    fn next_report(writer: &StateWriter) -> Report {
+        reports(writer, 1).remove(0)
     }
 
     #[test]
@@ -209,5 +238,38 @@ mod tests {
         let report = next_report(&writer);
         assert!(report.ticket == 2 && report.result.is_ok());
         assert_eq!(dir.load(PARAMS).unwrap(), Loaded::Found(b"kept".to_vec()));
+    }
+
+    #[test]
+    fn jobs_that_wait_together_are_written_as_one() {
+        let fs = Arc::new(SimFs::new());
+        let dir = StateDir::open_on(fs.clone(), "/state").unwrap();
+        let writer = StateWriter::start(dir.clone()).unwrap();
+        fs.hold();
+        writer.submit(job(0, b"zero"));
+        // Job 0 is at the disk; 1 to 3 wait behind it.
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while fs.waiting() < 1 {
+            assert!(Instant::now() < deadline);
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        for ticket in 1..=3 {
+            writer.submit(job(ticket, format!("version {ticket}").as_bytes()));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+        fs.release();
+        let all = reports(&writer, 4);
+        assert!(all.iter().all(|report| report.result.is_ok()));
+        let tickets: Vec<u64> = all.iter().map(|report| report.ticket).collect();
+        assert_eq!(tickets, [0, 1, 2, 3]);
+        assert_eq!(
+            fs.steps(),
+            8,
+            "two atomic replacements of four steps, not four"
+        );
+        assert_eq!(
+            dir.load(PARAMS).unwrap(),
+            Loaded::Found(b"version 3".to_vec())
+        );
     }
 }

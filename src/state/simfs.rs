@@ -55,6 +55,8 @@ pub struct SimFs {
     /// While `true`, every mutating step waits (a disk that takes its time: a stuck fsync).
     gate: Mutex<bool>,
     gate_opened: Condvar,
+    /// Steps waiting at the gate.
+    waiting: std::sync::atomic::AtomicUsize,
 }
 
 fn crashed() -> io::Error {
@@ -123,11 +125,17 @@ impl SimFs {
             .gate
             .lock()
             .unwrap_or_else(std::sync::PoisonError::into_inner);
-        while *held {
-            held = self
-                .gate_opened
-                .wait(held)
-                .unwrap_or_else(std::sync::PoisonError::into_inner);
+        if *held {
+            self.waiting
+                .fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+            while *held {
+                held = self
+                    .gate_opened
+                    .wait(held)
+                    .unwrap_or_else(std::sync::PoisonError::into_inner);
+            }
+            self.waiting
+                .fetch_sub(1, std::sync::atomic::Ordering::SeqCst);
         }
         drop(held);
         self.sim()
@@ -139,6 +147,11 @@ impl SimFs {
             .gate
             .lock()
             .unwrap_or_else(std::sync::PoisonError::into_inner) = true;
+    }
+
+    /// How many steps wait at the gate now.
+    pub fn waiting(&self) -> usize {
+        self.waiting.load(std::sync::atomic::Ordering::SeqCst)
     }
 
     /// Lets the waiting steps, and all later ones, through.
