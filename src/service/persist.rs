@@ -59,8 +59,8 @@ pub enum Settled {
 /// The OS's words for why a job failed ("No space left on device"), without the error number.
 fn cause_of(error: &WriteError) -> String {
     match error {
-        WriteError::State(StateError::Io { source, .. }) => {
-            let text = source.to_string();
+        WriteError::State(StateError::Io { error, .. }) => {
+            let text = error.to_string();
             match text.find(" (os error") {
                 Some(end) => text[..end].to_string(),
                 None => text,
@@ -129,9 +129,9 @@ impl Persistence {
             dir.path().display()
         );
         gcs.restore(tunables, mission);
-        let writer = StateWriter::start(dir.clone()).map_err(|source| StateError::Io {
+        let writer = StateWriter::start(dir.clone()).map_err(|error| StateError::Io {
             path: dir.path().display().to_string(),
-            source,
+            error,
         })?;
         let durable = (gcs.kept(), ground.clone());
         Ok((
