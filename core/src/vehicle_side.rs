@@ -97,6 +97,8 @@ pub struct InstantRecord {
     pub health: Health,
     /// The filter's estimate at the instant itself, when the state was flyable.
     pub estimate: Option<StateSample>,
+    /// The filter's water current (north, east, m/s) at the instant, once it started.
+    pub current_ned_m_s: Option<[f64; 2]>,
     /// A control step ran ([`VehicleSide::latest_step`] is this instant's).
     pub stepped: bool,
     /// The controller's telemetry after the instant (its last step's, when none ran).
@@ -343,6 +345,8 @@ impl VehicleSide {
             counters.nav_messages = nav.attitude + nav.local_position + nav.odometry;
             counters.nav_rejected = nav.rejected();
             counters.nav_outliers = nav.filter.outliers;
+            counters.nav_inflations = nav.filter.inflations;
+            counters.nav_reanchors = nav.filter.resets;
         }
         counters
     }
@@ -702,13 +706,16 @@ impl VehicleSide {
                 }
             }
         }
+        let mut current_ned_m_s = None;
         if let Some(nav) = self.nav.as_mut() {
             nav.navigator.on_command(instant.time_s, &setpoint.controls);
+            current_ned_m_s = nav.navigator.current_estimate();
         }
         self.last_instant = Some(InstantRecord {
             time_usec,
             health: instant.health,
             estimate: estimates.map(|(now_state, _)| now_state),
+            current_ned_m_s,
             stepped,
             telemetry: self.pilot.controller.telemetry(),
         });

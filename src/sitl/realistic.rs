@@ -46,6 +46,18 @@ pub struct LoopFigures {
     pub out_of_sequence: u64,
     pub outliers: u64,
     pub rejected: u64,
+    /// Refusals that widened the filter's gate, and runs of them that re-anchored a stream.
+    pub inflations: u64,
+    pub re_anchors: u64,
+    /// Mean normalised innovation squared of the fused heading measurements (heading, yaw
+    /// rate: 2 when consistent) and position ones (position, velocity: 4), the whole run.
+    pub nis_heading_mean: Option<f64>,
+    pub nis_position_mean: Option<f64>,
+    /// The water current (north, east) after capture: the scenario's, the filter's estimate,
+    /// the rms of their difference.
+    pub current_true_mean_m_s: [f64; 2],
+    pub current_estimated_mean_m_s: [f64; 2],
+    pub current_error_rms_m_s: f64,
 }
 
 impl LoopFigures {
@@ -109,9 +121,15 @@ impl LoopFigures {
             .iter()
             .map(|v| format!("{v:.3}"))
             .collect();
+        let nis = |mean: Option<f64>| mean.map_or_else(|| "-".to_string(), |m| format!("{m:.2}"));
+        let [true_north, true_east] = self.current_true_mean_m_s;
+        let [north, east] = self.current_estimated_mean_m_s;
         format!(
             "Thruster command TV [{}] /s; failsafe {} and dead-reckoning {} control steps\n\
-             Filter: {} fused, {} out of sequence, {} outliers, {} refused\n",
+             Filter: {} fused, {} out of sequence, {} outliers, {} refused; {} inflations, {} \
+             re-anchors; NIS mean heading {} (2 if consistent), position {} (4)\n\
+             Current (N, E): true [{true_north:.3}, {true_east:.3}] m/s, estimated \
+             [{north:.3}, {east:.3}] m/s, error rms {:.3} m/s\n",
             tv.join(", "),
             self.failsafe_steps,
             self.dead_reckoning_steps,
@@ -119,6 +137,38 @@ impl LoopFigures {
             self.out_of_sequence,
             self.outliers,
             self.rejected,
+            self.inflations,
+            self.re_anchors,
+            nis(self.nis_heading_mean),
+            nis(self.nis_position_mean),
+            self.current_error_rms_m_s,
+        )
+    }
+}
+
+/// Means of the true and the estimated current and the rms of their difference.
+#[derive(Debug, Clone, Copy, Default)]
+struct CurrentRecord {
+    true_sum: [f64; 2],
+    estimated_sum: [f64; 2],
+    error: RmsMax,
+}
+
+impl CurrentRecord {
+    fn add(&mut self, true_ned: [f64; 2], estimated_ned: [f64; 2]) {
+        for axis in 0..2 {
+            self.true_sum[axis] += true_ned[axis];
+            self.estimated_sum[axis] += estimated_ned[axis];
+        }
+        self.error
+            .add((estimated_ned[0] - true_ned[0]).hypot(estimated_ned[1] - true_ned[1]));
+    }
+
+    fn means(&self) -> ([f64; 2], [f64; 2]) {
+        let n = self.error.count.max(1) as f64;
+        (
+            self.true_sum.map(|sum| sum / n),
+            self.estimated_sum.map(|sum| sum / n),
         )
     }
 }
@@ -162,6 +212,7 @@ pub struct LoopRecorder {
     first_s: Option<f64>,
     last_s: f64,
     channels: usize,
+    current: CurrentRecord,
     pub failsafe_steps: u64,
     pub dead_reckoning_steps: u64,
 }
@@ -196,6 +247,7 @@ impl LoopRecorder {
             first_s: None,
             last_s: 0.0,
             channels,
+            current: CurrentRecord::default(),
             failsafe_steps: 0,
             dead_reckoning_steps: 0,
         }
@@ -247,7 +299,16 @@ impl LoopRecorder {
         self.previous_controls = Some(*controls);
     }
 
+    /// One control instant's water current: the scenario's and, when the filter has one, the
+    /// filter's estimate.
+    pub fn record_current(&mut self, time_s: f64, true_ned: [f64; 2], estimated: Option<[f64; 2]>) {
+        if let (true, Some(estimated)) = (time_s >= self.capture_s, estimated) {
+            self.current.add(true_ned, estimated);
+        }
+    }
+
     pub fn figures(&self, control_rate_hz: f64, nav: &NavCounters) -> LoopFigures {
+        let (current_true, current_estimated) = self.current.means();
         let span = self.first_s.map_or(0.0, |first| self.last_s - first);
         let per_second = |tv: f64| if span > 0.0 { tv / span } else { 0.0 };
         LoopFigures {
@@ -272,6 +333,13 @@ impl LoopRecorder {
             out_of_sequence: nav.filter.out_of_sequence,
             outliers: nav.filter.outliers,
             rejected: nav.rejected(),
+            inflations: nav.filter.inflations,
+            re_anchors: nav.filter.resets,
+            nis_heading_mean: nav.filter.nis[0].mean(),
+            nis_position_mean: nav.filter.nis[1].mean(),
+            current_true_mean_m_s: current_true,
+            current_estimated_mean_m_s: current_estimated,
+            current_error_rms_m_s: self.current.error.rms(),
         }
     }
 }
@@ -301,6 +369,8 @@ pub struct ControlStep {
     pub output: StepOutput,
     /// The estimate at the instant (the controller flew on the one `lead_s` ahead of it).
     pub estimate: Option<StateSample>,
+    /// The filter's water current (north, east) at the instant.
+    pub current_ned_m_s: Option<[f64; 2]>,
     pub health: Health,
 }
 
@@ -334,6 +404,7 @@ pub fn control_at(
     Ok(ControlStep {
         output,
         estimate: estimates.map(|(now, _)| now),
+        current_ned_m_s: navigator.current_estimate(),
         health,
     })
 }
@@ -422,6 +493,9 @@ impl RealisticLoop {
             step.estimate.as_ref(),
             &step.output.setpoint.controls,
         );
+        let true_current = run.simulator.environment.current_ned();
+        self.recorder
+            .record_current(time_s, true_current, step.current_ned_m_s);
         run.held = Some(step.output);
         Ok(())
     }

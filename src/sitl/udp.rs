@@ -87,6 +87,8 @@ struct Entry {
     sliding_surface: Vector3<f64>,
     /// Streams: the filter's estimate at the instant and the streams' health.
     estimate: Option<StateSample>,
+    /// Streams: the filter's water current at the instant.
+    current_ned_m_s: Option<[f64; 2]>,
     health: Option<Health>,
 }
 
@@ -184,6 +186,7 @@ impl Pairing {
             gain: Vector3::zeros(),
             sliding_surface: Vector3::zeros(),
             estimate: None,
+            current_ned_m_s: None,
             health: None,
         }
     }
@@ -209,6 +212,7 @@ impl Pairing {
             gain: instant.telemetry.adaptive_gain,
             sliding_surface: instant.telemetry.sliding_surface,
             estimate: instant.estimate,
+            current_ned_m_s: instant.current_ned_m_s,
             health: Some(instant.health),
         });
     }
@@ -233,6 +237,11 @@ impl Pairing {
             entry.estimate.as_ref(),
             &entry.output.setpoint.controls,
         );
+        recorder.record_current(
+            simulator.time_s(),
+            simulator.environment.current_ned(),
+            entry.current_ned_m_s,
+        );
     }
 }
 
@@ -253,6 +262,7 @@ impl ServiceStepObserver for ServiceSide {
             gain: record.telemetry.adaptive_gain,
             sliding_surface: record.telemetry.sliding_surface,
             estimate: None,
+            current_ned_m_s: None,
             health: None,
         });
     }

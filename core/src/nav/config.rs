@@ -27,13 +27,23 @@ pub struct NavConfig {
     /// Process noise: white acceleration on `[u, v, r]` (m/s^2, m/s^2, rad/s^2), standard
     /// deviation over one second.
     pub acceleration_noise: [f64; 3],
-    /// Random walk of the disturbance acceleration estimate (unmodelled forces, currents).
+    /// Random walk of the disturbance acceleration estimate (unmodelled forces, model error).
     pub disturbance_noise: [f64; 3],
+    /// Random walk of the water current estimate (north, east), m/s over one second.
+    pub current_noise: f64,
+    /// Standard deviation of the current at start (m/s; its estimate starts at zero).
+    pub current_initial_m_s: f64,
     /// A measurement whose innovation exceeds this many standard deviations on any component is
     /// an outlier (refused and counted); 0 turns the gate off.
     pub gate_sigma: f64,
-    /// This many outliers in a row on one stream re-initialise the filter from it (a real jump,
-    /// e.g. a USBL fix after drifting).
+    /// Each refusal multiplies the covariance by this (>= 1): the process noise since the last
+    /// fusion was too small, so the gate widens until a sustained model error is fused.
+    pub inflation_factor: f64,
+    /// The process noise so inflated relaxes back to the configured one with this time
+    /// constant (0: at once).
+    pub inflation_decay_s: f64,
+    /// This many outliers in a row on one stream re-anchor the states it carries on it (a real
+    /// jump, e.g. a USBL fix after drifting, or a model error the inflation did not catch).
     pub outliers_to_reset: u32,
     /// How far back a measurement may arrive and still be fused in sequence.
     pub history_s: f64,
@@ -68,7 +78,11 @@ impl Default for NavConfig {
             control_lead_s: None,
             acceleration_noise: [0.05, 0.05, 0.1],
             disturbance_noise: [0.02, 0.02, 0.05],
+            current_noise: 0.0002,
+            current_initial_m_s: 0.3,
             gate_sigma: 6.0,
+            inflation_factor: 4.0,
+            inflation_decay_s: 30.0,
             outliers_to_reset: 5,
             history_s: 1.0,
             heading_timeout_s: 0.5,
@@ -91,7 +105,7 @@ impl NavConfig {
     pub fn validate(&self, prefix: &str) -> Result<(), String> {
         use validation::{non_negative, positive, Rule};
         let key = |name: &str| format!("{prefix}.{name}");
-        let rules: [(&str, f64, Rule); 13] = [
+        let rules: [(&str, f64, Rule); 16] = [
             ("position_m", self.position_m, positive),
             ("velocity_m_s", self.velocity_m_s, positive),
             ("heading_rad", self.heading_rad, positive),
@@ -113,6 +127,13 @@ impl NavConfig {
             ("gate_sigma", self.gate_sigma, non_negative),
             ("dead_reckon_s", self.dead_reckon_s, non_negative),
             ("latency_s", self.latency_s, non_negative),
+            ("current_noise", self.current_noise, non_negative),
+            (
+                "current_initial_m_s",
+                self.current_initial_m_s,
+                non_negative,
+            ),
+            ("inflation_decay_s", self.inflation_decay_s, non_negative),
         ];
         for (name, value, rule) in rules {
             rule(&key(name), value)?;
@@ -135,6 +156,13 @@ impl NavConfig {
                 rule(&key(name), value)?;
             }
         }
+        let inflation = self.inflation_factor;
+        validation::check(
+            &key("inflation_factor"),
+            inflation,
+            inflation >= 1.0,
+            "must be >= 1",
+        )?;
         let dead_band = self.thruster_dead_band;
         let ok = (0.0..1.0).contains(&dead_band);
         validation::check(

@@ -1,14 +1,25 @@
 //! The extended Kalman filter: state, model, prediction, fusion and the out-of-sequence replay.
 //!
-//! State (9): `x = [N, E, psi, u, v, r, b_u, b_v, b_r]`, NED pose, body velocity, and a body-frame
-//! disturbance acceleration `b` (random walk: currents, model error, slow external forces).
-//! Process model, the vehicle's own equations of motion (Fossen's 3-DOF form):
+//! State (11): `x = [N, E, psi, u, v, r, b_u, b_v, b_r, c_N, c_E]`, NED pose, body velocity over
+//! ground, a body-frame disturbance acceleration `b` (random walk: model error, slow external
+//! forces) and the water current `c` in NED (random walk). Process model, the vehicle's own
+//! equations of motion (Fossen's 3-DOF form, the hydrodynamic terms on the velocity through the
+//! water `nu_r`, as for an irrotational current in Fossen (2011), sec. 10.3):
 //!
 //! ```text
 //! eta_dot = J(psi) nu
-//! nu_dot  = M^-1 (tau_thr - C(nu) nu - D(nu) nu) + b
+//! nu_r    = nu - J(psi)^T c
+//! nu_dot  = M^-1 (tau_thr - C(nu_r) nu_r - D(nu_r) nu_r) + b
 //! b_dot   = w_b
+//! c_dot   = w_c
 //! ```
+//!
+//! Gating (see [`Ekf::on_measurement`]): a measurement whose innovation on any component lies
+//! beyond `gate_sigma` standard deviations is refused. A refusal inflates the covariance by
+//! `inflation_factor` (fading memory: the process noise of the interval since the last fusion
+//! was too small), so a sustained model error widens the gate until it is fused and absorbed by
+//! `b` and `c`; `outliers_to_reset` refusals in a row on one stream re-anchor the states that
+//! stream carries on it. A single wild value is refused once and changes nothing else.
 //!
 //! `tau_thr` is the thrust the filter's thruster model (lag, dead band, rate limit) makes of the
 //! commands actually sent, so the prediction to a control instant accounts for thrust still
@@ -25,11 +36,24 @@ use crate::maths::wrap_angle_rad;
 use crate::thrusters::apply_dead_band;
 use crate::vehicle::VehicleSpec;
 
-pub type State = SVector<f64, 9>;
-pub type Covariance = SMatrix<f64, 9, 9>;
+/// Number of states.
+pub const STATES: usize = 11;
+/// Index of the first disturbance-acceleration state `b_u` (then `b_v`, `b_r`).
+pub const DISTURBANCE: usize = 6;
+/// Index of the north current state `c_N` (then `c_E`).
+pub const CURRENT: usize = 9;
+
+pub type State = SVector<f64, STATES>;
+pub type Covariance = SMatrix<f64, STATES, STATES>;
+type RowVector = SVector<f64, STATES>;
 
 /// One scalar measurement row: `(z, h(x), H, R, heading?)`.
-type Row = (f64, f64, SVector<f64, 9>, f64, bool);
+type Row = (f64, f64, RowVector, f64, bool);
+
+/// Standard deviation of the disturbance acceleration at start (m/s^2, m/s^2, rad/s^2).
+const DISTURBANCE_INITIAL: f64 = 0.05;
+/// The process noise is inflated at most this much (its standard deviation 100 times).
+const MAX_NOISE_SCALE: f64 = 1e4;
 
 /// Longest integration sub-step of the state.
 const MAX_STEP_S: f64 = 0.01;
@@ -58,7 +82,7 @@ impl NavModel {
         }
     }
 
-    /// `nu_dot` (without `b`) for body velocity `nu` and thrust `tau`.
+    /// `nu_dot` (without `b`) for the velocity through the water `nu` and thrust `tau`.
     #[inline]
     fn acceleration(&self, nu: &Vector3<f64>, tau: &Vector3<f64>) -> Vector3<f64> {
         let m = &self.inertia_diag;
@@ -72,6 +96,35 @@ impl NavModel {
         );
         (tau - coriolis - damping).component_div(m)
     }
+
+    /// `d acceleration / d nu_r` at `nu_r` (rows surge, sway, yaw; columns `u_r, v_r, r`).
+    fn acceleration_jacobian(&self, nu: &Vector3<f64>) -> nalgebra::Matrix3<f64> {
+        let m = &self.inertia_diag;
+        let (dl, dq) = (&self.linear_damping, &self.quadratic_damping);
+        let (u, v, r) = (nu[0], nu[1], nu[2]);
+        nalgebra::Matrix3::new(
+            -(dl[0] + 2.0 * dq[0] * u.abs()) / m[0],
+            m[1] * r / m[0],
+            m[1] * v / m[0],
+            -m[0] * r / m[1],
+            -(dl[1] + 2.0 * dq[1] * v.abs()) / m[1],
+            -m[0] * u / m[1],
+            -(m[1] - m[0]) * v / m[2],
+            -(m[1] - m[0]) * u / m[2],
+            -(dl[2] + 2.0 * dq[2] * r.abs()) / m[2],
+        )
+    }
+}
+
+/// `nu_r = nu - J(psi)^T c`: the body velocity through the water of state `x`.
+#[inline]
+fn relative_velocity(x: &State, sin: f64, cos: f64) -> Vector3<f64> {
+    let (c_north, c_east) = (x[CURRENT], x[CURRENT + 1]);
+    Vector3::new(
+        x[3] - (cos * c_north + sin * c_east),
+        x[4] - (-sin * c_north + cos * c_east),
+        x[5],
+    )
 }
 
 /// The commanded channels' thrust, as the filter's thruster model has them.
@@ -134,6 +187,9 @@ pub struct Posterior {
     pub x: State,
     pub p: Covariance,
     pub thrust: ThrustState,
+    /// What the velocity and disturbance process noise is multiplied by: raised by refusals,
+    /// relaxing back to 1 (see [`Ekf::refuse`]).
+    pub noise_scale: f64,
 }
 
 /// A measurement in the filter's terms.
@@ -215,15 +271,46 @@ pub enum Fusion {
     Started,
 }
 
-/// Counts of what the filter did.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+/// Counts of what the filter did (a measurement fused again after an out-of-sequence one counts
+/// again).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct FilterCounters {
     pub fused: u64,
     pub out_of_sequence: u64,
     pub too_late: u64,
     pub duplicate: u64,
     pub outliers: u64,
+    /// Refusals that inflated the covariance (every outlier short of a re-anchor).
+    pub inflations: u64,
+    /// Runs of `outliers_to_reset` refusals on one stream that re-anchored its states on the
+    /// measurement.
     pub resets: u64,
+    /// Normalised innovation squared of the fused measurements, per stream.
+    pub nis: [NisSum; 2],
+}
+
+/// Sum and count of the normalised innovation squared `nu^T S^-1 nu` of one stream's fused
+/// measurements: its mean is the stream's dimension (2 for a heading and yaw rate, 4 for a
+/// position and velocity) when the filter's covariance is honest.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct NisSum {
+    pub sum: f64,
+    pub count: u64,
+}
+
+impl NisSum {
+    /// Adds one (a covariance too ill-conditioned to invert gives no figure).
+    fn add(&mut self, nis: f64) {
+        if nis.is_finite() {
+            self.sum += nis;
+            self.count += 1;
+        }
+    }
+
+    /// The mean, `None` before any fusion.
+    pub fn mean(&self) -> Option<f64> {
+        (self.count > 0).then(|| self.sum / self.count as f64)
+    }
 }
 
 /// One entry of the history: a fused measurement and the belief just after it.
@@ -410,7 +497,10 @@ impl Ekf {
         x[3] = cos * vn + sin * ve;
         x[4] = -sin * vn + cos * ve;
         for axis in 0..3 {
-            p[(6 + axis, 6 + axis)] = 0.05f64.powi(2);
+            p[(DISTURBANCE + axis, DISTURBANCE + axis)] = DISTURBANCE_INITIAL.powi(2);
+        }
+        for axis in 0..2 {
+            p[(CURRENT + axis, CURRENT + axis)] = self.config.current_initial_m_s.powi(2);
         }
         let start = Posterior {
             time_s,
@@ -419,6 +509,7 @@ impl Ekf {
             thrust: ThrustState {
                 channels: [0.0; MAX_THRUSTERS],
             },
+            noise_scale: 1.0,
         };
         self.base = Some(start);
         // The two measurements as history (so that they count as seen, for duplicates).
@@ -473,29 +564,43 @@ impl Ekf {
         self.predict(&mut belief, stamped.time_s, true);
         let stream = stamped.measurement.stream();
         let fate = match self.update(&mut belief, &stamped.measurement) {
-            true => {
+            Some(nis) => {
                 self.outliers_in_row[stream] = 0;
                 self.counters.fused += 1;
+                self.counters.nis[stream].add(nis);
                 ok
             }
-            false => {
-                self.counters.outliers += 1;
-                self.outliers_in_row[stream] += 1;
-                if self.outliers_in_row[stream] < self.config.outliers_to_reset.max(1) {
-                    return Fusion::Outlier;
-                }
-                self.outliers_in_row[stream] = 0;
-                self.counters.resets += 1;
-                self.reset_to(&mut belief, &stamped.measurement);
-                Fusion::Reset
-            }
+            None => self.refuse(&mut belief, &stamped.measurement),
         };
+        // A refused measurement stays in the history too: as seen (for duplicates), and with
+        // the inflated belief the next one is tested against.
         self.history.push_back(Entry {
             stamped,
             after: belief,
         });
         self.prune();
         fate
+    }
+
+    /// An outlier: the covariance inflated (the gate widens for the next one) and so is the
+    /// process noise of the velocity and the disturbance from now on (the model is worse than
+    /// the filter assumed; the scale relaxes back with `inflation_decay_s`), or, after
+    /// `outliers_to_reset` in a row on its stream, the states it carries re-anchored on it.
+    fn refuse(&mut self, belief: &mut Posterior, measurement: &Measurement) -> Fusion {
+        let stream = measurement.stream();
+        self.counters.outliers += 1;
+        self.outliers_in_row[stream] += 1;
+        if self.outliers_in_row[stream] < self.config.outliers_to_reset.max(1) {
+            self.counters.inflations += 1;
+            let factor = self.config.inflation_factor;
+            belief.p *= factor;
+            belief.noise_scale = (belief.noise_scale * factor).min(MAX_NOISE_SCALE);
+            return Fusion::Outlier;
+        }
+        self.outliers_in_row[stream] = 0;
+        self.counters.resets += 1;
+        self.reset_to(belief, measurement);
+        Fusion::Reset
     }
 
     /// Keeps `history_s` of history (and at most `MAX_HISTORY` entries).
@@ -573,35 +678,57 @@ impl Ekf {
         let a = self.jacobian(&belief.x);
         let f = Covariance::identity() + a * h;
         let mut q = Covariance::zeros();
+        let scale = belief.noise_scale;
         for axis in 0..3 {
-            q[(3 + axis, 3 + axis)] = self.config.acceleration_noise[axis].powi(2) * h;
-            q[(6 + axis, 6 + axis)] = self.config.disturbance_noise[axis].powi(2) * h;
+            q[(3 + axis, 3 + axis)] = self.config.acceleration_noise[axis].powi(2) * h * scale;
+            q[(DISTURBANCE + axis, DISTURBANCE + axis)] =
+                self.config.disturbance_noise[axis].powi(2) * h * scale;
+        }
+        let decay_s = self.config.inflation_decay_s;
+        if scale > 1.0 {
+            belief.noise_scale = if decay_s > 0.0 {
+                1.0 + (scale - 1.0) * (-h / decay_s).exp()
+            } else {
+                1.0
+            };
+        }
+        for axis in 0..2 {
+            q[(CURRENT + axis, CURRENT + axis)] = self.config.current_noise.powi(2) * h;
         }
         belief.p = f * belief.p * f.transpose() + q;
     }
 
     #[inline]
-    fn derivative(&self, x: &State, tau: &Vector3<f64>) -> State {
+    pub(super) fn derivative(&self, x: &State, tau: &Vector3<f64>) -> State {
         let (sin, cos) = x[2].sin_cos();
-        let nu = Vector3::new(x[3], x[4], x[5]);
-        let acceleration = self.model.acceleration(&nu, tau);
+        let acceleration = self
+            .model
+            .acceleration(&relative_velocity(x, sin, cos), tau);
         let mut d = State::zeros();
-        // eq. (2): eta_dot = J(psi) nu.
-        d[0] = cos * nu[0] - sin * nu[1];
-        d[1] = sin * nu[0] + cos * nu[1];
-        d[2] = nu[2];
-        d[3] = acceleration[0] + x[6];
-        d[4] = acceleration[1] + x[7];
-        d[5] = acceleration[2] + x[8];
+        // eq. (2): eta_dot = J(psi) nu, nu the velocity over ground.
+        d[0] = cos * x[3] - sin * x[4];
+        d[1] = sin * x[3] + cos * x[4];
+        d[2] = x[5];
+        for axis in 0..3 {
+            d[3 + axis] = acceleration[axis] + x[DISTURBANCE + axis];
+        }
         d
     }
 
-    /// `A = df/dx` at `x`.
-    fn jacobian(&self, x: &State) -> Covariance {
+    /// `A = df/dx` at `x`. The hydrodynamic terms act on `nu_r = nu - J^T c`, so their
+    /// derivatives `G = d acc / d nu_r` reach `u, v, r` directly and the heading and the current
+    /// through `d nu_r / d psi` and `d nu_r / d c`.
+    pub(super) fn jacobian(&self, x: &State) -> Covariance {
         let (sin, cos) = x[2].sin_cos();
-        let (u, v, r) = (x[3], x[4], x[5]);
-        let m = &self.model.inertia_diag;
-        let (dl, dq) = (&self.model.linear_damping, &self.model.quadratic_damping);
+        let (u, v) = (x[3], x[4]);
+        let (c_north, c_east) = (x[CURRENT], x[CURRENT + 1]);
+        let g = self
+            .model
+            .acceleration_jacobian(&relative_velocity(x, sin, cos));
+        // d(u_r, v_r)/d psi, d(u_r, v_r)/d c_N, d(u_r, v_r)/d c_E.
+        let d_psi = [sin * c_north - cos * c_east, cos * c_north + sin * c_east];
+        let d_north = [-cos, sin];
+        let d_east = [-sin, -cos];
         let mut a = Covariance::zeros();
         a[(0, 2)] = -sin * u - cos * v;
         a[(0, 3)] = cos;
@@ -610,27 +737,25 @@ impl Ekf {
         a[(1, 3)] = sin;
         a[(1, 4)] = cos;
         a[(2, 5)] = 1.0;
-        a[(3, 3)] = -(dl[0] + 2.0 * dq[0] * u.abs()) / m[0];
-        a[(3, 4)] = m[1] * r / m[0];
-        a[(3, 5)] = m[1] * v / m[0];
-        a[(4, 3)] = -m[0] * r / m[1];
-        a[(4, 4)] = -(dl[1] + 2.0 * dq[1] * v.abs()) / m[1];
-        a[(4, 5)] = -m[0] * u / m[1];
-        a[(5, 3)] = -(m[1] - m[0]) * v / m[2];
-        a[(5, 4)] = -(m[1] - m[0]) * u / m[2];
-        a[(5, 5)] = -(dl[2] + 2.0 * dq[2] * r.abs()) / m[2];
-        a[(3, 6)] = 1.0;
-        a[(4, 7)] = 1.0;
-        a[(5, 8)] = 1.0;
+        for row in 0..3 {
+            for column in 0..3 {
+                a[(3 + row, 3 + column)] = g[(row, column)];
+            }
+            let through = |d: [f64; 2]| g[(row, 0)] * d[0] + g[(row, 1)] * d[1];
+            a[(3 + row, 2)] = through(d_psi);
+            a[(3 + row, CURRENT)] = through(d_north);
+            a[(3 + row, CURRENT + 1)] = through(d_east);
+            a[(3 + row, DISTURBANCE + row)] = 1.0;
+        }
         a
     }
 
     /// The measurement rows `(h(x), H, R, wrapped)` of one measurement, up to four.
     fn rows(&self, x: &State, measurement: &Measurement) -> ([Row; 4], usize) {
         let [position, velocity, heading, yaw_rate] = self.variances;
-        let mut rows = [(0.0, 0.0, SVector::<f64, 9>::zeros(), 0.0, false); 4];
+        let mut rows = [(0.0, 0.0, RowVector::zeros(), 0.0, false); 4];
         let unit = |index: usize| {
-            let mut h = SVector::<f64, 9>::zeros();
+            let mut h = RowVector::zeros();
             h[index] = 1.0;
             h
         };
@@ -651,11 +776,11 @@ impl Ekf {
             } => {
                 let (sin, cos) = x[2].sin_cos();
                 let (u, v) = (x[3], x[4]);
-                let mut h_vn = SVector::<f64, 9>::zeros();
+                let mut h_vn = RowVector::zeros();
                 h_vn[2] = -sin * u - cos * v;
                 h_vn[3] = cos;
                 h_vn[4] = -sin;
-                let mut h_ve = SVector::<f64, 9>::zeros();
+                let mut h_ve = RowVector::zeros();
                 h_ve[2] = cos * u - sin * v;
                 h_ve[3] = sin;
                 h_ve[4] = cos;
@@ -668,9 +793,10 @@ impl Ekf {
         }
     }
 
-    /// Gates, then fuses `measurement` by sequential scalar updates (Joseph form). Returns
-    /// `false` (and leaves `belief` as it was) for an outlier.
-    fn update(&self, belief: &mut Posterior, measurement: &Measurement) -> bool {
+    /// Gates, then fuses `measurement` by sequential scalar updates (Joseph form). Returns the
+    /// normalised innovation squared of the whole measurement against the prior, or `None`
+    /// (and leaves `belief` as it was) for an outlier.
+    fn update(&self, belief: &mut Posterior, measurement: &Measurement) -> Option<f64> {
         let (rows, count) = self.rows(&belief.x, measurement);
         let gate = self.config.gate_sigma;
         if gate > 0.0 {
@@ -678,10 +804,11 @@ impl Ekf {
                 let innovation = innovation(*z, *predicted, *wrapped);
                 let s = (h.transpose() * belief.p * h)[(0, 0)] + r;
                 if innovation * innovation > gate * gate * s {
-                    return false;
+                    return None;
                 }
             }
         }
+        let nis = normalised_innovation_squared(&belief.p, &rows[..count]);
         for index in 0..count {
             // Re-linearise after each scalar update (the rows depend on the heading).
             let (rows, _) = self.rows(&belief.x, measurement);
@@ -695,7 +822,7 @@ impl Ekf {
             let i_kh = Covariance::identity() - k * h.transpose();
             belief.p = i_kh * belief.p * i_kh.transpose() + k * k.transpose() * r;
         }
-        true
+        Some(nis)
     }
 
     /// Takes the states `measurement` carries from it (after a run of outliers).
@@ -709,7 +836,7 @@ impl Ekf {
             Measurement::Position { .. } => &[0, 1, 3, 4],
         };
         for &i in carried {
-            for j in 0..9 {
+            for j in 0..STATES {
                 p[(i, j)] = 0.0;
                 p[(j, i)] = 0.0;
             }
@@ -720,8 +847,39 @@ impl Ekf {
             x[3] = cos * vn + sin * ve;
             x[4] = -sin * vn + cos * ve;
         }
+        // What made the prediction miss is to be learnt again: the disturbance and the current
+        // as uncertain as at start, at least.
+        let initial = [DISTURBANCE_INITIAL; 3]
+            .into_iter()
+            .zip(DISTURBANCE..DISTURBANCE + 3)
+            .chain(
+                [self.config.current_initial_m_s; 2]
+                    .into_iter()
+                    .zip(CURRENT..CURRENT + 2),
+            );
+        for (sigma, i) in initial {
+            p[(i, i)] = p[(i, i)].max(sigma * sigma);
+        }
         belief.x = x;
         belief.p = p;
+    }
+}
+
+/// `nu^T S^-1 nu` of the rows together, `S = H P H^T + R` (the rows' noises independent).
+fn normalised_innovation_squared(p: &Covariance, rows: &[Row]) -> f64 {
+    let mut s = nalgebra::Matrix4::<f64>::identity();
+    let mut nu = nalgebra::Vector4::<f64>::zeros();
+    for (i, (z, predicted, h_i, r, wrapped)) in rows.iter().enumerate() {
+        nu[i] = innovation(*z, *predicted, *wrapped);
+        for (j, (_, _, h_j, _, _)) in rows.iter().enumerate() {
+            s[(i, j)] = (h_i.transpose() * p * h_j)[(0, 0)];
+        }
+        s[(i, i)] += r;
+    }
+    // The unused rows are the identity with no innovation: they add nothing.
+    match s.cholesky() {
+        Some(cholesky) => nu.dot(&cholesky.solve(&nu)),
+        None => f64::NAN,
     }
 }
 

@@ -3,7 +3,9 @@
 //! instant and the health of each stream out.
 //!
 //! The filter is an extended Kalman filter ([`ekf`]) on the vehicle's own 3-DOF model in
-//! Fossen's form with a disturbance-acceleration state. It fuses each measurement at its
+//! Fossen's form with a disturbance-acceleration state and the water current (north, east);
+//! a run of refusals on a stream widens its gate and then re-anchors on it, so that a model
+//! error is absorbed rather than refused. It fuses each measurement at its
 //! sampling time: one that arrives after newer ones (out of sequence) is fused at its place and
 //! the newer ones re-fused after it, from a short history of beliefs. At a control instant it
 //! predicts from the newest belief through the commands actually sent and the modelled thruster
@@ -25,13 +27,13 @@ use auvpilot_dialect::auvpilot::{MavFrame, MavSysStatusSensor, ODOMETRY_DATA};
 use auvpilot_dialect::codec::MavMessage;
 
 pub use config::NavConfig;
-pub use ekf::{Ekf, FilterCounters, Fusion, Measurement, NavModel, Stamped, ThrustModel};
+pub use ekf::{Ekf, FilterCounters, Fusion, Measurement, NavModel, NisSum, Stamped, ThrustModel};
 pub use time_map::TimeMap;
 
 use crate::pilot::StateSample;
 
 /// Counts of the navigation front end (beyond the filter's own).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct NavCounters {
     pub attitude: u64,
     pub local_position: u64,
@@ -405,6 +407,13 @@ impl Navigator {
     /// The commands sent at `time_s` (plant time), in effect until the next.
     pub fn on_command(&mut self, time_s: f64, controls: &[f32]) {
         self.ekf.on_command(time_s, controls);
+    }
+
+    /// The filter's water current `[north, east]` (m/s), once started.
+    pub fn current_estimate(&self) -> Option<[f64; 2]> {
+        self.ekf
+            .latest()
+            .map(|belief| [belief.x[ekf::CURRENT], belief.x[ekf::CURRENT + 1]])
     }
 
     /// Stream health at `time_s`.

@@ -10,11 +10,11 @@ const MAX_FORCE: f64 = 50_000.0;
 /// The paper's vehicle (M = diag(215, 265, 80), D = 70 + 100|u|, ...) with an ideal wrench
 /// actuator, as the filter models it.
 fn navigator(config: NavConfig) -> Navigator {
-    let model = NavModel {
-        inertia_diag: nalgebra::Vector3::new(215.0, 265.0, 80.0),
-        linear_damping: nalgebra::Vector3::new(70.0, 100.0, 50.0),
-        quadratic_damping: nalgebra::Vector3::new(100.0, 200.0, 100.0),
-    };
+    navigator_on(config, paper_model(1.0, 1.0))
+}
+
+/// A filter on `model` with an ideal wrench actuator.
+fn navigator_on(config: NavConfig, model: NavModel) -> Navigator {
     let allocation = Allocation::from_spec(&ActuatorSpec::Wrench {
         max_surge_force_n: MAX_FORCE,
         max_sway_force_n: MAX_FORCE,
@@ -410,4 +410,439 @@ fn odometry_in_a_foreign_frame_or_with_a_bad_quaternion_is_counted_and_not_fused
     assert_eq!(nav.stream_health().heading_s, None);
     assert!(nav.on_message(&MavMessage::ODOMETRY(good)).is_some());
     assert_eq!(nav.stream_health().position_s, Some(1.0));
+}
+
+/// The paper vehicle's figures, scaled: `inertia` times its inertia, `damping` times its
+/// damping (a plant that is not the filter's model when either is not 1).
+fn paper_model(inertia: f64, damping: f64) -> NavModel {
+    NavModel {
+        inertia_diag: nalgebra::Vector3::new(215.0, 265.0, 80.0) * inertia,
+        linear_damping: nalgebra::Vector3::new(70.0, 100.0, 50.0) * damping,
+        quadratic_damping: nalgebra::Vector3::new(100.0, 200.0, 100.0) * damping,
+    }
+}
+
+/// A plant for the filter to follow: the simulator's equations (`M nu_dot = tau - C(nu_r) nu_r
+/// - D(nu_r) nu_r`, `nu_r = nu - J^T c`, `eta_dot = J nu`) integrated by RK4 at 1 ms, with its
+/// own model and water current.
+struct Water {
+    model: NavModel,
+    current_ned: [f64; 2],
+    /// `[N, E, psi, u, v, r]`, velocity over ground in the body frame.
+    state: [f64; 6],
+    time_s: f64,
+}
+
+impl Water {
+    fn derivative(&self, x: &[f64; 6], tau: &[f64; 3]) -> [f64; 6] {
+        let (sin, cos) = x[2].sin_cos();
+        let [c_north, c_east] = self.current_ned;
+        let (ur, vr, r) = (
+            x[3] - (cos * c_north + sin * c_east),
+            x[4] - (-sin * c_north + cos * c_east),
+            x[5],
+        );
+        let m = &self.model.inertia_diag;
+        let (dl, dq) = (&self.model.linear_damping, &self.model.quadratic_damping);
+        let coriolis = [-m[1] * vr * r, m[0] * ur * r, (m[1] - m[0]) * ur * vr];
+        let nu_r = [ur, vr, r];
+        let mut d = [
+            cos * x[3] - sin * x[4],
+            sin * x[3] + cos * x[4],
+            x[5],
+            0.0,
+            0.0,
+            0.0,
+        ];
+        for axis in 0..3 {
+            let damping = (dl[axis] + dq[axis] * nu_r[axis].abs()) * nu_r[axis];
+            d[3 + axis] = (tau[axis] - coriolis[axis] - damping) / m[axis];
+        }
+        d
+    }
+
+    /// Advances to `to_s` under the normalised wrench commands `commands`.
+    fn run_to(&mut self, to_s: f64, commands: &[f32; 3]) {
+        let tau = commands.map(|c| f64::from(c) * MAX_FORCE);
+        let step = |x: &[f64; 6], k: &[f64; 6], h: f64| std::array::from_fn(|i| x[i] + k[i] * h);
+        while self.time_s < to_s - 1e-12 {
+            let h = (to_s - self.time_s).min(0.001);
+            let x = self.state;
+            let k1 = self.derivative(&x, &tau);
+            let k2 = self.derivative(&step(&x, &k1, h / 2.0), &tau);
+            let k3 = self.derivative(&step(&x, &k2, h / 2.0), &tau);
+            let k4 = self.derivative(&step(&x, &k3, h), &tau);
+            self.state =
+                std::array::from_fn(|i| x[i] + h / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]));
+            self.time_s += h;
+        }
+    }
+
+    /// `[N, E, psi, v_N, v_E, r]` as the streams report it.
+    fn measured(&self) -> [f64; 6] {
+        let x = &self.state;
+        let (sin, cos) = x[2].sin_cos();
+        [
+            x[0],
+            x[1],
+            x[2],
+            cos * x[3] - sin * x[4],
+            sin * x[3] + cos * x[4],
+            x[5],
+        ]
+    }
+}
+
+/// What a flight through [`Water`] did to the filter.
+#[derive(Debug, Default)]
+struct Flight {
+    /// Largest position error of the estimate at the control instants after `settle_s`.
+    position_error_m: f64,
+    /// Largest error of the current estimate after `settle_s`.
+    current_error_m_s: f64,
+    measurements: u64,
+}
+
+/// Flies `plant` for `seconds` under `commands(t)` (held over each 20 ms control period):
+/// ATTITUDE at 10 Hz and LOCAL_POSITION_NED at 3 Hz, sampled from the plant, 100 ms late, each
+/// sample passed through `tamper(t, &mut sample)` first (`t` negated for an attitude sample).
+fn fly_water(
+    nav: &mut Navigator,
+    plant: &mut Water,
+    seconds: f64,
+    settle_s: f64,
+    commands: impl Fn(f64) -> [f32; 3],
+    tamper: impl Fn(f64, &mut [f64; 6]),
+) -> Flight {
+    let latency_s = 0.1;
+    let mut in_flight: Vec<(f64, MavMessage)> = Vec::new();
+    let mut flight = Flight::default();
+    let (mut next_attitude, mut next_position) = (0.0f64, 0.05f64);
+    for k in 0..=(seconds * 50.0) as u32 {
+        let time_s = f64::from(k) * 0.02;
+        // Samples due in this period, taken from the plant at their own time.
+        let command = commands(time_s);
+        let end_s = time_s + 0.02;
+        loop {
+            let due = next_attitude.min(next_position);
+            if due >= end_s - 1e-9 {
+                break;
+            }
+            plant.run_to(due, &command);
+            let mut sample = plant.measured();
+            if due == next_attitude {
+                tamper(-due, &mut sample);
+                in_flight.push((due + latency_s, attitude(due, &sample)));
+                next_attitude += 0.1;
+            } else {
+                tamper(due, &mut sample);
+                in_flight.push((due + latency_s, position(due, &sample)));
+                next_position += 1.0 / 3.0;
+            }
+        }
+        in_flight.sort_by(|a, b| a.0.total_cmp(&b.0));
+        while in_flight
+            .first()
+            .is_some_and(|(arrival, _)| *arrival <= time_s + 1e-9)
+        {
+            let (_, message) = in_flight.remove(0);
+            nav.on_message(&message);
+            flight.measurements += 1;
+        }
+        nav.on_command(time_s, &command);
+        plant.run_to(time_s, &command);
+        if time_s >= settle_s {
+            let estimate = nav.estimate(time_s).expect("started");
+            let truth = plant.measured();
+            flight.position_error_m = flight
+                .position_error_m
+                .max((estimate.north_m - truth[0]).hypot(estimate.east_m - truth[1]));
+            let [c_north, c_east] = nav.current_estimate().expect("started");
+            let [true_north, true_east] = plant.current_ned;
+            flight.current_error_m_s = flight
+                .current_error_m_s
+                .max((c_north - true_north).hypot(c_east - true_east));
+        }
+        plant.run_to(end_s, &command);
+    }
+    flight
+}
+
+fn at_rest(model: NavModel, current_ned: [f64; 2]) -> Water {
+    Water {
+        model,
+        current_ned,
+        state: [0.0; 6],
+        time_s: 0.0,
+    }
+}
+
+#[test]
+fn the_jacobian_is_the_derivative_of_the_model() {
+    let nav = navigator(NavConfig::default());
+    let ekf = nav.ekf();
+    let mut x = ekf::State::zeros();
+    x.copy_from_slice(&[
+        1.0, -2.0, 0.7, 0.6, -0.2, 0.1, 0.01, -0.02, 0.003, 0.25, -0.15,
+    ]);
+    let tau = nalgebra::Vector3::new(120.0, -40.0, 15.0);
+    let a = ekf.jacobian(&x);
+    for column in 0..ekf::STATES {
+        let step = 1e-6;
+        let (mut up, mut down) = (x, x);
+        up[column] += step;
+        down[column] -= step;
+        let numeric = (ekf.derivative(&up, &tau) - ekf.derivative(&down, &tau)) / (2.0 * step);
+        for row in 0..ekf::STATES {
+            let (analytic, numeric) = (a[(row, column)], numeric[row]);
+            assert!(
+                (analytic - numeric).abs() < 1e-5 * (1.0 + numeric.abs()),
+                "A[{row}][{column}] = {analytic}, numerically {numeric}"
+            );
+        }
+    }
+}
+
+#[test]
+fn a_constant_current_is_estimated_within_0_02_m_s_over_one_lap() {
+    // 0.25 m/s towards 30 degrees; the vehicle turns a lap of 126 s through the water.
+    let current = [
+        0.25 * 30f64.to_radians().cos(),
+        0.25 * 30f64.to_radians().sin(),
+    ];
+    let mut plant = at_rest(paper_model(1.0, 1.0), current);
+    let mut nav = navigator(NavConfig::default());
+    let flight = fly_water(
+        &mut nav,
+        &mut plant,
+        200.0,
+        130.0,
+        |_| steady_commands(0.5, 0.05),
+        |_, _| {},
+    );
+    let counters = nav.counters();
+    assert!(flight.measurements > 2500, "{flight:?}");
+    assert_eq!(counters.rejected(), 0, "{counters:?}");
+    assert!(
+        flight.current_error_m_s < 0.02,
+        "{flight:?} {:?}",
+        nav.current_estimate()
+    );
+    assert!(flight.position_error_m < 0.05, "{flight:?}");
+}
+
+/// Surge, sway and yaw steps that change every 8 s (a vehicle being flown, not cruising).
+fn manoeuvres(t: f64) -> [f32; 3] {
+    const STEPS: [[f64; 3]; 6] = [
+        [150.0, 0.0, 10.0],
+        [-80.0, 60.0, 0.0],
+        [200.0, -50.0, -20.0],
+        [0.0, 0.0, 30.0],
+        [100.0, 120.0, 5.0],
+        [-150.0, -30.0, -15.0],
+    ];
+    let step = STEPS[(t / 8.0) as usize % STEPS.len()];
+    step.map(|force| (force / MAX_FORCE) as f32)
+}
+
+/// The BlueROV2 as Wu (2018) has it (the shipped vehicle files): M = diag(17, 24.2, 0.28),
+/// linear damping 4.03 / 6.22 / 0.07, quadratic 18.18 / 21.66 / 1.55.
+fn bluerov2_wu() -> NavModel {
+    NavModel {
+        inertia_diag: nalgebra::Vector3::new(17.0, 24.2, 0.28),
+        linear_damping: nalgebra::Vector3::new(4.03, 6.22, 0.07),
+        quadratic_damping: nalgebra::Vector3::new(18.18, 21.66, 1.55),
+    }
+}
+
+/// The BlueROV2 as von Benzon et al. (2022, Table A1) have it: mass 13.5 kg, added mass 6.36 /
+/// 7.12 / 0.222, linear damping 13.7 / 0 / 0, quadratic 141 / 217 / 1.5 (yaw inertia as Wu's).
+fn bluerov2_von_benzon() -> NavModel {
+    NavModel {
+        inertia_diag: nalgebra::Vector3::new(19.86, 20.62, 0.382),
+        linear_damping: nalgebra::Vector3::new(13.7, 0.0, 0.0),
+        quadratic_damping: nalgebra::Vector3::new(141.0, 217.0, 1.5),
+    }
+}
+
+/// BlueROV2-sized manoeuvres: surge, sway and yaw steps changing every 6 s.
+fn bluerov2_manoeuvres(t: f64) -> [f32; 3] {
+    const STEPS: [[f64; 3]; 6] = [
+        [30.0, 0.0, 0.5],
+        [-15.0, 12.0, 0.0],
+        [40.0, -10.0, -1.0],
+        [0.0, 0.0, 1.5],
+        [20.0, 25.0, 0.3],
+        [-30.0, -6.0, -0.8],
+    ];
+    let step = STEPS[(t / 6.0) as usize % STEPS.len()];
+    step.map(|force| (force / MAX_FORCE) as f32)
+}
+
+/// The BlueROV2 of von Benzon et al. in a 0.3 m/s current behind a filter on Wu's figures:
+/// the prediction is wrong all the time (damping 3-10 times, by a force that changes with every
+/// manoeuvre). Returns the fraction refused, the flight and the counters.
+fn fly_the_wrong_bluerov2(config: NavConfig) -> (f64, Flight, NavCounters) {
+    let mut plant = at_rest(bluerov2_von_benzon(), [0.0, -0.3]);
+    let mut nav = navigator_on(config, bluerov2_wu());
+    let flight = fly_water(
+        &mut nav,
+        &mut plant,
+        240.0,
+        60.0,
+        bluerov2_manoeuvres,
+        |_, _| {},
+    );
+    let counters = nav.counters();
+    let refused = counters.rejected() as f64 / flight.measurements as f64;
+    (refused, flight, counters)
+}
+
+#[test]
+fn a_plant_that_is_not_its_model_never_locks_the_gate() {
+    let (refused, flight, counters) = fly_the_wrong_bluerov2(NavConfig::default());
+    eprintln!("refused {refused}: {flight:?} {counters:?}");
+    assert!(refused <= 0.01, "refused {refused}: {counters:?}");
+    assert!(counters.filter.inflations > 0, "{counters:?}");
+    // After the first minute, within a metre (0.79 m at worst, just after a 40 N step that
+    // the filter's model turns into three times the speed the plant reaches).
+    assert!(flight.position_error_m < 1.0, "{flight:?}");
+    // Without the inflation the same flight is mostly refused and re-anchored, metres off: the
+    // lock-out this filter is built against.
+    let no_inflation = NavConfig {
+        inflation_factor: 1.0,
+        ..NavConfig::default()
+    };
+    let (refused, flight, counters) = fly_the_wrong_bluerov2(no_inflation);
+    eprintln!("without inflation, refused {refused}: {flight:?} {counters:?}");
+    assert!(refused > 0.1 && counters.filter.resets > 50, "{counters:?}");
+    assert!(flight.position_error_m > 1.0, "{flight:?}");
+}
+
+#[test]
+fn a_jump_of_the_position_fix_is_re_anchored_on_and_counted() {
+    // From t = 60 s the position stream reports 8 m further north (a new fix after drifting):
+    // the filter refuses it, widens its gate, and after `outliers_to_reset` refusals takes the
+    // new position; the stream is never locked out.
+    let mut plant = at_rest(paper_model(1.0, 1.0), [0.1, 0.0]);
+    let mut nav = navigator(NavConfig::default());
+    let shift = |t: f64, sample: &mut [f64; 6]| {
+        if t >= 60.0 {
+            sample[0] += 8.0;
+        }
+    };
+    let flight = fly_water(
+        &mut nav,
+        &mut plant,
+        120.0,
+        200.0,
+        |_| steady_commands(0.5, 0.05),
+        shift,
+    );
+    let counters = nav.counters();
+    eprintln!("{flight:?} {counters:?}");
+    let reset_after = NavConfig::default().outliers_to_reset;
+    assert_eq!(counters.filter.resets, 1, "{counters:?}");
+    assert_eq!(
+        counters.filter.outliers,
+        u64::from(reset_after),
+        "{counters:?}"
+    );
+    assert_eq!(counters.filter.inflations, u64::from(reset_after - 1));
+    let estimate = nav.estimate(120.0).unwrap();
+    let truth = plant.measured();
+    assert!(
+        (estimate.north_m - truth[0] - 8.0).abs() < 0.1,
+        "{estimate:?} {truth:?}"
+    );
+}
+
+#[test]
+fn a_single_wild_position_is_refused_and_changes_nothing() {
+    let mut plant = at_rest(paper_model(1.0, 1.0), [0.1, 0.05]);
+    let mut nav = navigator(NavConfig::default());
+    // One sample 3 m off at t = 50.05 s: a multipath fix.
+    let wild = |t: f64, sample: &mut [f64; 6]| {
+        if (t - 50.05).abs() < 1e-6 {
+            sample[1] += 3.0;
+        }
+    };
+    let flight = fly_water(
+        &mut nav,
+        &mut plant,
+        80.0,
+        20.0,
+        |_| steady_commands(0.5, 0.05),
+        wild,
+    );
+    let counters = nav.counters();
+    assert_eq!(
+        (
+            counters.filter.outliers,
+            counters.filter.inflations,
+            counters.filter.resets
+        ),
+        (1, 1, 0),
+        "{counters:?}"
+    );
+    assert!(flight.position_error_m < 0.05, "{flight:?}");
+    assert!(flight.current_error_m_s < 0.03, "{flight:?}");
+}
+
+/// Gaussian noise of standard deviation 1, deterministic (xorshift64* and Box-Muller).
+struct Noise(u64);
+
+impl Noise {
+    fn uniform(&mut self) -> f64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        ((self.0.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    }
+
+    fn gaussian(&mut self) -> f64 {
+        let (a, b) = (self.uniform(), self.uniform());
+        (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
+    }
+}
+
+#[test]
+fn the_normalised_innovation_is_about_its_dimension_when_the_model_is_right() {
+    // The plant is the filter's model and the streams carry the noise the filter assumes: the
+    // mean NIS is at most the dimension of each measurement, 2 (heading, yaw rate) and 4
+    // (position, velocity), and below it by the process noise's share (the plant has none;
+    // 1.04 and 2.78 here). Above the dimension the filter would be overconfident.
+    let config = NavConfig::default();
+    let mut plant = at_rest(paper_model(1.0, 1.0), [0.1, 0.0]);
+    let mut nav = navigator(config);
+    let noise = std::cell::RefCell::new(Noise(0x5eed));
+    let noisy = |t: f64, sample: &mut [f64; 6]| {
+        let mut noise = noise.borrow_mut();
+        let sigmas = if t < 0.0 {
+            [
+                0.0,
+                0.0,
+                config.heading_rad,
+                0.0,
+                0.0,
+                config.yaw_rate_rad_s,
+            ]
+        } else {
+            let (p, v) = (config.position_m, config.velocity_m_s);
+            [p, p, 0.0, v, v, 0.0]
+        };
+        for (value, sigma) in sample.iter_mut().zip(sigmas) {
+            *value += sigma * noise.gaussian();
+        }
+    };
+    fly_water(&mut nav, &mut plant, 300.0, 1.0, manoeuvres, noisy);
+    let counters = nav.counters();
+    let nis = counters.filter.nis;
+    eprintln!("{nis:?} {counters:?}");
+    let heading = nis[0].mean().unwrap();
+    let position = nis[1].mean().unwrap();
+    assert!((0.8..=2.0).contains(&heading), "{nis:?}");
+    assert!((2.0..=4.0).contains(&position), "{nis:?}");
+    assert_eq!(nis[0].count, counters.attitude - 1);
+    assert_eq!(counters.rejected(), 0, "{counters:?}");
 }

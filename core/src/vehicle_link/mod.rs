@@ -132,6 +132,10 @@ pub struct LinkCounters {
     /// gated outliers among them.
     pub nav_rejected: u64,
     pub nav_outliers: u64,
+    /// Refusals that widened the filter's gate, and runs of them that re-anchored a stream on
+    /// its measurement (both among `nav_outliers`).
+    pub nav_inflations: u64,
+    pub nav_reanchors: u64,
 }
 
 impl LinkCounters {
@@ -181,7 +185,8 @@ impl std::fmt::Display for LinkCounters {
             f,
             "datagrams={} states={} duplicate={} out_of_order={} nonfinite={} out_of_range={} \
              wrong_source={} garbled={} not_ours={} unsigned={} bad_signature={} replay={} \
-             ignored={} heartbeats={} nav_messages={} nav_rejected={} nav_outliers={}",
+             ignored={} heartbeats={} nav_messages={} nav_rejected={} nav_outliers={} \
+             nav_inflations={} nav_reanchors={}",
             self.datagrams,
             self.states,
             self.duplicate,
@@ -198,7 +203,9 @@ impl std::fmt::Display for LinkCounters {
             self.heartbeats,
             self.nav_messages,
             self.nav_rejected,
-            self.nav_outliers
+            self.nav_outliers,
+            self.nav_inflations,
+            self.nav_reanchors
         )
     }
 }
