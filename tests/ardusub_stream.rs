@@ -3,31 +3,13 @@
 //! own messages (SIMSTATE, AHRS2, ...) are counted as another dialect's, and the state streams
 //! come through.
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
 
 use auvpilot_core::vehicle_link::{StateAssembler, StateLimits};
 use auvpilot_dialect::codec::{foreign_message, Message, Rejection};
-
-/// The frames of a `.tlog`: each record is an 8-byte big-endian unix time in microseconds,
-/// then one MAVLink 1 or 2 frame (its length from its own header).
-fn tlog_frames(bytes: &[u8]) -> Vec<&[u8]> {
-    let mut frames = Vec::new();
-    let mut at = 0;
-    while at + 8 < bytes.len() {
-        let frame = &bytes[at + 8..];
-        let length = match frame[0] {
-            // STX, len, incompat flags (0x01: signed, 13 more bytes), ...
-            0xfd => 12 + usize::from(frame[1]) + if frame[2] & 1 != 0 { 13 } else { 0 },
-            0xfe => 8 + usize::from(frame[1]),
-            other => panic!("byte {at}: no frame after the timestamp ({other:#x})"),
-        };
-        frames.push(&frame[..length]);
-        at += 8 + length;
-    }
-    assert_eq!(at, bytes.len(), "a truncated record at the end");
-    frames
-}
 
 #[test]
 fn ardusub_sitl_stream_has_no_garbled_frame_and_its_own_messages_are_not_ours() {
@@ -42,7 +24,10 @@ fn ardusub_sitl_stream_has_no_garbled_frame_and_its_own_messages_are_not_ours() 
     let mut decoded: BTreeMap<&str, u64> = BTreeMap::new();
     // Each frame as its own datagram, as ArduSub sends them (only system 1's: the pilot's and
     // the bridge's frames are in the log too).
-    for frame in tlog_frames(&bytes).into_iter().filter(|frame| {
+    let frames = common::tlog_records(&bytes)
+        .into_iter()
+        .map(|(_, frame)| frame);
+    for frame in frames.filter(|frame| {
         let system_at = if frame[0] == 0xfd { 5 } else { 3 };
         frame[system_at] == 1
     }) {

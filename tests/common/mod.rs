@@ -150,3 +150,24 @@ pub fn link_control_steps(line: &str) -> (u64, u64) {
         .unwrap_or_else(|| panic!("no latency count in {line}"));
     (steps, latency)
 }
+
+/// The records of a `.tlog`: each is an 8-byte big-endian unix time in microseconds, then one
+/// MAVLink 1 or 2 frame (its length from its own header).
+pub fn tlog_records(bytes: &[u8]) -> Vec<(u64, &[u8])> {
+    let mut records = Vec::new();
+    let mut at = 0;
+    while at + 8 < bytes.len() {
+        let stamp = u64::from_be_bytes(bytes[at..at + 8].try_into().unwrap());
+        let frame = &bytes[at + 8..];
+        let length = match frame[0] {
+            // STX, len, incompat flags (0x01: signed, 13 more bytes), ...
+            0xfd => 12 + usize::from(frame[1]) + if frame[2] & 1 != 0 { 13 } else { 0 },
+            0xfe => 8 + usize::from(frame[1]),
+            other => panic!("byte {at}: no frame after the timestamp ({other:#x})"),
+        };
+        records.push((stamp, &frame[..length]));
+        at += 8 + length;
+    }
+    assert_eq!(at, bytes.len(), "a truncated record at the end");
+    records
+}
