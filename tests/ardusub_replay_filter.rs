@@ -52,10 +52,10 @@ fn thruster_commands(wiring: &VectoredWiring, inputs: [i16; 3], gain: f64) -> [f
     wiring.thruster_commands(&vectored_motor_outputs(forward, lateral, yaw))
 }
 
-fn replay(path: &Path, change: impl Fn(&mut NavConfig)) -> Replay {
+/// Every frame of the log as (log time s, system id, message).
+fn decoded(path: &Path) -> Vec<(f64, u32, MavMessage)> {
     let bytes = std::fs::read(path).unwrap();
-    let records = common::tlog_records(&bytes);
-    let decoded: Vec<(f64, u32, MavMessage)> = records
+    common::tlog_records(&bytes)
         .iter()
         .flat_map(|(stamp_us, frame)| {
             let outcome = decode_datagram(frame, None);
@@ -65,11 +65,14 @@ fn replay(path: &Path, change: impl Fn(&mut NavConfig)) -> Replay {
                 .into_iter()
                 .map(move |(header, message)| (time_s, header.system_id, message))
         })
-        .collect();
-    // The log's clock against ArduSub's boot clock: the least (log time - time_boot_ms) over
-    // ArduSub's stamped messages is the offset with the least delay. MANUAL_CONTROL carries no
-    // stamp; its log time is its send time (the pilot and the bridge share a host).
-    let offset_s = decoded
+        .collect()
+}
+
+/// The log's clock against ArduSub's boot clock: the least (log time - time_boot_ms) over
+/// ArduSub's ATTITUDE is the offset with the least delay. MANUAL_CONTROL carries no stamp; its
+/// log time is its send time (the pilot and the bridge share a host).
+fn boot_offset_s(decoded: &[(f64, u32, MavMessage)]) -> f64 {
+    decoded
         .iter()
         .filter_map(|(time_s, system, message)| match message {
             MavMessage::ATTITUDE(data) if *system == ARDUSUB => {
@@ -77,7 +80,12 @@ fn replay(path: &Path, change: impl Fn(&mut NavConfig)) -> Replay {
             }
             _ => None,
         })
-        .fold(f64::INFINITY, f64::min);
+        .fold(f64::INFINITY, f64::min)
+}
+
+fn replay(path: &Path, change: impl Fn(&mut NavConfig)) -> Replay {
+    let decoded = decoded(path);
+    let offset_s = boot_offset_s(&decoded);
     let (mut navigator, wiring) = ardusub_navigator(change);
     let mut replay = Replay {
         navigator: navigator.clone(),

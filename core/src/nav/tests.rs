@@ -422,9 +422,9 @@ fn paper_model(inertia: f64, damping: f64) -> NavModel {
     }
 }
 
-/// A plant for the filter to follow: the simulator's equations (`M nu_dot = tau - C(nu_r) nu_r
-/// - D(nu_r) nu_r`, `nu_r = nu - J^T c`, `eta_dot = J nu`) integrated by RK4 at 1 ms, with its
-/// own model and water current.
+/// A plant for the filter to follow, with its own model and water current: the simulator's
+/// equations (`M nu_dot = tau - C(nu_r) nu_r - D(nu_r) nu_r` with `nu_r = nu - J^T c`, and
+/// `eta_dot = J nu`) integrated by RK4 at 1 ms.
 struct Water {
     model: NavModel,
     current_ned: [f64; 2],
