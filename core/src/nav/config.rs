@@ -79,7 +79,7 @@ impl Default for NavConfig {
             acceleration_noise: [0.05, 0.05, 0.1],
             disturbance_noise: [0.02, 0.02, 0.05],
             current_noise: 0.0002,
-            current_initial_m_s: 0.3,
+            current_initial_m_s: 0.1,
             gate_sigma: 6.0,
             inflation_factor: 4.0,
             inflation_decay_s: 30.0,

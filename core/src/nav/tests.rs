@@ -605,13 +605,19 @@ fn the_jacobian_is_the_derivative_of_the_model() {
 
 #[test]
 fn a_constant_current_is_estimated_within_0_02_m_s_over_one_lap() {
-    // 0.25 m/s towards 30 degrees; the vehicle turns a lap of 126 s through the water.
+    // 0.25 m/s towards 30 degrees; the vehicle turns a lap of 126 s through the water. The
+    // filter's prior says 0.3 m/s (the default, 0.1, suits a light vehicle that learns the
+    // current quickly through its damping; the paper's 215 kg one takes longer).
     let current = [
         0.25 * 30f64.to_radians().cos(),
         0.25 * 30f64.to_radians().sin(),
     ];
     let mut plant = at_rest(paper_model(1.0, 1.0), current);
-    let mut nav = navigator(NavConfig::default());
+    let config = NavConfig {
+        current_initial_m_s: 0.3,
+        ..NavConfig::default()
+    };
+    let mut nav = navigator(config);
     let flight = fly_water(
         &mut nav,
         &mut plant,
@@ -759,23 +765,21 @@ fn a_jump_of_the_position_fix_is_re_anchored_on_and_counted() {
 
 #[test]
 fn a_single_wild_position_is_refused_and_changes_nothing() {
-    let mut plant = at_rest(paper_model(1.0, 1.0), [0.1, 0.05]);
-    let mut nav = navigator(NavConfig::default());
-    // One sample 3 m off at t = 50.05 s: a multipath fix.
+    // One sample 3 m off at t = 50.05 s (a multipath fix), against the same flight without it.
     let wild = |t: f64, sample: &mut [f64; 6]| {
         if (t - 50.05).abs() < 1e-6 {
             sample[1] += 3.0;
         }
     };
-    let flight = fly_water(
-        &mut nav,
-        &mut plant,
-        80.0,
-        20.0,
-        |_| steady_commands(0.5, 0.05),
-        wild,
-    );
-    let counters = nav.counters();
+    let fly = |tamper: &dyn Fn(f64, &mut [f64; 6])| {
+        let mut plant = at_rest(paper_model(1.0, 1.0), [0.1, 0.05]);
+        let mut nav = navigator(NavConfig::default());
+        let commands = |_| steady_commands(0.5, 0.05);
+        let flight = fly_water(&mut nav, &mut plant, 80.0, 20.0, commands, tamper);
+        (flight, nav.counters(), nav.current_estimate().unwrap())
+    };
+    let (flight, counters, current) = fly(&wild);
+    let (clean, clean_counters, clean_current) = fly(&|_, _| {});
     assert_eq!(
         (
             counters.filter.outliers,
@@ -785,8 +789,17 @@ fn a_single_wild_position_is_refused_and_changes_nothing() {
         (1, 1, 0),
         "{counters:?}"
     );
+    assert_eq!(clean_counters.rejected(), 0);
     assert!(flight.position_error_m < 0.05, "{flight:?}");
-    assert!(flight.current_error_m_s < 0.03, "{flight:?}");
+    assert!(
+        flight.position_error_m < clean.position_error_m + 0.005,
+        "{flight:?} {clean:?}"
+    );
+    let moved = (current[0] - clean_current[0]).hypot(current[1] - clean_current[1]);
+    assert!(
+        moved < 0.005,
+        "the current moved by {moved} m/s: {current:?} {clean_current:?}"
+    );
 }
 
 /// Gaussian noise of standard deviation 1, deterministic (xorshift64* and Box-Muller).
