@@ -205,6 +205,9 @@ impl GcsLink {
         )
         .await?;
         edge.set_fence(start.fence);
+        if side.mode() == auvpilot_core::vehicle_side::Mode::Mission {
+            edge.seed_mission(&start.autopilot.mission.items);
+        }
         if let Some(dir) = start.state {
             edge.restore_state(dir, side)?;
         }
