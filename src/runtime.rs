@@ -44,9 +44,15 @@ pub fn shutdown_on_signals() -> std::io::Result<watch::Receiver<bool>> {
 /// these lines to learn the ports taken). A closed stdout (`serve | head -1`, a reader gone)
 /// is no reason to stop: nobody is waiting for the line, so a broken pipe is not an error.
 pub fn announce(line: impl std::fmt::Display) -> std::io::Result<()> {
+    print_out(format_args!("{line}\n"))
+}
+
+/// `text` on stdout, flushed: a report or a table (`sitl ... | head` closes the pipe early,
+/// which `print!` turns into a panic; here it ends the output quietly).
+pub fn print_out(text: impl std::fmt::Display) -> std::io::Result<()> {
     use std::io::Write;
     let mut stdout = std::io::stdout().lock();
-    let written = writeln!(stdout, "{line}").and_then(|()| stdout.flush());
+    let written = write!(stdout, "{text}").and_then(|()| stdout.flush());
     match written {
         Err(error) if error.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
         other => other,

@@ -648,3 +648,26 @@ fn a_campaign_whose_out_is_a_file_is_refused_before_it_runs() {
     assert!(!stderr.contains("64 runs"), "{stderr}");
     assert_eq!(std::fs::read_to_string(&out).unwrap(), "keep me");
 }
+
+/// `sitl ... | head -1`: a reader that goes away before the report is written ends the output
+/// quietly, exit 0, no panic (`print!` panicked on the broken pipe).
+#[test]
+fn a_closed_stdout_ends_the_report_quietly() {
+    for extra in [&[][..], &["--json"][..], &["--compare"][..]] {
+        let mut child = auvpilot()
+            .arg("sitl")
+            .arg(root().join("missions/paper_circle.toml"))
+            .args(["--set", "run.duration_s=40"])
+            .args(extra)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        // Closed before the run (tens of milliseconds) can have written anything.
+        drop(child.stdout.take());
+        let output = child.wait_with_output().unwrap();
+        let stderr = stderr_of(&output);
+        assert!(output.status.success(), "{extra:?}: {stderr}");
+        assert!(!stderr.contains("panicked"), "{extra:?}: {stderr}");
+    }
+}

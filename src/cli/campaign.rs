@@ -128,11 +128,11 @@ fn run_campaign(args: CampaignArgs) -> anyhow::Result<()> {
             choice.origin
         ),
     };
-    eprintln!(
+    auvpilot::runtime::say(format_args!(
         "campaign {}: {selected} runs{sharded} on {} threads ({jobs_origin})",
         plan.name,
         pool.current_num_threads()
-    );
+    ));
     let bar = progress_bar(selected, &plan.name);
     let on_done = |_row: &RunRow| {
         if let Some(bar) = &bar {
@@ -151,8 +151,10 @@ fn run_campaign(args: CampaignArgs) -> anyhow::Result<()> {
         finished_runs: part.rows.len(),
         selected_runs: selected,
     });
-    report_run(&part, started.elapsed().as_secs_f64());
+    // The results are written even when the table could not be shown.
+    let shown = report_run(&part, started.elapsed().as_secs_f64());
     report_written(&write_part_or_results(&out, &part, !args.no_figure)?);
+    shown?;
     match &part.interrupted {
         Some(stop) => anyhow::bail!("{stop}: wrote the finished runs to {}", out.display()),
         None => Ok(()),
@@ -160,13 +162,13 @@ fn run_campaign(args: CampaignArgs) -> anyhow::Result<()> {
 }
 
 /// The table on stdout, the times on stderr.
-fn report_run(part: &CampaignPart, wall_time_s: f64) {
+fn report_run(part: &CampaignPart, wall_time_s: f64) -> std::io::Result<()> {
     let run_time_s: f64 = part.rows.iter().map(|row| row.wall_time_s).sum();
-    print!("{}", render_table(&part.campaign, &part.rows));
-    eprintln!(
+    auvpilot::runtime::say(format_args!(
         "{} runs in {wall_time_s:.2} s wall time ({run_time_s:.2} s of run time)",
         part.rows.len()
-    );
+    ));
+    auvpilot::runtime::print_out(render_table(&part.campaign, &part.rows))
 }
 
 /// The whole campaign's results, or a shard's part. A shard stopped early writes its rows as
@@ -231,18 +233,18 @@ fn check_only(plan: &CampaignPlan) -> anyhow::Result<()> {
     for run in &plan.runs {
         plan.load_run(run)?;
     }
-    eprintln!(
+    auvpilot::runtime::say(format_args!(
         "campaign {}: {} runs, checked (fingerprint {})",
         plan.name,
         plan.runs.len(),
         plan.fingerprint
-    );
+    ));
     Ok(())
 }
 
 fn run_merge(args: MergeArgs) -> anyhow::Result<()> {
     let merged = merge_paths(&args.parts)?;
-    print!("{}", render_table(&merged.campaign, &merged.rows));
+    auvpilot::runtime::print_out(render_table(&merged.campaign, &merged.rows))?;
     report_written(&campaign::write_results(
         &args.out,
         &merged,
@@ -253,6 +255,6 @@ fn run_merge(args: MergeArgs) -> anyhow::Result<()> {
 
 fn report_written(paths: &[PathBuf]) {
     for path in paths {
-        eprintln!("wrote {}", path.display());
+        auvpilot::runtime::say(format_args!("wrote {}", path.display()));
     }
 }

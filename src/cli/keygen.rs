@@ -13,9 +13,9 @@ pub struct KeygenArgs {
 pub fn run(args: KeygenArgs) -> anyhow::Result<()> {
     auvpilot::signing::store::keygen(&args.file)?;
     // The key itself is never printed: give the file to the ground station.
-    println!(
+    auvpilot::runtime::announce(format_args!(
         "wrote a new signing key to {} (mode 0600)",
         args.file.display()
-    );
+    ));
     Ok(())
 }

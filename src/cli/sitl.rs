@@ -152,7 +152,7 @@ fn run_with_progress(
     let (outcome, link_summary) = outcome?;
     if let Some(summary) = link_summary {
         // The link's own figures (latency, counters) go to stderr: stdout keeps the report.
-        eprintln!("{summary}");
+        auvpilot::runtime::say(format_args!("{summary}"));
     }
     Ok(outcome)
 }
@@ -191,9 +191,9 @@ pub fn run(args: SitlArgs) -> anyhow::Result<()> {
         state,
     )?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&outcome.report)?);
+        auvpilot::runtime::announce(serde_json::to_string_pretty(&outcome.report)?)?;
     } else {
-        print!("{}", outcome.report.render());
+        auvpilot::runtime::print_out(outcome.report.render())?;
     }
     if let Some(dir) = &args.out {
         write_outputs(dir, &outcome, !args.no_figures)?;
@@ -209,17 +209,17 @@ fn write_outputs(dir: &Path, outcome: &RunOutcome, with_figures: bool) -> anyhow
     let trace_path = dir.join("trace.csv");
     write_trace(&trace_path, &outcome.trace)
         .with_context(|| format!("writing {}", trace_path.display()))?;
-    eprintln!(
+    auvpilot::runtime::say(format_args!(
         "wrote {} and {}",
         report_path.display(),
         trace_path.display()
-    );
+    ));
     if with_figures {
         let controller = ControllerKind::from_name(&outcome.report.controller);
         let written = figures::write_figures(dir, &outcome.trace, controller)
             .map_err(|message| anyhow::anyhow!("drawing figures: {message}"))?;
         for path in written {
-            eprintln!("wrote {}", path.display());
+            auvpilot::runtime::say(format_args!("wrote {}", path.display()));
         }
     }
     Ok(())
@@ -279,15 +279,15 @@ fn compare(args: &SitlArgs) -> anyhow::Result<()> {
             false => Vec::new(),
         };
         let all = serde_json::json!({"reports": reports, "failed": failed, "paper": paper});
-        println!("{}", serde_json::to_string_pretty(&all)?);
+        auvpilot::runtime::announce(serde_json::to_string_pretty(&all)?)?;
     } else {
         let listed: String = failures
             .iter()
             .map(|(name, error)| format!("{name} failed: {error}\n"))
             .collect();
-        print!("{}{listed}", table.render(""));
+        auvpilot::runtime::print_out(format_args!("{}{listed}", table.render("")))?;
         if paper {
-            print!("{}", render_beside_ours(&reports));
+            auvpilot::runtime::print_out(render_beside_ours(&reports))?;
         }
     }
     Ok(())
