@@ -16,6 +16,6 @@ pub fn run(args: KeygenArgs) -> anyhow::Result<()> {
     auvpilot::runtime::announce(format_args!(
         "wrote a new signing key to {} (mode 0600)",
         args.file.display()
-    ));
+    ))?;
     Ok(())
 }
