@@ -7,7 +7,7 @@ use nalgebra::Vector3;
 
 use super::{
     sign, ControlError, ControllerConfig, ControllerKind, ControllerTelemetry, Divisor, Switching,
-    TrackingError, VehicleState, AXIS_NAMES,
+    TrackingError, VehicleState,
 };
 use crate::guidance::Reference;
 use crate::maths::Wrench;
@@ -141,7 +141,6 @@ impl AdaptiveSmc {
     #[inline]
     fn check(&self, time_s: f64, wrench: &Wrench) -> Result<(), ControlError> {
         let limit = self.config.divergence_limit;
-        let within = |value: f64| value.is_finite() && value.abs() <= limit;
         // Every step passes: check all 15 values in one pass first, and look for the culprit (in
         // the order of the message) only when one is out. `|v| <= bound` alone is that pass: it
         // fails for NaN, and for infinities since the bound is finite (an infinite or NaN limit
@@ -170,20 +169,7 @@ impl AdaptiveSmc {
             ("sigma_i", &self.integrator),
             ("tau", wrench),
         ];
-        for (quantity, values) in quantities {
-            for axis in 0..3 {
-                let value = values[axis];
-                if !within(value) {
-                    return Err(ControlError::Diverged {
-                        time_s,
-                        axis: AXIS_NAMES[axis],
-                        quantity,
-                        value,
-                    });
-                }
-            }
-        }
-        Ok(())
+        super::first_diverged(time_s, &quantities, limit)
     }
 
     #[inline]

@@ -19,7 +19,6 @@ use nalgebra::Vector3;
 
 use super::{
     sign, ControlError, ControllerConfig, ControllerTelemetry, TrackingError, VehicleState,
-    AXIS_NAMES,
 };
 use crate::guidance::Reference;
 use crate::maths::Wrench;
@@ -152,20 +151,7 @@ impl FiniteTimeTracker {
 
     fn check(&self, time_s: f64, wrench: &Wrench) -> Result<(), ControlError> {
         let quantities = [("k_hat", &self.adaptive_bound), ("tau", wrench)];
-        for (quantity, values) in quantities {
-            for axis in 0..3 {
-                let value = values[axis];
-                if !value.is_finite() || value.abs() > self.divergence_limit {
-                    return Err(ControlError::Diverged {
-                        time_s,
-                        axis: AXIS_NAMES[axis],
-                        quantity,
-                        value,
-                    });
-                }
-            }
-        }
-        Ok(())
+        super::first_diverged(time_s, &quantities, self.divergence_limit)
     }
 
     pub fn step(

@@ -422,6 +422,29 @@ pub enum ControlError {
 
 pub const AXIS_NAMES: [&str; 3] = ["x", "y", "psi"];
 
+/// The first value of `quantities` (in order, axis by axis) that is non-finite or beyond
+/// `limit`, as the divergence error naming its quantity and axis; `Ok` when every one is within.
+pub(crate) fn first_diverged(
+    time_s: f64,
+    quantities: &[(&'static str, &Vector3<f64>)],
+    limit: f64,
+) -> Result<(), ControlError> {
+    for (quantity, values) in quantities {
+        for axis in 0..3 {
+            let value = values[axis];
+            if !(value.is_finite() && value.abs() <= limit) {
+                return Err(ControlError::Diverged {
+                    time_s,
+                    axis: AXIS_NAMES[axis],
+                    quantity,
+                    value,
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
 /// What a controller exposes for telemetry (AUV_CONTROLLER_STATE) and the trace.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct ControllerTelemetry {
