@@ -74,9 +74,11 @@ const MAX_TAU: [f64; 3] = [400.0, 400.0, 200.0];
 const MAX_TV: [f64; 3] = [6.0; 3];
 
 #[test]
-fn dlasmc_plus_matches_the_rebuild_with_smooth_bounded_effort() {
+fn dlasmc_plus_holds_its_regression_figures_with_smooth_bounded_effort() {
     let report = run("dlasmc+", &[]).expect("dlasmc+ finishes");
-    // docs/controller.md, "Reference figures", dlasmc+.
+    // docs/controller.md, "Reference figures", dlasmc+: figures this code gave when the law was
+    // written (a regression check; the independent oracle is tests/python/test_paper_oracle.py,
+    // for the paper's law).
     assert_within_2_percent("mean |e|", mean_errors(&report), [0.0398, 0.0472, 0.0320]);
     assert_within_2_percent("max |e|", max_errors(&report), [0.1117, 0.1035, 0.1312]);
     assert_at_most("TV of tau", report.chattering_tv_per_s, MAX_TV);
