@@ -310,6 +310,13 @@ fn records_survive_kill_9_at_random_instants() {
         "{rounds} kills in {:.1} s: {param_acked} parameter sets and {mission_acked} missions acknowledged in the end, {kills_during_writes} exchanges cut by a kill",
         elapsed.as_secs_f64()
     );
+    // Each kill lands while the storm runs, so it cuts the exchange in flight (the client then
+    // waits for an answer that never comes). Far fewer cuts than kills would mean the kills
+    // landed between storms and the rounds above checked nothing a crash could break.
+    assert!(
+        kills_during_writes >= rounds / 2,
+        "only {kills_during_writes} of {rounds} kills cut an exchange"
+    );
     assert!(
         param_acked > rounds as u32,
         "the storm set too few parameters"

@@ -36,8 +36,10 @@ if ! cargo fmt --version >/dev/null 2>&1 || ! cargo clippy --version >/dev/null 
 fi
 
 # Formatting and lints first: cheap, and a red CI names them before the long suite runs.
+# Clippy in the release profile: the build scripts (the dialect's code generation among them)
+# and proc macros it compiles and runs are then the ones the release build of the tests reuses.
 cargo fmt --all --check
-cargo clippy --workspace --all-targets -- -D warnings
+cargo clippy --release --workspace --all-targets -- -D warnings
 
 # The Slurm test keeps both cores busy with its cluster's jobs: it runs on its own after the
 # rest, so that the real-time tests never share the machine with it.
