@@ -14,7 +14,7 @@
 mod common;
 
 use std::net::{SocketAddr, UdpSocket};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -27,8 +27,8 @@ use auvpilot::state::simfs::{Crash, SimFs};
 use auvpilot::state::{Loaded, StateDir, MISSION, PARAMS};
 use auvpilot_core::clock::{Clock, SystemClock};
 use auvpilot_dialect::auvpilot::*;
-use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage};
-use common::ground::GroundLink;
+use common::ground::{waypoints, GroundLink};
+use common::plant::Plant;
 
 const STATE_DIR: &str = "/vehicle/state";
 const ENOSPC: i32 = 28;
@@ -50,8 +50,7 @@ struct Service {
     steps: Arc<AtomicU64>,
     stop: Option<tokio::sync::watch::Sender<bool>>,
     service: Option<JoinHandle<()>>,
-    plant_stop: Arc<AtomicBool>,
-    plant: Option<JoinHandle<u64>>,
+    plant: Option<Plant>,
 }
 
 impl Service {
@@ -117,11 +116,7 @@ impl Service {
             });
         });
         let (vehicle, gcs) = ready.recv_timeout(Duration::from_secs(30)).unwrap();
-        let plant_stop = Arc::new(AtomicBool::new(false));
-        let plant = {
-            let stop = plant_stop.clone();
-            std::thread::spawn(move || play_plant(&plant, vehicle, &stop))
-        };
+        let plant = Plant::start(plant, vehicle);
         drop(dir);
         Service {
             fs: disk,
@@ -129,7 +124,6 @@ impl Service {
             steps,
             stop: Some(stop),
             service: Some(service),
-            plant_stop,
             plant: Some(plant),
         }
     }
@@ -154,102 +148,13 @@ impl Drop for Service {
         // A loop stuck on the disk (a broken build) must not keep the test from ending.
         self.fs.release();
         self.fs.fail_with(None);
-        self.plant_stop.store(true, Ordering::SeqCst);
-        if let Some(plant) = self.plant.take() {
-            let _ = plant.join();
-        }
+        drop(self.plant.take());
         if let Some(stop) = self.stop.take() {
             let _ = stop.send(true);
         }
         if let Some(service) = self.service.take() {
             let _ = service.join();
         }
-    }
-}
-
-/// The plant: an AUV_STATE at rest every 5 ms (vehicle time 20 ms apart), each waited for its
-/// setpoint (at most 200 ms); until `stop`. Returns how many were answered.
-fn play_plant(socket: &UdpSocket, service: SocketAddr, stop: &AtomicBool) -> u64 {
-    socket
-        .set_read_timeout(Some(Duration::from_millis(200)))
-        .unwrap();
-    let mut encoder = Encoder::new(1, 200);
-    let mut answered = 0;
-    let mut buffer = [0u8; 2048];
-    for k in 1u64.. {
-        if stop.load(Ordering::SeqCst) {
-            break;
-        }
-        let time_usec = 20_000 * k;
-        let state = MavMessage::AUV_STATE(AUV_STATE_DATA {
-            time_usec,
-            x: 0.0,
-            y: 0.0,
-            yaw: 0.0,
-            vx: 0.0,
-            vy: 0.0,
-            yawspeed: 0.0,
-        });
-        let _ = socket.send_to(&encoder.encode_to_vec(&state), service);
-        let deadline = Instant::now() + Duration::from_millis(200);
-        while Instant::now() < deadline {
-            let Ok((len, _)) = socket.recv_from(&mut buffer) else {
-                break;
-            };
-            let answer = decode_datagram(&buffer[..len], None).frames.iter().any(
-                |(_, m)| matches!(m, MavMessage::HIL_ACTUATOR_CONTROLS(c) if c.time_usec == time_usec),
-            );
-            if answer {
-                answered += 1;
-                break;
-            }
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    answered
-}
-
-fn param_id(name: &str) -> [u8; 16] {
-    let mut id = [0u8; 16];
-    id[..name.len()].copy_from_slice(name.as_bytes());
-    id
-}
-
-fn param_set(ground: &mut GroundLink, name: &str, value: f32) {
-    ground.send(MavMessage::PARAM_SET(PARAM_SET_DATA {
-        param_value: value,
-        target_system: 1,
-        target_component: 1,
-        param_id: param_id(name).into(),
-        param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
-    }));
-}
-
-/// The value PARAM_VALUE says `name` has (asked with PARAM_REQUEST_READ).
-fn param(ground: &mut GroundLink, name: &str) -> f32 {
-    for _ in 0..20 {
-        ground.send(MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
-            param_index: -1,
-            target_system: 1,
-            target_component: 1,
-            param_id: param_id(name).into(),
-        }));
-        if let Some(value) = param_value_of(ground, name, Duration::from_millis(500)) {
-            return value;
-        }
-    }
-    panic!("{name}: no PARAM_VALUE");
-}
-
-/// The next PARAM_VALUE of `name` within `timeout`.
-fn param_value_of(ground: &GroundLink, name: &str, timeout: Duration) -> Option<f32> {
-    let id = param_id(name);
-    match ground.wait(
-        timeout,
-        |m| matches!(m, MavMessage::PARAM_VALUE(v) if <[u8; 16]>::from(v.param_id) == id),
-    ) {
-        Some(MavMessage::PARAM_VALUE(v)) => Some(v.param_value),
-        _ => None,
     }
 }
 
@@ -275,58 +180,6 @@ fn param_after_crash(fs: &SimFs, name: &str) -> Option<f32> {
     record.get(name).map(|value| *value as f32)
 }
 
-/// Mission `version`: `n` waypoints in the local frame, their x saying which version.
-fn mission(version: i32, n: u16) -> Vec<MISSION_ITEM_INT_DATA> {
-    (0..n)
-        .map(|seq| MISSION_ITEM_INT_DATA {
-            param4: f32::NAN,
-            x: version * 100 + i32::from(seq),
-            y: 0,
-            seq,
-            command: MavCmd::MAV_CMD_NAV_WAYPOINT,
-            target_system: 1,
-            target_component: 1,
-            frame: MavFrame::MAV_FRAME_LOCAL_NED,
-            autocontinue: 1,
-            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
-            ..Default::default()
-        })
-        .collect()
-}
-
-/// How many items MISSION_COUNT says the stored mission has.
-fn mission_count(ground: &mut GroundLink) -> u16 {
-    ground.send(MavMessage::MISSION_REQUEST_LIST(
-        MISSION_REQUEST_LIST_DATA {
-            target_system: 1,
-            target_component: 1,
-            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
-        },
-    ));
-    match ground.wait(Duration::from_secs(5), |m| {
-        matches!(m, MavMessage::MISSION_COUNT(_))
-    }) {
-        Some(MavMessage::MISSION_COUNT(count)) => count.count,
-        _ => panic!("no MISSION_COUNT"),
-    }
-}
-
-/// Every STATUSTEXT within `timeout`, joined (chunks as they came).
-fn statustexts(ground: &GroundLink, timeout: Duration) -> String {
-    let deadline = Instant::now() + timeout;
-    let mut text = String::new();
-    while Instant::now() < deadline {
-        for msg in ground.receive() {
-            if let MavMessage::STATUSTEXT(s) = msg {
-                let bytes = <[u8; 50]>::from(s.text);
-                let end = bytes.iter().position(|b| *b == 0).unwrap_or(50);
-                text.push_str(&String::from_utf8_lossy(&bytes[..end]));
-            }
-        }
-    }
-    text
-}
-
 fn connected(service: &Service) -> GroundLink {
     let mut ground = GroundLink::new(service.gcs, Duration::from_millis(20));
     ground.connect(100, Duration::from_millis(100));
@@ -339,20 +192,20 @@ fn control_steps_go_on_while_the_disk_is_stuck_and_acks_wait_for_the_disk() {
     let service = Service::start(fs.clone());
     let mut ground = connected(&service);
     assert!(service.steps_go_on(10) >= 10, "the plant is answered");
-    let gamma = param(&mut ground, "CTL_GAMMA");
+    let gamma = ground.param("CTL_GAMMA");
 
     // The disk stops answering: a storm of PARAM_SETs, each a write that waits.
     fs.hold();
     let values: Vec<f32> = (1..=20).map(|k| gamma + k as f32).collect();
     for value in &values {
-        param_set(&mut ground, "CTL_GAMMA", *value);
+        ground.param_set("CTL_GAMMA", *value);
     }
     let during = service.steps_go_on(100);
     assert!(
         during >= 100,
         "control steps while the disk is stuck: {during} of 100 (the loop waits on the disk)"
     );
-    let early = param_value_of(&ground, "CTL_GAMMA", Duration::from_millis(300));
+    let early = ground.param_value_of("CTL_GAMMA", Duration::from_millis(300));
     assert_eq!(
         early, None,
         "a PARAM_VALUE left before its record was on the disk"
@@ -365,7 +218,7 @@ fn control_steps_go_on_while_the_disk_is_stuck_and_acks_wait_for_the_disk() {
     let deadline = Instant::now() + Duration::from_secs(30);
     let mut acked = Vec::new();
     while acked.last() != Some(&last) && Instant::now() < deadline {
-        if let Some(value) = param_value_of(&ground, "CTL_GAMMA", Duration::from_millis(100)) {
+        if let Some(value) = ground.param_value_of("CTL_GAMMA", Duration::from_millis(100)) {
             acked.push(value);
         }
     }
@@ -379,7 +232,7 @@ fn control_steps_go_on_while_the_disk_is_stuck_and_acks_wait_for_the_disk() {
 
     // A mission upload: its MISSION_ACK waits for the disk the same way.
     fs.hold();
-    let items = mission(7, 5);
+    let items = waypoints(7, 5);
     let uploader = {
         let mut ground = GroundLink::new(service.gcs, Duration::from_millis(20));
         std::thread::spawn(move || ground.upload(&items, Duration::from_secs(20)))
@@ -406,39 +259,39 @@ fn a_full_or_read_only_disk_refuses_the_change_naming_the_cause_and_flight_goes_
     let service = Service::start(fs.clone());
     let mut ground = connected(&service);
     assert_eq!(
-        GroundLink::upload(&mut ground, &mission(1, 3), Duration::from_secs(5)),
+        GroundLink::upload(&mut ground, &waypoints(1, 3), Duration::from_secs(5)),
         Some(MavMissionResult::MAV_MISSION_ACCEPTED)
     );
-    let gamma = param(&mut ground, "CTL_GAMMA");
+    let gamma = ground.param("CTL_GAMMA");
 
     for (code, cause) in [
         (ENOSPC, "No space left on device"),
         (EROFS, "Read-only file system"),
     ] {
         fs.fail_with(Some(code));
-        param_set(&mut ground, "CTL_GAMMA", gamma + 1.0);
-        let answer = param_value_of(&ground, "CTL_GAMMA", Duration::from_secs(5));
+        ground.param_set("CTL_GAMMA", gamma + 1.0);
+        let answer = ground.param_value_of("CTL_GAMMA", Duration::from_secs(5));
         assert_eq!(
             answer,
             Some(gamma),
             "{cause}: the refusal carries the old value"
         );
-        let text = statustexts(&ground, Duration::from_millis(500));
+        let text = ground.statustexts(Duration::from_millis(500));
         assert!(
             text.contains(&format!("state dir: {cause}; CTL_GAMMA not saved")),
             "{text}"
         );
-        assert_eq!(param(&mut ground, "CTL_GAMMA"), gamma, "{cause}: old value");
+        assert_eq!(ground.param("CTL_GAMMA"), gamma, "{cause}: old value");
 
-        let upload = GroundLink::upload(&mut ground, &mission(2, 4), Duration::from_secs(5));
+        let upload = GroundLink::upload(&mut ground, &waypoints(2, 4), Duration::from_secs(5));
         assert_eq!(upload, Some(MavMissionResult::MAV_MISSION_ERROR), "{cause}");
-        let text = statustexts(&ground, Duration::from_millis(500));
+        let text = ground.statustexts(Duration::from_millis(500));
         assert!(
             text.contains(&format!("state dir: {cause}; mission not saved")),
             "{text}"
         );
         assert_eq!(
-            mission_count(&mut ground),
+            ground.mission_count(),
             3,
             "{cause}: the old mission stays"
         );
@@ -449,9 +302,9 @@ fn a_full_or_read_only_disk_refuses_the_change_naming_the_cause_and_flight_goes_
 
     // The disk has room again: the change is taken and kept.
     fs.fail_with(None);
-    param_set(&mut ground, "CTL_GAMMA", gamma + 2.0);
+    ground.param_set("CTL_GAMMA", gamma + 2.0);
     assert_eq!(
-        param_value_of(&ground, "CTL_GAMMA", Duration::from_secs(5)),
+        ground.param_value_of("CTL_GAMMA", Duration::from_secs(5)),
         Some(gamma + 2.0)
     );
     assert_eq!(param_after_crash(&fs, "CTL_GAMMA"), Some(gamma + 2.0));

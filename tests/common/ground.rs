@@ -5,8 +5,9 @@ use std::net::{SocketAddr, UdpSocket};
 use std::time::{Duration, Instant};
 
 use auvpilot_dialect::auvpilot::{
-    MavMissionResult, MavMissionType, MavModeFlag, MavType, HEARTBEAT_DATA, MISSION_COUNT_DATA,
-    MISSION_ITEM_INT_DATA,
+    MavCmd, MavFrame, MavMissionResult, MavMissionType, MavModeFlag, MavParamType, MavType,
+    HEARTBEAT_DATA, MISSION_COUNT_DATA, MISSION_ITEM_INT_DATA, MISSION_REQUEST_LIST_DATA,
+    PARAM_REQUEST_READ_DATA, PARAM_SET_DATA,
 };
 use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage};
 
@@ -117,4 +118,105 @@ impl GroundLink {
             }
         }
     }
+}
+
+/// The parameter and mission questions of the state tests.
+impl GroundLink {
+    /// PARAM_SET of `name` to `value` (REAL32), without waiting for the answer.
+    pub fn param_set(&mut self, name: &str, value: f32) {
+        self.send(MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: value,
+            target_system: 1,
+            target_component: 1,
+            param_id: param_id(name).into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        }));
+    }
+
+    /// The value PARAM_VALUE says `name` has (asked with PARAM_REQUEST_READ, up to 20 times).
+    pub fn param(&mut self, name: &str) -> f32 {
+        for _ in 0..20 {
+            self.send(MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+                param_index: -1,
+                target_system: 1,
+                target_component: 1,
+                param_id: param_id(name).into(),
+            }));
+            if let Some(value) = self.param_value_of(name, Duration::from_millis(500)) {
+                return value;
+            }
+        }
+        panic!("{name}: no PARAM_VALUE");
+    }
+
+    /// The next PARAM_VALUE of `name` within `timeout`.
+    pub fn param_value_of(&self, name: &str, timeout: Duration) -> Option<f32> {
+        let id = param_id(name);
+        match self.wait(
+            timeout,
+            |m| matches!(m, MavMessage::PARAM_VALUE(v) if <[u8; 16]>::from(v.param_id) == id),
+        ) {
+            Some(MavMessage::PARAM_VALUE(v)) => Some(v.param_value),
+            _ => None,
+        }
+    }
+
+    /// How many items MISSION_COUNT says the stored mission has.
+    pub fn mission_count(&mut self) -> u16 {
+        self.send(MavMessage::MISSION_REQUEST_LIST(
+            MISSION_REQUEST_LIST_DATA {
+                target_system: 1,
+                target_component: 1,
+                mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+            },
+        ));
+        match self.wait(Duration::from_secs(5), |m| {
+            matches!(m, MavMessage::MISSION_COUNT(_))
+        }) {
+            Some(MavMessage::MISSION_COUNT(count)) => count.count,
+            _ => panic!("no MISSION_COUNT"),
+        }
+    }
+
+    /// Every STATUSTEXT within `timeout`, joined (chunks as they came).
+    pub fn statustexts(&self, timeout: Duration) -> String {
+        let deadline = Instant::now() + timeout;
+        let mut text = String::new();
+        while Instant::now() < deadline {
+            for msg in self.receive() {
+                if let MavMessage::STATUSTEXT(s) = msg {
+                    let bytes = <[u8; 50]>::from(s.text);
+                    let end = bytes.iter().position(|b| *b == 0).unwrap_or(50);
+                    text.push_str(&String::from_utf8_lossy(&bytes[..end]));
+                }
+            }
+        }
+        text
+    }
+}
+
+/// A parameter name as PARAM_* carry it (16 bytes, zero-padded).
+pub fn param_id(name: &str) -> [u8; 16] {
+    let mut id = [0u8; 16];
+    id[..name.len()].copy_from_slice(name.as_bytes());
+    id
+}
+
+/// Mission `version`: `n` waypoints in the local frame, their x saying which version.
+pub fn waypoints(version: i32, n: u16) -> Vec<MISSION_ITEM_INT_DATA> {
+    (0..n)
+        .map(|seq| MISSION_ITEM_INT_DATA {
+            param4: f32::NAN,
+            x: version * 100 + i32::from(seq),
+            y: 0,
+            seq,
+            command: MavCmd::MAV_CMD_NAV_WAYPOINT,
+            target_system: 1,
+            target_component: 1,
+            frame: MavFrame::MAV_FRAME_LOCAL_NED,
+            autocontinue: 1,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+            ..Default::default()
+        })
+        .collect()
 }

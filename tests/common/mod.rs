@@ -3,6 +3,7 @@
 
 pub mod child;
 pub mod ground;
+pub mod plant;
 
 use std::net::{SocketAddr, UdpSocket};
 use std::path::PathBuf;
