@@ -4,6 +4,12 @@
 //! exception is the loss-of-state watchdog, since state time stops when the state stops; it
 //! (and, later, the GCS link's protocol timers) reads the wall clock through [`Clock`], so that
 //! tests can drive it with a [`ManualClock`] instead of sleeping.
+//!
+//! The wall clock ([`WallClock`], Unix time) is a separate part: only what must carry calendar
+//! time reads it (MAVLink 2 signing timestamps, tlog records). No timer runs on it, since it
+//! can step (NTP, GPS, an operator setting the date) by any amount either way; a
+//! [`ManualClock`] steps it on its own ([`ManualClock::step_wall`]) so that tests can show the
+//! monotonic timers do not see the step.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
@@ -52,7 +58,14 @@ pub trait Clock {
     fn now(&self) -> MonoTime;
 }
 
-/// The real monotonic clock (`std::time::Instant`), with its origin at creation.
+/// Unix time, which may step either way.
+pub trait WallClock {
+    /// Microseconds since 1970-01-01 UTC (0 before it).
+    fn unix_usec(&self) -> u64;
+}
+
+/// The real monotonic clock (`std::time::Instant`), with its origin at creation, and the
+/// system's wall clock (`std::time::SystemTime`).
 #[derive(Debug, Clone, Copy)]
 pub struct SystemClock {
     origin: Instant,
@@ -88,16 +101,44 @@ impl Clock for SystemClock {
     }
 }
 
+impl WallClock for SystemClock {
+    fn unix_usec(&self) -> u64 {
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| u64::try_from(d.as_micros()).unwrap_or(u64::MAX))
+    }
+}
+
 /// A clock that moves only when told to. Clones share the same time, so a test can keep one
-/// handle and give another to the code under test.
+/// handle and give another to the code under test. Its wall part moves with it and, on its
+/// own, by [`ManualClock::step_wall`].
 #[derive(Debug, Clone, Default)]
 pub struct ManualClock {
     nanos: Arc<AtomicU64>,
+    /// The wall clock at the origin, in Unix microseconds (stepped by `step_wall`).
+    wall_origin_usec: Arc<AtomicU64>,
 }
 
 impl ManualClock {
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// A clock whose wall part reads `unix_usec` at the origin.
+    pub fn with_wall(unix_usec: u64) -> Self {
+        let clock = Self::default();
+        clock.wall_origin_usec.store(unix_usec, Ordering::SeqCst);
+        clock
+    }
+
+    /// Steps the wall clock by `offset_usec` (either way; not below 1970), leaving the
+    /// monotonic time where it is.
+    pub fn step_wall(&self, offset_usec: i64) {
+        let _ = self
+            .wall_origin_usec
+            .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |origin| {
+                Some(origin.saturating_add_signed(offset_usec))
+            });
     }
 
     pub fn advance(&self, duration: Duration) {
@@ -114,6 +155,15 @@ impl ManualClock {
 impl Clock for ManualClock {
     fn now(&self) -> MonoTime {
         MonoTime(Duration::from_nanos(self.nanos.load(Ordering::SeqCst)))
+    }
+}
+
+impl WallClock for ManualClock {
+    fn unix_usec(&self) -> u64 {
+        let since_origin = u64::try_from(self.now().since_origin().as_micros()).unwrap_or(u64::MAX);
+        self.wall_origin_usec
+            .load(Ordering::SeqCst)
+            .saturating_add(since_origin)
     }
 }
 
@@ -139,6 +189,18 @@ mod tests {
         );
         handle.set(MonoTime::from_secs_f64(2.0));
         assert_eq!(clock.now().since_origin(), Duration::from_secs(2));
+    }
+
+    #[test]
+    fn manual_wall_clock_moves_with_the_clock_and_steps_alone() {
+        let clock = ManualClock::with_wall(1_000_000_000);
+        clock.advance(Duration::from_millis(5));
+        assert_eq!(clock.unix_usec(), 1_000_005_000);
+        clock.step_wall(-3_600_000_000);
+        assert_eq!(clock.unix_usec(), 5_000, "not below 1970");
+        clock.step_wall(7_200_000_000);
+        assert_eq!(clock.unix_usec(), 7_200_005_000);
+        assert_eq!(clock.now().since_origin(), Duration::from_millis(5));
     }
 
     #[test]

@@ -6,7 +6,8 @@
 //! vehicle is in: `gcs_action_mission` in MISSION (default `continue`: an AUV under water has
 //! no link, and its mission is what it is for), `gcs_action` otherwise (default `hold`). The
 //! next GCS HEARTBEAT clears it; the vehicle stays held or disarmed until a command says
-//! otherwise. The timer runs on the GCS link's wall clock (the instants the caller passes in).
+//! otherwise. The timer runs on the instants the caller passes in: the injected monotonic clock
+//! ([`crate::clock::Clock`]), never the wall clock, which may step.
 
 use std::time::Duration;
 
@@ -53,7 +54,7 @@ impl LinkLossAction {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GcsLinkFailsafe {
-    /// No GCS HEARTBEAT for this long (wall clock) while armed: the link is lost.
+    /// No GCS HEARTBEAT for this long (monotonic clock) while armed: the link is lost.
     pub gcs_timeout_s: f64,
     /// The action when the link is lost in MISSION.
     pub gcs_action_mission: LinkLossAction,

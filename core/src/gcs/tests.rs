@@ -4,7 +4,10 @@ use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::Duration;
 
-use crate::clock::MonoTime;
+use crate::clock::{Clock, ManualClock, MonoTime, WallClock};
+use auvpilot_dialect::signing::{
+    timestamp_from_unix_usec, RawFrame, SecretKey, SigningPolicy, SigningState,
+};
 
 use auvpilot_dialect::auvpilot::*;
 use auvpilot_dialect::codec::{Encoder, MavMessage};
@@ -1500,4 +1503,160 @@ fn px4_mode_system_ids_are_validated() {
         Err("gcs.px4_mode_system_ids = [1]: 1 is our own gcs.system_id".to_string())
     );
     assert_eq!(with(Vec::new()).validate(), Ok(()));
+}
+
+/// The vehicle end of a signed GCS link whose wall clock steps, wired as the service wires it:
+/// the GCS state machine (and its link-loss failsafe) on the monotonic part of a
+/// [`ManualClock`], MAVLink 2 signing on its wall part. The ground station's clock stays right.
+struct SteppingLink {
+    rig: Rig,
+    clock: ManualClock,
+    ground_clock: ManualClock,
+    vehicle_signing: SigningState,
+    ground_signing: SigningState,
+    /// The signing timestamp of every frame the vehicle sent, in order.
+    sent_timestamps: Vec<u64>,
+}
+
+impl SteppingLink {
+    /// 2026-12-21 00:00 UTC, in Unix microseconds.
+    const WALL_START_USEC: u64 = 1_766_275_200_000_000;
+
+    fn new() -> Self {
+        let key = SecretKey::from_bytes([7; 32]);
+        let clock = ManualClock::with_wall(Self::WALL_START_USEC);
+        let strict = SigningPolicy {
+            sign_outgoing: true,
+            allow_unsigned: false,
+            unsigned_allowlist: Vec::new(),
+            link_id: 0,
+        };
+        let mut rig = Rig::new();
+        rig.vehicle.armed = true;
+        rig.vehicle.mode = FlightMode::Manual;
+        SteppingLink {
+            rig,
+            vehicle_signing: SigningState::new(key.clone(), strict.clone(), 0),
+            ground_signing: SigningState::new(key, strict, 0),
+            ground_clock: ManualClock::with_wall(Self::WALL_START_USEC),
+            clock,
+            sent_timestamps: Vec::new(),
+        }
+    }
+
+    fn vehicle_now(&self) -> u64 {
+        timestamp_from_unix_usec(self.clock.unix_usec())
+    }
+
+    fn ground_now(&self) -> u64 {
+        timestamp_from_unix_usec(self.ground_clock.unix_usec())
+    }
+
+    /// The vehicle's datagrams signed, checked by the ground station (each must pass), decoded.
+    fn deliver(&mut self, out: Datagrams) -> Vec<(SocketAddr, MavMessage)> {
+        let mut delivered = Vec::new();
+        for (to, mut frame) in out {
+            let now = self.vehicle_now();
+            assert!(self.vehicle_signing.sign(&mut frame, now));
+            // The signature's last 13 bytes: link id, 48-bit timestamp (little-endian), value.
+            let at = frame.len() - 12;
+            let mut stamp = [0u8; 8];
+            stamp[..6].copy_from_slice(&frame[at..at + 6]);
+            self.sent_timestamps.push(u64::from_le_bytes(stamp));
+            let raw = RawFrame { bytes: &frame };
+            let verdict = self.ground_signing.verify(&raw, self.ground_now());
+            assert!(verdict.is_ok(), "the ground refused our frame: {verdict:?}");
+            delivered.push((to, parse_frame(&frame).expect("our frames parse")));
+        }
+        delivered
+    }
+
+    /// A signed GCS HEARTBEAT from the ground, which the vehicle must accept; the STATUSTEXTs.
+    fn heartbeat(&mut self) -> Vec<String> {
+        let mut frame = self
+            .rig
+            .client
+            .encode_to_vec(&heartbeat_of(MavType::MAV_TYPE_GCS));
+        let now = self.ground_now();
+        assert!(self.ground_signing.sign(&mut frame, now));
+        let verdict = self
+            .vehicle_signing
+            .verify(&RawFrame { bytes: &frame }, self.vehicle_now());
+        assert!(verdict.is_ok(), "the vehicle refused the ground: {verdict:?}");
+        let mono = self.clock.now();
+        let out = self
+            .rig
+            .gcs
+            .on_datagram(&frame, addr(40000), mono, &mut self.rig.vehicle);
+        texts(&self.deliver(out))
+    }
+
+    /// Both clocks `dt` later, then the GCS link's timers; the STATUSTEXTs.
+    fn advance(&mut self, dt: Duration) -> Vec<String> {
+        self.clock.advance(dt);
+        self.ground_clock.advance(dt);
+        sync(&mut self.rig, None);
+        let mono = self.clock.now();
+        let out = self.rig.gcs.on_tick(mono, &mut self.rig.vehicle);
+        texts(&self.deliver(out))
+    }
+
+    /// Silence from the ground: the wall clock steps by `step_usec` after 2 s; nothing trips
+    /// before 5 s (the timeout) and the failsafe trips at 5 s. Then the ground is back.
+    fn silence_trips_at_the_timeout_despite(&mut self, step_usec: i64) {
+        for tenth in 1..=49 {
+            if tenth == 20 {
+                self.clock.step_wall(step_usec);
+            }
+            let texts = self.advance(Duration::from_millis(100));
+            assert!(
+                texts.is_empty() && !self.rig.gcs.failsafe_active(),
+                "step {step_usec} us: {texts:?} after {tenth}/10 s of silence"
+            );
+        }
+        let texts = self.advance(Duration::from_millis(200));
+        assert_eq!(
+            texts,
+            ["GCS link lost for 5.1 s: failsafe, holding"],
+            "step {step_usec} us"
+        );
+        assert!(self.rig.gcs.failsafe_active());
+        assert_eq!(
+            self.heartbeat(),
+            ["GCS link back after 5.1 s: failsafe cleared"]
+        );
+        self.rig.vehicle.mode = FlightMode::Manual;
+    }
+}
+
+#[test]
+fn wall_clock_steps_of_an_hour_neither_trip_nor_mask_the_gcs_failsafe_nor_break_signing() {
+    const HOUR_USEC: i64 = 3_600_000_000;
+    let mut link = SteppingLink::new();
+    link.heartbeat();
+    // Heartbeats every second while the wall clock steps an hour ahead, then two back.
+    for second in 1..=30 {
+        match second {
+            10 => link.clock.step_wall(HOUR_USEC),
+            20 => link.clock.step_wall(-2 * HOUR_USEC),
+            _ => {}
+        }
+        let mut texts = link.advance(Duration::from_secs(1));
+        texts.extend(link.heartbeat());
+        assert!(
+            texts.is_empty() && !link.rig.gcs.failsafe_active(),
+            "second {second}: {texts:?}"
+        );
+    }
+    assert_eq!(link.rig.vehicle.mode, FlightMode::Manual);
+    // Silence: an hour's step either way neither trips it early nor keeps it from tripping.
+    link.silence_trips_at_the_timeout_despite(HOUR_USEC);
+    link.silence_trips_at_the_timeout_despite(-HOUR_USEC);
+    // Our signing timestamp never went back with the wall clock (the ground checked each
+    // frame: a repeated or older one is a replay).
+    assert!(link.sent_timestamps.len() > 60, "{}", link.sent_timestamps.len());
+    assert!(
+        link.sent_timestamps.windows(2).all(|pair| pair[0] < pair[1]),
+        "our signing timestamps went back"
+    );
 }
