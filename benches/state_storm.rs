@@ -24,24 +24,16 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+mod support;
+
 use auvpilot_dialect::auvpilot::*;
 use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage};
+use support::{binary, free_port, param_id, percentile, rss_kib, terminate, Ground};
 
 /// The parameter of the storm: the sliding-mode law does not use the PID's gain.
 const STORM_PARAM: &str = "CTL_PID_KD";
 const PERIOD: Duration = Duration::from_millis(20);
 const WARM_UP: Duration = Duration::from_secs(2);
-
-fn binary() -> String {
-    std::env::var("AUVPILOT_BIN").unwrap_or_else(|_| env!("CARGO_BIN_EXE_auvpilot").to_string())
-}
-
-fn free_port() -> u16 {
-    UdpSocket::bind("127.0.0.1:0")
-        .and_then(|s| s.local_addr())
-        .map(|a| a.port())
-        .expect("a free port")
-}
 
 /// `serve` with its plant at `plant` and its GCS link on `gcs_port`; the vehicle link's address.
 fn serve(dir: &std::path::Path, plant: SocketAddr, gcs_port: u16) -> (Child, SocketAddr) {
@@ -79,23 +71,6 @@ fn serve(dir: &std::path::Path, plant: SocketAddr, gcs_port: u16) -> (Child, Soc
     let _ = child.kill();
     let _ = child.wait();
     panic!("serve said nowhere where it listens");
-}
-
-fn terminate(mut child: Child) {
-    let _ = Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
-        .status();
-    let _ = child.wait();
-}
-
-/// Resident memory of process `pid` (KiB), from /proc.
-fn rss_kib(pid: u32) -> u64 {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
-    status
-        .lines()
-        .find_map(|line| line.strip_prefix("VmRSS:"))
-        .and_then(|rest| rest.split_whitespace().next()?.parse().ok())
-        .unwrap_or(0)
 }
 
 /// The plant: one state per period for `duration`; the latencies (us) after the warm-up, and
@@ -146,56 +121,6 @@ fn plant(socket: &UdpSocket, service: SocketAddr, duration: Duration, pid: u32) 
     (latencies, rss_after_warm_up)
 }
 
-/// A ground station of the storm.
-struct Ground {
-    socket: UdpSocket,
-    encoder: Encoder,
-    to: SocketAddr,
-}
-
-impl Ground {
-    fn new(to: SocketAddr, system: u8) -> Ground {
-        let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
-        socket
-            .set_read_timeout(Some(Duration::from_millis(5)))
-            .unwrap();
-        let mut ground = Ground {
-            socket,
-            encoder: Encoder::new(system, 190),
-            to,
-        };
-        ground.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            mavtype: MavType::MAV_TYPE_GCS,
-            ..Default::default()
-        }));
-        ground
-    }
-
-    fn send(&mut self, msg: &MavMessage) {
-        let _ = self
-            .socket
-            .send_to(&self.encoder.encode_to_vec(msg), self.to);
-    }
-
-    fn receive(&self) -> Vec<MavMessage> {
-        let mut buffer = [0u8; 2048];
-        match self.socket.recv_from(&mut buffer) {
-            Ok((len, _)) => decode_datagram(&buffer[..len], None)
-                .frames
-                .into_iter()
-                .map(|(_, m)| m)
-                .collect(),
-            Err(_) => Vec::new(),
-        }
-    }
-}
-
-fn param_id() -> [u8; 16] {
-    let mut id = [0u8; 16];
-    id[..STORM_PARAM.len()].copy_from_slice(STORM_PARAM.as_bytes());
-    id
-}
-
 /// 50 PARAM_SET/s, each to the value the parameter has, until `stop`; counts PARAM_VALUEs.
 fn param_storm(gcs: SocketAddr, stop: &AtomicBool, acked: &AtomicU64) {
     let mut ground = Ground::new(gcs, 201);
@@ -205,10 +130,10 @@ fn param_storm(gcs: SocketAddr, stop: &AtomicBool, acked: &AtomicU64) {
             param_index: -1,
             target_system: 1,
             target_component: 1,
-            param_id: param_id().into(),
+            param_id: param_id(STORM_PARAM).into(),
         }));
         value = ground.receive().into_iter().find_map(|m| match m {
-            MavMessage::PARAM_VALUE(v) if <[u8; 16]>::from(v.param_id) == param_id() => {
+            MavMessage::PARAM_VALUE(v) if <[u8; 16]>::from(v.param_id) == param_id(STORM_PARAM) => {
                 Some(v.param_value)
             }
             _ => None,
@@ -220,7 +145,7 @@ fn param_storm(gcs: SocketAddr, stop: &AtomicBool, acked: &AtomicU64) {
             param_value: value.unwrap_or_default(),
             target_system: 1,
             target_component: 1,
-            param_id: param_id().into(),
+            param_id: param_id(STORM_PARAM).into(),
             param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
         }));
         next += PERIOD;
@@ -284,10 +209,6 @@ fn upload_storm(gcs: SocketAddr, stop: &AtomicBool, acked: &AtomicU64) {
             }
         }
     }
-}
-
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
 /// One run; prints its line.

@@ -43,7 +43,11 @@ impl SmallFs {
             "this test needs root: it mounts a small tmpfs as the state directory (Uid: {uid})"
         );
         std::fs::create_dir_all(path).unwrap();
-        run("mount", &["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"], path);
+        run(
+            "mount",
+            &["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"],
+            path,
+        );
         SmallFs {
             path: path.to_path_buf(),
         }
@@ -148,7 +152,11 @@ impl Flight {
         let ground = &mut self.ground;
         ground.param_set(PARAM, kept + 1.0);
         let answer = ground.param_value_of(PARAM, Duration::from_secs(5));
-        assert_eq!(answer, Some(kept), "{cause}: the refusal carries the old value");
+        assert_eq!(
+            answer,
+            Some(kept),
+            "{cause}: the refusal carries the old value"
+        );
         let text = ground.statustexts(Duration::from_millis(500));
         assert!(
             text.contains(&format!("state dir: {cause}; {PARAM} not saved")),
@@ -192,8 +200,14 @@ fn a_full_then_read_only_tmpfs_refuses_changes_naming_the_cause_keeps_the_old_an
     let kept = flight.ground.param(PARAM) + 0.25;
     flight.ground.param_set(PARAM, kept);
     let answer = flight.ground.param_value_of(PARAM, Duration::from_secs(5));
-    assert_eq!(answer, Some(kept), "with room on the disk the value is taken");
-    let upload = flight.ground.upload(&waypoints(1, 3), Duration::from_secs(5));
+    assert_eq!(
+        answer,
+        Some(kept),
+        "with room on the disk the value is taken"
+    );
+    let upload = flight
+        .ground
+        .upload(&waypoints(1, 3), Duration::from_secs(5));
     assert_eq!(upload, Some(MavMissionResult::MAV_MISSION_ACCEPTED));
 
     // Full: refused, and after a restart on the still full disk the old ones are there.

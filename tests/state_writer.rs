@@ -290,11 +290,7 @@ fn a_full_or_read_only_disk_refuses_the_change_naming_the_cause_and_flight_goes_
             text.contains(&format!("state dir: {cause}; mission not saved")),
             "{text}"
         );
-        assert_eq!(
-            ground.mission_count(),
-            3,
-            "{cause}: the old mission stays"
-        );
+        assert_eq!(ground.mission_count(), 3, "{cause}: the old mission stays");
         assert!(service.steps_go_on(50) >= 50, "{cause}: flight goes on");
         assert!(record_after_crash(&fs, MISSION).contains("\"x\":102"));
         assert_eq!(param_after_crash(&fs, "CTL_GAMMA"), None, "{cause}");

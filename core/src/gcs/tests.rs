@@ -1582,7 +1582,10 @@ impl SteppingLink {
         let verdict = self
             .vehicle_signing
             .verify(&RawFrame { bytes: &frame }, self.vehicle_now());
-        assert!(verdict.is_ok(), "the vehicle refused the ground: {verdict:?}");
+        assert!(
+            verdict.is_ok(),
+            "the vehicle refused the ground: {verdict:?}"
+        );
         let mono = self.clock.now();
         let out = self
             .rig
@@ -1654,9 +1657,15 @@ fn wall_clock_steps_of_an_hour_neither_trip_nor_mask_the_gcs_failsafe_nor_break_
     link.silence_trips_at_the_timeout_despite(-HOUR_USEC);
     // Our signing timestamp never went back with the wall clock (the ground checked each
     // frame: a repeated or older one is a replay).
-    assert!(link.sent_timestamps.len() > 60, "{}", link.sent_timestamps.len());
     assert!(
-        link.sent_timestamps.windows(2).all(|pair| pair[0] < pair[1]),
+        link.sent_timestamps.len() > 60,
+        "{}",
+        link.sent_timestamps.len()
+    );
+    assert!(
+        link.sent_timestamps
+            .windows(2)
+            .all(|pair| pair[0] < pair[1]),
         "our signing timestamps went back"
     );
 }
