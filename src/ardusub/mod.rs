@@ -96,7 +96,8 @@ pub struct ArduSubConfig {
     pub gcs_system_id: u8,
     /// Our component id (MAV_COMP_ID_ONBOARD_COMPUTER).
     pub gcs_component_id: u8,
-    /// MANUAL_CONTROL rate while armed, on the vehicle's time base.
+    /// MANUAL_CONTROL rate while armed, on the vehicle's time base: one per instant the
+    /// ATTITUDE stamps pass (so `attitude_hz` must be at least this).
     pub manual_control_hz: f64,
     /// Stream rates requested on connect (SET_MESSAGE_INTERVAL, else REQUEST_DATA_STREAM).
     pub attitude_hz: f64,
@@ -162,6 +163,17 @@ impl ArduSubConfig {
         ] {
             validation::positive(&key(name), value)?;
         }
+        // ATTITUDE's stamps pace MANUAL_CONTROL (one per instant they pass): slower stamps
+        // would leave instants out.
+        validation::check(
+            &key("attitude_hz"),
+            self.attitude_hz,
+            self.attitude_hz >= self.manual_control_hz,
+            &format!(
+                "must be >= manual_control_hz ({}): its stamps pace MANUAL_CONTROL",
+                self.manual_control_hz
+            ),
+        )?;
         let gain = self.joystick_gain;
         validation::check(
             &key("joystick_gain"),
@@ -232,6 +244,15 @@ mod tests {
         assert_eq!(
             bad.validate("v").unwrap_err().to_string(),
             "v.manual_control_hz = 0: must be > 0"
+        );
+        let bad = ArduSubConfig {
+            attitude_hz: 10.0,
+            ..Default::default()
+        };
+        assert_eq!(
+            bad.validate("v").unwrap_err().to_string(),
+            "v.attitude_hz = 10: must be >= manual_control_hz (20): its stamps pace \
+             MANUAL_CONTROL"
         );
         let bad = ArduSubConfig {
             gcs_system_id: 0,

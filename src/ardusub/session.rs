@@ -15,12 +15,18 @@
 //! - MANUAL_CONTROL goes out at `manual_control_hz` whenever the service is armed: neutral until
 //!   ArduSub is confirmed armed in MANUAL, then the controller's wrench through
 //!   [`JoystickMap`]; neutral again whenever the service has no fresh control step (failsafe,
-//!   the service's own MANUAL mode, stale steps).
+//!   the service's own MANUAL mode, stale steps). The schedule is the vehicle's own time as
+//!   ATTITUDE and LOCAL_POSITION_NED stamp it ([`ManualSchedule`]), one send per
+//!   `1 / manual_control_hz` instant: the service's timer sends at the instant as the time map
+//!   places it on the service's clock (evenly spaced), and when it wakes a period or more late
+//!   (a loaded machine) it leaves the instants to the stamps, which send one when they pass
+//!   an instant not yet sent. So the count per vehicle second is exact while the stamps come
+//!   at least that often; with no stamp for [`STAMPS_STALE_S`] the timer goes on alone.
 //! - ArduSub's own failsafes win: if it disarms or leaves MANUAL by itself while flown, the
 //!   session stops commanding, says why, and disarms the service; nothing is sent to undo it.
 //!   Arming the service again starts afresh.
 //!
-//! Every interval here (heartbeat, output rate, timeouts) is in vehicle seconds, scheduled on
+//! Every other interval here (heartbeat, timeouts) is in vehicle seconds, scheduled on
 //! the service's clock through the [`TimeMap`] the stream stamps measure (before they flow,
 //! `speedup` is assumed), so a stand-in run faster than real time sees the same rates in its
 //! own time.
@@ -50,6 +56,49 @@ const LOCAL_POSITION_NED_ID: f32 = 32.0;
 const MAX_STEP_AGE_S: f64 = 0.5;
 /// ArduSub's STATUSTEXT is quoted as the reason of what follows within this long.
 const REASON_WINDOW_S: f64 = 2.0;
+/// Without a stamp for this long (vehicle seconds) MANUAL_CONTROL goes out on the service's
+/// timer alone: as long as a control step stays fresh, so that a stalled service that wakes to
+/// its timer before its queued datagrams leaves their instants to them.
+pub const STAMPS_STALE_S: f64 = MAX_STEP_AGE_S;
+
+/// MANUAL_CONTROL's instants on the vehicle's time: `anchor_s + k / hz`, `k` counting on.
+#[derive(Debug, Clone, Copy, Default)]
+struct ManualSchedule {
+    /// The first instant and the index of the next one due; none before the first stamp and
+    /// after ArduSub's clock restarted.
+    next: Option<(f64, u64)>,
+    /// The newest stamp (vehicle seconds) and when it arrived.
+    newest: Option<(f64, MonoTime)>,
+    /// The timer woke too late for the next instant: the stamps send it.
+    left_to_stamps: bool,
+    /// The stamps went stale: the timer paces alone until the next stamp.
+    timer_alone: bool,
+}
+
+impl ManualSchedule {
+    /// The next instant not yet sent (vehicle seconds).
+    fn next_instant_s(&self, period_s: f64) -> Option<f64> {
+        self.next
+            .map(|(anchor_s, index)| anchor_s + index as f64 * period_s)
+    }
+
+    /// The vehicle's time reached `vehicle_s`: `true` when that passed the next instant (which
+    /// is then spent, with any others it passed: one send, never a bunch).
+    fn pass(&mut self, vehicle_s: f64, period_s: f64) -> bool {
+        let Some((anchor_s, index)) = self.next else {
+            self.next = Some((vehicle_s, 1));
+            return true;
+        };
+        // Stamps are whole milliseconds: an instant at x.0499999 is passed by x.050.
+        let reached = ((vehicle_s - anchor_s) / period_s + 1e-6).floor();
+        if reached < index as f64 {
+            return false;
+        }
+        self.next = Some((anchor_s, reached as u64 + 1));
+        self.left_to_stamps = false;
+        true
+    }
+}
 
 /// Something to tell the operator (log and GCS STATUSTEXT).
 #[derive(Debug, Clone, PartialEq)]
@@ -155,7 +204,11 @@ pub struct ArduSubSession {
     service_armed: bool,
     we_armed: bool,
     next_heartbeat: MonoTime,
+    /// The next MANUAL_CONTROL on the service's timer (used while the stamps are stale).
     next_manual: MonoTime,
+    manual: ManualSchedule,
+    /// A stamp passed a MANUAL_CONTROL instant in the datagram being read.
+    manual_due: bool,
     /// The last control step's state time and when it was first seen.
     step_seen: Option<(u64, MonoTime)>,
     /// ArduSub's recent STATUSTEXT, oldest first.
@@ -191,6 +244,8 @@ impl ArduSubSession {
             we_armed: false,
             next_heartbeat: now,
             next_manual: now,
+            manual: ManualSchedule::default(),
+            manual_due: false,
             step_seen: None,
             recent_texts: Vec::new(),
             events: Vec::new(),
@@ -232,6 +287,35 @@ impl ArduSubSession {
         std::mem::take(&mut self.events)
     }
 
+    fn connected_text(&self, heard: &Heard) -> String {
+        format!(
+            "ArduSub connected at {} ({}, {})",
+            self.vehicle,
+            mode_name(heard.custom_mode),
+            if heard.armed { "armed" } else { "disarmed" }
+        )
+    }
+
+    /// Where the link stands, in one line: for a ground station heard after it was announced.
+    pub fn link_summary(&self) -> String {
+        match (self.link, &self.heard) {
+            (LinkState::Connected, Some(heard)) => {
+                let flown = if self.engaged {
+                    ": the service is flying it"
+                } else {
+                    ""
+                };
+                format!("{}{flown}", self.connected_text(heard))
+            }
+            (LinkState::Lost, _) => format!("ArduSub HEARTBEAT lost at {}", self.vehicle),
+            (LinkState::Incompatible, _) => format!(
+                "vehicle at {} is not ArduSub: not commanding it",
+                self.vehicle
+            ),
+            _ => format!("ArduSub: no HEARTBEAT yet from {}", self.vehicle),
+        }
+    }
+
     /// Vehicle seconds as a duration on the service's clock.
     fn vehicle_duration(&self, seconds: f64) -> Duration {
         Duration::from_secs_f64((seconds * self.time.scale()).max(0.0))
@@ -239,7 +323,7 @@ impl ArduSubSession {
 
     /// When [`ArduSubSession::on_tick`] has work next.
     pub fn next_deadline(&self) -> MonoTime {
-        let mut deadline = self.next_heartbeat.min(self.next_manual);
+        let mut deadline = self.next_heartbeat.min(self.manual_deadline());
         if let Some(pending) = &self.pending {
             deadline = deadline
                 .min(pending.sent_at + self.vehicle_duration(self.config.command_timeout_s));
@@ -303,6 +387,10 @@ impl ArduSubSession {
             }
         }
         self.step(now, side);
+        if std::mem::take(&mut self.manual_due) && self.sending(side) {
+            let inputs = self.inputs(now, side);
+            self.send_manual_control(inputs);
+        }
     }
 
     fn on_message(
@@ -341,11 +429,56 @@ impl ArduSubSession {
         }
     }
 
+    /// A state message stamped `time_boot_ms` arrived at `now`: the time map learns from it, and
+    /// MANUAL_CONTROL is due when it passed the next instant.
     fn observe_stamp(&mut self, time_boot_ms: u32, now: MonoTime) {
-        self.time.observe(
-            f64::from(time_boot_ms) / 1000.0,
-            now.since_origin().as_secs_f64(),
-        );
+        let stamp_s = f64::from(time_boot_ms) / 1000.0;
+        let kept = self.time.observe(stamp_s, now.since_origin().as_secs_f64());
+        if !kept {
+            // ArduSub's clock restarted: its instants start again from this stamp.
+            self.manual = ManualSchedule::default();
+        }
+        if self.manual.next.is_none() && now < self.next_manual {
+            // The timer sent one within the period: the stamps' schedule starts after it.
+            self.manual.next = Some((stamp_s, 1));
+        }
+        // Two streams' stamps may cross by a few milliseconds: the newest counts.
+        if self
+            .manual
+            .newest
+            .is_none_or(|(newest, _)| stamp_s >= newest)
+            || !kept
+        {
+            self.manual.newest = Some((stamp_s, now));
+        }
+        let period_s = 1.0 / self.config.manual_control_hz;
+        self.manual.timer_alone = false;
+        self.manual_due |= self.manual.pass(stamp_s, period_s);
+    }
+
+    /// The stamps have stopped (or never came): the timer paces MANUAL_CONTROL alone.
+    fn stamps_stale(&self, now: MonoTime) -> bool {
+        self.manual
+            .newest
+            .is_none_or(|(_, at)| now.saturating_since(at) >= self.vehicle_duration(STAMPS_STALE_S))
+    }
+
+    /// When the timer has MANUAL_CONTROL to send: the next instant on the service's clock
+    /// while the stamps flow (or when they go stale, if it left that instant to them),
+    /// `next_manual` once they are stale.
+    fn manual_deadline(&self) -> MonoTime {
+        let Some((_, at)) = self.manual.newest.filter(|_| !self.manual.timer_alone) else {
+            return self.next_manual;
+        };
+        let stale_at = at + self.vehicle_duration(STAMPS_STALE_S);
+        let period_s = 1.0 / self.config.manual_control_hz;
+        let mapped = self
+            .manual
+            .next_instant_s(period_s)
+            .filter(|_| !self.manual.left_to_stamps)
+            .and_then(|instant_s| self.time.to_service(instant_s))
+            .map(MonoTime::from_secs_f64);
+        mapped.map_or(stale_at, |mapped| mapped.min(stale_at))
     }
 
     fn on_heartbeat(&mut self, data: &HEARTBEAT_DATA, now: MonoTime) {
@@ -383,15 +516,7 @@ impl ArduSubSession {
                 "ArduSub HEARTBEAT back; arm again to fly".to_string(),
             ),
             _ => {
-                self.event(
-                    MavSeverity::MAV_SEVERITY_INFO,
-                    format!(
-                        "ArduSub connected at {} ({}, {})",
-                        self.vehicle,
-                        mode_name(heard.custom_mode),
-                        if heard.armed { "armed" } else { "disarmed" }
-                    ),
-                );
+                self.event(MavSeverity::MAV_SEVERITY_INFO, self.connected_text(&heard));
                 self.streams = StreamRequest::default();
             }
         }
@@ -460,17 +585,56 @@ impl ArduSubSession {
             }));
         }
         self.step(now, side);
-        if now >= self.next_manual {
-            let period = self.vehicle_duration(1.0 / self.config.manual_control_hz);
-            // Steady: on the schedule, never bunched after a late wake-up.
-            self.next_manual = self.next_manual + period;
-            if self.next_manual <= now {
-                self.next_manual = now + period;
+        if self.stamps_stale(now) {
+            self.manual.timer_alone = true;
+            if now >= self.next_manual {
+                self.manual_on_timer(now, side);
             }
-            if self.sending(side) {
-                let inputs = self.inputs(now, side);
-                self.send_manual_control(inputs);
-            }
+        } else if now >= self.manual_deadline() {
+            self.manual_at_instant(now, side);
+        }
+    }
+
+    /// The timer at the next instant's mapped time while the stamps flow: sends when it is
+    /// within a period of it, else leaves it (and those after) to the queued stamps.
+    fn manual_at_instant(&mut self, now: MonoTime, side: &VehicleSide) {
+        let period_s = 1.0 / self.config.manual_control_hz;
+        let (Some(instant_s), Some(vehicle_s)) = (
+            self.manual.next_instant_s(period_s),
+            self.time.to_plant(now.since_origin().as_secs_f64()),
+        ) else {
+            return;
+        };
+        if vehicle_s >= instant_s + period_s {
+            self.manual.left_to_stamps = true;
+            return;
+        }
+        // The instant itself: the mapped time may fall a hair before it in vehicle time.
+        self.manual.pass(instant_s.max(vehicle_s), period_s);
+        if self.sending(side) {
+            let inputs = self.inputs(now, side);
+            self.send_manual_control(inputs);
+        }
+        self.next_manual = now + self.vehicle_duration(period_s);
+    }
+
+    /// No stamp for [`STAMPS_STALE_S`] (or none yet): MANUAL_CONTROL on the service's clock,
+    /// the vehicle's instants it stands for spent, so that the stamps, back, do not repeat it.
+    fn manual_on_timer(&mut self, now: MonoTime, side: &VehicleSide) {
+        let period_s = 1.0 / self.config.manual_control_hz;
+        let period = self.vehicle_duration(period_s);
+        // Steady: on the schedule, never bunched after a late wake-up.
+        self.next_manual = self.next_manual + period;
+        if self.next_manual <= now {
+            self.next_manual = now + period;
+        }
+        if let Some((stamp_s, at)) = self.manual.newest {
+            let since_s = now.saturating_since(at).as_secs_f64() / self.time.scale();
+            self.manual.pass(stamp_s + since_s, period_s);
+        }
+        if self.sending(side) {
+            let inputs = self.inputs(now, side);
+            self.send_manual_control(inputs);
         }
     }
 
@@ -893,18 +1057,16 @@ mod tests {
         /// ArduSub's HEARTBEAT (1 Hz) and ATTITUDE (stamped `boot_s` on) for `seconds`,
         /// ticking in between.
         fn fly(&mut self, seconds: f64, armed: bool, mode: SubMode, boot_s: f64) {
-            let steps = (seconds * 10.0).round() as u32;
+            // ATTITUDE at the 25 Hz the service asks for.
+            let steps = (seconds * 25.0).round() as u32;
             for step in 0..steps {
-                let boot_ms = ((boot_s + f64::from(step) * 0.1) * 1000.0) as u32;
-                let mut messages = vec![MavMessage::ATTITUDE(ATTITUDE_DATA {
-                    time_boot_ms: boot_ms,
-                    ..Default::default()
-                })];
-                if step % 10 == 0 {
+                let boot_ms = (boot_s * 1000.0) as u32 + step * 40;
+                let mut messages = vec![attitude(boot_ms)];
+                if step % 25 == 0 {
                     messages.push(ardusub_heartbeat(armed, mode));
                 }
                 self.receive(&messages);
-                self.run(0.1);
+                self.run(0.04);
             }
         }
 
@@ -931,6 +1093,13 @@ mod tests {
             flight.take_sent();
             flight
         }
+    }
+
+    fn attitude(time_boot_ms: u32) -> MavMessage {
+        MavMessage::ATTITUDE(ATTITUDE_DATA {
+            time_boot_ms,
+            ..Default::default()
+        })
     }
 
     fn ardusub_heartbeat(armed: bool, mode: SubMode) -> MavMessage {
@@ -985,10 +1154,12 @@ mod tests {
     fn heartbeat_lost_mid_flight_stops_the_input_and_disarms_ardusub_when_it_is_back() {
         let mut flight = Flight::engaged();
         // Streams and HEARTBEAT stop (the last one was 1 s ago): lost 3 s (heartbeat_timeout_s)
-        // after it.
+        // after it. The input goes on at 20 Hz: at the instants the time map places, then,
+        // once no stamp has come for STAMPS_STALE_S, on the service's timer alone.
         flight.run(1.0);
         assert!(flight.session.engaged());
-        assert!(manual_controls(&flight.take_sent()) >= 19);
+        let manual = manual_controls(&flight.take_sent());
+        assert!((19..=21).contains(&manual), "{manual}");
         flight.run(1.5);
         assert_eq!(flight.session.link(), LinkState::Lost);
         assert!(!flight.side.is_armed());
@@ -1118,5 +1289,77 @@ mod tests {
         assert_eq!(commands(&sent), []);
         assert_eq!(flight.session.counters().statustexts, before.statustexts);
         assert!(!flight.texts().contains("refused"), "{}", flight.texts());
+    }
+
+    /// The service's loop as the session sees it on a loaded machine, driven by vehicle time
+    /// at `speedup`: ATTITUDE stamped every 40 ms (25 Hz) with a HEARTBEAT each second, arriving
+    /// with a few milliseconds of jitter; the timer firing up to 4 ms late; and every 0.7 s of
+    /// wall clock a stall of 80 ms (a busy core) during which nothing runs, the datagrams queue
+    /// and are then read in order, the timer first (the loop is biased that way). Returns the
+    /// MANUAL_CONTROL sent from vehicle time `from_s` to `to_s` (by the stamp last read).
+    fn manual_controls_under_load(speedup: f64, from_s: f64, to_s: f64) -> usize {
+        use rand::{Rng, SeedableRng};
+        let mut flight = Flight::engaged();
+        // The same session, told its vehicle runs at `speedup`, from a fresh clock.
+        let mut loaded = crate::service::config::ServiceConfig::load(std::path::Path::new(
+            concat!(env!("CARGO_MANIFEST_DIR"), "/config/bluerov2_ardusub.toml"),
+        ))
+        .unwrap();
+        loaded.config.vehicle_link.ardusub.speedup = speedup;
+        let start = flight.now;
+        flight.session = crate::service::ardusub_session_for(&loaded, start)
+            .unwrap()
+            .unwrap();
+        flight.heartbeat(true, SubMode::Manual);
+        let mut random = rand_chacha::ChaCha8Rng::seed_from_u64(20);
+        let wall = |vehicle_s: f64| start + Duration::from_secs_f64(vehicle_s / speedup);
+        let stalled_until = |at: MonoTime| {
+            let s = at.saturating_since(start).as_secs_f64();
+            let phase = s % 0.7;
+            if phase < 0.08 {
+                at + Duration::from_secs_f64(0.08 - phase)
+            } else {
+                at
+            }
+        };
+        let (mut counted, mut stamp_ms, mut arrival) = (0, 40u32, start);
+        let mut deadline = flight.session.next_deadline();
+        while f64::from(stamp_ms) / 1000.0 <= to_s {
+            let stamp_s = f64::from(stamp_ms) / 1000.0;
+            let jitter = Duration::from_micros(random.gen_range(0..3000));
+            arrival = arrival.max(wall(stamp_s) + jitter);
+            let read_at = stalled_until(arrival);
+            let fired_at =
+                stalled_until(deadline + Duration::from_micros(random.gen_range(0..4000)));
+            let before = flight.sent.len();
+            if fired_at <= read_at {
+                flight.now = fired_at;
+                flight.session.on_tick(fired_at, &mut flight.side);
+                flight.collect();
+            } else {
+                flight.now = read_at;
+                let mut messages = vec![attitude(stamp_ms)];
+                if stamp_ms % 1000 == 0 {
+                    messages.push(ardusub_heartbeat(true, SubMode::Manual));
+                }
+                flight.receive(&messages);
+                stamp_ms += 40;
+            }
+            deadline = flight.session.next_deadline();
+            if stamp_s > from_s {
+                counted += manual_controls(&flight.sent[before..]);
+            }
+        }
+        assert!(flight.session.engaged(), "{}", flight.texts());
+        counted
+    }
+
+    #[test]
+    fn manual_control_is_20_hz_of_the_vehicle_s_time_at_4x_and_1x_on_a_jittery_clock() {
+        for speedup in [4.0, 1.0] {
+            // 20 vehicle seconds past the first 5 (the time map has measured the speedup).
+            let sent = manual_controls_under_load(speedup, 5.0, 25.0);
+            assert!((399..=401).contains(&sent), "{speedup}x: {sent} in 20 s");
+        }
     }
 }
