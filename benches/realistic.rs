@@ -64,7 +64,9 @@ fn nav_control_step(c: &mut Criterion) {
         let (_, ahead) = navigator.estimates(time_s, lead_s).expect("started");
         // Holding the pose the (motionless) streams report: the same work as tracking.
         let hold = auvpilot_core::pilot::hold_reference(nalgebra::Vector3::new(0.0, 12.0, 0.0));
-        let output = pilot.step_with_reference(&ahead, hold).expect("control");
+        let output = pilot
+            .step_with_reference(&ahead, hold, navigator.current_estimate())
+            .expect("control");
         navigator.on_command(time_s, &output.setpoint.controls);
         output.setpoint.controls[0]
     };

@@ -11,7 +11,7 @@ use nalgebra::Vector3;
 use auvpilot_core::allocation::Allocation;
 use auvpilot_core::control::ControllerConfig;
 use auvpilot_core::guidance::{GuidanceConfig, MissionItem, Trajectory};
-use auvpilot_core::nav::NavConfig;
+use auvpilot_core::nav::{NavConfig, NavModel};
 use auvpilot_core::pilot::Pilot;
 use auvpilot_core::validation::{self, ValidationError};
 use auvpilot_sim::environment::NoiseConfig;
@@ -372,7 +372,8 @@ fn build_pilot(
         vehicle.inertia_diag(),
         trajectory,
         autopilot.guidance.join_time_s,
-    ))
+    )
+    .with_model(NavModel::from_spec(vehicle)))
 }
 
 impl AutopilotScenario {

@@ -582,7 +582,7 @@ fn fly(restart: impl Fn(&[MissionItem], Motion, f64) -> Trajectory) -> Flight {
             flight.min_speed_m_s = flight.min_speed_m_s.min(speed);
             flight.max_radial_error_m = flight.max_radial_error_m.max(radial);
         }
-        let output = pilot.step(&sample).unwrap();
+        let output = pilot.step(&sample, None).unwrap();
         simulator.step_with_commands(&output.setpoint.controls[..channels]);
     }
     flight

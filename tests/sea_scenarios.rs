@@ -382,3 +382,65 @@ fn the_sea_summary_names_the_worst_run_of_each_figure() {
         ]
     );
 }
+
+/// `scenario` over its first 210 s with `extra`: in `missions/bluerov2_current.toml`, without
+/// the feed-forward, the heading is lost between 140 and 200 s (towards 90 and 0 deg; the first
+/// lap, while the filter is still learning the current, holds).
+fn first_210_s(scenario: &str, extra: &[&str]) -> serde_json::Value {
+    let mut args = vec![
+        "run.duration_s=210",
+        "run.capture_s=30",
+        "run.quiet_window_s=[30.0, 60.0]",
+    ];
+    args.extend_from_slice(extra);
+    let sets: Vec<&str> = args.iter().flat_map(|set| ["--set", set]).collect();
+    sitl_json(scenario, &sets)
+}
+
+fn heading_max(report: &serde_json::Value) -> f64 {
+    report["realistic_loop"]["heading_error_max_rad"]
+        .as_f64()
+        .unwrap()
+}
+
+/// The largest thruster command total variation (1/s).
+fn largest_tv(report: &serde_json::Value) -> f64 {
+    report["realistic_loop"]["thruster_tv_per_s"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|tv| tv.as_f64().unwrap())
+        .fold(0.0, f64::max)
+}
+
+/// The model feed-forward at the filter's current is what holds the heading where the
+/// vehicle heads into a 0.3 m/s current: without it (the same narrower boundary layer) the
+/// Munk moment of the water-relative velocity swings the heading by more than a radian. And it
+/// is the velocity through the water that it needs: at the velocity over ground (the current
+/// left out) the commands vary twice as much, 3-3.7x the still-water run's.
+#[test]
+fn the_model_feed_forward_holds_the_heading_in_a_current() {
+    let still_tv = largest_tv(&first_210_s("missions/bluerov2_realistic.toml", &[]));
+    for direction_deg in [0, 90] {
+        let direction = format!("environment.current.direction_deg={direction_deg}");
+        let current = "missions/bluerov2_current.toml";
+        let shipped = first_210_s(current, &[&direction]);
+        let heading = heading_max(&shipped);
+        assert!(
+            heading <= 0.10,
+            "towards {direction_deg} deg: {heading} rad"
+        );
+        assert!(radial_rms(&shipped) <= 0.05, "{shipped}");
+        let tv = largest_tv(&shipped);
+        assert!(
+            tv <= 2.5 * still_tv,
+            "towards {direction_deg} deg: command TV {tv} /s against {still_tv} /s in still water"
+        );
+        let without = first_210_s(current, &[&direction, "controller.model_feedforward=0"]);
+        let heading_without = heading_max(&without);
+        assert!(
+            heading_without > 0.5,
+            "towards {direction_deg} deg without the feed-forward: {heading_without} rad"
+        );
+    }
+}

@@ -10,6 +10,7 @@ use crate::control::{ControlError, Controller, ControllerConfig, VehicleState};
 use crate::guidance::join::Join;
 use crate::guidance::{GuidanceSample, Reference, Trajectory};
 use crate::maths::{rotation_from, SinCosGrid, Wrench};
+use crate::nav::NavModel;
 
 /// Number of actuator channels HIL_ACTUATOR_CONTROLS carries.
 pub const CONTROL_CHANNELS: usize = 16;
@@ -70,6 +71,7 @@ impl StateSample {
                 self.yaw_rate_rad_s,
             ),
             rotation: rotation_from(sin, cos),
+            model_force_body: None,
         }
     }
 }
@@ -146,6 +148,10 @@ pub struct Pilot {
     /// only on the angles, so a fresh pilot computes the same bits.)
     heading_sin_cos: SinCosGrid,
     phase_sin_cos: SinCosGrid,
+    /// The vehicle file's hydrodynamic model, for the feed-forward (none: no feed-forward).
+    model: Option<NavModel>,
+    /// `controller.model_feedforward`: the share of the model's force fed forward.
+    model_feedforward: f64,
 }
 
 impl Pilot {
@@ -166,7 +172,16 @@ impl Pilot {
             join: None,
             heading_sin_cos: SinCosGrid::new(),
             phase_sin_cos: SinCosGrid::new(),
+            model: None,
+            model_feedforward: controller_config.model_feedforward,
         }
+    }
+
+    /// The vehicle's hydrodynamic model for `controller.model_feedforward` (the vehicle file's,
+    /// as the navigation filter has it).
+    pub fn with_model(mut self, model: NavModel) -> Self {
+        self.model = Some(model);
+        self
     }
 
     pub fn trajectory(&self) -> &Trajectory {
@@ -191,11 +206,18 @@ impl Pilot {
     /// New gains, effective from the next step.
     pub fn reconfigure(&mut self, config: &ControllerConfig) {
         self.controller.reconfigure(config, self.plant_inertia_diag);
+        self.model_feedforward = config.model_feedforward;
     }
 
-    /// One control step for `sample`, tracking the current trajectory.
+    /// One control step for `sample`, tracking the current trajectory. `current_ned_m_s` is the
+    /// water current (north, east) the navigation filter estimates at the sample (none: still
+    /// water, or no filter); only the model feed-forward uses it.
     #[inline]
-    pub fn step(&mut self, sample: &StateSample) -> Result<StepOutput, ControlError> {
+    pub fn step(
+        &mut self,
+        sample: &StateSample,
+        current_ned_m_s: Option<[f64; 2]>,
+    ) -> Result<StepOutput, ControlError> {
         let time_s = sample.time_s();
         let mut guidance = self.trajectory.sample_with(time_s, &mut self.phase_sin_cos);
         if self.join_pending {
@@ -211,7 +233,7 @@ impl Pilot {
         }
         // `track` by reference and `guidance` moved into the output only at the end: moving it
         // into `step_with_reference` first copied it while its stores were still in flight.
-        let setpoint = self.track(sample, &guidance.reference)?;
+        let setpoint = self.track(sample, &guidance.reference, current_ned_m_s)?;
         Ok(StepOutput { setpoint, guidance })
     }
 
@@ -234,14 +256,16 @@ impl Pilot {
         ));
     }
 
-    /// One control step tracking a given reference (HOLD, the join, ...).
+    /// One control step tracking a given reference (HOLD, the join, ...); `current_ned_m_s` as
+    /// for [`Pilot::step`].
     #[inline]
     pub fn step_with_reference(
         &mut self,
         sample: &StateSample,
         guidance: GuidanceSample,
+        current_ned_m_s: Option<[f64; 2]>,
     ) -> Result<StepOutput, ControlError> {
-        let setpoint = self.track(sample, &guidance.reference)?;
+        let setpoint = self.track(sample, &guidance.reference, current_ned_m_s)?;
         Ok(StepOutput { setpoint, guidance })
     }
 
@@ -251,8 +275,10 @@ impl Pilot {
         &mut self,
         sample: &StateSample,
         reference: &Reference,
+        current_ned_m_s: Option<[f64; 2]>,
     ) -> Result<Setpoint, ControlError> {
-        let state = self.vehicle_state(sample);
+        let mut state = self.vehicle_state(sample);
+        state.model_force_body = self.model_force(&state, current_ned_m_s);
         let wrench = self.controller.step(sample.time_s(), &state, reference)?;
         Ok(Setpoint {
             reference: Some(*reference),
@@ -264,6 +290,27 @@ impl Pilot {
     #[inline]
     fn vehicle_state(&mut self, sample: &StateSample) -> VehicleState {
         sample.vehicle_state_with_heading(self.heading_sin_cos.sin_cos(sample.yaw_rad))
+    }
+
+    /// The feed-forward of `controller.model_feedforward`: the model's hydrodynamic force at the
+    /// velocity through the water `nu_r = nu - J(psi)^T [c_N, c_E, 0]` (Fossen 2011, sec. 10.3,
+    /// as the plant and the filter have it), so that the Munk moment `(m22 - m11) u_r v_r` and
+    /// the drag of heading into a current are the model's to cancel, not the adaptation's to
+    /// chase once a lap. None when off or without a model.
+    #[inline]
+    fn model_force(
+        &self,
+        state: &VehicleState,
+        current_ned_m_s: Option<[f64; 2]>,
+    ) -> Option<Vector3<f64>> {
+        let model = self
+            .model
+            .as_ref()
+            .filter(|_| self.model_feedforward > 0.0)?;
+        let [north, east] = current_ned_m_s.unwrap_or([0.0, 0.0]);
+        let current_body = state.rotation.transpose() * Vector3::new(north, east, 0.0);
+        let nu_r = state.nu_body - current_body;
+        Some(model.hydrodynamic_force(&nu_r) * self.model_feedforward)
     }
 
     /// Allocates `wrench` and packs the commands as the link carries them (f32).
@@ -290,6 +337,108 @@ pub fn hold_reference(pose: Vector3<f64>) -> GuidanceSample {
         reference: Reference::hold(pose),
         mission_index: None,
         finished: true,
+    }
+}
+
+#[cfg(test)]
+mod feedforward_tests {
+    use nalgebra::Vector3;
+
+    use super::{hold_reference, Pilot, StateSample};
+    use crate::allocation::Allocation;
+    use crate::control::{ControllerConfig, ControllerKind};
+    use crate::guidance::{GuidanceConfig, Trajectory};
+    use crate::maths::Wrench;
+    use crate::nav::NavModel;
+    use crate::vehicle::VehicleSpec;
+
+    fn bluerov2() -> VehicleSpec {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        VehicleSpec::from_file(&root.join("sim/vehicles/bluerov2_t200.toml")).unwrap()
+    }
+
+    /// A fresh BlueROV2 pilot flying ci-dlasmc with `model_feedforward = share`.
+    fn pilot(share: f64, with_model: bool) -> Pilot {
+        let vehicle = bluerov2();
+        let config = ControllerConfig {
+            kind: ControllerKind::CiDlasmc,
+            model_feedforward: share,
+            ..ControllerConfig::default()
+        };
+        let trajectory = Trajectory::build(&[], &GuidanceConfig::default(), 0.0, None);
+        let pilot = Pilot::new(
+            &config,
+            Allocation::from_spec(&vehicle.actuator).unwrap(),
+            vehicle.inertia_diag(),
+            trajectory,
+            0.0,
+        );
+        if with_model {
+            pilot.with_model(NavModel::from_spec(&vehicle))
+        } else {
+            pilot
+        }
+    }
+
+    /// Heading east (psi = pi/2), surging at 0.5 m/s over ground and sliding 0.1 m/s to
+    /// starboard (south), not turning; held at its own pose, so the law's part is the same for
+    /// every pilot at its first step.
+    fn sample() -> StateSample {
+        StateSample {
+            time_usec: 1_000_000,
+            north_m: 1.0,
+            east_m: 2.0,
+            yaw_rad: std::f64::consts::FRAC_PI_2,
+            north_velocity_m_s: -0.1,
+            east_velocity_m_s: 0.5,
+            yaw_rate_rad_s: 0.0,
+        }
+    }
+
+    fn wrench(pilot: &mut Pilot, current_ned_m_s: Option<[f64; 2]>) -> Wrench {
+        let hold = hold_reference(Vector3::new(1.0, 2.0, std::f64::consts::FRAC_PI_2));
+        let output = pilot.step_with_reference(&sample(), hold, current_ned_m_s);
+        output.unwrap().setpoint.wrench
+    }
+
+    /// Given the filter's current, the wrench gains the model's force at the velocity through
+    /// the water: a 0.3 m/s current towards the west, seen from a vehicle heading east, is a
+    /// head current, so `nu_r = (0.8, 0.1, 0)` and the Munk moment to cancel is
+    /// `(m22 - m11) u_r v_r = 7.2 * 0.08` N m, not the `7.2 * 0.05` of the velocity over ground.
+    #[test]
+    fn the_feed_forward_cancels_the_munk_moment_of_the_velocity_through_the_water() {
+        let vehicle = bluerov2();
+        let h = &vehicle.hydrodynamics;
+        let munk_kg = (vehicle.mass_kg - h.y_vdot) - (vehicle.mass_kg - h.x_udot);
+        assert!((munk_kg - 7.2).abs() < 1e-12);
+        let head_current = Some([0.0, -0.3]);
+        let law = wrench(&mut pilot(0.0, true), head_current);
+        let fed = wrench(&mut pilot(1.0, true), head_current) - law;
+        let (u_r, v_r) = (0.8, 0.1);
+        assert!((fed[2] - munk_kg * u_r * v_r).abs() < 1e-9, "{fed}");
+        // Surge: the drag of 0.8 m/s through the water (C's surge row is -m22 v r = 0).
+        let drag_n = -h.x_u * u_r - h.x_uu * u_r * u_r;
+        assert!((fed[0] - drag_n).abs() < 1e-9, "{fed}");
+        // Sway: the drag of the sliding plus m11 u r = 0.
+        let sway_n = -h.y_v * v_r - h.y_vv * v_r * v_r;
+        assert!((fed[1] - sway_n).abs() < 1e-9, "{fed}");
+        // In still water (no estimate) the force is the model's at the velocity over ground.
+        let still = wrench(&mut pilot(1.0, true), None) - law;
+        assert!((still[2] - munk_kg * 0.5 * 0.1).abs() < 1e-9, "{still}");
+    }
+
+    /// `model_feedforward` scales the force; 0, or no model, leaves the law's wrench to the bit.
+    #[test]
+    fn the_feed_forward_is_the_configured_share_and_nothing_when_off() {
+        let current = Some([0.2, -0.1]);
+        let law = wrench(&mut pilot(0.0, true), current);
+        let full = wrench(&mut pilot(1.0, true), current) - law;
+        let share = wrench(&mut pilot(0.6, true), current) - law;
+        assert!((share - full * 0.6).norm() < 1e-9, "{share} against {full}");
+        assert!(full.norm() > 0.5, "{full}");
+        assert_eq!(wrench(&mut pilot(1.0, false), current), law);
+        let off = wrench(&mut pilot(0.0, true), current);
+        assert_eq!(off, wrench(&mut pilot(0.0, false), None));
     }
 }
 

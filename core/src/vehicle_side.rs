@@ -690,11 +690,13 @@ impl VehicleSide {
         let estimates = flyable
             .then(|| nav.navigator.estimates(instant.time_s, lead_s))
             .flatten();
+        // The current the filter has learnt, for the controller's model feed-forward.
+        let current_ned_m_s = nav.navigator.current_estimate();
         let mut setpoint = Setpoint::zero(time_usec);
         let mut stepped = false;
         if let Some((now_state, ahead)) = estimates {
             self.latest_state = Some(now_state);
-            if let Some(record) = self.control_step(&ahead) {
+            if let Some(record) = self.control_step(&ahead, current_ned_m_s) {
                 setpoint = record.output.setpoint;
                 setpoint.time_usec = time_usec;
                 if let Some(latest) = self.latest_step.as_mut() {
@@ -706,10 +708,8 @@ impl VehicleSide {
                 }
             }
         }
-        let mut current_ned_m_s = None;
         if let Some(nav) = self.nav.as_mut() {
             nav.navigator.on_command(instant.time_s, &setpoint.controls);
-            current_ned_m_s = nav.navigator.current_estimate();
         }
         self.last_instant = Some(InstantRecord {
             time_usec,
@@ -783,7 +783,8 @@ impl VehicleSide {
         }
         self.latest_state = Some(*sample);
         handled.accepted = true;
-        let setpoint = match self.control_step(sample) {
+        // A full state from our lockstep simulator: no filter, no current estimate.
+        let setpoint = match self.control_step(sample, None) {
             Some(record) => {
                 handled.stepped = true;
                 record.output.setpoint
@@ -795,21 +796,27 @@ impl VehicleSide {
         handled.reply = true;
     }
 
-    /// Runs guidance and the controller on `sample` when armed and in a flying mode.
-    fn control_step(&mut self, sample: &StateSample) -> Option<StepRecord> {
+    /// Runs guidance and the controller on `sample` (in the water current `current_ned_m_s`,
+    /// see [`Pilot::step`]) when armed and in a flying mode.
+    fn control_step(
+        &mut self,
+        sample: &StateSample,
+        current_ned_m_s: Option<[f64; 2]>,
+    ) -> Option<StepRecord> {
         if !self.armed || self.diverged {
             return None;
         }
         let result = match self.mode {
             Mode::Manual => return None,
-            Mode::Mission => self.pilot.step(sample),
+            Mode::Mission => self.pilot.step(sample, current_ned_m_s),
             Mode::Hold => {
                 let pose = *self.hold_pose.get_or_insert(Vector3::new(
                     sample.north_m,
                     sample.east_m,
                     sample.yaw_rad,
                 ));
-                self.pilot.step_with_reference(sample, hold_reference(pose))
+                self.pilot
+                    .step_with_reference(sample, hold_reference(pose), current_ned_m_s)
             }
         };
         match result {

@@ -265,7 +265,7 @@ pub fn run_inprocess(
         // A lost sample never reaches the controller: the thrusters hold the last setpoint.
         // (The pilot's output is written straight into `held`: no further copies per step.)
         if !lost || run.held.is_none() {
-            run.held = Some(run.pilot.step(&state_sample(&measured))?);
+            run.held = Some(run.pilot.step(&state_sample(&measured), None)?);
         }
         run.apply_held(index, time_s);
     }

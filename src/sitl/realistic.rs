@@ -399,8 +399,11 @@ pub fn control_at(
         .is_flyable()
         .then(|| navigator.estimates(time_s, lead_s))
         .flatten();
+    // The current the filter has learnt, for the controller's model feed-forward (the
+    // commands do not move it: the same figure after `on_command`).
+    let current_ned_m_s = navigator.current_estimate();
     let output = match &estimates {
-        Some((_, ahead)) => pilot.step(ahead)?,
+        Some((_, ahead)) => pilot.step(ahead, current_ned_m_s)?,
         None => StepOutput {
             setpoint: Setpoint::zero(time_usec),
             guidance: auvpilot_core::guidance::GuidanceSample {
@@ -414,7 +417,7 @@ pub fn control_at(
     Ok(ControlStep {
         output,
         estimate: estimates.map(|(now, _)| now),
-        current_ned_m_s: navigator.current_estimate(),
+        current_ned_m_s,
         health,
     })
 }

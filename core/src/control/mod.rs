@@ -23,6 +23,12 @@ pub struct VehicleState {
     pub eta_ned: Vector3<f64>,
     pub nu_body: Vector3<f64>,
     pub rotation: Matrix3<f64>,
+    /// The nominal model's hydrodynamic force at this state's velocity through the water,
+    /// `C(nu_r) nu_r + D(nu_r) nu_r` in the body frame (N, N, N m), times
+    /// `controller.model_feedforward`: every law adds it to its wrench, so the part of the
+    /// lumped disturbance (23) the model knows is cancelled rather than adapted to. None: no
+    /// model feed-forward (the paper's laws).
+    pub model_force_body: Option<Vector3<f64>>,
 }
 
 impl VehicleState {
@@ -31,6 +37,7 @@ impl VehicleState {
             eta_ned,
             nu_body,
             rotation: rotation(eta_ned[2]),
+            model_force_body: None,
         }
     }
 }
@@ -275,6 +282,10 @@ pub struct ControllerConfig {
     pub fftc_boundary_layer: f64,
     /// The controller's nominal inertia `M_hat` as a multiple of the plant's.
     pub nominal_inertia_factor: f64,
+    /// How much of the vehicle file's hydrodynamic force `C(nu_r) nu_r + D(nu_r) nu_r`, at the
+    /// velocity through the water the navigation filter estimates, is fed forward into the
+    /// wrench: 0 none (the paper's laws), 1 all of it; in [0, 1].
+    pub model_feedforward: f64,
     /// Explicit nominal inertia diagonal (overrides the factor when set).
     pub nominal_inertia: Option<[f64; 3]>,
     /// A state beyond this magnitude counts as divergence.
@@ -312,6 +323,7 @@ impl Default for ControllerConfig {
             fftc_initial_bound: 0.0,
             fftc_boundary_layer: 0.05,
             nominal_inertia_factor: 1.0,
+            model_feedforward: 0.0,
             nominal_inertia: None,
             divergence_limit: 1e7,
         }
@@ -323,6 +335,16 @@ fn open_unit(key: &str, value: f64) -> Result<f64, validation::ValidationError> 
     validation::check(key, value, value > 0.0 && value < 1.0, "must be in (0, 1)")
 }
 
+/// A value in the closed interval [0, 1].
+fn closed_unit(key: &str, value: f64) -> Result<f64, validation::ValidationError> {
+    validation::check(
+        key,
+        value,
+        (0.0..=1.0).contains(&value),
+        "must be in [0, 1]",
+    )
+}
+
 /// A value in the open interval (1, 2): the exponent `g2` on the error rate.
 fn between_one_and_two(key: &str, value: f64) -> Result<f64, validation::ValidationError> {
     validation::check(key, value, value > 1.0 && value < 2.0, "must be in (1, 2)")
@@ -332,7 +354,7 @@ impl ControllerConfig {
     /// Checks every value; the message names the key, the value and the rule.
     pub fn validate(&self) -> Result<(), String> {
         use validation::{finite, non_negative, positive, Rule};
-        let rules: [(&str, f64, Rule); 25] = [
+        let rules: [(&str, f64, Rule); 26] = [
             ("alpha", self.alpha, open_unit),
             ("epsilon", self.epsilon, positive),
             ("delta0", self.delta0, positive),
@@ -378,6 +400,7 @@ impl ControllerConfig {
                 self.nominal_inertia_factor,
                 positive,
             ),
+            ("model_feedforward", self.model_feedforward, closed_unit),
         ];
         for (key, value, rule) in rules {
             rule(&format!("controller.{key}"), value)?;
@@ -463,6 +486,8 @@ pub struct TrackingError {
     pub error: Vector3<f64>,
     pub error_rate: Vector3<f64>,
     pub rotation: Matrix3<f64>,
+    /// The state's model feed-forward (`VehicleState::model_force_body`).
+    pub model_force_body: Option<Vector3<f64>>,
 }
 
 impl TrackingError {
@@ -472,13 +497,20 @@ impl TrackingError {
             error: pose_error(&state.eta_ned, reference),
             error_rate: state.rotation * state.nu_body - reference.eta_dot,
             rotation: state.rotation,
+            model_force_body: state.model_force_body,
         }
     }
 
-    /// `tau = M_hat J^T u_c`, eq. (24) solved for tau.
+    /// `tau = M_hat J^T u_c`, eq. (24) solved for tau, plus the model feed-forward when there
+    /// is one: `tau = M_hat J^T u_c + C_hat(nu_r) nu_r + D_hat(nu_r) nu_r` leaves in (23) only
+    /// what the model does not know.
     #[inline]
     pub fn wrench(&self, nominal_inertia: &Vector3<f64>, virtual_control: &Vector3<f64>) -> Wrench {
-        (self.rotation.transpose() * virtual_control).component_mul(nominal_inertia)
+        let wrench = (self.rotation.transpose() * virtual_control).component_mul(nominal_inertia);
+        match &self.model_force_body {
+            Some(force) => wrench + force,
+            None => wrench,
+        }
     }
 }
 
@@ -538,7 +570,10 @@ impl Controller {
             eta_d_ddot[1],
             eta_d_ddot[2],
         ];
-        if !all_finite(&inputs) {
+        let model_force_finite = state
+            .model_force_body
+            .is_none_or(|force| all_finite(force.as_slice()));
+        if !(all_finite(&inputs) && model_force_finite) {
             return Err(ControlError::NonFiniteInput { time_s });
         }
         match self {
@@ -722,6 +757,15 @@ mod fftc_config_tests {
             assert_eq!(refusal(config), expected);
         }
         // The edges that are allowed: no boundary layer (sign), no initial bound.
+        // The model feed-forward is a share of the model's force.
+        for (share, refused) in [(-0.1, true), (0.0, false), (1.0, false), (1.5, true)] {
+            let config = ControllerConfig {
+                model_feedforward: share,
+                ..base.clone()
+            };
+            let expected = format!("controller.model_feedforward = {share}: must be in [0, 1]");
+            assert_eq!(config.validate().err(), refused.then_some(expected));
+        }
         let edges = ControllerConfig {
             fftc_boundary_layer: 0.0,
             fftc_initial_bound: 0.0,

@@ -162,7 +162,7 @@ pub const NOT_TUNABLE: [&str; 1] = ["controller.nominal_inertia"];
 
 /// The table. Order is the parameter index: new parameters go at the end, so that the
 /// indices a ground station has cached keep their meaning.
-pub static PARAMS: [ParamSpec; 38] = [
+pub static PARAMS: [ParamSpec; 39] = [
     ParamSpec {
         name: "CTL_KIND",
         key: "controller.kind",
@@ -240,6 +240,7 @@ pub static PARAMS: [ParamSpec; 38] = [
     real!("CTL_FT_ADAPT", controller.fftc_adaptation_gain),
     real!("CTL_FT_INIT_K", controller.fftc_initial_bound),
     real!("CTL_FT_BOUNDARY", controller.fftc_boundary_layer),
+    real!("CTL_MODEL_FF", controller.model_feedforward),
 ];
 
 /// Why a PARAM_SET was refused.

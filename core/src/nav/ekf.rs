@@ -82,19 +82,37 @@ impl NavModel {
         }
     }
 
-    /// `nu_dot` (without `b`) for the velocity through the water `nu` and thrust `tau`.
+    /// `C(nu) nu` of Fossen's skew-symmetric `C` built from the two translational inertias:
+    /// its yaw row `(m22 - m11) u v` is the Munk moment.
     #[inline]
-    fn acceleration(&self, nu: &Vector3<f64>, tau: &Vector3<f64>) -> Vector3<f64> {
+    pub fn coriolis(&self, nu: &Vector3<f64>) -> Vector3<f64> {
         let m = &self.inertia_diag;
         let (u, v, r) = (nu[0], nu[1], nu[2]);
-        // C(nu) nu of Fossen's skew-symmetric C, and D(nu) nu linear plus quadratic.
-        let coriolis = Vector3::new(-m[1] * v * r, m[0] * u * r, (m[1] - m[0]) * u * v);
-        let damping = Vector3::new(
+        Vector3::new(-m[1] * v * r, m[0] * u * r, (m[1] - m[0]) * u * v)
+    }
+
+    /// `D(nu) nu`, linear plus quadratic damping.
+    #[inline]
+    pub fn damping(&self, nu: &Vector3<f64>) -> Vector3<f64> {
+        let (u, v, r) = (nu[0], nu[1], nu[2]);
+        Vector3::new(
             (self.linear_damping[0] + self.quadratic_damping[0] * u.abs()) * u,
             (self.linear_damping[1] + self.quadratic_damping[1] * v.abs()) * v,
             (self.linear_damping[2] + self.quadratic_damping[2] * r.abs()) * r,
-        );
-        (tau - coriolis - damping).component_div(m)
+        )
+    }
+
+    /// `C(nu_r) nu_r + D(nu_r) nu_r`: the force the water takes from a vehicle moving through it
+    /// at `nu_r` (body frame), the thrust that holds that motion steady.
+    #[inline]
+    pub fn hydrodynamic_force(&self, nu_r: &Vector3<f64>) -> Vector3<f64> {
+        self.coriolis(nu_r) + self.damping(nu_r)
+    }
+
+    /// `nu_dot` (without `b`) for the velocity through the water `nu` and thrust `tau`.
+    #[inline]
+    fn acceleration(&self, nu: &Vector3<f64>, tau: &Vector3<f64>) -> Vector3<f64> {
+        (tau - self.coriolis(nu) - self.damping(nu)).component_div(&self.inertia_diag)
     }
 
     /// `d acceleration / d nu_r` at `nu_r` (rows surge, sway, yaw; columns `u_r, v_r, r`).
