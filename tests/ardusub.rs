@@ -253,9 +253,10 @@ fn flies_the_bluerov2_circle_through_the_ardusub_stand_in_and_disarms_it() {
         (9.5..=10.5).contains(&rate("local_position_sent")),
         "{status}"
     );
-    // The sends are paced by the service's timer on the wall clock mapped to the vehicle's
-    // time; a loaded machine fires it late and skips, so the floor has room (20.0 quiet).
-    assert!((15.0..=21.0).contains(&rate("manual_control")), "{status}");
+    // The sends are paced by the vehicle's own time (one per 50 ms instant the ATTITUDE stamps
+    // pass), so a loaded machine that reads its datagrams late still sends every one: 20 Hz
+    // but for the first instants, before the service heard the stand-in.
+    assert!((19.6..=20.2).contains(&rate("manual_control")), "{status}");
     assert!(field(&status, "applied").unwrap() > 1500.0, "{status}");
     assert_eq!(field(&status, "wrong_sysid"), Some(0.0), "{status}");
     // Disarmed when the service stopped.
@@ -530,6 +531,95 @@ fn streams_that_stop_are_reported_and_the_pilot_input_goes_neutral() {
     assert!(field(&status, "applied").unwrap() > 100.0, "{status}");
 }
 
+/// The service's GCS link address (its second stdout line: "gcs link listening on ADDR").
+fn gcs_link_address(service: &Child) -> SocketAddr {
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        if let Some(addr) = service
+            .stdout()
+            .lines()
+            .find_map(|line| line.strip_prefix("gcs link listening on "))
+            .and_then(|addr| addr.trim().parse().ok())
+        {
+            return addr;
+        }
+        assert!(Instant::now() < deadline, "{}", service.stdout());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// A ground station that connects after ArduSub was announced is told where the link stands;
+/// and with `tlog_vehicle_link` the flight log holds what the service sent ArduSub as well as
+/// what it heard: every MANUAL_CONTROL the stand-in received is in it.
+#[test]
+fn a_late_ground_station_hears_the_ardusub_link_and_the_tlog_holds_both_directions() {
+    let dir = tempfile::tempdir().unwrap();
+    let tlog = dir.path().join("flight.tlog");
+    let mut sim = stand_in(&[]);
+    let gcs = Gcs::new();
+    let log_both = format!(
+        "tlog = \"{}\"\ntlog_vehicle_link = true\n# Not 1:",
+        tlog.display()
+    );
+    let edits = [("# Not 1:", log_both.as_str())];
+    let config = serve_config(dir.path(), sim.bound_address(), gcs.addr(), &edits);
+    let mut service = serve(&config);
+    assert!(gcs
+        .wait_for(Duration::from_secs(10), "ArduSub armed in MANUAL")
+        .is_some());
+    let late = Gcs::new();
+    let mut encoder = auvpilot_dialect::codec::Encoder::new(255, 190);
+    let heartbeat = encoder.encode_to_vec(&MavMessage::HEARTBEAT(
+        auvpilot_dialect::auvpilot::HEARTBEAT_DATA {
+            mavtype: auvpilot_dialect::auvpilot::MavType::MAV_TYPE_GCS,
+            autopilot: auvpilot_dialect::auvpilot::MavAutopilot::MAV_AUTOPILOT_INVALID,
+            mavlink_version: 3,
+            ..Default::default()
+        },
+    ));
+    late.socket
+        .send_to(&heartbeat, gcs_link_address(&service))
+        .unwrap();
+    let told = late
+        .wait_for(Duration::from_secs(10), "ArduSub connected")
+        .unwrap_or_else(|| panic!("{}\n{}", late.all(), service.stderr()));
+    assert!(
+        told.ends_with("(MANUAL, armed): the service is flying it"),
+        "{told}"
+    );
+    let status = status_at(&sim, 10.0, Duration::from_secs(20));
+    service.terminate();
+    let after = status_at(
+        &sim,
+        field(&status, "t").unwrap() + 2.0,
+        Duration::from_secs(10),
+    );
+    sim.terminate();
+    let received = field(&after, "manual_control").unwrap() as usize;
+    let bytes = std::fs::read(&tlog).unwrap();
+    let (mut sent, mut commands, mut attitudes) = (0, 0, 0);
+    for (_, frame) in common::tlog_records(&bytes) {
+        for (header, message) in decode_datagram(frame, None).frames {
+            match (header.system_id, header.component_id, message) {
+                (255, 191, MavMessage::MANUAL_CONTROL(_)) => sent += 1,
+                (255, 191, MavMessage::COMMAND_LONG(_)) => commands += 1,
+                (1, 1, MavMessage::ATTITUDE(_)) => attitudes += 1,
+                _ => {}
+            }
+        }
+    }
+    // Loopback loses none: the log holds every one the stand-in counted, and no more than the
+    // final neutral one.
+    assert!(received > 150, "{after}");
+    assert!(
+        (received..=received + 1).contains(&sent),
+        "{sent} in the tlog, {after}"
+    );
+    // Two SET_MESSAGE_INTERVAL, the arm and the disarm.
+    assert!(commands >= 4, "{commands}");
+    assert!(attitudes > 200, "{attitudes}");
+}
+
 #[test]
 fn disarming_the_service_from_the_ground_station_disarms_ardusub() {
     let dir = tempfile::tempdir().unwrap();
@@ -540,20 +630,7 @@ fn disarming_the_service_from_the_ground_station_disarms_ardusub() {
     assert!(gcs
         .wait_for(Duration::from_secs(10), "ArduSub armed in MANUAL")
         .is_some());
-    // The service's second stdout line: "gcs link listening on ADDR".
-    let deadline = Instant::now() + Duration::from_secs(5);
-    let gcs_link: SocketAddr = loop {
-        if let Some(addr) = service
-            .stdout()
-            .lines()
-            .find_map(|line| line.strip_prefix("gcs link listening on "))
-            .and_then(|addr| addr.trim().parse().ok())
-        {
-            break addr;
-        }
-        assert!(Instant::now() < deadline, "{}", service.stdout());
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let gcs_link = gcs_link_address(&service);
     let mut encoder = auvpilot_dialect::codec::Encoder::new(255, 190);
     let disarm = encoder.encode_to_vec(&MavMessage::COMMAND_LONG(
         auvpilot_dialect::auvpilot::COMMAND_LONG_DATA {

@@ -439,6 +439,15 @@ impl GcsEdge {
         self.gcs.on_vehicle_step(&snapshot);
     }
 
+    /// How many ground stations have been heard (and not expired).
+    pub fn heard_peers(&self) -> usize {
+        self.gcs
+            .peers()
+            .iter()
+            .filter(|peer| peer.last_heard.is_some())
+            .count()
+    }
+
     /// The datagram just received from `from`.
     pub fn on_datagram(
         &mut self,

@@ -378,7 +378,17 @@ impl<C: Clock, O: StepObserver> Driver for ServiceDriver<'_, C, O> {
     ) {
         match (socket, self.gcs.as_mut()) {
             (VEHICLE_SOCKET, _) => self.on_vehicle_datagram(bytes, from, now, out),
-            (_, Some(gcs)) => gcs.part.on_datagram(bytes, from, self.side, now),
+            (_, Some(gcs)) => {
+                let heard = gcs.part.heard_peers();
+                gcs.part.on_datagram(bytes, from, self.side, now);
+                // A ground station heard for the first time missed the ArduSub link's
+                // announcements: where it stands goes out again.
+                if let (Some(ardusub), true) = (&self.ardusub, gcs.part.heard_peers() > heard) {
+                    let summary = ardusub.part.link_summary();
+                    gcs.part
+                        .statustext(MavSeverity::MAV_SEVERITY_INFO, &summary);
+                }
+            }
             (_, None) => {}
         }
         if let Some(gcs) = self.gcs.as_mut() {
@@ -501,6 +511,9 @@ fn flush_ardusub(
 ) {
     let bytes = session.take_output();
     if !bytes.is_empty() {
+        if let Some(edge) = gcs.as_deref_mut() {
+            edge.log_vehicle_link(&bytes);
+        }
         out.push(VEHICLE_SOCKET, session.vehicle(), &bytes);
     }
     for event in session.take_events() {
