@@ -266,6 +266,12 @@ fn flies_the_bluerov2_circle_through_the_ardusub_stand_in_and_disarms_it() {
     assert!(service
         .stderr()
         .contains("service stopping: ArduSub disarmed"));
+    // ArduSub's unasked traffic (AHRS2, SIMSTATE, EKF_STATUS_REPORT, ... with ardupilotmega
+    // ids, about 30 a second) is another dialect's, none of it garbled.
+    let stats = service.last_line_with("vehicle link stats:");
+    assert_eq!(field(&stats, "garbled"), Some(0.0), "{stats}");
+    assert!(field(&stats, "not_ours").unwrap() > 2500.0, "{stats}");
+    assert!(field(&status, "unasked_sent").unwrap() > 7000.0, "{status}");
     eprintln!("stand-in: {}", sim.stdout());
     let (radial_rms_m, heading_max_rad, samples) = circle_figures(&trace, 60.0, t);
     eprintln!(
@@ -823,4 +829,35 @@ fn sigterm_and_sigint_send_neutral_input_then_disarm_ardusub() {
             .stderr()
             .contains("service stopping: ArduSub disarmed"));
     }
+}
+
+/// A service killed with SIGKILL sends nothing more, neither neutral input nor a disarm: the
+/// stand-in, as ArduSub, holds the last input as an RC override until its GCS failsafe (2.5 s
+/// without HEARTBEAT or MANUAL_CONTROL from SYSID_MYGCS) disarms it.
+#[test]
+fn a_killed_service_leaves_ardusub_to_its_gcs_failsafe() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut sim = stand_in(&[]);
+    let gcs = Gcs::new();
+    let config = serve_config(dir.path(), sim.bound_address(), gcs.addr(), &[]);
+    let mut service = serve(&config);
+    let armed = status_at(&sim, 10.0, Duration::from_secs(30));
+    assert!(armed.contains("armed=true"), "{armed}");
+    service.kill();
+    assert!(logged(
+        &sim,
+        "ardusub statustext: MYGCS: 255, heartbeat lost"
+    ));
+    assert!(logged(&sim, "ardusub disarmed by the GCS failsafe"));
+    let after = status_at(
+        &sim,
+        field(&armed, "t").unwrap() + 10.0,
+        Duration::from_secs(20),
+    );
+    sim.terminate();
+    assert!(after.contains("armed=false"), "{after}");
+    // The GCS failsafe disarmed it (it counts only armed), before the pilot-input one (3 s,
+    // which reports a loss whether armed or not).
+    assert_eq!(field(&after, "gcs_failsafes"), Some(1.0), "{after}");
+    assert_eq!(field(&after, "disarms"), Some(1.0), "{after}");
 }

@@ -17,7 +17,18 @@
 //!   (`mode_althold.cpp` passes forward and lateral through but takes yaw as a rate demand and
 //!   holds depth), which the 3-DOF stand-in does not model: it applies no thrust there;
 //! - `failsafe.cpp`, `failsafe_pilot_input_check`: no pilot input for FS_PILOT_TIMEOUT (3 s) ->
-//!   "Lost manual control", neutral controls, disarm; once per loss, whether armed or not;
+//!   "Lost manual control", neutral controls, disarm; once per loss, whether armed or not
+//!   (compiled out of SITL, there on hardware);
+//! - `failsafe.cpp`, `failsafe_gcs_check` (run at about 3 Hz from the scheduler table of
+//!   `Sub.cpp`): once a GCS was heard, no HEARTBEAT from SYSID_MYGCS for FS_GCS_TIMEOUT_MS
+//!   (2.5 s) -> "MYGCS: 255, heartbeat lost", and armed: neutral controls and disarm
+//!   (FS_GCS_ENABLE's disarm, what ArduSub 4.5.0 SITL did at its defaults); every
+//!   MANUAL_CONTROL from SYSID_MYGCS counts as a GCS heartbeat (`GCS_MAVLink_Sub.cpp`,
+//!   `handle_message` MANUAL_CONTROL: `failsafe.last_heartbeat_ms`);
+//! - `RC_Channel.cpp`, `RC_Channel::has_override` with RC_OVERRIDE_TIME (3 s): the last
+//!   MANUAL_CONTROL, an RC override, holds for 3 s after the input stops, then the channels
+//!   fall back to neutral (no RC receiver);
+//! - [`unasked`]: the other messages ArduSub sends with no stream asked for, at its rates;
 //! - `GCS_Common.cpp`: COMMAND_ACK for COMPONENT_ARM_DISARM, DO_SET_MODE (and SET_MODE),
 //!   SET_MESSAGE_INTERVAL; REQUEST_DATA_STREAM unanswered; STATUSTEXT for refusals;
 //! - `Parameters.cpp` stream defaults: ATTITUDE 10 Hz (EXTRA1), LOCAL_POSITION_NED 3 Hz
@@ -48,6 +59,7 @@ use auvpilot_sim::sensors::{SensorStreams, SensorsConfig, StreamConfig, StreamKi
 use auvpilot_sim::Simulator;
 
 pub mod pilot_path;
+pub mod unasked;
 
 pub use pilot_path::FlightMode;
 use pilot_path::PilotPath;
@@ -69,6 +81,10 @@ pub struct StandInConfig {
     pub joystick_gain: f64,
     /// FS_PILOT_TIMEOUT, seconds.
     pub pilot_timeout_s: f64,
+    /// FS_GCS_TIMEOUT_MS, seconds.
+    pub gcs_timeout_s: f64,
+    /// RC_OVERRIDE_TIME, seconds.
+    pub rc_override_s: f64,
     pub speedup: f64,
     /// Refuse to arm, with this PreArm reason.
     pub refuse_arm: Option<String>,
@@ -93,6 +109,8 @@ impl Default for StandInConfig {
             mode: FlightMode::Manual,
             joystick_gain: 0.5,
             pilot_timeout_s: 3.0,
+            gcs_timeout_s: 2.5,
+            rc_override_s: 3.0,
             speedup: 1.0,
             refuse_arm: None,
             refuse_modes: Vec::new(),
@@ -121,6 +139,9 @@ pub struct StandInCounters {
     pub mode_changes: u64,
     pub mode_refusals: u64,
     pub pilot_failsafes: u64,
+    pub gcs_failsafes: u64,
+    /// Messages of [`unasked::UNASKED`] sent.
+    pub unasked_sent: u64,
     pub interval_requests: u64,
     pub data_stream_requests: u64,
     pub attitude_sent: u64,
@@ -135,7 +156,7 @@ impl std::fmt::Display for StandInCounters {
             f,
             "steps={} manual_control={} applied={} wrong_sysid={} wrong_target={} lost={} \
              arms={} disarms={} arm_refusals={} mode_changes={} mode_refusals={} \
-             pilot_failsafes={} interval_requests={} data_stream_requests={} attitude_sent={} \
+             pilot_failsafes={} gcs_failsafes={} unasked_sent={} interval_requests={} data_stream_requests={} attitude_sent={} \
              local_position_sent={} garbled={} stalls={}",
             self.steps,
             self.manual_control,
@@ -149,6 +170,8 @@ impl std::fmt::Display for StandInCounters {
             self.mode_changes,
             self.mode_refusals,
             self.pilot_failsafes,
+            self.gcs_failsafes,
+            self.unasked_sent,
             self.interval_requests,
             self.data_stream_requests,
             self.attitude_sent,
@@ -243,6 +266,12 @@ pub struct StandInCore {
     last_input: Option<[i16; 4]>,
     last_pilot_input_s: f64,
     pilot_failsafe: bool,
+    /// The last HEARTBEAT (or MANUAL_CONTROL) from SYSID_MYGCS; `None`: never heard.
+    last_gcs_s: Option<f64>,
+    gcs_failsafe: bool,
+    gcs_warned: bool,
+    next_gcs_check_s: f64,
+    unasked: unasked::UnaskedSchedule,
     streams: [Stream; 2],
     next_heartbeat_s: f64,
     out: Vec<u8>,
@@ -295,6 +324,11 @@ impl StandInCore {
             last_input: None,
             last_pilot_input_s: 0.0,
             pilot_failsafe: false,
+            last_gcs_s: None,
+            gcs_failsafe: false,
+            gcs_warned: false,
+            next_gcs_check_s: 0.0,
+            unasked: unasked::UnaskedSchedule::default(),
             streams,
             next_heartbeat_s: 0.0,
             out: Vec::with_capacity(512),
@@ -414,6 +448,11 @@ impl StandInCore {
                     target_component: header.component_id,
                 }));
             }
+            MavMessage::HEARTBEAT(_)
+                if header.system_id == u32::from(self.config.gcs_system_id) =>
+            {
+                self.last_gcs_s = Some(self.time_s());
+            }
             MavMessage::SET_MODE(data) if data.target_system == self.config.system_id => {
                 self.set_mode(data.custom_mode);
             }
@@ -461,6 +500,7 @@ impl StandInCore {
             return;
         }
         self.last_pilot_input_s = self.time_s();
+        self.last_gcs_s = Some(self.time_s());
         self.last_input = Some([data.x, data.y, data.z, data.r]);
         if self.armed && self.mode == FlightMode::Manual {
             self.counters.manual_control_applied += 1;
@@ -673,11 +713,54 @@ impl StandInCore {
             }
             self.send(message);
         }
+        self.send_unasked(time_s, &truth);
         self.pilot_input_check(time_s);
+        if time_s >= self.last_pilot_input_s + self.config.rc_override_s {
+            // The RC override expired: neutral sticks.
+            self.commands = [0.0; 4];
+        }
+        if time_s + 1e-9 >= self.next_gcs_check_s {
+            self.next_gcs_check_s = time_s + 1.0 / 3.0;
+            self.gcs_check(time_s);
+        }
         if time_s + 1e-9 >= self.next_heartbeat_s {
             self.next_heartbeat_s = time_s + 1.0;
             self.heartbeat();
         }
+    }
+
+    fn send_unasked(&mut self, time_s: f64, truth: &auvpilot_sim::MeasuredState) {
+        let due: Vec<unasked::Unasked> = self.unasked.due(time_s).collect();
+        for which in due {
+            self.counters.unasked_sent += 1;
+            unasked::encode(which, truth, &mut self.encoder, &mut self.out);
+        }
+    }
+
+    /// `failsafe.cpp`, `failsafe_gcs_check`.
+    fn gcs_check(&mut self, time_s: f64) {
+        let Some(last_s) = self.last_gcs_s else {
+            return;
+        };
+        if time_s - last_s < self.config.gcs_timeout_s {
+            self.gcs_failsafe = false;
+            self.gcs_warned = false;
+            return;
+        }
+        if !self.gcs_warned {
+            self.gcs_warned = true;
+            let text = format!("MYGCS: {}, heartbeat lost", self.config.gcs_system_id);
+            self.statustext(MavSeverity::MAV_SEVERITY_WARNING, &text);
+        }
+        // Once per loss, and only armed (a vehicle armed later while the GCS is still lost
+        // is disarmed then).
+        if self.gcs_failsafe || !self.armed {
+            return;
+        }
+        self.gcs_failsafe = true;
+        self.counters.gcs_failsafes += 1;
+        self.commands = [0.0; 4];
+        self.disarm("disarmed by the GCS failsafe");
     }
 
     /// `failsafe.cpp`, `failsafe_pilot_input_check`.
@@ -858,6 +941,8 @@ mod tests {
     fn the_pilot_input_failsafe_disarms_after_its_timeout() {
         let mut core = core(StandInConfig {
             max_catch_up: Duration::from_secs(10),
+            // The GCS failsafe (2.5 s) off, as with FS_GCS_ENABLE 0.
+            gcs_timeout_s: 100.0,
             ..Default::default()
         });
         let start = Instant::now();
@@ -867,5 +952,136 @@ mod tests {
         core.on_timer(start + Duration::from_millis(3100), &mut ());
         assert!(!core.armed());
         assert_eq!(core.counters().pilot_failsafes, 1);
+    }
+
+    fn gcs_heartbeat() -> MavMessage {
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            mavtype: MavType::MAV_TYPE_GCS,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            mavlink_version: 3,
+            ..Default::default()
+        })
+    }
+
+    /// Every frame the stand-in sent, decoded (ours) or by message id (ardupilotmega's).
+    fn sent(core: &mut StandInCore) -> (Vec<MavMessage>, Vec<u32>, usize) {
+        let (_, bytes) = core.take_output().unwrap();
+        let outcome = decode_datagram(&bytes, None);
+        let foreign = outcome
+            .rejected
+            .iter()
+            .filter_map(|rejection| match rejection {
+                auvpilot_dialect::codec::Rejection::Parse { message_id, .. } => Some(*message_id),
+                _ => None,
+            })
+            .collect();
+        let frames = outcome.frames.into_iter().map(|(_, m)| m).collect();
+        (frames, foreign, outcome.garbled)
+    }
+
+    #[test]
+    fn boots_in_manual_with_ardusubs_base_mode_disarmed_and_armed() {
+        let mut core = core(StandInConfig::default());
+        let start = Instant::now();
+        core.on_datagram(&datagram(255, &[gcs_heartbeat()]), peer(), start);
+        core.on_datagram(&datagram(255, &[arm()]), peer(), start);
+        let heartbeats: Vec<(u8, u32)> = sent(&mut core)
+            .0
+            .into_iter()
+            .filter_map(|m| match m {
+                MavMessage::HEARTBEAT(h) => Some((h.base_mode.bits(), h.custom_mode)),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(heartbeats, [(0x51, 19), (0xd1, 19)]);
+    }
+
+    #[test]
+    fn the_gcs_failsafe_disarms_2_5_s_after_the_last_heartbeat_or_manual_control() {
+        let mut core = core(StandInConfig {
+            max_catch_up: Duration::from_secs(10),
+            pilot_timeout_s: 100.0,
+            ..Default::default()
+        });
+        let start = Instant::now();
+        core.on_datagram(&datagram(255, &[gcs_heartbeat(), arm()]), peer(), start);
+        // MANUAL_CONTROL alone (no HEARTBEAT) keeps it quiet.
+        for tenth in 1..=20 {
+            let at = start + Duration::from_millis(100 * tenth);
+            core.on_timer(at, &mut ());
+            core.on_datagram(&datagram(255, &[manual(0)]), peer(), at);
+        }
+        core.on_timer(start + Duration::from_millis(4400), &mut ());
+        assert!(core.armed(), "2.4 s after the last input");
+        // Checked at 3 Hz: disarmed within a third of a second of the timeout.
+        core.on_timer(start + Duration::from_millis(4840), &mut ());
+        assert!(!core.armed());
+        assert_eq!(core.counters().gcs_failsafes, 1);
+        assert_eq!(core.counters().pilot_failsafes, 0);
+        let texts: Vec<String> = sent(&mut core)
+            .0
+            .into_iter()
+            .filter_map(|m| match m {
+                MavMessage::STATUSTEXT(t) => Some(
+                    t.text
+                        .to_str()
+                        .unwrap_or("")
+                        .trim_end_matches('\0')
+                        .to_string(),
+                ),
+                _ => None,
+            })
+            .collect();
+        assert!(
+            texts.contains(&"MYGCS: 255, heartbeat lost".to_string()),
+            "{texts:?}"
+        );
+    }
+
+    #[test]
+    fn the_last_input_holds_3_s_as_an_rc_override_then_goes_neutral() {
+        let mut core = core(StandInConfig {
+            max_catch_up: Duration::from_secs(10),
+            pilot_timeout_s: 100.0,
+            gcs_timeout_s: 100.0,
+            ..Default::default()
+        });
+        let start = Instant::now();
+        core.on_datagram(&datagram(255, &[arm(), manual(500)]), peer(), start);
+        core.on_timer(start + Duration::from_millis(2990), &mut ());
+        assert_eq!(core.commands, [0.25; 4]);
+        core.on_timer(start + Duration::from_millis(3010), &mut ());
+        assert!(core.armed());
+        assert_eq!(core.commands, [0.0; 4]);
+    }
+
+    #[test]
+    fn sends_ardusubs_unasked_messages_at_its_rates_with_valid_ardupilotmega_frames() {
+        let mut core = core(StandInConfig {
+            max_catch_up: Duration::from_secs(20),
+            ..Default::default()
+        });
+        let start = Instant::now();
+        core.on_datagram(&datagram(255, &[gcs_heartbeat()]), peer(), start);
+        core.on_timer(start + Duration::from_secs(10), &mut ());
+        let (frames, foreign, garbled) = sent(&mut core);
+        assert_eq!(garbled, 0);
+        let count = |id: u32| foreign.iter().filter(|i| **i == id).count();
+        // 10 s: AHRS2 and SIMSTATE at 10 Hz, AHRS and RANGEFINDER at 3, MEMINFO and
+        // EKF_STATUS_REPORT at 2 (each once at t = 0 too).
+        assert_eq!(
+            [178, 164, 163, 173, 152, 193].map(count),
+            [101, 101, 31, 31, 21, 21]
+        );
+        let named = |name: &str| {
+            frames
+                .iter()
+                .filter(|m| format!("{m:?}").starts_with(name))
+                .count()
+        };
+        assert_eq!(named("VFR_HUD("), 101);
+        assert_eq!(named("NAMED_VALUE_FLOAT("), 181);
+        assert_eq!(named("SYS_STATUS("), 21);
+        assert_eq!(named("HEARTBEAT("), 11);
     }
 }
