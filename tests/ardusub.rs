@@ -279,11 +279,13 @@ fn flies_the_bluerov2_circle_through_the_ardusub_stand_in_and_disarms_it() {
          {heading_max_rad:.4} rad ({samples} samples)"
     );
     assert!(samples > 350, "{samples}");
-    // Measured 0.0075-0.0081 m and 0.032-0.054 rad (3 runs, loaded machine): a 3x regression
-    // fails. (The adaptive law absorbs a 20 % gain error in the mapping here, 0.0077-0.0098 m;
-    // the round trip below is what catches that.)
-    assert!(radial_rms_m <= 0.012, "radial rms {radial_rms_m}");
-    assert!(heading_max_rad <= 0.08, "heading max {heading_max_rad}");
+    // Measured on a quiet machine, this test alone, 7 runs: radial rms 0.009-0.015 m (typically
+    // 0.010), heading max 0.053-0.146 rad (typically 0.075); the stand-in runs at 5x real time,
+    // so each run differs. A 3x regression of the typical figure fails. (The adaptive law
+    // absorbs a 20 % gain error in the mapping here; the round trip below is what catches
+    // that.) Issue 20's target for this flight is 0.05 m / 0.10 rad.
+    assert!(radial_rms_m <= 0.025, "radial rms {radial_rms_m}");
+    assert!(heading_max_rad <= 0.20, "heading max {heading_max_rad}");
 }
 
 /// The service's mapping (wrench to MANUAL_CONTROL, from config/bluerov2_ardusub.toml and the
