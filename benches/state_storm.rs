@@ -162,19 +162,7 @@ fn param_storm(gcs: SocketAddr, stop: &AtomicBool, acked: &AtomicU64) {
 
 /// Item `seq` of a 100-item mission of version `version` (waypoints in the local frame).
 fn item(seq: u16, version: i32) -> MISSION_ITEM_INT_DATA {
-    MISSION_ITEM_INT_DATA {
-        param4: f32::NAN,
-        x: 10 * i32::from(seq),
-        y: version,
-        seq,
-        command: MavCmd::MAV_CMD_NAV_WAYPOINT,
-        target_system: 1,
-        target_component: 1,
-        frame: MavFrame::MAV_FRAME_LOCAL_NED,
-        autocontinue: 1,
-        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
-        ..Default::default()
-    }
+    support::waypoint(seq, 10 * i32::from(seq), version)
 }
 
 /// 100-item uploads back to back until `stop`; counts the accepted ones.

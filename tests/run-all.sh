@@ -35,6 +35,28 @@ if ! cargo fmt --version >/dev/null 2>&1 || ! cargo clippy --version >/dev/null 
     rustup component add rustfmt clippy
 fi
 
+# The fuzzers (fuzz/run.sh, its own workspace and target directory) build in the background
+# from here on at the idle scheduling class: they take only the CPU that nothing else wants (the
+# serial steps of the main build, and the real-time tests' waits), so the tests keep the
+# machine and the build costs little wall time. libFuzzer needs a C++ compiler.
+if ! command -v c++ >/dev/null 2>&1; then
+    echo "no C++ compiler (needed to build libFuzzer): installing g++" >&2
+    $sudo apt-get update -qq && $sudo apt-get install -y -qq g++
+fi
+fuzz_log=$(mktemp)
+setsid chrt --idle 0 bash fuzz/run.sh build >"$fuzz_log" 2>&1 &
+fuzz_build=$!
+wait_for_fuzz_build() {
+    if ! wait "$fuzz_build"; then
+        cat "$fuzz_log" >&2
+        echo "the fuzzers' build failed (its output above)" >&2
+        exit 1
+    fi
+    rm -f "$fuzz_log"
+}
+# A failing step stops the run: the background build stops with it.
+trap 'kill -- -"$fuzz_build" 2>/dev/null || true' EXIT
+
 # Formatting and lints first: cheap, and a red CI names them before the long suite runs.
 # Clippy in the release profile: the build scripts (the dialect's code generation among them)
 # and proc macros it compiles and runs are then the ones the release build of the tests reuses.
@@ -49,9 +71,6 @@ cargo nextest run --release --no-fail-fast --test slurm
 .venv/bin/python -m pytest tests/python -q
 
 # Coverage-guided fuzzing on the stable toolchain (docs/fuzzing.md): replay the corpus, then a
-# seeded pass of a fixed number of inputs per target. libFuzzer needs a C++ compiler.
-if ! command -v c++ >/dev/null 2>&1; then
-    echo "no C++ compiler (needed to build libFuzzer): installing g++" >&2
-    $sudo apt-get update -qq && $sudo apt-get install -y -qq g++
-fi
+# seeded pass of a fixed number of inputs per target, with the fuzzers built above.
+wait_for_fuzz_build
 bash fuzz/run.sh ci

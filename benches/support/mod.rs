@@ -9,7 +9,9 @@ use std::net::{SocketAddr, UdpSocket};
 use std::process::{Child, Command};
 use std::time::Duration;
 
-use auvpilot_dialect::auvpilot::{MavType, HEARTBEAT_DATA};
+use auvpilot_dialect::auvpilot::{
+    MavCmd, MavFrame, MavMissionType, MavType, HEARTBEAT_DATA, MISSION_ITEM_INT_DATA,
+};
 use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage};
 
 /// `AUVPILOT_BIN`, else the binary cargo built.
@@ -89,6 +91,23 @@ impl Ground {
                 .collect(),
             Err(_) => Vec::new(),
         }
+    }
+}
+
+/// Mission item `seq`: a waypoint at (`x`, `y`) in the local frame, for the uploads.
+pub fn waypoint(seq: u16, x: i32, y: i32) -> MISSION_ITEM_INT_DATA {
+    MISSION_ITEM_INT_DATA {
+        param4: f32::NAN,
+        x,
+        y,
+        seq,
+        command: MavCmd::MAV_CMD_NAV_WAYPOINT,
+        target_system: 1,
+        target_component: 1,
+        frame: MavFrame::MAV_FRAME_LOCAL_NED,
+        autocontinue: 1,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        ..Default::default()
     }
 }
 

@@ -352,19 +352,7 @@ fn answer(
 
 /// Item `seq` of mission `version`: waypoints in the local frame near the start.
 fn item(seq: u16, version: i32) -> MISSION_ITEM_INT_DATA {
-    MISSION_ITEM_INT_DATA {
-        param4: f32::NAN,
-        x: i32::from(seq),
-        y: version,
-        seq,
-        command: MavCmd::MAV_CMD_NAV_WAYPOINT,
-        target_system: 1,
-        target_component: 1,
-        frame: MavFrame::MAV_FRAME_LOCAL_NED,
-        autocontinue: 1,
-        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
-        ..Default::default()
-    }
+    super::waypoint(seq, i32::from(seq), version)
 }
 
 impl std::fmt::Display for Figures {
