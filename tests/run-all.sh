@@ -43,9 +43,14 @@ if ! command -v c++ >/dev/null 2>&1; then
     echo "no C++ compiler (needed to build libFuzzer): installing g++" >&2
     $sudo apt-get update -qq && $sudo apt-get install -y -qq g++
 fi
+# In a process group of its own (job control on for the launch), so that it can be stopped as
+# one; not in a session of its own, which the kernel's autogroup would schedule as an equal of
+# the whole run whatever the class.
 fuzz_log=$(mktemp)
-setsid chrt --idle 0 bash fuzz/run.sh build >"$fuzz_log" 2>&1 &
+set -m
+chrt --idle 0 bash fuzz/run.sh build >"$fuzz_log" 2>&1 &
 fuzz_build=$!
+set +m
 wait_for_fuzz_build() {
     if ! wait "$fuzz_build"; then
         cat "$fuzz_log" >&2
