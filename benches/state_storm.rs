@@ -9,7 +9,9 @@
 //! the flight is not disturbed; each is a durable record write before its PARAM_VALUE) and
 //! back-to-back 100-item mission uploads from another (each a durable write before its
 //! MISSION_ACK), in a process of its own at the lowest priority. Prints p50 / p99 / max for
-//! both runs and how many writes were acknowledged.
+//! both runs and how many writes were acknowledged, with the service's loop at the normal
+//! priority and then with `serve --realtime-priority 40` (SCHED_FIFO; needs root or
+//! CAP_SYS_NICE), as an autopilot's loop runs on a companion computer.
 //!
 //! It also prints the service's resident memory after the warm-up and its growth by the end:
 //! run long, it is the soak of the state path (a day: `STATE_STORM_SECONDS=86400`).
@@ -35,8 +37,17 @@ const STORM_PARAM: &str = "CTL_PID_KD";
 const PERIOD: Duration = Duration::from_millis(20);
 const WARM_UP: Duration = Duration::from_secs(2);
 
-/// `serve` with its plant at `plant` and its GCS link on `gcs_port`; the vehicle link's address.
-fn serve(dir: &std::path::Path, plant: SocketAddr, gcs_port: u16) -> (Child, SocketAddr) {
+/// The SCHED_FIFO priority of the runs with `serve --realtime-priority`.
+const LOOP_PRIORITY: &str = "40";
+
+/// `serve` with its plant at `plant`, its GCS link on `gcs_port` and its loop at `priority`
+/// (`None`: the normal one); the vehicle link's address.
+fn serve(
+    dir: &std::path::Path,
+    plant: SocketAddr,
+    gcs_port: u16,
+    priority: Option<&str>,
+) -> (Child, SocketAddr) {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let config = dir.join("serve.toml");
     std::fs::write(
@@ -55,6 +66,12 @@ fn serve(dir: &std::path::Path, plant: SocketAddr, gcs_port: u16) -> (Child, Soc
     let mut child = Command::new(binary())
         .args(["serve", "--config", config.to_str().unwrap()])
         .args(["--state-dir", state.to_str().unwrap()])
+        .args(
+            priority
+                .map(|p| ["--realtime-priority", p])
+                .into_iter()
+                .flatten(),
+        )
         .env("RUST_LOG", "warn")
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
@@ -199,25 +216,47 @@ fn upload_storm(gcs: SocketAddr, stop: &AtomicBool, acked: &AtomicU64) {
     }
 }
 
+/// The plant stands in for hardware, which answers on time whatever the computer's load: its
+/// thread runs above the service's loop (SCHED_FIFO 50), so that what the bench measures is the
+/// service's delay, not the plant's wait for a core. Without the right to, it says so once.
+fn plant_priority() {
+    if let Err(error) = auvpilot::runtime::realtime_priority(50) {
+        static SAID: std::sync::Once = std::sync::Once::new();
+        SAID.call_once(|| println!("plant at the normal priority: {error}"));
+    }
+}
+
 /// One run; prints its line.
-fn run(storm: bool, duration: Duration) {
+fn run(storm: bool, priority: Option<&str>, duration: Duration) {
     let dir = tempfile::tempdir().expect("tempdir");
     let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
     let gcs_port = free_port();
-    let (child, service) = serve(dir.path(), socket.local_addr().unwrap(), gcs_port);
+    let (child, service) = serve(dir.path(), socket.local_addr().unwrap(), gcs_port, priority);
     let gcs: SocketAddr = format!("127.0.0.1:{gcs_port}").parse().unwrap();
     let storm_child = storm.then(|| storm_process(gcs));
     let pid = child.id();
-    let (mut latencies, rss_start_kib) = plant(&socket, service, duration, pid);
+    let (mut latencies, rss_start_kib) = std::thread::scope(|scope| {
+        scope
+            .spawn(|| {
+                plant_priority();
+                plant(&socket, service, duration, pid)
+            })
+            .join()
+            .expect("the plant thread")
+    });
     let rss_end_kib = rss_kib(pid);
     let (params, uploads) = storm_child.map_or((0, 0), end_storm);
     terminate(child);
     latencies.sort_by(f64::total_cmp);
     assert!(!latencies.is_empty(), "the service never answered");
     println!(
-        "{}: {} states at 50 Hz, state-to-setpoint p50 {:.0} us, p99 {:.0} us, max {:.0} us \
+        "{}, {}: {} states at 50 Hz, state-to-setpoint p50 {:.0} us, p99 {:.0} us, max {:.0} us \
          ({} PARAM_VALUE answers to PARAM_SET, {} 100-item uploads acknowledged); \
          resident memory {} KiB after the warm-up, {:+} KiB at the end",
+        match priority {
+            Some(_) => "loop at SCHED_FIFO",
+            None => "loop at normal   ",
+        },
         if storm {
             "with the storm   "
         } else {
@@ -296,6 +335,8 @@ fn main() {
         .unwrap_or(30.0);
     let duration = Duration::from_secs_f64(seconds);
     println!("{} for {seconds} s per run", binary());
-    run(false, duration);
-    run(true, duration);
+    for priority in [None, Some(LOOP_PRIORITY)] {
+        run(false, priority, duration);
+        run(true, priority, duration);
+    }
 }

@@ -4,11 +4,51 @@
 
 use tokio::sync::watch;
 
-/// A current-thread runtime with I/O and timers.
+/// A current-thread runtime with I/O and timers. Its blocking-pool threads (file and name
+/// look-ups) run at the normal priority even when the loop runs at a real-time one.
 pub fn current_thread() -> std::io::Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_current_thread()
         .enable_all()
+        .on_thread_start(background_priority)
         .build()
+}
+
+/// Runs the calling thread under SCHED_FIFO at `priority`, as ArduPilot's Linux HAL runs its
+/// main loop: the control loop then preempts every normal process, so a busy companion computer
+/// (or a storm of ground-station writes) does not delay a setpoint. Threads it starts after this
+/// inherit the policy; I/O threads call [`background_priority`] first. Needs CAP_SYS_NICE (or an
+/// RLIMIT_RTPRIO of at least `priority`).
+pub fn realtime_priority(priority: i32) -> std::io::Result<()> {
+    set_thread_policy(libc::SCHED_FIFO, priority).map_err(|error| {
+        std::io::Error::new(
+            error.kind(),
+            format!(
+                "SCHED_FIFO priority {priority}: {error} (needs root, CAP_SYS_NICE or an \
+                 RLIMIT_RTPRIO of at least {priority})"
+            ),
+        )
+    })
+}
+
+/// Puts the calling thread back on the normal time-sharing policy: the writer and log threads
+/// call it so that durable writes never compete with the control loop at its priority.
+pub fn background_priority() {
+    if let Err(error) = set_thread_policy(libc::SCHED_OTHER, 0) {
+        tracing::warn!("normal scheduling for an I/O thread: {error}");
+    }
+}
+
+fn set_thread_policy(policy: libc::c_int, priority: i32) -> std::io::Result<()> {
+    let param = libc::sched_param {
+        sched_priority: priority,
+    };
+    // SAFETY: pthread_self() is the calling thread, alive for the call; `param` is a valid
+    // sched_param that the call only reads.
+    let code = unsafe { libc::pthread_setschedparam(libc::pthread_self(), policy, &param) };
+    match code {
+        0 => Ok(()),
+        errno => Err(std::io::Error::from_raw_os_error(errno)),
+    }
 }
 
 /// Registers for SIGINT and SIGTERM at once (so that a signal that comes before the first

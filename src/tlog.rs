@@ -53,6 +53,7 @@ fn spawn_syncer(
     let handle = std::thread::Builder::new()
         .name("tlog-sync".to_string())
         .spawn(move || {
+            crate::runtime::background_priority();
             let mut failed = false;
             while pending.recv().is_ok() {
                 if let Err(error) = file.sync_data() {

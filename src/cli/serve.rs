@@ -30,6 +30,11 @@ pub struct ServeArgs {
     pub vehicle_signing_key_file: Option<PathBuf>,
     #[command(flatten)]
     pub state: StateFlags,
+    /// Run the control loop under SCHED_FIFO at this priority (1-99), as an autopilot's main
+    /// loop runs on Linux; the state writer and the log threads stay at the normal priority.
+    /// Needs root or CAP_SYS_NICE.
+    #[arg(long, value_name = "PRIORITY", value_parser = clap::value_parser!(i32).range(1..=99))]
+    pub realtime_priority: Option<i32>,
 }
 
 /// Where parameters and missions set from the ground are kept (`serve`, `sitl --realtime`).
@@ -105,6 +110,10 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
         .unwrap_or_else(|| PathBuf::from("state"));
     let state = args.state.open(Some(default_dir))?;
     keep_signing_timestamp_in(state.as_ref(), gcs.as_mut());
+    if let Some(priority) = args.realtime_priority {
+        auvpilot::runtime::realtime_priority(priority)
+            .map_err(|error| anyhow::anyhow!("--realtime-priority: {error}"))?;
+    }
     serve_with_gcs(&loaded, gcs, state)?;
     Ok(())
 }

@@ -66,7 +66,10 @@ impl StateWriter {
         let wake = waker.clone();
         let thread = std::thread::Builder::new()
             .name("state-writer".to_string())
-            .spawn(move || write_jobs(&dir, &inbox, &outbox, &wake))?;
+            .spawn(move || {
+                crate::runtime::background_priority();
+                write_jobs(&dir, &inbox, &outbox, &wake)
+            })?;
         Ok(StateWriter {
             jobs: Some(jobs),
             reports,

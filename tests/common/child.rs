@@ -145,6 +145,12 @@ impl Child {
         })
     }
 
+    /// The process id.
+    #[allow(dead_code)]
+    pub fn id(&self) -> u32 {
+        self.child.id()
+    }
+
     /// Sends the signal `name` (`TERM`, `INT`, ...).
     pub fn signal(&self, name: &str) {
         let status = Command::new("kill")
