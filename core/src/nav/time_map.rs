@@ -181,4 +181,61 @@ mod tests {
         );
         assert!((map.scale() - 1.0).abs() < 1e-6, "{}", map.scale());
     }
+
+    /// The soak of the mapping: a simulated day of a real vehicle's stream (25 Hz, the stamps
+    /// in whole milliseconds as `time_boot_ms` carries them, the vehicle's crystal 50 ppm fast
+    /// or slow, 2 to 30 ms of latency) into a service whose clock started an hour earlier. Over
+    /// all 2.16 million messages the mapping never starts afresh, a mapped stamp is never
+    /// further from the true send time than the largest latency, and the mean error of the last
+    /// hour is the first hour's (no drift).
+    #[test]
+    fn a_day_of_a_25_hz_stream_maps_without_drift_or_a_reset() {
+        for skew in [1.0 + 50e-6, 1.0 - 50e-6] {
+            let (map, worst_s, hourly_mean_s) = a_day_of_stamps(skew);
+            assert_eq!(map.resets(), 0);
+            // The slope of a 2.5 s window through 28 ms of jitter is good to a few tenths of a
+            // percent: tens of microseconds over the 40 ms the mapping extrapolates.
+            assert!((map.scale() - 1.0 / skew).abs() < 5e-3, "{}", map.scale());
+            assert!(worst_s < 0.030, "skew {skew}: worst {worst_s} s");
+            let (first, last) = (hourly_mean_s[0], hourly_mean_s[23]);
+            assert!(
+                (0.0..0.010).contains(&first),
+                "skew {skew}: {hourly_mean_s:?}"
+            );
+            assert!(
+                (last - first).abs() < 0.0005,
+                "skew {skew}: drift: {hourly_mean_s:?}"
+            );
+        }
+    }
+
+    /// The map after a day at `skew` plant seconds per true second, the worst |error| after
+    /// the first minute, and the mean error of each hour.
+    fn a_day_of_stamps(skew: f64) -> (TimeMap, f64, Vec<f64>) {
+        const PER_HOUR: usize = 25 * 3600;
+        let mut map = TimeMap::new(1.0, 10.0);
+        let mut seed = 2024u64;
+        let (mut worst_s, mut hour_sum_s) = (0.0f64, 0.0);
+        let mut hourly_mean_s = Vec::new();
+        for n in 0..24 * PER_HOUR {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
+            let latency_s = 0.002 + (seed >> 33) as f64 / (1u64 << 31) as f64 * 0.028;
+            let sent_s = 3600.0 + n as f64 * 0.04;
+            let plant_s = ((sent_s - 3600.0) * skew * 1000.0).floor() / 1000.0;
+            assert!(
+                map.observe(plant_s, sent_s + latency_s),
+                "reset at message {n}"
+            );
+            let error_s = map.to_service(plant_s).unwrap() - sent_s;
+            if n >= 25 * 60 {
+                worst_s = worst_s.max(error_s.abs()); // after the first minute's fill
+            }
+            hour_sum_s += error_s;
+            if (n + 1) % PER_HOUR == 0 {
+                hourly_mean_s.push(hour_sum_s / PER_HOUR as f64);
+                hour_sum_s = 0.0;
+            }
+        }
+        (map, worst_s, hourly_mean_s)
+    }
 }
