@@ -30,7 +30,7 @@ mod support;
 
 use auvpilot_dialect::auvpilot::*;
 use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage};
-use support::{binary, free_port, param_id, percentile, rss_kib, terminate, Ground};
+use support::{binary, free_port, param_id, percentile, rss_kib, terminate, GroundLink};
 
 /// The parameter of the storm: the sliding-mode law does not use the PID's gain.
 const STORM_PARAM: &str = "CTL_PID_KD";
@@ -140,10 +140,11 @@ fn plant(socket: &UdpSocket, service: SocketAddr, duration: Duration, pid: u32) 
 
 /// 50 PARAM_SET/s, each to the value the parameter has, until `stop`; counts PARAM_VALUEs.
 fn param_storm(gcs: SocketAddr, stop: &AtomicBool, acked: &AtomicU64) {
-    let mut ground = Ground::new(gcs, 201);
+    let mut ground = GroundLink::from_system(gcs, 201, Duration::from_millis(5));
+    ground.hello();
     let mut value = None;
     while value.is_none() && !stop.load(Ordering::SeqCst) {
-        ground.send(&MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+        ground.send(MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
             param_index: -1,
             target_system: 1,
             target_component: 1,
@@ -158,7 +159,7 @@ fn param_storm(gcs: SocketAddr, stop: &AtomicBool, acked: &AtomicU64) {
     }
     let mut next = Instant::now();
     while !stop.load(Ordering::SeqCst) {
-        ground.send(&MavMessage::PARAM_SET(PARAM_SET_DATA {
+        ground.send(MavMessage::PARAM_SET(PARAM_SET_DATA {
             param_value: value.unwrap_or_default(),
             target_system: 1,
             target_component: 1,
@@ -184,12 +185,13 @@ fn item(seq: u16, version: i32) -> MISSION_ITEM_INT_DATA {
 
 /// 100-item uploads back to back until `stop`; counts the accepted ones.
 fn upload_storm(gcs: SocketAddr, stop: &AtomicBool, acked: &AtomicU64) {
-    let mut ground = Ground::new(gcs, 202);
+    let mut ground = GroundLink::from_system(gcs, 202, Duration::from_millis(5));
+    ground.hello();
     for version in 1.. {
         if stop.load(Ordering::SeqCst) {
             return;
         }
-        ground.send(&MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+        ground.send(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
             count: 100,
             target_system: 1,
             target_component: 1,
@@ -201,7 +203,7 @@ fn upload_storm(gcs: SocketAddr, stop: &AtomicBool, acked: &AtomicU64) {
             for msg in ground.receive() {
                 match msg {
                     MavMessage::MISSION_REQUEST_INT(r) => {
-                        ground.send(&MavMessage::MISSION_ITEM_INT(item(r.seq, version)))
+                        ground.send(MavMessage::MISSION_ITEM_INT(item(r.seq, version)))
                     }
                     MavMessage::MISSION_ACK(a) => {
                         if a.mavtype == MavMissionResult::MAV_MISSION_ACCEPTED {

@@ -1,18 +1,16 @@
 //! What the benches that run the real `serve` share (and `tests/soak.rs`, which includes this
 //! directory by path): where the binary is, free ports, the resident memory of a process, a
-//! raw ground station, and the soak itself ([`soak`]).
+//! raw ground station (the tests' own, `tests/common/ground.rs`), and the soak itself ([`soak`]).
 #![allow(dead_code)] // each user takes its own subset
 
+#[path = "../../tests/common/ground.rs"]
+pub mod ground;
 pub mod soak;
 
-use std::net::{SocketAddr, UdpSocket};
-use std::process::{Child, Command};
-use std::time::Duration;
+pub use ground::{param_id, waypoint, GroundLink};
 
-use auvpilot_dialect::auvpilot::{
-    MavCmd, MavFrame, MavMissionType, MavType, HEARTBEAT_DATA, MISSION_ITEM_INT_DATA,
-};
-use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage};
+use std::net::UdpSocket;
+use std::process::{Child, Command};
 
 /// `AUVPILOT_BIN`, else the binary cargo built.
 pub fn binary() -> String {
@@ -42,80 +40,6 @@ pub fn rss_kib(pid: u32) -> u64 {
         .find_map(|line| line.strip_prefix("VmRSS:"))
         .and_then(|rest| rest.split_whitespace().next()?.parse().ok())
         .unwrap_or(0)
-}
-
-/// A raw ground station (system `system`, component 190) that said hello.
-pub struct Ground {
-    socket: UdpSocket,
-    encoder: Encoder,
-    to: SocketAddr,
-}
-
-impl Ground {
-    pub fn new(to: SocketAddr, system: u8) -> Ground {
-        let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
-        socket
-            .set_read_timeout(Some(Duration::from_millis(5)))
-            .unwrap();
-        let mut ground = Ground {
-            socket,
-            encoder: Encoder::new(system, 190),
-            to,
-        };
-        ground.hello();
-        ground
-    }
-
-    /// A GCS HEARTBEAT.
-    pub fn hello(&mut self) {
-        self.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            mavtype: MavType::MAV_TYPE_GCS,
-            ..Default::default()
-        }));
-    }
-
-    pub fn send(&mut self, msg: &MavMessage) {
-        let _ = self
-            .socket
-            .send_to(&self.encoder.encode_to_vec(msg), self.to);
-    }
-
-    /// The messages of the next datagram (none after 5 ms).
-    pub fn receive(&self) -> Vec<MavMessage> {
-        let mut buffer = [0u8; 2048];
-        match self.socket.recv_from(&mut buffer) {
-            Ok((len, _)) => decode_datagram(&buffer[..len], None)
-                .frames
-                .into_iter()
-                .map(|(_, m)| m)
-                .collect(),
-            Err(_) => Vec::new(),
-        }
-    }
-}
-
-/// Mission item `seq`: a waypoint at (`x`, `y`) in the local frame, for the uploads.
-pub fn waypoint(seq: u16, x: i32, y: i32) -> MISSION_ITEM_INT_DATA {
-    MISSION_ITEM_INT_DATA {
-        param4: f32::NAN,
-        x,
-        y,
-        seq,
-        command: MavCmd::MAV_CMD_NAV_WAYPOINT,
-        target_system: 1,
-        target_component: 1,
-        frame: MavFrame::MAV_FRAME_LOCAL_NED,
-        autocontinue: 1,
-        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
-        ..Default::default()
-    }
-}
-
-/// A parameter name as PARAM_* carry it.
-pub fn param_id(name: &str) -> [u8; 16] {
-    let mut id = [0u8; 16];
-    id[..name.len()].copy_from_slice(name.as_bytes());
-    id
 }
 
 /// The `q` quantile of `sorted` (not empty).

@@ -23,7 +23,7 @@ use std::time::{Duration, Instant};
 use auvpilot_dialect::auvpilot::*;
 use auvpilot_dialect::codec::MavMessage;
 
-use super::{binary, free_port, param_id, percentile, rss_kib, terminate, Ground};
+use super::{binary, free_port, param_id, percentile, rss_kib, terminate, GroundLink};
 
 /// The parameter the ground station polls.
 const POLLED: &str = "CTL_PID_KD";
@@ -280,7 +280,8 @@ fn status_of(line: &str) -> Option<(f64, i64)> {
 /// at a time, its round trip timed), a 20-item upload every 2 s; telemetry's time_boot_ms
 /// followed.
 fn ground_station(gcs: SocketAddr, stop: &AtomicBool, seen: &Mutex<Seen>) {
-    let mut ground = Ground::new(gcs, 255);
+    let mut ground = GroundLink::from_system(gcs, 255, Duration::from_millis(5));
+    ground.hello();
     let (mut next_hello, mut next_poll, mut next_upload) =
         (Instant::now(), Instant::now(), Instant::now());
     let mut asked: Option<Instant> = None;
@@ -292,7 +293,7 @@ fn ground_station(gcs: SocketAddr, stop: &AtomicBool, seen: &Mutex<Seen>) {
             next_hello = now + Duration::from_secs(1);
         }
         if now >= next_poll && asked.is_none_or(|at| now - at > Duration::from_secs(1)) {
-            ground.send(&MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+            ground.send(MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
                 param_index: -1,
                 target_system: 1,
                 target_component: 1,
@@ -303,7 +304,7 @@ fn ground_station(gcs: SocketAddr, stop: &AtomicBool, seen: &Mutex<Seen>) {
         }
         if now >= next_upload {
             version += 1;
-            ground.send(&MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+            ground.send(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
                 count: 20,
                 target_system: 1,
                 target_component: 1,
@@ -320,7 +321,7 @@ fn ground_station(gcs: SocketAddr, stop: &AtomicBool, seen: &Mutex<Seen>) {
 
 /// The ground station's part of one message from `serve`.
 fn answer(
-    ground: &mut Ground,
+    ground: &mut GroundLink,
     msg: MavMessage,
     version: i32,
     asked: &mut Option<Instant>,
@@ -335,7 +336,7 @@ fn answer(
             }
         }
         MavMessage::MISSION_REQUEST_INT(r) => {
-            ground.send(&MavMessage::MISSION_ITEM_INT(item(r.seq, version)));
+            ground.send(MavMessage::MISSION_ITEM_INT(item(r.seq, version)));
         }
         MavMessage::MISSION_ACK(a) if a.mavtype == MavMissionResult::MAV_MISSION_ACCEPTED => {
             seen.uploads.push(Instant::now());

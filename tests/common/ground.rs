@@ -1,5 +1,6 @@
-//! A raw ground station for the GCS-link tests: one UDP socket on an ephemeral loopback port
-//! speaking our dialect's codec to the autopilot at `to`.
+//! A raw ground station for the GCS-link tests (and the benches, which include this file by
+//! path): one UDP socket on an ephemeral loopback port speaking our dialect's codec to the
+//! autopilot at `to`.
 
 use std::net::{SocketAddr, UdpSocket};
 use std::time::{Duration, Instant};
@@ -20,11 +21,16 @@ pub struct GroundLink {
 impl GroundLink {
     /// A ground station (system 255, component 190) whose reads give up after `read_timeout`.
     pub fn new(to: SocketAddr, read_timeout: Duration) -> Self {
+        Self::from_system(to, 255, read_timeout)
+    }
+
+    /// A ground station of system `system` (component 190): several of them share one link.
+    pub fn from_system(to: SocketAddr, system: u8, read_timeout: Duration) -> Self {
         let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
         socket.set_read_timeout(Some(read_timeout)).unwrap();
         GroundLink {
             socket,
-            encoder: Encoder::new(255, 190),
+            encoder: Encoder::new(system, 190),
             to,
         }
     }
@@ -205,18 +211,23 @@ pub fn param_id(name: &str) -> [u8; 16] {
 /// Mission `version`: `n` waypoints in the local frame, their x saying which version.
 pub fn waypoints(version: i32, n: u16) -> Vec<MISSION_ITEM_INT_DATA> {
     (0..n)
-        .map(|seq| MISSION_ITEM_INT_DATA {
-            param4: f32::NAN,
-            x: version * 100 + i32::from(seq),
-            y: 0,
-            seq,
-            command: MavCmd::MAV_CMD_NAV_WAYPOINT,
-            target_system: 1,
-            target_component: 1,
-            frame: MavFrame::MAV_FRAME_LOCAL_NED,
-            autocontinue: 1,
-            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
-            ..Default::default()
-        })
+        .map(|seq| waypoint(seq, version * 100 + i32::from(seq), 0))
         .collect()
+}
+
+/// Mission item `seq`: a waypoint at (`x`, `y`) in the local frame.
+pub fn waypoint(seq: u16, x: i32, y: i32) -> MISSION_ITEM_INT_DATA {
+    MISSION_ITEM_INT_DATA {
+        param4: f32::NAN,
+        x,
+        y,
+        seq,
+        command: MavCmd::MAV_CMD_NAV_WAYPOINT,
+        target_system: 1,
+        target_component: 1,
+        frame: MavFrame::MAV_FRAME_LOCAL_NED,
+        autocontinue: 1,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        ..Default::default()
+    }
 }
