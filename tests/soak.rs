@@ -14,7 +14,14 @@ use std::time::Duration;
 
 #[test]
 fn a_short_soak_keeps_memory_flat_and_the_state_count_on_the_plant_clock() {
-    let figures = support::soak::run(Duration::from_secs(15), Duration::from_secs(5), 2);
+    let figures = support::soak::run(&support::soak::Plan {
+        wall: Duration::from_secs(15),
+        warm_up: Duration::from_secs(5),
+        windows: 2,
+        plant_step_s: 0.001,
+        plant_s: None,
+        scenario: "paper_circle.toml".to_string(),
+    });
     println!("{figures}");
     assert!(
         figures.rss_growth_kib <= 1024,

@@ -27,8 +27,22 @@ use super::{binary, free_port, param_id, percentile, rss_kib, terminate, GroundL
 
 /// The parameter the ground station polls.
 const POLLED: &str = "CTL_PID_KD";
-/// Plant time per state (the paper scenario's step).
-const PLANT_STEP_S: f64 = 0.001;
+/// How long the soak runs and at which plant step.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    /// Wall time at most.
+    pub wall: Duration,
+    /// Not measured at the start.
+    pub warm_up: Duration,
+    pub windows: usize,
+    /// Plant time per state: the paper scenario's 0.001 s, or a real vehicle's 0.02 s (50 Hz:
+    /// a simulated day is 4.3 million control steps instead of 86 million).
+    pub plant_step_s: f64,
+    /// Stop once the plant's clock has reached this (a day: 86 400 s).
+    pub plant_s: Option<f64>,
+    /// The scenario under missions/ both fly (the vehicle, its controller and its start).
+    pub scenario: String,
+}
 
 /// One stretch of the run after the warm-up.
 #[derive(Debug, Clone)]
@@ -77,12 +91,12 @@ struct Said {
     link_stats: String,
 }
 
-/// Runs the soak for `wall` (the first `warm_up` not measured), split into `windows`.
-pub fn run(wall: Duration, warm_up: Duration, windows: usize) -> Figures {
+/// Runs the soak of `plan` (the first `warm_up` not measured), split into `windows`.
+pub fn run(plan: &Plan) -> Figures {
     let dir = tempfile::tempdir().expect("tempdir");
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
-    let scenario = root.join("missions/paper_circle.toml");
-    let (sim, plant) = start_sim(&scenario);
+    let scenario = root.join("missions").join(&plan.scenario);
+    let (sim, plant) = start_sim(&scenario, plan.plant_step_s);
     let gcs = SocketAddr::from(([127, 0, 0, 1], free_port()));
     let (mut serve, stderr) = start_serve(dir.path(), &scenario, plant, gcs);
     let said = Arc::new(Mutex::new(Said::default()));
@@ -98,7 +112,7 @@ pub fn run(wall: Duration, warm_up: Duration, windows: usize) -> Figures {
     };
     let started = Instant::now();
     let mut rss = Vec::new();
-    while started.elapsed() < wall {
+    while started.elapsed() < plan.wall && !reached(&said, plan.plant_s) {
         std::thread::sleep(Duration::from_secs(1));
         rss.push((Instant::now(), rss_kib(serve.id())));
     }
@@ -110,16 +124,23 @@ pub fn run(wall: Duration, warm_up: Duration, windows: usize) -> Figures {
     stop_sim(sim);
     let seen = std::mem::take(&mut *seen.lock().unwrap());
     let said = std::mem::take(&mut *said.lock().unwrap());
-    figures(started + warm_up, windows, &rss, &seen, &said)
+    figures(started + plan.warm_up, plan, &rss, &seen, &said)
+}
+
+/// Whether `serve` has reported a plant time of at least `plant_s`.
+fn reached(said: &Mutex<Said>, plant_s: Option<f64>) -> bool {
+    let last = said.lock().unwrap().status.last().map(|status| status.1);
+    matches!((last, plant_s), (Some(now), Some(end)) if now >= end)
 }
 
 fn figures(
     measured_from: Instant,
-    windows: usize,
+    plan: &Plan,
     rss: &[(Instant, u64)],
     seen: &Seen,
     said: &Said,
 ) -> Figures {
+    let windows = plan.windows;
     let after: Vec<_> = rss.iter().filter(|(at, _)| *at >= measured_from).collect();
     assert!(!after.is_empty(), "the run is shorter than its warm-up");
     let rss_after_warm_up_kib = after[0].1;
@@ -140,7 +161,7 @@ fn figures(
     let drift = said
         .status
         .iter()
-        .map(|(_, t, states)| (states - ((t / PLANT_STEP_S).round() as i64 + 1)).abs())
+        .map(|(_, t, states)| (states - ((t / plan.plant_step_s).round() as i64 + 1)).abs())
         .max()
         .unwrap_or(i64::MAX);
     Figures {
@@ -188,11 +209,12 @@ fn window(from: Instant, to: Instant, rss: &[(Instant, u64)], seen: &Seen, said:
     }
 }
 
-/// `sim --lockstep` on a free port: the process and its address.
-fn start_sim(scenario: &std::path::Path) -> (Child, SocketAddr) {
+/// `sim --lockstep` on a free port at a step of `plant_step_s`: the process and its address.
+fn start_sim(scenario: &std::path::Path, plant_step_s: f64) -> (Child, SocketAddr) {
     let mut sim = Command::new(binary())
         .args(["sim", "--vehicle", scenario.to_str().unwrap()])
         .args(["--listen", "127.0.0.1:0", "--lockstep"])
+        .args(["--dt", &plant_step_s.to_string()])
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
