@@ -34,28 +34,40 @@ fn threads(pid: u32) -> Vec<(String, u32, u32)> {
     tids.iter().map(|tid| thread_policy(pid, tid)).collect()
 }
 
-#[test]
-fn the_control_loop_runs_at_the_realtime_priority_and_the_writers_do_not() {
-    let dir = tempfile::tempdir().unwrap();
+/// The real `serve` on the bundled config with a state directory in `dir`, and `extra`.
+fn serve_with(dir: &std::path::Path, extra: &[&str]) -> Child {
     let config = common::root().join("config/serve.toml");
-    let tlog = dir.path().join("gcs.tlog");
-    let state = dir.path().join("state");
-    let mut serve = Child::spawn(&[
+    let state = dir.join("state");
+    let mut args = vec![
         "serve",
         "--config",
         config.to_str().unwrap(),
         "--plant",
         "127.0.0.1:9",
-        "--gcs-listen",
-        "127.0.0.1:0",
         "--state-dir",
         state.to_str().unwrap(),
-        "--tlog",
-        tlog.to_str().unwrap(),
-        "--realtime-priority",
-        "7",
-    ]);
+    ];
+    args.extend_from_slice(extra);
+    let serve = Child::spawn(&args);
     serve.bound_address();
+    serve
+}
+
+#[test]
+fn the_control_loop_runs_at_the_realtime_priority_and_the_writers_do_not() {
+    let dir = tempfile::tempdir().unwrap();
+    let tlog = dir.path().join("gcs.tlog");
+    let mut serve = serve_with(
+        dir.path(),
+        &[
+            "--gcs-listen",
+            "127.0.0.1:0",
+            "--tlog",
+            tlog.to_str().unwrap(),
+            "--realtime-priority",
+            "7",
+        ],
+    );
     serve
         .wait_stdout(Duration::from_secs(20), |line| {
             line.contains("gcs link listening").then_some(())
@@ -82,19 +94,8 @@ fn the_control_loop_runs_at_the_realtime_priority_and_the_writers_do_not() {
 
 #[test]
 fn without_the_flag_every_thread_runs_at_the_normal_priority() {
-    let config = common::root().join("config/serve.toml");
     let dir = tempfile::tempdir().unwrap();
-    let state = dir.path().join("state");
-    let mut serve = Child::spawn(&[
-        "serve",
-        "--config",
-        config.to_str().unwrap(),
-        "--plant",
-        "127.0.0.1:9",
-        "--state-dir",
-        state.to_str().unwrap(),
-    ]);
-    serve.bound_address();
+    let mut serve = serve_with(dir.path(), &[]);
     let all = threads(serve.id());
     assert!(!all.is_empty());
     assert!(
