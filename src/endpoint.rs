@@ -924,7 +924,7 @@ impl SimCore {
             return;
         };
         let time_s = self.simulator.time_s();
-        self.state_time_usec = Some((time_s * 1e6).round() as u64);
+        self.state_time_usec = Some(time_usec_from_s(time_s));
         if time_s + 1e-9 >= streams.next_sample_s() {
             let truth = self.simulator.measure();
             streams.sample(time_s, &truth);

@@ -8,7 +8,7 @@ mod common;
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
 
-use auvpilot_core::vehicle_link::{StateAssembler, StateLimits};
+use auvpilot_core::vehicle_link::PlantLink;
 use auvpilot_dialect::codec::{foreign_message, Message, Rejection};
 
 #[test]
@@ -19,7 +19,7 @@ fn ardusub_sitl_stream_has_no_garbled_frame_and_its_own_messages_are_not_ours() 
     );
     let bytes = std::fs::read(path).unwrap();
     let ardusub: SocketAddr = "127.0.0.1:14550".parse().unwrap();
-    let mut link = StateAssembler::new(ardusub, StateLimits::default());
+    let mut link = PlantLink::new(ardusub);
     let mut not_ours: BTreeMap<&str, u64> = BTreeMap::new();
     let mut decoded: BTreeMap<&str, u64> = BTreeMap::new();
     // Each frame as its own datagram, as ArduSub sends them (only system 1's: the pilot's and
@@ -31,11 +31,11 @@ fn ardusub_sitl_stream_has_no_garbled_frame_and_its_own_messages_are_not_ours() 
         let system_at = if frame[0] == 0xfd { 5 } else { 3 };
         frame[system_at] == 1
     }) {
-        let outcome = link.decode(frame, ardusub).unwrap();
-        for (_, message) in &outcome.frames {
+        let inbound = link.handle(frame, ardusub).unwrap();
+        for (_, message) in &inbound.frames {
             *decoded.entry(message.message_name()).or_default() += 1;
         }
-        for rejection in &outcome.rejected {
+        for rejection in &inbound.rejected {
             let Rejection::Parse { message_id, .. } = rejection else {
                 panic!("refused: {rejection}");
             };

@@ -549,7 +549,9 @@ mod streams_into_the_service {
     use auvpilot::service::config::ServiceConfig;
     use auvpilot::service::{vehicle_side_for, VehicleEvent, VehicleSide};
     use auvpilot_core::clock::{Clock, ManualClock};
-    use auvpilot_dialect::auvpilot::{ATTITUDE_DATA, LOCAL_POSITION_NED_DATA};
+    use auvpilot_dialect::auvpilot::{
+        MavFrame, ATTITUDE_DATA, LOCAL_POSITION_NED_DATA, ODOMETRY_DATA,
+    };
     use auvpilot_dialect::codec::{decode_datagram, Encoder, MavMessage};
 
     use super::root;
@@ -590,6 +592,45 @@ mod streams_into_the_service {
         assert!(
             !handled.reply,
             "streams are not answered message by message"
+        );
+    }
+
+    /// ODOMETRY at rest at (0, 12) m, heading north, in the frames the filter fuses.
+    fn odometry(ms: u32) -> MavMessage {
+        MavMessage::ODOMETRY(ODOMETRY_DATA {
+            time_usec: u64::from(ms) * 1000,
+            y: 12.0,
+            q: [1.0, 0.0, 0.0, 0.0],
+            frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+            child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+            ..Default::default()
+        })
+    }
+
+    /// A plant that sends nothing but ODOMETRY (no tick, no AUV_STATE): the link's table routes
+    /// it to the filter and control runs on the timer, as for ATTITUDE + LOCAL_POSITION_NED.
+    #[test]
+    fn odometry_alone_reaches_the_filter_and_control_runs_on_the_timer() {
+        let clock = ManualClock::new();
+        let mut side = side(&clock);
+        side.set_mode(auvpilot::service::vehicle_side::Mode::Hold);
+        for n in 0..30u32 {
+            let ms = n * 100;
+            clock.set(auvpilot_core::clock::MonoTime::from_duration(
+                Duration::from_millis(u64::from(ms) + 100),
+            ));
+            send(&mut side, &clock, &[odometry(ms)]);
+            let until = clock.now().since_origin() + Duration::from_millis(99);
+            run_until(&mut side, &clock, until);
+        }
+        let counters = side.counters();
+        assert_eq!(counters.nav_messages, 30, "{counters}");
+        assert_eq!((counters.ignored, counters.states), (0, 0), "{counters}");
+        assert!(!side.failsafe_active());
+        let instant = side.last_instant().unwrap();
+        assert!(
+            instant.stepped && instant.time_usec > 2_800_000,
+            "{instant:?}"
         );
     }
 
@@ -653,6 +694,12 @@ mod streams_into_the_service {
         // Control ran at 50 Hz of the plant's time, not once per message.
         let steps = side.latest_step().map(|s| s.sample.time_usec).unwrap();
         assert!(steps > 2_800_000, "{steps}");
+        // Flown on the estimate `lead_s` ahead, the step's setpoint answers the instant itself,
+        // in the record as on the wire.
+        let (instant, step) = (side.last_instant().unwrap(), side.latest_step().unwrap());
+        assert!(instant.stepped);
+        assert!(step.sample.time_usec > instant.time_usec, "{step:?}");
+        assert_eq!(step.output.setpoint.time_usec, instant.time_usec);
         // The heading stream stops (position goes on): failsafe within the heading timeout,
         // thrusters to zero, and a message that says so.
         for n in 30..40u32 {

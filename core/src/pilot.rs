@@ -35,7 +35,7 @@ pub struct StateSample {
 impl StateSample {
     #[inline]
     pub fn time_s(&self) -> f64 {
-        self.time_usec as f64 / 1e6
+        time_s_from_usec(self.time_usec)
     }
 
     pub fn is_finite(&self) -> bool {
@@ -76,11 +76,19 @@ impl StateSample {
     }
 }
 
-/// A state time in seconds as the link carries it, whole microseconds (rounded to nearest):
-/// the one conversion both ends of the vehicle link and the in-process SITL use.
+/// A state time in seconds as the link carries it, whole microseconds (rounded to nearest, half
+/// up; negative and NaN times are 0, times beyond `u64` saturate): the one conversion from
+/// seconds that both ends of the vehicle link, the filter and the SITL runners use.
 #[inline]
 pub fn time_usec_from_s(time_s: f64) -> u64 {
     round_to_u64(time_s * 1e6)
+}
+
+/// A state time in microseconds as seconds: the one conversion back (exact below 2^53 us, some
+/// 285 years).
+#[inline]
+pub fn time_s_from_usec(time_usec: u64) -> f64 {
+    time_usec as f64 / 1e6
 }
 
 /// `value.round() as u64`, bit for bit, without the call to libm's `round` (baseline x86-64 has
@@ -444,7 +452,25 @@ mod feedforward_tests {
 
 #[cfg(test)]
 mod tests {
-    use super::round_to_u64;
+    use super::{round_to_u64, time_s_from_usec, time_usec_from_s};
+
+    #[test]
+    fn seconds_become_microseconds_rounded_to_nearest() {
+        // 1.001 s is 1000999.9999999999 us in f64: a truncating cast loses a microsecond.
+        assert_eq!((1.001f64 * 1e6) as u64, 1_000_999);
+        assert_eq!(time_usec_from_s(1.001), 1_001_000);
+        assert_eq!(time_usec_from_s(1.000_001_4), 1_000_001);
+        assert_eq!(time_usec_from_s(1.000_001_6), 1_000_002);
+        assert_eq!(time_usec_from_s(0.0), 0);
+        assert_eq!(time_usec_from_s(-0.25), 0);
+        assert_eq!(time_usec_from_s(f64::NAN), 0);
+        assert_eq!(time_usec_from_s(f64::INFINITY), u64::MAX);
+        // Every microsecond of a day goes there and back exactly (in strides, to stay quick).
+        for time_usec in (0..86_400_000_000u64).step_by(9_973) {
+            assert_eq!(time_usec_from_s(time_s_from_usec(time_usec)), time_usec);
+        }
+        assert_eq!(time_s_from_usec(1_500_000), 1.5);
+    }
 
     #[test]
     fn round_to_u64_is_round_as_u64() {

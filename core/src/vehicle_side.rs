@@ -31,13 +31,15 @@ use crate::control::{Controller, ControllerConfig, ControllerTelemetry};
 use crate::guidance::Trajectory;
 use crate::nav::nav_loop::NavLoop;
 use crate::nav::Health;
-use crate::pilot::{hold_reference, Pilot, Setpoint, StateSample, StepOutput};
+use crate::pilot::{
+    hold_reference, time_s_from_usec, time_usec_from_s, Pilot, Setpoint, StateSample, StepOutput,
+};
 use crate::vehicle_link::{
-    Candidate, LinkCounters, LinkEncoder, Reject, StateAssembler, StateLimits, Watchdog,
-    WatchdogEvent,
+    Candidate, Inbound, LinkCounters, PlantLink, Reject, Route, StateAssembler, StateLimits,
+    Watchdog, WatchdogEvent,
 };
 use auvpilot_dialect::auvpilot::{MavState, HEARTBEAT_DATA};
-use auvpilot_dialect::codec::{MavHeader, MavMessage};
+use auvpilot_dialect::codec::MavMessage;
 
 /// The flight mode, shared with the GCS link (one definition of the modes and their PX4
 /// custom-mode encoding).
@@ -142,7 +144,7 @@ impl std::fmt::Display for VehicleEvent {
                     silent_for.as_secs_f64()
                 )?;
                 if let Some(time) = last_state_usec {
-                    write!(f, " (last state at t = {:.3} s)", *time as f64 / 1e6)?;
+                    write!(f, " (last state at t = {:.3} s)", time_s_from_usec(*time))?;
                 }
                 Ok(())
             }
@@ -150,7 +152,7 @@ impl std::fmt::Display for VehicleEvent {
                 f,
                 "failsafe cleared: state back after {:.3} s (t = {:.3} s)",
                 outage.as_secs_f64(),
-                *state_usec as f64 / 1e6
+                time_s_from_usec(*state_usec)
             ),
             VehicleEvent::ControlError {
                 state_usec,
@@ -158,13 +160,13 @@ impl std::fmt::Display for VehicleEvent {
             } => write!(
                 f,
                 "control error at t = {:.3} s: {message}; thrusters zeroed",
-                *state_usec as f64 / 1e6
+                time_s_from_usec(*state_usec)
             ),
             VehicleEvent::Navigation {
                 state_usec,
                 message,
                 ..
-            } => write!(f, "t = {:.3} s: {message}", *state_usec as f64 / 1e6),
+            } => write!(f, "t = {:.3} s: {message}", time_s_from_usec(*state_usec)),
             VehicleEvent::Diverged { message, .. } => {
                 write!(f, "failsafe: {message}; thrusters to zero until disarmed")
             }
@@ -220,9 +222,10 @@ pub struct Handled {
 pub struct VehicleSide {
     pilot: Pilot,
     controller_config: ControllerConfig,
+    /// The plant link: decode, signing, routing, counters, and the frames sent back.
+    link: PlantLink,
     assembler: StateAssembler,
     watchdog: Watchdog,
-    encoder: LinkEncoder,
     armed: bool,
     mode: Mode,
     hold_pose: Option<Vector3<f64>>,
@@ -271,9 +274,9 @@ impl VehicleSide {
         VehicleSide {
             pilot,
             controller_config,
-            assembler: StateAssembler::new(link.plant, link.limits),
+            link: PlantLink::new(link.plant),
+            assembler: StateAssembler::new(link.limits),
             watchdog: Watchdog::new(link.state_timeout, now),
-            encoder: LinkEncoder::new(),
             armed,
             mode,
             hold_pose: None,
@@ -317,7 +320,7 @@ impl VehicleSide {
     }
 
     pub fn plant(&self) -> SocketAddr {
-        self.assembler.plant()
+        self.link.plant()
     }
 
     /// MAVLink 2 signing of the vehicle link: everything sent signed, only signed frames in.
@@ -325,8 +328,7 @@ impl VehicleSide {
         &mut self,
         signing: Option<std::sync::Arc<auvpilot_dialect::codec::Signing>>,
     ) {
-        self.assembler.set_signing(signing.clone());
-        self.encoder.set_signing(signing);
+        self.link.set_signing(signing);
     }
 
     pub fn pilot(&self) -> &Pilot {
@@ -339,7 +341,7 @@ impl VehicleSide {
 
     /// The link's counters, with what the navigation filter refused.
     pub fn counters(&self) -> LinkCounters {
-        let mut counters = *self.assembler.counters();
+        let mut counters = self.link.counters().with_states(self.assembler.counts());
         if let Some(nav) = &self.nav {
             let nav = nav.navigator.counters();
             counters.nav_messages = nav.attitude + nav.local_position + nav.odometry;
@@ -491,27 +493,27 @@ impl VehicleSide {
         &self.out
     }
 
-    /// One datagram from `source`, received at `now`. It is decoded once, with the link's
-    /// signing ([`StateAssembler::decode`]); both the navigation streams and the state
-    /// assembler take its verified frames, so nothing refused there reaches either.
+    /// One datagram from `source`, received at `now`. The link decodes it once, with its
+    /// signing ([`PlantLink::handle`]), and routes its verified frames to the navigation loop
+    /// or the state assembler, so nothing it refused reaches either.
     pub fn handle_datagram(&mut self, bytes: &[u8], source: SocketAddr, now: MonoTime) -> Handled {
         self.out.clear();
-        let outcome = match self.assembler.decode(bytes, source) {
-            Ok(outcome) => outcome,
+        let inbound = match self.link.handle(bytes, source) {
+            Ok(inbound) => inbound,
             Err(reject) => {
                 self.note_reject(reject);
                 return Handled::default();
             }
         };
         if self.nav.is_some() && !self.lockstep_seen {
-            if let Some(handled) = self.handle_streams(&outcome.frames, now) {
+            if let Some(handled) = self.handle_streams(&inbound, now) {
                 return handled;
             }
         }
         let mut candidates = std::mem::take(&mut self.candidates);
         candidates.clear();
         self.assembler
-            .on_frames(&outcome.frames, |candidate| candidates.push(candidate));
+            .on_inbound(&inbound, |candidate| candidates.push(candidate));
         let mut handled = Handled::default();
         for candidate in &candidates {
             match *candidate {
@@ -523,7 +525,8 @@ impl VehicleSide {
                         .last_setpoint
                         .filter(|setpoint| setpoint.time_usec == sample.time_usec)
                     {
-                        self.encoder.setpoint(&setpoint, self.armed, &mut self.out);
+                        self.link
+                            .send_setpoint(&setpoint, self.armed, &mut self.out);
                         handled.reply = true;
                     }
                 }
@@ -541,33 +544,16 @@ impl VehicleSide {
 
     /// Standard state messages (no AUV_STATE) go to the navigation loop; `None` hands the
     /// frames to the state assembler (our lockstep simulator's AUV_STATE, or no state at all).
-    fn handle_streams(
-        &mut self,
-        frames: &[(MavHeader, MavMessage)],
-        now: MonoTime,
-    ) -> Option<Handled> {
-        if frames
-            .iter()
-            .any(|(_, msg)| matches!(msg, MavMessage::AUV_STATE(_)))
-        {
+    fn handle_streams(&mut self, inbound: &Inbound, now: MonoTime) -> Option<Handled> {
+        let frames = &inbound.frames;
+        if inbound.routes.has(Route::FullState) {
             self.lockstep_seen = true;
             return None;
         }
-        if frames
-            .iter()
-            .any(|(_, msg)| matches!(msg, MavMessage::AUV_LOCKSTEP_TICK(_)))
-        {
+        if inbound.routes.has(Route::Tick) {
             return Some(self.handle_lockstep(frames, now));
         }
-        let streams = frames.iter().any(|(_, msg)| {
-            matches!(
-                msg,
-                MavMessage::ATTITUDE(_)
-                    | MavMessage::LOCAL_POSITION_NED(_)
-                    | MavMessage::ODOMETRY(_)
-            )
-        });
-        if !streams {
+        if !inbound.routes.has(Route::Stream) {
             return None;
         }
         let nav = self.nav.as_mut()?;
@@ -591,7 +577,7 @@ impl VehicleSide {
                 .navigator
                 .stream_health()
                 .heading_s
-                .map_or(0, |t| (t * 1e6) as u64);
+                .map_or(0, time_usec_from_s);
             self.on_state_arrived(now, state_usec);
         }
         Some(handled)
@@ -599,7 +585,11 @@ impl VehicleSide {
 
     /// A lockstep datagram: the messages due by the instant, fused in order, then the instant
     /// flown and answered with a setpoint stamped with it.
-    fn handle_lockstep(&mut self, frames: &[(MavHeader, MavMessage)], now: MonoTime) -> Handled {
+    fn handle_lockstep(
+        &mut self,
+        frames: &[(auvpilot_dialect::codec::MavHeader, MavMessage)],
+        now: MonoTime,
+    ) -> Handled {
         let mut handled = Handled::default();
         let tick = frames.iter().find_map(|(_, msg)| match msg {
             MavMessage::AUV_LOCKSTEP_TICK(data) => Some(data.time_usec),
@@ -610,7 +600,8 @@ impl VehicleSide {
             if answered == Some(time_usec) && setpoint.time_usec == time_usec {
                 // The plant re-sent the instant (our answer was lost or late): the same answer,
                 // nothing fused or flown twice.
-                self.encoder.setpoint(&setpoint, self.armed, &mut self.out);
+                self.link
+                    .send_setpoint(&setpoint, self.armed, &mut self.out);
                 handled.reply = true;
                 return handled;
             }
@@ -658,7 +649,7 @@ impl VehicleSide {
         let Some(instant) = nav.due(now) else {
             return false;
         };
-        let time_usec = (instant.time_s * 1e6).round() as u64;
+        let time_usec = time_usec_from_s(instant.time_s);
         self.fly_instant(instant, time_usec)
     }
 
@@ -696,12 +687,9 @@ impl VehicleSide {
         let mut stepped = false;
         if let Some((now_state, ahead)) = estimates {
             self.latest_state = Some(now_state);
-            if let Some(record) = self.control_step(&ahead, current_ned_m_s) {
+            // Flown on the estimate `lead_s` ahead, the setpoint answers the instant itself.
+            if let Some(record) = self.control_step(&ahead, current_ned_m_s, time_usec) {
                 setpoint = record.output.setpoint;
-                setpoint.time_usec = time_usec;
-                if let Some(latest) = self.latest_step.as_mut() {
-                    latest.output.setpoint.time_usec = time_usec;
-                }
                 stepped = true;
                 if self.heading_runaway(&record, time_usec) {
                     setpoint = Setpoint::zero(time_usec);
@@ -720,7 +708,8 @@ impl VehicleSide {
             telemetry: self.pilot.controller.telemetry(),
         });
         self.last_setpoint = Some(setpoint);
-        self.encoder.setpoint(&setpoint, self.armed, &mut self.out);
+        self.link
+            .send_setpoint(&setpoint, self.armed, &mut self.out);
         stepped
     }
 
@@ -761,7 +750,7 @@ impl VehicleSide {
             message: format!(
                 "controller diverged at t = {:.3} s on the psi axis: {quantity} = {value:.3} \
                  {unit} (beyond navigation.{key} = {limit})",
-                time_usec as f64 / 1e6
+                time_s_from_usec(time_usec)
             ),
         });
         true
@@ -784,7 +773,7 @@ impl VehicleSide {
         self.latest_state = Some(*sample);
         handled.accepted = true;
         // A full state from our lockstep simulator: no filter, no current estimate.
-        let setpoint = match self.control_step(sample, None) {
+        let setpoint = match self.control_step(sample, None, sample.time_usec) {
             Some(record) => {
                 handled.stepped = true;
                 record.output.setpoint
@@ -792,16 +781,19 @@ impl VehicleSide {
             None => Setpoint::zero(sample.time_usec),
         };
         self.last_setpoint = Some(setpoint);
-        self.encoder.setpoint(&setpoint, self.armed, &mut self.out);
+        self.link
+            .send_setpoint(&setpoint, self.armed, &mut self.out);
         handled.reply = true;
     }
 
     /// Runs guidance and the controller on `sample` (in the water current `current_ned_m_s`,
-    /// see [`Pilot::step`]) when armed and in a flying mode.
+    /// see [`Pilot::step`]) when armed and in a flying mode; the setpoint answers the state time
+    /// `answers_usec`, in the record as on the wire.
     fn control_step(
         &mut self,
         sample: &StateSample,
         current_ned_m_s: Option<[f64; 2]>,
+        answers_usec: u64,
     ) -> Option<StepRecord> {
         if !self.armed || self.diverged {
             return None;
@@ -820,7 +812,8 @@ impl VehicleSide {
             }
         };
         match result {
-            Ok(output) => {
+            Ok(mut output) => {
+                output.setpoint.time_usec = answers_usec;
                 if self.mode == Mode::Mission {
                     self.end_mission_if_done(&output);
                 }
@@ -892,8 +885,8 @@ impl VehicleSide {
         }
         if now >= self.next_heartbeat {
             let heartbeat = self.status().heartbeat();
-            self.encoder
-                .message(&MavMessage::HEARTBEAT(heartbeat), &mut self.out);
+            self.link
+                .send(&MavMessage::HEARTBEAT(heartbeat), &mut self.out);
             let tripped = self.watchdog.is_tripped();
             if tripped && !zero_sent {
                 // Keep telling a plant that may be back that the thrusters are to be off.
@@ -939,7 +932,7 @@ impl VehicleSide {
     fn push_zero_setpoint(&mut self) {
         let time_usec = self.latest_state.map_or(0, |state| state.time_usec);
         let zero = Setpoint::zero(time_usec);
-        self.encoder.setpoint(&zero, false, &mut self.out);
+        self.link.send_setpoint(&zero, false, &mut self.out);
     }
 }
 
@@ -1192,7 +1185,7 @@ mod tests {
         let end_s = trajectory.end_time_s();
         side.set_trajectory(trajectory);
         // States a second apart (the link refuses big jumps in time).
-        let time = |s: f64| (s * 1e6) as u64;
+        let time = time_usec_from_s;
         let mut t_s = 0.0;
         while t_s + 1.0 < end_s {
             t_s += 1.0;

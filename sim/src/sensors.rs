@@ -25,6 +25,7 @@ use serde::{Deserialize, Serialize};
 use crate::environment::NoiseConfig;
 use crate::simulator::MeasuredState;
 use auvpilot_core::maths::wrap_angle_rad;
+use auvpilot_core::pilot::time_usec_from_s;
 
 /// `[sensors]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
@@ -382,7 +383,7 @@ fn measure(stream: &mut Stream, time_s: f64, truth: &MeasuredState) -> StreamMes
         }
         StreamKind::Odometry => {
             // The sampling time as ODOMETRY stamps it: whole microseconds.
-            let time_usec = (time_s * 1e6).round() as u64;
+            let time_usec = time_usec_from_s(time_s);
             let north = truth.north_m + gaussian(rng, config.position_m);
             let east = truth.east_m + gaussian(rng, config.position_m);
             let yaw = wrap_angle_rad(truth.yaw_rad + gaussian(rng, config.heading_rad));

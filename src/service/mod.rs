@@ -587,7 +587,9 @@ impl RuntimeLog {
 
 fn log_status(side: &VehicleSide) {
     let status = side.status();
-    let time_s = status.state_time_usec.map(|t| t as f64 / 1e6);
+    let time_s = status
+        .state_time_usec
+        .map(auvpilot_core::vehicle_link::time_s_from_usec);
     let error = side.latest_step().map(|step| step.telemetry.tracking_error);
     match (time_s, error) {
         (Some(time_s), Some(error)) => tracing::info!(

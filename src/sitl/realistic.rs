@@ -15,7 +15,9 @@ use auvpilot_core::allocation::Allocation;
 use auvpilot_core::guidance::{MissionItem, Reference};
 use auvpilot_core::maths::wrap_angle_rad;
 use auvpilot_core::nav::{Health, NavConfig, NavCounters, NavModel, Navigator, ThrustModel};
-use auvpilot_core::pilot::{Setpoint, StateSample, StepOutput, CONTROL_CHANNELS};
+use auvpilot_core::pilot::{
+    time_s_from_usec, time_usec_from_s, Setpoint, StateSample, StepOutput, CONTROL_CHANNELS,
+};
 use auvpilot_sim::sensors::SensorStreams;
 use auvpilot_sim::{PlantState, VehicleSpec};
 
@@ -392,7 +394,7 @@ pub fn control_at(
     time_s: f64,
     last_reference: &Reference,
 ) -> Result<ControlStep, SitlError> {
-    let time_usec = (time_s * 1e6).round() as u64;
+    let time_usec = time_usec_from_s(time_s);
     let health = navigator.health(time_s);
     let lead_s = navigator.config().lead_s();
     let estimates = health
@@ -487,7 +489,7 @@ impl RealisticLoop {
         self.receive(run, time_s);
         // The autopilot's instant as the wire's AUV_LOCKSTEP_TICK carries it (whole us), so
         // that the UDP lockstep gives the same bits.
-        let instant_s = auvpilot_core::vehicle_link::time_usec_from_s(time_s) as f64 / 1e6;
+        let instant_s = time_s_from_usec(time_usec_from_s(time_s));
         let step = control_at(
             &mut self.navigator,
             &mut run.pilot,

@@ -30,7 +30,7 @@ pub use config::NavConfig;
 pub use ekf::{Ekf, FilterCounters, Fusion, Measurement, NavModel, NisSum, Stamped, ThrustModel};
 pub use time_map::TimeMap;
 
-use crate::pilot::StateSample;
+use crate::pilot::{time_s_from_usec, time_usec_from_s, StateSample};
 
 /// Counts of the navigation front end (beyond the filter's own).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -286,7 +286,7 @@ impl Navigator {
         } else {
             (u, v)
         };
-        let time_s = data.time_usec as f64 / 1e6;
+        let time_s = time_s_from_usec(data.time_usec);
         let attitude = Stamped {
             time_s,
             measurement: Measurement::Attitude {
@@ -424,7 +424,7 @@ impl Navigator {
     /// The state at the control instant `time_s`: the exact full state stamped with it, else
     /// the filter's prediction to it.
     pub fn estimate(&self, time_s: f64) -> Option<StateSample> {
-        let time_usec = (time_s * 1e6).round() as u64;
+        let time_usec = time_usec_from_s(time_s);
         if let Some(full) = self.full_state.filter(|s| s.time_usec == time_usec) {
             return Some(full);
         }
@@ -438,7 +438,7 @@ impl Navigator {
     /// instant's while no measurement came in between (the same figures as [`Self::estimate`]
     /// to rounding, at a fraction of the cost).
     pub fn estimates(&mut self, time_s: f64, lead_s: f64) -> Option<(StateSample, StateSample)> {
-        let time_usec = (time_s * 1e6).round() as u64;
+        let time_usec = time_usec_from_s(time_s);
         if let Some(full) = self.full_state.filter(|s| s.time_usec == time_usec) {
             if lead_s == 0.0 {
                 return Some((full, full));
@@ -457,7 +457,7 @@ impl Navigator {
         };
         let ahead_s = time_s + lead_s;
         self.ekf.predict(&mut belief, ahead_s, false);
-        Some((now, sample_of(&belief, (ahead_s * 1e6).round() as u64)))
+        Some((now, sample_of(&belief, time_usec_from_s(ahead_s))))
     }
 }
 

@@ -17,6 +17,8 @@ use std::time::Duration;
 
 use crate::clock::MonoTime;
 use crate::nav::{Fusion, Health, Navigator, TimeMap};
+use crate::pilot::time_s_from_usec;
+use crate::vehicle_link::{state_stream, Route};
 use auvpilot_dialect::codec::MavMessage;
 
 /// What the loop says about a control instant.
@@ -88,7 +90,7 @@ impl NavLoop {
         self.schedule = Schedule::Lockstep;
         self.next_index = None;
         // The instant as the in-process runner sees it: whole microseconds, as the wire has it.
-        let time_s = time_usec as f64 / 1e6;
+        let time_s = time_s_from_usec(time_usec);
         Instant {
             time_s,
             health: self.navigator.health(time_s),
@@ -102,11 +104,11 @@ impl NavLoop {
     /// One decoded frame from the plant, received at `now`. Returns `true` when it was a state
     /// message that the filter took.
     pub fn on_message(&mut self, message: &MavMessage, now: MonoTime) -> bool {
-        let stamp_s = match message {
-            MavMessage::ATTITUDE(data) => f64::from(data.time_boot_ms) / 1000.0,
-            MavMessage::LOCAL_POSITION_NED(data) => f64::from(data.time_boot_ms) / 1000.0,
-            MavMessage::ODOMETRY(data) => data.time_usec as f64 / 1e6,
-            _ => return false,
+        let Some(stamp_s) = state_stream(message)
+            .filter(|stream| stream.route == Route::Stream)
+            .and_then(|stream| (stream.stamp_s)(message))
+        else {
+            return false;
         };
         if self.schedule == Schedule::Idle {
             self.schedule = Schedule::FixedRate;

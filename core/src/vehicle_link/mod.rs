@@ -1,18 +1,27 @@
-//! The vehicle link, sans-IO: datagrams from the plant in, [`StateSample`]s (or the reason each
-//! candidate was refused) out; [`Setpoint`]s in, HIL_ACTUATOR_CONTROLS + AUV_WRENCH_SETPOINT
-//! frames out. No sockets and no clocks here: the service owns those.
+//! The vehicle link, sans-IO: the plant's datagrams in, [`StateSample`]s and stream messages
+//! (or the reason each was refused) out; [`Setpoint`]s in, frames for the plant out. No sockets
+//! and no clocks here: the service owns those.
+//!
+//! [`PlantLink`] (in `link`) is the link itself: the plant's address, the MAVLink 2 signing of
+//! both directions, the one decode of each datagram, the counters of what it refused by cause,
+//! and the one table of state streams ([`STATE_STREAMS`]) that routes each verified frame to the
+//! part of the autopilot that takes it. [`StateAssembler`] checks the full states among them.
 //!
 //! State arrives either as our dialect's AUV_STATE (double precision, time in us; the bundled
-//! simulator sends it next to the standard pair every step) or, from a bridge that only speaks
-//! common.xml, as ATTITUDE + LOCAL_POSITION_NED with the same `time_boot_ms` (f32, ms), which
-//! may come in one datagram or two. When a datagram carries AUV_STATE the standard pair beside it
-//! is ignored.
+//! simulator sends it next to the standard pair every step) or as standard streams (ATTITUDE,
+//! LOCAL_POSITION_NED, ODOMETRY, f32 and ms stamps for the first two) for the navigation filter;
+//! without a filter the assembler pairs ATTITUDE with LOCAL_POSITION_NED of the same
+//! `time_boot_ms`, in one datagram or two. When a datagram carries AUV_STATE the standard pair
+//! beside it is ignored.
 //!
 //! A candidate state is refused when it is non-finite, out of range ([`StateLimits`]), older than
 //! the last good state (out of order) or as old (duplicate); datagrams from any address but the
-//! plant's, and bytes that are no valid frame, never reach the assembler. Every refusal is counted
-//! in [`LinkCounters`]; the last good state stays what it was.
+//! plant's, and bytes that are no valid frame, never leave the link. Every refusal is counted in
+//! [`LinkCounters`]; the last good state stays what it was. A setpoint travels as
+//! POSITION_TARGET_LOCAL_NED (the reference it tracked, after a control step) followed by
+//! HIL_ACTUATOR_CONTROLS and AUV_WRENCH_SETPOINT, all stamped with the state time it answers.
 
+pub mod link;
 pub mod watchdog;
 
 use std::net::SocketAddr;
@@ -26,15 +35,14 @@ use auvpilot_dialect::auvpilot::{
     AUV_STATE_DATA, AUV_WRENCH_SETPOINT_DATA, HIL_ACTUATOR_CONTROLS_DATA, LOCAL_POSITION_NED_DATA,
     POSITION_TARGET_LOCAL_NED_DATA,
 };
-use auvpilot_dialect::codec::{
-    decode_datagram, DecodeOutcome, Encoder, MavHeader, MavMessage, Rejection, Signing,
-};
+use auvpilot_dialect::codec::{DecodeOutcome, Encoder, MavMessage, Rejection, Signing};
 use mavlink_core::error::ParserError;
 
+pub use link::{state_stream, Inbound, PlantLink, Route, Routes, StateStream, STATE_STREAMS};
 pub use watchdog::{Watchdog, WatchdogEvent};
 // The wire's units, defined next to the structs they fill: both ends of the link (the service
 // and the simulator endpoint) and the in-process SITL take them from here.
-pub use crate::pilot::{time_usec_from_s, CONTROL_CHANNELS};
+pub use crate::pilot::{time_s_from_usec, time_usec_from_s, CONTROL_CHANNELS};
 
 /// The autopilot's MAVLink identity on the vehicle link.
 pub const AUTOPILOT_SYSTEM_ID: u8 = 1;
@@ -174,6 +182,16 @@ impl LinkCounters {
 }
 
 impl LinkCounters {
+    /// These counters with the state assembler's `counts`.
+    pub fn with_states(mut self, counts: &StateCounts) -> Self {
+        self.states = counts.states;
+        self.duplicate = counts.duplicate;
+        self.out_of_order = counts.out_of_order;
+        self.nonfinite = counts.nonfinite;
+        self.out_of_range = counts.out_of_range;
+        self
+    }
+
     /// What was refused that a healthy link never produces: everything but duplicates (which
     /// a lockstep plant sends when an answer was late or lost).
     pub fn suspicious(&self) -> u64 {
@@ -223,48 +241,46 @@ pub enum Candidate {
     Rejected(Reject),
 }
 
-/// Turns the plant's datagrams into checked state samples.
+/// What the state assembler decided, by fate (merged into the link's with
+/// [`LinkCounters::with_states`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct StateCounts {
+    /// Good states handed to the controller.
+    pub states: u64,
+    pub duplicate: u64,
+    pub out_of_order: u64,
+    pub nonfinite: u64,
+    pub out_of_range: u64,
+}
+
+/// Turns the full states among a plant datagram's verified frames ([`Inbound`]) into checked
+/// state samples.
 #[derive(Debug, Clone)]
 pub struct StateAssembler {
-    plant: SocketAddr,
     limits: StateLimits,
     last_time_usec: Option<u64>,
     pending_attitude: Option<ATTITUDE_DATA>,
     pending_position: Option<LOCAL_POSITION_NED_DATA>,
-    counters: LinkCounters,
-    /// MAVLink 2 signing of the vehicle link, when on.
-    signing: Option<std::sync::Arc<Signing>>,
+    counts: StateCounts,
 }
 
 impl StateAssembler {
-    /// Accepts datagrams from `plant` only.
-    pub fn new(plant: SocketAddr, limits: StateLimits) -> Self {
+    pub fn new(limits: StateLimits) -> Self {
         StateAssembler {
-            plant,
             limits,
             last_time_usec: None,
             pending_attitude: None,
             pending_position: None,
-            counters: LinkCounters::default(),
-            signing: None,
+            counts: StateCounts::default(),
         }
-    }
-
-    /// Accept only frames signed with this signing's key (refused ones are counted by cause).
-    pub fn set_signing(&mut self, signing: Option<std::sync::Arc<Signing>>) {
-        self.signing = signing;
-    }
-
-    pub fn plant(&self) -> SocketAddr {
-        self.plant
     }
 
     pub fn limits(&self) -> &StateLimits {
         &self.limits
     }
 
-    pub fn counters(&self) -> &LinkCounters {
-        &self.counters
+    pub fn counts(&self) -> &StateCounts {
+        &self.counts
     }
 
     /// Time of the last good state.
@@ -280,48 +296,14 @@ impl StateAssembler {
         self.pending_position = None;
     }
 
-    /// One datagram from `source`: calls `on_candidate` for each state it completes.
-    pub fn on_datagram(
-        &mut self,
-        bytes: &[u8],
-        source: SocketAddr,
-        mut on_candidate: impl FnMut(Candidate),
-    ) {
-        match self.decode(bytes, source) {
-            Ok(outcome) => self.on_frames(&outcome.frames, on_candidate),
-            Err(reject) => on_candidate(Candidate::Rejected(reject)),
-        }
-    }
-
-    /// The one decode of a datagram on this link: from the plant only, every frame parsed and
-    /// verified against the link's signing once; what it refused is counted by cause. Every
-    /// path that takes the plant's messages (the state assembler, the navigation streams)
-    /// takes them from here.
-    pub fn decode(&mut self, bytes: &[u8], source: SocketAddr) -> Result<DecodeOutcome, Reject> {
-        self.counters.datagrams += 1;
-        if source != self.plant {
-            self.counters.wrong_source += 1;
-            return Err(Reject::WrongSource(source));
-        }
-        let outcome = decode_datagram(bytes, self.signing.as_deref());
-        self.counters.count_decode(&outcome);
-        Ok(outcome)
-    }
-
-    /// Frames already decoded from the plant's datagram.
-    pub fn on_frames(
-        &mut self,
-        frames: &[(MavHeader, MavMessage)],
-        mut on_candidate: impl FnMut(Candidate),
-    ) {
-        let has_auv_state = frames
-            .iter()
-            .any(|(_, msg)| matches!(msg, MavMessage::AUV_STATE(_)));
-        for (_, msg) in frames {
-            match msg {
+    /// A datagram's verified frames: calls `on_candidate` for each state they complete.
+    pub fn on_inbound(&mut self, inbound: &Inbound, mut on_candidate: impl FnMut(Candidate)) {
+        let has_auv_state = inbound.routes.has(Route::FullState);
+        for (_, msg) in &inbound.frames {
+            let pending = match msg {
                 MavMessage::AUV_STATE(data) => {
-                    let candidate = self.check(sample_from_auv_state(data));
-                    on_candidate(candidate);
+                    on_candidate(self.check(sample_from_auv_state(data)));
+                    continue;
                 }
                 MavMessage::ATTITUDE(data) if !has_auv_state => {
                     // A piece older than the one waiting would never be completed.
@@ -332,9 +314,7 @@ impl StateAssembler {
                     {
                         self.pending_attitude = Some(data.clone());
                     }
-                    if let Some(candidate) = self.try_pair() {
-                        on_candidate(candidate);
-                    }
+                    true
                 }
                 MavMessage::LOCAL_POSITION_NED(data) if !has_auv_state => {
                     if self
@@ -344,13 +324,12 @@ impl StateAssembler {
                     {
                         self.pending_position = Some(data.clone());
                     }
-                    if let Some(candidate) = self.try_pair() {
-                        on_candidate(candidate);
-                    }
+                    true
                 }
-                MavMessage::ATTITUDE(_) | MavMessage::LOCAL_POSITION_NED(_) => {}
-                MavMessage::HEARTBEAT(_) => self.counters.heartbeats += 1,
-                _ => self.counters.ignored += 1,
+                _ => false,
+            };
+            if let Some(candidate) = pending.then(|| self.try_pair()).flatten() {
+                on_candidate(candidate);
             }
         }
     }
@@ -380,20 +359,21 @@ impl StateAssembler {
         match self.verdict(&sample) {
             Ok(()) => {
                 self.last_time_usec = Some(sample.time_usec);
-                self.counters.states += 1;
+                self.counts.states += 1;
                 Candidate::Accepted(sample)
             }
             Err(Reject::Duplicate { .. }) => {
-                self.counters.duplicate += 1;
+                self.counts.duplicate += 1;
                 Candidate::Duplicate(sample)
             }
             Err(reject) => {
                 match reject {
-                    Reject::NonFinite { .. } => self.counters.nonfinite += 1,
-                    Reject::OutOfRange { .. } => self.counters.out_of_range += 1,
-                    Reject::OutOfOrder { .. } => self.counters.out_of_order += 1,
-                    Reject::WrongSource(_) => self.counters.wrong_source += 1,
-                    Reject::Duplicate { .. } => self.counters.duplicate += 1,
+                    Reject::NonFinite { .. } => self.counts.nonfinite += 1,
+                    Reject::OutOfRange { .. } => self.counts.out_of_range += 1,
+                    Reject::OutOfOrder { .. } => self.counts.out_of_order += 1,
+                    // The link refuses these before any state is assembled.
+                    Reject::WrongSource(_) => {}
+                    Reject::Duplicate { .. } => self.counts.duplicate += 1,
                 }
                 Candidate::Rejected(reject)
             }
@@ -437,7 +417,7 @@ impl StateAssembler {
             if time_usec == last_usec {
                 return Err(Reject::Duplicate { time_usec });
             }
-            let jump_s = (time_usec - last_usec) as f64 / 1e6;
+            let jump_s = time_s_from_usec(time_usec - last_usec);
             out_of_range("time step (s)", jump_s, limits.max_time_jump_s)?;
         }
         Ok(())
@@ -597,6 +577,7 @@ impl LinkEncoder {
 mod tests {
     use super::*;
     use auvpilot_dialect::auvpilot::HEARTBEAT_DATA;
+    use auvpilot_dialect::codec::decode_datagram;
 
     fn plant() -> SocketAddr {
         "127.0.0.1:14560".parse().unwrap()
@@ -623,9 +604,33 @@ mod tests {
         out
     }
 
-    fn feed(assembler: &mut StateAssembler, bytes: &[u8], source: SocketAddr) -> Vec<Candidate> {
+    /// The link and the assembler, as the vehicle side holds them.
+    struct Rig {
+        link: PlantLink,
+        assembler: StateAssembler,
+    }
+
+    impl Rig {
+        fn new() -> Self {
+            Rig {
+                link: PlantLink::new(plant()),
+                assembler: StateAssembler::new(StateLimits::default()),
+            }
+        }
+
+        fn counters(&self) -> LinkCounters {
+            self.link.counters().with_states(self.assembler.counts())
+        }
+    }
+
+    fn feed(rig: &mut Rig, bytes: &[u8], source: SocketAddr) -> Vec<Candidate> {
         let mut seen = Vec::new();
-        assembler.on_datagram(bytes, source, |candidate| seen.push(candidate));
+        match rig.link.handle(bytes, source) {
+            Ok(inbound) => rig
+                .assembler
+                .on_inbound(&inbound, |candidate| seen.push(candidate)),
+            Err(reject) => seen.push(Candidate::Rejected(reject)),
+        }
         seen
     }
 
@@ -634,8 +639,8 @@ mod tests {
         use auvpilot_dialect::signing::SecretKey;
         use std::sync::Arc;
         let signing = |key: u8| Arc::new(Signing::strict(SecretKey::from_bytes([key; 32])));
-        let mut assembler = StateAssembler::new(plant(), StateLimits::default());
-        assembler.set_signing(Some(signing(1)));
+        let mut rig = Rig::new();
+        rig.link.set_signing(Some(signing(1)));
         let signed_datagram = |key: u8, state: &StateSample| {
             let mut encoder = Encoder::new(1, 200).with_signing(signing(key));
             let mut out = Vec::new();
@@ -645,44 +650,44 @@ mod tests {
             out
         };
         let unsigned = datagram(&state_messages(&sample(1_000)));
-        assert!(feed(&mut assembler, &unsigned, plant()).is_empty());
+        assert!(feed(&mut rig, &unsigned, plant()).is_empty());
         let wrong = signed_datagram(2, &sample(2_000));
-        assert!(feed(&mut assembler, &wrong, plant()).is_empty());
+        assert!(feed(&mut rig, &wrong, plant()).is_empty());
         // Three frames each, all refused, each counted by its cause (none as garbled).
-        let counters = *assembler.counters();
+        let counters = rig.counters();
         assert_eq!((counters.unsigned, counters.bad_signature), (3, 3));
         assert_eq!((counters.garbled, counters.replay), (0, 0));
         let good = signed_datagram(1, &sample(3_000));
         assert_eq!(
-            feed(&mut assembler, &good, plant()),
+            feed(&mut rig, &good, plant()),
             vec![Candidate::Accepted(sample(3_000))]
         );
         // The same datagram again is a replay.
-        assert!(feed(&mut assembler, &good, plant()).is_empty());
-        assert_eq!(assembler.counters().replay, 3);
-        assert_eq!(assembler.counters().rejected(), 9);
+        assert!(feed(&mut rig, &good, plant()).is_empty());
+        assert_eq!(rig.counters().replay, 3);
+        assert_eq!(rig.counters().rejected(), 9);
     }
 
     #[test]
     fn auv_state_is_exact_and_preferred_over_the_standard_pair() {
-        let mut assembler = StateAssembler::new(plant(), StateLimits::default());
+        let mut rig = Rig::new();
         let state = sample(1_234_567);
         let bytes = datagram(&state_messages(&state));
         assert_eq!(
-            feed(&mut assembler, &bytes, plant()),
+            feed(&mut rig, &bytes, plant()),
             vec![Candidate::Accepted(state)]
         );
-        assert_eq!(assembler.counters().states, 1);
-        assert_eq!(assembler.last_time_usec(), Some(1_234_567));
+        assert_eq!(rig.counters().states, 1);
+        assert_eq!(rig.assembler.last_time_usec(), Some(1_234_567));
     }
 
     #[test]
     fn standard_pair_assembles_across_datagrams_with_f32_rounding() {
-        let mut assembler = StateAssembler::new(plant(), StateLimits::default());
+        let mut rig = Rig::new();
         let state = sample(2_000_000);
         let [_, attitude, position] = state_messages(&state);
-        assert!(feed(&mut assembler, &datagram(&[attitude]), plant()).is_empty());
-        let seen = feed(&mut assembler, &datagram(&[position]), plant());
+        assert!(feed(&mut rig, &datagram(&[attitude]), plant()).is_empty());
+        let seen = feed(&mut rig, &datagram(&[position]), plant());
         let expected = StateSample {
             time_usec: 2_000_000,
             north_m: f64::from(1.5f32),
@@ -697,68 +702,71 @@ mod tests {
 
     #[test]
     fn pair_with_different_times_keeps_the_newer_piece() {
-        let mut assembler = StateAssembler::new(plant(), StateLimits::default());
+        let mut rig = Rig::new();
         let [_, old_attitude, _] = state_messages(&sample(1_000_000));
         let [_, new_attitude, new_position] = state_messages(&sample(2_000_000));
         let [_, _, old_position] = state_messages(&sample(1_000_000));
-        assert!(feed(&mut assembler, &datagram(&[old_attitude]), plant()).is_empty());
-        assert!(feed(&mut assembler, &datagram(&[new_position]), plant()).is_empty());
+        assert!(feed(&mut rig, &datagram(&[old_attitude]), plant()).is_empty());
+        assert!(feed(&mut rig, &datagram(&[new_position]), plant()).is_empty());
         // The old position does not complete the new attitude.
-        assert!(feed(&mut assembler, &datagram(&[old_position]), plant()).is_empty());
-        let seen = feed(&mut assembler, &datagram(&[new_attitude]), plant());
+        assert!(feed(&mut rig, &datagram(&[old_position]), plant()).is_empty());
+        let seen = feed(&mut rig, &datagram(&[new_attitude]), plant());
         assert!(matches!(seen[..], [Candidate::Accepted(s)] if s.time_usec == 2_000_000));
     }
 
     #[test]
     fn out_of_order_and_duplicate_are_refused_and_counted() {
-        let mut assembler = StateAssembler::new(plant(), StateLimits::default());
+        let mut rig = Rig::new();
         assert!(matches!(
-            assembler.check(sample(2_000)),
+            rig.assembler.check(sample(2_000)),
             Candidate::Accepted(_)
         ));
         assert!(matches!(
-            assembler.check(sample(2_000)),
+            rig.assembler.check(sample(2_000)),
             Candidate::Duplicate(_)
         ));
         assert_eq!(
-            assembler.check(sample(1_000)),
+            rig.assembler.check(sample(1_000)),
             Candidate::Rejected(Reject::OutOfOrder {
                 time_usec: 1_000,
                 last_usec: 2_000
             })
         );
         assert_eq!(
-            assembler.last_time_usec(),
+            rig.assembler.last_time_usec(),
             Some(2_000),
             "last good state kept"
         );
         assert!(matches!(
-            assembler.check(sample(3_000)),
+            rig.assembler.check(sample(3_000)),
             Candidate::Accepted(_)
         ));
-        let counters = assembler.counters();
+        let counters = rig.counters();
         assert_eq!(
             (counters.states, counters.duplicate, counters.out_of_order),
             (2, 1, 1)
         );
         // After a restart of the stream (the watchdog tripped), an older time is taken.
-        assembler.restart();
-        assert!(matches!(assembler.check(sample(0)), Candidate::Accepted(_)));
+        rig.assembler.restart();
+        assert!(matches!(
+            rig.assembler.check(sample(0)),
+            Candidate::Accepted(_)
+        ));
     }
 
     #[test]
     fn non_finite_and_out_of_range_are_refused_and_counted() {
-        let mut assembler = StateAssembler::new(plant(), StateLimits::default());
+        let mut rig = Rig::new();
         let mut bad = sample(1_000);
         bad.east_m = f64::NAN;
         assert_eq!(
-            assembler.check(bad),
+            rig.assembler.check(bad),
             Candidate::Rejected(Reject::NonFinite { time_usec: 1_000 })
         );
         let mut infinite = sample(1_000);
         infinite.yaw_rate_rad_s = f64::INFINITY;
         assert!(matches!(
-            assembler.check(infinite),
+            rig.assembler.check(infinite),
             Candidate::Rejected(Reject::NonFinite { .. })
         ));
         for (field, edit) in [
@@ -773,7 +781,7 @@ mod tests {
         ] {
             let mut state = sample(1_000);
             edit(&mut state);
-            match assembler.check(state) {
+            match rig.assembler.check(state) {
                 Candidate::Rejected(Reject::OutOfRange { field: named, .. }) => {
                     assert_eq!(named, field)
                 }
@@ -781,29 +789,29 @@ mod tests {
             }
         }
         assert!(matches!(
-            assembler.check(sample(1_000)),
+            rig.assembler.check(sample(1_000)),
             Candidate::Accepted(_)
         ));
         // A jump of state time beyond the limit.
         assert!(matches!(
-            assembler.check(sample(1_000 + 11_000_000)),
+            rig.assembler.check(sample(1_000 + 11_000_000)),
             Candidate::Rejected(Reject::OutOfRange { .. })
         ));
-        let counters = assembler.counters();
+        let counters = rig.counters();
         assert_eq!(
             (counters.nonfinite, counters.out_of_range, counters.states),
             (2, 6, 1)
         );
-        assert_eq!(assembler.last_time_usec(), Some(1_000));
+        assert_eq!(rig.assembler.last_time_usec(), Some(1_000));
     }
 
     #[test]
     fn nan_in_the_standard_pair_is_refused() {
-        let mut assembler = StateAssembler::new(plant(), StateLimits::default());
+        let mut rig = Rig::new();
         let mut state = sample(5_000);
         state.north_m = f64::NAN;
         let [_, attitude, position] = state_messages(&state);
-        let seen = feed(&mut assembler, &datagram(&[attitude, position]), plant());
+        let seen = feed(&mut rig, &datagram(&[attitude, position]), plant());
         assert_eq!(
             seen,
             vec![Candidate::Rejected(Reject::NonFinite { time_usec: 5_000 })]
@@ -812,29 +820,26 @@ mod tests {
 
     #[test]
     fn wrong_source_and_garbage_never_reach_the_state() {
-        let mut assembler = StateAssembler::new(plant(), StateLimits::default());
+        let mut rig = Rig::new();
         let bytes = datagram(&state_messages(&sample(1_000)));
         let stranger: SocketAddr = "127.0.0.1:9999".parse().unwrap();
         assert_eq!(
-            feed(&mut assembler, &bytes, stranger),
+            feed(&mut rig, &bytes, stranger),
             vec![Candidate::Rejected(Reject::WrongSource(stranger))]
         );
         // Truncated, bit-flipped and random bytes from the plant's own address.
         let [auv_state, _, _] = state_messages(&sample(1_000));
         let alone = datagram(&[auv_state]);
-        assert!(feed(&mut assembler, &alone[..alone.len() - 3], plant()).is_empty());
+        assert!(feed(&mut rig, &alone[..alone.len() - 3], plant()).is_empty());
         for bit in [3usize, 20 * 8 + 4, alone.len() * 8 - 1] {
             let mut flipped = alone.clone();
             flipped[bit / 8] ^= 1 << (bit % 8);
-            assert!(
-                feed(&mut assembler, &flipped, plant()).is_empty(),
-                "bit {bit}"
-            );
+            assert!(feed(&mut rig, &flipped, plant()).is_empty(), "bit {bit}");
         }
-        assert_eq!(assembler.last_time_usec(), None);
-        assert!(feed(&mut assembler, &[0xFD, 0x01, 0x02, 0xFE, 0x00], plant()).is_empty());
-        assert!(feed(&mut assembler, &[], plant()).is_empty());
-        let counters = *assembler.counters();
+        assert_eq!(rig.assembler.last_time_usec(), None);
+        assert!(feed(&mut rig, &[0xFD, 0x01, 0x02, 0xFE, 0x00], plant()).is_empty());
+        assert!(feed(&mut rig, &[], plant()).is_empty());
+        let counters = rig.counters();
         assert_eq!(counters.wrong_source, 1);
         assert!(counters.garbled >= 5, "{counters}");
         assert_eq!(counters.datagrams, 7);
@@ -843,14 +848,14 @@ mod tests {
 
     #[test]
     fn heartbeats_and_other_messages_are_counted_not_states() {
-        let mut assembler = StateAssembler::new(plant(), StateLimits::default());
+        let mut rig = Rig::new();
         let bytes = datagram(&[
             MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()),
             setpoint_messages(&Setpoint::zero(0), false)[1].clone(),
         ]);
-        assert!(feed(&mut assembler, &bytes, plant()).is_empty());
-        assert_eq!(assembler.counters().heartbeats, 1);
-        assert_eq!(assembler.counters().ignored, 1);
+        assert!(feed(&mut rig, &bytes, plant()).is_empty());
+        assert_eq!(rig.counters().heartbeats, 1);
+        assert_eq!(rig.counters().ignored, 1);
     }
 
     #[test]
