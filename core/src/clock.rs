@@ -1,9 +1,12 @@
 //! The injected monotonic clock.
 //!
-//! Vehicle-side logic runs on the time the state messages carry (docs/architecture.md, "Time"). The one
-//! exception is the loss-of-state watchdog, since state time stops when the state stops; it
-//! (and, later, the GCS link's protocol timers) reads the wall clock through [`Clock`], so that
-//! tests can drive it with a [`ManualClock`] instead of sleeping.
+//! Vehicle-side logic runs on the time the state messages carry (docs/architecture.md, "Time"
+//! and "What runs when"). The timers that cannot run on it read the monotonic clock through
+//! [`Clock`] ([`MonoTime`]), so that tests drive them with a [`ManualClock`] instead of
+//! sleeping: the loss-of-state watchdog (state time stops when the state stops), the heartbeats,
+//! the GCS link's protocol timers (telemetry, retries, peer expiry, the GCS-loss failsafe), the
+//! ArduSub session's, and the navigation loop's control instants, which map the plant's time onto
+//! this clock.
 //!
 //! The wall clock ([`WallClock`], Unix time) is a separate part: only what must carry calendar
 //! time reads it (MAVLink 2 signing timestamps, tlog records). No timer runs on it, since it

@@ -1,6 +1,8 @@
 //! The headless SITL run: the simulator and the autopilot in lockstep, a report at the end.
 //! The in-process transport passes the same `StateSample`/`Setpoint` structs the vehicle link
-//! carries (f32 fields, ms stamps), so it rounds exactly as MAVLink does.
+//! carries (AUV_STATE's f64 fields and microsecond stamps, made by `endpoint::state_sample`;
+//! f32 thruster commands), so it rounds exactly as MAVLink does and the UDP lockstep gives the
+//! same bits.
 
 pub mod figures;
 pub mod metrics;
