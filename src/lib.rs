@@ -14,6 +14,7 @@ pub mod campaign;
 pub mod config;
 pub mod endpoint;
 pub mod fuzzing;
+pub mod identify;
 pub mod output;
 pub mod runtime;
 pub mod service;

@@ -2,6 +2,7 @@
 
 mod campaign;
 mod gcs_flags;
+mod identify;
 mod keygen;
 mod serve;
 mod sim;
@@ -32,6 +33,8 @@ pub enum Command {
     Sim(sim::SimArgs),
     /// Write a new MAVLink 2 signing key (64 hex digits, mode 0600) for --signing-key-file.
     Keygen(keygen::KeygenArgs),
+    /// A vehicle file from flight logs (system identification), or an excitation plan.
+    Identify(identify::IdentifyArgs),
 }
 
 pub fn init_logging() {
@@ -57,5 +60,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Serve(args) => serve::run(args),
         Command::Sim(args) => sim::run(args),
         Command::Keygen(args) => keygen::run(args),
+        Command::Identify(args) => identify::run(args),
     }
 }
