@@ -52,6 +52,9 @@ const STEPS: [(f64, f64); 7] = [
     (0.45, 6.0),
 ];
 const REST_S: f64 = 4.0;
+/// The steps aim to stay within this fraction of the radius (the coast after each step and
+/// the combined turns take some of the rest).
+const AREA_MARGIN: f64 = 0.7;
 
 /// Steady speed of an axis under `force` by the base vehicle's damping `d u + d2 u^2 = force`.
 fn steady_speed(linear: f64, quadratic: f64, force: f64) -> f64 {
@@ -62,8 +65,42 @@ fn steady_speed(linear: f64, quadratic: f64, force: f64) -> f64 {
     }
 }
 
-/// The plan for `base` within `limits`.
+/// The plan for `base` within `limits`: steps sized by the base model's steady speeds, then
+/// flown on the base model (the simulator, through ArduSub's mixing) and the surge and sway
+/// steps shortened until the flight stays within the area (thruster asymmetry and the
+/// coupling terms move the vehicle off the stepped axis too).
 pub fn plan(base: &VehicleSpec, limits: &PlanLimits) -> Result<Plan, String> {
+    let mut plan = first_plan(base, limits)?;
+    for _ in 0..8 {
+        let farthest_m = super::synthetic::farthest_m(base, &plan)?;
+        if farthest_m <= limits.area_radius_m {
+            return Ok(plan);
+        }
+        plan = shortened(&plan, 0.9 * limits.area_radius_m / farthest_m);
+    }
+    Err(format!(
+        "no plan keeps {} within {} m: give a larger --area-m or a smaller --max-input",
+        base.name, limits.area_radius_m
+    ))
+}
+
+/// `plan` with its surge and sway steps `factor` as long (at least 1 s), re-timed.
+fn shortened(plan: &Plan, factor: f64) -> Plan {
+    let mut t = plan.segment.first().map_or(0.0, |s| s.start_s);
+    let segment = plan
+        .segment
+        .iter()
+        .map(|s| {
+            let duration_s = if s.x != 0 || s.y != 0 { (s.duration_s * factor).max(1.0) } else { s.duration_s };
+            let out = Segment { start_s: t, duration_s, ..*s };
+            t += duration_s + REST_S;
+            out
+        })
+        .collect();
+    Plan { joystick_gain: plan.joystick_gain, segment }
+}
+
+fn first_plan(base: &VehicleSpec, limits: &PlanLimits) -> Result<Plan, String> {
     if !(limits.max_input > 0.0 && limits.max_input <= 1.0) {
         return Err(format!("--max-input {}: must be in (0, 1]", limits.max_input));
     }
@@ -77,14 +114,26 @@ pub fn plan(base: &VehicleSpec, limits: &PlanLimits) -> Result<Plan, String> {
     let damping = [(-h.x_u, -h.x_uu), (-h.y_v, -h.y_vv)];
     let mut segments = Vec::new();
     let mut t = 5.0;
+    // Where the steps so far have taken the vehicle (m, along surge and sway: the heading is
+    // the start's until the yaw steps).
+    let mut position_m = [0.0f64; 2];
+    let inertia = base.inertia_diag();
     for axis in 0..3 {
         for (relative, nominal_s) in STEPS {
             let input = relative * limits.max_input;
             let duration_s = if axis < 2 {
                 let force = input.abs() * limits.joystick_gain * full[axis];
-                let speed = steady_speed(damping[axis].0, damping[axis].1, force);
-                // Out and back over the axis's steps: each step may use half the radius.
-                nominal_s.min(0.5 * limits.area_radius_m / speed.max(1e-6)).max(1.0)
+                let speed = steady_speed(damping[axis].0, damping[axis].1, force).max(1e-6);
+                // The coast after the step: about one time constant m / (d + d2 u) at speed.
+                let coast_m = speed * REST_S.min(inertia[axis] / (damping[axis].0 + damping[axis].1 * speed));
+                let sign = input.signum();
+                let radius_m = AREA_MARGIN * limits.area_radius_m;
+                let across_m = position_m[1 - axis];
+                let along_room_m = (radius_m * radius_m - across_m * across_m).max(0.0).sqrt();
+                let room_m = along_room_m - sign * position_m[axis] - coast_m;
+                let duration_s = nominal_s.min(room_m / speed).max(1.0);
+                position_m[axis] += sign * (speed * duration_s + coast_m);
+                duration_s
             } else {
                 nominal_s
             };

@@ -150,8 +150,7 @@ pub fn ardusub_log(plant: &VehicleSpec, plan: &Plan, recording: &Recording) -> R
             let [x, y, r] = plan.inputs_at(time_s - recording.plan_start_s);
             let manual = MANUAL_CONTROL_DATA { target: 1, x, y, z: 500, r, ..Default::default() };
             writer.record(unix_s, true, &MavMessage::MANUAL_CONTROL(manual));
-            let [forward, lateral, yaw] = [x, y, r].map(|a| norm_input(joystick_pwm_us(a, recording.joystick_gain)));
-            current = wiring.thruster_commands(&vectored_motor_outputs(forward, lateral, yaw));
+            current = thruster_commands(&wiring, [x, y, r], recording.joystick_gain);
         }
         pending.push_back(current);
         let applied = pending.pop_front().unwrap_or([0.0; 4]);
@@ -161,4 +160,28 @@ pub fn ardusub_log(plant: &VehicleSpec, plan: &Plan, recording: &Recording) -> R
         simulator.step_with_commands(&applied);
     }
     Ok(writer.bytes)
+}
+
+/// ArduSub's thruster commands for MANUAL_CONTROL `(x, y, r)` at pilot gain `gain`.
+fn thruster_commands(wiring: &VectoredWiring, inputs: [i16; 3], gain: f64) -> [f32; 4] {
+    let [forward, lateral, yaw] = inputs.map(|a| norm_input(joystick_pwm_us(a, gain)));
+    wiring.thruster_commands(&vectored_motor_outputs(forward, lateral, yaw))
+}
+
+/// The farthest `plant` gets from its start flying `plan` (still water, no noise), m.
+pub fn farthest_m(plant: &VehicleSpec, plan: &Plan) -> Result<f64, String> {
+    let dt_s = 0.01;
+    let initial = PlantState { eta_ned: Vector3::zeros(), nu_body: Vector3::zeros() };
+    let mut simulator =
+        Simulator::new(plant, EnvironmentConfig::default(), initial, dt_s).map_err(|e| e.to_string())?;
+    let wiring = VectoredWiring::for_vehicle(plant)?;
+    let steps = (plan.duration_s() / dt_s).round() as u64;
+    let mut farthest = 0.0f64;
+    for step in 0..steps {
+        let inputs = plan.inputs_at(step as f64 * dt_s);
+        simulator.step_with_commands(&thruster_commands(&wiring, inputs, plan.joystick_gain));
+        let eta = simulator.state().eta_ned;
+        farthest = farthest.max(eta[0].hypot(eta[1]));
+    }
+    Ok(farthest)
 }
