@@ -90,6 +90,11 @@ fn check_identifies(truth: &VehicleSpec, base: &str, seed: u64) -> (tempfile::Te
     common::assert_success(&output);
     let stdout = String::from_utf8_lossy(&output.stdout).to_string();
     let identified = VehicleSpec::from_file(&out).unwrap();
+    eprintln!(
+        "{} (true inertia {:?}):\n{stdout}",
+        truth.name,
+        truth.inertia_diag().as_slice()
+    );
     let (want, got) = (truth.inertia_diag(), identified.inertia_diag());
     for axis in 0..3 {
         let ratio = got[axis] / want[axis];
@@ -173,13 +178,19 @@ fn the_real_ardusub_flight_predicts_its_held_out_part() {
     let stdout = String::from_utf8_lossy(&output.stdout).to_string();
     for axis in AXES {
         let (_, fit, held_out) = table_row(&stdout, axis);
-        assert!(held_out <= 0.15, "{axis}: held-out NRMSE {held_out}\n{stdout}");
+        assert!(
+            held_out <= 0.15,
+            "{axis}: held-out NRMSE {held_out}\n{stdout}"
+        );
         assert!(fit <= 0.15, "{axis}: fit NRMSE {fit}\n{stdout}");
     }
     let identified = VehicleSpec::from_file(&out.join("vehicle.toml")).unwrap();
     assert_eq!(identified.name, "bluerov2_t200_identified");
     let text = std::fs::read_to_string(out.join("vehicle.toml")).unwrap();
-    assert!(text.starts_with("# Identified by `auvpilot identify` at "), "{text}");
+    assert!(
+        text.starts_with("# Identified by `auvpilot identify` at "),
+        "{text}"
+    );
     assert!(text.contains("excite_manual.tlog"), "{text}");
     assert!(text.contains("# [thrust_curve]"), "{text}");
     let png = std::fs::read(out.join("identify_1.png")).unwrap();
@@ -194,21 +205,36 @@ fn the_real_ardusub_flight_predicts_its_held_out_part() {
 fn an_identified_file_flies_the_circle_within_1_5x_of_the_true_file() {
     let truth = vehicle("bluerov2_vonbenzon.toml");
     let (_dir, identified) = check_identifies(&truth, "bluerov2_t200.toml", 3);
-    let plant = format!("plant.vehicle=\"{}\"", vehicle_path("bluerov2_vonbenzon.toml").display());
+    let plant = format!(
+        "plant.vehicle=\"{}\"",
+        vehicle_path("bluerov2_vonbenzon.toml").display()
+    );
     let radial_rms = |file: &Path| {
         let output = auvpilot()
             .arg("sitl")
             .arg(root().join("missions/bluerov2_realistic.toml"))
-            .args(["--set", "run.duration_s=200", "--set", &plant, "--json", "--set"])
+            .args([
+                "--set",
+                "run.duration_s=200",
+                "--set",
+                &plant,
+                "--json",
+                "--set",
+            ])
             .arg(format!("vehicle=\"{}\"", file.display()))
             .output()
             .unwrap();
         common::assert_success(&output);
         let report: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
-        report["realistic_loop"]["radial_error_rms_m"].as_f64().unwrap()
+        report["realistic_loop"]["radial_error_rms_m"]
+            .as_f64()
+            .unwrap()
     };
     let with_truth = radial_rms(&vehicle_path("bluerov2_vonbenzon.toml"));
     let with_identified = radial_rms(&identified);
+    eprintln!(
+        "circle radial RMS: identified file {with_identified:.4} m, true file {with_truth:.4} m"
+    );
     assert!(
         with_identified <= 1.5 * with_truth,
         "identified {with_identified} m vs true {with_truth} m"
@@ -220,7 +246,15 @@ fn the_plan_keeps_to_its_input_and_area_limits_when_flown() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("plan.toml");
     let output = auvpilot()
-        .args(["identify", "--plan", "--max-input", "0.5", "--area-m", "5", "--vehicle"])
+        .args([
+            "identify",
+            "--plan",
+            "--max-input",
+            "0.5",
+            "--area-m",
+            "5",
+            "--vehicle",
+        ])
         .arg(vehicle_path("bluerov2_vonbenzon.toml"))
         .arg("--out")
         .arg(&out)
@@ -237,19 +271,31 @@ fn the_plan_keeps_to_its_input_and_area_limits_when_flown() {
         .unwrap();
     assert_eq!(largest, 500, "full use of the 0.5 limit, no more");
     // Every axis is stepped both ways.
-    for pick in [|s: &plan::Segment| s.x, |s: &plan::Segment| s.y, |s: &plan::Segment| s.r] {
+    for pick in [
+        |s: &plan::Segment| s.x,
+        |s: &plan::Segment| s.y,
+        |s: &plan::Segment| s.r,
+    ] {
         assert!(plan.segment.iter().any(|s| pick(s) > 0));
         assert!(plan.segment.iter().any(|s| pick(s) < 0));
     }
     // Flown on the vehicle it was planned for: within 5 m of the start throughout.
-    let log = ardusub_log(&vehicle("bluerov2_vonbenzon.toml"), &plan, &Recording::default()).unwrap();
+    let log = ardusub_log(
+        &vehicle("bluerov2_vonbenzon.toml"),
+        &plan,
+        &Recording::default(),
+    )
+    .unwrap();
     let positions = local_positions(&log);
     let farthest = positions
         .into_iter()
         .map(|(north, east)| north.hypot(east))
         .fold(0.0f64, f64::max);
     assert!(farthest <= 5.0, "{farthest} m from the start");
-    assert!(farthest >= 1.0, "{farthest} m: the plan hardly moves the vehicle");
+    assert!(
+        farthest >= 1.0,
+        "{farthest} m: the plan hardly moves the vehicle"
+    );
 }
 
 /// LOCAL_POSITION_NED (north, east) of a tlog.
@@ -321,7 +367,11 @@ fn an_axis_never_flown_is_named_with_what_to_fly() {
     refused(
         &plan,
         |t, _| Some(t),
-        &["too little excitation on sway", "fly steps on that axis", "identify --plan"],
+        &[
+            "too little excitation on sway",
+            "fly steps on that axis",
+            "identify --plan",
+        ],
     );
 }
 

@@ -47,7 +47,7 @@ pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
     if args.plan {
         return write_plan(&args, &base);
     }
-    if !(args.block_s >= 5.0) || args.holdout_every < 2 {
+    if args.block_s.is_nan() || args.block_s < 5.0 || args.holdout_every < 2 {
         anyhow::bail!(
             "--block-s {} / --holdout-every {}: blocks of at least 5 s, every 2nd or later held out",
             args.block_s,

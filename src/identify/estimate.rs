@@ -87,7 +87,11 @@ pub fn model_grid() -> Vec<ThrustModel> {
 }
 
 /// The body wrench `tau` at each grid time of `series` under `model`.
-pub fn wrench_series(series: &Series, allocation: &Allocation, model: &ThrustModel) -> Vec<Vector3<f64>> {
+pub fn wrench_series(
+    series: &Series,
+    allocation: &Allocation,
+    model: &ThrustModel,
+) -> Vec<Vector3<f64>> {
     let spec = ThrusterDynamicsSpec {
         time_constant_s: model.time_constant_s,
         ..ThrusterDynamicsSpec::default()
@@ -141,7 +145,13 @@ fn integral(a: usize, b: usize, f: impl Fn(usize) -> f64) -> f64 {
 
 /// Appends the rows of the windows `[a, a + WINDOW]` inside `span` (grid indices) of `series`,
 /// for the axes in `axes`.
-pub fn add_rows(rows: &mut Rows, series: &Series, tau: &[Vector3<f64>], span: (usize, usize), axes: [bool; 3]) {
+pub fn add_rows(
+    rows: &mut Rows,
+    series: &Series,
+    tau: &[Vector3<f64>],
+    span: (usize, usize),
+    axes: [bool; 3],
+) {
     let steps = (WINDOW_S / GRID_DT_S).round() as usize;
     let nu = &series.nu;
     let mut a = span.0;
@@ -280,7 +290,8 @@ fn solve_once(rows: &Rows, fixed: &[Option<f64>; PARAMETERS]) -> Option<Fit> {
 fn acceleration(theta: &[f64; PARAMETERS], nu: &[f64; 3], tau: &Vector3<f64>) -> [f64; 3] {
     let (m11, m22, m33) = (theta[M11], theta[M22], theta[M33]);
     let (u, v, r) = (nu[0], nu[1], nu[2]);
-    let damping = |axis: usize, x: f64| (theta[LINEAR[axis]] + theta[QUADRATIC[axis]] * x.abs()) * x;
+    let damping =
+        |axis: usize, x: f64| (theta[LINEAR[axis]] + theta[QUADRATIC[axis]] * x.abs()) * x;
     [
         (tau[0] + m22 * v * r - damping(0, u)) / m11,
         (tau[1] - m11 * u * r - damping(1, v)) / m22,
@@ -288,21 +299,43 @@ fn acceleration(theta: &[f64; PARAMETERS], nu: &[f64; 3], tau: &Vector3<f64>) ->
     ]
 }
 
+/// The shortest `m / (dD/dx)` of the three axes up to 2 m/s (rad/s): the model's stiffest mode.
+fn fastest_time_constant_s(theta: &[f64; PARAMETERS]) -> f64 {
+    [M11, M22, M33]
+        .into_iter()
+        .enumerate()
+        .map(|(axis, m)| theta[m] / (theta[LINEAR[axis]] + 4.0 * theta[QUADRATIC[axis]]).max(1e-9))
+        .fold(f64::INFINITY, f64::min)
+}
+
 /// The identified plant flown open loop from `nu[span.0]` under `tau` over `span` (RK4, the
 /// wrench held over each grid step).
-pub fn simulate(theta: &[f64; PARAMETERS], start: [f64; 3], tau: &[Vector3<f64>], span: (usize, usize)) -> Vec<[f64; 3]> {
+pub fn simulate(
+    theta: &[f64; PARAMETERS],
+    start: [f64; 3],
+    tau: &[Vector3<f64>],
+    span: (usize, usize),
+) -> Vec<[f64; 3]> {
     let mut nu = start;
     let mut out = Vec::with_capacity(span.1 - span.0 + 1);
     out.push(nu);
-    let h = GRID_DT_S;
+    // Substeps: RK4 is stable to about 2.8 time constants, and a light, heavily damped axis
+    // (ArduSub's SITL yaw) can be faster than the grid step.
+    let substeps = (GRID_DT_S / (0.5 * fastest_time_constant_s(theta)))
+        .ceil()
+        .clamp(1.0, 400.0);
+    let h = GRID_DT_S / substeps;
     let add = |x: &[f64; 3], k: &[f64; 3], s: f64| std::array::from_fn(|i| x[i] + s * k[i]);
-    for k in span.0..span.1 {
-        let force = &tau[k];
-        let k1 = acceleration(theta, &nu, force);
-        let k2 = acceleration(theta, &add(&nu, &k1, h / 2.0), force);
-        let k3 = acceleration(theta, &add(&nu, &k2, h / 2.0), force);
-        let k4 = acceleration(theta, &add(&nu, &k3, h), force);
-        nu = std::array::from_fn(|i| nu[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]));
+    for force in &tau[span.0..span.1] {
+        for _ in 0..substeps as usize {
+            let k1 = acceleration(theta, &nu, force);
+            let k2 = acceleration(theta, &add(&nu, &k1, h / 2.0), force);
+            let k3 = acceleration(theta, &add(&nu, &k2, h / 2.0), force);
+            let k4 = acceleration(theta, &add(&nu, &k3, h), force);
+            nu = std::array::from_fn(|i| {
+                nu[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            });
+        }
         out.push(nu);
     }
     out
@@ -352,8 +385,13 @@ impl ErrorSums {
 /// bound of the best (`rss <= best (1 + 3.84 / dof)`): a confidence set for one grid figure.
 pub fn grid_interval(candidates: &[(f64, f64)], best_rss: f64, dof: usize) -> (f64, f64) {
     let bound = best_rss * (1.0 + 3.84 / dof.max(1) as f64);
-    let inside = candidates.iter().filter(|(_, rss)| *rss <= bound).map(|(value, _)| *value);
-    inside.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)))
+    let inside = candidates
+        .iter()
+        .filter(|(_, rss)| *rss <= bound)
+        .map(|(value, _)| *value);
+    inside.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+        (lo.min(v), hi.max(v))
+    })
 }
 
 #[cfg(test)]
@@ -370,7 +408,11 @@ mod tests {
         let tau = vec![Vector3::new(10.0, 0.0, 0.0); 2001];
         let out = simulate(&theta, [0.0; 3], &tau, (0, 2000));
         let steady = (-5.0 + (25.0f64 + 800.0).sqrt()) / 40.0;
-        assert!((out[2000][0] - steady).abs() < 1e-6, "{} vs {steady}", out[2000][0]);
+        assert!(
+            (out[2000][0] - steady).abs() < 1e-6,
+            "{} vs {steady}",
+            out[2000][0]
+        );
     }
 
     #[test]
@@ -385,7 +427,8 @@ mod tests {
             regressors[LINEAR[0]] = u;
             regressors[QUADRATIC[0]] = u * u;
             rows.axis.push(0);
-            rows.rhs.push(4.0 * regressors[M11] + 2.0 * u - 0.01 * u * u);
+            rows.rhs
+                .push(4.0 * regressors[M11] + 2.0 * u - 0.01 * u * u);
             rows.regressors.push(regressors);
         }
         let mut fixed = [Some(1.0); PARAMETERS];

@@ -257,7 +257,12 @@ impl<'a> ClockCheck<'a> {
         }
     }
 
-    fn check(&mut self, stream: &'static str, log_s: f64, vehicle_s: f64) -> Result<(), IdentifyError> {
+    fn check(
+        &mut self,
+        stream: &'static str,
+        log_s: f64,
+        vehicle_s: f64,
+    ) -> Result<(), IdentifyError> {
         let jump = |detail: String| IdentifyError::TimeJump {
             file: self.file.to_string(),
             stream: stream.to_string(),
@@ -347,13 +352,19 @@ fn read_ardusub(
     for (log_s, source, message) in records {
         match message {
             MavMessage::HEARTBEAT(data) if *source == vehicle => {
-                armed = data.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+                armed = data
+                    .base_mode
+                    .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
                 if armed && data.custom_mode != ARDUSUB_MANUAL_MODE {
                     yaw_open_loop = false;
                 }
             }
             MavMessage::MANUAL_CONTROL(data) if *source == pilot && data.target == target => {
-                let inputs = if armed { [data.x, data.y, data.r] } else { [0; 3] };
+                let inputs = if armed {
+                    [data.x, data.y, data.r]
+                } else {
+                    [0; 3]
+                };
                 let [forward, lateral, yaw] =
                     inputs.map(|axis| norm_input(joystick_pwm_us(axis, gain)));
                 let outputs = vectored_motor_outputs(forward, lateral, yaw);
@@ -391,7 +402,7 @@ fn pilot_gain(records: &[Record], vehicle: (u8, u8)) -> Option<f64> {
             }
             _ => None,
         })
-        .last()
+        .next_back()
 }
 
 fn read_hil(
@@ -418,7 +429,10 @@ fn read_hil(
             }
             commands.push(CommandSample {
                 time_s: data.time_usec as f64 / 1e6,
-                thrusters: data.controls[..channels].iter().map(|&c| f64::from(c)).collect(),
+                thrusters: data.controls[..channels]
+                    .iter()
+                    .map(|&c| f64::from(c))
+                    .collect(),
             });
         }
     }

@@ -122,7 +122,10 @@ pub struct Identification {
 }
 
 /// Grid index spans of a series' estimation blocks and held-out blocks.
-fn blocks(series: &Series, options: &Options) -> (Vec<(usize, usize)>, Vec<(usize, usize)>) {
+/// Grid index spans `(first, last)`.
+type Spans = Vec<(usize, usize)>;
+
+fn blocks(series: &Series, options: &Options) -> (Spans, Spans) {
     let per_block = (options.block_s / GRID_DT_S).round() as usize;
     let last = series.time_s.len() - 1;
     let mut estimation = Vec::new();
@@ -194,10 +197,10 @@ fn check_excitation(
     for (one, spans) in series.iter().zip(spans) {
         let tau = estimate::wrench_series(one, allocation, &plain);
         for &(a, b) in spans {
-            for k in a..b {
+            for (tau_k, nu_k) in tau[a..b].iter().zip(&one.nu[a..b]) {
                 for axis in 0..3 {
-                    force[axis] += tau[k][axis] * tau[k][axis];
-                    speed[axis] += one.nu[k][axis] * one.nu[k][axis];
+                    force[axis] += tau_k[axis] * tau_k[axis];
+                    speed[axis] += nu_k[axis] * nu_k[axis];
                 }
                 count += 1;
             }
@@ -250,14 +253,19 @@ pub fn identify(
 ) -> Result<Identification, IdentifyError> {
     let allocation = Allocation::from_spec(&base.actuator)
         .map_err(|error| IdentifyError::Invalid(format!("base vehicle: {error}")))?;
-    let series: Vec<Series> = flights.iter().map(series::to_series).collect::<Result<_, _>>()?;
+    let series: Vec<Series> = flights
+        .iter()
+        .map(series::to_series)
+        .collect::<Result<_, _>>()?;
     let axes = [true, true, series.iter().any(|s| s.yaw_open_loop)];
     let (estimation, holdout): (Vec<_>, Vec<_>) = series.iter().map(|s| blocks(s, options)).unzip();
     check_excitation(&series, &estimation, &allocation, axes)?;
     let fixed = fixed_parameters(base, axes);
     let results: Vec<(ThrustModel, Fit)> = estimate::model_grid()
         .into_par_iter()
-        .filter_map(|model| fit_model(&series, &estimation, &allocation, &model, &fixed).map(|fit| (model, fit)))
+        .filter_map(|model| {
+            fit_model(&series, &estimation, &allocation, &model, &fixed).map(|fit| (model, fit))
+        })
         .collect();
     let Some((model, fit)) = results
         .iter()
@@ -298,7 +306,13 @@ pub fn identify(
         holdout_s: span_seconds(&holdout),
         traces: Vec::new(),
     };
-    predict(&mut identification, &series, &estimation, &holdout, &allocation);
+    predict(
+        &mut identification,
+        &series,
+        &estimation,
+        &holdout,
+        &allocation,
+    );
     Ok(identification)
 }
 
@@ -325,7 +339,11 @@ fn check_spread(fit: &Fit, axes: [bool; 3], speed: &[f64; 3]) -> Result<(), Iden
 }
 
 fn span_seconds(spans: &[Vec<(usize, usize)>]) -> f64 {
-    spans.iter().flatten().map(|(a, b)| (b - a) as f64 * GRID_DT_S).sum()
+    spans
+        .iter()
+        .flatten()
+        .map(|(a, b)| (b - a) as f64 * GRID_DT_S)
+        .sum()
 }
 
 /// The 95th percentile of each axis's speed over the estimation part.
@@ -357,14 +375,19 @@ fn predict(
     let mut fit_errors = estimate::ErrorSums::default();
     let mut holdout_errors = estimate::ErrorSums::default();
     for (flight, one) in series.iter().enumerate() {
-        let tau: Vec<Vector3<f64>> = estimate::wrench_series(one, allocation, &identification.model);
+        let tau: Vec<Vector3<f64>> =
+            estimate::wrench_series(one, allocation, &identification.model);
         let spans = estimation[flight]
             .iter()
             .map(|s| (s, false))
             .chain(holdout[flight].iter().map(|s| (s, true)));
         for (&(a, b), held_out) in spans {
             let predicted = estimate::simulate(&theta, one.nu[a], &tau, (a, b));
-            let errors = if held_out { &mut holdout_errors } else { &mut fit_errors };
+            let errors = if held_out {
+                &mut holdout_errors
+            } else {
+                &mut fit_errors
+            };
             for (measured, predicted) in one.nu[a..=b].iter().zip(&predicted) {
                 errors.add(measured, predicted);
             }

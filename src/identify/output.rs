@@ -46,8 +46,11 @@ pub fn identified_vehicle(base: &VehicleSpec, identification: &Identification) -
     }
 }
 
-/// `value +/- half` with a sensible number of digits.
+/// `value +/- half` with a sensible number of digits (a damping the fit held at zero says so).
 fn with_interval(value: f64, half: f64) -> String {
+    if value == 0.0 && half == 0.0 {
+        return "0 (held at its bound)".to_string();
+    }
     format!("{value:.4} +/- {half:.4}")
 }
 
@@ -61,11 +64,23 @@ pub fn report_text(identification: &Identification, base: &VehicleSpec) -> Strin
         "estimation part {:.0} s, held-out part {:.0} s; {} rows, {} parameters",
         identification.estimation_s, identification.holdout_s, fit.rows, fit.free
     );
-    let units = [("kg", "N s/m", "N s^2/m^2"), ("kg", "N s/m", "N s^2/m^2"), ("kg m^2", "N m s/rad", "N m s^2/rad^2")];
-    let names = [("m11", "d_u", "d_uu"), ("m22", "d_v", "d_vv"), ("m33", "d_r", "d_rr")];
+    let units = [
+        ("kg", "N s/m", "N s^2/m^2"),
+        ("kg", "N s/m", "N s^2/m^2"),
+        ("kg m^2", "N m s/rad", "N m s^2/rad^2"),
+    ];
+    let names = [
+        ("m11", "d_u", "d_uu"),
+        ("m22", "d_v", "d_vv"),
+        ("m33", "d_r", "d_rr"),
+    ];
     for axis in 0..3 {
         let (m, dl, dq) = ([M11, M22, M33][axis], LINEAR[axis], QUADRATIC[axis]);
-        let source = if identification.axes[axis] { "" } else { " (from the base vehicle: not flown open loop)" };
+        let source = if identification.axes[axis] {
+            ""
+        } else {
+            " (from the base vehicle: not flown open loop)"
+        };
         let _ = writeln!(
             text,
             "{:<5} {} = {} {}, {} = {} {}, {} = {} {}{source}",
@@ -83,9 +98,14 @@ pub fn report_text(identification: &Identification, base: &VehicleSpec) -> Strin
     }
     let _ = writeln!(text, "{}", thrust_text(identification, base));
     let _ = writeln!(text, "axis   speed covered  NRMSE fit  NRMSE held-out");
+    #[allow(clippy::needless_range_loop)] // the axis indexes five arrays
     for axis in 0..3 {
         if !identification.axes[axis] {
-            let _ = writeln!(text, "{:<6} {:>13.3}  {:>10}  {:>15}", AXIS_NAMES[axis], identification.speed_covered[axis], "-", "-");
+            let _ = writeln!(
+                text,
+                "{:<6} {:>13.3}  {:>10}  {:>15}",
+                AXIS_NAMES[axis], identification.speed_covered[axis], "-", "-"
+            );
             continue;
         }
         let _ = writeln!(
@@ -136,16 +156,27 @@ pub fn vehicle_file_text(
 ) -> Result<String, String> {
     let body = toml::to_string(vehicle).map_err(|error| format!("vehicle file: {error}"))?;
     let mut text = String::new();
-    let _ = writeln!(text, "# Identified by `auvpilot identify` at {now_utc} from {} (base vehicle {}).", identification.flights.join(", "), base.name);
+    let _ = writeln!(
+        text,
+        "# Identified by `auvpilot identify` at {now_utc} from {} (base vehicle {}).",
+        identification.flights.join(", "),
+        base.name
+    );
     for line in report_text(identification, base).lines() {
         let _ = writeln!(text, "# {line}");
     }
     let curve = identification.model.curve;
-    let _ = writeln!(text, "#\n# [thrust_curve]  (identified; no vehicle-file key for it yet)");
+    let _ = writeln!(
+        text,
+        "#\n# [thrust_curve]  (identified; no vehicle-file key for it yet)"
+    );
     let _ = writeln!(text, "# kind = \"{}\"", curve.name());
     let _ = writeln!(text, "# dead_band = {}", identification.model.dead_band);
     if curve == CurveKind::Quadratic {
-        let _ = writeln!(text, "# NOTE: the simulator applies a linear curve; this vehicle's thrust goes as c |c|.");
+        let _ = writeln!(
+            text,
+            "# NOTE: the simulator applies a linear curve; this vehicle's thrust goes as c |c|."
+        );
     }
     text.push('\n');
     text.push_str(&body);
@@ -159,7 +190,11 @@ pub fn write_figures(dir: &Path, identification: &Identification) -> Result<Vec<
     let units = ["u (m/s)", "v (m/s)", "r (rad/s)"];
     let mut written = Vec::new();
     for (flight, name) in identification.flights.iter().enumerate() {
-        let mut traces: Vec<_> = identification.traces.iter().filter(|t| t.flight == flight).collect();
+        let mut traces: Vec<_> = identification
+            .traces
+            .iter()
+            .filter(|t| t.flight == flight)
+            .collect();
         traces.sort_by(|a, b| a.time_s[0].total_cmp(&b.time_s[0]));
         let held_out: Vec<String> = traces
             .iter()
@@ -177,8 +212,16 @@ pub fn write_figures(dir: &Path, identification: &Identification) -> Result<Vec<
                         })
                         .collect()
                 };
-                let series = vec![("measured".to_string(), line(false)), ("model, open loop per block".to_string(), line(true))];
-                let title = format!("{} {}: held out t = {} s", AXIS_NAMES[axis], short(name), held_out.join(", "));
+                let series = vec![
+                    ("measured".to_string(), line(false)),
+                    ("model, open loop per block".to_string(), line(true)),
+                ];
+                let title = format!(
+                    "{} {}: held out t = {} s",
+                    AXIS_NAMES[axis],
+                    short(name),
+                    held_out.join(", ")
+                );
                 LinePanel::over_time(title, units[axis], series)
             })
             .collect();
@@ -190,5 +233,7 @@ pub fn write_figures(dir: &Path, identification: &Identification) -> Result<Vec<
 }
 
 fn short(path: &str) -> String {
-    Path::new(path).file_name().map_or(path.to_string(), |n| n.to_string_lossy().into_owned())
+    Path::new(path)
+        .file_name()
+        .map_or(path.to_string(), |n| n.to_string_lossy().into_owned())
 }

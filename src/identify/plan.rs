@@ -91,20 +91,34 @@ fn shortened(plan: &Plan, factor: f64) -> Plan {
         .segment
         .iter()
         .map(|s| {
-            let duration_s = if s.x != 0 || s.y != 0 { (s.duration_s * factor).max(1.0) } else { s.duration_s };
-            let out = Segment { start_s: t, duration_s, ..*s };
+            let duration_s = if s.x != 0 || s.y != 0 {
+                (s.duration_s * factor).max(1.0)
+            } else {
+                s.duration_s
+            };
+            let out = Segment {
+                start_s: t,
+                duration_s,
+                ..*s
+            };
             t += duration_s + REST_S;
             out
         })
         .collect();
-    Plan { joystick_gain: plan.joystick_gain, segment }
+    Plan {
+        joystick_gain: plan.joystick_gain,
+        segment,
+    }
 }
 
 fn first_plan(base: &VehicleSpec, limits: &PlanLimits) -> Result<Plan, String> {
     if !(limits.max_input > 0.0 && limits.max_input <= 1.0) {
-        return Err(format!("--max-input {}: must be in (0, 1]", limits.max_input));
+        return Err(format!(
+            "--max-input {}: must be in (0, 1]",
+            limits.max_input
+        ));
     }
-    if !(limits.area_radius_m > 0.0) {
+    if limits.area_radius_m.is_nan() || limits.area_radius_m <= 0.0 {
         return Err(format!("--area-m {}: must be > 0", limits.area_radius_m));
     }
     let allocation = auvpilot_core::allocation::Allocation::from_spec(&base.actuator)
@@ -125,7 +139,8 @@ fn first_plan(base: &VehicleSpec, limits: &PlanLimits) -> Result<Plan, String> {
                 let force = input.abs() * limits.joystick_gain * full[axis];
                 let speed = steady_speed(damping[axis].0, damping[axis].1, force).max(1e-6);
                 // The coast after the step: about one time constant m / (d + d2 u) at speed.
-                let coast_m = speed * REST_S.min(inertia[axis] / (damping[axis].0 + damping[axis].1 * speed));
+                let coast_m =
+                    speed * REST_S.min(inertia[axis] / (damping[axis].0 + damping[axis].1 * speed));
                 let sign = input.signum();
                 let radius_m = AREA_MARGIN * limits.area_radius_m;
                 let across_m = position_m[1 - axis];
@@ -140,17 +155,41 @@ fn first_plan(base: &VehicleSpec, limits: &PlanLimits) -> Result<Plan, String> {
             let value = (input * 1000.0).round() as i16;
             let mut inputs = [0i16; 3];
             inputs[axis] = value;
-            segments.push(Segment { start_s: t, duration_s, x: inputs[0], y: inputs[1], r: inputs[2] });
+            segments.push(Segment {
+                start_s: t,
+                duration_s,
+                x: inputs[0],
+                y: inputs[1],
+                r: inputs[2],
+            });
             t += duration_s + REST_S;
         }
     }
     // Combined: surge and sway with yaw, for the coupling (Coriolis and Munk) terms.
-    for (x, y, r) in [(0.4, 0.0, 0.25), (0.6, 0.0, -0.4), (0.0, 0.4, 0.25), (0.0, -0.6, -0.4)] {
-        let scale = |value: f64| (value * limits.max_input / 0.7 * 1000.0).round().clamp(-1000.0, 1000.0) as i16;
-        segments.push(Segment { start_s: t, duration_s: 8.0, x: scale(x), y: scale(y), r: scale(r) });
+    for (x, y, r) in [
+        (0.4, 0.0, 0.25),
+        (0.6, 0.0, -0.4),
+        (0.0, 0.4, 0.25),
+        (0.0, -0.6, -0.4),
+    ] {
+        let scale = |value: f64| {
+            (value * limits.max_input / 0.7 * 1000.0)
+                .round()
+                .clamp(-1000.0, 1000.0) as i16
+        };
+        segments.push(Segment {
+            start_s: t,
+            duration_s: 8.0,
+            x: scale(x),
+            y: scale(y),
+            r: scale(r),
+        });
         t += 8.0 + REST_S;
     }
-    Ok(Plan { joystick_gain: limits.joystick_gain, segment: segments })
+    Ok(Plan {
+        joystick_gain: limits.joystick_gain,
+        segment: segments,
+    })
 }
 
 impl Plan {
@@ -164,7 +203,9 @@ impl Plan {
 
     /// When the last step ends, plus a rest.
     pub fn duration_s(&self) -> f64 {
-        self.segment.last().map_or(0.0, |s| s.start_s + s.duration_s + REST_S + 2.0)
+        self.segment
+            .last()
+            .map_or(0.0, |s| s.start_s + s.duration_s + REST_S + 2.0)
     }
 
     /// The plan as TOML, with a comment saying how to fly it.

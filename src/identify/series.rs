@@ -50,7 +50,10 @@ pub fn to_series(flight: &Flight) -> Result<Series, IdentifyError> {
     let (Some(&first), Some(&last)) = (active.first(), active.last()) else {
         return Err(IdentifyError::Excitation {
             axis: "every axis".to_string(),
-            detail: format!("{}: every command is neutral (or the vehicle was disarmed)", flight.name),
+            detail: format!(
+                "{}: every command is neutral (or the vehicle was disarmed)",
+                flight.name
+            ),
         });
     };
     let start_s = (first - MARGIN_BEFORE_S)
@@ -72,13 +75,31 @@ pub fn to_series(flight: &Flight) -> Result<Series, IdentifyError> {
         });
     }
     let times = |samples: &mut dyn Iterator<Item = f64>| samples.collect::<Vec<f64>>();
-    check_gaps(&flight.name, "ATTITUDE", &times(&mut flight.attitude.iter().map(|s| s.time_s)), start_s, end_s)?;
-    check_gaps(&flight.name, "LOCAL_POSITION_NED", &times(&mut flight.velocity.iter().map(|s| s.time_s)), start_s, end_s)?;
+    check_gaps(
+        &flight.name,
+        "ATTITUDE",
+        &times(&mut flight.attitude.iter().map(|s| s.time_s)),
+        start_s,
+        end_s,
+    )?;
+    check_gaps(
+        &flight.name,
+        "LOCAL_POSITION_NED",
+        &times(&mut flight.velocity.iter().map(|s| s.time_s)),
+        start_s,
+        end_s,
+    )?;
     let command_stream = match flight.link {
         super::log::LinkKind::ArduSub { .. } => "MANUAL_CONTROL",
         super::log::LinkKind::Hil => "HIL_ACTUATOR_CONTROLS",
     };
-    check_gaps(&flight.name, command_stream, &times(&mut flight.commands.iter().map(|s| s.time_s)), start_s, end_s)?;
+    check_gaps(
+        &flight.name,
+        command_stream,
+        &times(&mut flight.commands.iter().map(|s| s.time_s)),
+        start_s,
+        end_s,
+    )?;
     let count = ((end_s - start_s) / GRID_DT_S).floor() as usize + 1;
     let time_s: Vec<f64> = (0..count).map(|k| start_s + k as f64 * GRID_DT_S).collect();
     let yaw = unwrapped_yaw(&flight.attitude);
@@ -96,7 +117,13 @@ pub fn to_series(flight: &Flight) -> Result<Series, IdentifyError> {
 }
 
 /// Refuses a silence longer than [`MAX_GAP_S`] between `start_s` and `end_s`.
-fn check_gaps(file: &str, stream: &str, times: &[f64], start_s: f64, end_s: f64) -> Result<(), IdentifyError> {
+fn check_gaps(
+    file: &str,
+    stream: &str,
+    times: &[f64],
+    start_s: f64,
+    end_s: f64,
+) -> Result<(), IdentifyError> {
     let inside: Vec<f64> = times
         .iter()
         .copied()
@@ -159,11 +186,20 @@ fn body_velocity(
     let north = interpolate_by(velocity, |s| s.time_s, t, |k| velocity[k].north_m_s);
     let east = interpolate_by(velocity, |s| s.time_s, t, |k| velocity[k].east_m_s);
     let (sin, cos) = heading.sin_cos();
-    [north * cos + east * sin, -north * sin + east * cos, yaw_rate]
+    [
+        north * cos + east * sin,
+        -north * sin + east * cos,
+        yaw_rate,
+    ]
 }
 
 /// [`interpolate`] over samples of any kind, found by binary search on their time.
-fn interpolate_by<S>(samples: &[S], time: impl Fn(&S) -> f64, t: f64, value: impl Fn(usize) -> f64) -> f64 {
+fn interpolate_by<S>(
+    samples: &[S],
+    time: impl Fn(&S) -> f64,
+    t: f64,
+    value: impl Fn(usize) -> f64,
+) -> f64 {
     let after = samples.partition_point(|s| time(s) <= t);
     let from = after.saturating_sub(1);
     let to = (after + 1).min(samples.len());

@@ -75,9 +75,14 @@ struct Writer {
 
 impl Writer {
     fn record(&mut self, unix_s: f64, from_pilot: bool, message: &MavMessage) {
-        let encoder = if from_pilot { &mut self.pilot } else { &mut self.vehicle };
+        let encoder = if from_pilot {
+            &mut self.pilot
+        } else {
+            &mut self.vehicle
+        };
         let frame = encoder.encode_to_vec(message);
-        self.bytes.extend_from_slice(&((unix_s * 1e6) as u64).to_be_bytes());
+        self.bytes
+            .extend_from_slice(&((unix_s * 1e6) as u64).to_be_bytes());
         self.bytes.extend_from_slice(&frame);
     }
 }
@@ -125,13 +130,28 @@ fn pilot_gain(gain: f64) -> MavMessage {
 }
 
 /// The tlog of `plant` flying `plan` under `recording`.
-pub fn ardusub_log(plant: &VehicleSpec, plan: &Plan, recording: &Recording) -> Result<Vec<u8>, String> {
-    let initial = PlantState { eta_ned: Vector3::zeros(), nu_body: Vector3::zeros() };
-    let environment = EnvironmentConfig { seed: recording.seed, ..EnvironmentConfig::default() };
-    let mut simulator = Simulator::new(plant, environment, initial, PLANT_DT_S).map_err(|e| e.to_string())?;
+pub fn ardusub_log(
+    plant: &VehicleSpec,
+    plan: &Plan,
+    recording: &Recording,
+) -> Result<Vec<u8>, String> {
+    let initial = PlantState {
+        eta_ned: Vector3::zeros(),
+        nu_body: Vector3::zeros(),
+    };
+    let environment = EnvironmentConfig {
+        seed: recording.seed,
+        ..EnvironmentConfig::default()
+    };
+    let mut simulator =
+        Simulator::new(plant, environment, initial, PLANT_DT_S).map_err(|e| e.to_string())?;
     let wiring = VectoredWiring::for_vehicle(plant)?;
     let mut streams = SensorStreams::new(&sensors(recording), recording.seed);
-    let mut writer = Writer { bytes: Vec::new(), vehicle: Encoder::new(1, 1), pilot: Encoder::new(255, 190) };
+    let mut writer = Writer {
+        bytes: Vec::new(),
+        vehicle: Encoder::new(1, 1),
+        pilot: Encoder::new(255, 190),
+    };
     let end_s = recording.plan_start_s + plan.duration_s();
     let steps = (end_s / PLANT_DT_S).round() as u64;
     let per_command = (MANUAL_CONTROL_PERIOD_S / PLANT_DT_S).round() as u64;
@@ -148,7 +168,14 @@ pub fn ardusub_log(plant: &VehicleSpec, plan: &Plan, recording: &Recording) -> R
         }
         if step % per_command == 0 {
             let [x, y, r] = plan.inputs_at(time_s - recording.plan_start_s);
-            let manual = MANUAL_CONTROL_DATA { target: 1, x, y, z: 500, r, ..Default::default() };
+            let manual = MANUAL_CONTROL_DATA {
+                target: 1,
+                x,
+                y,
+                z: 500,
+                r,
+                ..Default::default()
+            };
             writer.record(unix_s, true, &MavMessage::MANUAL_CONTROL(manual));
             current = thruster_commands(&wiring, [x, y, r], recording.joystick_gain);
         }
@@ -156,7 +183,9 @@ pub fn ardusub_log(plant: &VehicleSpec, plan: &Plan, recording: &Recording) -> R
         let applied = pending.pop_front().unwrap_or([0.0; 4]);
         let truth = simulator.measure();
         streams.sample(time_s, &truth);
-        streams.deliver_due(time_s, |message| writer.record(unix_s, false, &stream_message(message)));
+        streams.deliver_due(time_s, |message| {
+            writer.record(unix_s, false, &stream_message(message))
+        });
         simulator.step_with_commands(&applied);
     }
     Ok(writer.bytes)
@@ -171,9 +200,12 @@ fn thruster_commands(wiring: &VectoredWiring, inputs: [i16; 3], gain: f64) -> [f
 /// The farthest `plant` gets from its start flying `plan` (still water, no noise), m.
 pub fn farthest_m(plant: &VehicleSpec, plan: &Plan) -> Result<f64, String> {
     let dt_s = 0.01;
-    let initial = PlantState { eta_ned: Vector3::zeros(), nu_body: Vector3::zeros() };
-    let mut simulator =
-        Simulator::new(plant, EnvironmentConfig::default(), initial, dt_s).map_err(|e| e.to_string())?;
+    let initial = PlantState {
+        eta_ned: Vector3::zeros(),
+        nu_body: Vector3::zeros(),
+    };
+    let mut simulator = Simulator::new(plant, EnvironmentConfig::default(), initial, dt_s)
+        .map_err(|e| e.to_string())?;
     let wiring = VectoredWiring::for_vehicle(plant)?;
     let steps = (plan.duration_s() / dt_s).round() as u64;
     let mut farthest = 0.0f64;
