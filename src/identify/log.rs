@@ -411,11 +411,27 @@ fn read_hil(
     vehicle_spec: &VehicleSpec,
 ) -> Result<Flight, IdentifyError> {
     let is_state = |m: &MavMessage| matches!(m, MavMessage::AUV_STATE(_));
-    let Some(vehicle) = busiest_source(records, is_state, None) else {
+    let service = records.iter().find_map(|(_, source, message)| {
+        matches!(message, MavMessage::HIL_ACTUATOR_CONTROLS(_)).then_some(*source)
+    });
+    // The plant: the sender of AUV_STATE, or else of the most ATTITUDE that is not the
+    // service (whose own ATTITUDE on the ground link is in the same log).
+    let plant_attitude = records
+        .iter()
+        .filter(|(_, source, message)| is_attitude(message) && Some(*source) != service)
+        .map(|(_, source, _)| *source)
+        .fold(HashMap::<(u8, u8), usize>::new(), |mut counts, source| {
+            *counts.entry(source).or_default() += 1;
+            counts
+        })
+        .into_iter()
+        .max_by_key(|(_, count)| *count)
+        .map(|(source, _)| source);
+    let Some(vehicle) = busiest_source(records, is_state, None).or(plant_attitude) else {
         return Err(IdentifyError::Missing {
             file: file.to_string(),
-            what: "the plant's AUV_STATE (which tells the plant from the service's own \
-                   ATTITUDE on the ground link)"
+            what: "the plant's ATTITUDE (from a source other than the HIL_ACTUATOR_CONTROLS' \
+                   sender)"
                 .to_string(),
         });
     };
