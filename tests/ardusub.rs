@@ -197,7 +197,7 @@ fn circle_figures(trace: &Path, from_s: f64, to_s: f64) -> (f64, f64, usize) {
     let (mut sum, mut max_heading, mut count) = (0.0, 0.0f64, 0usize);
     for line in text.lines().skip(1) {
         let values: Vec<f64> = line.split(',').map(|v| v.parse().unwrap()).collect();
-        let [t, north, east, yaw] = values[..] else {
+        let [t, north, east, yaw] = values[..4] else {
             panic!("{line}")
         };
         if t < from_s || t > to_s {
@@ -214,16 +214,39 @@ fn circle_figures(trace: &Path, from_s: f64, to_s: f64) -> (f64, f64, usize) {
     ((sum / count.max(1) as f64).sqrt(), max_heading, count)
 }
 
+/// The stand-in's true depth (`depth_m`, the trace's fifth column) between `from_s` and
+/// `to_s`: (min, max, samples).
+fn depth_range(trace: &Path, from_s: f64, to_s: f64) -> (f64, f64, usize) {
+    let text = std::fs::read_to_string(trace).unwrap();
+    let (mut low, mut high, mut count) = (f64::INFINITY, f64::NEG_INFINITY, 0usize);
+    for line in text.lines().skip(1) {
+        let values: Vec<f64> = line.split(',').map(|v| v.parse().unwrap()).collect();
+        let (t, depth) = (values[0], values[4]);
+        if (from_s..=to_s).contains(&t) {
+            low = low.min(depth);
+            high = high.max(depth);
+            count += 1;
+        }
+    }
+    (low, high, count)
+}
+
+/// The depth the circle flies at in depth hold (`depth_hold.depth_m`: the scenario's circle
+/// gives no z).
+const MISSION_DEPTH_M: f64 = 2.0;
+
 #[test]
 fn flies_the_bluerov2_circle_through_the_ardusub_stand_in_and_disarms_it() {
     let dir = tempfile::tempdir().unwrap();
     let trace = dir.path().join("trace.csv");
     let mut sim = stand_in(&["--trace", trace.to_str().unwrap()]);
     let gcs = Gcs::new();
-    let config = serve_config(dir.path(), sim.bound_address(), gcs.addr(), &[]);
+    let depth = format!("depth_m = {MISSION_DEPTH_M}");
+    let edits = [("depth_m = 1.0", depth.as_str())];
+    let config = serve_config(dir.path(), sim.bound_address(), gcs.addr(), &edits);
     let mut service = serve(&config);
     assert!(
-        gcs.wait_for(Duration::from_secs(10), "ArduSub armed in MANUAL")
+        gcs.wait_for(Duration::from_secs(10), "ArduSub armed in ALT_HOLD")
             .is_some(),
         "{}\n{}",
         gcs.all(),
@@ -259,8 +282,9 @@ fn flies_the_bluerov2_circle_through_the_ardusub_stand_in_and_disarms_it() {
     assert!((19.6..=20.2).contains(&rate("manual_control")), "{status}");
     assert!(field(&status, "applied").unwrap() > 1500.0, "{status}");
     assert_eq!(field(&status, "wrong_sysid"), Some(0.0), "{status}");
-    // Disarmed when the service stopped.
+    // Disarmed when the service stopped, the last input neutral (z = 500: no climb).
     assert!(after.contains("armed=false"), "{after}");
+    assert!(after.contains("last_input x=0 y=0 z=500 r=0"), "{after}");
     assert_eq!(field(&after, "arms"), Some(1.0), "{after}");
     assert_eq!(field(&after, "disarms"), Some(1.0), "{after}");
     assert!(service
@@ -279,13 +303,100 @@ fn flies_the_bluerov2_circle_through_the_ardusub_stand_in_and_disarms_it() {
          {heading_max_rad:.4} rad ({samples} samples)"
     );
     assert!(samples > 350, "{samples}");
-    // Measured on a quiet machine, this test alone, 7 runs: radial rms 0.009-0.015 m (typically
-    // 0.010), heading max 0.053-0.146 rad (typically 0.075); the stand-in runs at 5x real time,
-    // so each run differs. A 3x regression of the typical figure fails. (The adaptive law
-    // absorbs a 20 % gain error in the mapping here; the round trip below is what catches
-    // that.) Issue 20's target for this flight is 0.05 m / 0.10 rad.
-    assert!(radial_rms_m <= 0.025, "radial rms {radial_rms_m}");
-    assert!(heading_max_rad <= 0.20, "heading max {heading_max_rad}");
+    // In depth hold ArduSub's attitude controller turns the vehicle on the heading law's
+    // yaw-rate demand. Measured, this test alone on a loaded machine, 3 runs: radial rms
+    // 0.033-0.035 m, heading max 0.021-0.028 rad (in MANUAL, with the controller's yaw moment,
+    // it was 0.009-0.015 m and 0.053-0.146 rad). Issue 20's targets for this flight are the
+    // bounds.
+    assert!(radial_rms_m <= 0.05, "radial rms {radial_rms_m}");
+    assert!(heading_max_rad <= 0.10, "heading max {heading_max_rad}");
+    // Depth hold: from the surface to the mission's depth (at most 0.3 m/s asked: under 10 s),
+    // then held by ArduSub's ALT_HOLD within issue 20's 0.10 m while the circle flies.
+    let (low_m, high_m, depth_samples) = depth_range(&trace, 20.0, t);
+    eprintln!("ardusub depth 20..{t:.1} s: {low_m:.3}..{high_m:.3} m ({depth_samples} samples)");
+    assert!(depth_samples > 700, "{depth_samples}");
+    assert!(
+        (low_m - MISSION_DEPTH_M).abs() <= 0.10 && (high_m - MISSION_DEPTH_M).abs() <= 0.10,
+        "depth {low_m}..{high_m} m, target {MISSION_DEPTH_M}"
+    );
+    let stopped = service.last_line_with("ardusub depth:");
+    let reported = field(&stopped, "depth_m").unwrap();
+    assert!((reported - MISSION_DEPTH_M).abs() <= 0.10, "{stopped}");
+}
+
+/// The stand-in's thrusters are convex (out |out|, none within 25 us of 1500: ArduSub's
+/// SITL). A vehicle file with that `[thrust_curve]` has the mapping invert it per motor; the
+/// circle flies within issue 20's bounds. Measured: radial rms 0.031 and 0.044 m, heading max
+/// 0.030 and 0.036 rad; the linear file of the test above, against the same convex thrusters,
+/// 0.035 m and 0.021 rad: no gain from the inversion on this flight (README, "The thrust curve").
+#[test]
+fn flies_the_circle_with_the_thrust_curve_inverted() {
+    let dir = tempfile::tempdir().unwrap();
+    let vehicle = dir.path().join("bluerov2_curve.toml");
+    let text = std::fs::read_to_string(root().join("sim/vehicles/bluerov2.toml")).unwrap();
+    let curve = "[thrust_curve]\nkind = \"signed_square\"\ndead_band = 0.0625\n\n[actuator]";
+    std::fs::write(&vehicle, text.replacen("[actuator]", curve, 1)).unwrap();
+    let trace = dir.path().join("trace.csv");
+    let mut sim = stand_in(&["--trace", trace.to_str().unwrap()]);
+    let gcs = Gcs::new();
+    let root_text = root().display().to_string();
+    let from = format!("vehicle = \"{root_text}/sim/vehicles/bluerov2.toml\"");
+    let to = format!("vehicle = \"{}\"", vehicle.display());
+    let config = serve_config(dir.path(), sim.bound_address(), gcs.addr(), &[]);
+    let edited = std::fs::read_to_string(&config)
+        .unwrap()
+        .replace(&from, &to);
+    assert!(edited.contains(&to), "{edited}");
+    std::fs::write(&config, edited).unwrap();
+    let mut service = serve(&config);
+    assert!(
+        gcs.wait_for(Duration::from_secs(10), "ArduSub armed in ALT_HOLD")
+            .is_some(),
+        "{}\n{}",
+        gcs.all(),
+        service.stderr()
+    );
+    let status = status_at(&sim, 100.0, Duration::from_secs(60));
+    service.terminate();
+    sim.terminate();
+    let t = field(&status, "t").unwrap();
+    let (radial_rms_m, heading_max_rad, samples) = circle_figures(&trace, 60.0, t);
+    eprintln!(
+        "ardusub circle, thrust curve inverted: 60..{t:.1} s: radial rms {radial_rms_m:.4} m, \
+         heading max {heading_max_rad:.4} rad ({samples} samples)"
+    );
+    assert!(samples > 350, "{samples}");
+    assert!(radial_rms_m <= 0.05, "radial rms {radial_rms_m}");
+    assert!(heading_max_rad <= 0.10, "heading max {heading_max_rad}");
+}
+
+/// In MANUAL nothing holds depth: z = 500 is neutral thrust and the vehicle, taken down to 5 m,
+/// rises on its buoyancy as ArduSub's SITL vehicle did (0.095 m/s), while the circle flies.
+#[test]
+fn flies_manual_and_the_vehicle_rises_on_its_buoyancy() {
+    let dir = tempfile::tempdir().unwrap();
+    let trace = dir.path().join("trace.csv");
+    let mut sim = stand_in(&["--trace", trace.to_str().unwrap(), "--depth", "5"]);
+    let gcs = Gcs::new();
+    let edits = [("mode = \"depth_hold\"", "mode = \"manual\"")];
+    let config = serve_config(dir.path(), sim.bound_address(), gcs.addr(), &edits);
+    let mut service = serve(&config);
+    assert!(
+        gcs.wait_for(Duration::from_secs(10), "ArduSub armed in MANUAL")
+            .is_some(),
+        "{}\n{}",
+        gcs.all(),
+        service.stderr()
+    );
+    let status = status_at(&sim, 30.0, Duration::from_secs(30));
+    service.terminate();
+    sim.terminate();
+    assert!(field(&status, "applied").unwrap() > 400.0, "{status}");
+    let (_, at_10_m, _) = depth_range(&trace, 9.95, 10.05);
+    let (at_30_m, _, _) = depth_range(&trace, 29.95, 30.05);
+    let rise_m_s = (at_10_m - at_30_m) / 20.0;
+    eprintln!("manual: {at_10_m:.3} m at 10 s, {at_30_m:.3} m at 30 s: rising {rise_m_s:.4} m/s");
+    assert!((0.085..=0.105).contains(&rise_m_s), "{rise_m_s}");
 }
 
 /// The service's mapping (wrench to MANUAL_CONTROL, from config/bluerov2_ardusub.toml and the
@@ -303,7 +414,12 @@ fn the_service_s_mapping_inverts_the_stand_in_s_ardusub() {
     let allocation = Allocation::from_spec(&vehicle.actuator).unwrap();
     let full_scale = FullScale::for_vehicle(&vehicle).unwrap();
     for gain in [0.5, 1.0] {
-        let map = JoystickMap { gain, full_scale };
+        let curve = auvpilot_core::thrust_curve::ThrustCurve::Linear;
+        let map = JoystickMap {
+            gain,
+            full_scale,
+            curve,
+        };
         let ardusub = PilotPath::new(&vehicle, gain).unwrap();
         for (axis, demand) in [
             (0, 30.0),
@@ -317,6 +433,7 @@ fn the_service_s_mapping_inverts_the_stand_in_s_ardusub() {
             let mut wrench = nalgebra::Vector3::zeros();
             wrench[axis] = demand;
             let [x, y, r] = map.inputs(&wrench);
+            // The linear path: motor outputs as thrust (the SITL curve has its own test below).
             let commands = ardusub.plant_commands(x, y, r);
             let applied = allocation.wrench_from_commands(&commands);
             let scale = [full_scale.surge_n, full_scale.sway_n, full_scale.yaw_nm][axis];
@@ -339,6 +456,66 @@ fn the_service_s_mapping_inverts_the_stand_in_s_ardusub() {
                     "gain {gain}, {demand} on axis {axis}: inputs {x} {y} {r}, applied {applied:?}"
                 );
             }
+        }
+    }
+}
+
+/// With the SITL's convex thrusters (`out |out|`, nothing within 25 us) and the vehicle file's
+/// curve saying so, the mapping inverts them: a demand on one axis comes back through the
+/// stand-in's ArduSub and its thrust model to within the path's resolution there (one
+/// microsecond at the output the demand needs: `2 |out| / 400` of full scale). With the linear
+/// mapping the same demands come back far short.
+#[test]
+fn the_mapping_with_the_thrust_curve_inverts_the_stand_in_s_convex_thrusters() {
+    use auvpilot::ardusub::{FullScale, JoystickMap};
+    use auvpilot::ardusub_standin::{depth::sitl_thrust, pilot_path::PilotPath};
+    use auvpilot_core::allocation::Allocation;
+    use auvpilot_core::thrust_curve::ThrustCurve;
+    use auvpilot_core::vehicle::VehicleSpec;
+    let vehicle = VehicleSpec::from_file(&root().join("sim/vehicles/bluerov2.toml")).unwrap();
+    let allocation = Allocation::from_spec(&vehicle.actuator).unwrap();
+    let full_scale = FullScale::for_vehicle(&vehicle).unwrap();
+    let square = ThrustCurve::SignedSquare { dead_band: 0.0625 };
+    for gain in [0.5, 1.0] {
+        let ardusub = PilotPath::new(&vehicle, gain).unwrap();
+        let applied = |curve: &ThrustCurve, wrench: nalgebra::Vector3<f64>| {
+            let map = JoystickMap {
+                gain,
+                full_scale,
+                curve: curve.clone(),
+            };
+            let [x, y, r] = map.inputs(&wrench);
+            let thrusts = ardusub
+                .plant_commands(x, y, r)
+                .map(|output| sitl_thrust(f64::from(output)) as f32);
+            allocation.wrench_from_commands(&thrusts)
+        };
+        // Within reach at gain 0.5: output 0.5 at most, a quarter of full thrust.
+        for (axis, demand) in [
+            (0, 20.0f64),
+            (0, -15.0),
+            (0, 6.5),
+            (1, 15.0),
+            (2, -3.0),
+            (2, 4.0),
+        ] {
+            let mut wrench = nalgebra::Vector3::zeros();
+            wrench[axis] = demand;
+            let scale = [full_scale.surge_n, full_scale.sway_n, full_scale.yaw_nm][axis];
+            let full = scale[0].max(scale[1]);
+            let output = (demand.abs() / scale[0].min(scale[1])).sqrt();
+            // A stick unit is 0.4 gain us: at gain 0.5 two units per microsecond step.
+            let resolution = 2.0 * output * full / 400.0 * 1.5 + 1e-9;
+            let inverted = applied(&square, wrench);
+            assert!(
+                (inverted[axis] - demand).abs() <= resolution,
+                "gain {gain}, {demand} on axis {axis}: applied {inverted:?}"
+            );
+            let linear = applied(&ThrustCurve::Linear, wrench);
+            assert!(
+                linear[axis].abs() < 0.75 * demand.abs(),
+                "gain {gain}, {demand} on axis {axis}: linear applied {linear:?}"
+            );
         }
     }
 }
@@ -396,12 +573,12 @@ fn the_stand_ins_pilot_input_failsafe_is_reported_and_respected() {
 #[test]
 fn a_refused_mode_change_is_reported_and_nothing_is_armed() {
     let dir = tempfile::tempdir().unwrap();
-    let mut sim = stand_in(&["--mode", "STABILIZE", "--refuse-mode", "MANUAL"]);
+    let mut sim = stand_in(&["--mode", "STABILIZE", "--refuse-mode", "ALT_HOLD"]);
     let gcs = Gcs::new();
     let config = serve_config(dir.path(), sim.bound_address(), gcs.addr(), &[]);
     let mut service = serve(&config);
     let reported = gcs
-        .wait_for(Duration::from_secs(10), "refused to switch to MANUAL")
+        .wait_for(Duration::from_secs(10), "refused to switch to ALT_HOLD")
         .unwrap_or_else(|| panic!("{}\n{}", gcs.all(), service.stderr()));
     assert!(reported.contains("Flight mode change failed"), "{reported}");
     let status = status_at(&sim, 10.0, Duration::from_secs(20));
@@ -573,7 +750,7 @@ fn a_late_ground_station_hears_the_ardusub_link_and_the_tlog_holds_both_directio
     let config = serve_config(dir.path(), sim.bound_address(), gcs.addr(), &edits);
     let mut service = serve(&config);
     assert!(gcs
-        .wait_for(Duration::from_secs(10), "ArduSub armed in MANUAL")
+        .wait_for(Duration::from_secs(10), "ArduSub armed in ALT_HOLD")
         .is_some());
     let late = Gcs::new();
     let mut encoder = auvpilot_dialect::codec::Encoder::new(255, 190);
@@ -592,7 +769,7 @@ fn a_late_ground_station_hears_the_ardusub_link_and_the_tlog_holds_both_directio
         .wait_for(Duration::from_secs(10), "ArduSub connected")
         .unwrap_or_else(|| panic!("{}\n{}", late.all(), service.stderr()));
     assert!(
-        told.ends_with("(MANUAL, armed): the service is flying it"),
+        told.ends_with("(ALT_HOLD, armed): the service is flying it"),
         "{told}"
     );
     let status = status_at(&sim, 10.0, Duration::from_secs(20));
@@ -636,7 +813,7 @@ fn disarming_the_service_from_the_ground_station_disarms_ardusub() {
     let config = serve_config(dir.path(), sim.bound_address(), gcs.addr(), &[]);
     let mut service = serve(&config);
     assert!(gcs
-        .wait_for(Duration::from_secs(10), "ArduSub armed in MANUAL")
+        .wait_for(Duration::from_secs(10), "ArduSub armed in ALT_HOLD")
         .is_some());
     let gcs_link = gcs_link_address(&service);
     let mut encoder = auvpilot_dialect::codec::Encoder::new(255, 190);
@@ -787,7 +964,7 @@ fn sigterm_and_sigint_send_neutral_input_then_disarm_ardusub() {
         let config = serve_config(dir.path(), relay.address, gcs.addr(), &[]);
         let mut service = serve(&config);
         assert!(
-            gcs.wait_for(Duration::from_secs(10), "ArduSub armed in MANUAL")
+            gcs.wait_for(Duration::from_secs(10), "ArduSub armed in ALT_HOLD")
                 .is_some(),
             "{signal}: {}\n{}",
             gcs.all(),

@@ -19,6 +19,7 @@ pub mod guidance;
 pub mod maths;
 pub mod nav;
 pub mod pilot;
+pub mod thrust_curve;
 pub mod thrusters;
 pub mod validation;
 pub mod vehicle;

@@ -35,6 +35,10 @@ pub struct VehicleSpec {
     /// How each actuator channel follows its command (absent: at once, the paper's actuator).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub thruster_dynamics: Option<crate::thrusters::ThrusterDynamicsSpec>,
+    /// What a motor's normalised output gives as thrust (absent: linear). Read by links that
+    /// command motor outputs (ArduSub); HIL commands are thrust fractions already.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub thrust_curve: Option<crate::thrust_curve::ThrustCurve>,
 }
 
 /// Hydrodynamic derivatives in SNAME notation (added mass negative, damping negative).
@@ -75,6 +79,11 @@ impl VehicleSpec {
             dynamics
                 .validate("vehicle.thruster_dynamics")
                 .map_err(VehicleError::Invalid)?;
+        }
+        if let Some(curve) = &self.thrust_curve {
+            curve
+                .validate()
+                .map_err(|error| VehicleError::Invalid(format!("vehicle.{error}")))?;
         }
         Allocation::from_spec(&self.actuator)
             .map(|_| ())

@@ -22,6 +22,7 @@
 //! configuration.
 
 use auvpilot_core::allocation::Allocation;
+use auvpilot_core::thrust_curve::ThrustCurve;
 use auvpilot_core::validation::{self, ValidationError};
 use auvpilot_core::vehicle::{ActuatorSpec, ThrusterSpec, VehicleSpec};
 use nalgebra::Vector3;
@@ -192,26 +193,52 @@ impl FullScale {
 }
 
 /// The service's side of the mapping: the controller's wrench to MANUAL_CONTROL x, y, r.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct JoystickMap {
     pub gain: f64,
     pub full_scale: FullScale,
+    /// The motors' thrust curve (the vehicle file's `[thrust_curve]`, linear when absent):
+    /// an axis' share of its full scale is a thrust, the motor input the curve's inverse.
+    pub curve: ThrustCurve,
 }
 
 impl JoystickMap {
     /// `[x, y, r]` in [-1000, 1000] for `wrench` = (surge N, sway N, yaw N m); a non-finite
     /// demand is neutral.
     pub fn inputs(&self, wrench: &Vector3<f64>) -> [i16; 3] {
-        let mut inputs = [0i16; 3];
-        for (axis, input) in inputs.iter_mut().enumerate() {
+        // Each axis' share of its full scale: the inputs were thrust linear in them.
+        let mut shares = [0.0; 3];
+        for (axis, share) in shares.iter_mut().enumerate() {
             let demand = wrench[axis];
-            if !demand.is_finite() {
-                continue;
+            if demand.is_finite() {
+                *share = demand / self.full_scale.of(axis, demand);
             }
-            let motor_input = demand / self.full_scale.of(axis, demand);
-            *input = (1000.0 * motor_input / self.gain)
+        }
+        let motor_inputs = self.through_curve(shares);
+        motor_inputs.map(|motor_input| {
+            (1000.0 * motor_input / self.gain)
                 .round()
-                .clamp(-1000.0, 1000.0) as i16;
+                .clamp(-1000.0, 1000.0) as i16
+        })
+    }
+
+    /// The inputs whose Vectored mixing gives each motor the output its share of thrust needs:
+    /// the shares mixed into per-motor thrusts, each through the curve's inverse, and back to
+    /// inputs by least squares (the factor columns are orthogonal, each of norm 2: `F^T o / 4`).
+    /// Per motor, not per axis: with a convex curve two axes' thrusts do not add up in the
+    /// outputs. Linear: the shares themselves.
+    fn through_curve(&self, shares: [f64; 3]) -> [f64; 3] {
+        if self.curve == ThrustCurve::Linear {
+            return shares;
+        }
+        let outputs = vectored_motor_outputs(shares[0], shares[1], shares[2])
+            // One microsecond of the 400 us half range is the output's step.
+            .map(|thrust| self.curve.output_for(thrust, 1.0 / PWM_RANGE_US));
+        let mut inputs = [0.0; 3];
+        for (factors, output) in VECTORED_FACTORS.iter().zip(outputs) {
+            for (input, factor) in inputs.iter_mut().zip(factors) {
+                *input += factor * output / 4.0;
+            }
         }
         inputs
     }
@@ -248,6 +275,7 @@ mod tests {
             let map = JoystickMap {
                 gain,
                 full_scale: scale,
+                curve: ThrustCurve::Linear,
             };
             for (axis, demand) in [(0, 30.0), (0, -25.0), (1, 20.0), (2, -3.0), (2, 4.0)] {
                 let mut wrench = Vector3::zeros();
@@ -272,6 +300,7 @@ mod tests {
         let map = JoystickMap {
             gain: 0.5,
             full_scale: scale,
+            curve: ThrustCurve::Linear,
         };
         assert_eq!(
             map.inputs(&Vector3::new(1e6, -1e6, f64::NAN)),

@@ -5,11 +5,13 @@
 //!
 //! - reads ArduSub's ATTITUDE and LOCAL_POSITION_NED (each at its own rate and stamp) as its
 //!   state, exactly as from any plant that speaks common.xml;
-//! - turns the controller's wrench into MANUAL_CONTROL x (forward), y (lateral), r (yaw), with
-//!   z = 500 (neutral), through the inverse of ArduSub's joystick gain and Vectored mixing
-//!   ([`mixing`]), sent at a steady rate on the vehicle's time base whenever it is armed;
+//! - turns the controller's wrench into MANUAL_CONTROL x (forward), y (lateral), r (yaw),
+//!   through the inverse of ArduSub's joystick gain, Vectored mixing and the thrust curve
+//!   ([`mixing`]), sent at a steady rate on the vehicle's time base whenever it is armed; in
+//!   depth hold (ALT_HOLD) z drives the climb to the mission's depth and r is the heading law's
+//!   yaw rate ([`depth_hold`]), in MANUAL z = 500 (neutral);
 //! - runs the session ([`session`]): heartbeat as an onboard controller, stream rates requested,
-//!   ArduSub kept armed in MANUAL while the service is armed (whatever the service's own mode:
+//!   ArduSub kept armed in its mode while the service is armed (whatever the service's own mode:
 //!   HOLD and MISSION are computed here) and disarmed when it disarms, every change confirmed
 //!   from ArduSub's HEARTBEAT, refusals and ArduSub's own failsafes reported, never fought.
 //!
@@ -17,12 +19,14 @@
 //! --personality ardusub`), is [`crate::ardusub_standin`]: a module of its own with its own
 //! reading of ArduSub's source, so that it can check this one.
 
+pub mod depth_hold;
 pub mod mixing;
 pub mod session;
 
 use auvpilot_core::validation::{self, ValidationError};
 use serde::{Deserialize, Serialize};
 
+pub use depth_hold::{DepthHoldConfig, LinkMode};
 pub use mixing::{FullScale, JoystickMap};
 pub use session::{ArduSubSession, SessionEvent};
 
@@ -89,6 +93,10 @@ pub enum Protocol {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ArduSubConfig {
+    /// The mode ArduSub is flown in: `"manual"` (MANUAL) or `"depth_hold"` (ALT_HOLD).
+    pub mode: LinkMode,
+    /// `[vehicle_link.ardusub.depth_hold]`: how depth hold is flown.
+    pub depth_hold: DepthHoldConfig,
     /// ArduSub's SYSID_THISMAV: commands and MANUAL_CONTROL are targeted at it.
     pub system_id: u8,
     pub component_id: u8,
@@ -122,6 +130,8 @@ pub struct ArduSubConfig {
 impl Default for ArduSubConfig {
     fn default() -> Self {
         ArduSubConfig {
+            mode: LinkMode::Manual,
+            depth_hold: DepthHoldConfig::default(),
             system_id: 1,
             component_id: 1,
             gcs_system_id: 255,
@@ -191,7 +201,7 @@ impl ArduSubConfig {
         if let Some(scale) = &self.full_scale {
             scale.validate(&key("full_scale"))?;
         }
-        Ok(())
+        self.depth_hold.validate(&key("depth_hold"))
     }
 }
 
@@ -274,6 +284,8 @@ mod tests {
         assert_eq!(link.protocol, Protocol::Ardusub);
         assert_eq!(link.ardusub.gcs_system_id, 255);
         assert_eq!(link.ardusub.manual_control_hz, 20.0);
+        assert_eq!(link.ardusub.mode, LinkMode::DepthHold);
+        assert_eq!(link.ardusub.depth_hold.depth_m, 1.0);
         assert!(!loaded.config.start.armed);
         let bad = std::fs::read_to_string(path)
             .unwrap()

@@ -43,11 +43,15 @@ use auvpilot_dialect::auvpilot::{
 };
 use auvpilot_dialect::codec::{decode_datagram, Encoder, MavHeader, MavMessage};
 
-use super::{mode_name, ArduSubConfig, JoystickMap, SubMode};
+use super::{mode_name, ArduSubConfig, JoystickMap, LinkMode, SubMode};
 use crate::service::VehicleSide;
 use auvpilot_core::clock::MonoTime;
 use auvpilot_core::gcs::modes::FlightMode;
 use auvpilot_core::nav::TimeMap;
+use auvpilot_core::vehicle_side::StepRecord;
+
+/// MANUAL_CONTROL with the sticks centred (x, y, z, r).
+const NEUTRAL: [i16; 4] = [0, 0, 500, 0];
 
 /// Message ids of the streams the service asks for.
 const ATTITUDE_ID: f32 = 30.0;
@@ -124,23 +128,24 @@ pub enum LinkState {
 /// The state change the session is waiting for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Change {
-    Manual,
+    /// Into the flown mode (`vehicle_link.ardusub.mode`).
+    Mode(SubMode),
     Arm,
     Disarm,
 }
 
 impl Change {
-    fn verb(self) -> &'static str {
+    fn verb(self) -> String {
         match self {
-            Change::Manual => "switch to MANUAL",
-            Change::Arm => "arm",
-            Change::Disarm => "disarm",
+            Change::Mode(mode) => format!("switch to {}", mode.name()),
+            Change::Arm => "arm".to_string(),
+            Change::Disarm => "disarm".to_string(),
         }
     }
 
     fn command(self) -> MavCmd {
         match self {
-            Change::Manual => MavCmd::MAV_CMD_DO_SET_MODE,
+            Change::Mode(_) => MavCmd::MAV_CMD_DO_SET_MODE,
             Change::Arm | Change::Disarm => MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
         }
     }
@@ -162,8 +167,8 @@ pub struct Heard {
 }
 
 impl Heard {
-    fn in_manual(&self) -> bool {
-        self.custom_mode == SubMode::Manual as u32
+    fn in_mode(&self, mode: SubMode) -> bool {
+        self.custom_mode == mode as u32
     }
 }
 
@@ -213,6 +218,10 @@ pub struct ArduSubSession {
     step_seen: Option<(u64, MonoTime)>,
     /// ArduSub's recent STATUSTEXT, oldest first.
     recent_texts: Vec<(String, MonoTime)>,
+    /// ArduSub's depth (m, down) from its last LOCAL_POSITION_NED.
+    depth_m: Option<f64>,
+    /// The z of the mission item being flown, when it gives one (depth hold flies to it).
+    mission_depth_m: Option<f64>,
     events: Vec<SessionEvent>,
     out: Vec<u8>,
     counters: SessionCounters,
@@ -248,6 +257,8 @@ impl ArduSubSession {
             manual_due: false,
             step_seen: None,
             recent_texts: Vec::new(),
+            depth_m: None,
+            mission_depth_m: None,
             events: Vec::new(),
             out: Vec::with_capacity(256),
             counters: SessionCounters::default(),
@@ -276,6 +287,33 @@ impl ArduSubSession {
 
     pub fn vehicle(&self) -> SocketAddr {
         self.vehicle
+    }
+
+    /// ArduSub's depth (m, positive down) as its LOCAL_POSITION_NED last gave it.
+    pub fn depth_m(&self) -> Option<f64> {
+        self.depth_m
+    }
+
+    /// The mission item's depth (m, down; `None`: the item gives none, `depth_hold.depth_m`
+    /// is flown).
+    pub fn set_mission_depth(&mut self, depth_m: Option<f64>) {
+        self.mission_depth_m = depth_m;
+    }
+
+    /// The depth depth hold flies to.
+    pub fn target_depth_m(&self) -> f64 {
+        self.mission_depth_m
+            .unwrap_or(self.config.depth_hold.depth_m)
+    }
+
+    /// Depth hold: the mission's depth is flown.
+    pub fn flies_depth(&self) -> bool {
+        self.config.mode == LinkMode::DepthHold
+    }
+
+    /// The mode ArduSub is flown in.
+    fn flown_mode(&self) -> SubMode {
+        self.config.mode.sub_mode()
     }
 
     /// Frames for ArduSub since the last call (one datagram), emptied by the call.
@@ -424,7 +462,10 @@ impl ArduSubSession {
                 }
             }
             MavMessage::ATTITUDE(data) => self.observe_stamp(data.time_boot_ms, now),
-            MavMessage::LOCAL_POSITION_NED(data) => self.observe_stamp(data.time_boot_ms, now),
+            MavMessage::LOCAL_POSITION_NED(data) => {
+                self.depth_m = Some(f64::from(data.z)).filter(|z| z.is_finite());
+                self.observe_stamp(data.time_boot_ms, now)
+            }
             _ => {}
         }
     }
@@ -645,7 +686,7 @@ impl ArduSubSession {
 
     /// The MANUAL_CONTROL x, y, r for now: the last fresh control step's wrench once ArduSub is
     /// flown, neutral otherwise.
-    fn inputs(&mut self, now: MonoTime, side: &VehicleSide) -> [i16; 3] {
+    fn inputs(&mut self, now: MonoTime, side: &VehicleSide) -> [i16; 4] {
         let step = side.latest_step();
         if let Some(record) = step {
             let time_usec = record.sample.time_usec;
@@ -659,17 +700,38 @@ impl ArduSubSession {
         let flying =
             self.engaged && fresh && !side.failsafe_active() && side.mode() != FlightMode::Manual;
         match step {
-            Some(record) if flying => self.map.inputs(&record.output.setpoint.wrench),
-            _ => [0; 3],
+            Some(record) if flying => self.flying_inputs(record),
+            _ => NEUTRAL,
         }
     }
 
-    fn send_manual_control(&mut self, [x, y, r]: [i16; 3]) {
+    /// x, y from the wrench; in MANUAL r from it too and z neutral, in depth hold r from the
+    /// heading law and z toward the target depth ([`super::depth_hold`]).
+    fn flying_inputs(&self, record: &StepRecord) -> [i16; 4] {
+        let [x, y, r] = self.map.inputs(&record.output.setpoint.wrench);
+        if self.config.mode == LinkMode::Manual {
+            return [x, y, 500, r];
+        }
+        let hold = &self.config.depth_hold;
+        let gain = self.config.joystick_gain;
+        let reference = &record.output.guidance.reference;
+        let rate = hold.yaw_rate_demand(
+            reference.eta[2],
+            reference.eta_dot[2],
+            record.sample.yaw_rad,
+        );
+        let z = self.depth_m.map_or(500, |depth_m| {
+            hold.depth_input(depth_m, self.target_depth_m(), gain)
+        });
+        [x, y, z, hold.yaw_rate_input(rate, gain)]
+    }
+
+    fn send_manual_control(&mut self, [x, y, z, r]: [i16; 4]) {
         self.counters.manual_control += 1;
         self.send(&MavMessage::MANUAL_CONTROL(MANUAL_CONTROL_DATA {
             x,
             y,
-            z: 500,
+            z,
             r,
             buttons: 0,
             target: self.config.system_id,
@@ -687,7 +749,7 @@ impl ArduSubSession {
         let Some(heard) = self.heard else {
             return;
         };
-        if self.engaged && !(heard.armed && heard.in_manual()) {
+        if self.engaged && !(heard.armed && heard.in_mode(self.flown_mode())) {
             self.halt_left_by_itself(now, side, heard);
             return;
         }
@@ -714,10 +776,14 @@ impl ArduSubSession {
         self.service_armed = armed;
     }
 
-    /// ArduSub, while flown, disarmed or left MANUAL (`heard`) on its own: halts.
+    /// ArduSub, while flown, disarmed or left the flown mode (`heard`) on its own: halts.
     fn halt_left_by_itself(&mut self, now: MonoTime, side: &mut VehicleSide, heard: Heard) {
         let what = if heard.armed {
-            format!("left MANUAL for {}", mode_name(heard.custom_mode))
+            format!(
+                "left {} for {}",
+                self.flown_mode().name(),
+                mode_name(heard.custom_mode)
+            )
         } else {
             "disarmed".to_string()
         };
@@ -731,19 +797,21 @@ impl ArduSubSession {
         );
     }
 
-    /// The service is armed: ArduSub is flown once armed in MANUAL, else commanded there.
+    /// The service is armed: ArduSub is flown once armed in the flown mode, else commanded
+    /// there.
     fn pursue_armed_manual(&mut self, now: MonoTime, side: &mut VehicleSide, heard: Heard) {
-        if heard.armed && heard.in_manual() {
+        let mode = self.flown_mode();
+        if heard.armed && heard.in_mode(mode) {
             if !self.engaged {
                 self.engaged = true;
                 self.pending = None;
                 self.event(
                     MavSeverity::MAV_SEVERITY_INFO,
-                    "ArduSub armed in MANUAL: the service is flying it".to_string(),
+                    format!("ArduSub armed in {}: the service is flying it", mode.name()),
                 );
             }
-        } else if !heard.in_manual() {
-            self.change(Change::Manual, now, side);
+        } else if !heard.in_mode(mode) {
+            self.change(Change::Mode(mode), now, side);
         } else {
             self.change(Change::Arm, now, side);
         }
@@ -868,9 +936,9 @@ impl ArduSubSession {
         }
         let (param1, param2) = match change {
             // DO_SET_MODE: base mode with the custom-mode flag, then ArduSub's mode number.
-            Change::Manual => (
+            Change::Mode(mode) => (
                 MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32,
-                SubMode::Manual as u32 as f32,
+                mode as u32 as f32,
             ),
             Change::Arm => (1.0, 0.0),
             Change::Disarm => (0.0, 0.0),
@@ -952,7 +1020,7 @@ impl ArduSubSession {
             return;
         }
         if side.is_armed() || self.engaged {
-            self.send_manual_control([0; 3]);
+            self.send_manual_control(NEUTRAL);
         }
         if self.we_armed || self.engaged {
             self.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 0.0);
@@ -990,8 +1058,10 @@ mod tests {
     impl Flight {
         fn new() -> Flight {
             let path = concat!(env!("CARGO_MANIFEST_DIR"), "/config/bluerov2_ardusub.toml");
-            let loaded =
+            let mut loaded =
                 crate::service::config::ServiceConfig::load(std::path::Path::new(path)).unwrap();
+            // These tests fly MANUAL; depth hold has its own below.
+            loaded.config.vehicle_link.ardusub.mode = LinkMode::Manual;
             let now = MonoTime::from_secs_f64(100.0);
             let side = crate::service::vehicle_side_for(&loaded, now).unwrap();
             let session = crate::service::ardusub_session_for(&loaded, now)
@@ -1151,6 +1221,51 @@ mod tests {
     }
 
     #[test]
+    fn depth_hold_switches_ardusub_to_alt_hold_and_reads_its_depth() {
+        let mut flight = Flight::new();
+        flight.session.config.mode = LinkMode::DepthHold;
+        flight.heartbeat(false, SubMode::Manual);
+        flight.side.arm().unwrap();
+        flight.run(0.1);
+        let sent = flight.take_sent();
+        let mode_change = sent.iter().find_map(|message| match message {
+            MavMessage::COMMAND_LONG(data) if data.command == MavCmd::MAV_CMD_DO_SET_MODE => {
+                Some(data.param2)
+            }
+            _ => None,
+        });
+        assert_eq!(mode_change, Some(2.0), "{sent:?}");
+        flight.fly(1.0, false, SubMode::AltHold, 10.0);
+        flight.receive(&[ack(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM)]);
+        flight.fly(2.0, true, SubMode::AltHold, 11.0);
+        assert!(
+            flight.texts().contains("ArduSub armed in ALT_HOLD"),
+            "{}",
+            flight.texts()
+        );
+        flight.receive(&[MavMessage::LOCAL_POSITION_NED(
+            auvpilot_dialect::auvpilot::LOCAL_POSITION_NED_DATA {
+                time_boot_ms: 13_000,
+                z: 2.5,
+                ..Default::default()
+            },
+        )]);
+        assert_eq!(flight.session.depth_m(), Some(2.5));
+        assert_eq!(flight.session.target_depth_m(), 1.0);
+        flight.session.set_mission_depth(Some(4.0));
+        assert_eq!(flight.session.target_depth_m(), 4.0);
+        // Leaving ALT_HOLD by itself halts as leaving MANUAL does.
+        flight.fly(1.0, true, SubMode::Manual, 13.0);
+        assert!(
+            flight
+                .texts()
+                .contains("ArduSub left ALT_HOLD for MANUAL by itself"),
+            "{}",
+            flight.texts()
+        );
+    }
+
+    #[test]
     fn heartbeat_lost_mid_flight_stops_the_input_and_disarms_ardusub_when_it_is_back() {
         let mut flight = Flight::engaged();
         // Streams and HEARTBEAT stop (the last one was 1 s ago): lost 3 s (heartbeat_timeout_s)
@@ -1306,6 +1421,7 @@ mod tests {
         ))
         .unwrap();
         loaded.config.vehicle_link.ardusub.speedup = speedup;
+        loaded.config.vehicle_link.ardusub.mode = LinkMode::Manual;
         let start = flight.now;
         flight.session = crate::service::ardusub_session_for(&loaded, start)
             .unwrap()

@@ -12,10 +12,10 @@
 //! - `joystick.cpp`, `mode_manual.cpp`, `AP_Motors6DOF.cpp`: the joystick gain, the RC
 //!   normalisation and the Vectored frame's mixing ([`pilot_path`], its own reading of the
 //!   source: it shares no code with the service's inverse in `src/ardusub/mixing.rs`, so an
-//!   error there flies wrong instead of cancelling out); thrust flows only armed in MANUAL. In
-//!   ALT_HOLD and the other modes ArduSub runs its own controllers on these inputs
-//!   (`mode_althold.cpp` passes forward and lateral through but takes yaw as a rate demand and
-//!   holds depth), which the 3-DOF stand-in does not model: it applies no thrust there;
+//!   error there flies wrong instead of cancelling out); thrust flows armed in MANUAL and in
+//!   ALT_HOLD (`mode_althold.cpp` passes forward and lateral through but takes yaw as a rate
+//!   demand and holds depth: [`depth`]); the other modes run controllers the stand-in does not
+//!   model, and it applies no thrust there;
 //! - `failsafe.cpp`, `failsafe_pilot_input_check`: no pilot input for FS_PILOT_TIMEOUT (3 s) ->
 //!   "Lost manual control", neutral controls, disarm; once per loss, whether armed or not
 //!   (compiled out of SITL, there on hardware);
@@ -35,8 +35,11 @@
 //!   (POSITION), each on its own schedule and stamp (`time_boot_ms`), or the requested rates.
 //!
 //! The plant runs in real time (`speedup` times faster) from the first datagram; the motor
-//! outputs are taken as normalised thrust (MOT_THST_EXPO 0, no slew) and applied through the
-//! vehicle file's thrusters, their lag and dead band included. Options make it misbehave for
+//! outputs (MOT_THST_EXPO 0, no slew) become thrust as ArduSub's SITL submarine makes it, out
+//! |out| with nothing within 25 us of 1500 ([`depth::sitl_thrust`]), applied through the
+//! vehicle file's thrusters, their lag and dead band included. Depth, which the 3-DOF plant
+//! lacks, is the stand-in's own heave with buoyancy, flown by MANUAL's throttle or ALT_HOLD's
+//! depth hold ([`depth`]); in ALT_HOLD the yaw stick is a rate demand to a heading hold. Options make it misbehave for
 //! the tests: refuse to arm or to enter a mode, lose the pilot input or the streams after a
 //! while, refuse SET_MESSAGE_INTERVAL.
 
@@ -58,11 +61,13 @@ use auvpilot_dialect::codec::{decode_datagram, Encoder, MavHeader, MavMessage};
 use auvpilot_sim::sensors::{SensorStreams, SensorsConfig, StreamConfig, StreamKind};
 use auvpilot_sim::Simulator;
 
+pub mod depth;
 pub mod pilot_path;
 pub mod unasked;
 
+use depth::{DepthHold, HeadingHold, Heave};
 pub use pilot_path::FlightMode;
-use pilot_path::PilotPath;
+use pilot_path::{ManualDemand, PilotPath, RcOverride};
 
 /// ArduSub's default stream rates (SR*_EXTRA1 and SR*_POSITION).
 pub const DEFAULT_ATTITUDE_HZ: f64 = 10.0;
@@ -98,6 +103,8 @@ pub struct StandInConfig {
     pub streams_stop_at_s: Option<f64>,
     /// The most wall-clock time caught up at once after a stall.
     pub max_catch_up: Duration,
+    /// Where the heave starts (m, down).
+    pub initial_depth_m: f64,
 }
 
 impl Default for StandInConfig {
@@ -118,6 +125,7 @@ impl Default for StandInConfig {
             pilot_input_lost_at_s: None,
             streams_stop_at_s: None,
             max_catch_up: Duration::from_millis(250),
+            initial_depth_m: depth::SURFACE_DEPTH_M,
         }
     }
 }
@@ -262,7 +270,14 @@ pub struct StandInCore {
     epoch: Option<(Instant, u64)>,
     armed: bool,
     mode: FlightMode,
+    /// MANUAL's thruster commands, from the last MANUAL_CONTROL.
     commands: [f32; 4],
+    /// The held RC override as sticks (x, y, z, r): what ALT_HOLD and the throttle fly on.
+    sticks: [i16; 4],
+    heave: Heave,
+    /// ALT_HOLD's depth target and heading hold (from entering the mode).
+    depth_hold: Option<DepthHold>,
+    heading_hold: HeadingHold,
     last_input: Option<[i16; 4]>,
     last_pilot_input_s: f64,
     pilot_failsafe: bool,
@@ -276,9 +291,12 @@ pub struct StandInCore {
     next_heartbeat_s: f64,
     out: Vec<u8>,
     counters: StandInCounters,
-    trace: Vec<[f64; 4]>,
+    trace: Vec<[f64; 5]>,
     next_trace_s: f64,
 }
+
+/// Sticks centred: x, y, r 0 and z 500.
+const NEUTRAL_STICKS: [i16; 4] = [0, 0, 500, 0];
 
 impl StandInCore {
     /// `sensors`: the scenario's streams (noise, latency, phase), if any.
@@ -297,6 +315,16 @@ impl StandInCore {
             ));
         }
         let pilot_path = PilotPath::new(vehicle, config.joystick_gain)?;
+        validation::check(
+            "depth",
+            config.initial_depth_m,
+            config.initial_depth_m >= depth::SURFACE_DEPTH_M,
+            &format!("must be >= {} m (the surface)", depth::SURFACE_DEPTH_M),
+        )?;
+        let heave = Heave {
+            depth_m: config.initial_depth_m,
+            down_m_s: 0.0,
+        };
         let streams = [
             Stream::new(
                 StreamKind::Attitude,
@@ -321,6 +349,10 @@ impl StandInCore {
             epoch: None,
             armed: false,
             commands: [0.0; 4],
+            sticks: NEUTRAL_STICKS,
+            heave,
+            depth_hold: None,
+            heading_hold: HeadingHold::default(),
             last_input: None,
             last_pilot_input_s: 0.0,
             pilot_failsafe: false,
@@ -362,8 +394,13 @@ impl StandInCore {
         [self.streams[0].rate_hz, self.streams[1].rate_hz]
     }
 
-    /// The truth at 10 Hz: `[t, north, east, yaw]`.
-    pub fn trace(&self) -> &[[f64; 4]] {
+    /// The vehicle's true depth (m) and vertical speed (m/s), both positive down.
+    pub fn heave(&self) -> &Heave {
+        &self.heave
+    }
+
+    /// The truth at 10 Hz: `[t, north, east, yaw, depth]`.
+    pub fn trace(&self) -> &[[f64; 5]] {
         &self.trace
     }
 
@@ -502,12 +539,20 @@ impl StandInCore {
         self.last_pilot_input_s = self.time_s();
         self.last_gcs_s = Some(self.time_s());
         self.last_input = Some([data.x, data.y, data.z, data.r]);
-        if self.armed && self.mode == FlightMode::Manual {
+        let flown = matches!(self.mode, FlightMode::Manual | FlightMode::AltHold);
+        if self.armed && flown {
             self.counters.manual_control_applied += 1;
+            self.sticks = [data.x, data.y, data.z, data.r];
             self.commands = self.pilot_path.plant_commands(data.x, data.y, data.r);
         } else {
-            self.commands = [0.0; 4];
+            self.neutral();
         }
+    }
+
+    /// Sticks centred, thrust off (MANUAL's init, disarming, a failsafe, an expired override).
+    fn neutral(&mut self) {
+        self.commands = [0.0; 4];
+        self.sticks = NEUTRAL_STICKS;
     }
 
     fn on_command(&mut self, data: &COMMAND_LONG_DATA) -> MavResult {
@@ -548,14 +593,14 @@ impl StandInCore {
         }
         self.armed = true;
         self.counters.arms += 1;
-        self.commands = [0.0; 4];
+        self.neutral();
         self.statustext(MavSeverity::MAV_SEVERITY_INFO, "Arming motors");
         self.heartbeat();
         MavResult::MAV_RESULT_ACCEPTED
     }
 
     fn disarm(&mut self, why: &str) {
-        self.commands = [0.0; 4];
+        self.neutral();
         if !self.armed {
             return;
         }
@@ -583,8 +628,11 @@ impl StandInCore {
             self.counters.mode_changes += 1;
             tracing::info!("ardusub mode {} -> {}", self.mode.name(), mode.name());
             self.mode = mode;
-            // mode_manual.cpp init: neutral controls on entry.
-            self.commands = [0.0; 4];
+            // mode_manual.cpp init: neutral controls on entry; mode_althold.cpp init: hold
+            // the depth and heading the vehicle has.
+            self.neutral();
+            self.depth_hold = (mode == FlightMode::AltHold).then(|| DepthHold::new(&self.heave));
+            self.heading_hold = HeadingHold::default();
             self.heartbeat();
         }
         MavResult::MAV_RESULT_ACCEPTED
@@ -681,16 +729,63 @@ impl StandInCore {
         }
     }
 
+    /// The plant's thruster commands and the throttle (positive up) for the next step, as the
+    /// mode flies the held sticks.
+    fn mode_outputs(&mut self) -> ([f32; 4], f64) {
+        if !self.armed {
+            return ([0.0; 4], 0.0);
+        }
+        let gain = self.pilot_path.gain;
+        let [x, y, z, r] = self.sticks;
+        let throttle_us = pilot_path::throttle_from_stick(z, gain);
+        match (self.mode, self.depth_hold.as_mut()) {
+            (FlightMode::Manual, _) => (
+                self.commands,
+                f64::from(pilot_path::normalised(throttle_us)),
+            ),
+            (FlightMode::AltHold, Some(hold)) => {
+                let dt_s = self.simulator.dt_s();
+                let climb_m_s = depth::pilot_climb_rate_m_s(throttle_us);
+                let throttle = hold.throttle(climb_m_s, &self.heave, dt_s);
+                let rc = RcOverride::from_sticks(x, y, r, gain);
+                let truth = self.simulator.measure();
+                let yaw = self.heading_hold.yaw_input(
+                    depth::yaw_rate_demand_rad_s(rc.yaw_us),
+                    truth.yaw_rad,
+                    truth.yaw_rate_rad_s,
+                    self.time_s(),
+                    dt_s,
+                );
+                let demand = ManualDemand {
+                    forward: pilot_path::normalised(rc.forward_us),
+                    lateral: pilot_path::normalised(rc.lateral_us),
+                    yaw: yaw as f32,
+                };
+                (self.pilot_path.commands_for(&demand), throttle)
+            }
+            // The other modes run controllers the stand-in does not model.
+            _ => ([0.0; 4], 0.0),
+        }
+    }
+
     fn step(&mut self) {
-        let commands = if self.armed { self.commands } else { [0.0; 4] };
-        self.simulator.step_with_commands(&commands);
+        let (outputs, throttle_up) = self.mode_outputs();
+        // ArduSub's SITL thrusters: thrust out |out|, none within 25 us of 1500.
+        let thrusts = outputs.map(|output| depth::sitl_thrust(f64::from(output)) as f32);
+        self.simulator.step_with_commands(&thrusts);
+        self.heave.step(self.simulator.dt_s(), throttle_up);
         self.counters.steps += 1;
         let time_s = self.time_s();
         let truth = self.simulator.measure();
         if time_s + 1e-9 >= self.next_trace_s {
             self.next_trace_s += 0.1;
-            self.trace
-                .push([time_s, truth.north_m, truth.east_m, truth.yaw_rad]);
+            self.trace.push([
+                time_s,
+                truth.north_m,
+                truth.east_m,
+                truth.yaw_rad,
+                self.heave.depth_m,
+            ]);
         }
         let streaming = self.config.streams_stop_at_s.is_none_or(|at| time_s < at);
         let mut delivered = Vec::new();
@@ -706,7 +801,12 @@ impl StandInCore {
                 old.deliver_due(time_s, |message| delivered.push(stream_message(message)));
             }
         }
-        for message in &delivered {
+        for message in &mut delivered {
+            if let MavMessage::LOCAL_POSITION_NED(data) = message {
+                // The plant is 3-DOF: depth is the stand-in's heave (ArduSub's EKF depth).
+                data.z = self.heave.depth_m as f32;
+                data.vz = self.heave.down_m_s as f32;
+            }
             match message {
                 MavMessage::ATTITUDE(_) => self.counters.attitude_sent += 1,
                 _ => self.counters.local_position_sent += 1,
@@ -717,7 +817,7 @@ impl StandInCore {
         self.pilot_input_check(time_s);
         if time_s >= self.last_pilot_input_s + self.config.rc_override_s {
             // The RC override expired: neutral sticks.
-            self.commands = [0.0; 4];
+            self.neutral();
         }
         if time_s + 1e-9 >= self.next_gcs_check_s {
             self.next_gcs_check_s = time_s + 1.0 / 3.0;
@@ -759,7 +859,7 @@ impl StandInCore {
         }
         self.gcs_failsafe = true;
         self.counters.gcs_failsafes += 1;
-        self.commands = [0.0; 4];
+        self.neutral();
         self.disarm("disarmed by the GCS failsafe");
     }
 
@@ -775,7 +875,7 @@ impl StandInCore {
         self.pilot_failsafe = true;
         self.counters.pilot_failsafes += 1;
         self.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, "Lost manual control");
-        self.commands = [0.0; 4];
+        self.neutral();
         self.disarm("disarmed by the pilot-input failsafe");
     }
 
@@ -785,10 +885,12 @@ impl StandInCore {
             format!("x={x} y={y} z={z} r={r}")
         });
         format!(
-            "t={:.3} armed={} mode={} last_input {input} attitude_hz={} local_position_hz={}; {}",
+            "t={:.3} armed={} mode={} depth_m={:.3} last_input {input} attitude_hz={} \
+             local_position_hz={}; {}",
             self.time_s(),
             self.armed,
             self.mode.name(),
+            self.heave.depth_m,
             self.streams[0].rate_hz,
             self.streams[1].rate_hz,
             self.counters

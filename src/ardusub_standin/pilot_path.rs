@@ -98,6 +98,15 @@ impl RcOverride {
     }
 }
 
+/// `joystick.cpp`: the throttle channel's RC override of MANUAL_CONTROL z (0..1000, 500 mid):
+/// `(z - 500) * 0.8 * gain + 1500`, truncated to int16 and kept in 1100..1900 (z = 200 at gain
+/// 0.5 gave RC3 = 1380 in the recorded SITL flight).
+pub fn throttle_from_stick(z: i16, gain: f32) -> i16 {
+    let scale = (0.8f64 * f64::from(gain)) as f32;
+    let pwm = (f32::from(z) - 500.0) * scale + f32::from(RC_TRIM_US);
+    (pwm.trunc() as i16).clamp(RC_MIN_US, RC_MAX_US)
+}
+
 /// `RC_Channel::norm_input`: the channel's offset from trim over the half range on its side,
 /// in -1..1.
 pub fn normalised(pwm_us: i16) -> f32 {
@@ -300,8 +309,13 @@ impl PilotPath {
 
     pub fn plant_commands(&self, x: i16, y: i16, r: i16) -> [f32; 4] {
         let rc = RcOverride::from_sticks(x, y, r, self.gain);
-        let demand = ManualDemand::from_rc(&rc, self.acro_yaw_p);
-        let outputs = vectored_outputs(&demand, &self.wiring.directions);
+        self.commands_for(&ManualDemand::from_rc(&rc, self.acro_yaw_p))
+    }
+
+    /// The plant's commands for horizontal demands (MANUAL's, or ALT_HOLD's with the yaw its
+    /// attitude controller asks for).
+    pub fn commands_for(&self, demand: &ManualDemand) -> [f32; 4] {
+        let outputs = vectored_outputs(demand, &self.wiring.directions);
         self.wiring.plant_commands(&outputs)
     }
 }

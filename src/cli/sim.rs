@@ -94,6 +94,9 @@ pub struct ArduSubArgs {
     /// Stop ATTITUDE and LOCAL_POSITION_NED from this simulation time (s) on.
     #[arg(long, value_name = "SECONDS")]
     pub streams_stop_at: Option<f64>,
+    /// The depth (m, down) the stand-in starts at (default: floating at the surface).
+    #[arg(long, value_name = "METRES")]
+    pub depth: Option<f64>,
 }
 
 struct PlantSetup {
@@ -224,6 +227,17 @@ fn write_track(path: &Path, rows: &[[f64; 4]]) -> anyhow::Result<()> {
     let mut text = String::from("t_s,north_m,east_m,yaw_rad\n");
     for [t, north, east, yaw] in rows {
         text.push_str(&format!("{t:.3},{north:.6},{east:.6},{yaw:.6}\n"));
+    }
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+}
+
+/// The stand-in's `--trace FILE`: `t_s,north_m,east_m,yaw_rad,depth_m` (its heave's depth).
+fn write_standin_track(path: &Path, rows: &[[f64; 5]]) -> anyhow::Result<()> {
+    let mut text = String::from("t_s,north_m,east_m,yaw_rad,depth_m\n");
+    for [t, north, east, yaw, depth] in rows {
+        text.push_str(&format!(
+            "{t:.3},{north:.6},{east:.6},{yaw:.6},{depth:.4}\n"
+        ));
     }
     std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
 }
@@ -450,6 +464,9 @@ fn run_ardusub(
         refuse_message_interval: options.refuse_message_interval,
         pilot_input_lost_at_s: options.pilot_input_lost_at,
         streams_stop_at_s: options.streams_stop_at,
+        initial_depth_m: options
+            .depth
+            .unwrap_or(auvpilot::ardusub_standin::depth::SURFACE_DEPTH_M),
         ..StandInConfig::default()
     };
     let mut core = StandInCore::new(simulator, &setup.vehicle, &setup.sensors, seed, config)
@@ -469,7 +486,7 @@ fn run_ardusub(
     })?;
     tracing::info!("ardusub stats: {}", core.summary());
     match &args.trace {
-        Some(path) => write_track(path, core.trace()),
+        Some(path) => write_standin_track(path, core.trace()),
         None => Ok(()),
     }
 }

@@ -189,6 +189,8 @@ pub struct GcsEdge {
     held: std::collections::VecDeque<Held>,
     /// Whether "first vehicle state" was said (commands that need a pose work from then on).
     state_announced: bool,
+    /// The vehicle's depth as the vehicle link reports it (ArduSub), for telemetry.
+    depth_m: Option<f64>,
 }
 
 impl GcsEdge {
@@ -235,6 +237,7 @@ impl GcsEdge {
             persistence: None,
             held: std::collections::VecDeque::new(),
             state_announced: false,
+            depth_m: None,
         };
         Ok((edge, socket))
     }
@@ -435,8 +438,36 @@ impl GcsEdge {
             mission: self.runner.progress,
             steps: status.counters.states,
             navigation: side.navigation_health(),
+            depth_m: self.depth_m,
         };
         self.gcs.on_vehicle_step(&snapshot);
+    }
+
+    /// The vehicle link flies the mission items' z (ArduSub's depth hold).
+    pub fn set_depth_flown(&mut self, flown: bool) {
+        self.gcs.set_depth_flown(flown);
+    }
+
+    /// The vehicle's depth (m, down) for telemetry, as the vehicle link last reported it.
+    pub fn set_vehicle_depth(&mut self, depth_m: Option<f64>) {
+        self.depth_m = depth_m;
+    }
+
+    /// The depth (m, down) the mission item being flown asks for: its z in a local frame (down),
+    /// minus its z in a global one (up); `None` when it gives none or no mission runs.
+    pub fn current_item_depth_m(&self) -> Option<f64> {
+        let progress = &self.runner.progress;
+        if progress.run == 0 {
+            return None;
+        }
+        let stored = self
+            .gcs
+            .mission()
+            .raw
+            .get(usize::from(progress.current_seq))?;
+        let z = f64::from(auvpilot_core::gcs::mission::depth_ignored(&stored.raw)?);
+        let local = stored.raw.frame == auvpilot_core::gcs::mission::FRAME_LOCAL_NED;
+        Some(if local { z } else { -z })
     }
 
     /// How many ground stations have been heard (and not expired).

@@ -134,6 +134,12 @@ pub fn ardusub_session_for(
     let map = crate::ardusub::JoystickMap {
         gain: config.joystick_gain,
         full_scale,
+        curve: loaded
+            .scenario
+            .vehicle
+            .thrust_curve
+            .clone()
+            .unwrap_or_default(),
     };
     tracing::info!(
         gain = map.gain,
@@ -242,8 +248,12 @@ pub async fn run_service<C: Clock, O: StepObserver>(
     let span = tracing::info_span!("vehicle_link", plant = %side.plant());
     let now = clock.now();
     let mut sockets = vec![LoopSocket::waiting(socket)];
+    let flies_depth = ardusub
+        .as_ref()
+        .is_some_and(|session| session.flies_depth());
     let gcs = gcs.map(|GcsLink { edge, socket }| {
         sockets.push(LoopSocket::dropping(socket));
+        edge.set_depth_flown(flies_depth);
         Timed::due_at(edge, now)
     });
     let mut driver = ServiceDriver {
@@ -260,6 +270,14 @@ pub async fn run_service<C: Clock, O: StepObserver>(
     udp_loop::run(span.clone(), &sockets, &mut driver, clock, shutdown).await;
     let report = driver.report();
     span.in_scope(|| tracing::info!("vehicle link stats: {report}"));
+    if let Some(session) = driver.ardusub.as_ref().filter(|a| a.part.flies_depth()) {
+        let depth = session
+            .part
+            .depth_m()
+            .map_or("none".to_string(), |d| format!("{d:.3}"));
+        let target = session.part.target_depth_m();
+        span.in_scope(|| tracing::info!("ardusub depth: depth_m={depth} target_m={target:.3}"));
+    }
     report
 }
 
@@ -328,6 +346,7 @@ impl<C: Clock, O: StepObserver> ServiceDriver<'_, C, O> {
             None if handled.reply => to_plant(side.reply(), side.plant(), gcs.as_deref_mut(), out),
             None => {}
             Some(ardusub) => {
+                share_depth(ardusub.part, gcs.as_deref_mut());
                 ardusub.part.on_datagram(bytes, from, received_at, side);
                 flush_ardusub(ardusub.part, gcs.as_deref_mut(), out);
                 ardusub.due = ardusub.part.next_deadline();
@@ -428,6 +447,7 @@ impl<C: Clock, O: StepObserver> Driver for ServiceDriver<'_, C, O> {
             gcs.due = gcs.part.next_deadline(now);
         }
         if let Some(ardusub) = self.ardusub.as_mut().filter(|ardusub| now >= ardusub.due) {
+            share_depth(ardusub.part, gcs.as_mut().map(|gcs| &mut *gcs.part));
             ardusub.part.on_tick(now, side);
             flush_ardusub(ardusub.part, gcs.map(|gcs| &mut *gcs.part), out);
             ardusub.due = ardusub.part.next_deadline();
@@ -501,6 +521,15 @@ fn to_plant(
         edge.log_vehicle_link(bytes);
     }
     out.push(VEHICLE_SOCKET, plant, bytes);
+}
+
+/// Depth both ways between the ArduSub session and the GCS link: the mission item's z to fly,
+/// ArduSub's depth for telemetry.
+fn share_depth(session: &mut ArduSubSession, gcs: Option<&mut gcs_link::GcsEdge>) {
+    if let Some(edge) = gcs {
+        session.set_mission_depth(edge.current_item_depth_m());
+        edge.set_vehicle_depth(session.depth_m());
+    }
 }
 
 /// Queues the ArduSub session's frames and hands its events to the log and the GCS link.

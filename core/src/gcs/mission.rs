@@ -694,6 +694,8 @@ pub struct MissionProtocol {
     last_done: Option<(SocketAddr, u16)>,
     /// The fence as uploaded (mission type FENCE), bit-exact for download.
     fence: Vec<StoredItem>,
+    /// The vehicle link flies the items' z (ArduSub in depth hold): no "z ignored" warning.
+    depth_flown: bool,
 }
 
 impl MissionProtocol {
@@ -705,7 +707,13 @@ impl MissionProtocol {
             origin,
             last_done: None,
             fence: Vec::new(),
+            depth_flown: false,
         }
+    }
+
+    /// Whether the items' z is flown (no warning on uploads that give one).
+    pub fn set_depth_flown(&mut self, flown: bool) {
+        self.depth_flown = flown;
     }
 
     pub fn mission(&self) -> &Mission {
@@ -904,7 +912,7 @@ impl MissionProtocol {
         let accepted = MavMissionResult::MAV_MISSION_ACCEPTED;
         Self::ack(out, from, target, accepted, done.mission_type);
         let mut events = vec![MissionEvent::Replaced(self.mission.items.clone())];
-        if done.depths > 0 {
+        if done.depths > 0 && !self.depth_flown {
             events.push(MissionEvent::Warning(depth_warning(done.depths)));
         }
         events

@@ -508,6 +508,11 @@ impl Gcs {
         self.mission.mission()
     }
 
+    /// The vehicle link flies the mission items' z: uploads with depths are not warned about.
+    pub fn set_depth_flown(&mut self, flown: bool) {
+        self.mission.set_depth_flown(flown);
+    }
+
     pub fn peers(&self) -> &Peers {
         &self.peers
     }

@@ -67,7 +67,7 @@ impl Gcs {
             time_boot_ms: self.time_boot_ms(),
             x: st.north_m as f32,
             y: st.east_m as f32,
-            z: 0.0,
+            z: self.snapshot.depth_m.unwrap_or(0.0) as f32,
             vx: st.north_velocity_m_s as f32,
             vy: st.east_velocity_m_s as f32,
             vz: 0.0,

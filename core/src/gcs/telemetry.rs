@@ -234,6 +234,8 @@ pub struct VehicleSnapshot {
     pub steps: u64,
     /// The navigation streams' health (`None`: the plant sends full states, no streams).
     pub navigation: Option<crate::nav::Health>,
+    /// The vehicle's depth (m, down) where the link reports one (ArduSub's), else `None`.
+    pub depth_m: Option<f64>,
 }
 
 impl Default for VehicleSnapshot {
@@ -248,6 +250,7 @@ impl Default for VehicleSnapshot {
             mission: MissionProgress::default(),
             steps: 0,
             navigation: None,
+            depth_m: None,
         }
     }
 }
