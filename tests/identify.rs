@@ -192,7 +192,14 @@ fn the_real_ardusub_flight_predicts_its_held_out_part() {
         "{text}"
     );
     assert!(text.contains("excite_manual.tlog"), "{text}");
-    assert!(text.contains("# [thrust_curve]"), "{text}");
+    // ArduSub's SITL thrusters go as c |c|: the file says so for the ArduSub link to invert.
+    assert!(
+        matches!(
+            identified.thrust_curve,
+            Some(auvpilot_core::thrust_curve::ThrustCurve::SignedSquare { .. })
+        ),
+        "{text}"
+    );
     let png = std::fs::read(out.join("identify_1.png")).unwrap();
     assert_eq!(&png[1..4], b"PNG");
     assert!(out.join("report.txt").exists());

@@ -4,6 +4,7 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
+use auvpilot_core::thrust_curve::ThrustCurve;
 use auvpilot_core::thrusters::ThrusterDynamicsSpec;
 use auvpilot_core::vehicle::{Hydrodynamics, VehicleSpec};
 
@@ -42,6 +43,18 @@ pub fn identified_vehicle(base: &VehicleSpec, identification: &Identification) -
             time_constant_s: identification.model.time_constant_s,
             dead_band: identification.model.dead_band,
             rate_limit_per_s,
+        }),
+        thrust_curve: thrust_curve(identification),
+    }
+}
+
+/// The identified curve as the vehicle file's `[thrust_curve]` (absent: linear), which the
+/// ArduSub link inverts; the same dead band zeroes a command in both (`apply_dead_band`).
+fn thrust_curve(identification: &Identification) -> Option<ThrustCurve> {
+    match identification.model.curve {
+        CurveKind::Linear => None,
+        CurveKind::Quadratic => Some(ThrustCurve::SignedSquare {
+            dead_band: identification.model.dead_band,
         }),
     }
 }
@@ -145,9 +158,8 @@ fn thrust_text(identification: &Identification, base: &VehicleSpec) -> String {
     )
 }
 
-/// The vehicle file: a comment block (logs, when, fit) and the identified vehicle. The thrust
-/// curve, which the vehicle file has no key for yet, is its own commented `[thrust_curve]`
-/// section (the dead band and lag are in `[thruster_dynamics]`).
+/// The vehicle file: a comment block (logs, when, fit) and the identified vehicle, its thrust
+/// curve in `[thrust_curve]` (the dead band and lag also in `[thruster_dynamics]`).
 pub fn vehicle_file_text(
     vehicle: &VehicleSpec,
     identification: &Identification,
@@ -165,17 +177,11 @@ pub fn vehicle_file_text(
     for line in report_text(identification, base).lines() {
         let _ = writeln!(text, "# {line}");
     }
-    let curve = identification.model.curve;
-    let _ = writeln!(
-        text,
-        "#\n# [thrust_curve]  (identified; no vehicle-file key for it yet)"
-    );
-    let _ = writeln!(text, "# kind = \"{}\"", curve.name());
-    let _ = writeln!(text, "# dead_band = {}", identification.model.dead_band);
-    if curve == CurveKind::Quadratic {
+    if identification.model.curve == CurveKind::Quadratic {
         let _ = writeln!(
             text,
-            "# NOTE: the simulator applies a linear curve; this vehicle's thrust goes as c |c|."
+            "# [thrust_curve]: thrust goes as c |c| (the ArduSub link inverts it; the bundled\n\
+             # simulator's HIL thrusters stay linear, with the dead band of [thruster_dynamics])."
         );
     }
     text.push('\n');
