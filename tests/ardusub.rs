@@ -189,6 +189,20 @@ fn serve(config: &Path) -> Child {
     Child::spawn(&["serve", "--config", config.to_str().unwrap()])
 }
 
+/// `serve` on `config`, once the ground station `gcs` has heard that it armed ArduSub in
+/// ALT_HOLD (the BlueROV2 config's depth hold); the test fails if not within 10 s.
+fn serve_armed_in_alt_hold(config: &Path, gcs: &Gcs) -> Child {
+    let service = serve(config);
+    assert!(
+        gcs.wait_for(Duration::from_secs(10), "ArduSub armed in ALT_HOLD")
+            .is_some(),
+        "{}\n{}",
+        gcs.all(),
+        service.stderr()
+    );
+    service
+}
+
 /// Radial error rms and heading error max (against the circle's tangent at the vehicle's own
 /// bearing) of the stand-in's true track between `from_s` and `to_s`, for the counter-clockwise
 /// 10 m circle about the origin.
@@ -244,14 +258,7 @@ fn flies_the_bluerov2_circle_through_the_ardusub_stand_in_and_disarms_it() {
     let depth = format!("depth_m = {MISSION_DEPTH_M}");
     let edits = [("depth_m = 1.0", depth.as_str())];
     let config = serve_config(dir.path(), sim.bound_address(), gcs.addr(), &edits);
-    let mut service = serve(&config);
-    assert!(
-        gcs.wait_for(Duration::from_secs(10), "ArduSub armed in ALT_HOLD")
-            .is_some(),
-        "{}\n{}",
-        gcs.all(),
-        service.stderr()
-    );
+    let mut service = serve_armed_in_alt_hold(&config, &gcs);
     // 100 s of the vehicle's time: 20 s of wall clock.
     let status = status_at(&sim, 100.0, Duration::from_secs(60));
     service.terminate();
@@ -348,14 +355,7 @@ fn flies_the_circle_with_the_thrust_curve_inverted() {
         .replace(&from, &to);
     assert!(edited.contains(&to), "{edited}");
     std::fs::write(&config, edited).unwrap();
-    let mut service = serve(&config);
-    assert!(
-        gcs.wait_for(Duration::from_secs(10), "ArduSub armed in ALT_HOLD")
-            .is_some(),
-        "{}\n{}",
-        gcs.all(),
-        service.stderr()
-    );
+    let mut service = serve_armed_in_alt_hold(&config, &gcs);
     let status = status_at(&sim, 100.0, Duration::from_secs(60));
     service.terminate();
     sim.terminate();
@@ -750,10 +750,7 @@ fn a_late_ground_station_hears_the_ardusub_link_and_the_tlog_holds_both_directio
     );
     let edits = [("# Not 1:", log_both.as_str())];
     let config = serve_config(dir.path(), sim.bound_address(), gcs.addr(), &edits);
-    let mut service = serve(&config);
-    assert!(gcs
-        .wait_for(Duration::from_secs(10), "ArduSub armed in ALT_HOLD")
-        .is_some());
+    let mut service = serve_armed_in_alt_hold(&config, &gcs);
     let late = Gcs::new();
     let mut encoder = auvpilot_dialect::codec::Encoder::new(255, 190);
     let heartbeat = encoder.encode_to_vec(&MavMessage::HEARTBEAT(
@@ -813,10 +810,7 @@ fn disarming_the_service_from_the_ground_station_disarms_ardusub() {
     let mut sim = stand_in(&[]);
     let gcs = Gcs::new();
     let config = serve_config(dir.path(), sim.bound_address(), gcs.addr(), &[]);
-    let mut service = serve(&config);
-    assert!(gcs
-        .wait_for(Duration::from_secs(10), "ArduSub armed in ALT_HOLD")
-        .is_some());
+    let mut service = serve_armed_in_alt_hold(&config, &gcs);
     let gcs_link = gcs_link_address(&service);
     let mut encoder = auvpilot_dialect::codec::Encoder::new(255, 190);
     let disarm = encoder.encode_to_vec(&MavMessage::COMMAND_LONG(
